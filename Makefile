@@ -1,0 +1,43 @@
+# mapweave — set-up, tests, benchmarks.  `make demo` and `make test` do all the set-up.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+PYTEST_ARGS ?=
+
+.PHONY: install demo test test-quick bench lint format clean constraints
+
+$(STAMP): pyproject.toml constraints.txt
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -c constraints.txt -e ".[dev]"
+	touch $(STAMP)
+
+install: $(STAMP)  ## create ./.venv and install mapweave with its dev extras (pinned)
+
+demo: $(STAMP)  ## run the main job on the embedded default scenario
+	$(BIN)/mapweave demo
+
+test: $(STAMP)  ## the whole test suite
+	$(BIN)/python -m pytest -n 2 $(PYTEST_ARGS)
+
+test-quick: $(STAMP)  ## the suite without slow end-to-end tests
+	$(BIN)/python -m pytest -n 2 -m "not slow" $(PYTEST_ARGS)
+
+bench: $(STAMP)  ## every benchmark, side by side with its reference system
+	$(BIN)/pip install --quiet -c constraints.txt -e ".[dev,peers]"
+	$(BIN)/python -m bench
+
+lint: $(STAMP)
+	$(BIN)/ruff check src tests bench
+	$(BIN)/ruff format --check src tests bench
+
+format: $(STAMP)
+	$(BIN)/ruff check --fix src tests bench
+	$(BIN)/ruff format src tests bench
+
+constraints:  ## re-pin constraints.txt from the current venv (after a tested upgrade)
+	$(BIN)/pip freeze --exclude-editable | grep -v '^-e' > constraints.txt
+
+clean:
+	rm -rf $(VENV) build dist src/*.egg-info .pytest_cache .ruff_cache

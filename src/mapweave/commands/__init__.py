@@ -1,0 +1,10 @@
+"""CLI commands, one module each; every module has ``register(app)``.
+
+Modules here import only typer and the standard library at top level; heavy imports go inside
+the command functions so ``mapweave --help`` stays instant. To add a command, add its module
+to ``COMMAND_MODULES`` (the order is the order of ``--help``).
+"""
+
+from mapweave.commands import config_cmd, info
+
+COMMAND_MODULES = [info, config_cmd]

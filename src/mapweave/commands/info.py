@@ -1,0 +1,49 @@
+"""``mapweave info INPUT``: what a bag, folder or session holds."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    app.command("info")(info)
+
+
+def info(
+    input: Annotated[Path, typer.Argument(help="Bag, .mcap, KITTI folder, PCD/PLY folder.")],
+    as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
+) -> None:
+    """Kind of input, streams/topics with types, counts, rates, duration, fields, frames, calibration."""
+    from mapweave.io import open_input
+
+    with open_input(input) as reader:
+        summary = reader.info()
+    if as_json:
+        typer.echo(json.dumps(summary.to_dict(), indent=2, default=str))
+        return
+    _print_info(summary)
+
+
+def _print_info(summary) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    console.print(f"[bold]{summary.path}[/bold]  kind: {summary.kind}  "
+                  f"duration: {summary.duration:.2f} s")
+    table = Table(show_lines=False)
+    for col in ("stream", "kind", "type", "count", "rate Hz", "frame", "fields", "note"):
+        table.add_column(col)
+    for s in summary.streams:
+        note = s.note if s.usable else f"[yellow]unusable[/yellow] {s.note}".strip()
+        table.add_row(s.name, s.kind, s.msgtype, str(s.count), f"{s.rate:.1f}" if s.rate else "",
+                      s.frame_id, ",".join(s.fields), note)
+    console.print(table)
+    for c in summary.calibration:
+        console.print(f"calibration: {c}")
+    for n in summary.notes:
+        console.print(f"note: {n}")

@@ -1,0 +1,114 @@
+"""Configuration: nested pydantic sections, one per stage, with defaults.
+
+Sources, later ones win: the defaults below, an optional YAML file (``--config FILE``), then
+environment overrides ``MAPWEAVE__<SECTION>__<FIELD>=value`` (values parsed as YAML, so
+``MAPWEAVE__IO__MAX_RANGE=80`` gives a float). ``mapweave config dump`` prints the result.
+
+Core algorithms never see these objects: each stage has a ``from_config(cfg)`` factory that
+passes plain arguments to its constructor.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from mapweave.errors import ConfigError
+
+ENV_PREFIX = "MAPWEAVE__"
+
+
+class Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class IoConfig(Section):
+    """Readers: topic choice and point filtering at the boundary."""
+
+    lidar_topic: str | None = Field(None, description="PointCloud2 topic; auto when unambiguous")
+    imu_topic: str | None = Field(None, description="Imu topic; auto when unambiguous")
+    camera_topic: str | None = Field(None, description="Image topic; auto when unambiguous")
+    min_range: float = Field(0.0, ge=0, description="drop points nearer than this (m)")
+    max_range: float = Field(0.0, ge=0, description="drop points farther than this (m); 0 = keep")
+
+
+class MapweaveConfig(Section):
+    """The whole configuration. Stages add their section here as they arrive."""
+
+    io: IoConfig = IoConfig()
+
+
+def _deep_update(base: dict, update: Mapping) -> dict:
+    for k, v in update.items():
+        if isinstance(v, Mapping) and isinstance(base.get(k), dict):
+            _deep_update(base[k], v)
+        else:
+            base[k] = v
+    return base
+
+
+def env_overrides(environ: Mapping[str, str] | None = None) -> dict:
+    """Nested dict of ``MAPWEAVE__SECTION__FIELD`` variables (keys lower-cased)."""
+    import yaml
+
+    environ = os.environ if environ is None else environ
+    out: dict[str, Any] = {}
+    for key, raw in environ.items():
+        if not key.startswith(ENV_PREFIX):
+            continue
+        parts = [p.lower() for p in key[len(ENV_PREFIX):].split("__") if p]
+        if not parts:
+            continue
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError:
+            value = raw
+        node = out
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = value
+    return out
+
+
+def load_config(
+    path: str | Path | None = None,
+    overrides: Mapping | None = None,
+    environ: Mapping[str, str] | None = None,
+) -> MapweaveConfig:
+    """Defaults, then the YAML file at ``path``, then ``overrides``, then the environment."""
+    import yaml
+
+    data: dict[str, Any] = {}
+    if path is not None:
+        path = Path(path)
+        try:
+            loaded = yaml.safe_load(path.read_text()) or {}
+        except OSError as e:
+            raise ConfigError(f"{path}: cannot read config file ({e.strerror})") from None
+        except yaml.YAMLError as e:
+            raise ConfigError(f"{path}: not valid YAML ({e})") from None
+        if not isinstance(loaded, dict):
+            raise ConfigError(f"{path}: expected a mapping of sections at the top level")
+        _deep_update(data, loaded)
+    if overrides:
+        _deep_update(data, overrides)
+    _deep_update(data, env_overrides(environ))
+    try:
+        return MapweaveConfig.model_validate(data)
+    except ValidationError as e:
+        where = f"{path}: " if path else ""
+        msgs = "; ".join(
+            f"{'.'.join(str(p) for p in err['loc'])}: {err['msg']}" for err in e.errors()
+        )
+        raise ConfigError(f"{where}invalid configuration: {msgs}") from None
+
+
+def dump_config(cfg: MapweaveConfig) -> str:
+    """The effective configuration as YAML (what a session folder stores)."""
+    import yaml
+
+    return yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False)

@@ -1,0 +1,55 @@
+"""One exception family for the whole library.
+
+Library code raises these; the CLI turns any ``MapweaveError`` into a one-line message and a
+non-zero exit code in a single place (:func:`mapweave.cli.main`). Messages name the file, the
+field and what was expected, so a user can fix the input without reading a traceback.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class MapweaveError(Exception):
+    """Base of every error mapweave raises on purpose."""
+
+    exit_code = 1
+
+
+class InputError(MapweaveError):
+    """Input data is missing, malformed or inconsistent.
+
+    ``path`` is the offending file (or folder) and ``field`` the part of it that is wrong.
+    """
+
+    exit_code = 2
+
+    def __init__(self, message: str, *, path: str | Path | None = None, field: str | None = None):
+        self.path = None if path is None else Path(path)
+        self.field = field
+        where = ""
+        if self.path is not None:
+            where = f"{self.path}"
+            if field:
+                where += f" [{field}]"
+            where += ": "
+        elif field:
+            where = f"[{field}]: "
+        super().__init__(where + message)
+        self.bare_message = message
+
+
+class CalibrationError(InputError):
+    """Calibration (intrinsics, extrinsics) is missing or malformed."""
+
+
+class ConfigError(MapweaveError):
+    """A configuration file or override is invalid."""
+
+    exit_code = 2
+
+
+class ProcessingError(MapweaveError):
+    """A stage could not produce a trustworthy result (e.g. registration diverged)."""
+
+    exit_code = 3

@@ -1,0 +1,118 @@
+"""The reader interface every input format implements, and what ``mapweave info`` prints.
+
+A reader is opened on a path and streams time-ordered :class:`~mapweave.types.Scan`,
+:class:`~mapweave.types.ImuBatch` and :class:`~mapweave.types.CameraFrame` objects; it never
+loads a whole recording into memory. Readers of indexable formats (folders of files) also
+support ``len()`` and ``reader[i]`` for scans.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import ClassVar
+
+from mapweave.types import CameraFrame, CameraModel, ImuBatch, Scan, Trajectory
+
+Message = Scan | ImuBatch | CameraFrame
+
+
+@dataclass
+class StreamInfo:
+    """One stream (a bag topic, or a folder of files) as ``mapweave info`` shows it."""
+
+    name: str
+    kind: str  # "lidar" | "imu" | "camera" | "camera_info" | "tf" | "labels" | "poses" | "other"
+    msgtype: str = ""
+    count: int = 0
+    start: float | None = None
+    end: float | None = None
+    frame_id: str = ""
+    fields: list[str] = field(default_factory=list)
+    usable: bool = True
+    note: str = ""
+
+    @property
+    def duration(self) -> float:
+        if self.start is None or self.end is None:
+            return 0.0
+        return self.end - self.start
+
+    @property
+    def rate(self) -> float:
+        d = self.duration
+        return (self.count - 1) / d if d > 0 and self.count > 1 else 0.0
+
+
+@dataclass
+class InputInfo:
+    """What an input holds."""
+
+    path: Path
+    kind: str
+    streams: list[StreamInfo] = field(default_factory=list)
+    calibration: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def duration(self) -> float:
+        starts = [s.start for s in self.streams if s.start is not None]
+        ends = [s.end for s in self.streams if s.end is not None]
+        return (max(ends) - min(starts)) if starts and ends else 0.0
+
+    def to_dict(self) -> dict:
+        return {
+            "path": str(self.path),
+            "kind": self.kind,
+            "duration": self.duration,
+            "streams": [
+                {**{k: v for k, v in s.__dict__.items()}, "rate": s.rate, "duration": s.duration}
+                for s in self.streams
+            ],
+            "calibration": self.calibration,
+            "notes": self.notes,
+        }
+
+
+class Reader:
+    """Base class of all readers. Subclasses set ``kind`` and implement ``messages``."""
+
+    kind: ClassVar[str] = "abstract"
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+
+    # -- streaming -----------------------------------------------------------------------
+    def messages(self) -> Iterator[Message]:
+        """All messages in time order."""
+        raise NotImplementedError
+
+    def __iter__(self) -> Iterator[Message]:
+        return self.messages()
+
+    def scans(self) -> Iterator[Scan]:
+        for m in self.messages():
+            if isinstance(m, Scan):
+                yield m
+
+    # -- metadata ------------------------------------------------------------------------
+    def info(self) -> InputInfo:
+        raise NotImplementedError
+
+    def ground_truth(self) -> Trajectory | None:
+        """Ground-truth LiDAR poses when the input carries them (KITTI poses.txt, ...)."""
+        return None
+
+    def camera_model(self) -> CameraModel | None:
+        """Camera intrinsics and T_cam_lidar when the input carries them."""
+        return None
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

@@ -1,0 +1,34 @@
+"""Shared fixtures. Real data lives in ../shared/data and is read in place, never copied."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = Path(os.environ.get("MAPWEAVE_SHARED_DATA", REPO.parent / "shared" / "data"))
+
+
+def shared_path(*parts: str) -> Path:
+    """Path under ../shared/data, skipping the test (with the reason) when it is absent."""
+    p = SHARED_DATA.joinpath(*parts)
+    if not p.exists():
+        pytest.skip(f"real data not available: {p} (only in the development checkout)")
+    return p
+
+
+@pytest.fixture
+def semantickitti_seq() -> Path:
+    return shared_path("semantickitti", "sequences", "00")
+
+
+@pytest.fixture
+def kitti_object() -> Path:
+    return shared_path("kitti_object", "training")
+
+
+@pytest.fixture
+def ouster_bag() -> Path:
+    return shared_path("ouster", "512x10_raw.bag")
