@@ -36,10 +36,46 @@ class IoConfig(Section):
     max_range: float = Field(0.0, ge=0, description="drop points farther than this (m); 0 = keep")
 
 
+class FusionConfig(Section):
+    """Registration between agents, EM voxel association and map fusion (paper 000 §3.4, 004 §IV-C)."""
+
+    min_similarity: float = Field(0.5, ge=-1, le=1, description="landmark cosine similarity to pair")
+    landmark_inlier_m: float = Field(1.0, gt=0, description="RANSAC inlier distance on landmarks (m)")
+    ransac_iterations: int = Field(500, ge=1, description="RANSAC hypotheses (landmark or FPFH)")
+    min_landmark_inliers: int = Field(3, ge=3, description="landmark inliers needed to accept")
+    gicp_downsample_m: float = Field(0.25, gt=0, description="small_gicp downsampling (m)")
+    gicp_max_corr_m: float = Field(1.0, gt=0, description="small_gicp max correspondence (m)")
+    fitness_distance_m: float = Field(0.5, gt=0, description="NN distance counted as inlier (m)")
+    min_fitness: float = Field(0.3, ge=0, le=1, description="inlier ratio needed to accept")
+    max_rmse_m: float = Field(0.3, gt=0, description="inlier RMSE allowed to accept (m)")
+    fpfh_voxel_m: float = Field(0.75, gt=0, description="voxel size for FPFH global registration")
+    em_radius_m: float = Field(0.3, gt=0, description="EM candidate search radius (m)")
+    em_sigma_m: float = Field(0.1, gt=0, description="EM position sigma (m)")
+    em_sigma_occ: float = Field(0.3, gt=0, description="EM occupancy sigma")
+    em_label_penalty: float = Field(1.0, ge=0, description="EM squared-distance cost of a label mismatch")
+    em_iterations: int = Field(3, ge=0, description="EM alignment refinement iterations")
+    top_k_classes: int = Field(3, ge=1, description="class probabilities kept per voxel in messages")
+    seed: int = Field(0, description="random seed for RANSAC")
+
+
+class GraphConfig(Section):
+    """Multi-agent pose graph (gtsam) with robust loop and inter-agent edges."""
+
+    odom_sigma_m: float = Field(0.05, gt=0, description="odometry translation sigma (m)")
+    odom_sigma_rad: float = Field(0.005, gt=0, description="odometry rotation sigma (rad)")
+    loop_sigma_m: float = Field(0.1, gt=0, description="loop / inter-agent translation sigma (m)")
+    loop_sigma_rad: float = Field(0.01, gt=0, description="loop / inter-agent rotation sigma (rad)")
+    robust: str = Field("cauchy", pattern="^(none|huber|cauchy|gnc)$", description="robust kernel")
+    robust_k: float = Field(1.0, gt=0, description="robust kernel width (whitened units)")
+    max_iterations: int = Field(100, ge=1, description="Levenberg-Marquardt iterations")
+
+
 class MapweaveConfig(Section):
     """The whole configuration. Stages add their section here as they arrive."""
 
     io: IoConfig = IoConfig()
+    fusion: FusionConfig = FusionConfig()
+    graph: GraphConfig = GraphConfig()
 
 
 def _deep_update(base: dict, update: Mapping) -> dict:
