@@ -70,12 +70,62 @@ class GraphConfig(Section):
     max_iterations: int = Field(100, ge=1, description="Levenberg-Marquardt iterations")
 
 
+class PreprocessConfig(Section):
+    """Image preprocessing before OCR and detection (paper 000 §3.2)."""
+
+    equalize: str = Field("clahe", pattern="^(none|clahe|global)$",
+                          description="histogram equalisation of the LAB L channel")
+    clahe_clip: float = Field(2.0, gt=0, description="CLAHE contrast clip limit")
+    clahe_tiles: int = Field(8, ge=1, description="CLAHE tiles per image side")
+    blur_sigma: float = Field(0.8, ge=0, description="Gaussian smoothing sigma (px); 0 = off")
+
+
+class OcrConfig(Section):
+    """Text recognition: engine, confidence threshold."""
+
+    engine: str = Field("rapidocr", pattern="^(rapidocr|tesseract)$", description="OCR engine")
+    min_confidence: float = Field(0.6, ge=0, le=1, description="keep text read above this")
+    box_threshold: float = Field(0.5, ge=0, le=1, description="text-detector box score threshold")
+    threads: int = Field(2, ge=1, description="inference threads")
+    tesseract_lang: str = Field("eng", description="Tesseract language(s), e.g. eng+fra")
+
+
+class DetectorConfig(Section):
+    """Object detection: a user ONNX (YOLO-style) model and/or fiducial markers."""
+
+    model: str | None = Field(None, description="ONNX model file; None = no object detector")
+    classes: str | None = Field(None, description="class names file (.txt or .yaml)")
+    layout: str = Field("auto", pattern="^(auto|v5|v8)$", description="YOLO output layout")
+    input_size: int = Field(640, ge=32, description="letterbox size when the model is dynamic")
+    min_score: float = Field(0.5, ge=0, le=1, description="keep detections above this")
+    nms_iou: float = Field(0.45, gt=0, le=1, description="class-wise NMS IoU threshold")
+    threads: int = Field(2, ge=1, description="inference threads")
+    fiducials: str | None = Field(None, description="ArUco/AprilTag dictionary name, "
+                                  "e.g. DICT_APRILTAG_36h11; None = off")
+
+
+class LandmarksConfig(Section):
+    """Semantic landmarks from images: preprocessing, OCR, detection, 3D position, merging."""
+
+    preprocess: PreprocessConfig = PreprocessConfig()
+    ocr: OcrConfig = OcrConfig()
+    detector: DetectorConfig = DetectorConfig()
+    text_dim: int = Field(256, ge=16, description="descriptor bins for text n-grams")
+    class_dim: int = Field(64, ge=4, description="descriptor bins for the class")
+    depth_gap: float = Field(0.6, gt=0, description="depth gap separating clusters in a box (m)")
+    min_points: int = Field(3, ge=1, description="LiDAR points a depth cluster needs")
+    box_shrink: float = Field(0.1, ge=0, lt=0.5, description="box margin ignored on each side")
+    merge_similarity: float = Field(0.8, ge=-1, le=1, description="descriptor cosine to merge")
+    merge_distance: float = Field(1.5, gt=0, description="distance to merge sightings (m)")
+
+
 class MapweaveConfig(Section):
     """The whole configuration. Stages add their section here as they arrive."""
 
     io: IoConfig = IoConfig()
     fusion: FusionConfig = FusionConfig()
     graph: GraphConfig = GraphConfig()
+    landmarks: LandmarksConfig = LandmarksConfig()
 
 
 def _deep_update(base: dict, update: Mapping) -> dict:
