@@ -119,6 +119,48 @@ class LandmarksConfig(Section):
     merge_distance: float = Field(1.5, gt=0, description="distance to merge sightings (m)")
 
 
+class SyncConfig(Section):
+    """Temporal alignment of LiDAR/IMU/camera and keyframe selection (mapweave.sync)."""
+
+    camera_tolerance: float = Field(0.05, ge=0, description="max |camera - scan mid-time| (s)")
+    imu_wait: float = Field(0.05, ge=0, description="wait this long past a scan for IMU (s)")
+    max_imu_gap: float = Field(0.05, gt=0, description="IMU hole reported as a gap (s)")
+    max_scan_gap: float = Field(0.5, gt=0, description="pause between scans reported (s)")
+    expect_imu: bool = Field(True, description="warn when scans come without IMU")
+    keyframe_distance: float = Field(5.0, ge=0, description="new keyframe after this (m); 0 off")
+    keyframe_rotation_deg: float = Field(30.0, ge=0, description="... or this turn (deg); 0 off")
+    keyframe_interval: float = Field(0.0, ge=0, description="... or this time (s); 0 off")
+
+
+class OdometryConfig(Section):
+    """LiDAR(-inertial) odometry (mapweave.odometry): ESKF + small_gicp VGICP local map."""
+
+    use_imu: bool = Field(True, description="fuse IMU when present; false = LiDAR-only")
+    min_range: float = Field(1.0, ge=0, description="drop points nearer than this (m)")
+    max_range: float = Field(100.0, gt=0, description="drop points farther than this (m)")
+    downsample: float = Field(0.5, gt=0, description="scan voxel downsampling (m)")
+    map_voxel: float = Field(1.0, gt=0, description="local-map VGICP voxel size (m)")
+    coarse_factor: float = Field(3.0, ge=1, description="coarse-stage voxel = map_voxel * this")
+    map_horizon: int = Field(100, ge=1, description="frames a voxel survives unseen (LRU)")
+    max_iterations: int = Field(5, ge=1, description="iterated-EKF iterations per frame")
+    max_correspondence: float = Field(1.0, gt=0, description="VGICP max correspondence (m)")
+    lidar_info_scale: float = Field(1.0, gt=0, description="scale on the VGICP Hessian")
+    degeneracy_ratio: float = Field(0.02, gt=0, description="min/max Hessian eigenvalue below "
+                                    "this (per translation/rotation block) = degenerate")
+    gyro_noise: float = Field(2e-3, gt=0, description="gyro white noise (rad/s/sqrt(Hz))")
+    accel_noise: float = Field(2e-2, gt=0, description="accel white noise (m/s^2/sqrt(Hz))")
+    gyro_bias_walk: float = Field(1e-4, gt=0, description="gyro bias random walk")
+    accel_bias_walk: float = Field(1e-3, gt=0, description="accel bias random walk")
+    gravity: float = Field(9.81, gt=0, description="gravity magnitude (m/s^2)")
+    cv_trans_sigma: float = Field(1.0, gt=0, description="LiDAR-only: motion-model translation "
+                                  "sigma per second (m/s)")
+    cv_rot_sigma: float = Field(0.5, gt=0, description="LiDAR-only: rotation sigma (rad/s)")
+    max_frame_gap: float = Field(1.0, gt=0, description="longer pauses reset the motion prior")
+    T_imu_lidar: list[float] | None = Field(None, description="16 row-major values; None = "
+                                           "identity (or from the input's calibration)")
+    threads: int = Field(1, ge=1, description="small_gicp threads")
+
+
 class MapweaveConfig(Section):
     """The whole configuration. Stages add their section here as they arrive."""
 
@@ -126,6 +168,8 @@ class MapweaveConfig(Section):
     fusion: FusionConfig = FusionConfig()
     graph: GraphConfig = GraphConfig()
     landmarks: LandmarksConfig = LandmarksConfig()
+    sync: SyncConfig = SyncConfig()
+    odometry: OdometryConfig = OdometryConfig()
 
 
 def _deep_update(base: dict, update: Mapping) -> dict:
