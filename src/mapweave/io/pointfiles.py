@@ -1,0 +1,241 @@
+"""A PCD/PLY file, or a folder of them, read as a stream of Scans.
+
+Fields: x, y, z are required; intensity (intensity/remission/reflectance/i), per-point time
+(t/time/timestamp/offset_time), ring (ring/channel/line), label and instance are mapped when
+present. Scan stamps come, in this order of preference, from a times file (``times=`` or
+times.txt in the folder), a timestamp in the file names, or ``index * 0.1`` s; ``info()``
+says which. Ground truth comes from a TUM or KITTI poses file (``poses=`` or poses.txt /
+poses.tum beside the data), the format detected from its first line.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from mapweave.errors import InputError
+from mapweave.io.base import InputInfo, Reader, StreamInfo
+from mapweave.io.kitti import drop_non_finite, natural_key, read_times
+from mapweave.types import Scan, Trajectory
+
+log = logging.getLogger(__name__)
+
+SUFFIXES = (".pcd", ".ply")
+DEFAULT_SPACING = 0.1
+POSES_NAMES = ("poses.txt", "poses.tum")
+INTENSITY_FIELDS = ("intensity", "remission", "reflectance", "i")
+TIME_FIELDS = ("t", "time", "timestamp", "offset_time")
+RING_FIELDS = ("ring", "channel", "line")
+MAX_SWEEP = 1.0  # s: the longest sweep a per-point time span is taken to cover
+EPOCH_MIN = 1e6  # s: per-point times above this are absolute (epoch) times
+_UNITS = ((1.0, "s"), (1e-3, "ms"), (1e-6, "us"), (1e-9, "ns"))
+_NAME_DIGITS = {10: 1.0, 13: 1e-3, 16: 1e-6, 19: 1e-9}
+
+
+def normalise_point_times(values: np.ndarray) -> tuple[np.ndarray, str, float | None]:
+    """Per-point times in any numeric type and unit -> (offsets s, unit, absolute start).
+
+    The unit is guessed from the span: the largest of s/ms/us/ns (integers: ms/us/ns) in
+    which the span is at most 1 s. Approximate: a partial sweep lasting under ~1 ms stored in
+    ns may be read as us. Absolute (epoch) times become offsets from their minimum, which is
+    returned as the absolute start; relative times are kept as they are (they may be < 0).
+    """
+    v = np.asarray(values, dtype=np.float64).reshape(-1)
+    if v.size == 0:
+        return v, "s", None
+    span = float(v.max() - v.min())
+    units = _UNITS[1:] if np.asarray(values).dtype.kind in "iu" else _UNITS
+    scale, unit = next(((s, u) for s, u in units if span * s <= MAX_SWEEP), _UNITS[-1])
+    v = v * scale
+    if v.min() > EPOCH_MIN:
+        start = float(v.min())
+        return v - start, unit, start
+    return v, unit, None
+
+
+def name_stamp(path: Path) -> float | None:
+    """The timestamp in a file name (the last number: 's.frac', or 10/13/16/19 digits)."""
+    numbers = re.findall(r"\d+(?:\.\d+)?", path.stem)
+    if not numbers:
+        return None
+    last = numbers[-1]
+    if "." in last:
+        return float(last)
+    scale = _NAME_DIGITS.get(len(last))
+    return None if scale is None else int(last) * scale
+
+
+def read_point_file(path: str | Path) -> dict[str, np.ndarray]:
+    """All fields of a PCD or PLY file: name -> array."""
+    path = Path(path)
+    if path.suffix.lower() == ".pcd":
+        from mapweave.io.pcd import read_pcd
+
+        return read_pcd(path)
+    if path.suffix.lower() == ".ply":
+        from mapweave.io.ply import read_ply
+
+        return read_ply(path)
+    raise InputError(f"not a point file (expected one of {SUFFIXES})", path=path)
+
+
+def _pick(fields: dict[str, np.ndarray], names: tuple[str, ...]) -> tuple[str, np.ndarray] | None:
+    lower = {k.lower(): k for k in fields}
+    for n in names:
+        if n in lower and fields[lower[n]].ndim == 1:
+            return lower[n], fields[lower[n]]
+    return None
+
+
+def fields_to_scan(fields: dict[str, np.ndarray], stamp: float, index: int, path: Path) -> Scan:
+    """A Scan from named point fields (NaN/inf points dropped with a warning)."""
+    missing = [c for c in "xyz" if c not in fields or fields[c].ndim != 1]
+    if missing:
+        raise InputError(f"no {'/'.join(missing)} field (has: {', '.join(fields)})", path=path,
+                         field="FIELDS")
+    points = np.stack([fields[c] for c in "xyz"], axis=1).astype(np.float32)
+    if len(points) == 0:
+        log.warning("%s: empty scan (0 points)", path)
+    extras = {}
+    if (hit := _pick(fields, INTENSITY_FIELDS)) is not None:
+        extras["intensity"] = hit[1]
+    if (hit := _pick(fields, TIME_FIELDS)) is not None:
+        extras["time_offsets"] = normalise_point_times(hit[1])[0]
+    if (hit := _pick(fields, RING_FIELDS)) is not None:
+        extras["ring"] = hit[1].astype(np.int32)
+    if (hit := _pick(fields, ("label",))) is not None:
+        label = hit[1].astype(np.int64)
+        if hit[1].dtype == np.uint32 and np.any(label >> 16):  # SemanticKITTI packing
+            extras["instances"] = (label >> 16).astype(np.int32)
+            label = label & 0xFFFF
+        extras["labels"] = label.astype(np.int32)
+    if "instances" not in extras and (hit := _pick(fields, ("instance",))) is not None:
+        extras["instances"] = hit[1].astype(np.int32)
+    return drop_non_finite(Scan(stamp, points, index=index, **extras), path)
+
+
+def scan_fields(scan: Scan) -> dict[str, np.ndarray]:
+    """The inverse of :func:`fields_to_scan`: named arrays ready for write_pcd / write_ply."""
+    out = {c: scan.points[:, k] for k, c in enumerate("xyz")}
+    for name, key in (("intensity", "intensity"), ("time_offsets", "t"), ("ring", "ring"),
+                      ("labels", "label"), ("instances", "instance")):
+        if getattr(scan, name) is not None:
+            out[key] = getattr(scan, name)
+    return out
+
+
+class PointFileReader(Reader):
+    """A single PCD/PLY file or a folder of them (natural sort by name)."""
+
+    kind = "point-files"
+
+    def __init__(self, path: str | Path, poses: str | Path | None = None,
+                 times: str | Path | None = None):
+        super().__init__(path)
+        if self.path.is_file():
+            self.files, folder = [self.path], self.path.parent
+        else:
+            self.files, folder = sorted((f for f in self.path.iterdir() if f.suffix.lower()
+                                         in SUFFIXES), key=natural_key), self.path
+        if not self.files:
+            raise InputError(f"no point files ({'/'.join(SUFFIXES)})", path=self.path)
+        self.stamps, self.stamp_source = self._stamps(times, folder)
+        self.poses_path = Path(poses) if poses is not None else next(
+            (folder / n for n in POSES_NAMES if (folder / n).is_file()), None)
+        if self.poses_path is not None and not self.poses_path.is_file():
+            raise InputError("poses file not found", path=self.poses_path)
+
+    def _stamps(self, times, folder: Path) -> tuple[np.ndarray, str]:
+        times = Path(times) if times is not None else (
+            folder / "times.txt" if self.path.is_dir() else None)
+        if times is not None and times.is_file():
+            stamps = read_times(times)
+            if len(stamps) < len(self.files):
+                raise InputError(f"{len(stamps)} stamps for {len(self.files)} point files",
+                                 path=times)
+            return stamps[: len(self.files)], f"stamps from {times.name}"
+        named = [name_stamp(f) for f in self.files]
+        if all(s is not None for s in named):
+            order = np.argsort(named, kind="stable")
+            self.files = [self.files[i] for i in order]
+            stamps = np.asarray(named)[order]
+            dup = np.flatnonzero(np.diff(stamps) <= 0)
+            if dup.size:
+                a, b = self.files[dup[0]], self.files[dup[0] + 1]
+                raise InputError(f"{a.name} and {b.name} carry the same timestamp",
+                                 path=self.path)
+            return stamps, "stamps from the file names"
+        spacing = np.arange(len(self.files)) * DEFAULT_SPACING
+        return spacing, (f"no times file or timestamped names: stamps are index * "
+                         f"{DEFAULT_SPACING} s")
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def __getitem__(self, i: int) -> Scan:
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"scan {i} out of range (0..{len(self) - 1})")
+        i %= len(self)
+        return fields_to_scan(read_point_file(self.files[i]), float(self.stamps[i]), i,
+                              self.files[i])
+
+    def messages(self) -> Iterator[Scan]:
+        for i in range(len(self)):
+            yield self[i]
+
+    def ground_truth(self) -> Trajectory | None:
+        """The poses file: TUM as stored; KITTI with the scans' stamps (index * 0.1 s when it
+        holds more poses than there are scans)."""
+        from mapweave.io.trajectory import detect_format, read_kitti_poses, read_tum
+
+        if self.poses_path is None:
+            return None
+        if detect_format(self.poses_path) == "tum":
+            return read_tum(self.poses_path)
+        poses = read_kitti_poses(self.poses_path)
+        stamps = self.stamps[: len(poses)]
+        if len(poses) > len(self.stamps):
+            log.warning("%s: %d poses for %d scans; pose stamps are index * %g s",
+                        self.poses_path, len(poses), len(self.stamps), DEFAULT_SPACING)
+            stamps = np.arange(len(poses)) * DEFAULT_SPACING
+        return Trajectory(stamps, poses)
+
+    def _header(self) -> tuple[str, list[str]]:
+        f = self.files[0]
+        if f.suffix.lower() == ".pcd":
+            from mapweave.io.pcd import read_pcd_header
+
+            h = read_pcd_header(f)
+            return f"pcd ({h.data})", [n for n in h.fields if n != "_"]
+        from mapweave.io.ply import read_ply_header
+
+        h = read_ply_header(f)
+        return f"ply ({h.encoding})", [n for n, _ in h.vertex(f)[0].properties]
+
+    def info(self) -> InputInfo:
+        msgtype, fields = self._header()
+        notes = [self.stamp_source]
+        first = read_point_file(self.files[0])
+        if (hit := _pick(first, TIME_FIELDS)) is not None:
+            _, unit, start = normalise_point_times(hit[1])
+            notes.append(f"per-point time field {hit[0]!r} ({hit[1].dtype}) read as {unit}"
+                         + (" (absolute; offsets from each scan's first point)" if start
+                            else ""))
+        name = self.path.name if self.path.is_file() else f"{self.path.name}/*"
+        streams = [StreamInfo(name, "lidar", msgtype, len(self), float(self.stamps[0]),
+                              float(self.stamps[-1]), "lidar", fields)]
+        if self.poses_path is not None:
+            try:
+                gt = self.ground_truth()
+                from mapweave.io.trajectory import detect_format
+
+                streams.append(StreamInfo(self.poses_path.name, "poses",
+                                          detect_format(self.poses_path), len(gt),
+                                          float(gt.stamps[0]), float(gt.stamps[-1]), "world"))
+            except InputError as e:
+                notes.append(f"ground truth unusable: {e}")
+        return InputInfo(self.path, self.kind, streams, [], notes)
