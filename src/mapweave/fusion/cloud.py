@@ -1,0 +1,116 @@
+"""Point-cloud helpers shared by the registration modules: downsampling, GICP refinement, fitness.
+
+The fitness of an alignment is measured as in Open3D/PCL: the fraction of source points whose
+nearest target point lies within a distance threshold, and the RMSE of those distances.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from mapweave.errors import InputError
+from mapweave.geometry import transform_points
+
+
+def as_cloud(points: np.ndarray, name: str) -> np.ndarray:
+    """(N, 3) finite float64 copy of ``points``; raises InputError naming ``name``."""
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] < 3:
+        raise InputError(f"expected an (N, 3) point array, got shape {pts.shape}", field=name)
+    pts = pts[:, :3]
+    return pts[np.all(np.isfinite(pts), axis=1)]
+
+
+def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
+    """Centroid of the points in each occupied voxel of edge ``voxel`` (vectorised)."""
+    pts = np.asarray(points, dtype=np.float64)
+    if len(pts) == 0:
+        return pts.reshape(0, 3)
+    keys = np.floor(pts / voxel).astype(np.int64)
+    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    sums = np.zeros((len(counts), 3))
+    np.add.at(sums, inverse, pts)
+    return sums / counts[:, None]
+
+
+@dataclass
+class Fitness:
+    """Overlap measure of an alignment: inlier ratio, inlier RMSE (m), inlier count."""
+
+    fitness: float
+    inlier_rmse: float
+    num_inliers: int
+
+
+def alignment_fitness(
+    target: np.ndarray,
+    source: np.ndarray,
+    T_tgt_src: np.ndarray,
+    threshold: float,
+    tree: cKDTree | None = None,
+) -> Fitness:
+    """Nearest-neighbour fitness of ``source`` mapped by ``T_tgt_src`` against ``target``."""
+    if len(source) == 0 or len(target) == 0:
+        return Fitness(0.0, float("inf"), 0)
+    tree = cKDTree(target) if tree is None else tree
+    d, _ = tree.query(transform_points(T_tgt_src, source), distance_upper_bound=threshold)
+    ok = np.isfinite(d)
+    n = int(ok.sum())
+    rmse = float(np.sqrt(np.mean(d[ok] ** 2))) if n else float("inf")
+    return Fitness(n / len(source), rmse, n)
+
+
+def gicp_refine(
+    target: np.ndarray,
+    source: np.ndarray,
+    T_init: np.ndarray,
+    *,
+    downsample: float,
+    max_correspondence: float,
+    registration_type: str = "GICP",
+    max_iterations: int = 30,
+    num_threads: int = 2,
+) -> tuple[np.ndarray, bool]:
+    """small_gicp refinement of ``T_tgt_src`` starting from ``T_init``; returns (T, converged)."""
+    import small_gicp
+
+    if len(target) < 10 or len(source) < 10:
+        return np.asarray(T_init, dtype=np.float64), False
+    res = small_gicp.align(
+        np.ascontiguousarray(target, dtype=np.float64),
+        np.ascontiguousarray(source, dtype=np.float64),
+        init_T_target_source=np.asarray(T_init, dtype=np.float64),
+        registration_type=registration_type,
+        downsampling_resolution=downsample,
+        max_correspondence_distance=max_correspondence,
+        max_iterations=max_iterations,
+        num_threads=num_threads,
+    )
+    return np.array(res.T_target_source, dtype=np.float64), bool(res.converged)
+
+
+def batch_kabsch(P: np.ndarray, Q: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+    """Rigid transforms (K, 4, 4) with ``Q[k] ~ R P[k] + t`` for K sample sets (K, m, 3).
+
+    The vectorised (optionally weighted) Kabsch/Umeyama solution, used to score many RANSAC
+    hypotheses at once; :func:`mapweave.geometry.umeyama` is the single-set version.
+    """
+    K, m, _ = P.shape
+    w = np.ones((K, m)) if w is None else w
+    w = w / np.maximum(w.sum(axis=1, keepdims=True), 1e-12)
+    mp = np.einsum("km,kmi->ki", w, P)
+    mq = np.einsum("km,kmi->ki", w, Q)
+    H = np.einsum("km,kmi,kmj->kij", w, Q - mq[:, None], P - mp[:, None])
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(U @ Vt))
+    S = np.tile(np.eye(3), (K, 1, 1))
+    S[:, 2, 2] = d
+    R = U @ S @ Vt
+    T = np.tile(np.eye(4), (K, 1, 1))
+    T[:, :3, :3] = R
+    T[:, :3, 3] = mq - np.einsum("kij,kj->ki", R, mp)
+    return T

@@ -1,0 +1,101 @@
+"""Geometry-only global registration for keyframes without landmarks.
+
+Steps of :meth:`GlobalRegistration.register`:
+
+1. voxel-downsample both clouds (``voxel``) and compute FPFH features (radius 5 voxels);
+2. putative correspondences by mutual nearest neighbours in feature space;
+3. TEASER-style pruning: keep the greedy maximum clique of pairwise-distance-consistent
+   correspondences (rigid motions preserve distances, whatever the rotation, so revisits from
+   the opposite direction are handled like any other);
+4. RANSAC + weighted Umeyama on the survivors, then small_gicp GICP refinement on the clouds;
+5. nearest-neighbour fitness / RMSE decide accept or reject.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from mapweave.fusion.cloud import alignment_fitness, as_cloud, gicp_refine, voxel_downsample
+from mapweave.fusion.fpfh import compute_fpfh
+from mapweave.fusion.registration import RegistrationResult
+from mapweave.fusion.robust import consistent_subset, ransac_rigid
+
+log = logging.getLogger(__name__)
+
+
+def mutual_matches(f_src: np.ndarray, f_tgt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (i, j) where f_src[i] and f_tgt[j] are each other's nearest feature."""
+    if len(f_src) == 0 or len(f_tgt) == 0:
+        e = np.zeros(0, dtype=np.int64)
+        return e, e
+    _, j = cKDTree(f_tgt).query(f_src)
+    _, i_back = cKDTree(f_src).query(f_tgt)
+    i = np.arange(len(f_src))
+    ok = i_back[j] == i
+    return i[ok], j[ok]
+
+
+class GlobalRegistration:
+    """FPFH + mutual matching + consistency pruning + RANSAC + GICP; see the module docstring."""
+
+    def __init__(self, *, voxel: float = 0.75, ransac_iterations: int = 500,
+                 gicp_downsample: float = 0.25, gicp_max_correspondence: float = 1.0,
+                 fitness_distance: float = 0.5, min_fitness: float = 0.3,
+                 max_rmse: float = 0.3, seed: int = 0, max_correspondences: int = 2500) -> None:
+        self.voxel = voxel
+        self.ransac_iterations = ransac_iterations
+        self.gicp_downsample = gicp_downsample
+        self.gicp_max_correspondence = gicp_max_correspondence
+        self.fitness_distance = fitness_distance
+        self.min_fitness = min_fitness
+        self.max_rmse = max_rmse
+        self.seed = seed
+        self.max_correspondences = max_correspondences
+
+    @classmethod
+    def from_config(cls, cfg) -> GlobalRegistration:
+        """From a :class:`mapweave.config.FusionConfig`."""
+        return cls(voxel=cfg.fpfh_voxel_m, ransac_iterations=cfg.ransac_iterations,
+                   gicp_downsample=cfg.gicp_downsample_m, gicp_max_correspondence=cfg.gicp_max_corr_m,
+                   fitness_distance=cfg.fitness_distance_m, min_fitness=cfg.min_fitness,
+                   max_rmse=cfg.max_rmse_m, seed=cfg.seed)
+
+    def coarse(self, src: np.ndarray, tgt: np.ndarray) -> tuple[np.ndarray | None, dict]:
+        """Coarse ``T_tgt_src`` from features alone (None when no consistent set is found)."""
+        ps, pt = voxel_downsample(src, self.voxel), voxel_downsample(tgt, self.voxel)
+        radius = 5.0 * self.voxel
+        fs, ft = compute_fpfh(ps, radius), compute_fpfh(pt, radius)
+        i, j = mutual_matches(fs, ft)
+        info = {"src_keypoints": len(ps), "tgt_keypoints": len(pt), "matches": len(i)}
+        if len(i) > self.max_correspondences:
+            keep = np.random.default_rng(self.seed).choice(len(i), self.max_correspondences,
+                                                           replace=False)
+            i, j = i[keep], j[keep]
+        P, Q = ps[i], pt[j]
+        sel = consistent_subset(P, Q, epsilon=1.5 * self.voxel)
+        info["consistent"] = len(sel)
+        rng = np.random.default_rng(self.seed)
+        T, inl = ransac_rigid(P[sel], Q[sel], np.ones(len(sel)), 1.5 * self.voxel,
+                              self.ransac_iterations, rng)
+        info["ransac_inliers"] = int(inl.sum())
+        return T, info
+
+    def register(self, src_cloud: np.ndarray, tgt_cloud: np.ndarray) -> RegistrationResult:
+        """``T_tgt_src`` between two clouds with no initial guess."""
+        src, tgt = as_cloud(src_cloud, "src_cloud"), as_cloud(tgt_cloud, "tgt_cloud")
+        T0, info = self.coarse(src, tgt)
+        if T0 is None:
+            log.debug("global registration found no consistent correspondences: %s", info)
+            return RegistrationResult(np.eye(4), 0.0, float("inf"), 0, False, "fpfh", info)
+        T, converged = gicp_refine(tgt, src, T0, downsample=self.gicp_downsample,
+                                   max_correspondence=self.gicp_max_correspondence)
+        info["gicp_converged"] = converged
+        fit = alignment_fitness(voxel_downsample(tgt, self.gicp_downsample),
+                                voxel_downsample(src, self.gicp_downsample), T,
+                                self.fitness_distance)
+        ok = fit.fitness >= self.min_fitness and fit.inlier_rmse <= self.max_rmse
+        return RegistrationResult(T, fit.fitness, fit.inlier_rmse, fit.num_inliers, ok,
+                                  "fpfh+gicp", info)

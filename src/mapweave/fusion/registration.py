@@ -1,0 +1,179 @@
+"""Semantic-weighted registration between two keyframes (paper 000 §3.4, eq. 1-2).
+
+Steps of :meth:`SemanticRegistration.register`:
+
+1. correspondences: every landmark pair of compatible kind/class whose descriptor cosine
+   similarity (eq. 2) reaches ``min_similarity``; the similarity is the pair's weight. A text
+   that repeats along a street gives several candidate pairs, hence the robust step;
+2. RANSAC over the weighted pairs, closed-form weighted Umeyama refit on the inliers (eq. 1);
+3. Levenberg-Marquardt (scipy ``least_squares``, robust ``soft_l1`` loss) on the weighted
+   residuals sqrt(w_k) (R p_k + t - q_k) of the inliers;
+4. with keyframe clouds: small_gicp GICP refinement, then nearest-neighbour fitness; accepted
+   when enough landmark inliers agree and the cloud fitness / RMSE pass their thresholds.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from mapweave.errors import InputError
+from mapweave.fusion.cloud import alignment_fitness, as_cloud, gicp_refine, voxel_downsample
+from mapweave.fusion.robust import ransac_rigid
+from mapweave.geometry import make_pose, so3_exp, so3_log, transform_points
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RegistrationResult:
+    """Outcome of a registration: ``T_tgt_src`` maps source points into the target frame."""
+
+    T_tgt_src: np.ndarray
+    fitness: float
+    inlier_rmse: float
+    num_inliers: int
+    accepted: bool
+    method: str
+    info: dict = field(default_factory=dict)
+
+
+@dataclass
+class LandmarkSet:
+    """Landmarks of one keyframe as arrays: positions (N, 3), descriptors (N, D), classes (N,).
+
+    ``classes`` holds one string per landmark (e.g. ``"text"`` or ``"object:car"``); only equal
+    classes may correspond.
+    """
+
+    positions: np.ndarray
+    descriptors: np.ndarray
+    classes: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.positions = np.asarray(self.positions, dtype=np.float64).reshape(-1, 3)
+        n = len(self.positions)
+        d = np.asarray(self.descriptors, dtype=np.float64)
+        if d.ndim != 2 or len(d) != n:
+            raise InputError(f"descriptors must be (N, D) with N={n}, got {d.shape}",
+                             field="descriptors")
+        norm = np.linalg.norm(d, axis=1, keepdims=True)
+        self.descriptors = d / np.maximum(norm, 1e-12)
+        self.classes = np.asarray(self.classes, dtype=str).reshape(-1)
+        if len(self.classes) != n:
+            raise InputError(f"{len(self.classes)} classes for {n} landmarks", field="classes")
+
+    def __len__(self) -> int:
+        return len(self.positions)
+
+    @classmethod
+    def from_landmarks(cls, landmarks: list) -> LandmarkSet:
+        """From :class:`mapweave.types.Landmark` objects (class = ``kind:label``, text = kind)."""
+        if not landmarks:
+            return cls(np.zeros((0, 3)), np.zeros((0, 1)), np.zeros(0, dtype=str))
+        classes = [lm.kind if lm.kind == "text" else f"{lm.kind}:{lm.label}" for lm in landmarks]
+        return cls(np.stack([lm.position for lm in landmarks]),
+                   np.stack([lm.descriptor for lm in landmarks]), np.array(classes))
+
+
+def semantic_correspondences(
+    src: LandmarkSet, tgt: LandmarkSet, min_similarity: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(src index, tgt index, weight = cosine similarity) of all compatible pairs (eq. 2)."""
+    if len(src) == 0 or len(tgt) == 0:
+        e = np.zeros(0, dtype=np.int64)
+        return e, e, np.zeros(0)
+    if src.descriptors.shape[1] != tgt.descriptors.shape[1]:
+        raise InputError(f"descriptor sizes differ: {src.descriptors.shape[1]} vs "
+                         f"{tgt.descriptors.shape[1]}", field="descriptors")
+    sim = src.descriptors @ tgt.descriptors.T
+    ok = (sim >= min_similarity) & (src.classes[:, None] == tgt.classes[None, :])
+    i, j = np.nonzero(ok)
+    return i, j, sim[i, j]
+
+
+def lm_refine(src: np.ndarray, tgt: np.ndarray, w: np.ndarray, T0: np.ndarray,
+              scale: float) -> np.ndarray:
+    """Levenberg-Marquardt-style refinement of eq. (1) with a robust soft-L1 loss."""
+
+    def residuals(x):
+        R = so3_exp(x[:3])
+        return (np.sqrt(w)[:, None] * (src @ R.T + x[3:] - tgt)).ravel()
+
+    x0 = np.concatenate([so3_log(T0[:3, :3]), T0[:3, 3]])
+    # 'trf' because scipy's 'lm' method does not accept a robust loss.
+    sol = least_squares(residuals, x0, loss="soft_l1", f_scale=scale, method="trf")
+    return make_pose(so3_exp(sol.x[:3]), sol.x[3:])
+
+
+class SemanticRegistration:
+    """Landmark-weighted registration with cloud refinement; see the module docstring."""
+
+    def __init__(self, *, min_similarity: float = 0.5, inlier_threshold: float = 1.0,
+                 ransac_iterations: int = 500, min_inliers: int = 3,
+                 gicp_downsample: float = 0.25, gicp_max_correspondence: float = 1.0,
+                 fitness_distance: float = 0.5, min_fitness: float = 0.3,
+                 max_rmse: float = 0.3, seed: int = 0) -> None:
+        self.min_similarity = min_similarity
+        self.inlier_threshold = inlier_threshold
+        self.ransac_iterations = ransac_iterations
+        self.min_inliers = max(3, min_inliers)
+        self.gicp_downsample = gicp_downsample
+        self.gicp_max_correspondence = gicp_max_correspondence
+        self.fitness_distance = fitness_distance
+        self.min_fitness = min_fitness
+        self.max_rmse = max_rmse
+        self.seed = seed
+
+    @classmethod
+    def from_config(cls, cfg) -> SemanticRegistration:
+        """From a :class:`mapweave.config.FusionConfig`."""
+        return cls(min_similarity=cfg.min_similarity, inlier_threshold=cfg.landmark_inlier_m,
+                   ransac_iterations=cfg.ransac_iterations, min_inliers=cfg.min_landmark_inliers,
+                   gicp_downsample=cfg.gicp_downsample_m, gicp_max_correspondence=cfg.gicp_max_corr_m,
+                   fitness_distance=cfg.fitness_distance_m, min_fitness=cfg.min_fitness,
+                   max_rmse=cfg.max_rmse_m, seed=cfg.seed)
+
+    def register(self, src: LandmarkSet, tgt: LandmarkSet, src_cloud: np.ndarray | None = None,
+                 tgt_cloud: np.ndarray | None = None) -> RegistrationResult:
+        """``T_tgt_src`` from landmarks (and clouds when both are given)."""
+        i, j, w = semantic_correspondences(src, tgt, self.min_similarity)
+        info = {"correspondences": len(i)}
+        T, inl = self._landmark_pose(src.positions[i], tgt.positions[j], w)
+        if T is None:
+            log.debug("registration rejected: %d correspondences, no consistent triple", len(i))
+            return RegistrationResult(np.eye(4), 0.0, float("inf"), 0, False, "landmarks", info)
+        n_lm = int(len(np.unique(i[inl])))
+        info["landmark_inliers"] = n_lm
+        res = transform_points(T, src.positions[i[inl]]) - tgt.positions[j[inl]]
+        info["landmark_rmse"] = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
+        if src_cloud is None or tgt_cloud is None:
+            ok = n_lm >= self.min_inliers and info["landmark_rmse"] <= self.inlier_threshold
+            return RegistrationResult(T, n_lm / max(len(src), 1), info["landmark_rmse"], n_lm,
+                                      ok, "landmarks", info)
+        return self._refine_on_clouds(T, as_cloud(src_cloud, "src_cloud"),
+                                      as_cloud(tgt_cloud, "tgt_cloud"), n_lm, info)
+
+    def _landmark_pose(self, p: np.ndarray, q: np.ndarray, w: np.ndarray):
+        rng = np.random.default_rng(self.seed)
+        T, inl = ransac_rigid(p, q, w, self.inlier_threshold, self.ransac_iterations, rng)
+        if T is None or inl.sum() < 3:
+            return None, inl
+        T = lm_refine(p[inl], q[inl], w[inl], T, scale=self.inlier_threshold / 3)
+        return T, inl
+
+    def _refine_on_clouds(self, T0, src_cloud, tgt_cloud, n_lm, info) -> RegistrationResult:
+        T, converged = gicp_refine(tgt_cloud, src_cloud, T0, downsample=self.gicp_downsample,
+                                   max_correspondence=self.gicp_max_correspondence)
+        # fitness on downsampled clouds: same measure, bounded cost for dense scans
+        fit = alignment_fitness(voxel_downsample(tgt_cloud, self.gicp_downsample),
+                                voxel_downsample(src_cloud, self.gicp_downsample), T,
+                                self.fitness_distance)
+        info["gicp_converged"] = converged
+        ok = (n_lm >= self.min_inliers and fit.fitness >= self.min_fitness
+              and fit.inlier_rmse <= self.max_rmse)
+        return RegistrationResult(T, fit.fitness, fit.inlier_rmse, fit.num_inliers, ok,
+                                  "landmarks+gicp", info)
