@@ -37,7 +37,7 @@ def _print_info(summary) -> None:
                   f"duration: {summary.duration:.2f} s")
     table = Table(show_lines=False)
     for col in ("stream", "kind", "type", "count", "rate Hz", "frame", "fields", "note"):
-        table.add_column(col)
+        table.add_column(col, overflow="fold")  # wrap long topic/type names, never cut them
     for s in summary.streams:
         note = s.note if s.usable else f"[yellow]unusable[/yellow] {s.note}".strip()
         table.add_row(s.name, s.kind, s.msgtype, str(s.count), f"{s.rate:.1f}" if s.rate else "",

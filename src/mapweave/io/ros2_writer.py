@@ -57,6 +57,7 @@ class Ros2BagWriter:
 
         self._dir_cm = atomic_dir(self.path, overwrite=self.overwrite)
         tmp = self._dir_cm.__enter__()
+        os.chmod(tmp, 0o755)  # mkdtemp makes 0700; a bag folder is normally world-readable
         plugin = StoragePlugin.MCAP if self.storage == "mcap" else StoragePlugin.SQLITE3
         # rosbags names the storage file after its folder, so build the bag in tmp/<name>
         self._inner = tmp / self.path.name

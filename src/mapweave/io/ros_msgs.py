@@ -179,3 +179,46 @@ def _first_attr(msg, *names):
         if hasattr(msg, n):
             return getattr(msg, n)
     raise InputError(f"message has none of the fields {names}")
+
+
+# -- images ---------------------------------------------------------------------------------
+_RAW_LAYOUT = {  # encoding → (numpy type, channels, channel order to RGB or None)
+    "rgb8": ("u1", 3, None), "bgr8": ("u1", 3, [2, 1, 0]), "rgba8": ("u1", 4, [0, 1, 2]),
+    "bgra8": ("u1", 4, [2, 1, 0]), "mono8": ("u1", 1, None), "8UC1": ("u1", 1, None),
+    "mono16": ("u2", 1, None), "16UC1": ("u2", 1, None), "8UC3": ("u1", 3, None),
+}
+
+
+def image_from_msg(msg, topic: str) -> np.ndarray:
+    """HxWx3 uint8 RGB (alpha dropped) or HxW mono (uint8/uint16) from a sensor_msgs/Image."""
+    layout = _RAW_LAYOUT.get(msg.encoding)
+    if layout is None:
+        raise InputError(f"unsupported image encoding {msg.encoding!r} (supported: "
+                         f"{', '.join(_RAW_LAYOUT)})", field=topic)
+    typ, ch, order = layout
+    dt = np.dtype(("<" if not msg.is_bigendian else ">") + typ)
+    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    data = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
+    row = w * ch * dt.itemsize
+    if step < row or data.size < step * h:
+        raise InputError(f"image data of {data.size} bytes does not hold {h} rows of step "
+                         f"{step} ({w}x{ch} {msg.encoding})", field=topic)
+    rows = data[: step * h].reshape(h, step)[:, :row]
+    img = np.ascontiguousarray(rows).view(dt).astype(dt.newbyteorder("="))
+    img = img.reshape(h, w, ch) if ch > 1 else img.reshape(h, w)
+    return np.ascontiguousarray(img[..., order]) if order is not None else img
+
+
+def image_from_compressed(msg, topic: str) -> np.ndarray | None:
+    """RGB (or mono) image of a sensor_msgs/CompressedImage via cv2.imdecode; None if corrupt."""
+    import cv2
+
+    buf = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
+    img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if buf.size else None
+    if img is None:
+        return None
+    if img.ndim == 3 and img.shape[2] == 4:
+        return cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
+    if img.ndim == 3:
+        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    return img
