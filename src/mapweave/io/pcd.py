@@ -207,7 +207,7 @@ def write_pcd(path: str | Path, fields: dict[str, np.ndarray], encoding: str = "
 
 
 def _encode(arrays: dict[str, np.ndarray], specs, encoding: str, n: int) -> bytes:
-    columns = [arrays[s[0]].astype("<" + _TYPES[(s[2], s[1])]).reshape(n, -1) for s in specs]
+    columns = [arrays[s[0]].astype("<" + _TYPES[(s[2], s[1])]).reshape(n, s[3]) for s in specs]
     if encoding == "ascii":
         text = None
         for c in columns:

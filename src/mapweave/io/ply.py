@@ -132,7 +132,7 @@ def read_ply(path: str | Path) -> dict[str, np.ndarray]:
         if len(tokens) != vert.count * len(vert.properties):
             raise InputError(f"ascii vertex data holds {len(tokens)} values, expected "
                              f"{vert.count} x {len(vert.properties)}", path=path, field="vertex")
-        table = np.array(tokens).reshape(vert.count, -1) if vert.count else np.zeros((0, 0))
+        table = np.array(tokens, dtype=bytes).reshape(vert.count, len(vert.properties))
         out = {}
         for k, (name, code) in enumerate(vert.properties):
             try:
