@@ -60,7 +60,7 @@ def mission():
             ii, jj = ii[keep], jj[keep]
             pick = rng.choice(len(ii), size=min(12, len(ii)), replace=False)
             kind = EdgeKind.LOOP if a == b else EdgeKind.INTER_AGENT
-            for i, j in zip(ii[pick], jj[pick]):
+            for i, j in zip(ii[pick], jj[pick], strict=True):
                 true_edges.append(PoseEdge((a, int(i)), (b, int(j)),
                                            measured(gt[a][i], gt[b][j], rng), kind))
     n_inter = sum(e.kind == EdgeKind.INTER_AGENT for e in true_edges)

@@ -49,6 +49,7 @@ class FusionConfig(Section):
     min_fitness: float = Field(0.3, ge=0, le=1, description="inlier ratio needed to accept")
     max_rmse_m: float = Field(0.3, gt=0, description="inlier RMSE allowed to accept (m)")
     fpfh_voxel_m: float = Field(0.75, gt=0, description="voxel size for FPFH global registration")
+    min_feature_inliers: int = Field(30, ge=3, description="FPFH RANSAC inliers needed to accept")
     em_radius_m: float = Field(0.3, gt=0, description="EM candidate search radius (m)")
     em_sigma_m: float = Field(0.1, gt=0, description="EM position sigma (m)")
     em_sigma_occ: float = Field(0.3, gt=0, description="EM occupancy sigma")

@@ -8,7 +8,7 @@ Steps of :meth:`GlobalRegistration.register`:
    correspondences (rigid motions preserve distances, whatever the rotation, so revisits from
    the opposite direction are handled like any other);
 4. RANSAC + weighted Umeyama on the survivors, then small_gicp GICP refinement on the clouds;
-5. nearest-neighbour fitness / RMSE decide accept or reject.
+5. nearest-neighbour fitness / RMSE and the number of feature inliers decide acceptance.
 """
 
 from __future__ import annotations
@@ -44,7 +44,8 @@ class GlobalRegistration:
     def __init__(self, *, voxel: float = 0.75, ransac_iterations: int = 500,
                  gicp_downsample: float = 0.25, gicp_max_correspondence: float = 1.0,
                  fitness_distance: float = 0.5, min_fitness: float = 0.3,
-                 max_rmse: float = 0.3, seed: int = 0, max_correspondences: int = 2500) -> None:
+                 max_rmse: float = 0.3, min_feature_inliers: int = 30, seed: int = 0,
+                 max_correspondences: int = 2500) -> None:
         self.voxel = voxel
         self.ransac_iterations = ransac_iterations
         self.gicp_downsample = gicp_downsample
@@ -52,6 +53,7 @@ class GlobalRegistration:
         self.fitness_distance = fitness_distance
         self.min_fitness = min_fitness
         self.max_rmse = max_rmse
+        self.min_feature_inliers = min_feature_inliers
         self.seed = seed
         self.max_correspondences = max_correspondences
 
@@ -59,9 +61,11 @@ class GlobalRegistration:
     def from_config(cls, cfg) -> GlobalRegistration:
         """From a :class:`mapweave.config.FusionConfig`."""
         return cls(voxel=cfg.fpfh_voxel_m, ransac_iterations=cfg.ransac_iterations,
-                   gicp_downsample=cfg.gicp_downsample_m, gicp_max_correspondence=cfg.gicp_max_corr_m,
+                   gicp_downsample=cfg.gicp_downsample_m,
+                   gicp_max_correspondence=cfg.gicp_max_corr_m,
                    fitness_distance=cfg.fitness_distance_m, min_fitness=cfg.min_fitness,
-                   max_rmse=cfg.max_rmse_m, seed=cfg.seed)
+                   max_rmse=cfg.max_rmse_m, min_feature_inliers=cfg.min_feature_inliers,
+                   seed=cfg.seed)
 
     def coarse(self, src: np.ndarray, tgt: np.ndarray) -> tuple[np.ndarray | None, dict]:
         """Coarse ``T_tgt_src`` from features alone (None when no consistent set is found)."""
@@ -96,6 +100,9 @@ class GlobalRegistration:
         fit = alignment_fitness(voxel_downsample(tgt, self.gicp_downsample),
                                 voxel_downsample(src, self.gicp_downsample), T,
                                 self.fitness_distance)
-        ok = fit.fitness >= self.min_fitness and fit.inlier_rmse <= self.max_rmse
+        # a corridor or a flat ground fits well after GICP even when the places differ, so
+        # the feature consensus must also be large
+        ok = (fit.fitness >= self.min_fitness and fit.inlier_rmse <= self.max_rmse
+              and info["ransac_inliers"] >= self.min_feature_inliers)
         return RegistrationResult(T, fit.fitness, fit.inlier_rmse, fit.num_inliers, ok,
                                   "fpfh+gicp", info)

@@ -133,7 +133,8 @@ class SemanticRegistration:
         """From a :class:`mapweave.config.FusionConfig`."""
         return cls(min_similarity=cfg.min_similarity, inlier_threshold=cfg.landmark_inlier_m,
                    ransac_iterations=cfg.ransac_iterations, min_inliers=cfg.min_landmark_inliers,
-                   gicp_downsample=cfg.gicp_downsample_m, gicp_max_correspondence=cfg.gicp_max_corr_m,
+                   gicp_downsample=cfg.gicp_downsample_m,
+                   gicp_max_correspondence=cfg.gicp_max_corr_m,
                    fitness_distance=cfg.fitness_distance_m, min_fitness=cfg.min_fitness,
                    max_rmse=cfg.max_rmse_m, seed=cfg.seed)
 

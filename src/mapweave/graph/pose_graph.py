@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 
@@ -30,7 +30,7 @@ from mapweave.geometry import inv, pose_distance
 log = logging.getLogger(__name__)
 
 
-class EdgeKind(str, Enum):
+class EdgeKind(StrEnum):
     ODOMETRY = "odometry"
     LOOP = "loop"
     INTER_AGENT = "inter_agent"
