@@ -1,0 +1,111 @@
+"""Reading evaluation inputs: marker files, measured pair distances, label files.
+
+Thin readers kept apart from the metric code (which takes arrays). Every error names the file
+and the field.
+
+* markers JSON (the simulator's ``markers.json``, or a user's named rough positions)::
+
+      {"format_version": 1,
+       "markers": [{"name": "M1", "position": [x, y, z]}, ...],
+       "pairs": [["M1", "M2"], ...]}            # optional: the pairs to evaluate
+
+* measured distances CSV (a real site, laser rangefinder)::
+
+      name_a,name_b,distance_m
+      M1,M2,5.56
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+from mapweave.errors import InputError
+
+
+def read_markers_json(
+    path: str | Path,
+) -> tuple[dict[str, np.ndarray], list[tuple[str, str]] | None]:
+    """Named marker positions and the optional list of pairs."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except OSError as e:
+        raise InputError(f"cannot read: {e.strerror}", path=path) from None
+    except json.JSONDecodeError as e:
+        raise InputError(f"not valid JSON ({e})", path=path) from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("markers"), list):
+        raise InputError('expected an object with a "markers" list', path=path, field="markers")
+    out: dict[str, np.ndarray] = {}
+    for k, m in enumerate(doc["markers"]):
+        try:
+            name = str(m["name"])
+            pos = np.asarray(m["position"], dtype=np.float64).reshape(3)
+        except (KeyError, TypeError, ValueError):
+            raise InputError('each marker needs "name" and a 3-element "position"', path=path,
+                             field=f"markers[{k}]") from None
+        if name in out:
+            raise InputError(f"marker name {name!r} appears twice", path=path, field="markers")
+        out[name] = pos
+    pairs = doc.get("pairs")
+    if pairs is not None:
+        try:
+            pairs = [(str(a), str(b)) for a, b in pairs]
+        except (TypeError, ValueError):
+            raise InputError("pairs must be a list of [name_a, name_b]", path=path,
+                             field="pairs") from None
+    return out, pairs
+
+
+def read_pair_distances_csv(path: str | Path) -> dict[tuple[str, str], float]:
+    """Measured true distances {(name_a, name_b): metres} from a name_a,name_b,distance_m CSV."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise InputError(f"cannot read: {e.strerror}", path=path) from None
+    reader = csv.DictReader(line for line in text.splitlines() if line.strip())
+    need = {"name_a", "name_b", "distance_m"}
+    if reader.fieldnames is None or not need <= {f.strip() for f in reader.fieldnames}:
+        raise InputError(f"expected a header with {', '.join(sorted(need))}, got "
+                         f"{reader.fieldnames}", path=path, field="header")
+    out = {}
+    for line, row in enumerate(reader, start=2):
+        row = {k.strip(): (v or "").strip() for k, v in row.items() if k}
+        try:
+            d = float(row["distance_m"])
+        except ValueError:
+            raise InputError(f"line {line}: distance_m {row['distance_m']!r} is not a number",
+                             path=path, field="distance_m") from None
+        if not np.isfinite(d) or d <= 0:
+            raise InputError(f"line {line}: distance_m must be positive, got {d}", path=path,
+                             field="distance_m")
+        out[(row["name_a"], row["name_b"])] = d
+    if not out:
+        raise InputError("no distances in the file", path=path)
+    return out
+
+
+def read_label_file(path: str | Path, *, semantic_only: bool = True) -> np.ndarray:
+    """Per-point labels: SemanticKITTI ``.label`` (uint32), ``.npy``, or text (one id a line)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("no such label file", path=path)
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".label":
+            words = np.fromfile(path, dtype=np.uint32)
+            return (words & 0xFFFF).astype(np.int64) if semantic_only else words.astype(np.int64)
+        if suffix == ".npy":
+            arr = np.load(path, allow_pickle=False)
+        else:
+            arr = np.loadtxt(path, dtype=np.int64, ndmin=1)
+    except (OSError, ValueError) as e:
+        raise InputError(f"cannot read labels ({e})", path=path) from None
+    arr = np.asarray(arr).reshape(-1)
+    if not np.issubdtype(arr.dtype, np.integer):
+        raise InputError(f"labels must be integers, got {arr.dtype}", path=path)
+    return arr.astype(np.int64)
