@@ -22,7 +22,13 @@ from mapweave.io.pcd import ENCODINGS as PCD_ENCODINGS
 from mapweave.io.pcd import lzf_compress, lzf_decompress, read_pcd, read_pcd_header, write_pcd
 from mapweave.io.ply import ENCODINGS as PLY_ENCODINGS
 from mapweave.io.ply import read_ply, write_ply
-from mapweave.io.pointfiles import PointFileReader, name_stamp, normalise_point_times, scan_fields
+from mapweave.io.pointfiles import (
+    PointFileReader,
+    name_stamp,
+    normalise_point_times,
+    scan_fields,
+    write_scan,
+)
 
 PCD_HEAD = ("VERSION 0.7\nFIELDS {fields}\nSIZE {size}\nTYPE {type}\nCOUNT {count}\n"
             "WIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA {data}\n")
@@ -321,6 +327,23 @@ def test_missing_xyz_nan_points_and_empty_file(tmp_path, caplog):
     np.testing.assert_array_equal(nan_scan.points[:, 0], [1, 3])
     assert len(empty) == 0
     assert "dropped 1 of 3 points" in caplog.text and "empty scan" in caplog.text
+
+
+@pytest.mark.parametrize("suffix", [".pcd", ".ply"])
+def test_write_scan_round_trip(tmp_path, suffix):
+    from mapweave.types import Scan
+
+    rng = np.random.default_rng(1)
+    scan = Scan(3.0, rng.normal(size=(50, 3)), intensity=rng.random(50),
+                time_offsets=np.linspace(0, 0.1, 50), ring=np.arange(50) % 16,
+                labels=rng.integers(0, 260, 50).astype(np.int32),
+                instances=rng.integers(0, 5, 50).astype(np.int32))
+    write_scan(tmp_path / f"s{suffix}", scan)
+    back = PointFileReader(tmp_path / f"s{suffix}")[0]
+    for name in ("points", "intensity", "time_offsets", "ring", "labels", "instances"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(scan, name))
+    with pytest.raises(InputError, match="cannot write a scan"):
+        write_scan(tmp_path / "s.xyz", scan)
 
 
 @pytest.mark.realdata

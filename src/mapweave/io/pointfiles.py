@@ -119,13 +119,37 @@ def fields_to_scan(fields: dict[str, np.ndarray], stamp: float, index: int, path
 
 
 def scan_fields(scan: Scan) -> dict[str, np.ndarray]:
-    """The inverse of :func:`fields_to_scan`: named arrays ready for write_pcd / write_ply."""
+    """The inverse of :func:`fields_to_scan`: named arrays ready for write_pcd / write_ply.
+
+    Types are fixed so every format can store them: float32 x/y/z/intensity, float64 ``t``
+    (seconds), uint16 ring, int32 label and instance.
+    """
     out = {c: scan.points[:, k] for k, c in enumerate("xyz")}
-    for name, key in (("intensity", "intensity"), ("time_offsets", "t"), ("ring", "ring"),
-                      ("labels", "label"), ("instances", "instance")):
+    for name, key, dtype in (("intensity", "intensity", np.float32),
+                             ("time_offsets", "t", np.float64), ("ring", "ring", np.uint16),
+                             ("labels", "label", np.int32), ("instances", "instance", np.int32)):
         if getattr(scan, name) is not None:
-            out[key] = getattr(scan, name)
+            out[key] = np.asarray(getattr(scan, name)).astype(dtype)
     return out
+
+
+def write_scan(path: str | Path, scan: Scan, encoding: str | None = None) -> None:
+    """Write a Scan as PCD or PLY (chosen by the suffix), per-point extras as fields.
+
+    ``encoding`` defaults to binary_compressed for PCD and binary_little_endian for PLY.
+    """
+    path = Path(path)
+    fields = scan_fields(scan)
+    if path.suffix.lower() == ".pcd":
+        from mapweave.io.pcd import write_pcd
+
+        write_pcd(path, fields, encoding or "binary_compressed")
+    elif path.suffix.lower() == ".ply":
+        from mapweave.io.ply import write_ply
+
+        write_ply(path, fields, encoding or "binary_little_endian")
+    else:
+        raise InputError(f"cannot write a scan here (expected one of {SUFFIXES})", path=path)
 
 
 class PointFileReader(Reader):
