@@ -103,7 +103,7 @@ def read_velodyne_bin(path: Path) -> tuple[np.ndarray, np.ndarray]:
     data = np.fromfile(path, dtype="<f4").reshape(-1, 4)
     if len(data) == 0:
         log.warning("%s: empty scan (0 points)", path)
-    return data[:, :3], data[:, 3]
+    return np.ascontiguousarray(data[:, :3]), np.ascontiguousarray(data[:, 3])
 
 
 def read_label_file(path: Path, n_points: int) -> tuple[np.ndarray, np.ndarray]:
@@ -187,6 +187,8 @@ class KittiSequenceReader(Reader):
         labels = instances = None
         if self.label_path(i).is_file():
             labels, instances = read_label_file(self.label_path(i), len(points))
+        elif self.label_path(i).parent.is_dir():
+            log.warning("%s: no label file for this scan", self.label_path(i))
         scan = Scan(float(self.stamps[i]), points, intensity=remission, labels=labels,
                     instances=instances, index=i)
         return drop_non_finite(scan, self.files[i])
@@ -237,6 +239,8 @@ class KittiSequenceReader(Reader):
                 streams.append(StreamInfo("poses.txt", "poses", "kitti 3x4", len(gt),
                                           float(gt.stamps[0]), float(gt.stamps[-1]), "world",
                                           note="camera 0 poses in the LiDAR frame"))
+                if len(gt) != n:
+                    notes.append(f"poses.txt holds {len(gt)} poses for {n} scans")
             except InputError as e:
                 notes.append(f"ground truth unusable: {e}")
         return InputInfo(self.path, self.kind, streams, calib, notes)

@@ -171,7 +171,7 @@ def read_pcd(path: str | Path) -> dict[str, np.ndarray]:
         table = np.frombuffer(body, dtype=dt, count=hdr.points)
     else:
         table = _decode_compressed(body, hdr, dt, path)
-    return {n: np.ascontiguousarray(table[n]) for n in dt.names if not n.startswith("_pad")}
+    return {n: table[n].copy() for n in dt.names if not n.startswith("_pad")}  # own, writable
 
 
 def _field_spec(name: str, arr: np.ndarray) -> tuple[str, int, str, int]:
