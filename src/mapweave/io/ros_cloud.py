@@ -44,7 +44,7 @@ TIME_FIELDS = ("t", "time", "timestamp", "time_stamp", "offset_time", "timeoffse
 INTENSITY_FIELDS = ("intensity", "reflectivity", "i")
 RING_FIELDS = ("ring", "channel", "line", "laser_id")
 LABEL_FIELDS = ("label",)
-UNITS = (1.0, 1e-3, 1e-6, 1e-9)  # coarsest first
+SCALES = (1, 1_000, 1_000_000, 1_000_000_000)  # ticks per second of s, ms, us, ns
 
 
 # -- encoding (writer) ----------------------------------------------------------------------
@@ -133,6 +133,14 @@ def _pick(names, candidates) -> str | None:
     return next((lower[c] for c in candidates if c in lower), None)
 
 
+def _seconds(value, scale: int, is_int: bool) -> float:
+    """``value / scale`` seconds; integers are split first so epoch nanoseconds stay exact."""
+    if not is_int:
+        return float(value) / scale
+    sec, rem = divmod(int(value), scale)
+    return sec + rem / scale
+
+
 def normalise_times(values: np.ndarray, header_ns: int, *,
                     max_sweep: float = 1.0) -> tuple[float, np.ndarray]:
     """(stamp s, offsets s from it) from raw per-point times; the rule is in the module doc."""
@@ -145,16 +153,16 @@ def normalise_times(values: np.ndarray, header_ns: int, *,
     rel = (v.astype(np.int64) - np.int64(vmin)) if is_int else (v.astype(np.float64) - vmin)
     spread = float(rel.max())
     if spread > 0:
-        unit = next((u for u in UNITS if spread * u <= max_sweep), UNITS[-1])
+        scale = next((k for k in SCALES if spread / k <= max_sweep), SCALES[-1])
     else:
-        unit = 1e-9 if is_int else 1.0
-    rel_s = rel.astype(np.float64) * unit
-    vmin_s = float(vmin) * unit
+        scale = SCALES[-1] if is_int else 1
+    rel_s = rel.astype(np.float64) / scale
+    vmin_s = _seconds(vmin, scale, is_int)
     if header_ns == 0:
         return vmin_s, rel_s
     if abs(vmin_s - header_s) < abs(vmin_s):  # absolute: closer to the header stamp than to 0
-        if is_int and unit == 1e-9:
-            return header_s, rel_s + (int(vmin) - header_ns) * 1e-9  # exact integer difference
+        if is_int:  # exact integer difference to the header stamp
+            return header_s, rel_s + (int(vmin) * (10**9 // scale) - header_ns) / 1e9
         return header_s, rel_s + (vmin_s - header_s)
     return header_s, rel_s + vmin_s
 

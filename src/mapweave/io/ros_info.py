@@ -59,8 +59,9 @@ def _describe(stream: StreamInfo, msg) -> None:
     stream.frame_id = header.frame_id if header is not None else ""
     if stream.kind == "lidar":
         order = ">" if msg.is_bigendian else ""
-        stream.fields = [f"{f.name}:{order}{TYPE_NAMES.get(POINTFIELD_DTYPES.get(f.datatype, ''), '?')}"
-                         for f in msg.fields]
+        stream.fields = [
+            f"{f.name}:{order}{TYPE_NAMES.get(POINTFIELD_DTYPES.get(f.datatype, ''), '?')}"
+            for f in msg.fields]
         stream.note = f"{msg.height}x{msg.width} points"
     elif stream.kind == "camera":
         fmt = getattr(msg, "encoding", None) or getattr(msg, "format", "")

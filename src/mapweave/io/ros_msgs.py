@@ -56,7 +56,7 @@ def seconds_to_ns(t: float) -> int:
 
 def ns_to_seconds(ns: int) -> float:
     sec, nsec = divmod(int(ns), 1_000_000_000)
-    return sec + nsec * 1e-9
+    return sec + nsec / 1e9  # division is correctly rounded; nsec * 1e-9 is not
 
 
 def time_msg(ns: int):

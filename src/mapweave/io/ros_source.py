@@ -55,6 +55,9 @@ def open_bag(path: Path):
         raise InputError(f"ROS 1 bag cannot be read by rosbags ({reason}); if it was cut off "
                          "while recording its index is missing: run `rosbag reindex` on it",
                          path=path)
+    if any(f.suffix == ".db3" for f in files) and "malformed" in reason:
+        raise InputError(f"sqlite3 storage is damaged or cut off; rosbags cannot read it "
+                         f"({reason})", path=path)
     raise InputError(f"bag cannot be read by rosbags ({reason})", path=path)
 
 

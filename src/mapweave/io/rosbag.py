@@ -187,7 +187,7 @@ class RosbagReader(Reader):
             log.warning("%s: skipped %d empty PointCloud2 messages on %s", self.path, empty, lidar)
 
     def _sweep_bound(self, topic: str) -> float:
-        """1.5 x the topic's message period (from its count and the bag duration), in [0.01, 1.5]."""
+        """1.5 x the topic's message period (count over bag duration), clamped to [0.01, 1.5]."""
         n = self.topics[topic][1]
         period = self._bag.duration * 1e-9 / (n - 1) if n > 1 else 1.0
         return min(max(1.5 * period, 0.01), 1.5)
@@ -263,7 +263,7 @@ class RosbagReader(Reader):
         return self.transform_tree().lookup(parent, child)
 
     def transforms(self):
-        """(stamp s, parent, child, T_parent_child) of every /tf and /tf_static entry, in bag order."""
+        """(stamp s, parent, child, T_parent_child) of each /tf and /tf_static entry, bag order."""
         tf_topics = set(self.topics_of("tf"))
         for conn, _, raw in self._raw(tf_topics):
             for tf in self._bag.deserialize(raw, conn.msgtype).transforms:
