@@ -109,3 +109,49 @@ def read_label_file(path: str | Path, *, semantic_only: bool = True) -> np.ndarr
     if not np.issubdtype(arr.dtype, np.integer):
         raise InputError(f"labels must be integers, got {arr.dtype}", path=path)
     return arr.astype(np.int64)
+
+
+INTENSITY_FIELDS = ("intensity", "remission", "reflectivity", "scalar_intensity", "i")
+LABEL_FIELDS = ("label", "class", "semantic", "scalar_label")
+
+
+def read_cloud(path: str | Path) -> dict[str, np.ndarray]:
+    """A PLY/PCD/NPZ cloud as {"points": (N, 3) float64, <other fields>: (N,)}.
+
+    Intensity and label fields, under any of their usual names, are also given as
+    ``"intensity"`` and ``"label"``. An ``.npz`` must hold ``points`` (N, 3) and may hold more.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("no such point-cloud file", path=path)
+    suffix = path.suffix.lower()
+    if suffix == ".ply":
+        from mapweave.io.ply import read_ply
+
+        fields = read_ply(path)
+    elif suffix == ".pcd":
+        from mapweave.io.pcd import read_pcd
+
+        fields = read_pcd(path)
+    elif suffix == ".npz":
+        with np.load(path, allow_pickle=False) as z:
+            fields = {k: z[k] for k in z.files}
+        if "points" in fields:
+            pts = np.asarray(fields.pop("points"), dtype=np.float64).reshape(-1, 3)
+            fields.update(x=pts[:, 0], y=pts[:, 1], z=pts[:, 2])
+    else:
+        raise InputError("expected a .ply, .pcd or .npz point cloud", path=path)
+    if not {"x", "y", "z"} <= set(fields):
+        raise InputError(f"needs x, y, z fields, has {', '.join(fields)}", path=path,
+                         field="fields")
+    out = {"points": np.stack([np.asarray(fields[k], np.float64).reshape(-1)
+                               for k in "xyz"], axis=1)}
+    for k, v in fields.items():
+        if k not in ("x", "y", "z"):
+            a = np.asarray(v)
+            out[k] = a.reshape(-1) if a.ndim > 1 and a.shape[1] == 1 else a
+    for alias, names in (("intensity", INTENSITY_FIELDS), ("label", LABEL_FIELDS)):
+        for n in names:
+            if n in out and alias not in out:
+                out[alias] = out[n]
+    return out
