@@ -223,5 +223,5 @@ class KeyframeSelector:
 
     def select(self, stamps: np.ndarray, poses: np.ndarray) -> np.ndarray:
         """Indices of the keyframes of a whole trajectory."""
-        return np.array([i for i, (t, T) in enumerate(zip(stamps, poses))
+        return np.array([i for i, (t, T) in enumerate(zip(stamps, poses, strict=True))
                          if self.is_keyframe(float(t), T)], dtype=int)

@@ -1,0 +1,414 @@
+"""LiDAR(-inertial) odometry in the spirit of FAST-LIO2, on small_gicp.
+
+:class:`LidarInertialOdometry` takes one scan at a time (with the IMU samples that cover it,
+from :class:`mapweave.sync.Synchronizer`) and reads as its steps: range filter, start-up
+alignment, IMU propagation (or a constant-velocity prediction without IMU), per-point deskew,
+downsampling, coarse-to-fine VGICP against the local map, an iterated error-state Kalman update
+with the registration cost (:mod:`mapweave.odometry.eskf`), a degeneracy check on the
+registration Hessian, and the map update.
+
+Poses are ``T_world_lidar`` at each scan's ``stamp`` (points are deskewed to that time). The
+world frame is the first LiDAR frame, rotated so that z is up when an IMU gives gravity
+(LiDAR-only: the first LiDAR frame itself). This is a loosely-tightly hybrid: the LiDAR enters
+the filter through small_gicp's VGICP Hessian/gradient re-linearised at every iteration (so
+degenerate directions get no LiDAR information and follow the prediction), rather than through
+FAST-LIO2's per-point point-to-plane residuals.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+import small_gicp
+
+from mapweave.geometry import inv, make_pose, se3_exp, se3_log
+from mapweave.odometry.deskew import deskew
+from mapweave.odometry.eskf import Linearization, iterated_update
+from mapweave.odometry.imu import N_ERR, ImuNoise, NavState, gravity_align, propagate
+from mapweave.odometry.local_map import LocalMap
+from mapweave.types import ImuBatch, Scan, Trajectory
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class FrameDiagnostics:
+    """What happened to one frame (also collected in :class:`OdometryResult`)."""
+
+    index: int
+    stamp: float
+    mode: str  # "init" | "lio" | "lidar"
+    n_points: int = 0
+    n_far: int = 0  # points dropped beyond max_range (or not finite)
+    n_source: int = 0
+    inliers: int = 0
+    iterations: int = 0
+    degenerate: bool = False
+    trans_ratio: float = 1.0  # min/max eigenvalue of the translation block of H
+    rot_ratio: float = 1.0
+    weak_direction: np.ndarray | None = None  # least-constrained translation axis (world)
+    imu_gap: bool = False
+    lost: bool = False  # too few inliers: the pose is the prediction only
+    time_s: float = 0.0
+    notes: list[str] = field(default_factory=list)
+
+
+@dataclass
+class FrameResult:
+    """The pose of one scan, its deskewed, range-filtered cloud and diagnostics."""
+
+    stamp: float
+    T_world_lidar: np.ndarray
+    scan: Scan
+    diagnostics: FrameDiagnostics
+
+
+@dataclass
+class OdometryResult:
+    trajectory: Trajectory
+    diagnostics: list[FrameDiagnostics]
+
+    @property
+    def degenerate_frames(self) -> list[int]:
+        return [d.index for d in self.diagnostics if d.degenerate]
+
+
+def degeneracy(H: np.ndarray, world_R: np.ndarray, ratio: float
+               ) -> tuple[bool, float, float, np.ndarray]:
+    """(degenerate, translation ratio, rotation ratio, weakest translation axis in world).
+
+    Eigenvalue ratios min/max of the rotation and translation blocks of the registration
+    Hessian; a ratio under ``ratio`` means a direction the scan barely constrains (a corridor's
+    axis, a flat field's in-plane motion).
+    """
+    et, vt = np.linalg.eigh(H[3:, 3:])
+    er = np.linalg.eigvalsh(H[:3, :3])
+    tr = float(max(et[0], 0.0) / et[-1]) if et[-1] > 0 else 0.0
+    rr = float(max(er[0], 0.0) / er[-1]) if er[-1] > 0 else 0.0
+    return (tr < ratio or rr < ratio), tr, rr, world_R @ vt[:, 0]
+
+
+class LidarInertialOdometry:
+    """ESKF LiDAR-inertial odometry; LiDAR-only (constant velocity) when ``use_imu`` is false
+    or no IMU arrives. Call :meth:`process` (a SyncedScan) or :meth:`register_frame` per scan,
+    or :meth:`run` on an iterable of SyncedScan."""
+
+    def __init__(self, *, use_imu: bool = True, min_range: float = 1.0,
+                 max_range: float = 100.0, downsample: float = 0.5, map_voxel: float = 1.0,
+                 coarse_factor: float = 3.0, map_horizon: int = 100, max_iterations: int = 5,
+                 max_correspondence: float = 1.0, lidar_info_scale: float = 1.0,
+                 degeneracy_ratio: float = 0.02, noise: ImuNoise | None = None,
+                 gravity: float = 9.81, cv_trans_sigma: float = 1.0, cv_rot_sigma: float = 0.5,
+                 max_frame_gap: float = 1.0, max_imu_gap: float = 0.05,
+                 T_imu_lidar: np.ndarray | None = None, threads: int = 1,
+                 min_inliers: int = 50) -> None:
+        self.use_imu = use_imu
+        self.min_range, self.max_range = min_range, max_range
+        self.downsample = downsample
+        self.max_iterations = max_iterations
+        self.info_scale = lidar_info_scale
+        self.degeneracy_ratio = degeneracy_ratio
+        self.noise = noise or ImuNoise()
+        self.g = np.array([0.0, 0.0, -gravity])
+        self.cv_sigma = (cv_trans_sigma, cv_rot_sigma)
+        self.max_frame_gap = max_frame_gap
+        self.max_imu_gap = max_imu_gap
+        self.T_il = np.eye(4) if T_imu_lidar is None else np.asarray(T_imu_lidar, float)
+        self.threads = threads
+        self.min_inliers = min_inliers
+        self.map = LocalMap(map_voxel, coarse_factor, map_horizon, max_correspondence, threads)
+        self._coarse_factor, self._horizon = coarse_factor, map_horizon
+        self._first: Scan | None = None
+        self.state: NavState | None = None
+        self.P = np.eye(N_ERR)
+        self._imu = ImuBatch(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)))
+        self._imu_mode = False
+        self._twist = np.zeros(6)  # LiDAR-only body twist (rho, omega) per second
+        self._stamps: list[float] = []
+        self._poses: list[np.ndarray] = []
+        self.diagnostics: list[FrameDiagnostics] = []
+
+    @classmethod
+    def from_config(cls, cfg, T_imu_lidar: np.ndarray | None = None) -> LidarInertialOdometry:
+        """From an ``OdometryConfig`` (or a whole ``MapweaveConfig``); an explicit extrinsic
+        (e.g. from the input's calibration) wins over the config's."""
+        o = getattr(cfg, "odometry", cfg)
+        sync = getattr(cfg, "sync", None)
+        if T_imu_lidar is None and o.T_imu_lidar is not None:
+            T_imu_lidar = np.asarray(o.T_imu_lidar, dtype=np.float64).reshape(4, 4)
+        return cls(use_imu=o.use_imu, min_range=o.min_range, max_range=o.max_range,
+                   downsample=o.downsample, map_voxel=o.map_voxel,
+                   coarse_factor=o.coarse_factor, map_horizon=o.map_horizon,
+                   max_iterations=o.max_iterations, max_correspondence=o.max_correspondence,
+                   lidar_info_scale=o.lidar_info_scale, degeneracy_ratio=o.degeneracy_ratio,
+                   noise=ImuNoise(o.gyro_noise, o.accel_noise, o.gyro_bias_walk,
+                                  o.accel_bias_walk),
+                   gravity=o.gravity, cv_trans_sigma=o.cv_trans_sigma,
+                   cv_rot_sigma=o.cv_rot_sigma, max_frame_gap=o.max_frame_gap,
+                   max_imu_gap=sync.max_imu_gap if sync is not None else 0.05,
+                   T_imu_lidar=T_imu_lidar, threads=o.threads)
+
+    # ----------------------------------------------------------------- public API
+    def run(self, synced: Iterable) -> OdometryResult:
+        """Process every SyncedScan of an iterable; the trajectory and diagnostics."""
+        for s in synced:
+            self.process(s)
+        return self.result()
+
+    def process(self, synced) -> FrameResult:
+        """One :class:`mapweave.sync.SyncedScan`."""
+        return self.register_frame(synced.scan, synced.imu)
+
+    def result(self) -> OdometryResult:
+        return OdometryResult(Trajectory(np.array(self._stamps), np.array(self._poses)
+                                         if self._poses else np.zeros((0, 4, 4)),
+                                         child_frame_id="lidar"), list(self.diagnostics))
+
+    @property
+    def trajectory(self) -> Trajectory:
+        return self.result().trajectory
+
+    def register_frame(self, scan: Scan, imu: ImuBatch | None = None) -> FrameResult:
+        """Estimate the pose of one scan; the steps of the algorithm in order."""
+        t0 = time.perf_counter()
+        diag = FrameDiagnostics(index=len(self._stamps), stamp=scan.stamp, mode="lidar",
+                                n_points=len(scan))
+        # 1. Range filter (drops far outliers and non-finite points, with a warning)
+        scan = self._range_filter(scan, diag)
+        # 2. Buffer the IMU; start-up alignment on the first frame
+        self._buffer_imu(imu)
+        if self.state is None:
+            return self._initialize(scan, diag, t0)
+        # 3. Predict the state at the scan's stamp (IMU propagation or constant velocity)
+        prior, P, knots = self._predict(scan, diag)
+        # 4. Deskew every point to the stamp with the predicted motion over the sweep
+        scan = self._deskew(scan, knots)
+        # 5. Downsample and estimate per-point covariances
+        cloud = self._preprocess(scan)
+        diag.n_source = cloud.size()
+        # 6. Register to the local map and fuse in the iterated ESKF update
+        lin = self._update(cloud, prior, P, diag)
+        # 7. Report degeneracy from the registration Hessian
+        self._check_degeneracy(lin, diag)
+        # 8. Add the scan to the local map at its new pose; record the pose
+        T = self._T_world_lidar()
+        if self._first is not None:
+            cloud, scan = self._rebuild_map(scan, T)
+            T = self._T_world_lidar()
+        if not diag.lost:
+            self.map.insert(cloud, T)
+        return self._finish(scan, T, diag, t0)
+
+    # ----------------------------------------------------------------- steps
+    def _range_filter(self, scan: Scan, diag: FrameDiagnostics) -> Scan:
+        r = np.linalg.norm(scan.points, axis=1)
+        finite = np.isfinite(r)
+        keep = finite & (r >= self.min_range) & (r <= self.max_range)
+        diag.n_far = int((~finite).sum() + (r[finite] > self.max_range).sum())
+        wild = int((~finite).sum() + (r[finite] > 2 * self.max_range).sum())
+        if wild:
+            msg = (f"dropped {wild} points beyond {2 * self.max_range:.0f} m or not finite "
+                   f"(max range {np.nanmax(np.where(finite, r, np.nan), initial=0):.0f} m)")
+            log.warning("odometry: scan %d: %s", diag.index, msg)
+            diag.notes.append(msg)
+        return scan.select(keep)
+
+    def _buffer_imu(self, imu: ImuBatch | None) -> None:
+        if not self.use_imu or imu is None or len(imu) == 0:
+            return
+        b = ImuBatch.concat([self._imu, imu])
+        order = np.argsort(b.stamps, kind="stable")
+        st = b.stamps[order]
+        uniq = np.concatenate([[True], np.diff(st) > 1e-9])
+        idx = order[uniq]
+        self._imu = ImuBatch(b.stamps[idx], b.gyro[idx], b.accel[idx], imu.frame_id)
+
+    def _initialize(self, scan: Scan, diag: FrameDiagnostics, t0: float) -> FrameResult:
+        diag.mode = "init"
+        self.state = NavState(t=scan.stamp)
+        self._imu_mode = len(self._imu) > 0
+        if self._imu_mode:
+            first = self._imu.between(-np.inf, scan.stamp + max(scan.duration, 0.1))
+            R_wi, bg, static = gravity_align(first, -self.g[2])
+            if not static:
+                msg = "IMU not static at start: gravity from the average of the first samples"
+                log.warning("odometry: %s", msg)
+                diag.notes.append(msg)
+            # world = first LiDAR frame, gravity-aligned: remove the yaw the alignment added
+            R_wl = R_wi @ self.T_il[:3, :3]
+            R_wl = _level(R_wl)
+            self.state.R = R_wl @ self.T_il[:3, :3].T
+            self.state.p = -self.state.R @ self.T_il[:3, 3]
+            self.state.bg = bg
+            self.P = np.diag(np.r_[[1e-4] * 3, [1e-6] * 3, [4.0] * 3, [1e-4] * 3, [1e-2] * 3])
+            self._drop_imu_before(scan.stamp)
+        else:
+            self.P = np.diag([1e-6] * 6)
+            if self.use_imu:
+                log.info("odometry: no IMU with the first scan; running LiDAR-only")
+        if self._imu_mode:  # rotation-only deskew of the first sweep (velocity unknown yet)
+            sweep = self.state.copy()
+            knots = [(sweep.t, sweep.T_world_imu)]
+            propagate(sweep, None, self._imu, scan.stamp + scan.duration, self.g, self.noise,
+                      self.max_imu_gap, knots)
+            scan = self._deskew(scan, self._knots_to_ref(knots, scan.stamp))
+        elif scan.time_offsets is not None and scan.duration > 0:
+            self._first = scan  # deskewed and re-inserted once the motion is known
+        cloud = self._preprocess(scan)
+        diag.n_source = cloud.size()
+        T = self._T_world_lidar()
+        self.map.insert(cloud, T)
+        return self._finish(scan, T, diag, t0)
+
+    def _rebuild_map(self, scan: Scan, T: np.ndarray):
+        """LiDAR-only start-up: the first sweep went into the map skewed (no motion known);
+        once the second frame gives a velocity, rebuild the map from both sweeps deskewed."""
+        T0 = self._poses[0]
+        dt = max(scan.stamp - self._stamps[0], 1e-6)
+        twist = se3_log(inv(T0) @ T) / dt
+
+        def knots(d: float):
+            return np.array([0.0, max(d, 1e-3)]), np.stack([np.eye(4), se3_exp(twist * d)])
+
+        first = self._deskew(self._first, knots(self._first.duration))
+        self._first = None
+        self.map = LocalMap(self.map.voxel, self._coarse_factor, self._horizon,
+                            self.map.max_correspondence, self.threads)
+        self.map.insert(self._preprocess(first), T0)
+        scan = self._deskew(scan, knots(scan.duration))
+        cloud = self._preprocess(scan)
+        T_new = self.map.register(cloud, T).T_target_source
+        T_wi = T_new @ inv(self.T_il)
+        self.state.R, self.state.p = T_wi[:3, :3], T_wi[:3, 3]
+        return cloud, scan
+
+    def _predict(self, scan: Scan, diag: FrameDiagnostics):
+        """Prior state and covariance at the stamp, and the sweep's knots (times, T_ref)."""
+        dt = scan.stamp - self.state.t
+        if dt > self.max_frame_gap:
+            msg = f"{dt:.2f} s since the previous scan"
+            log.warning("odometry: scan %d: %s", diag.index, msg)
+            diag.notes.append(msg)
+        if self._imu_mode:
+            diag.mode = "lio"
+            x, P = self.state.copy(), self.P.copy()
+            diag.imu_gap = propagate(x, P, self._imu, scan.stamp, self.g, self.noise,
+                                     self.max_imu_gap)
+            if diag.imu_gap:
+                msg = "IMU missing over part of the interval: bridged at constant velocity"
+                log.warning("odometry: scan %d: %s", diag.index, msg)
+                diag.notes.append(msg)
+            sweep = x.copy()
+            knots = [(x.t, x.T_world_imu)]
+            propagate(sweep, None, self._imu, scan.stamp + scan.duration, self.g, self.noise,
+                      self.max_imu_gap, knots)
+            self._drop_imu_before(scan.stamp)
+            return x, P, self._knots_to_ref(knots, scan.stamp)
+        return self._predict_constant_velocity(scan, dt)
+
+    def _predict_constant_velocity(self, scan: Scan, dt: float):
+        x = self.state.copy()
+        long_gap = dt > self.max_frame_gap
+        T_wi = self._T_world_lidar() @ se3_exp(self._twist * dt) @ inv(self.T_il)
+        x.R, x.p, x.t = T_wi[:3, :3], T_wi[:3, 3], scan.stamp
+        st, sr = self.cv_sigma
+        scale = max(dt, 0.05) * (3.0 if long_gap else 1.0)
+        P = np.diag(np.r_[[(sr * scale) ** 2] * 3, [(st * scale) ** 2] * 3])
+        times = np.array([0.0, max(scan.duration, 1e-3)])
+        T_ref = np.stack([np.eye(4), se3_exp(self._twist * times[1])])
+        return x, P, (times, T_ref)
+
+    def _deskew(self, scan: Scan, knots) -> Scan:
+        if scan.time_offsets is None or scan.duration <= 0 or len(scan) == 0:
+            return scan
+        times, T_ref = knots
+        pts = deskew(scan.points, scan.time_offsets, times, T_ref)
+        out = scan.select(np.arange(len(scan)))
+        out.points = pts
+        return out
+
+    def _preprocess(self, scan: Scan) -> small_gicp.PointCloud:
+        cloud, _ = small_gicp.preprocess_points(scan.points.astype(np.float64),
+                                                downsampling_resolution=self.downsample,
+                                                num_neighbors=10, num_threads=self.threads)
+        return cloud
+
+    def _update(self, cloud, prior: NavState, P: np.ndarray,
+                diag: FrameDiagnostics) -> Linearization | None:
+        T_pred = prior.T_world_imu @ self.T_il
+        pos_sigma = float(np.sqrt(np.linalg.eigvalsh(P[3:6, 3:6])[-1]))
+        coarse = pos_sigma > 0.3 * self.map.voxel or len(self._poses) < 2
+        reg = self.map.register(cloud, T_pred, coarse=coarse)
+        diag.inliers = int(reg.num_inliers)
+        if reg.num_inliers < self.min_inliers:
+            diag.lost = True
+            msg = f"only {reg.num_inliers} registration inliers: keeping the prediction"
+            log.warning("odometry: scan %d: %s", diag.index, msg)
+            diag.notes.append(msg)
+            self.state, self.P = prior, P
+            return None
+        start = prior.copy()
+        T_wi = reg.T_target_source @ inv(self.T_il)
+        start.R, start.p = T_wi[:3, :3], T_wi[:3, 3]
+        x, P_post, lin, it = iterated_update(
+            prior, P, lambda T: self.map.linearize(cloud, T), self.T_il, start=start,
+            info_scale=self.info_scale, max_iterations=self.max_iterations)
+        diag.iterations = it
+        diag.inliers = lin.inliers
+        self.state, self.P = x, P_post
+        return lin
+
+    def _check_degeneracy(self, lin: Linearization | None, diag: FrameDiagnostics) -> None:
+        if lin is None:
+            return
+        R_wl = self._T_world_lidar()[:3, :3]
+        diag.degenerate, diag.trans_ratio, diag.rot_ratio, diag.weak_direction = degeneracy(
+            lin.H, R_wl, self.degeneracy_ratio)
+        if diag.degenerate:
+            msg = (f"degenerate registration (eigenvalue ratio translation "
+                   f"{diag.trans_ratio:.2g}, rotation {diag.rot_ratio:.2g}); weak axis "
+                   f"{np.round(diag.weak_direction, 2).tolist()} follows the prediction")
+            log.warning("odometry: scan %d: %s", diag.index, msg)
+            diag.notes.append(msg)
+
+    def _finish(self, scan: Scan, T: np.ndarray, diag: FrameDiagnostics, t0: float
+                ) -> FrameResult:
+        if not self._imu_mode and self._poses:
+            dt = scan.stamp - self._stamps[-1]
+            if dt > 1e-6:
+                self._twist = se3_log(inv(self._poses[-1]) @ T) / dt
+        self._stamps.append(scan.stamp)
+        self._poses.append(T)
+        diag.time_s = time.perf_counter() - t0
+        self.diagnostics.append(diag)
+        return FrameResult(scan.stamp, T, scan, diag)
+
+    # ----------------------------------------------------------------- helpers
+    def _T_world_lidar(self) -> np.ndarray:
+        return make_pose(self.state.R, self.state.p) @ self.T_il
+
+    def _knots_to_ref(self, knots, stamp: float):
+        """IMU knots (t, T_world_imu) as (offsets from stamp, T_ref_lidar(t))."""
+        times = np.array([k[0] for k in knots]) - stamp
+        T_ref = inv(knots[0][1] @ self.T_il) @ np.array([k[1] for k in knots]) @ self.T_il
+        return times, T_ref
+
+    def _drop_imu_before(self, t: float) -> None:
+        """Keep the last sample at or before ``t`` (the next interval starts from it)."""
+        st = self._imu.stamps
+        i = max(int(np.searchsorted(st, t, side="right")) - 1, 0)
+        self._imu = ImuBatch(st[i:], self._imu.gyro[i:], self._imu.accel[i:],
+                             self._imu.frame_id)
+
+
+def _level(R_world_lidar: np.ndarray) -> np.ndarray:
+    """Keep roll/pitch of a gravity-aligned rotation, zero its yaw about world z."""
+    x = R_world_lidar[:, 0]
+    yaw = np.arctan2(x[1], x[0])
+    c, s = np.cos(-yaw), np.sin(-yaw)
+    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return Rz @ R_world_lidar

@@ -1,0 +1,66 @@
+"""The odometry's local map: small_gicp Gaussian voxel maps (VGICP) in the world frame.
+
+A fine map (``voxel`` m) is used for the filter update; a coarse one (``voxel * coarse_factor``)
+widens the basin of convergence when the prediction is uncertain (start-up, LiDAR-only after a
+pause). Voxels not seen for ``horizon`` insertions are dropped (small_gicp's LRU), which keeps
+the map local and its size bounded.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import small_gicp
+
+from mapweave.odometry.eskf import Linearization
+
+
+class LocalMap:
+    """Fine + coarse VGICP voxel maps with registration helpers."""
+
+    def __init__(self, voxel: float = 1.0, coarse_factor: float = 3.0, horizon: int = 100,
+                 max_correspondence: float = 1.0, threads: int = 1) -> None:
+        self.voxel = voxel
+        self.max_correspondence = max_correspondence
+        self.threads = threads
+        self.fine = small_gicp.GaussianVoxelMap(voxel)
+        self.coarse = small_gicp.GaussianVoxelMap(voxel * coarse_factor)
+        for m in (self.fine, self.coarse):
+            m.set_lru(horizon=horizon, clear_cycle=10)
+        self.insertions = 0
+
+    def __len__(self) -> int:
+        return self.fine.size()
+
+    @property
+    def empty(self) -> bool:
+        return self.insertions == 0
+
+    def insert(self, cloud: small_gicp.PointCloud, T_world_lidar: np.ndarray) -> None:
+        """Add a preprocessed scan (points + covariances, LiDAR frame) at its pose."""
+        self.fine.insert(cloud, T_world_lidar)
+        self.coarse.insert(cloud, T_world_lidar)
+        self.insertions += 1
+
+    def register(self, cloud: small_gicp.PointCloud, T_init: np.ndarray, *,
+                 coarse: bool = False, max_iterations: int = 20) -> small_gicp.RegistrationResult:
+        """Full VGICP registration of a scan to the map from ``T_init`` (coarse-to-fine)."""
+        T = np.asarray(T_init, dtype=np.float64)
+        if coarse:
+            r = small_gicp.align(self.coarse, cloud, T, max_correspondence_distance=3 *
+                                 self.max_correspondence, num_threads=self.threads,
+                                 max_iterations=max_iterations)
+            T = r.T_target_source
+        return small_gicp.align(self.fine, cloud, T,
+                                max_correspondence_distance=self.max_correspondence,
+                                num_threads=self.threads, max_iterations=max_iterations)
+
+    def linearize(self, cloud: small_gicp.PointCloud, T: np.ndarray) -> Linearization:
+        """The VGICP cost's Hessian and gradient at ``T`` (one small_gicp iteration)."""
+        r = small_gicp.align(self.fine, cloud, np.asarray(T, dtype=np.float64),
+                             max_correspondence_distance=self.max_correspondence,
+                             num_threads=self.threads, max_iterations=1)
+        return Linearization(np.array(r.H), np.array(r.b), float(r.error), int(r.num_inliers))
+
+    def points(self) -> np.ndarray:
+        """Voxel means (M, 3) of the fine map, world frame."""
+        return np.asarray(self.fine.voxel_points())[:, :3]
