@@ -237,14 +237,14 @@ def test_ply_rejects_64_bit_ints(tmp_path):
         (np.array([0, 50_000, 100_000], np.uint32), "us", [0, 0.05, 0.1], None),
         (np.array([-0.1, -0.05, 0.0], np.float32), "s", [-0.1, -0.05, 0.0], None),
         (np.array([1.7e9 + 0.02, 1.7e9, 1.7e9 + 0.08]), "s", [0.02, 0, 0.08], 1.7e9),
-        (np.array([1_700_000_000_000_000_000, 1_700_000_000_050_000_000], np.uint64), "ns",
-         [0, 0.05], 1.7e9),
+        (np.array([1_700_000_000_000_000_001, 1_700_000_000_050_000_000], np.uint64), "ns",
+         [0, 0.049999999], 1.7e9),
     ],
 )
 def test_normalise_point_times(values, unit, expected, start):
     t, got_unit, got_start = normalise_point_times(values)
     assert got_unit == unit
-    np.testing.assert_allclose(t, expected, atol=1e-6)
+    np.testing.assert_allclose(t, expected, atol=1e-12 if unit == "ns" else 1e-6)
     assert got_start == (None if start is None else pytest.approx(start))
 
 

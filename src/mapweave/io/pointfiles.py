@@ -44,17 +44,20 @@ def normalise_point_times(values: np.ndarray) -> tuple[np.ndarray, str, float | 
     ns may be read as us. Absolute (epoch) times become offsets from their minimum, which is
     returned as the absolute start; relative times are kept as they are (they may be < 0).
     """
-    v = np.asarray(values, dtype=np.float64).reshape(-1)
-    if v.size == 0:
-        return v, "s", None
-    span = float(v.max() - v.min())
-    units = _UNITS[1:] if np.asarray(values).dtype.kind in "iu" else _UNITS
+    raw = np.asarray(values).reshape(-1)
+    if raw.size == 0:
+        return np.zeros(0), "s", None
+    is_int = raw.dtype.kind in "iu"
+    low = raw.min()
+    # integers: subtract in int64 so 19-digit epoch nanoseconds keep their precision
+    rel = (raw.astype(np.int64) - np.int64(low)) if is_int else raw.astype(np.float64) - low
+    span = float(rel.max())
+    units = _UNITS[1:] if is_int else _UNITS
     scale, unit = next(((s, u) for s, u in units if span * s <= MAX_SWEEP), _UNITS[-1])
-    v = v * scale
-    if v.min() > EPOCH_MIN:
-        start = float(v.min())
-        return v - start, unit, start
-    return v, unit, None
+    start = float(low) * scale
+    if start > EPOCH_MIN:
+        return rel.astype(np.float64) * scale, unit, start
+    return raw.astype(np.float64) * scale, unit, None
 
 
 def name_stamp(path: Path) -> float | None:
