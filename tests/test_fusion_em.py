@@ -1,0 +1,166 @@
+"""EM voxel association and Bayesian map fusion (paper 004 §IV-C) on synthetic maps.
+
+Ground truth: a voxel world (road, two buildings, cars) with known labels. Each robot's local
+map covers part of it, in the robot's own frame, with independent labelling errors (25% of the
+voxels peak on a wrong class); the two maps overlap in the middle.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mapweave.config import FusionConfig
+from mapweave.errors import InputError
+from mapweave.fusion.em_fusion import (
+    EMVoxelFusion,
+    VoxelMapArrays,
+    fuse_class_probs,
+    fuse_occupancy,
+    label_effects,
+)
+from mapweave.geometry import inv, make_pose, so3_exp, transform_points
+
+VOXEL = 0.2
+C = 5  # 0 road, 1 building, 2 car, 3 vegetation, 4 pole
+
+
+def world(rng):
+    """Voxel centres (on a 0.2 m grid) and their true classes."""
+    x, y = np.meshgrid(np.arange(0, 30, VOXEL), np.arange(-4, 4, VOXEL), indexing="ij")
+    road = np.column_stack([x.ravel(), y.ravel(), np.zeros(x.size)])
+    parts, labels = [road], [np.zeros(len(road), int)]
+    for y0 in (-4.2, 4.2):  # facades
+        xs, zs = np.meshgrid(np.arange(0, 30, VOXEL), np.arange(VOXEL, 4, VOXEL), indexing="ij")
+        parts.append(np.column_stack([xs.ravel(), np.full(xs.size, y0), zs.ravel()]))
+        labels.append(np.ones(xs.size, int))
+    for _ in range(6):  # cars and trees as blocks
+        c = np.round(np.array([rng.uniform(2, 28), rng.uniform(-3, 3), 0]) / VOXEL) * VOXEL
+        g = np.stack(np.meshgrid(*[np.arange(0, s, VOXEL) for s in (1.6, 1.0, 1.2)],
+                                 indexing="ij"), -1).reshape(-1, 3) + c + [0, 0, VOXEL]
+        parts.append(g)
+        labels.append(np.full(len(g), rng.choice([2, 3, 4])))
+    pts = np.round(np.concatenate(parts) / VOXEL).astype(np.int64)
+    _, keep = np.unique(pts, axis=0, return_index=True)
+    return np.concatenate(parts)[keep], np.concatenate(labels)[keep]
+
+
+def local_map(centers, labels, mask, T_world_local, rng, error_rate=0.25):
+    """A robot's map of the voxels in ``mask``: noisy labels, in the robot's own frame.
+
+    As in paper 004's Table I, a false label is less confident than a true one and the true
+    class keeps some probability: wrong peaks get +U(0.5, 2) (true class +U(0.3, 1)), right
+    peaks +U(1, 4), on top of U(0.05, 1) per class, then normalised.
+    """
+    n = int(mask.sum())
+    lab = labels[mask]
+    wrong = rng.random(n) < error_rate
+    peak = np.where(wrong, (lab + rng.integers(1, C, n)) % C, lab)
+    q = rng.uniform(0.05, 1.0, (n, C))
+    rows = np.arange(n)
+    q[rows, peak] += np.where(wrong, rng.uniform(0.5, 2.0, n), rng.uniform(1.0, 4.0, n))
+    q[rows[wrong], lab[wrong]] += rng.uniform(0.3, 1.0, int(wrong.sum()))
+    q /= q.sum(axis=1, keepdims=True)
+    occ = rng.uniform(0.6, 0.95, n)
+    return VoxelMapArrays(transform_points(inv(T_world_local), centers[mask]), occ, q)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    rng = np.random.default_rng(7)
+    centers, labels = world(rng)
+    T_a = make_pose(so3_exp([0, 0, 0.3]), [1.0, 2.0, 0.0])  # T_world_a
+    T_b = make_pose(so3_exp([0, 0, 2.5]), [25.0, -3.0, 0.5])  # T_world_b
+    in_a, in_b = centers[:, 0] < 20, centers[:, 0] > 10
+    map_a = local_map(centers, labels, in_a, T_a, rng)
+    map_b = local_map(centers, labels, in_b, T_b, rng)
+    return centers, labels, in_a, in_b, T_a, T_b, map_a, map_b
+
+
+def test_eq18_eq19_by_hand():
+    # occupancy: odds 0.7/0.3 * 0.8/0.2 / 1 = 28/3 -> p = 28/31
+    assert fuse_occupancy(np.array([0.7]), np.array([0.8]))[0] == pytest.approx(28 / 31, 1e-5)
+    a, b = np.array([[0.6, 0.3, 0.1]]), np.array([[0.7, 0.2, 0.1]])
+    # per class odds_a * odds_b / odds(1/3) with odds(1/3) = 0.5, then normalised
+    odds = np.array([1.5 * (7 / 3) / 0.5, (3 / 7) * 0.25 / 0.5, (1 / 9) * (1 / 9) / 0.5])
+    p = odds / (1 + odds)
+    assert fuse_class_probs(a, b)[0] == pytest.approx(p / p.sum(), rel=1e-5)
+
+
+def test_table_one_false_negative_is_corrected():
+    """Robot 1 says road (0.638), robot 2 says car (0.973): fused label car (Table I)."""
+    q1 = np.array([[0.638, 0.30, 0.062]])  # road, car, other
+    q2 = np.array([[0.02, 0.973, 0.007]])
+    fused = fuse_class_probs(q1, q2)
+    assert fused.argmax() == 1 and fused[0, 1] > 0.9
+    eff = label_effects(q1, q2, fused, np.array([1]))
+    assert eff["corrected"] == 1 and eff["corrupted"] == 0
+
+
+def test_table_two_true_positive_is_strengthened():
+    q1, q2 = np.array([[0.695, 0.2, 0.105]]), np.array([[0.773, 0.15, 0.077]])
+    fused = fuse_class_probs(q1, q2)
+    assert fused[0, 0] > 0.773
+    assert label_effects(q1, q2, fused, np.array([0]))["strengthened"] == 1
+
+
+def _fused_overlap_accuracy(fused, centers, labels, overlap):
+    """Label accuracy of the fused map on the true overlap voxels (nearest fused voxel)."""
+    from scipy.spatial import cKDTree
+
+    d, idx = cKDTree(fused.centers).query(centers[overlap])
+    assert np.all(d < 0.05)
+    return float(np.mean(fused.labels[idx] == labels[overlap]))
+
+
+@pytest.mark.parametrize("pose_error", [0.0, 0.06])
+def test_fusion_improves_overlap_accuracy(scene, pose_error):
+    centers, labels, in_a, in_b, T_a, T_b, map_a, map_b = scene
+    overlap = in_a & in_b
+    acc_a = np.mean(map_a.labels[overlap[in_a]] == labels[overlap])
+    acc_b = np.mean(map_b.labels[overlap[in_b]] == labels[overlap])
+    # the registration is slightly off; EM alignment must absorb it
+    yaw_err = np.deg2rad(0.3) * (pose_error > 0)
+    T_err = make_pose(so3_exp([0, 0, yaw_err]), [pose_error, -pose_error / 2, 0])
+    fusion = EMVoxelFusion.from_config(FusionConfig())
+    fused, stats = fusion.fuse_sequence([(map_a, T_a), (map_b, T_err @ T_b)])
+    s = stats[0]
+    assert s.matched >= 0.97 * overlap.sum()
+    assert abs(len(fused) - len(centers)) <= 0.02 * len(centers)
+    acc = _fused_overlap_accuracy(fused, centers, labels, overlap)
+    assert acc > max(acc_a, acc_b) + 0.05, (acc, acc_a, acc_b)
+    # non-overlap voxels keep their local labels
+    only_a = in_a & ~in_b
+    acc_only = _fused_overlap_accuracy(fused, centers, labels, only_a)
+    assert acc_only == pytest.approx(np.mean(map_a.labels[only_a[in_a]] == labels[only_a]),
+                                     abs=0.01)
+
+
+def test_label_corrections_and_strengthening_counted(scene):
+    centers, labels, in_a, in_b, T_a, T_b, map_a, map_b = scene
+    fused, (s,) = EMVoxelFusion().fuse_sequence([(map_a, T_a), (map_b, T_b)])
+    i, j = s.pairs.T
+    from scipy.spatial import cKDTree
+
+    _, gt_idx = cKDTree(centers).query(fused.centers[i])
+    truth = labels[gt_idx]
+    eff = label_effects(map_a.class_probs[i], map_b.class_probs[j], fused.class_probs[i], truth)
+    n_false_inputs = np.sum((map_a.labels[i] != truth) | (map_b.labels[j] != truth))
+    assert eff["corrected"] >= 0.5 * n_false_inputs  # most disagreements resolved correctly
+    assert eff["strengthened"] >= 0.95 * np.sum((map_a.labels[i] == truth)
+                                                & (map_b.labels[j] == truth))
+    assert eff["corrupted"] == 0
+    assert eff["corrected"] > eff["kept_false"]
+
+
+def test_mismatched_inputs_rejected():
+    with pytest.raises(InputError, match="class_probs"):
+        VoxelMapArrays(np.zeros((3, 3)), np.zeros(3), np.zeros((2, 4)))
+    with pytest.raises(InputError, match="occupancy"):
+        VoxelMapArrays(np.zeros((3, 3)), np.zeros(2), np.zeros((3, 4)))
+    a = VoxelMapArrays(np.zeros((3, 3)), np.full(3, 0.5), np.full((3, 4), 0.25))
+    b = VoxelMapArrays(np.zeros((3, 3)), np.full(3, 0.5), np.full((3, 5), 0.2))
+    with pytest.raises(InputError, match="class counts"):
+        EMVoxelFusion().fuse(a, b, np.eye(4))
+    with pytest.raises(InputError):
+        EMVoxelFusion().fuse_sequence([])
