@@ -9,6 +9,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mapweave.errors import InputError
 from mapweave.geometry import make_pose, so3_exp
@@ -396,3 +398,68 @@ def test_cli_info(tmp_path, ouster_bag):
     assert res.exit_code == 0, res.output
     assert "/os_node0/lidar_packets" in res.output and "ouster_ros/msg/PacketMsg" in res.output
     assert "no usable LiDAR topic" in res.output
+
+
+def test_compressed_twin_of_a_raw_image_topic_is_not_ambiguous(tmp_path):
+    rgb = np.random.default_rng(10).integers(0, 256, (8, 8, 3), dtype=np.uint8)
+    with Ros2BagWriter(tmp_path / "bag") as bag:
+        bag.add_camera_info("/cam/camera_info", 1.0, camera())
+        bag.add_image("/cam/image_raw", CameraFrame(1.0, rgb, frame_id="cam"))
+        bag.add_compressed_image("/cam/image_raw/compressed", CameraFrame(1.0, rgb), "jpeg")
+    with RosbagReader(tmp_path / "bag") as r:
+        assert r.topic("camera") == "/cam/image_raw"
+        assert r.camera_info_topic() == "/cam/camera_info"
+        (frame,) = list(r.frames())
+    np.testing.assert_array_equal(frame.image, rgb)
+    assert frame.camera.T_cam_lidar is None  # no tf_static, no LiDAR
+
+
+SIZES = {"i1": 1, "u1": 1, "i2": 2, "u2": 2, "i4": 4, "u4": 4, "f4": 4, "f8": 8}
+
+
+@st.composite
+def cloud_layouts(draw):
+    """Random PointCloud2 layouts: field order, types, gaps, endianness, organised shape."""
+    names = ["x", "y", "z"] + draw(st.lists(st.sampled_from(["intensity", "ring", "ambient"]),
+                                            unique=True, max_size=3))
+    names = draw(st.permutations(names))
+    types = {n: draw(st.sampled_from(["f4", "f8"] if n in "xyz" else list(SIZES))) for n in names}
+    layout, off = [], 0
+    for n in names:
+        off += draw(st.integers(0, 3))
+        layout.append((n, off, types[n]))
+        off += SIZES[types[n]]
+    step = off + draw(st.integers(0, 5))
+    h, w = draw(st.integers(1, 3)), draw(st.integers(1, 5))
+    coord = st.floats(-1e4, 1e4, allow_nan=False, width=32)
+    cols = {n: draw(st.lists(coord if n in "xyz" else st.integers(0, 100), min_size=h * w,
+                             max_size=h * w)) for n in names}
+    return layout, cols, step, h, w, draw(st.integers(0, 7)), draw(st.booleans())
+
+
+@settings(max_examples=40, deadline=None)
+@given(cloud_layouts())
+def test_any_layout_decodes_to_the_packed_values(case):
+    layout, cols, step, h, w, row_pad, big = case
+    msg = pack_cloud(layout, cols, EPOCH * 10**9, point_step=step, width=w, height=h,
+                     row_pad=row_pad, bigendian=big)
+    scan = scan_from_cloud(msg, "/p")
+    np.testing.assert_array_equal(scan.points,
+                                  np.array([cols["x"], cols["y"], cols["z"]], np.float32).T)
+    if "intensity" in cols:
+        np.testing.assert_array_equal(scan.intensity, cols["intensity"])
+    if "ring" in cols:
+        np.testing.assert_array_equal(scan.ring, cols["ring"])
+
+
+def test_info_notes_header_stamps_on_another_clock(tmp_path):
+    layout = [("x", 0, "f4"), ("y", 4, "f4"), ("z", 8, "f4")]
+    cloud = pack_cloud(layout, {"x": [1.0], "y": [2.0], "z": [3.0]}, 100 * 10**9,
+                       point_step=12, width=1)  # sensor clock: 100 s after boot
+    write_ros2_raw(tmp_path / "bag", [("/p", "sensor_msgs/msg/PointCloud2", EPOCH * 10**9,
+                                       cloud)])
+    with RosbagReader(tmp_path / "bag") as r:
+        (stream,) = r.info().streams
+        (scan,) = list(r.scans())
+    assert "another clock" in stream.note
+    assert scan.stamp == 100.0

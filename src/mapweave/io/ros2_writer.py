@@ -136,7 +136,7 @@ class Ros2BagWriter:
         self._write(topic, "sensor_msgs/msg/CameraInfo", ns, rm.camera_info_msg(ns, camera))
 
     def add_tf_static(self, transforms: list[tuple[str, str, np.ndarray]],
-                      stamp: float = 0.0) -> None:
+                      stamp: float) -> None:
         """One tf2_msgs/TFMessage on /tf_static; each entry is (parent, child, T_parent_child)."""
         self.add_tf(transforms, stamp, topic="/tf_static")
 

@@ -17,6 +17,7 @@ from mapweave.io.ros_msgs import POINTFIELD_DTYPES
 from mapweave.io.ros_tf import first_message
 
 FULL_SCAN_BYTES = 2 * 2**30
+CLOCK_GAP = 5.0
 VENDOR_NOTES = {
     "ouster_ros/msg/PacketMsg": "raw Ouster packets",
     "velodyne_msgs/msg/VelodyneScan": "raw Velodyne packets",
@@ -74,6 +75,17 @@ def _describe(stream: StreamInfo, msg) -> None:
                                             for t in msg.transforms}))
 
 
+def _clock_note(stream: StreamInfo, msg, span) -> None:
+    """Note header stamps far (> CLOCK_GAP s) from the record time: another clock."""
+    header = getattr(msg, "header", None)
+    if header is None or span is None:
+        return
+    gap = rm.stamp_ns(header) * 1e-9 - span[0] * 1e-9
+    if abs(gap) > CLOCK_GAP:
+        note = f"header stamps are {gap:+.1f} s from record time (another clock?)"
+        stream.note = f"{stream.note}; {note}" if stream.note else note
+
+
 def _streams(reader, times, firsts, approximate: bool) -> list[StreamInfo]:
     from mapweave.io.rosbag import KIND_OF_TYPE
 
@@ -92,6 +104,7 @@ def _streams(reader, times, firsts, approximate: bool) -> list[StreamInfo]:
             s.note = VENDOR_NOTES.get(typ, "type not read by mapweave")
         elif firsts.get(topic) is not None:
             _describe(s, firsts[topic])
+            _clock_note(s, firsts[topic], times.get(topic))
         elif topic in firsts:
             s.usable, s.note = False, "messages cannot be decoded"
         streams.append(s)

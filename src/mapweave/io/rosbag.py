@@ -16,7 +16,8 @@ last one emitted on its topic (out of order by more than the window, or duplicat
 and counted in a warning. A header stamp of zero is replaced by the bag receive time.
 
 Topics are chosen by argument or, when there is exactly one of a kind, automatically; several
-candidates raise an InputError naming them and the option to use.
+candidates raise an InputError naming them and the option to use (the choice is made only for
+the kinds a call streams, so an ambiguous camera does not stop :meth:`RosbagReader.scans`).
 """
 
 from __future__ import annotations
@@ -54,7 +55,13 @@ WANTED = {"lidar": "sensor_msgs/PointCloud2", "imu": "sensor_msgs/Imu",
 
 
 class RosbagReader(Reader):
-    """Reader of ROS 1/2 bags; see the module docstring for order, batching and topic choice."""
+    """Reader of ROS 1/2 bags; see the module docstring for order, batching and topic choice.
+
+    ``lidar_topic``, ``imu_topic``, ``camera_topic`` and ``camera_info_topic`` pick topics
+    (default: the only one of its kind; an image topic ``X/compressed`` published beside ``X``
+    counts as the same stream; the CameraInfo beside the camera topic). ``reorder_window`` is
+    the re-sorting window in seconds of bag time, ``max_imu_batch`` the largest ImuBatch.
+    """
 
     kind = "ros2-bag"
 
@@ -98,6 +105,9 @@ class RosbagReader(Reader):
         if self._requested.get(kind):
             return self._requested[kind]
         cands = self.topics_of(kind)
+        # X/compressed beside X is the same image stream: the raw one is used
+        cands = [c for c in cands if c.removesuffix("/compressed") == c
+                 or c.removesuffix("/compressed") not in cands]
         if len(cands) > 1:
             raise InputError(f"several {WANTED[kind]} topics ({', '.join(cands)}); choose one "
                              f"with {OPTION[kind]}", path=self.path)
