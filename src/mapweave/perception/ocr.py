@@ -125,6 +125,10 @@ class RapidOcrRecognizer(TextRecognizer):
                                     "rapidocr build does not ship it (mapweave never downloads)")
             params[f"{stage}.model_path"] = str(path)
         self._engine = rapidocr.RapidOCR(params=params)
+        # rapidocr loads its models on first use; load them now so the first read is not slower
+        # than the others (private loaders: skipped if a future rapidocr renames them)
+        for loader in ("_load_det_model", "_load_cls_model", "_load_rec_model"):
+            getattr(self._engine, loader, lambda: None)()
 
     def _read_lines(self, image):
         import cv2

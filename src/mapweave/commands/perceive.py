@@ -1,0 +1,171 @@
+"""``mapweave perceive IMAGE...``: text, detections and per-stage timing for images.
+
+Three layers (as in evo): :func:`perceive_image` runs the stages on one array and returns a
+plain result; :func:`perceive_files` reads files and builds the stages from the configuration;
+the typer command parses options and prints (a rich table, or ``--json``).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+@dataclass
+class ImagePerception:
+    """What the stages found in one image; ``timings`` are seconds per stage."""
+
+    path: str
+    size: tuple[int, int]
+    texts: list = field(default_factory=list)
+    detections: list = field(default_factory=list)
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return {"image": self.path, "width": self.size[0], "height": self.size[1],
+                "texts": [t.to_dict() for t in self.texts],
+                "detections": [d.to_dict() for d in self.detections],
+                "timings_s": {k: round(v, 4) for k, v in self.timings.items()}}
+
+
+def perceive_image(image, *, preprocessor=None, recognizer=None, detectors=(), stamp=0.0,
+                   path: str = "") -> ImagePerception:
+    """Preprocess (optional), OCR (optional), then every detector; each stage timed."""
+    res = ImagePerception(path, (int(image.shape[1]), int(image.shape[0])))
+    if preprocessor is not None:
+        t = time.perf_counter()
+        image = preprocessor(image)
+        res.timings["preprocess"] = time.perf_counter() - t
+    if recognizer is not None:
+        t = time.perf_counter()
+        res.texts = recognizer.read(image, stamp=stamp)
+        res.timings["ocr"] = time.perf_counter() - t
+    for name, det in detectors:
+        t = time.perf_counter()
+        res.detections.extend(det.detect(image))
+        res.timings[name] = time.perf_counter() - t
+    res.timings["total"] = sum(res.timings.values())
+    return res
+
+
+def read_rgb(path: Path):
+    """An image file as HxWx3 uint8 RGB, or an InputError."""
+    import cv2
+
+    from mapweave.errors import InputError
+
+    if not path.is_file():
+        raise InputError("image file not found", path=path)
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise InputError("not an image OpenCV can read", path=path)
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def build_stages(cfg, *, preprocess: bool = True, ocr: bool = True):
+    """(preprocessor or None, recognizer or None, [(name, detector)]) from a LandmarksConfig."""
+    from mapweave.perception.detection import make_detector
+    from mapweave.perception.fiducials import FiducialDetector
+    from mapweave.perception.ocr import recognizer_from_config
+    from mapweave.perception.preprocess import Preprocessor
+
+    pre = Preprocessor.from_config(cfg.preprocess) if preprocess else None
+    rec = recognizer_from_config(cfg.ocr) if ocr else None
+    dets = []
+    d = cfg.detector
+    if d.model:
+        dets.append(("detector", make_detector(d.model, d.classes, min_score=d.min_score,
+                                               nms_iou=d.nms_iou, layout=d.layout,
+                                               input_size=d.input_size, threads=d.threads)))
+    if d.fiducials:
+        dets.append(("fiducials", FiducialDetector.from_config(d)))
+    return pre, rec, dets
+
+
+def perceive_files(paths: list[Path], cfg, *, preprocess: bool = True, ocr: bool = True,
+                   progress=None) -> list[ImagePerception]:
+    pre, rec, dets = build_stages(cfg, preprocess=preprocess, ocr=ocr)
+    out = []
+    for p in paths:
+        out.append(perceive_image(read_rgb(p), preprocessor=pre, recognizer=rec,
+                                  detectors=dets, path=str(p)))
+        if progress is not None:
+            progress()
+    return out
+
+
+def register(app: typer.Typer) -> None:
+    app.command("perceive")(perceive)
+
+
+def perceive(
+    images: Annotated[list[Path], typer.Argument(help="Image files (jpg, png, ...).")],
+    as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
+    no_preprocess: Annotated[bool, typer.Option("--no-preprocess",
+                                                help="Skip smoothing/equalisation.")] = False,
+    engine: Annotated[str | None, typer.Option(help="OCR engine: rapidocr or tesseract.")] = None,
+    no_ocr: Annotated[bool, typer.Option("--no-ocr", help="Skip text recognition.")] = False,
+    detector: Annotated[str | None, typer.Option(
+        help="YOLO-style ONNX model, or builtin:NAME.")] = None,
+    classes: Annotated[Path | None, typer.Option(help="Class names (.txt or .yaml).")] = None,
+    fiducials: Annotated[str | None, typer.Option(
+        help="Marker dictionary, e.g. DICT_APRILTAG_36h11 or DICT_4X4_50.")] = None,
+    min_confidence: Annotated[float | None, typer.Option(
+        help="OCR confidence threshold (0-1).")] = None,
+) -> None:
+    """Read text, detect objects/markers in images and time each stage (try your own models)."""
+    from mapweave.cli import get_config
+
+    over: dict = {"ocr": {}, "detector": {}}
+    options = [("ocr", "engine", engine), ("ocr", "min_confidence", min_confidence),
+               ("detector", "model", detector), ("detector", "fiducials", fiducials),
+               ("detector", "classes", None if classes is None else str(classes))]
+    for section, key, value in options:
+        if value is not None:
+            over[section][key] = value
+    cfg = get_config({"landmarks": over}).landmarks
+    results = _run_with_progress(images, cfg, not no_preprocess, not no_ocr, quiet=as_json)
+    if as_json:
+        typer.echo(json.dumps([r.to_dict() for r in results], indent=2))
+    else:
+        _print(results)
+
+
+def _run_with_progress(images, cfg, preprocess: bool, ocr: bool, quiet: bool):
+    from rich.progress import Progress
+
+    with Progress(transient=True, disable=quiet or len(images) < 2) as bar:
+        task = bar.add_task("perceiving", total=len(images))
+        return perceive_files(images, cfg, preprocess=preprocess, ocr=ocr,
+                              progress=lambda: bar.advance(task))
+
+
+def _print(results: list[ImagePerception]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    for r in results:
+        timing = "  ".join(f"{k} {v * 1000:.0f} ms" for k, v in r.timings.items())
+        console.print(f"[bold]{r.path}[/bold]  {r.size[0]}x{r.size[1]}  {timing}")
+        table = Table(show_lines=False)
+        for col in ("kind", "text / class", "confidence", "box (x0, y0, x1, y1)"):
+            table.add_column(col)
+        for t in r.texts:
+            table.add_row("text", t.text, f"{t.confidence:.2f}", _box(t.box))
+        for d in r.detections:
+            kind = "marker" if d.polygon is not None else "object"
+            table.add_row(kind, d.class_name, f"{d.score:.2f}", _box(d.box))
+        if r.texts or r.detections:
+            console.print(table)
+        else:
+            console.print("  nothing found above the thresholds")
+
+
+def _box(b) -> str:
+    return ", ".join(f"{v:.0f}" for v in b)
