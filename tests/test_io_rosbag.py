@@ -463,3 +463,14 @@ def test_info_notes_header_stamps_on_another_clock(tmp_path):
         (scan,) = list(r.scans())
     assert "another clock" in stream.note
     assert scan.stamp == 100.0
+
+
+def test_imu_batches_hold_the_samples_between_scans(tmp_path):
+    write_full_bag(tmp_path / "bag", "mcap", np.random.default_rng(11))
+    with RosbagReader(tmp_path / "bag") as r:
+        out = list(r.messages(("lidar", "imu")))
+    kinds = [type(m).__name__ for m in out]
+    assert kinds == ["Scan", "ImuBatch"] * 4
+    for scan, batch in zip(out[::2], out[1::2], strict=True):
+        assert len(batch) == 10  # 80 Hz IMU, 8 Hz scans
+        assert scan.stamp <= batch.stamps.min() and batch.stamps.max() < scan.stamp + 0.125

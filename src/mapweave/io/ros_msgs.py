@@ -99,9 +99,10 @@ def imu_sample(msg) -> tuple[int, np.ndarray, np.ndarray]:
     return stamp_ns(msg.header), np.array([w.x, w.y, w.z]), np.array([a.x, a.y, a.z])
 
 
-def imu_batch(samples: list[tuple[int, np.ndarray, np.ndarray]], frame_id: str) -> ImuBatch:
+def imu_batch(samples: list[tuple[float, np.ndarray, np.ndarray]], frame_id: str) -> ImuBatch:
+    """ImuBatch of (stamp s, gyro, accel) samples."""
     return ImuBatch(
-        stamps=np.array([ns_to_seconds(s[0]) for s in samples]),
+        stamps=np.array([s[0] for s in samples]),
         gyro=np.array([s[1] for s in samples]).reshape(-1, 3),
         accel=np.array([s[2] for s in samples]).reshape(-1, 3),
         frame_id=frame_id,

@@ -188,7 +188,8 @@ class RosbagReader(Reader):
                 yield scan.stamp, bag_s, kind, conn.topic, scan
             elif kind == "imu":
                 ns, w, a = rm.imu_sample(msg)
-                yield rm.ns_to_seconds(ns) or bag_s, bag_s, kind, conn.topic, (w, a, msg)
+                yield (rm.ns_to_seconds(ns) or bag_s, bag_s, kind, conn.topic,
+                       (w, a, msg.header.frame_id or "imu"))
             else:
                 frame = self._frame(msg, conn.msgtype, conn.topic, bag_s)
                 if frame is not None:
@@ -246,9 +247,8 @@ class RosbagReader(Reader):
         samples, frame_id, index = [], "imu", Counter()
         for stamp, kind, _, payload in ordered:
             if kind == "imu":
-                w, a, msg = payload
-                samples.append((rm.seconds_to_ns(stamp), w, a))
-                frame_id = msg.header.frame_id or "imu"
+                w, a, frame_id = payload
+                samples.append((stamp, w, a))
                 if len(samples) < self.max_imu_batch:
                     continue
             if samples:
