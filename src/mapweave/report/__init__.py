@@ -1,0 +1,5 @@
+"""The HTML report of a run folder (layout: docs/run_folder.md).
+
+``write_report(RUN)`` renders ``RUN/report.html``; stages record their timings and metrics with
+:func:`mapweave.report.run_folder.add_stage_timing` / ``add_metrics``.
+"""
