@@ -39,8 +39,12 @@ def open_bag(path: Path):
     """An opened AnyReader (or RecoveredMcap) for ``path``; InputError when unreadable."""
     from rosbags.highlevel import AnyReader, AnyReaderError
 
+    from mapweave.io.registry import is_ros1_bag
     from mapweave.io.ros_msgs import typestore
 
+    if is_ros1_bag(path) and path.suffix != ".bag":
+        raise InputError("this ROS 1 bag needs the .bag suffix to be read by rosbags; "
+                         "rename it", path=path)
     try:
         reader = AnyReader([path], default_typestore=typestore())
         reader.open()
