@@ -1,0 +1,135 @@
+"""Sparse voxel storage: packed int64 voxel keys in an open-addressing hash table (numba).
+
+A voxel with integer coordinates (i, j, k) (``floor(p / voxel_size)``) has the key
+``(i + 2^20) << 42 | (j + 2^20) << 21 | (k + 2^20)``: 21 bits per axis, so a map spans
++-2^20 voxels per axis (+-209 km at 0.2 m). The table is two power-of-two arrays, keys (int64,
+-1 = empty) and slot numbers (int32), probed linearly from a locality-preserving hash; slot
+``s`` indexes the dense per-voxel arrays the map keeps beside it. Keys live in the table itself,
+so a probe never leaves it. The table is kept at most half full; growing doubles it and
+re-inserts the entries (a rehash; the dense arrays do not move).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from mapweave.errors import InputError
+
+KEY_BITS = 21
+KEY_OFFSET = 1 << (KEY_BITS - 1)
+KEY_MASK = (1 << KEY_BITS) - 1
+GRID_LIMIT = KEY_OFFSET - 1  # |voxel index| must stay below this
+MAX_LOAD = 0.5
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+
+
+def pack_keys(ijk: np.ndarray) -> np.ndarray:
+    """Keys (N,) int64 of integer voxel coordinates (N, 3)."""
+    ijk = np.asarray(ijk, dtype=np.int64)
+    if ijk.size and np.abs(ijk).max() >= GRID_LIMIT:
+        raise InputError(f"voxel index beyond the grid's +-{GRID_LIMIT} range "
+                         "(points too far from the map origin for this voxel size)",
+                         field="points")
+    o = ijk + KEY_OFFSET
+    return (o[:, 0] << (2 * KEY_BITS)) | (o[:, 1] << KEY_BITS) | o[:, 2]
+
+
+def unpack_keys(keys: np.ndarray) -> np.ndarray:
+    """Integer voxel coordinates (N, 3) of keys (N,)."""
+    keys = np.asarray(keys, dtype=np.int64)
+    out = np.empty((len(keys), 3), dtype=np.int64)
+    out[:, 0] = (keys >> (2 * KEY_BITS)) & KEY_MASK
+    out[:, 1] = (keys >> KEY_BITS) & KEY_MASK
+    out[:, 2] = keys & KEY_MASK
+    return out - KEY_OFFSET
+
+
+_BLOCK_BITS = (3 << (2 * KEY_BITS)) | (3 << KEY_BITS) | 3
+
+
+@numba.njit(cache=True)
+def hash_slot(key, mask):
+    """Start position of ``key`` in a table of size ``mask + 1``.
+
+    Locality-preserving: the 4x4x4-voxel block of the key is Fibonacci-hashed and the voxel's
+    place within the block (0..63) added, so a ray's consecutive voxels probe neighbouring
+    table entries (a few cache lines) instead of one random line each.
+    """
+    local = (((key >> (2 * KEY_BITS)) & 3) << 4) | (((key >> KEY_BITS) & 3) << 2) | (key & 3)
+    h = np.uint64(key & ~_BLOCK_BITS) * _GOLDEN
+    return (np.int64(h >> np.uint64(40)) + local) & mask
+
+
+@numba.njit(cache=True)
+def find(tkey, key):
+    """Table position of ``key``, or of the empty entry where it would go (``tkey`` = -1)."""
+    mask = np.int64(len(tkey) - 1)
+    h = hash_slot(key, mask)
+    while True:
+        k = tkey[h]
+        if k == key or k < 0:
+            return h
+        h = (h + 1) & mask
+
+
+@numba.njit(cache=True)
+def rehash(old_key, old_slot, tkey, tslot):
+    """Insert the entries of an old table into an empty one (``tkey`` filled with -1)."""
+    for p in range(len(old_key)):
+        if old_key[p] >= 0:
+            h = find(tkey, old_key[p])
+            tkey[h] = old_key[p]
+            tslot[h] = old_slot[p]
+
+
+@numba.njit(cache=True)
+def lookup(tkey, tslot, query):
+    """Slots (M,) int64 of query keys (M,), -1 where absent."""
+    out = np.empty(len(query), dtype=np.int64)
+    for i in range(len(query)):
+        h = find(tkey, query[i])
+        out[i] = tslot[h] if tkey[h] >= 0 else -1
+    return out
+
+
+def table_size_for(n: int) -> int:
+    """Smallest power of two that holds ``n`` keys at the maximum load."""
+    size = 1024
+    while size * MAX_LOAD < n:
+        size *= 2
+    return size
+
+
+def empty_table(size: int) -> tuple[np.ndarray, np.ndarray]:
+    """An empty table: keys (-1 = empty) and slots."""
+    return np.full(size, -1, dtype=np.int64), np.zeros(size, dtype=np.int32)
+
+
+def grown_table(tkey: np.ndarray, tslot: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    new_key, new_slot = empty_table(size)
+    rehash(tkey, tslot, new_key, new_slot)
+    return new_key, new_slot
+
+
+def keys_by_slot(tkey: np.ndarray, tslot: np.ndarray, n: int) -> np.ndarray:
+    """The key (n,) of each slot 0..n-1 (read back from the table)."""
+    used = tkey >= 0
+    out = np.empty(n, dtype=np.int64)
+    out[tslot[used]] = tkey[used]
+    return out
+
+
+def table_from_keys(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A table mapping ``keys[s]`` to slot ``s``."""
+    tkey, tslot = empty_table(table_size_for(len(keys)))
+    _fill(tkey, tslot, np.asarray(keys, dtype=np.int64))
+    return tkey, tslot
+
+
+@numba.njit(cache=True)
+def _fill(tkey, tslot, keys):
+    for s in range(len(keys)):
+        h = find(tkey, keys[s])
+        tkey[h] = keys[s]
+        tslot[h] = s

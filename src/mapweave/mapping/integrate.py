@@ -1,0 +1,118 @@
+"""One scan into a SemanticVoxelMap: hits, free-space rays, then the class update.
+
+Order within a scan (OctoMap's rule, each voxel updated at most once per scan):
+1. voxels holding a point within range are stamped as hits;
+2. rays from every point (truncated at ``max_range``) back to the sensor free the voxels they
+   pass, except stamped hits and voxels already freed in this scan;
+3. hit voxels get ``l_hit`` (clamped), and voxels with labelled points the eq. (9) update.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from mapweave.errors import InputError
+from mapweave.mapping import hashgrid, raycast, semantics
+
+log = logging.getLogger(__name__)
+
+MAX_BITSET_BITS = 1 << 29  # 64 MiB: per-scan "voxel handled" bitset, else stamps only
+
+
+def _check_inputs(m, points, T, probabilities, mask):
+    pts = np.asarray(points)
+    if pts.dtype not in (np.float32, np.float64):
+        pts = pts.astype(np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise InputError(f"expected an (N, 3) array, got shape {pts.shape}", field="points")
+    T = np.eye(4) if T is None else np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise InputError(f"sensor pose must be a finite 4x4 matrix, got shape {T.shape}",
+                         field="T_map_sensor")
+    if probabilities is not None:
+        probabilities = np.asarray(probabilities)
+        if probabilities.shape != (len(pts), m.num_classes):
+            raise InputError(f"expected ({len(pts)}, {m.num_classes}) class probabilities, got "
+                             f"{probabilities.shape}", field="probabilities")
+        if mask is None:
+            mask = np.ones(len(pts), dtype=bool)
+        mask = np.asarray(mask, dtype=bool).reshape(-1)
+        if len(mask) != len(pts):
+            raise InputError(f"mask has {len(mask)} entries for {len(pts)} points", field="mask")
+    return pts, T, probabilities, mask
+
+
+def _discretize(ends, skip_end):
+    """One ray per distinct end voxel, ending at the voxel centre (OctoMap's ``discretize``).
+
+    Approximate: rays to different points of one end voxel pass through nearly, not exactly,
+    the same voxels; this casts the one through the centre. A voxel is a hit end if any of its
+    rays ends in a measured point.
+    """
+    ijk = np.floor(ends).astype(np.int64)
+    keys = hashgrid.pack_keys(ijk)
+    uniq, first, inv = np.unique(keys, return_index=True, return_inverse=True)
+    skip = np.zeros(len(uniq), dtype=bool)
+    skip[inv[skip_end]] = True
+    return ijk[first] + 0.5, skip
+
+
+def _scan_bitset(lo, hi):
+    """A zeroed bitset over the voxel box [lo, hi] of the scan, and its box descriptor."""
+    box = np.zeros(7, dtype=np.int64)
+    blocks = (hi - lo) // 8 + 1
+    nwords = int(np.prod(blocks.astype(np.float64))) * 8
+    if nwords * 64 > MAX_BITSET_BITS:
+        log.debug("scan spans %s voxel blocks: deduplicating by stamps only", blocks.tolist())
+        return np.zeros(1, dtype=np.uint64), box
+    box[:3], box[3:6], box[6] = lo, blocks, 1
+    return np.zeros(nwords, dtype=np.uint64), box
+
+
+def _cast(m, ends, skip_end, origin_v, hit_stamp, miss_stamp, bits, box):
+    start = 0
+    while start < len(ends):
+        max_entries = min(len(m._logodds), int(len(m._tkey) * hashgrid.MAX_LOAD))
+        start = raycast.cast_rays(m._tkey, m._tslot, m._logodds, m._stamp, m._sem_idx, m._n,
+                                  max_entries, ends, origin_v, skip_end, start, hit_stamp,
+                                  miss_stamp, np.float32(m.l_miss), np.float32(m.l_min),
+                                  m.max_ray_collisions, bits, box)
+        if start < len(ends):
+            m._reserve(max(len(m), 1 << 16))
+
+
+def _semantic_update(m, keys, probs):
+    model = semantics.MODELS[m.semantic_model]
+    vkeys, deltas = semantics.scan_deltas(keys, probs, model=model,
+                                          point_fusion=m.point_fusion, eps=m.likelihood_eps)
+    m._reserve_sem(len(vkeys))
+    semantics.apply_deltas(m._tkey, m._tslot, m._sem_idx, m._sem, m._n_sem, vkeys,
+                           deltas.astype(np.float64), model, m.semantic_floor)
+
+
+def integrate_scan(m, points, T_map_sensor=None, probabilities=None, mask=None) -> None:
+    """Integrate sensor-frame ``points`` observed from pose ``T_map_sensor`` into map ``m``."""
+    pts, T, probabilities, mask = _check_inputs(m, points, T_map_sensor, probabilities, mask)
+    ends, skip_end, hit, hit_ijk, lo, hi = raycast.prepare_rays(
+        pts, T[:3, :3].copy(), T[:3, 3].copy(), 1.0 / m.voxel_size, m.min_range, m.max_range)
+    hashgrid.pack_keys(np.vstack([lo, hi]))  # raises if the scan leaves the grid
+    if len(ends) < len(pts):
+        log.debug("dropped %d points (not finite or nearer than min_range)",
+                  len(pts) - len(ends))
+    if m.discretize and len(ends):
+        ends, skip_end = _discretize(ends, skip_end)
+    bits, box = _scan_bitset(lo, hi)
+    hit_stamp, miss_stamp = 2 * m.scans + 1, 2 * m.scans + 2
+    m._reserve(len(hit_ijk))
+    slots = raycast.mark_hits(m._tkey, m._tslot, m._logodds, m._stamp, m._sem_idx, m._n,
+                              hit_ijk, hit_stamp, bits, box)
+    _cast(m, ends, skip_end, T[:3, 3] / m.voxel_size, hit_stamp, miss_stamp, bits, box)
+    m._logodds[slots] = np.minimum(m._logodds[slots] + np.float32(m.l_hit), np.float32(m.l_max))
+    if probabilities is not None:
+        sel = mask[hit]
+        if sel.any():
+            keys = hashgrid.pack_keys(hit_ijk[sel])
+            _semantic_update(m, keys, probabilities[hit][sel])
+    m.scans += 1
