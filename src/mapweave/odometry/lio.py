@@ -343,6 +343,14 @@ class LidarInertialOdometry:
         pos_sigma = float(np.sqrt(np.linalg.eigvalsh(P[3:6, 3:6])[-1]))
         coarse = pos_sigma > 0.3 * self.map.voxel or len(self._poses) < 2
         reg = self.map.register(cloud, T_pred, coarse=coarse)
+        if not self._imu_mode and prior.t - self._stamps[-1] > self.max_frame_gap:
+            # after a long pause without IMU the motion model is a guess: also try "stood still"
+            alt = self.map.register(cloud, self._poses[-1], coarse=True)
+            if alt.num_inliers > reg.num_inliers:
+                reg = alt
+                prior = prior.copy()
+                T_wi = self._poses[-1] @ inv(self.T_il)
+                prior.R, prior.p = T_wi[:3, :3], T_wi[:3, 3]
         diag.inliers = int(reg.num_inliers)
         if reg.num_inliers < self.min_inliers:
             diag.lost = True

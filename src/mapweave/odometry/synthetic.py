@@ -114,7 +114,7 @@ def sweep(world: BoxWorld, motion: Motion, stamp: float, *, period: float = 0.1,
     r = world.cast(o_w, d_w, max_range)
     hit = np.isfinite(r)
     r = r + rng.normal(0, range_noise, len(r))
-    pts = dirs * r[:, None]
+    pts = dirs * np.where(hit, r, 0.0)[:, None]
     ring = np.tile(np.arange(rings), n_az)
     return Scan(stamp=stamp, points=pts[hit].astype(np.float32), time_offsets=offs[hit],
                 ring=ring[hit].astype(np.uint16))
