@@ -162,6 +162,52 @@ class OdometryConfig(Section):
     threads: int = Field(1, ge=1, description="small_gicp threads")
 
 
+class ProjectionConfig(Section):
+    """Semantic point cloud (mapweave.perception.projection): points -> image labels."""
+
+    zbuffer_cell: int = Field(4, ge=1, description="z-buffer cell size (pixels)")
+    zbuffer_neighbourhood: int = Field(1, ge=0, description="cells each side a point's depth is "
+                                       "compared against (0 = own cell only)")
+    depth_tolerance: float = Field(0.05, ge=0, description="visible if depth <= nearest * "
+                                   "(1 + this) + depth_tolerance_abs")
+    depth_tolerance_abs: float = Field(0.2, ge=0, description="absolute depth slack (m)")
+    min_depth: float = Field(0.1, gt=0, description="ignore points nearer to the camera (m)")
+
+
+class SegmentationConfig(Section):
+    """Segmentation source: 'labels' = ground-truth label image through a confusion model."""
+
+    source: str = Field("labels", description="labels | onnx (when available)")
+    error_rate: float = Field(0.0, ge=0, le=1, description="labels: pixels given a wrong class")
+    confidence: float = Field(0.7, gt=0, le=1, description="labels: probability on the class")
+    seed: int = Field(0, description="labels: noise seed")
+    model: str | None = Field(None, description="onnx: model path")
+    label_map: str | None = Field(None, description="onnx: label map file")
+
+
+class MappingConfig(Section):
+    """Semantic voxel submaps (mapweave.mapping): eq. (8) occupancy, eq. (9) classes."""
+
+    voxel_size: float = Field(0.2, gt=0, description="voxel edge (m)")
+    num_classes: int = Field(19, ge=1, description="classes per voxel")
+    p_hit: float = Field(0.7, gt=0.5, lt=1, description="occupancy of a hit")
+    p_miss: float = Field(0.4, gt=0, lt=0.5, description="occupancy of a pass-through")
+    p_min: float = Field(0.12, gt=0, lt=0.5, description="occupancy clamp, low")
+    p_max: float = Field(0.97, gt=0.5, lt=1, description="occupancy clamp, high")
+    max_range: float = Field(50.0, ge=0, description="rays truncated here (m); 0 = unlimited")
+    min_range: float = Field(0.0, ge=0, description="points nearer are ignored (m)")
+    discretize: bool = Field(False, description="one ray per end voxel (approximate, faster)")
+    max_ray_collisions: int = Field(0, ge=0, description="stop a ray after this many voxels "
+                                    "already freed in the scan (approximate); 0 = exact")
+    semantic_model: str = Field("categorical", description="categorical | binary (eq. 9 as "
+                                "printed, per-class odds)")
+    point_fusion: str = Field("mean", description="points of a scan in one voxel: mean | product")
+    semantic_floor: float = Field(20.0, gt=0, le=31, description="class log-probability clamp")
+    likelihood_eps: float = Field(1e-3, gt=0, lt=0.5, description="class likelihood floor")
+    projection: ProjectionConfig = ProjectionConfig()
+    segmentation: SegmentationConfig = SegmentationConfig()
+
+
 class MapweaveConfig(Section):
     """The whole configuration. Stages add their section here as they arrive."""
 
@@ -171,6 +217,7 @@ class MapweaveConfig(Section):
     landmarks: LandmarksConfig = LandmarksConfig()
     sync: SyncConfig = SyncConfig()
     odometry: OdometryConfig = OdometryConfig()
+    mapping: MappingConfig = MappingConfig()
 
 
 def _deep_update(base: dict, update: Mapping) -> dict:
