@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mapweave.errors import InputError
-from mapweave.mapping import hashgrid, raycast, semantics
+from mapweave.mapping import hashgrid, semantics
 
 log = logging.getLogger(__name__)
 
@@ -59,9 +59,10 @@ class SemanticVoxelMap:
     def __init__(self, voxel_size: float = 0.2, num_classes: int = 19, *,
                  p_hit: float = 0.7, p_miss: float = 0.4, p_min: float = 0.12,
                  p_max: float = 0.97, max_range: float = 0.0, min_range: float = 0.0,
-                 discretize: bool = False, max_ray_collisions: int = 0, semantic_model: str = "categorical",
-                 point_fusion: str = "mean", semantic_floor: float = 20.0,
-                 likelihood_eps: float = 1e-3, initial_capacity: int = 4096):
+                 discretize: bool = False, max_ray_collisions: int = 0,
+                 semantic_model: str = "categorical", point_fusion: str = "mean",
+                 semantic_floor: float = 20.0, likelihood_eps: float = 1e-3,
+                 initial_capacity: int = 4096):
         self._check_params(voxel_size, num_classes, p_hit, p_miss, p_min, p_max,
                            semantic_model, point_fusion, semantic_floor)
         self.voxel_size = float(voxel_size)
@@ -99,6 +100,13 @@ class SemanticVoxelMap:
         if not 0 < floor <= 31:
             raise InputError(f"semantic_floor must be in (0, 31] nats, got {floor}",
                              field="mapping.semantic_floor")
+
+    @classmethod
+    def from_config(cls, cfg) -> SemanticVoxelMap:
+        """Built from a MappingConfig (or a MapweaveConfig)."""
+        from mapweave.mapping.factory import map_kwargs
+
+        return cls(**map_kwargs(cfg))
 
     # ---------------------------------------------------------------- storage
     def _alloc(self, cap: int, sem_cap: int) -> None:
@@ -209,6 +217,28 @@ class SemanticVoxelMap:
         slots = hashgrid.lookup(self._tkey, self._tslot, keys)
         known = slots >= 0
         return known, self._query_slots(slots[known], keys[known])
+
+    def state(self) -> dict[str, np.ndarray]:
+        """The map's contents as plain arrays (what :mod:`.storage` saves and fusion reads):
+        keys (n,), log_odds (n,), sem_index (n,) (-1 = no class row), sem_rows (m, C) int16
+        (log-probabilities or per-class log-odds, ``semantics.SEM_SCALE`` steps per nat)."""
+        n, k = len(self), self.num_semantic
+        return {"keys": self.keys(), "log_odds": self._logodds[:n].copy(),
+                "sem_index": self._sem_idx[:n].copy(), "sem_rows": self._sem[:k].copy()}
+
+    def load_state(self, keys, log_odds, sem_index, sem_rows) -> None:
+        """Replace the contents by arrays of the :meth:`state` layout (validated)."""
+        keys = np.asarray(keys, dtype=np.int64)
+        n = len(keys)
+        sem_rows = np.asarray(sem_rows, dtype=np.int16).reshape(-1, self.num_classes)
+        sem_index = np.asarray(sem_index, dtype=np.int32)
+        if len(log_odds) != n or len(sem_index) != n or (
+                n and (sem_index.max() >= len(sem_rows) or sem_index.min() < -1)):
+            raise InputError("inconsistent voxel arrays (keys, log_odds, sem_index, sem_rows)",
+                             field="voxels")
+        if len(np.unique(keys)) != n:
+            raise InputError("duplicate voxel keys", field="voxels.keys")
+        self._set_contents(keys, np.asarray(log_odds, dtype=np.float32), sem_index, sem_rows)
 
     def occupancy_of(self, points: np.ndarray) -> np.ndarray:
         """Occupancy probability per point; 0.5 (the prior) in unobserved voxels."""

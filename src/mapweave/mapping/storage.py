@@ -1,0 +1,120 @@
+"""Saving and loading voxel maps and submap collections as versioned ``.npz`` files.
+
+One file holds one map or a whole collection: a ``format`` string, a ``format_version``, the
+map parameters (JSON) and the arrays of :meth:`SemanticVoxelMap.state` (for a collection,
+concatenated over submaps with per-submap counts, keyframe ids and anchor poses). Files are
+written atomically (:mod:`mapweave.io.atomic`).
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from mapweave.errors import InputError
+from mapweave.io.atomic import atomic_open
+from mapweave.mapping.submaps import SubmapCollection
+from mapweave.mapping.voxel_map import SemanticVoxelMap
+
+FORMAT_MAP = "mapweave.voxel_map"
+FORMAT_SUBMAPS = "mapweave.submaps"
+FORMAT_VERSION = 1
+_STATE = ("keys", "log_odds", "sem_index", "sem_rows")
+
+
+def _meta(m: SemanticVoxelMap) -> str:
+    return json.dumps({"voxel_size": m.voxel_size, "num_classes": m.num_classes,
+                       "params": m.params})
+
+
+def save_map(path: str | Path, m: SemanticVoxelMap) -> None:
+    """Write one map to ``path`` (.npz)."""
+    with atomic_open(path, "wb") as f:
+        np.savez_compressed(f, format=FORMAT_MAP, format_version=FORMAT_VERSION,
+                            meta=_meta(m), scans=m.scans, **m.state())
+
+
+def save_submaps(path: str | Path, sc: SubmapCollection) -> None:
+    """Write a submap collection to ``path`` (.npz)."""
+    kfs = sorted(sc.submaps)
+    states = [sc.submaps[k].state() for k in kfs]
+    cat = {name: np.concatenate([s[name] for s in states]) if states else
+           np.zeros((0, sc.num_classes) if name == "sem_rows" else 0) for name in _STATE}
+    with atomic_open(path, "wb") as f:
+        np.savez_compressed(
+            f, format=FORMAT_SUBMAPS, format_version=FORMAT_VERSION, meta=_meta(sc._template),
+            keyframe_ids=np.array(kfs, dtype=np.int64),
+            anchors=np.array([sc.anchors[k] for k in kfs]).reshape(-1, 4, 4),
+            counts=np.array([len(s["keys"]) for s in states], dtype=np.int64),
+            sem_counts=np.array([len(s["sem_rows"]) for s in states], dtype=np.int64),
+            scans=np.array([sc.submaps[k].scans for k in kfs], dtype=np.int64), **cat)
+
+
+def _open(path: Path, expected: str) -> dict:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise InputError("file not found", path=path) from None
+    except (OSError, ValueError, zipfile.BadZipFile) as e:
+        raise InputError(f"not a readable .npz file ({e})", path=path) from None
+    fmt = str(data.get("format", ""))
+    if fmt != expected:
+        raise InputError(f"expected a {expected!r} file, found {fmt or 'no format tag'!r}",
+                         path=path, field="format")
+    version = int(data.get("format_version", -1))
+    if version != FORMAT_VERSION:
+        raise InputError(f"unsupported format_version {version} (this build reads "
+                         f"{FORMAT_VERSION})", path=path, field="format_version")
+    missing = [k for k in ("meta", *_STATE) if k not in data]
+    if missing:
+        raise InputError(f"missing arrays {missing}", path=path)
+    return data
+
+
+def _new_map(meta: dict, path: Path) -> SemanticVoxelMap:
+    try:
+        return SemanticVoxelMap(meta["voxel_size"], meta["num_classes"], **meta["params"])
+    except (KeyError, TypeError) as e:
+        raise InputError(f"bad map parameters ({e})", path=path, field="meta") from None
+
+
+def _fill(m: SemanticVoxelMap, data: dict, path: Path, k0=0, k1=None, s0=0, s1=None) -> None:
+    try:
+        m.load_state(data["keys"][k0:k1], data["log_odds"][k0:k1], data["sem_index"][k0:k1],
+                     data["sem_rows"][s0:s1])
+    except InputError as e:
+        raise InputError(e.bare_message, path=path, field=e.field) from None
+
+
+def load_map(path: str | Path) -> SemanticVoxelMap:
+    """Read a map written by :func:`save_map`."""
+    path = Path(path)
+    data = _open(path, FORMAT_MAP)
+    m = _new_map(json.loads(str(data["meta"])), path)
+    _fill(m, data, path)
+    m.scans = int(data.get("scans", 0))
+    return m
+
+
+def load_submaps(path: str | Path) -> SubmapCollection:
+    """Read a collection written by :func:`save_submaps`."""
+    path = Path(path)
+    data = _open(path, FORMAT_SUBMAPS)
+    meta = json.loads(str(data["meta"]))
+    sc = SubmapCollection(voxel_size=meta["voxel_size"], num_classes=meta["num_classes"],
+                          **meta["params"])
+    counts, sem_counts = data["counts"], data["sem_counts"]
+    if len(counts) != len(data["keyframe_ids"]) or counts.sum() != len(data["keys"]):
+        raise InputError("submap counts do not match the voxel arrays", path=path,
+                         field="counts")
+    k0 = s0 = 0
+    for i, kf in enumerate(data["keyframe_ids"]):
+        m = sc.add(int(kf), data["anchors"][i])
+        _fill(m, data, path, k0, k0 + counts[i], s0, s0 + sem_counts[i])
+        m.scans = int(data["scans"][i])
+        k0, s0 = k0 + counts[i], s0 + sem_counts[i]
+    return sc
