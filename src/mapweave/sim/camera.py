@@ -1,0 +1,104 @@
+"""Pinhole camera: rendered RGB with shading, textures and auto-exposure; label and range images.
+
+Frame ``camera`` is the optical frame (z forward, x right, y down). Pixel (col, row) looks along
+``((col - cx) / fx, (row - cy) / fy, 1)``, i.e. integer pixel coordinates are pixel centres, as
+in OpenCV and :func:`mapweave.geometry.project_points`; no lens distortion.
+
+Shading (approximate, no shadows or inter-reflections): outdoors ``albedo * (0.35 + 0.65
+max(0, n . sun))``, indoors (hits inside the world's indoor volumes) a dim ``albedo * (0.08 +
+0.05 |n_z|)``; rays that hit nothing see a sky gradient. Auto-exposure aims the frame's mean at a
+target with a gain limited to [0.5, 1.6] that follows the scene with one frame of lag and a 5 %
+random flicker, so indoor frames come out dim and transitions are briefly mis-exposed; then a
+gamma of 1/2.2, Gaussian read noise (2 DN) and 8-bit quantisation. The label image holds the
+class id of each pixel's first hit (the world's no-hit class for the sky).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mapweave.geometry import make_pose
+from mapweave.sim.raycast import cast_rays, surface_normals
+from mapweave.sim.shading import surface
+from mapweave.sim.world import World
+from mapweave.types import CameraModel
+
+SUN = np.array([0.45, 0.25, 0.86]) / np.linalg.norm([0.45, 0.25, 0.86])
+
+
+def default_T_cam_lidar(pitch_down_deg: float = 10.0,
+                        t_lidar_cam=(0.08, 0.0, -0.06)) -> np.ndarray:
+    """Camera 8 cm ahead of and 6 cm below the LiDAR, looking forward, pitched down."""
+    p = np.radians(pitch_down_deg)
+    z = np.array([np.cos(p), 0.0, -np.sin(p)])  # optical axis in the lidar frame
+    x = np.array([0.0, -1.0, 0.0])  # image right = lidar -y
+    y = np.cross(z, x)  # image down
+    T_lidar_cam = make_pose(np.stack([x, y, z], axis=1), t_lidar_cam)
+    from mapweave.geometry import inv
+
+    return inv(T_lidar_cam)
+
+
+def pinhole(width: int, height: int, hfov_deg: float, T_cam_lidar: np.ndarray) -> CameraModel:
+    f = 0.5 * width / np.tan(np.radians(hfov_deg) / 2)
+    K = np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1]])
+    return CameraModel(width, height, K, np.zeros(5), T_cam_lidar, frame_id="camera")
+
+
+def pixel_rays(cam: CameraModel) -> np.ndarray:
+    """(H*W, 3) unit rays in the optical frame, row-major."""
+    cols, rows = np.meshgrid(np.arange(cam.width), np.arange(cam.height))
+    K = cam.K
+    d = np.stack([(cols - K[0, 2]) / K[0, 0], (rows - K[1, 2]) / K[1, 1],
+                  np.ones_like(cols, dtype=float)], axis=-1).reshape(-1, 3)
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def render(world: World, cam: CameraModel, T_world_cam: np.ndarray, rays: np.ndarray | None = None,
+           max_range: float = 300.0) -> dict:
+    """Linear radiance (H, W, 3), labels (H, W) uint8, range (H, W) float32 (inf = sky)."""
+    rays = pixel_rays(cam) if rays is None else rays
+    dw = rays @ T_world_cam[:3, :3].T
+    o = T_world_cam[:3, 3]
+    t, ids = cast_rays(world, o, dw, max_range)
+    hit = ids >= 0
+    a = world.finalize()
+    rad = np.empty((len(rays), 3))
+    el = np.clip(dw[~hit, 2], 0, 1)[:, None]
+    rad[~hit] = (1 - el) * np.array([0.75, 0.82, 0.90]) + el * np.array([0.35, 0.55, 0.85])
+    p = o + t[hit, None] * dw[hit]
+    n = surface_normals(world, ids[hit], p, dw[hit])
+    albedo, _, _ = surface(world, ids[hit], p, n)
+    light = 0.35 + 0.65 * np.clip(n @ SUN, 0, None)
+    indoor = world.is_indoor(p)
+    light[indoor] = 0.08 + 0.05 * np.abs(n[indoor, 2])
+    rad[hit] = albedo * light[:, None]
+    labels = np.full(len(rays), world.no_hit_class, dtype=np.uint8)
+    labels[hit] = a["classes"][ids[hit]]
+    shape = (cam.height, cam.width)
+    return dict(radiance=rad.reshape(*shape, 3), labels=labels.reshape(shape),
+                range=t.astype(np.float32).reshape(shape))
+
+
+@dataclass
+class AutoExposure:
+    """Gain control with one frame of lag; ``expose`` turns radiance into an 8-bit image."""
+
+    target: float = 0.30
+    gain_min: float = 0.5
+    gain_max: float = 1.6
+    flicker: float = 0.05
+    read_noise: float = 2.0
+    gain: float | None = None
+
+    def expose(self, radiance: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        mean = float(radiance.mean()) + 1e-6
+        wanted = float(np.clip(self.target / mean, self.gain_min, self.gain_max))
+        gain = wanted if self.gain is None else self.gain
+        self.gain = gain + 0.6 * (wanted - gain)  # next frame's gain
+        g = gain * float(np.exp(rng.normal(0, self.flicker)))
+        img = 255.0 * np.clip(g * radiance, 0, 1) ** (1 / 2.2)
+        img += rng.normal(0, self.read_noise, img.shape)
+        return np.clip(np.rint(img), 0, 255).astype(np.uint8)

@@ -1,0 +1,150 @@
+"""LiDAR models: spinning multi-beam presets and a Livox Mid-360-like non-repetitive pattern.
+
+Sensor frame ``lidar``: x forward, y left, z up. A sweep starts at its stamp and lasts one
+period (0.1 s at 10 Hz); every point has its own firing time, and its ray is cast from the
+LiDAR pose *at that time* (the trajectory is evaluated per point), so moving sweeps carry real
+motion distortion. The returned points are in the sensor frame at each point's own time (what a
+real driver reports); ``time_offsets`` are seconds from the sweep stamp.
+
+Spinning models fire all channels of one column at once; columns sweep counter-clockwise (azimuth
+increasing, starting behind the sensor at -pi) at the rotation rate. Each sweep draws a random
+azimuth offset within one column step and a small Gaussian jitter per ray, so ray patterns never
+repeat exactly. The Mid-360-like model fires ``points_per_sweep`` rays whose (azimuth,
+elevation) follow a Halton (2, 3) sequence over its field of view that continues across sweeps
+(coverage grows with integration time like the real sensor's; it is not Livox's exact rosette).
+
+Measurement model: Gaussian range noise, a base dropout probability plus the material's dropout
+(glass, foliage), grazing-incidence dropout, a maximum range that shrinks for dark surfaces, and
+intensity ``255 * reflectivity * (0.2 + 0.8 |cos incidence|)`` with 2 % noise (reflective tape
+reaches ~250, asphalt ~25).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mapweave.errors import InputError
+from mapweave.sim.raycast import cast_rays, surface_normals
+from mapweave.sim.shading import surface
+from mapweave.sim.world import World
+
+
+@dataclass(frozen=True)
+class LidarModel:
+    name: str
+    pattern: str  # "spinning" | "livox"
+    elevations_deg: tuple[float, ...] = ()  # spinning: one per channel
+    columns: int = 0  # spinning: firings per revolution
+    points_per_sweep: int = 0  # livox
+    fov_deg: tuple[float, float] = (-7.0, 52.0)  # livox vertical field of view
+    rate: float = 10.0
+    max_range: float = 100.0
+    min_range: float = 0.3
+    range_noise: float = 0.02
+    dropout: float = 0.01
+    jitter_deg: float = 0.02
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.rate
+
+    @property
+    def channels(self) -> int:
+        return len(self.elevations_deg) if self.pattern == "spinning" else 4
+
+    def rays(self, sweep: int, rng: np.random.Generator):
+        """Unit directions (N, 3) in the sensor frame, time offsets (N,) and ring (N,)."""
+        if self.pattern == "spinning":
+            el = np.radians(np.asarray(self.elevations_deg))
+            step = 2 * np.pi / self.columns
+            az = -np.pi + rng.uniform(0, step) + step * np.arange(self.columns)
+            az_g, el_g = np.meshgrid(az, el, indexing="ij")  # column-major firing order
+            t = np.repeat(np.arange(self.columns) * self.period / self.columns, len(el))
+            ring = np.tile(np.arange(len(el)), self.columns)
+            az_g, el_g = az_g.reshape(-1), el_g.reshape(-1)
+        else:
+            n = self.points_per_sweep
+            k = np.arange(sweep * n, (sweep + 1) * n, dtype=np.int64) + 1
+            az_g = 2 * np.pi * halton(k, 2) - np.pi
+            lo, hi = np.radians(self.fov_deg)
+            el_g = lo + (hi - lo) * halton(k, 3)
+            t = np.arange(n) * self.period / n
+            ring = (k % 4).astype(np.int64)
+        j = np.radians(self.jitter_deg)
+        az_g = az_g + rng.normal(0, j, az_g.shape)
+        el_g = el_g + rng.normal(0, j, el_g.shape)
+        ce = np.cos(el_g)
+        dirs = np.stack([ce * np.cos(az_g), ce * np.sin(az_g), np.sin(el_g)], axis=1)
+        return dirs, t, ring.astype(np.uint16)
+
+
+def halton(k: np.ndarray, base: int) -> np.ndarray:
+    """Radical inverse of the integers ``k`` in ``base`` (values in [0, 1))."""
+    k = np.asarray(k, dtype=np.int64).copy()
+    out = np.zeros(len(k))
+    f = 1.0 / base
+    while np.any(k > 0):
+        out += f * (k % base)
+        k //= base
+        f /= base
+    return out
+
+
+def _linear(lo: float, hi: float, n: int) -> tuple[float, ...]:
+    return tuple(float(v) for v in np.linspace(lo, hi, n))
+
+
+PRESETS: dict[str, LidarModel] = {
+    "vlp16": LidarModel("vlp16", "spinning", _linear(-15, 15, 16), columns=1800,
+                        max_range=100.0, range_noise=0.03),
+    "hdl64": LidarModel("hdl64", "spinning", _linear(-24.9, 2.0, 64), columns=2000,
+                        max_range=120.0, range_noise=0.02),
+    "os1-64": LidarModel("os1-64", "spinning", _linear(-16.6, 16.6, 64), columns=1024,
+                         max_range=120.0, range_noise=0.03),
+    "mid360": LidarModel("mid360", "livox", points_per_sweep=20000, fov_deg=(-7.0, 52.0),
+                         max_range=70.0, min_range=0.1, range_noise=0.02),
+}
+
+
+def lidar_model(name: str, **overrides) -> LidarModel:
+    """A preset by name (vlp16, hdl64, os1-64, mid360), optionally with fields replaced."""
+    if name not in PRESETS:
+        raise InputError(f"unknown LiDAR {name!r} (presets: {', '.join(PRESETS)})",
+                         field="lidar")
+    from dataclasses import replace
+
+    return replace(PRESETS[name], **overrides)
+
+
+def simulate_sweep(world: World, model: LidarModel, poses_fn, t0: float, sweep: int,
+                   rng: np.random.Generator) -> dict:
+    """One sweep starting at trajectory time ``t0``.
+
+    ``poses_fn(times) -> (N, 4, 4)`` gives ``T_world_lidar`` at each time. Returns a dict of
+    points (float32, sensor frame), intensity, time_offsets, ring, labels, instances, and the
+    world-frame hit points (``world_points``) for checks.
+    """
+    dirs, toff, ring = model.rays(sweep, rng)
+    T = poses_fn(t0 + toff)
+    origins = T[:, :3, 3]
+    dw = np.einsum("nij,nj->ni", T[:, :3, :3], dirs)
+    rng_t, ids = cast_rays(world, origins, dw, model.max_range)
+    hit = np.flatnonzero((ids >= 0) & (rng_t >= model.min_range))
+    r, pid, dwh = rng_t[hit], ids[hit], dw[hit]
+    pw = origins[hit] + r[:, None] * dwh
+    nrm = surface_normals(world, pid, pw, dwh)
+    _, refl, drop = surface(world, pid, pw, nrm)
+    cos = np.abs((nrm * dwh).sum(1))
+    reach = model.max_range * np.clip(np.sqrt(refl / 0.5), 0.35, 1.0)
+    keep = (rng.random(len(hit)) >= model.dropout + drop) & (cos > 0.06) & (r <= reach)
+    hit, r, pid, pw, refl, cos = hit[keep], r[keep], pid[keep], pw[keep], refl[keep], cos[keep]
+    meas = np.maximum(r + rng.normal(0, model.range_noise, len(r)), model.min_range)
+    inten = 255.0 * refl * (0.2 + 0.8 * cos) * (1 + rng.normal(0, 0.02, len(r)))
+    a = world.finalize()
+    return dict(points=(meas[:, None] * dirs[hit]).astype(np.float32),
+                intensity=np.clip(inten, 0, 255).astype(np.float32),
+                time_offsets=toff[hit], ring=ring[hit],
+                labels=a["classes"][pid].astype(np.uint16),
+                instances=a["instances"][pid], world_points=pw)
