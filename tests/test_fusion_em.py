@@ -26,7 +26,7 @@ C = 5  # 0 road, 1 building, 2 car, 3 vegetation, 4 pole
 
 
 def world(rng):
-    """Voxel centres (on a 0.2 m grid) and their true classes."""
+    """Voxel centres (cell centres of the 0.2 m lattice) and their true classes."""
     x, y = np.meshgrid(np.arange(0, 30, VOXEL), np.arange(-4, 4, VOXEL), indexing="ij")
     road = np.column_stack([x.ravel(), y.ravel(), np.zeros(x.size)])
     parts, labels = [road], [np.zeros(len(road), int)]
@@ -42,7 +42,7 @@ def world(rng):
         labels.append(np.full(len(g), rng.choice([2, 3, 4])))
     pts = np.round(np.concatenate(parts) / VOXEL).astype(np.int64)
     _, keep = np.unique(pts, axis=0, return_index=True)
-    return np.concatenate(parts)[keep], np.concatenate(labels)[keep]
+    return np.concatenate(parts)[keep] + VOXEL / 2, np.concatenate(labels)[keep]
 
 
 def local_map(centers, labels, mask, T_world_local, rng, error_rate=0.25):

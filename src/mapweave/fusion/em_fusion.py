@@ -4,9 +4,14 @@ A local map is voxel centres (N, 3) in its own frame, occupancy probabilities (N
 probabilities (N, C). :meth:`EMVoxelFusion.fuse` fuses one incoming map into the current
 global map; :meth:`EMVoxelFusion.fuse_sequence` does it pairwise in arrival order (eq. 10).
 
+The global map lives on a voxel lattice of edge ``voxel`` in the global frame (the paper's
+global octomap at a fixed resolution): one voxel per cell, centres at (k + 0.5) * voxel.
+
 1. Φ: incoming centres are mapped into the global frame with ``T_global_incoming``.
-2. E-step (eq. 14): for each incoming voxel j, the ``k`` nearest global voxels within
-   ``radius`` are candidates; the 5D descriptor cost is
+2. E-step (eq. 14): for each incoming voxel j, the candidates are the global voxels at the 8
+   lattice centres surrounding it (the cube that always contains its nearest centre; an
+   approximation of a radius search, exact for radius <= voxel / 2) that lie within
+   ``radius``; the 5D descriptor cost is
    D_ij = |c_i - c_j|^2 / s_x^2 + (v_i - v_j)^2 / s_v^2 + label_penalty * [o_i != o_j]
    (the label term of eq. 14 compares integer labels, whose difference means nothing, so a
    mismatch indicator is used instead). Soft responsibilities are exp(-D/2), normalised
@@ -19,9 +24,10 @@ global map; :meth:`EMVoxelFusion.fuse_sequence` does it pairwise in arrival orde
    cheapest; further ones are dropped as duplicates). Occupancy by eq. (18), class
    probabilities by eq. (19) and the label by eq. (20). Eq. (19) is applied per class as a
    binary Bayes filter with prior 1/C; the C results are renormalised to a distribution, which
-   the paper leaves implicit. Unmatched incoming voxels are appended to the global map.
+   the paper leaves implicit. Unmatched incoming voxels are snapped to their lattice cell and
+   appended (dropped as duplicates when that cell is already taken).
 
-Cost: one k-d tree on the global map and k-NN queries, O(N log N).
+Cost: sorting keys and ``searchsorted`` lookups, O(N log N); see bench/bench_fusion.py.
 """
 
 from __future__ import annotations
@@ -30,9 +36,9 @@ import logging
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from mapweave.errors import InputError
+from mapweave.fusion.lattice import KeyTable, cell_index, centers_of, encode, offset_key
 from mapweave.geometry import transform_points, umeyama
 
 log = logging.getLogger(__name__)
@@ -87,50 +93,69 @@ class FusionStats:
     label_changed: int = 0
 
 
-def _logit(p: np.ndarray, eps: float) -> np.ndarray:
-    p = np.clip(p, eps, 1.0 - eps)
-    return np.log(p) - np.log1p(-p)
+def _odds(p: np.ndarray, eps: float) -> np.ndarray:
+    """p / (1 - p) in float32 with p clipped to [eps, 1 - eps]."""
+    p = np.maximum(np.asarray(p, dtype=np.float32), np.float32(eps))
+    np.minimum(p, np.float32(1.0 - eps), out=p)
+    return p / (np.float32(1.0) - p)
 
 
 def fuse_occupancy(p_a: np.ndarray, p_b: np.ndarray, prior: float = 0.5,
                    eps: float = 1e-3) -> np.ndarray:
     """Eq. (18): odds(fused) = odds(a) * odds(b) / odds(prior)."""
-    l = _logit(p_a, eps) + _logit(p_b, eps) - _logit(np.float32(prior), eps)
-    return (1.0 / (1.0 + np.exp(-l))).astype(np.float32)
+    o = _odds(p_a, eps) * _odds(p_b, eps) * np.float32((1.0 - prior) / prior)
+    return (o / (1.0 + o)).astype(np.float32)
 
 
 def fuse_class_probs(q_a: np.ndarray, q_b: np.ndarray, eps: float = 1e-3) -> np.ndarray:
     """Eq. (19) per class with prior 1/C, then renormalised over the classes."""
     C = q_a.shape[1]
-    l = _logit(q_a, eps) + _logit(q_b, eps) - _logit(np.float32(1.0 / C), eps)
-    p = 1.0 / (1.0 + np.exp(-l))
-    return (p / p.sum(axis=1, keepdims=True)).astype(np.float32)
+    o = _odds(q_a, eps)
+    o *= _odds(q_b, eps)
+    o *= np.float32(C - 1)  # divide by odds(1/C) = 1 / (C - 1)
+    o /= 1.0 + o
+    o /= o.sum(axis=1, keepdims=True)
+    return o
+
+
+_CUBE = [(dx, dy, dz) for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)]
 
 
 class EMVoxelFusion:
-    """EM voxel association and Bayesian fusion; see the module docstring."""
+    """EM voxel association and Bayesian fusion on a lattice; see the module docstring."""
 
-    def __init__(self, *, radius: float = 0.3, sigma_pos: float = 0.1, sigma_occ: float = 0.3,
-                 label_penalty: float = 1.0, iterations: int = 3, k: int = 4,
-                 sample: int = 50_000, workers: int = 2, seed: int = 0) -> None:
-        self.radius, self.sigma_pos, self.sigma_occ = radius, sigma_pos, sigma_occ
-        self.label_penalty, self.iterations, self.k = label_penalty, iterations, k
-        self.sample, self.workers, self.seed = sample, workers, seed
+    def __init__(self, *, voxel: float = 0.2, radius: float = 0.3, sigma_pos: float = 0.1,
+                 sigma_occ: float = 0.3, label_penalty: float = 1.0, iterations: int = 3,
+                 sample: int = 50_000, seed: int = 0) -> None:
+        self.voxel, self.radius = voxel, radius
+        self.sigma_pos, self.sigma_occ = sigma_pos, sigma_occ
+        self.label_penalty, self.iterations = label_penalty, iterations
+        self.sample, self.seed = sample, seed
+        self.d_out = (radius / sigma_pos) ** 2
 
     @classmethod
-    def from_config(cls, cfg) -> EMVoxelFusion:
-        """From a :class:`mapweave.config.FusionConfig`."""
-        return cls(radius=cfg.em_radius_m, sigma_pos=cfg.em_sigma_m, sigma_occ=cfg.em_sigma_occ,
-                   label_penalty=cfg.em_label_penalty, iterations=cfg.em_iterations,
-                   seed=cfg.seed)
+    def from_config(cls, cfg, voxel: float = 0.2) -> EMVoxelFusion:
+        """From a :class:`mapweave.config.FusionConfig` and the maps' voxel size."""
+        return cls(voxel=voxel, radius=cfg.em_radius_m, sigma_pos=cfg.em_sigma_m,
+                   sigma_occ=cfg.em_sigma_occ, label_penalty=cfg.em_label_penalty,
+                   iterations=cfg.em_iterations, seed=cfg.seed)
+
+    def to_lattice(self, m: VoxelMapArrays, T: np.ndarray) -> VoxelMapArrays:
+        """Φ(m) snapped to the global lattice; of voxels sharing a cell the most occupied stays."""
+        ijk = cell_index(transform_points(np.asarray(T, dtype=np.float64), m.centers), self.voxel)
+        keys = encode(ijk)
+        order = np.lexsort((-m.occupancy, keys))
+        _, first = np.unique(keys[order], return_index=True)
+        keep = order[first]
+        return VoxelMapArrays(centers_of(ijk[keep], self.voxel), m.occupancy[keep],
+                              m.class_probs[keep])
 
     def fuse_sequence(self, maps: list[tuple[VoxelMapArrays, np.ndarray]]
                       ) -> tuple[VoxelMapArrays, list[FusionStats]]:
         """Eq. (10): start from the first map and fuse the others one by one in this order."""
         if not maps:
             raise InputError("no maps to fuse", field="maps")
-        first, T0 = maps[0]
-        fused, stats = first.transformed(T0), []
+        fused, stats = self.to_lattice(*maps[0]), []
         for m, T in maps[1:]:
             fused, s = self.fuse(fused, m, T)
             stats.append(s)
@@ -138,81 +163,100 @@ class EMVoxelFusion:
 
     def fuse(self, global_map: VoxelMapArrays, incoming: VoxelMapArrays,
              T_global_incoming: np.ndarray) -> tuple[VoxelMapArrays, FusionStats]:
-        """Fuse ``incoming`` (in its own frame) into ``global_map``; returns the new map."""
+        """Fuse ``incoming`` (in its own frame) into ``global_map`` (on the lattice)."""
         if global_map.class_probs.shape[1] != incoming.class_probs.shape[1]:
             raise InputError(f"class counts differ: {global_map.class_probs.shape[1]} vs "
                              f"{incoming.class_probs.shape[1]}", field="class_probs")
-        tree = cKDTree(global_map.centers)
-        g_labels, in_labels = global_map.labels, incoming.labels
+        table = KeyTable(encode(cell_index(global_map.centers, self.voxel)))
+        ctx = (table, global_map, global_map.labels)
+        in_labels = incoming.labels
         T = np.asarray(T_global_incoming, dtype=np.float64)
-        T_corr = self._refine_alignment(tree, global_map, g_labels, incoming, in_labels, T)
-        T = T_corr @ T
-        centers = transform_points(T, incoming.centers)
-        cost, idx = self._e_step(tree, global_map, g_labels, centers, incoming, in_labels)
-        return self._m_step(global_map, incoming, centers, cost[:, 0], idx[:, 0], T_corr)
+        T_corr = self._refine_alignment(ctx, incoming, in_labels, T)
+        centers = transform_points(T_corr @ T, incoming.centers)
+        cost, idx = self._e_step(ctx, centers, incoming.occupancy, in_labels)
+        best = np.argmin(cost, axis=1)
+        rows = np.arange(len(cost))
+        return self._m_step(table, global_map, incoming, centers, cost[rows, best],
+                            idx[rows, best], T_corr)
 
-    def _e_step(self, tree, gmap, g_labels, centers, inc, in_labels, subset=None):
-        """Candidate global voxels (n, k) and their descriptor cost D (inf where none)."""
-        sel = slice(None) if subset is None else subset
-        dist, idx = tree.query(centers, k=self.k, distance_upper_bound=self.radius,
-                               workers=self.workers)
-        dist, idx = dist.reshape(len(centers), -1), idx.reshape(len(centers), -1)
-        valid = idx < len(gmap)
-        safe = np.where(valid, idx, 0)
-        dv = gmap.occupancy[safe] - inc.occupancy[sel][:, None]
-        mismatch = g_labels[safe] != in_labels[sel][:, None]
-        cost = ((dist / self.sigma_pos) ** 2 + (dv / self.sigma_occ) ** 2
-                + self.label_penalty * mismatch)
-        cost = np.where(valid, cost, np.inf)
-        order = np.argsort(cost, axis=1)
-        return np.take_along_axis(cost, order, 1), np.take_along_axis(safe, order, 1)
+    def _e_step(self, ctx, centers, occ, labels):
+        """Candidate global rows (n, 8), -1 where none, and their eq. (14) cost (inf there)."""
+        table, gmap, g_labels = ctx
+        v = self.voxel
+        base = np.floor(centers / v - 0.5).astype(np.int64)
+        base_key = encode(base)
+        order = np.argsort(base_key)
+        sorted_key = base_key[order]
+        frac = (centers / v - 0.5 - base).astype(np.float32)  # position inside the cube, [0, 1)
+        cost = np.empty((len(centers), 8), dtype=np.float32)
+        idx = np.empty((len(centers), 8), dtype=np.int64)
+        occ = occ / np.float32(self.sigma_occ)
+        g_occ = gmap.occupancy / np.float32(self.sigma_occ)
+        scale = np.float32((v / self.sigma_pos) ** 2)
+        r2 = np.float32((self.radius / v) ** 2)
+        for c, d in enumerate(_CUBE):
+            hit = np.empty(len(centers), dtype=np.int64)
+            hit[order] = table.find(sorted_key + offset_key(d))
+            diff = frac - np.asarray(d, dtype=np.float32)
+            d2 = np.einsum("ni,ni->n", diff, diff)  # squared distance in voxel units
+            h = np.maximum(hit, 0)
+            col = d2 * scale + (g_occ[h] - occ) ** 2 + np.float32(self.label_penalty) * (
+                g_labels[h] != labels)
+            cost[:, c] = np.where((hit >= 0) & (d2 <= r2), col, np.inf)
+            idx[:, c] = hit
+        return cost, idx
 
-    def _refine_alignment(self, tree, gmap, g_labels, inc, in_labels, T) -> np.ndarray:
+    def _refine_alignment(self, ctx, inc, in_labels, T) -> np.ndarray:
         """EM-ICP correction (4x4, global frame) from soft responsibilities on a subsample."""
         T_corr = np.eye(4)
-        if self.iterations == 0:
+        n = len(inc)
+        if self.iterations == 0 or n < 3:
             return T_corr
         rng = np.random.default_rng(self.seed)
-        n = len(inc)
         sub = rng.choice(n, self.sample, replace=False) if n > self.sample else np.arange(n)
-        d_out = (self.radius / self.sigma_pos) ** 2
+        gmap = ctx[1]
         for _ in range(self.iterations):
             c = transform_points(T_corr @ T, inc.centers[sub])
-            cost, idx = self._e_step(tree, gmap, g_labels, c, inc, in_labels, sub)
-            r = np.exp(-0.5 * cost)
-            r = r / (r.sum(axis=1, keepdims=True) + np.exp(-0.5 * d_out))
+            cost, idx = self._e_step(ctx, c, inc.occupancy[sub], in_labels[sub])
+            r = np.exp(-0.5 * cost.astype(np.float64))
+            r /= r.sum(axis=1, keepdims=True) + np.exp(-0.5 * self.d_out)
             w = r.sum(axis=1)
             ok = w > 1e-6
             if ok.sum() < 3:
                 break
-            target = np.einsum("nk,nki->ni", r[ok], gmap.centers[idx[ok]]) / w[ok, None]
-            step, _ = umeyama(c[ok], target, w[ok])
+            target = np.einsum("nk,nki->ni", r[ok], gmap.centers[np.maximum(idx[ok], 0)])
+            step, _ = umeyama(c[ok], target / w[ok, None], w[ok])
             T_corr = step @ T_corr
-            if np.linalg.norm(step[:3, 3]) < 1e-4 and np.allclose(step[:3, :3], np.eye(3), atol=1e-6):
+            if np.linalg.norm(step[:3, 3]) < 1e-4 and np.allclose(step[:3, :3], np.eye(3),
+                                                                  atol=1e-6):
                 break
         log.debug("EM alignment correction: %s", T_corr[:3, 3])
         return T_corr
 
-    def _m_step(self, gmap, inc, centers, best_cost, best_idx, T_corr):
+    def _m_step(self, table, gmap, inc, centers, best_cost, best_idx, T_corr):
         """Hard association from the E-step, eq. (18)-(20) on the pairs, append the rest."""
-        d_out = (self.radius / self.sigma_pos) ** 2
-        cand = np.flatnonzero(best_cost < d_out)
-        # one incoming voxel per global voxel: the cheapest
+        cand = np.flatnonzero(best_cost < self.d_out)
         order = cand[np.argsort(best_cost[cand], kind="stable")]
-        _, first = np.unique(best_idx[order], return_index=True)
+        _, first = np.unique(best_idx[order], return_index=True)  # cheapest per global voxel
         j = order[first]
         i = best_idx[j]
-        duplicates = len(cand) - len(j)
-        unmatched = np.setdiff1d(np.arange(len(inc)), cand, assume_unique=True)
-        occ = gmap.occupancy.copy()
-        probs = gmap.class_probs.copy()
-        before = probs[i].argmax(axis=1)
+        free = np.ones(len(inc), dtype=bool)
+        free[cand] = False
+        ijk = cell_index(centers[free], self.voxel)
+        keys = encode(ijk)
+        new_cells = table.find(keys) < 0  # a taken cell means a duplicate of a global voxel
+        _, uniq = np.unique(keys[new_cells], return_index=True)
+        new = np.flatnonzero(free)[np.flatnonzero(new_cells)[uniq]]
+        new_ijk = ijk[np.flatnonzero(new_cells)[uniq]]
+        before = gmap.class_probs[i].argmax(axis=1)
+        occ = np.concatenate([gmap.occupancy, inc.occupancy[new]])
+        probs = np.concatenate([gmap.class_probs, inc.class_probs[new]])
         occ[i] = fuse_occupancy(occ[i], inc.occupancy[j])
         probs[i] = fuse_class_probs(probs[i], inc.class_probs[j])
-        fused = VoxelMapArrays(np.concatenate([gmap.centers, centers[unmatched]]),
-                               np.concatenate([occ, inc.occupancy[unmatched]]),
-                               np.concatenate([probs, inc.class_probs[unmatched]]))
-        stats = FusionStats(matched=len(j), added=len(unmatched), duplicates=duplicates,
+        fused = VoxelMapArrays(np.concatenate([gmap.centers, centers_of(new_ijk, self.voxel)]),
+                               occ, probs)
+        stats = FusionStats(matched=len(j), added=len(new),
+                            duplicates=len(inc) - len(j) - len(new),
                             T_correction=T_corr, pairs=np.column_stack([i, j]),
                             label_changed=int(np.sum(before != probs[i].argmax(axis=1))))
         return fused, stats
