@@ -33,14 +33,17 @@ def _check_inputs(m, points, T, probabilities, mask):
                          field="T_map_sensor")
     if probabilities is not None:
         probabilities = np.asarray(probabilities)
-        if probabilities.shape != (len(pts), m.num_classes):
-            raise InputError(f"expected ({len(pts)}, {m.num_classes}) class probabilities, got "
-                             f"{probabilities.shape}", field="probabilities")
-        if mask is None:
-            mask = np.ones(len(pts), dtype=bool)
-        mask = np.asarray(mask, dtype=bool).reshape(-1)
+        mask = (np.ones(len(pts), dtype=bool) if mask is None
+                else np.asarray(mask, dtype=bool).reshape(-1))
         if len(mask) != len(pts):
             raise InputError(f"mask has {len(mask)} entries for {len(pts)} points", field="mask")
+        rows = (len(pts), int(mask.sum()))
+        if probabilities.ndim != 2 or probabilities.shape[1] != m.num_classes or \
+                probabilities.shape[0] not in rows:
+            raise InputError(f"expected ({len(pts)} or {rows[1]} masked, {m.num_classes}) class "
+                             f"probabilities, got {probabilities.shape}", field="probabilities")
+        if probabilities.shape[0] == len(pts) and rows[1] < len(pts):
+            probabilities = probabilities[mask]  # keep the masked rows only (compact form)
     return pts, T, probabilities, mask
 
 
@@ -114,5 +117,5 @@ def integrate_scan(m, points, T_map_sensor=None, probabilities=None, mask=None) 
         sel = mask[hit]
         if sel.any():
             keys = hashgrid.pack_keys(hit_ijk[sel])
-            _semantic_update(m, keys, probabilities[hit][sel])
+            _semantic_update(m, keys, probabilities[(mask & hit)[mask]])
     m.scans += 1
