@@ -58,7 +58,7 @@ def test_solitary_points_skip_and_reference_modes():
     skip = map_quality(cloud)
     assert skip.solitary == 10
     only_plane = map_quality(plane)
-    assert skip.mpv == pytest.approx(only_plane.mpv, rel=1e-3)  # RANSAC draws differ
+    assert skip.mpv == pytest.approx(only_plane.mpv, rel=1e-9)
     assert skip.mme == pytest.approx(only_plane.mme, rel=1e-9)
     ref = map_quality(cloud, solitary="reference")
     n = len(cloud)

@@ -23,8 +23,10 @@ A neighbourhood whose covariance is singular (an exactly flat or collinear patch
 -inf; such points are left out of MME (counted in ``degenerate``), as the reference does.
 Approximation: RANSAC here draws ``hypotheses`` samples per point (the least-squares plane being
 one of them) instead of PCL's adaptive number, so on very noisy patches the chosen plane can
-differ slightly from PCL's. The computation is vectorised over neighbour pairs (cKDTree, then
-``np.bincount`` sums), in chunks of points to bound memory.
+differ slightly from PCL's (hypotheses are drawn from a per-point seeded generator, so results
+do not depend on chunking or threads). Neighbour pairs come from a cKDTree in chunks of points
+(bounding memory); the per-point statistics run in a numba kernel over all cores (compiled on
+first use and cached on disk).
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -74,101 +77,145 @@ def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     return out / counts[:, None]
 
 
-def _moments(i, off, m, w=None):
-    """Per-point count, mean and covariance of neighbour offsets (weights w optional)."""
-    n = np.bincount(i, weights=w, minlength=m)
-    s1 = np.stack([np.bincount(i, weights=off[:, a] if w is None else off[:, a] * w, minlength=m)
-                   for a in range(3)], axis=1)
-    s2 = np.empty((m, 3, 3))
-    for a in range(3):
-        for b in range(a, 3):
-            prod = off[:, a] * off[:, b]
-            s2[:, a, b] = s2[:, b, a] = np.bincount(i, weights=prod if w is None else prod * w,
-                                                    minlength=m)
-    safe = np.maximum(n, 1e-300)[:, None]
-    mu = s1 / safe
-    cov = s2 / safe[:, :, None] - mu[:, :, None] * mu[:, None, :]
-    return n, mu, cov
+def _xorshift(state):
+    state ^= (state << np.uint64(13)) & np.uint64(0xFFFFFFFFFFFFFFFF)
+    state ^= state >> np.uint64(7)
+    state ^= (state << np.uint64(17)) & np.uint64(0xFFFFFFFFFFFFFFFF)
+    return state
 
 
-def _plane_distance(i, offs, normal, anchor):
-    """|distance| of every pair's offset to its point's plane (1-D gathers: faster than 2-D)."""
-    c = np.einsum("ij,ij->i", anchor, normal)
-    d = offs[0] * normal[:, 0][i]
-    d += offs[1] * normal[:, 1][i]
-    d += offs[2] * normal[:, 2][i]
-    d -= c[i]
-    return np.abs(d, out=d)
+def _plane_fit(off, thr, nrm, anc, use_all):
+    """Mean and covariance eigen-decomposition of the rows within ``thr`` of a plane (or all)."""
+    n = off.shape[0]
+    sx = sy = sz = 0.0
+    cnt = 0
+    for r in range(n):
+        if use_all or abs((off[r, 0] - anc[0]) * nrm[0] + (off[r, 1] - anc[1]) * nrm[1]
+                          + (off[r, 2] - anc[2]) * nrm[2]) <= thr:
+            sx += off[r, 0]
+            sy += off[r, 1]
+            sz += off[r, 2]
+            cnt += 1
+    mu = np.array([sx / cnt, sy / cnt, sz / cnt])
+    cov = np.zeros((3, 3))
+    for r in range(n):
+        if use_all or abs((off[r, 0] - anc[0]) * nrm[0] + (off[r, 1] - anc[1]) * nrm[1]
+                          + (off[r, 2] - anc[2]) * nrm[2]) <= thr:
+            dx, dy, dz = off[r, 0] - mu[0], off[r, 1] - mu[1], off[r, 2] - mu[2]
+            cov[0, 0] += dx * dx
+            cov[0, 1] += dx * dy
+            cov[0, 2] += dx * dz
+            cov[1, 1] += dy * dy
+            cov[1, 2] += dy * dz
+            cov[2, 2] += dz * dz
+    cov[1, 0], cov[2, 0], cov[2, 1] = cov[0, 1], cov[0, 2], cov[1, 2]
+    evals, evecs = np.linalg.eigh(cov / cnt)
+    return mu, np.ascontiguousarray(evecs[:, 0]), evals
 
 
-def _ransac_plane(i, off, start, count, mu, normal0, thr, hypotheses, rng):
-    """Best-of-H plane per point (hypothesis 0: the least-squares plane) by inlier count."""
-    m = len(count)
-    normals = np.empty((hypotheses, m, 3))
-    anchors = np.empty((hypotheses, m, 3))
-    normals[0], anchors[0] = normal0, mu
-    for h in range(1, hypotheses):
-        pick = start[:, None] + (rng.random((m, 3)) * count[:, None]).astype(np.int64)
-        a, b, c = off[pick[:, 0]], off[pick[:, 1]], off[pick[:, 2]]
-        nrm = np.cross(b - a, c - a)
-        length = np.linalg.norm(nrm, axis=1, keepdims=True)
-        normals[h] = np.where(length > 1e-12, nrm / np.maximum(length, 1e-300), normal0)
-        anchors[h] = np.where(length > 1e-12, a, mu)
-    best_n = np.zeros(m, dtype=np.int64) - 1
-    best_h = np.zeros(m, dtype=np.int64)
-    offs = [np.ascontiguousarray(off[:, a]) for a in range(3)]
+def _inliers(off, nrm, anc, thr):
+    cnt = 0
+    for r in range(off.shape[0]):
+        d = ((off[r, 0] - anc[0]) * nrm[0] + (off[r, 1] - anc[1]) * nrm[1]
+             + (off[r, 2] - anc[2]) * nrm[2])
+        if abs(d) <= thr:
+            cnt += 1
+    return cnt
+
+
+def _point_scores(off, thr, hypotheses, state, reference):
+    """Entropy and plane variance of one neighbourhood (offsets from the query point)."""
+    n = off.shape[0]
+    zero = np.zeros(3)
+    mu, normal0, evals = _plane_fit(off, 0.0, zero, zero, True)
+    det = 1.0
+    for e in evals:
+        det *= max(e, 0.0) * TWO_PI_E
+    ent = 0.5 * np.log(det) if det > 0 else -np.inf
+    best, best_n, best_a = -1, normal0, mu
     for h in range(hypotheses):
-        d = _plane_distance(i, offs, normals[h], anchors[h])
-        n_in = np.bincount(i, weights=(d <= thr).astype(np.float64), minlength=m).astype(np.int64)
-        better = n_in > best_n
-        best_n[better], best_h[better] = n_in[better], h
-    rows = np.arange(m)
-    return normals[best_h, rows], anchors[best_h, rows], best_n
-
-
-def _top_quarter_mean(i, dist, start, count, reference: bool):
-    """Mean of the largest quarter of ``dist`` within each point's group of pairs."""
-    scale = dist.max(initial=0.0) * (1 + 1e-9) + 1e-12
-    order = np.argsort(i + dist / scale, kind="stable")
-    ds = dist[order]
-    rank = np.arange(len(ds)) - start[i[order]]  # ascending rank inside the group
-    n = count[i[order]]
+        if h == 0:
+            nrm, anc = normal0, mu
+        else:
+            state = _xorshift(state)
+            i0 = np.int64(state % np.uint64(n))
+            state = _xorshift(state)
+            i1 = np.int64(state % np.uint64(n))
+            state = _xorshift(state)
+            i2 = np.int64(state % np.uint64(n))
+            anc = off[i0].copy()
+            nrm = np.cross(off[i1] - anc, off[i2] - anc)
+            length = np.sqrt(nrm[0] ** 2 + nrm[1] ** 2 + nrm[2] ** 2)
+            if length < 1e-12:
+                continue
+            nrm = nrm / length
+        cnt = _inliers(off, nrm, anc, thr)
+        if cnt > best:
+            best, best_n, best_a = cnt, nrm, anc
+    if best < 3:
+        return ent, np.nan, state
+    centre, normal, _ = _plane_fit(off, thr, best_n, best_a, False)
+    dist = np.empty(n)
+    for r in range(n):
+        dist[r] = abs((off[r, 0] - centre[0]) * normal[0] + (off[r, 1] - centre[1]) * normal[1]
+                      + (off[r, 2] - centre[2]) * normal[2])
+    dist.sort()
+    q = n // 4
     if reference:
-        q = count // 4
-        keep = rank >= 3 * (n // 4)
-        sums = np.bincount(i[order], weights=np.where(keep, ds, 0.0), minlength=len(count))
-        return sums / np.maximum(q, 1)
-    k = -(-count // 4)  # ceil(n / 4)
-    keep = rank >= n - k[i[order]]
-    sums = np.bincount(i[order], weights=np.where(keep, ds, 0.0), minlength=len(count))
-    return sums / np.maximum(k, 1)
+        return ent, dist[3 * q:].sum() / max(q, 1), state
+    k = n - (n + 3) // 4  # keep the ceil(n / 4) largest
+    return ent, dist[k:].mean(), state
 
 
-def _chunk_scores(tree, pts, lo, hi, radius, thr, hypotheses, rng, reference):
+def _scores_loop(start, count, nbr, pts, base, thr, hypotheses, seed, min_neighbors, reference):
+    m = len(count)
+    ent = np.full(m, np.nan)
+    pv = np.full(m, np.nan)
+    for k in numba.prange(m):
+        n = count[k]
+        if n - 1 < min_neighbors:
+            continue
+        rows = np.sort(nbr[start[k]:start[k] + n])  # order-free: same draws in any tree
+        off = pts[rows] - pts[base + k]
+        state = np.uint64(seed) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(base + k + 1)
+        ent[k], pv[k], _ = _point_scores(off, thr, hypotheses, _xorshift(state), reference)
+    return ent, pv
+
+
+def _group_by_row(i, j, start, m):
+    """Counting sort: the j's of each row i, contiguous from ``start[i]``."""
+    fill = start.copy()
+    out = np.empty(len(j), dtype=np.int64)
+    for p in range(len(i)):
+        out[fill[i[p]]] = j[p]
+        fill[i[p]] += 1
+    return out
+
+
+_KERNELS: dict[str, object] = {}
+
+
+def _kernel():
+    """Compile the per-point loop with numba once per process (cached on disk by numba)."""
+    if not _KERNELS:
+        jit = numba.njit(cache=True)
+        g = globals()
+        for name in ("_xorshift", "_plane_fit", "_inliers", "_point_scores"):
+            g[name] = jit(g[name])
+        _KERNELS["loop"] = numba.njit(cache=True, parallel=True)(_scores_loop)
+        _KERNELS["group"] = jit(_group_by_row)
+    return _KERNELS["loop"], _KERNELS["group"]
+
+
+def _chunk_scores(tree, pts, lo, hi, radius, thr, hypotheses, seed, min_neighbors, reference):
     pairs = cKDTree(pts[lo:hi]).sparse_distance_matrix(tree, radius, output_type="ndarray")
-    order = np.argsort(pairs["i"], kind="stable")
-    i, j = pairs["i"][order], pairs["j"][order]
-    m = hi - lo
-    off = pts[j] - pts[lo + i]
-    count = np.bincount(i, minlength=m)
+    loop, group = _kernel()
+    i, j = np.ascontiguousarray(pairs["i"]), np.ascontiguousarray(pairs["j"])
+    count = np.bincount(i, minlength=hi - lo)
     start = np.concatenate([[0], np.cumsum(count)[:-1]])
-    _, mu, cov = _moments(i, off, m)
-    evals, evecs = np.linalg.eigh(cov)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        det = np.prod(np.clip(evals, 0.0, None) * TWO_PI_E, axis=1)
-        entropy = np.where(det > 0, 0.5 * np.log(det), -np.inf)
-    normal, anchor, n_in = _ransac_plane(i, off, start, count, mu, evecs[:, :, 0], thr,
-                                         hypotheses, rng)
-    offs = [np.ascontiguousarray(off[:, a]) for a in range(3)]
-    inlier = _plane_distance(i, offs, normal, anchor) <= thr
-    n_w, mu_w, cov_w = _moments(i, off, m, inlier.astype(np.float64))
-    ok = n_w >= 3
-    refit = np.linalg.eigh(np.where(ok[:, None, None], cov_w, cov))[1][:, :, 0]
-    centre = np.where(ok[:, None], mu_w, mu)
-    dist = _plane_distance(i, offs, refit, centre)
-    pv = _top_quarter_mean(i, dist, start, count, reference)
-    pv[n_in < 3] = np.nan  # no plane with 3 inliers: the reference's "could not fit"
-    return count - 1, entropy, pv
+    nbr = group(i, j, start, hi - lo)
+    ent, pv = loop(start, count, nbr, pts, lo, thr, hypotheses, seed, min_neighbors, reference)
+    return count - 1, ent, pv
 
 
 def map_quality(
@@ -179,7 +226,7 @@ def map_quality(
     solitary: str = "skip",
     plane_threshold: float = 0.01,
     hypotheses: int = 8,
-    chunk: int = 20000,
+    chunk: int = 100_000,
     seed: int = 0,
     keep_per_point: bool = False,
 ) -> MapQuality:
@@ -192,7 +239,6 @@ def map_quality(
         raise InputError(f"solitary must be 'skip' or 'reference', got {solitary!r}")
     if radius <= 0:
         raise InputError(f"radius must be positive, got {radius}", field="radius")
-    rng = np.random.default_rng(seed)
     tree = cKDTree(pts)
     n = len(pts)
     nbrs = np.empty(n, dtype=np.int64)
@@ -201,9 +247,9 @@ def map_quality(
     for lo in range(0, n, chunk):
         hi = min(lo + chunk, n)
         nbrs[lo:hi], ent[lo:hi], pv[lo:hi] = _chunk_scores(
-            tree, pts, lo, hi, radius, plane_threshold, hypotheses, rng, solitary == "reference")
+            tree, pts, lo, hi, radius, plane_threshold, hypotheses, seed, min_neighbors,
+            solitary == "reference")
     lonely = nbrs < min_neighbors
-    ent[lonely], pv[lonely] = np.nan, np.nan
     finite = np.isfinite(ent)
     degenerate = int(np.count_nonzero(~lonely & ~finite))
     if solitary == "reference":
