@@ -1,0 +1,138 @@
+"""Fusion speed: EM voxel fusion of two large maps, its growth with size, the pose graph.
+
+* ``fusion_2x{N}_wall`` / ``_cpu``: :class:`mapweave.fusion.em_fusion.EMVoxelFusion` fusing two
+  random lattice maps of N voxels each (19 classes, ~70% overlap, a 0.1 rad / 0.5 m relative
+  pose), against the conventional association step alone: a scipy cKDTree on the global map
+  plus a 1-NN query of all incoming voxels (no EM, no Bayes update). Target: 2 x 1 M in 5 s.
+* ``fusion_scaling_exponent``: slope of log(time) over log(N) for N = 1/8 .. 1 of the full
+  size (N log N gives slightly above 1); reference 1.0.
+* ``pose_graph_1000_loop``: batch Levenberg-Marquardt of
+  :class:`mapweave.graph.pose_graph.MultiAgentPoseGraph` on 1000 odometry poses plus one loop
+  closure (Cauchy kernel), against gtsam ISAM2 adding the same loop to a 1000-pose graph;
+  the design notes' reference figure is 40 ms.
+* ``map_message_bytes_per_voxel``: encoded size of a 1/8-size map against float32 raw arrays.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+
+import numpy as np
+
+
+def _random_map(n: int, rng, C: int = 19, v: float = 0.2):
+    from mapweave.fusion.em_fusion import VoxelMapArrays
+
+    side = int(np.ceil((n / 2) ** (1 / 3)))
+    cells = rng.choice(2 * side**3, n, replace=False)
+    ijk = np.column_stack(np.unravel_index(cells, (2 * side, side, side)))
+    q = rng.random((n, C), dtype=np.float32)
+    q /= q.sum(axis=1, keepdims=True)
+    return VoxelMapArrays((ijk + 0.5) * v, rng.uniform(0.5, 0.95, n), q)
+
+
+def _time_fusion(n: int, rng) -> tuple[float, float, float]:
+    """(wall s, cpu s, k-d tree reference wall s) for fusing two n-voxel maps."""
+    from scipy.spatial import cKDTree
+
+    from mapweave.fusion.em_fusion import EMVoxelFusion, VoxelMapArrays
+    from mapweave.geometry import inv, make_pose, so3_exp, transform_points
+
+    a, b = _random_map(n, rng), _random_map(n, rng)
+    T = make_pose(so3_exp([0, 0, 0.1]), [0.5, 0.3, 0.0])
+    b = VoxelMapArrays(transform_points(inv(T), b.centers), b.occupancy, b.class_probs)
+    t0, c0 = time.perf_counter(), time.process_time()
+    EMVoxelFusion().fuse(a, b, T)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    t0 = time.perf_counter()
+    cKDTree(a.centers).query(transform_points(T, b.centers), k=1, distance_upper_bound=0.3,
+                             workers=2)
+    return wall, cpu, time.perf_counter() - t0
+
+
+def _odometry_chain(n: int, rng) -> tuple[np.ndarray, np.ndarray]:
+    """Drifting odometry around a circle of n 1 m steps, and the true loop T_last_first."""
+    from mapweave.geometry import make_pose, se3_exp
+
+    step = make_pose(None, [1.0, 0, 0]) @ se3_exp([0, 0, 0, 0, 0, 2 * np.pi / n])
+    poses = [np.eye(4)]
+    for _ in range(n - 1):
+        poses.append(poses[-1] @ step @ se3_exp(np.r_[rng.normal(0, 0.01, 3),
+                                                      rng.normal(0, 0.001, 3)]))
+    return np.stack(poses), step
+
+
+def _time_pose_graph(n: int, rng) -> tuple[float, float]:
+    """(our batch LM s, gtsam ISAM2 loop-update s) for n poses and one loop closure."""
+    import gtsam
+
+    from mapweave.graph.pose_graph import EdgeKind, MultiAgentPoseGraph, PoseEdge
+
+    poses, loop_T = _odometry_chain(n, rng)
+    g = MultiAgentPoseGraph()
+    g.add_agent("a", poses)
+    g.add_edge(PoseEdge(("a", n - 1), ("a", 0), loop_T, EdgeKind.LOOP))
+    g.optimize()  # warm-up (imports, first allocation)
+    g2 = MultiAgentPoseGraph()
+    g2.add_agent("a", poses)
+    g2.add_edge(PoseEdge(("a", n - 1), ("a", 0), loop_T, EdgeKind.LOOP))
+    t0 = time.perf_counter()
+    g2.optimize()
+    ours = time.perf_counter() - t0
+
+    noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([0.005] * 3 + [0.05] * 3))
+    isam = gtsam.ISAM2()
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    graph.add(gtsam.PriorFactorPose3(0, gtsam.Pose3(poses[0]), noise))
+    for k in range(n):
+        values.insert(k, gtsam.Pose3(poses[k]))
+        if k:
+            graph.add(gtsam.BetweenFactorPose3(k - 1, k, gtsam.Pose3(np.linalg.inv(poses[k - 1])
+                                                                     @ poses[k]), noise))
+    isam.update(graph, values)
+    loop = gtsam.NonlinearFactorGraph()
+    loop.add(gtsam.BetweenFactorPose3(n - 1, 0, gtsam.Pose3(loop_T), noise))
+    t0 = time.perf_counter()
+    isam.update(loop, gtsam.Values())
+    isam.calculateEstimate()
+    return ours, time.perf_counter() - t0
+
+
+def _message_size(n: int, rng) -> float:
+    from mapweave.fusion.messages import MapMessage, encode_message
+
+    m = _random_map(n, rng)
+    return len(encode_message(MapMessage("uav1", 0, 0.2, m))) / n
+
+
+def run(quick: bool) -> list[dict]:
+    rng = np.random.default_rng(0)
+    machine = f"{platform.machine()} {platform.processor() or ''}".strip()
+    full = 200_000 if quick else 1_000_000
+    sizes = [full // 8, full // 4, full // 2, full]
+    times = {n: _time_fusion(n, rng) for n in sizes}
+    wall, cpu, kd = times[full]
+    slope = float(np.polyfit(np.log(sizes), np.log([times[n][0] for n in sizes]), 1)[0])
+    ours, isam = _time_pose_graph(1000, rng)
+    bpv = _message_size(full // 8, rng)
+    tag = f"2x{full // 1000}k"
+    return [
+        dict(name=f"fusion_{tag}_wall", value=wall, unit="s", reference="cKDTree 1-NN only",
+             reference_value=kd, ratio=wall / kd, machine=machine),
+        dict(name=f"fusion_{tag}_cpu", value=cpu, unit="s", reference="target (issue 6)",
+             reference_value=5.0 * full / 1_000_000, ratio=cpu / (5.0 * full / 1_000_000),
+             machine=machine),
+        dict(name="fusion_scaling_exponent", value=slope, unit="", reference="linear",
+             reference_value=1.0, ratio=slope, machine=machine),
+        dict(name="pose_graph_1000_loop", value=ours, unit="s", reference="gtsam ISAM2 update",
+             reference_value=isam, ratio=ours / isam, machine=machine),
+        dict(name="map_message_bytes_per_voxel", value=bpv, unit="B",
+             reference="float32 arrays", reference_value=92.0, ratio=bpv / 92.0,
+             machine=machine),
+    ]
+
+
+if __name__ == "__main__":
+    for row in run(quick=True):
+        print(row)
