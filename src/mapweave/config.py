@@ -208,6 +208,30 @@ class MappingConfig(Section):
     segmentation: SegmentationConfig = SegmentationConfig()
 
 
+class SimConfig(Section):
+    """Simulator (mapweave.sim): scenario, agents, sensors, IMU noise (Kalibr units)."""
+
+    scenario: str = Field("urban-canyon", description="urban-canyon | sparse | garage")
+    agents: int = Field(3, ge=1, description="number of agents")
+    seed: int = Field(0, description="world and noise seed")
+    duration: float = Field(60.0, ge=0.2, description="seconds per agent")
+    lidar: str | None = Field(None, description="vlp16 | hdl64 | os1-64 | mid360; None = the "
+                              "scenario's default")
+    camera_width: int = Field(640, ge=16, description="image width (px)")
+    camera_height: int = Field(480, ge=16, description="image height (px)")
+    camera_hfov_deg: float = Field(80.0, gt=10, lt=170, description="horizontal field of view")
+    camera_rate: float = Field(10.0, gt=0, description="frames per second (<= LiDAR rate)")
+    camera_offset: float = Field(0.023, ge=0, lt=0.1, description="camera stamp - sweep stamp")
+    imu_rate: float = Field(200.0, gt=0, description="IMU samples per second")
+    imu_gyro_noise: float = Field(2.0e-4, ge=0, description="rad/s/sqrt(Hz)")
+    imu_accel_noise: float = Field(2.0e-3, ge=0, description="m/s^2/sqrt(Hz)")
+    imu_gyro_bias_walk: float = Field(2.0e-5, ge=0, description="rad/s^2/sqrt(Hz)")
+    imu_accel_bias_walk: float = Field(3.0e-4, ge=0, description="m/s^3/sqrt(Hz)")
+    imu_gyro_bias_init: float = Field(2.0e-3, ge=0, description="initial gyro bias sigma")
+    imu_accel_bias_init: float = Field(2.0e-2, ge=0, description="initial accel bias sigma")
+    workers: int = Field(2, ge=1, description="processes (agents run in parallel)")
+
+
 class MapweaveConfig(Section):
     """The whole configuration. Stages add their section here as they arrive."""
 
@@ -218,6 +242,7 @@ class MapweaveConfig(Section):
     sync: SyncConfig = SyncConfig()
     odometry: OdometryConfig = OdometryConfig()
     mapping: MappingConfig = MappingConfig()
+    sim: SimConfig = SimConfig()
 
 
 def _deep_update(base: dict, update: Mapping) -> dict:

@@ -5,6 +5,6 @@ the command functions so ``mapweave --help`` stays instant. To add a command, ad
 to ``COMMAND_MODULES`` (the order is the order of ``--help``).
 """
 
-from mapweave.commands import config_cmd, eval_cmd, info, perceive, report
+from mapweave.commands import config_cmd, eval_cmd, info, perceive, report, simulate
 
-COMMAND_MODULES = [info, config_cmd, eval_cmd, perceive, report]
+COMMAND_MODULES = [info, config_cmd, eval_cmd, perceive, report, simulate]

@@ -71,7 +71,7 @@ class AgentRecorder:
         return np.random.default_rng([self.seed, self.index, stream, k])
 
     def lidar_poses(self, t) -> np.ndarray:
-        return self.traj.poses(t) @ self.s.T_base_lidar
+        return np.einsum("nij,jk->nik", self.traj.poses(t), self.s.T_base_lidar)
 
     def tf_static(self) -> list[tuple[str, str, np.ndarray]]:
         T_lidar_cam = inv(self.s.camera.T_cam_lidar)

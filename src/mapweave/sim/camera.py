@@ -18,13 +18,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from mapweave.geometry import make_pose
-from mapweave.sim.raycast import cast_rays, surface_normals
-from mapweave.sim.shading import surface
+from mapweave.sim.raycast import cast_rays, normal_one
+from mapweave.sim.shading import surface_one, surface_tables
 from mapweave.sim.world import World
 from mapweave.types import CameraModel
 
+_GAMMA_LUT = (255.0 * np.linspace(0, 1, 4096) ** (1 / 2.2)).astype(np.float32)
 SUN = np.array([0.45, 0.25, 0.86]) / np.linalg.norm([0.45, 0.25, 0.86])
 
 
@@ -60,26 +62,52 @@ def render(world: World, cam: CameraModel, T_world_cam: np.ndarray, rays: np.nda
            max_range: float = 300.0) -> dict:
     """Linear radiance (H, W, 3), labels (H, W) uint8, range (H, W) float32 (inf = sky)."""
     rays = pixel_rays(cam) if rays is None else rays
-    dw = rays @ T_world_cam[:3, :3].T
-    o = T_world_cam[:3, 3]
+    dw = np.einsum("ij,kj->ik", rays, T_world_cam[:3, :3])  # not BLAS: slow for 3 columns
+    o = np.ascontiguousarray(T_world_cam[:3, 3], dtype=np.float64)
     t, ids = cast_rays(world, o, dw, max_range)
-    hit = ids >= 0
     a = world.finalize()
-    rad = np.empty((len(rays), 3))
-    el = np.clip(dw[~hit, 2], 0, 1)[:, None]
-    rad[~hit] = (1 - el) * np.array([0.75, 0.82, 0.90]) + el * np.array([0.35, 0.55, 0.85])
-    p = o + t[hit, None] * dw[hit]
-    n = surface_normals(world, ids[hit], p, dw[hit])
-    albedo, _, _ = surface(world, ids[hit], p, n)
-    light = 0.35 + 0.65 * np.clip(n @ SUN, 0, None)
-    indoor = world.is_indoor(p)
-    light[indoor] = 0.08 + 0.05 * np.abs(n[indoor, 2])
-    rad[hit] = albedo * light[:, None]
-    labels = np.full(len(rays), world.no_hit_class, dtype=np.uint8)
-    labels[hit] = a["classes"][ids[hit]]
+    n = len(rays)
+    rad = np.empty((n, 3))
+    labels = np.empty(n, dtype=np.uint8)
+    indoor = np.asarray(world.indoor_boxes, dtype=np.float64).reshape(-1, 6)
+    (mats, texids, params, alb, refl, drop, pcode, tex, tex_off, tex_w,
+     tex_h) = surface_tables(world)
+    _shade(o, dw, t, ids, a["kinds"], params, a["classes"], world.no_hit_class, indoor, SUN,
+           mats, texids, alb, refl, drop, pcode, tex, tex_off, tex_w, tex_h, rad, labels)
     shape = (cam.height, cam.width)
     return dict(radiance=rad.reshape(*shape, 3), labels=labels.reshape(shape),
                 range=t.astype(np.float32).reshape(shape))
+
+
+@njit(cache=True)
+def _shade(o, dw, t, ids, kinds, params, classes, no_hit, indoor, sun, mats, texids, alb, refl,
+           drop, pcode, tex, tex_off, tex_w, tex_h, rad, labels):
+    for r in range(ids.shape[0]):
+        i = ids[r]
+        dx, dy, dz = dw[r, 0], dw[r, 1], dw[r, 2]
+        if i < 0:
+            el = min(max(dz, 0.0), 1.0)
+            rad[r, 0] = 0.75 * (1 - el) + 0.35 * el
+            rad[r, 1] = 0.82 * (1 - el) + 0.55 * el
+            rad[r, 2] = 0.90 * (1 - el) + 0.85 * el
+            labels[r] = no_hit
+            continue
+        x, y, z = o[0] + t[r] * dx, o[1] + t[r] * dy, o[2] + t[r] * dz
+        nx, ny, nz = normal_one(kinds[i], params[i], x, y, z, dx, dy, dz)
+        c0, c1, c2, _, _ = surface_one(i, x, y, z, nx, ny, nz, mats, texids, params, alb, refl,
+                                       drop, pcode, tex, tex_off, tex_w, tex_h)
+        inside = False
+        for b in range(indoor.shape[0]):
+            if (indoor[b, 0] - 0.05 <= x <= indoor[b, 3] + 0.05
+                    and indoor[b, 1] - 0.05 <= y <= indoor[b, 4] + 0.05
+                    and indoor[b, 2] - 0.05 <= z <= indoor[b, 5] + 0.05):
+                inside = True
+        if inside:
+            light = 0.08 + 0.05 * abs(nz)
+        else:
+            light = 0.35 + 0.65 * max(0.0, nx * sun[0] + ny * sun[1] + nz * sun[2])
+        rad[r, 0], rad[r, 1], rad[r, 2] = c0 * light, c1 * light, c2 * light
+        labels[r] = classes[i]
 
 
 @dataclass
@@ -99,6 +127,7 @@ class AutoExposure:
         gain = wanted if self.gain is None else self.gain
         self.gain = gain + 0.6 * (wanted - gain)  # next frame's gain
         g = gain * float(np.exp(rng.normal(0, self.flicker)))
-        img = 255.0 * np.clip(g * radiance, 0, 1) ** (1 / 2.2)
-        img += rng.normal(0, self.read_noise, img.shape)
+        code = np.clip(g * radiance * (_GAMMA_LUT.size - 1), 0, _GAMMA_LUT.size - 1)
+        img = _GAMMA_LUT[code.astype(np.int32)]
+        img += rng.standard_normal(img.shape, dtype=np.float32) * np.float32(self.read_noise)
         return np.clip(np.rint(img), 0, 255).astype(np.uint8)

@@ -14,6 +14,8 @@ labelled ``sidewalk`` and its columns ``building`` (Cityscapes-19 has no indoor 
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 
 from mapweave.sim.raycast import cast_rays
@@ -47,6 +49,7 @@ def build(seed: int) -> Scene:
                 _buildings(b, x0, x1, 43.0, y1, nx=2, ny=1)
             else:
                 _buildings(b, x0, x1, y0, y1)
+    b.probe = copy.deepcopy(w)  # facades only: ray queries while signs are being added
     _facade_details(b)
     _street_furniture(b)
     plans = [
@@ -114,8 +117,8 @@ def _hall(b: Builder) -> None:
 
 def _facade_hit(b: Builder, origin, direction):
     """Hit point and outward normal of the facade seen from ``origin``, or None."""
-    t, pid = cast_rays(b.w, np.asarray(origin, float), np.asarray([direction], float), 12.0)
-    if pid[0] < 0 or b.w.classes[pid[0]] != b.cls("building"):
+    t, pid = cast_rays(b.probe, np.asarray(origin, float), np.asarray([direction], float), 12.0)
+    if pid[0] < 0 or b.probe.classes[pid[0]] != b.cls("building"):
         return None
     return np.asarray(origin, float) + t[0] * np.asarray(direction, float)
 

@@ -172,45 +172,50 @@ def _cast(orig, dirs, tmax, kinds, params, global_ids, lo, cell, nx, ny, start, 
         out_id[r] = bid
 
 
+@njit(cache=True, inline="always")
+def normal_one(k, p, x, y, z, dx, dy, dz):
+    """Unit normal of primitive (kind ``k``, params ``p``) at hit (x, y, z) of ray (dx, dy, dz)."""
+    nx = ny = nz = 0.0
+    if k == 0:
+        best, axis, sgn = 1e30, 0, 1.0
+        q = (x, y, z)
+        for a in range(3):
+            for sg, v in ((-1.0, p[a]), (1.0, p[a + 3])):
+                dd = abs(q[a] - v)
+                if dd < best:
+                    best, axis, sgn = dd, a, sg
+        if axis == 0:
+            nx = sgn
+        elif axis == 1:
+            ny = sgn
+        else:
+            nz = sgn
+    elif k == 1:
+        if abs(z - p[4]) < 1e-6:
+            nz = 1.0
+        elif abs(z - p[3]) < 1e-6:
+            nz = -1.0
+        else:
+            nx, ny = x - p[0], y - p[1]
+            nn = np.sqrt(nx * nx + ny * ny) + 1e-12
+            nx, ny = nx / nn, ny / nn
+    elif k == 2:
+        nx, ny, nz = (x - p[0]) / p[3], (y - p[1]) / p[3], (z - p[2]) / p[3]
+    else:
+        nx, ny, nz = p[3], p[4], p[5]
+        if nx * dx + ny * dy + nz * dz > 0:
+            nx, ny, nz = -nx, -ny, -nz
+    return nx, ny, nz
+
+
 @njit(cache=True)
 def _normals(ids, pts, dirs, kinds, params, out):
     for r in range(ids.shape[0]):
         i = ids[r]
-        if i < 0:
-            continue
-        p = params[i]
-        x, y, z = pts[r, 0], pts[r, 1], pts[r, 2]
-        nx = ny = nz = 0.0
-        k = kinds[i]
-        if k == 0:
-            best, axis, sgn = 1e30, 0, 1.0
-            for a in range(3):
-                for s, v in ((-1.0, p[a]), (1.0, p[a + 3])):
-                    dd = abs(pts[r, a] - v)
-                    if dd < best:
-                        best, axis, sgn = dd, a, s
-            if axis == 0:
-                nx = sgn
-            elif axis == 1:
-                ny = sgn
-            else:
-                nz = sgn
-        elif k == 1:
-            if abs(z - p[4]) < 1e-6:
-                nz = 1.0
-            elif abs(z - p[3]) < 1e-6:
-                nz = -1.0
-            else:
-                nx, ny = x - p[0], y - p[1]
-                nn = np.sqrt(nx * nx + ny * ny) + 1e-12
-                nx, ny = nx / nn, ny / nn
-        elif k == 2:
-            nx, ny, nz = (x - p[0]) / p[3], (y - p[1]) / p[3], (z - p[2]) / p[3]
-        else:
-            nx, ny, nz = p[3], p[4], p[5]
-            if nx * dirs[r, 0] + ny * dirs[r, 1] + nz * dirs[r, 2] > 0:
-                nx, ny, nz = -nx, -ny, -nz
-        out[r, 0], out[r, 1], out[r, 2] = nx, ny, nz
+        if i >= 0:
+            out[r, 0], out[r, 1], out[r, 2] = normal_one(
+                kinds[i], params[i], pts[r, 0], pts[r, 1], pts[r, 2], dirs[r, 0], dirs[r, 1],
+                dirs[r, 2])
 
 
 def cast_rays(world: World, origins: np.ndarray, dirs: np.ndarray,

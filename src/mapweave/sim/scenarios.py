@@ -48,6 +48,7 @@ class Builder:
         self.rng = rng
         self.ls = builtin(world.labelset)
         self.next_instance = 1
+        self.probe: World | None = None
 
     def cls(self, name: str) -> int:
         return self.ls.id_of(name)

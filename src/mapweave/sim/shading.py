@@ -34,16 +34,12 @@ def surface(world: World, ids: np.ndarray, points: np.ndarray,
 
     ``ids`` must all be valid primitive ids (no misses).
     """
-    a = world.finalize()
-    if "tex_data" not in a:
-        a.update(_pack_textures(world.textures))
     m = len(ids)
     albedo, refl, drop = np.empty((m, 3)), np.empty(m), np.empty(m)
     _surface_kernel(np.ascontiguousarray(ids, np.int64),
                     np.ascontiguousarray(points, np.float64),
-                    np.ascontiguousarray(normals, np.float64), a["materials"], a["texture_ids"],
-                    a["params"], _ALBEDO, _REFL, _DROP, _PCODE, a["tex_data"], a["tex_off"],
-                    a["tex_w"], a["tex_h"], albedo, refl, drop)
+                    np.ascontiguousarray(normals, np.float64), *surface_tables(world),
+                    albedo, refl, drop)
     return albedo, refl, drop
 
 
@@ -64,43 +60,59 @@ def _hash(x, y, z):
     return h - np.floor(h)
 
 
+@njit(cache=True, inline="always")
+def surface_one(i, x, y, z, nx, ny, nz, mats, texids, params, alb_t, refl_t, drop_t, pcode,
+                tex, tex_off, tex_w, tex_h):
+    """(r, g, b, reflectivity, dropout) of primitive ``i`` at (x, y, z) with normal n."""
+    m = mats[i]
+    c0, c1, c2 = alb_t[m, 0], alb_t[m, 1], alb_t[m, 2]
+    rf, dp = refl_t[m], drop_t[m]
+    pc = pcode[m]
+    if pc == 1 or pc == 2 or pc == 3:  # noise, asphalt, facade
+        h = _hash(x, y, z)
+        c0, c1, c2 = c0 * (0.82 + 0.36 * h), c1 * (0.82 + 0.36 * h), c2 * (0.82 + 0.36 * h)
+        rf = rf * (0.85 + 0.3 * h)
+    if pc == 3 and abs(nz) < 0.5:
+        s = y if abs(nx) > abs(ny) else x
+        fs = (s / 3.0) % 1.0
+        fz = ((z - 0.5) / 3.2) % 1.0
+        fd = (s / 12.0) % 1.0
+        if z > 3.7 and 0.2 < fs < 0.8 and 0.25 < fz < 0.8:
+            c0, c1, c2, rf, dp = GLASS_C[0], GLASS_C[1], GLASS_C[2], GLASS_R, GLASS_D
+        elif z < 2.3 and 0.44 < fd < 0.56:
+            c0, c1, c2 = DOOR[0], DOOR[1], DOOR[2]
+    t = texids[i]
+    if t >= 0:
+        p = params[i]
+        dx, dy, dz = x - p[0], y - p[1], z - p[2]
+        qx, qy, qz, ux, uy, uz = p[3], p[4], p[5], p[6], p[7], p[8]
+        if nx * qx + ny * qy + nz * qz > 0:  # front side
+            vx, vy, vz = qy * uz - qz * uy, qz * ux - qx * uz, qx * uy - qy * ux
+            uu = (dx * ux + dy * uy + dz * uz) / (2 * p[9]) + 0.5
+            vv = (dx * vx + dy * vy + dz * vz) / (2 * p[10]) + 0.5
+            w, hh = tex_w[t], tex_h[t]
+            col = min(max(int(uu * w), 0), w - 1)
+            row = min(max(int((1.0 - vv) * hh), 0), hh - 1)
+            k = tex_off[t] + row * w + col
+            c0, c1, c2 = tex[k, 0] / 255.0, tex[k, 1] / 255.0, tex[k, 2] / 255.0
+            rf = rf * (0.4 + 0.6 * (c0 + c1 + c2) / 3.0)  # dark ink reflects less
+    return min(c0, 1.0), min(c1, 1.0), min(c2, 1.0), min(rf, 1.0), dp
+
+
 @njit(cache=True)
 def _surface_kernel(ids, pts, nrm, mats, texids, params, alb_t, refl_t, drop_t, pcode, tex,
                     tex_off, tex_w, tex_h, albedo, refl, drop):
     for r in range(ids.shape[0]):
-        i = ids[r]
-        m = mats[i]
-        x, y, z = pts[r, 0], pts[r, 1], pts[r, 2]
-        c0, c1, c2 = alb_t[m, 0], alb_t[m, 1], alb_t[m, 2]
-        rf, dp = refl_t[m], drop_t[m]
-        pc = pcode[m]
-        if pc == 1 or pc == 2 or pc == 3:  # noise, asphalt, facade
-            h = _hash(x, y, z)
-            c0, c1, c2 = c0 * (0.82 + 0.36 * h), c1 * (0.82 + 0.36 * h), c2 * (0.82 + 0.36 * h)
-            rf = rf * (0.85 + 0.3 * h)
-        if pc == 3 and abs(nrm[r, 2]) < 0.5:
-            s = y if abs(nrm[r, 0]) > abs(nrm[r, 1]) else x
-            fs = (s / 3.0) % 1.0
-            fz = ((z - 0.5) / 3.2) % 1.0
-            fd = (s / 12.0) % 1.0
-            if z > 3.7 and 0.2 < fs < 0.8 and 0.25 < fz < 0.8:
-                c0, c1, c2, rf, dp = GLASS_C[0], GLASS_C[1], GLASS_C[2], GLASS_R, GLASS_D
-            elif z < 2.3 and 0.44 < fd < 0.56:
-                c0, c1, c2 = DOOR[0], DOOR[1], DOOR[2]
-        t = texids[i]
-        if t >= 0:
-            p = params[i]
-            dx, dy, dz = x - p[0], y - p[1], z - p[2]
-            nx, ny, nz, ux, uy, uz = p[3], p[4], p[5], p[6], p[7], p[8]
-            if nrm[r, 0] * nx + nrm[r, 1] * ny + nrm[r, 2] * nz > 0:  # front side
-                vx, vy, vz = ny * uz - nz * uy, nz * ux - nx * uz, nx * uy - ny * ux
-                uu = (dx * ux + dy * uy + dz * uz) / (2 * p[9]) + 0.5
-                vv = (dx * vx + dy * vy + dz * vz) / (2 * p[10]) + 0.5
-                w, hh = tex_w[t], tex_h[t]
-                col = min(max(int(uu * w), 0), w - 1)
-                row = min(max(int((1.0 - vv) * hh), 0), hh - 1)
-                k = tex_off[t] + row * w + col
-                c0, c1, c2 = tex[k, 0] / 255.0, tex[k, 1] / 255.0, tex[k, 2] / 255.0
-                rf = rf * (0.4 + 0.6 * (c0 + c1 + c2) / 3.0)  # dark ink reflects less
-        albedo[r, 0], albedo[r, 1], albedo[r, 2] = min(c0, 1.0), min(c1, 1.0), min(c2, 1.0)
-        refl[r], drop[r] = min(rf, 1.0), dp
+        c0, c1, c2, rf, dp = surface_one(ids[r], pts[r, 0], pts[r, 1], pts[r, 2], nrm[r, 0],
+                                         nrm[r, 1], nrm[r, 2], mats, texids, params, alb_t,
+                                         refl_t, drop_t, pcode, tex, tex_off, tex_w, tex_h)
+        albedo[r, 0], albedo[r, 1], albedo[r, 2], refl[r], drop[r] = c0, c1, c2, rf, dp
+
+
+def surface_tables(world: World) -> tuple:
+    """The arrays :func:`surface_one` needs after ``i, x, y, z, nx, ny, nz``."""
+    a = world.finalize()
+    if "tex_data" not in a:
+        a.update(_pack_textures(world.textures))
+    return (a["materials"], a["texture_ids"], a["params"], _ALBEDO, _REFL, _DROP, _PCODE,
+            a["tex_data"], a["tex_off"], a["tex_w"], a["tex_h"])
