@@ -29,11 +29,13 @@ def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     pts = np.asarray(points, dtype=np.float64)
     if len(pts) == 0:
         return pts.reshape(0, 3)
-    keys = np.floor(pts / voxel).astype(np.int64)
-    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    from mapweave.fusion.lattice import cell_index, encode
+
+    _, inverse, counts = np.unique(encode(cell_index(pts, voxel)), return_inverse=True,
+                                   return_counts=True)
     inverse = inverse.reshape(-1)
-    sums = np.zeros((len(counts), 3))
-    np.add.at(sums, inverse, pts)
+    sums = np.stack([np.bincount(inverse, weights=pts[:, k], minlength=len(counts))
+                     for k in range(3)], axis=1)
     return sums / counts[:, None]
 
 

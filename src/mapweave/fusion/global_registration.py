@@ -16,7 +16,6 @@ from __future__ import annotations
 import logging
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from mapweave.fusion.cloud import alignment_fitness, as_cloud, gicp_refine, voxel_downsample
 from mapweave.fusion.fpfh import compute_fpfh
@@ -26,16 +25,31 @@ from mapweave.fusion.robust import consistent_subset, ransac_rigid
 log = logging.getLogger(__name__)
 
 
-def mutual_matches(f_src: np.ndarray, f_tgt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Index pairs (i, j) where f_src[i] and f_tgt[j] are each other's nearest feature."""
+def mutual_matches(f_src: np.ndarray, f_tgt: np.ndarray, chunk: int = 2048
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (i, j) where f_src[i] and f_tgt[j] are each other's nearest feature.
+
+    Brute force in chunks (|a|^2 + |b|^2 - 2 a.b with BLAS): k-d trees are slow in 33-D.
+    """
     if len(f_src) == 0 or len(f_tgt) == 0:
         e = np.zeros(0, dtype=np.int64)
         return e, e
-    _, j = cKDTree(f_tgt).query(f_src)
-    _, i_back = cKDTree(f_src).query(f_tgt)
-    i = np.arange(len(f_src))
-    ok = i_back[j] == i
-    return i[ok], j[ok]
+    a, b = f_src.astype(np.float32), f_tgt.astype(np.float32)
+    nb = np.einsum("ij,ij->i", b, b)
+    fwd = np.empty(len(a), dtype=np.int64)
+    col_best = np.full(len(b), np.inf, dtype=np.float32)
+    col_arg = np.zeros(len(b), dtype=np.int64)
+    for s in range(0, len(a), chunk):
+        blk = a[s:s + chunk]
+        d = np.einsum("ij,ij->i", blk, blk)[:, None] + nb[None] - 2.0 * blk @ b.T
+        fwd[s:s + chunk] = np.argmin(d, axis=1)
+        r = np.argmin(d, axis=0)
+        m = d[r, np.arange(len(b))]
+        better = m < col_best
+        col_best[better], col_arg[better] = m[better], r[better] + s
+    i = np.arange(len(a))
+    ok = col_arg[fwd] == i
+    return i[ok], fwd[ok]
 
 
 class GlobalRegistration:

@@ -11,6 +11,7 @@ others (a greedy approximation of the maximum consistent clique).
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.distance import cdist
 
 from mapweave.fusion.cloud import batch_kabsch
 from mapweave.geometry import transform_points, umeyama
@@ -81,9 +82,7 @@ def consistent_subset(
     n = min(len(src), max_pairs)
     if n < min_keep:
         return np.arange(n)
-    ds = np.linalg.norm(src[:n, None] - src[None, :n], axis=2)
-    dt = np.linalg.norm(tgt[:n, None] - tgt[None, :n], axis=2)
-    adj = np.abs(ds - dt) < epsilon
+    adj = np.abs(cdist(src[:n], src[:n]) - cdist(tgt[:n], tgt[:n])) < epsilon
     np.fill_diagonal(adj, False)
     degree = adj.sum(axis=1)
     order = np.argsort(-degree)
