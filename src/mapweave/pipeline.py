@@ -1,0 +1,466 @@
+"""One agent end to end: reader, sync, odometry, keyframes, semantics, submaps, landmarks.
+
+:class:`AgentPipeline` reads as its steps (``run``): open the input, build the stages, then per
+synchronised scan: odometry, keyframe decision, semantic point cloud (scan projected into the
+synced camera frame, classes from the segmentation source), integration into the current
+keyframe's submap, and landmarks (OCR / detections) on keyframe images. A larger pipeline
+(several agents + fusion) extends it by overriding or adding steps, not by copying it.
+
+The pipeline never reads per-point ground-truth labels: ``Scan.labels`` is dropped at the input.
+Classes come only from camera images through the configured segmentation source
+(:mod:`mapweave.perception.segmentation_source`); for simulator input the ``labels`` source
+reads the simulator's per-frame label *images* (``label_images.npz`` beside the bag) through
+its confusion model. Without a camera or calibration the map is built without classes.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mapweave.config import MapweaveConfig
+from mapweave.errors import InputError
+from mapweave.types import CameraFrame, Keyframe, Landmark, Scan, Trajectory
+
+log = logging.getLogger(__name__)
+
+Progress = Callable[[int, int | None], None]  # (frames done, total frames or None)
+
+
+@dataclass
+class AgentResult:
+    """What one agent's run produced (plain data; :mod:`mapweave.session` writes it)."""
+
+    agent: str
+    input_path: Path
+    kind: str
+    trajectory: Trajectory
+    keyframes: list[Keyframe]
+    keyframe_frames: list[int]  # frame index (into trajectory) of each keyframe
+    submaps: object | None  # mapping.submaps.SubmapCollection
+    landmarks: list[Landmark]
+    diagnostics: list  # odometry FrameDiagnostics per frame
+    timings: dict[str, float]
+    notes: list[str] = field(default_factory=list)
+    ground_truth: Trajectory | None = None
+    labelset: str | None = None
+    image_topic: str | None = None
+    integrated_frames: int = 0
+    labelled_points: int = 0
+    wall_s: float = 0.0
+    ate: dict | None = None
+
+    @property
+    def frames(self) -> int:
+        return len(self.trajectory)
+
+    @property
+    def duration(self) -> float:
+        s = self.trajectory.stamps
+        return float(s[-1] - s[0]) if len(s) > 1 else 0.0
+
+    @property
+    def realtime_factor(self) -> float:
+        """Sensor time per wall-clock second (> 1 = faster than the sensor)."""
+        return self.duration / self.wall_s if self.wall_s > 0 else 0.0
+
+    @property
+    def degenerate_frames(self) -> list[int]:
+        return [d.index for d in self.diagnostics if d.degenerate]
+
+
+class _Timer(dict):
+    """Seconds summed per stage name."""
+
+    def add(self, name: str, t0: float) -> None:
+        self[name] = self.get(name, 0.0) + time.perf_counter() - t0
+
+
+class AgentPipeline:
+    """Single-agent mapping. ``mapping=False`` runs odometry (+ keyframes) only;
+    ``perception`` None = on when the input has a calibrated camera; ``every_frame`` integrates
+    every scan into the submaps (default: keyframe scans only)."""
+
+    def __init__(self, cfg: MapweaveConfig | None = None, *, agent: str | None = None,
+                 mapping: bool = True, perception: bool | None = None,
+                 every_frame: bool = False, max_frames: int | None = None,
+                 reader_options: dict | None = None) -> None:
+        self.cfg = cfg or MapweaveConfig()
+        self.agent = agent
+        self.mapping = mapping
+        self.perception = perception
+        self.every_frame = every_frame
+        self.max_frames = max_frames
+        self.reader_options = dict(reader_options or {})
+
+    @classmethod
+    def from_config(cls, cfg: MapweaveConfig, **kwargs) -> AgentPipeline:
+        return cls(cfg, **kwargs)
+
+    # ----------------------------------------------------------------- the steps
+    def run(self, input_path: str | Path, out: str | Path | None = None, *,
+            progress: Progress | None = None, overwrite: bool = False) -> AgentResult:
+        """Process ``input_path``; write a session folder to ``out`` when given."""
+        t_start = time.perf_counter()
+        self._open(input_path)
+        try:
+            self._build_stages()
+            for i, synced in enumerate(self._synced_scans()):
+                frame = self._odometry(synced)
+                is_kf = self._keyframe(frame, synced)
+                if self.mapping and (is_kf or self.every_frame):
+                    self._integrate(frame, synced, self._semantics(frame, synced))
+                if is_kf and self._perceive:
+                    self._landmarks(frame, synced)
+                if progress:
+                    progress(i + 1, self._total)
+        finally:
+            self.reader.close()
+        result = self._result(time.perf_counter() - t_start)
+        self._evaluate(result)
+        if out is not None:
+            self._write(result, out, overwrite)
+        return result
+
+    # ----------------------------------------------------------------- input
+    def _open(self, input_path: str | Path) -> None:
+        from mapweave.io import open_input
+
+        self.input_path = Path(input_path)
+        self.reader = open_input(self.input_path, **self._reader_kwargs())
+        if hasattr(self.reader, "require_lidar"):
+            self.reader.require_lidar()
+        self.kind = getattr(self.reader, "kind", "unknown")
+        n = len(self.reader) if hasattr(self.reader, "__len__") else None
+        self._total = min(n, self.max_frames) if n and self.max_frames else (n or self.max_frames)
+        self.notes: list[str] = []
+        self.timer = _Timer()
+
+    def _reader_kwargs(self) -> dict:
+        from mapweave.io.registry import detect
+
+        opts = dict(self.reader_options)
+        if detect(self.input_path).module == "mapweave.io.rosbag":
+            io = self.cfg.io
+            for key in ("lidar_topic", "imu_topic", "camera_topic"):
+                if opts.get(key) is None and getattr(io, key) is not None:
+                    opts[key] = getattr(io, key)
+            return {k: v for k, v in opts.items() if v is not None}
+        return {}
+
+    def _camera(self):
+        cam = self.reader.camera_model() if hasattr(self.reader, "camera_model") else None
+        return cam if cam is not None and cam.T_cam_lidar is not None else None
+
+    def _T_imu_lidar(self) -> np.ndarray | None:
+        st = getattr(self.reader, "static_transform", None)
+        if st is None:
+            return None
+        try:
+            return st("imu", "lidar")
+        except Exception:  # noqa: BLE001 - absent frames: the config's extrinsic applies
+            return None
+
+    # ----------------------------------------------------------------- stages
+    def _build_stages(self) -> None:
+        from mapweave.odometry import LidarInertialOdometry
+        from mapweave.sync import KeyframeSelector, Synchronizer
+
+        self.sync = Synchronizer.from_config(self.cfg)
+        self.odom = LidarInertialOdometry.from_config(self.cfg, T_imu_lidar=self._T_imu_lidar())
+        self.selector = KeyframeSelector.from_config(self.cfg)
+        self.keyframes: list[Keyframe] = []
+        self.keyframe_frames: list[int] = []
+        self.camera = self._camera()
+        self.integrated = self.labelled = 0
+        self.label_images = None
+        self.submaps = self._build_mapping() if self.mapping else None
+        self.segmentation = self._build_segmentation() if self.mapping else None
+        self._perceive = self._build_perception()
+
+    def _build_mapping(self):
+        from mapweave.mapping.submaps import SubmapCollection
+
+        return SubmapCollection.from_config(self.cfg)
+
+    def _build_segmentation(self):
+        """Projector + source, or None (occupancy-only map) with a logged reason."""
+        from mapweave.perception.projection import SemanticProjector
+        from mapweave.perception.segmentation_source import source_from_config
+
+        if not self._has_camera_stream():
+            self._note("no camera stream: the map gets occupancy only, no classes")
+            return None
+        source = source_from_config(self.cfg)
+        if self.cfg.mapping.segmentation.source == "labels":
+            self.label_images = _label_images(self.input_path)
+            if self.label_images is None:
+                self._note("segmentation source 'labels' needs label images (the simulator's "
+                           "label_images.npz beside the bag); none found: occupancy only")
+                return None
+            self.labelset = self.label_images.labelset
+        return source, SemanticProjector.from_config(self.cfg)
+
+    def _build_perception(self) -> bool:
+        if self.perception is False or not self._has_camera_stream():
+            return False
+        if self.camera is None:
+            self._note("camera frames without calibration (CameraInfo + T_cam_lidar): "
+                       "no landmarks")
+            return False
+        self.landmark_stage = _LandmarkStage(self.cfg.landmarks)
+        return True
+
+    def _has_camera_stream(self) -> bool:
+        topic = getattr(self.reader, "_topic_or_none", None)
+        return bool(topic and topic("camera"))
+
+    # ----------------------------------------------------------------- per frame
+    def _synced_scans(self) -> Iterator:
+        self.sync.expect_imu = self.cfg.odometry.use_imu and self.sync.expect_imu
+        n = 0
+        for s in self.sync.run(self._messages()):
+            yield s
+            n += 1
+            if self.max_frames and n >= self.max_frames:
+                return
+
+    def _messages(self) -> Iterator:
+        for msg in self.reader.messages():
+            if isinstance(msg, Scan):
+                msg.labels = msg.instances = None  # never let ground truth into the pipeline
+            elif isinstance(msg, CameraFrame):
+                msg.labels = self.label_images.at(msg.stamp) if self.label_images else None
+            yield msg
+
+    def _odometry(self, synced):
+        t0 = time.perf_counter()
+        frame = self.odom.process(synced)
+        self.timer.add("odometry", t0)
+        return frame
+
+    def _keyframe(self, frame, synced) -> bool:
+        if not self.selector.is_keyframe(frame.stamp, frame.T_world_lidar):
+            return False
+        i = len(self.odom.diagnostics) - 1
+        kf = Keyframe(index=len(self.keyframes), stamp=frame.stamp,
+                      T_world_lidar=frame.T_world_lidar.copy(), scan=frame.scan,
+                      image=synced.image)
+        self.keyframes.append(kf)
+        self.keyframe_frames.append(i)
+        if self.submaps is not None:
+            self.submaps.add(kf.index, kf.T_world_lidar)
+        return True
+
+    def _semantics(self, frame, synced):
+        """(probabilities (M, C) of the labelled points, mask (N,)), or (None, None)."""
+        if self.segmentation is None or synced.image is None:
+            return None, None
+        cam = synced.image.camera or self.camera
+        if cam is None or cam.T_cam_lidar is None:
+            self._note("camera frame without calibration: mapped without labels", once=True)
+            return None, None
+        if synced.image.labels is None and self.label_images is not None:
+            self._note(f"no label image for the camera frame at {synced.image.stamp:.3f}",
+                       once=True)
+            return None, None
+        t0 = time.perf_counter()
+        source, projector = self.segmentation
+        pts = _points_at_camera(frame.scan.points, self._relative_pose(frame, synced.image.stamp))
+        cloud = projector.label(pts, cam, source.probabilities(synced.image))
+        self.timer.add("semantics", t0)
+        return cloud.labelled_probabilities, cloud.mask
+
+    def _relative_pose(self, frame, t_cam: float) -> np.ndarray:
+        """``T_lidar(t_cam)^-1 T_lidar(t_scan)``: scan points into the LiDAR frame at the
+        camera time (constant-velocity extrapolation from the last two poses; approximate)."""
+        from mapweave.geometry import inv, se3_exp, se3_log
+
+        st, ps = self.odom._stamps, self.odom._poses
+        if len(st) < 2 or st[-1] <= st[-2]:
+            return np.eye(4)
+        twist = se3_log(inv(ps[-2]) @ ps[-1]) / (st[-1] - st[-2])
+        return inv(se3_exp(twist * (t_cam - st[-1])))
+
+    def _integrate(self, frame, synced, semantics) -> None:
+        if frame.diagnostics.lost or not self.keyframes:
+            return
+        t0 = time.perf_counter()
+        probs, mask = semantics
+        self.submaps.integrate(self.keyframes[-1].index, frame.scan.points,
+                               frame.T_world_lidar, probs, mask)
+        self.integrated += 1
+        self.labelled += 0 if mask is None else int(mask.sum())
+        self.timer.add("mapping", t0)
+
+    def _landmarks(self, frame, synced) -> None:
+        if synced.image is None:
+            return
+        t0 = time.perf_counter()
+        kf = self.keyframes[-1]
+        cam = synced.image.camera or self.camera
+        pts = _points_at_camera(frame.scan.points, self._relative_pose(frame, synced.image.stamp))
+        kf.landmarks.extend(self.landmark_stage.detect(
+            frame.scan.points, pts, synced.image, cam, kf.index, frame.T_world_lidar))
+        self.timer.add("landmarks", t0)
+
+    # ----------------------------------------------------------------- results
+    def _note(self, msg: str, once: bool = False) -> None:
+        if once and msg in self.notes:
+            return
+        log.warning("pipeline: %s", msg)
+        self.notes.append(msg)
+
+    def _result(self, wall_s: float) -> AgentResult:
+        res = self.odom.result()
+        if len(res.trajectory) == 0:
+            raise InputError("no scans in the input", path=self.input_path)
+        lms = self.landmark_stage.merged() if self._perceive else []
+        gt = self.reader.ground_truth() if hasattr(self.reader, "ground_truth") else None
+        if gt is None:
+            gt = _sim_ground_truth(self.input_path)
+        return AgentResult(
+            agent=self.agent or _agent_name(self.input_path), input_path=self.input_path,
+            kind=self.kind, trajectory=res.trajectory, keyframes=self.keyframes,
+            keyframe_frames=self.keyframe_frames, submaps=self.submaps, landmarks=lms,
+            diagnostics=res.diagnostics, timings=dict(self.timer), notes=self.notes,
+            ground_truth=gt, labelset=getattr(self, "labelset", None),
+            image_topic=_image_topic(self.reader), integrated_frames=self.integrated,
+            labelled_points=self.labelled, wall_s=wall_s)
+
+    def _evaluate(self, result: AgentResult) -> None:
+        if result.ground_truth is None or len(result.trajectory) < 3:
+            return
+        from mapweave.eval.trajectory import ate
+
+        try:
+            result.ate = ate(result.ground_truth, result.trajectory, max_diff=0.02).to_dict()
+        except InputError as e:
+            self._note(f"ATE not computed: {e}")
+
+    def _write(self, result: AgentResult, out, overwrite: bool) -> None:
+        from mapweave.session import write_session
+
+        t0 = time.perf_counter()
+        write_session(out, result, self.cfg, overwrite=overwrite)
+        result.timings["write"] = time.perf_counter() - t0
+
+
+def _agent_name(path: Path) -> str:
+    """The simulator's ``<agent>/bag`` gives the agent's name; else the input's stem."""
+    return path.parent.name if path.name == "bag" else (path.stem or "agent")
+
+
+def _image_topic(reader) -> str | None:
+    f = getattr(reader, "_topic_or_none", None)
+    return f("camera") if f else None
+
+
+def _sim_ground_truth(path: Path) -> Trajectory | None:
+    """The simulator's ``gt_lidar_origin.tum`` beside ``<agent>/bag`` (origin frame)."""
+    from mapweave.io.trajectory import read_tum
+
+    for folder in (path, path.parent):
+        p = folder / "gt_lidar_origin.tum"
+        if p.is_file():
+            return read_tum(p)
+    return None
+
+
+def _points_at_camera(points: np.ndarray, T_lidarcam_lidar: np.ndarray) -> np.ndarray:
+    """Scan points moved into the LiDAR frame at the camera's time."""
+    from mapweave.geometry import transform_points
+
+    if np.allclose(T_lidarcam_lidar, np.eye(4)):
+        return points
+    return transform_points(T_lidarcam_lidar, points).astype(np.float32)
+
+
+@dataclass
+class _LabelImages:
+    """The simulator's label images (one class image per camera frame), looked up by stamp."""
+
+    stamps: np.ndarray
+    images: np.ndarray
+    labelset: str | None
+
+    def at(self, stamp: float, tol: float = 1e-3) -> np.ndarray | None:
+        if not len(self.stamps):
+            return None
+        i = int(np.argmin(np.abs(self.stamps - stamp)))
+        return self.images[i] if abs(self.stamps[i] - stamp) <= tol else None
+
+
+def _label_images(path: Path) -> _LabelImages | None:
+    """``label_images.npz`` in or beside the input (simulator layout ``<agent>/bag``).
+
+    These are image-space class images (what a perfect segmenter would output), the input of
+    the LabelImageSource confusion model; the per-point ``labels.npz`` is never read here.
+    """
+    for folder in (path, path.parent):
+        f = folder / "label_images.npz"
+        if f.is_file():
+            try:
+                with np.load(f, allow_pickle=False) as z:
+                    ls = str(z["labelset"]) if "labelset" in z.files else None
+                    return _LabelImages(np.asarray(z["stamps"], float), z["labels"], ls)
+            except (OSError, ValueError, KeyError) as e:
+                raise InputError(f"unreadable label images ({e})", path=f) from None
+    return None
+
+
+class _LandmarkStage:
+    """Preprocessing, OCR and detectors on keyframe images; 3D landmarks merged per agent."""
+
+    def __init__(self, cfg) -> None:
+        from mapweave.perception.descriptor import DescriptorEncoder
+        from mapweave.perception.landmarks import LandmarkBuilder, LandmarkMerger
+        from mapweave.perception.ocr import recognizer_from_config
+        from mapweave.perception.preprocess import Preprocessor
+
+        self.pre = Preprocessor.from_config(cfg.preprocess)
+        self.ocr = recognizer_from_config(cfg.ocr)
+        self.detectors = _detectors(cfg.detector)
+        self.encoder = DescriptorEncoder.from_config(cfg)
+        self.builder = LandmarkBuilder.from_config(cfg)
+        self.merger = LandmarkMerger.from_config(cfg)
+        self.sightings = 0
+
+    def detect(self, points, points_cam_time, frame: CameraFrame, camera, keyframe: int,
+               T_world_lidar: np.ndarray) -> list[Landmark]:
+        """Landmarks of one keyframe image, positioned with the scan (world frame)."""
+        from mapweave.perception.projection import project_to_image
+
+        img = self.pre(frame.image)
+        texts = self.ocr.read(img, stamp=frame.stamp)
+        dets = [d for det in self.detectors for d in det.detect(img)]
+        if not texts and not dets:
+            return []
+        uv, _, ok = project_to_image(points_cam_time, camera)
+        found = self.builder.build(points, uv, ok, texts=texts, detections=dets,
+                                   stamp=frame.stamp, keyframe=keyframe,
+                                   T_world_lidar=T_world_lidar, frame_id="map")
+        self.sightings += len(found)
+        self.merger.add_all(found)
+        return found
+
+    def merged(self) -> list[Landmark]:
+        return list(self.merger.landmarks)
+
+
+def _detectors(d) -> list:
+    from mapweave.perception.detection import make_detector
+    from mapweave.perception.fiducials import FiducialDetector
+
+    out = []
+    if d.model:
+        out.append(make_detector(d.model, d.classes, min_score=d.min_score, nms_iou=d.nms_iou,
+                                 layout=d.layout, input_size=d.input_size, threads=d.threads))
+    if d.fiducials:
+        out.append(FiducialDetector.from_config(d))
+    return out

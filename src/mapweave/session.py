@@ -1,0 +1,259 @@
+"""The session folder of one agent's run (``mapweave map INPUT --out SESSION``): write and load.
+
+Layout (docs/session_format.md)::
+
+    SESSION/manifest.json       format, format_version, mapweave version, input, kind, agent,
+                                created, counts, stage timings, keyframe table, ATE, notes
+    SESSION/config.yaml         the effective configuration (mapweave.config.dump_config)
+    SESSION/trajectory.tum      T_world_lidar of every scan
+    SESSION/keyframes.tum       T_world_lidar of the keyframes
+    SESSION/keyframes/NNNNNN.npz  points (N, 3) float32, intensity (N,), T_world_lidar, stamp
+    SESSION/submaps/NNNNNN.npz  the keyframe's SemanticVoxelMap (mapping.storage.save_map),
+                                anchored at its keyframe pose (manifest keyframes[i].anchor)
+    SESSION/landmarks.json      perception's landmarks.json (world frame)
+    SESSION/diagnostics.json    per-frame odometry diagnostics (degeneracy, lost, IMU gaps)
+    SESSION/summary.json, agents/<agent>/trajectory.tum [, gt.tum], map.npz
+                                the run-folder files ``mapweave report`` reads (docs/run_folder.md)
+
+The folder is built with :func:`mapweave.io.atomic.atomic_dir`: it appears complete or not at all.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+
+from mapweave.errors import InputError
+from mapweave.io.atomic import atomic_dir, atomic_open, atomic_write_text
+from mapweave.types import Trajectory
+
+FORMAT = "mapweave.session"
+FORMAT_VERSION = 1
+MANIFEST = "manifest.json"
+
+
+def is_session(path: str | Path) -> bool:
+    """A folder holding a session manifest (cheap check, for ``mapweave info``)."""
+    p = Path(path)
+    return p.is_dir() and (p / MANIFEST).is_file()
+
+
+def _version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("mapweave")
+    except Exception:  # noqa: BLE001 - not installed as a distribution (source checkout)
+        return "unknown"
+
+
+def _save_npz(path: Path, **arrays) -> None:
+    with atomic_open(path, "wb") as f:
+        np.savez_compressed(f, format_version=np.array(FORMAT_VERSION), **arrays)
+
+
+def write_session(path: str | Path, result, cfg, *, overwrite: bool = False) -> Path:
+    """Write an :class:`mapweave.pipeline.AgentResult` as a session folder at ``path``."""
+    from mapweave.config import dump_config
+    from mapweave.io.trajectory import write_tum
+
+    path = Path(path)
+    with atomic_dir(path, overwrite=overwrite) as tmp:
+        write_tum(tmp / "trajectory.tum", result.trajectory)
+        kf_traj = _keyframe_trajectory(result)
+        write_tum(tmp / "keyframes.tum", kf_traj)
+        table = [_write_keyframe(tmp, result, kf) for kf in result.keyframes]
+        _write_submaps(tmp, result)
+        _write_landmarks(tmp, result)
+        atomic_write_text(tmp / "config.yaml", dump_config(cfg))
+        atomic_write_text(tmp / "diagnostics.json", json.dumps(_diagnostics(result), indent=1))
+        atomic_write_text(tmp / MANIFEST, json.dumps(_manifest(result, table), indent=2))
+        write_run_files(tmp, result)
+    return path
+
+
+def _keyframe_trajectory(result) -> Trajectory:
+    kfs = result.keyframes
+    return Trajectory(np.array([k.stamp for k in kfs]),
+                      np.array([k.T_world_lidar for k in kfs]).reshape(-1, 4, 4))
+
+
+def _write_keyframe(folder: Path, result, kf) -> dict:
+    name = f"keyframes/{kf.index:06d}.npz"
+    scan = kf.scan
+    inten = scan.intensity if scan.intensity is not None else np.zeros(len(scan), np.float32)
+    _save_npz(folder / name, points=scan.points, intensity=inten, T_world_lidar=kf.T_world_lidar,
+              stamp=np.array(kf.stamp))
+    image = None
+    if kf.image is not None:
+        image = {"topic": result.image_topic, "stamp": float(kf.image.stamp),
+                 "source": str(result.input_path)}
+    entry = {"id": kf.index, "frame": int(result.keyframe_frames[kf.index]),
+             "stamp": float(kf.stamp), "cloud": name, "points": len(scan), "image": image,
+             "landmarks": len(kf.landmarks), "anchor": np.asarray(kf.T_world_lidar).tolist()}
+    if result.submaps is not None and kf.index in result.submaps:
+        entry["submap"] = f"submaps/{kf.index:06d}.npz"
+    return entry
+
+
+def _write_submaps(folder: Path, result) -> None:
+    from mapweave.mapping.storage import save_map
+
+    if result.submaps is None:
+        return
+    for kf, m in result.submaps.submaps.items():
+        save_map(folder / f"submaps/{kf:06d}.npz", m)
+
+
+def _write_landmarks(folder: Path, result) -> None:
+    from mapweave.perception.landmarks import save_landmarks
+
+    save_landmarks(folder / "landmarks.json", result.landmarks)
+
+
+def _diagnostics(result) -> dict:
+    keys = ("index", "stamp", "mode", "n_points", "n_far", "inliers", "iterations", "degenerate",
+            "trans_ratio", "rot_ratio", "imu_gap", "lost", "time_s", "notes")
+    return {"format": "mapweave.diagnostics", "format_version": FORMAT_VERSION,
+            "notes": list(result.notes),
+            "frames": [{k: getattr(d, k) for k in keys} for d in result.diagnostics]}
+
+
+def _manifest(result, table: list[dict]) -> dict:
+    return {
+        "format": FORMAT, "format_version": FORMAT_VERSION, "mapweave_version": _version(),
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+        "agent": result.agent, "input": str(result.input_path), "kind": result.kind,
+        "labelset": result.labelset,
+        "counts": {"frames": result.frames, "keyframes": len(result.keyframes),
+                   "submaps": 0 if result.submaps is None else len(result.submaps),
+                   "landmarks": len(result.landmarks),
+                   "integrated_frames": result.integrated_frames,
+                   "labelled_points": result.labelled_points,
+                   "degenerate_frames": len(result.degenerate_frames)},
+        "duration_s": result.duration, "wall_s": result.wall_s,
+        "realtime_factor": result.realtime_factor,
+        "timings": {k: float(v) for k, v in result.timings.items()},
+        "ate": result.ate, "notes": list(result.notes), "keyframes": table,
+    }
+
+
+def write_run_files(folder: Path, result) -> None:
+    """The run-folder part (docs/run_folder.md) so ``mapweave report SESSION`` works."""
+    from mapweave.io.trajectory import write_tum
+
+    agent = folder / "agents" / result.agent
+    write_tum(agent / "trajectory.tum", result.trajectory)
+    if result.ground_truth is not None:
+        write_tum(agent / "gt.tum", result.ground_truth)
+    summary = {"format_version": 1, "name": result.agent,
+               "created": datetime.now(UTC).isoformat(timespec="seconds"),
+               "labelset": result.labelset,
+               "stages": [{"name": k, "agent": result.agent, "seconds": float(v)}
+                          for k, v in result.timings.items()],
+               "metrics": {"run": {"frames": result.frames, "keyframes": len(result.keyframes),
+                                   "realtime_factor": round(result.realtime_factor, 3),
+                                   "degenerate_frames": len(result.degenerate_frames)}}}
+    if result.ate:
+        summary["metrics"]["ate"] = result.ate
+    if result.submaps is not None and len(result.submaps):
+        rendered = result.submaps.render()
+        _save_npz(folder / "map.npz", points=rendered.points.astype(np.float32),
+                  label=rendered.labels.astype(np.int32))
+    atomic_write_text(folder / "summary.json", json.dumps(summary, indent=2))
+
+
+@dataclass
+class Session:
+    """A loaded session folder; submaps and keyframe clouds are read on demand."""
+
+    path: Path
+    manifest: dict
+    trajectory: Trajectory
+    keyframe_trajectory: Trajectory
+
+    @classmethod
+    def load(cls, path: str | Path) -> Session:
+        from mapweave.io.trajectory import read_tum
+
+        path = Path(path)
+        manifest = read_manifest(path)
+        traj = read_tum(path / "trajectory.tum")
+        kf = path / "keyframes.tum"
+        kf_traj = read_tum(kf) if kf.stat().st_size else Trajectory(np.zeros(0), np.zeros((0, 4, 4)))
+        return cls(path, manifest, traj, kf_traj)
+
+    @property
+    def agent(self) -> str:
+        return self.manifest["agent"]
+
+    @property
+    def keyframes(self) -> list[dict]:
+        return self.manifest["keyframes"]
+
+    def keyframe_poses(self) -> dict[int, np.ndarray]:
+        return {int(k["id"]): np.asarray(k["anchor"], float) for k in self.keyframes}
+
+    def keyframe_cloud(self, i: int) -> dict[str, np.ndarray]:
+        f = self.path / self.keyframes[i]["cloud"]
+        try:
+            with np.load(f, allow_pickle=False) as z:
+                return {k: z[k] for k in z.files}
+        except (OSError, ValueError) as e:
+            raise InputError(f"unreadable keyframe cloud ({e})", path=f) from None
+
+    def submaps(self):
+        """The SubmapCollection (each submap at its keyframe anchor)."""
+        from mapweave.mapping.factory import map_kwargs
+        from mapweave.mapping.storage import load_map
+        from mapweave.mapping.submaps import SubmapCollection
+
+        sc = None
+        for k in self.keyframes:
+            if "submap" not in k:
+                continue
+            m = load_map(self.path / k["submap"])
+            if sc is None:
+                sc = SubmapCollection(voxel_size=m.voxel_size, num_classes=m.num_classes,
+                                      **m.params)
+            sc.anchors[int(k["id"])] = np.asarray(k["anchor"], float)
+            sc.submaps[int(k["id"])] = m
+        if sc is None:
+            from mapweave.config import MapweaveConfig
+
+            sc = SubmapCollection(**map_kwargs(MapweaveConfig()))
+        return sc
+
+    def landmarks(self) -> list:
+        from mapweave.perception.landmarks import load_landmarks
+
+        return load_landmarks(self.path / "landmarks.json").landmarks
+
+    def config_text(self) -> str:
+        return (self.path / "config.yaml").read_text()
+
+
+def read_manifest(path: Path) -> dict:
+    """The manifest of a session folder, checked for format and version."""
+    f = Path(path) / MANIFEST
+    if not f.is_file():
+        raise InputError("not a session folder (no manifest.json)", path=path)
+    try:
+        doc = json.loads(f.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise InputError(f"corrupt manifest ({e})", path=f) from None
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise InputError(f"not a mapweave session manifest (format {FORMAT!r} expected)",
+                         path=f, field="format")
+    if doc.get("format_version") != FORMAT_VERSION:
+        raise InputError(f"session format_version {doc.get('format_version')!r} is not "
+                         f"supported (this mapweave reads {FORMAT_VERSION})", path=f,
+                         field="format_version")
+    for key in ("agent", "keyframes", "counts"):
+        if key not in doc:
+            raise InputError(f"manifest lacks {key!r}", path=f, field=key)
+    return doc
