@@ -184,7 +184,8 @@ class Session:
         manifest = read_manifest(path)
         traj = read_tum(path / "trajectory.tum")
         kf = path / "keyframes.tum"
-        kf_traj = read_tum(kf) if kf.stat().st_size else Trajectory(np.zeros(0), np.zeros((0, 4, 4)))
+        kf_traj = (read_tum(kf) if kf.is_file() and kf.stat().st_size
+                   else Trajectory(np.zeros(0), np.zeros((0, 4, 4))))
         return cls(path, manifest, traj, kf_traj)
 
     @property

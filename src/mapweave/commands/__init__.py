@@ -5,6 +5,15 @@ the command functions so ``mapweave --help`` stays instant. To add a command, ad
 to ``COMMAND_MODULES`` (the order is the order of ``--help``).
 """
 
-from mapweave.commands import config_cmd, eval_cmd, info, perceive, report, simulate
+from mapweave.commands import (
+    config_cmd,
+    eval_cmd,
+    info,
+    map_cmd,
+    odometry,
+    perceive,
+    report,
+    simulate,
+)
 
-COMMAND_MODULES = [info, config_cmd, eval_cmd, perceive, report, simulate]
+COMMAND_MODULES = [info, config_cmd, eval_cmd, perceive, report, simulate, odometry, map_cmd]

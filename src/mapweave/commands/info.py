@@ -19,7 +19,11 @@ def info(
 ) -> None:
     """Kind of input, streams/topics with types, counts, rates, duration, fields, frames, calibration."""
     from mapweave.io import open_input
+    from mapweave.session import is_session
 
+    if is_session(input):
+        _session_info(input, as_json)
+        return
     with open_input(input) as reader:
         summary = reader.info()
     if as_json:
@@ -46,4 +50,35 @@ def _print_info(summary) -> None:
     for c in summary.calibration:
         console.print(f"calibration: {c}")
     for n in summary.notes:
+        console.print(f"note: {n}")
+
+
+def _session_info(path: Path, as_json: bool) -> None:
+    """Summary of a session folder (``mapweave map`` output)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from mapweave.session import Session
+
+    s = Session.load(path)
+    m = s.manifest
+    if as_json:
+        typer.echo(json.dumps({k: v for k, v in m.items() if k != "keyframes"}, indent=2))
+        return
+    console = Console()
+    console.print(f"[bold]{path}[/bold]  session of agent {m['agent']} from {m['input']} "
+                  f"({m['kind']}), created {m['created']}, format {m['format_version']}")
+    table = Table(show_header=False)
+    rows = [*((k, str(v)) for k, v in m["counts"].items()),
+            ("duration", f"{m['duration_s']:.2f} s"),
+            ("real-time factor", f"{m['realtime_factor']:.2f}"),
+            ("path length", f"{s.trajectory.path_length():.1f} m"),
+            ("labelset", str(m.get("labelset")))]
+    if m.get("ate"):
+        rows.append(("ATE rmse", f"{m['ate']['rmse']:.3f} m"))
+    rows += [(f"time: {k}", f"{v:.2f} s") for k, v in m["timings"].items()]
+    for k, v in rows:
+        table.add_row(k, v)
+    console.print(table)
+    for n in m.get("notes", []):
         console.print(f"note: {n}")

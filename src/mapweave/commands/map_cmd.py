@@ -1,0 +1,53 @@
+"""``mapweave map INPUT --out SESSION``: one agent's semantic map as a session folder."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from mapweave.commands.odometry import CameraTopic, ImuTopic, LidarTopic, MaxFrames, NoImu
+
+
+def register(app: typer.Typer) -> None:
+    app.command("map")(map_command)
+
+
+def map_command(
+    input: Annotated[Path, typer.Argument(help="Bag, .mcap, KITTI sequence, PCD/PLY folder.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Session folder to write.")],
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing "
+                                            "session folder.")] = False,
+    every_frame: Annotated[bool, typer.Option("--every-frame", help="Integrate every scan "
+                                              "into the submaps (default: keyframes).")] = False,
+    no_perception: Annotated[bool, typer.Option("--no-perception", help="No OCR / detection "
+                                                "landmarks on keyframe images.")] = False,
+    agent: Annotated[str | None, typer.Option("--agent", help="Agent name (default: from "
+                                              "the input path).")] = None,
+    lidar_topic: LidarTopic = None,
+    imu_topic: ImuTopic = None,
+    camera_topic: CameraTopic = None,
+    no_imu: NoImu = False,
+    max_frames: MaxFrames = None,
+) -> None:
+    """Odometry, keyframes, Bayesian semantic voxel submaps and landmarks -> SESSION folder."""
+    from mapweave.commands.odometry import pipeline_config, print_summary, run_with_progress
+    from mapweave.errors import InputError
+    from mapweave.pipeline import AgentPipeline
+
+    if out.exists() and not overwrite:  # fail before any work
+        raise InputError("output folder already exists (use --overwrite to replace it)",
+                         path=out)
+    cfg = pipeline_config(no_imu)
+    pipe = AgentPipeline.from_config(
+        cfg, agent=agent, mapping=True, perception=False if no_perception else None,
+        every_frame=every_frame, max_frames=max_frames,
+        reader_options={"lidar_topic": lidar_topic, "imu_topic": imu_topic,
+                        "camera_topic": camera_topic})
+    result = run_with_progress(pipe, input, out=out, overwrite=overwrite)
+    extra = [("submaps", str(0 if result.submaps is None else len(result.submaps))),
+             ("integrated scans", str(result.integrated_frames)),
+             ("labelled points", str(result.labelled_points)),
+             ("landmarks", str(len(result.landmarks)))]
+    print_summary(result, out, extra)
