@@ -37,10 +37,14 @@ class IoConfig(Section):
 
 
 class FusionConfig(Section):
-    """Registration between agents, EM voxel association and map fusion (paper 000 §3.4, 004 §IV-C)."""
+    """Registration between agents, EM voxel association, map fusion (000 §3.4, 004 §IV-C)."""
 
-    min_similarity: float = Field(0.5, ge=-1, le=1, description="landmark cosine similarity to pair")
-    landmark_inlier_m: float = Field(1.0, gt=0, description="RANSAC inlier distance on landmarks (m)")
+    min_similarity: float = Field(0.5, ge=-1, le=1, description="landmark cosine to pair")
+    match_min_similarity: float = Field(0.8, ge=-1, le=1,
+                                        description="keyframe matching: landmark similarity")
+    match_min_shared: int = Field(2, ge=1, description="keyframe matching: shared landmarks")
+    match_max_candidates: int = Field(5, ge=1, description="candidate partners per keyframe")
+    landmark_inlier_m: float = Field(1.0, gt=0, description="landmark RANSAC inlier (m)")
     ransac_iterations: int = Field(500, ge=1, description="RANSAC hypotheses (landmark or FPFH)")
     min_landmark_inliers: int = Field(3, ge=3, description="landmark inliers needed to accept")
     gicp_downsample_m: float = Field(0.25, gt=0, description="small_gicp downsampling (m)")
@@ -53,9 +57,9 @@ class FusionConfig(Section):
     em_radius_m: float = Field(0.3, gt=0, description="EM candidate search radius (m)")
     em_sigma_m: float = Field(0.1, gt=0, description="EM position sigma (m)")
     em_sigma_occ: float = Field(0.3, gt=0, description="EM occupancy sigma")
-    em_label_penalty: float = Field(1.0, ge=0, description="EM squared-distance cost of a label mismatch")
+    em_label_penalty: float = Field(1.0, ge=0, description="EM cost of a label mismatch")
     em_iterations: int = Field(3, ge=0, description="EM alignment refinement iterations")
-    top_k_classes: int = Field(3, ge=1, description="class probabilities kept per voxel in messages")
+    top_k_classes: int = Field(3, ge=1, description="classes kept per voxel in messages")
     seed: int = Field(0, description="random seed for RANSAC")
 
 
