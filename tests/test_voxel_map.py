@@ -279,3 +279,96 @@ def test_memory_per_voxel_on_a_real_scan(semantickitti_seq):
     m.compact()
     assert len(m) > 100_000 and m.num_semantic > 10_000
     assert m.memory_bytes() / len(m) <= 64
+
+
+# --------------------------------------------------------------------------- semantic chain
+# An analytic scene: axis-aligned boxes with a class each (ground, wall, two boxes, a pole).
+# Faces lie mid-voxel (0.1 + k 0.2) so that no point sits on a voxel boundary, where the map
+# and this test's own voxel ground truth could round differently.
+BOXES = [((-100, -100, -1), (100, 100, -0.1), 0), ((15.1, -20.1, -0.1), (16.1, 20.1, 6.1), 1),
+         ((5.1, -1.9, -0.1), (7.1, 0.1, 2.1), 2), ((8.1, 1.5, -0.1), (10.1, 3.5, 1.3), 3),
+         ((6.1, 3.1, -0.1), (6.5, 3.5, 4.1), 4)]
+R_CAM_LIDAR = np.array([[0.0, -1, 0], [0, 0, -1], [1, 0, 0]])
+CAM_T = make_pose(R_CAM_LIDAR, [0.0, 0.08, -0.1])  # camera 10 cm ahead, 8 cm below the LiDAR
+
+
+def cast_scene(origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest hit distance (inf = none) and class (-1) of world rays, by the slab method."""
+    best_t = np.full(len(dirs), np.inf)
+    best_c = np.full(len(dirs), -1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for lo, hi, cls in BOXES:
+            t1 = (np.array(lo) - origins) / dirs
+            t2 = (np.array(hi) - origins) / dirs
+            tn = np.nanmax(np.minimum(t1, t2), axis=1)
+            tf = np.nanmin(np.maximum(t1, t2), axis=1)
+            hit = (tn <= tf) & (tn > 1e-6) & (tn < best_t)
+            best_t[hit], best_c[hit] = tn[hit], cls
+    return best_t, best_c
+
+
+def lidar_scan(T_world_lidar):
+    az, el = np.meshgrid(np.radians(np.arange(-50, 50, 0.4)), np.radians(np.arange(-25, 5, 0.8)))
+    d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], -1).reshape(-1, 3)
+    dw = d @ T_world_lidar[:3, :3].T
+    t, cls = cast_scene(np.broadcast_to(T_world_lidar[:3, 3], dw.shape), dw)
+    ok = np.isfinite(t) & (t < 40)
+    return (d[ok] * t[ok, None]).astype(np.float32), cls[ok]
+
+
+def label_image(T_world_lidar, K, w, h):
+    u, v = np.meshgrid(np.arange(w), np.arange(h))
+    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u, float)],
+                    -1).reshape(-1, 3)
+    T_world_cam = T_world_lidar @ inv(CAM_T)
+    dw = rays @ T_world_cam[:3, :3].T
+    _, cls = cast_scene(np.broadcast_to(T_world_cam[:3, 3], dw.shape), dw)
+    return np.where(cls < 0, 255, cls).reshape(h, w)
+
+
+def test_noisy_segmentation_gives_accurate_voxel_labels():
+    from mapweave.perception.projection import SemanticProjector
+    from mapweave.perception.segmentation_source import LabelImageSource
+    from mapweave.types import CameraFrame, CameraModel
+
+    W, H = 320, 180
+    K = np.array([[160.0, 0, 160], [0, 160, 90], [0, 0, 1]])
+    cam = CameraModel(W, H, K, T_cam_lidar=CAM_T)
+    source = LabelImageSource(5, error_rate=0.3, confidence=0.7, seed=11)
+    projector = SemanticProjector()
+    m = SemanticVoxelMap(0.2, 5, max_range=40.0)
+    world_pts, world_cls, right, seen_in = [], [], [], []
+    views = [(x, y, yaw) for x in (0.0, 1.0, 2.0, 3.0) for y, yaw in ((-0.5, 0.05), (0.5, -0.05))]
+    for i, (x, y, yaw) in enumerate(views):
+        T = make_pose(so3_exp(np.array([0.0, 0.0, yaw])), [x, y, 1.5])
+        pts, cls = lidar_scan(T)
+        frame = CameraFrame(float(i), np.zeros((H, W, 3), np.uint8), cam,
+                            labels=label_image(T, K, W, H), index=i)
+        sem = projector.label(pts, cam, source.probabilities(frame))
+        m.integrate(pts, T, sem.labelled_probabilities, sem.mask)
+        right.append(sem.labels[sem.mask] == cls[sem.mask])
+        world_pts.append(transform_points(T, pts.astype(np.float64)))
+        world_cls.append(cls)
+        seen_in.append(np.full(len(cls), i))
+    point_acc = np.concatenate(right).mean()
+    # ground truth per voxel: the majority true class of the points that fell in it
+    keys = m.keys_of(np.concatenate(world_pts))
+    cls = np.concatenate(world_cls)
+    uk, inv_idx = np.unique(keys, return_inverse=True)
+    votes = np.zeros((len(uk), 5), int)
+    np.add.at(votes, (inv_idx, cls), 1)
+    occ = m.occupied()
+    labelled = occ.labels >= 0
+    v = votes[np.searchsorted(uk, occ.keys[labelled])]
+    right_voxel = occ.labels[labelled] == v.argmax(axis=1)
+    voxel_acc = right_voxel.mean()
+    pairs = np.unique(np.stack([inv_idx, np.concatenate(seen_in)]), axis=1)[0]
+    n_views = np.bincount(pairs, minlength=len(uk))[np.searchsorted(uk, occ.keys[labelled])]
+    well_seen = n_views >= 6  # voxels hit in at least 6 of the 8 views
+    print(f"per-point source accuracy {point_acc:.3f}, voxel label accuracy {voxel_acc:.3f} "
+          f"({labelled.sum()} labelled voxels; {right_voxel[well_seen].mean():.3f} on the "
+          f"{well_seen.sum()} hit in >= 6 views)")
+    assert 0.6 < point_acc < 0.75  # 30 % of pixels wrong, plus edge effects
+    assert labelled.sum() > 2000
+    assert voxel_acc > point_acc + 0.15  # far voxels seen once cannot beat the source
+    assert right_voxel[well_seen].mean() > 0.94  # ~ a 6-view majority vote at 70 %: ~4 % wrong
