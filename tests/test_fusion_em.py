@@ -158,9 +158,16 @@ def test_mismatched_inputs_rejected():
         VoxelMapArrays(np.zeros((3, 3)), np.zeros(3), np.zeros((2, 4)))
     with pytest.raises(InputError, match="occupancy"):
         VoxelMapArrays(np.zeros((3, 3)), np.zeros(2), np.zeros((3, 4)))
-    a = VoxelMapArrays(np.zeros((3, 3)), np.full(3, 0.5), np.full((3, 4), 0.25))
-    b = VoxelMapArrays(np.zeros((3, 3)), np.full(3, 0.5), np.full((3, 5), 0.2))
+    a = VoxelMapArrays(np.full((3, 3), 0.1), np.full(3, 0.5), np.full((3, 4), 0.25))
+    b = VoxelMapArrays(np.full((3, 3), 0.1), np.full(3, 0.5), np.full((3, 5), 0.2))
     with pytest.raises(InputError, match="class counts"):
         EMVoxelFusion().fuse(a, b, np.eye(4))
     with pytest.raises(InputError):
         EMVoxelFusion().fuse_sequence([])
+    off = VoxelMapArrays(np.full((3, 3), 0.05) + np.arange(3)[:, None], np.full(3, 0.5),
+                         np.full((3, 4), 0.25))
+    with pytest.raises(InputError, match="lattice"):
+        EMVoxelFusion().fuse(off, a, np.eye(4))
+    # a map off the lattice is snapped by to_lattice: centres become cell centres
+    snapped = EMVoxelFusion().to_lattice(off, np.eye(4))
+    assert np.allclose(snapped.centers, [[0.1, 0.1, 0.1], [1.1, 1.1, 1.1], [2.1, 2.1, 2.1]])

@@ -184,3 +184,26 @@ def test_global_registration_between_two_semantickitti_scans(semantickitti_seq):
     T_local, _ = gicp_refine(tgt, src, T_true, downsample=0.25, max_correspondence=1.0)
     assert_close(res.T_tgt_src, T_local, t_tol=0.05, r_tol_deg=0.2)
     assert_close(res.T_tgt_src, T_true, t_tol=0.5, r_tol_deg=1.0)
+
+
+def test_keyframe_registration_falls_back_to_geometry():
+    from mapweave.fusion.keyframe_registration import KeyframeRegistration
+
+    rng = np.random.default_rng(21)
+    T_true = T_CASES[1]
+    cloud = structured_cloud(rng)
+    tgt_cloud = cloud[rng.random(len(cloud)) < 0.7]
+    src_cloud = transform_points(inv(T_true), cloud[rng.random(len(cloud)) < 0.7])
+    tgt = street_landmarks(rng)
+    reg = KeyframeRegistration.from_config(FusionConfig())
+    sem = reg.register(src_cloud, tgt_cloud, observed_from(tgt, T_true, rng), tgt)
+    assert sem.accepted and sem.method == "landmarks+gicp" and sem.info["tried"] == [sem.method]
+    # no landmarks: geometry only
+    geo = reg.register(src_cloud, tgt_cloud)
+    assert geo.accepted and geo.info["tried"] == ["fpfh+gicp"]
+    # landmarks that do not agree with the clouds: semantic rejected, geometry recovers
+    wrong = observed_from(tgt, T_CASES[2], rng)
+    fb = reg.register(src_cloud, tgt_cloud, wrong, tgt)
+    assert fb.info["tried"] == ["landmarks+gicp", "fpfh+gicp"] and fb.accepted
+    for r in (sem, geo, fb):
+        assert_close(r.T_tgt_src, T_true)

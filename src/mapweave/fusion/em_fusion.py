@@ -38,7 +38,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mapweave.errors import InputError
-from mapweave.fusion.lattice import KeyTable, cell_index, centers_of, encode, offset_key
+from mapweave.fusion.lattice import (
+    KeyTable,
+    cell_index,
+    centers_of,
+    check_on_lattice,
+    encode,
+    offset_key,
+)
 from mapweave.geometry import transform_points, umeyama
 
 log = logging.getLogger(__name__)
@@ -76,6 +83,12 @@ class VoxelMapArrays:
     def labels(self) -> np.ndarray:
         """Most likely class per voxel (eq. 20)."""
         return np.argmax(self.class_probs, axis=1)
+
+    @classmethod
+    def from_voxels(cls, voxels) -> VoxelMapArrays:
+        """From any object with ``centers``, ``occupancy`` and ``probabilities`` (e.g. the
+        ``VoxelQuery`` of :class:`mapweave.mapping.voxel_map.SemanticVoxelMap`)."""
+        return cls(voxels.centers, voxels.occupancy, voxels.probabilities)
 
     def transformed(self, T: np.ndarray) -> VoxelMapArrays:
         return VoxelMapArrays(transform_points(T, self.centers), self.occupancy, self.class_probs)
@@ -167,6 +180,7 @@ class EMVoxelFusion:
         if global_map.class_probs.shape[1] != incoming.class_probs.shape[1]:
             raise InputError(f"class counts differ: {global_map.class_probs.shape[1]} vs "
                              f"{incoming.class_probs.shape[1]}", field="class_probs")
+        check_on_lattice(global_map.centers, self.voxel, "global_map.centers")
         table = KeyTable(encode(cell_index(global_map.centers, self.voxel)))
         ctx = (table, global_map, global_map.labels)
         in_labels = incoming.labels

@@ -46,6 +46,18 @@ def centers_of(ijk: np.ndarray, voxel: float) -> np.ndarray:
     return (np.asarray(ijk, dtype=np.float64) + 0.5) * voxel
 
 
+def check_on_lattice(centers: np.ndarray, voxel: float, field: str = "centers",
+                     tol: float = 1e-3) -> None:
+    """Raise InputError unless every centre is a lattice cell centre (within tol * voxel)."""
+    if len(centers) == 0:
+        return
+    f = np.asarray(centers, dtype=np.float64) / voxel - 0.5
+    worst = float(np.abs(f - np.round(f)).max())
+    if worst > tol:
+        raise InputError(f"voxel centres are not on the {voxel} m lattice (off by {worst:.3f} "
+                         "voxel); snap them first (EMVoxelFusion.to_lattice)", field=field)
+
+
 class KeyTable:
     """Lookup from cell keys to row indices (one row per key)."""
 

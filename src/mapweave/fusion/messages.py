@@ -31,7 +31,7 @@ import numpy as np
 
 from mapweave.errors import InputError
 from mapweave.fusion.em_fusion import VoxelMapArrays
-from mapweave.fusion.lattice import cell_index, centers_of, decode, encode
+from mapweave.fusion.lattice import cell_index, centers_of, check_on_lattice, decode, encode
 from mapweave.fusion.registration import LandmarkSet
 
 log = logging.getLogger(__name__)
@@ -64,6 +64,7 @@ def encode_message(msg: MapMessage, top_k: int = 3) -> bytes:
         raise InputError(f"agent id must be 1-16 UTF-8 bytes, got {msg.agent!r}", field="agent")
     v, C = msg.voxels, msg.voxels.class_probs.shape[1]
     k = int(min(top_k, C))
+    check_on_lattice(v.centers, msg.voxel_size, "voxels.centers")
     keys = encode(cell_index(v.centers, msg.voxel_size))
     order = np.argsort(keys)
     keys = keys[order]
