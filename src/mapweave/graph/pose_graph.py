@@ -93,6 +93,8 @@ class MultiAgentPoseGraph:
         self._next_id = 0
         self._estimate: dict[NodeId, np.ndarray] = {}
         self._frame_of: dict[str, str] = {}  # agent -> first agent of its component last solve
+        self._agent_index: dict[str, int] = {}
+        self._noise_cache: dict[tuple, object] = {}
 
     @classmethod
     def from_config(cls, cfg) -> MultiAgentPoseGraph:
@@ -111,6 +113,7 @@ class MultiAgentPoseGraph:
         if agent in self.agents:
             raise InputError(f"agent {agent!r} is already in the graph", field="agent")
         self.agents[agent] = poses
+        self._agent_index[agent] = len(self._agent_index) + 1
         if not odometry:
             return []
         rel = inv(poses[:-1]) @ poses[1:]
@@ -157,7 +160,7 @@ class MultiAgentPoseGraph:
         return [(a, k) for a, p in self.agents.items() for k in range(len(p))]
 
     def _key(self, node: NodeId) -> int:
-        return (list(self.agents).index(node[0]) + 1) << 32 | node[1]
+        return self._agent_index[node[0]] << 32 | node[1]
 
     def _attach_agents(self) -> tuple[list[list[str]], dict[str, np.ndarray]]:
         """Components of agents and an initial ``T_global_origin`` for each (see module doc)."""
@@ -222,13 +225,17 @@ class MultiAgentPoseGraph:
         default = self.odom_sigmas if edge.kind == EdgeKind.ODOMETRY else self.loop_sigmas
         st = edge.sigma_t if edge.sigma_t is not None else default[0]
         sr = edge.sigma_r if edge.sigma_r is not None else default[1]
-        base = gtsam.noiseModel.Diagonal.Sigmas(np.array([sr, sr, sr, st, st, st]))
         robust = edge.kind in (EdgeKind.LOOP, EdgeKind.INTER_AGENT)
-        if not robust or self.robust in ("none", "gnc"):
-            return base, robust
-        est = gtsam.noiseModel.mEstimator
-        kernel = (est.Cauchy if self.robust == "cauchy" else est.Huber).Create(self.robust_k)
-        return gtsam.noiseModel.Robust.Create(kernel, base), robust
+        key = (st, sr, robust)
+        if key not in self._noise_cache:
+            model = gtsam.noiseModel.Diagonal.Sigmas(np.array([sr, sr, sr, st, st, st]))
+            if robust and self.robust not in ("none", "gnc"):
+                est = gtsam.noiseModel.mEstimator
+                kernel = (est.Cauchy if self.robust == "cauchy" else est.Huber).Create(
+                    self.robust_k)
+                model = gtsam.noiseModel.Robust.Create(kernel, model)
+            self._noise_cache[key] = model
+        return self._noise_cache[key], robust
 
     def _build_graph(self, components, edges):
         import gtsam
