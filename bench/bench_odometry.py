@@ -4,7 +4,8 @@ Data: until the mission simulator writes bags, the analytic box hall of
 :mod:`mapweave.odometry.synthetic` (16-ring spinning LiDAR at 10 Hz with per-point timestamps,
 200 Hz IMU with noise and biases, an elliptic loop with yaw wiggles and roll/pitch sway).
 ATE is SE(3)-aligned translation RMSE (mapweave.eval.trajectory.ate); time is the mean
-per-frame wall time. KISS-ICP (the `peers` extra) runs on the same scans with its own deskew.
+per-frame wall time. KISS-ICP (the `peers` extra) runs on the same scans with its own deskew
+(normalised point times), evaluated at mid-sweep, where its deskew puts its poses.
 """
 
 from __future__ import annotations
@@ -56,7 +57,12 @@ def run(quick: bool) -> list[dict]:
                                   accel_bias=(0.05, -0.03, 0.02))
     scans = [m for m in msgs if isinstance(m, Scan)]
     kp, kt = _kiss(scans, voxel=1.0)
-    k_ate = ate(gt, Trajectory(gt.stamps, kp)).stats.rmse
+    # KISS-ICP deskews to the middle of the sweep (its poses are mid-sweep poses): compare it
+    # with the ground truth there, ours with the ground truth at the sweep starts
+    motion = synthetic.loop_motion()
+    mid = gt.stamps + 0.5 * np.array([s.duration for s in scans])
+    gt_mid = Trajectory(mid, np.stack([motion(float(t)) for t in mid]))
+    k_ate = ate(gt_mid, Trajectory(mid, kp)).stats.rmse
     machine = f"{platform.machine()} {platform.processor() or ''}".strip()
     out = []
     for use_imu, label in ((True, "lio"), (False, "lidar_only")):

@@ -127,12 +127,14 @@ def propagate(x: NavState, P: np.ndarray | None, imu: ImuBatch, t_end: float,
 
 
 def gravity_align(imu: ImuBatch, g: float, static_accel_std: float = 0.3,
-                  static_gyro_std: float = 0.05) -> tuple[np.ndarray, np.ndarray, bool]:
+                  static_gyro_std: float = 0.05, max_bias: float = 0.05
+                  ) -> tuple[np.ndarray, np.ndarray, bool]:
     """(R_world_imu, gyro bias, static) from the first IMU samples.
 
     The mean specific force points up; the smallest rotation taking it to +z gives roll and
-    pitch (yaw stays that of the IMU frame). When the samples look static (small spread), the
-    mean rate is the gyro bias; otherwise the bias is left at zero and the tilt, taken from the
+    pitch (yaw stays that of the IMU frame). When the samples look static (small spread, a
+    mean rate under ``max_bias`` rad/s -- a steady turn also has a small spread), the mean rate
+    is the gyro bias; otherwise the bias is left at zero and the tilt, taken from the
     average, is only approximate (motion accelerations bias it).
     """
     if len(imu) == 0:
@@ -140,7 +142,8 @@ def gravity_align(imu: ImuBatch, g: float, static_accel_std: float = 0.3,
     a_mean = imu.accel.mean(axis=0)
     static = bool(imu.accel.std(axis=0).max() < static_accel_std
                   and imu.gyro.std(axis=0).max() < static_gyro_std
-                  and abs(np.linalg.norm(a_mean) - g) < 0.5)
+                  and abs(np.linalg.norm(a_mean) - g) < 0.5
+                  and np.linalg.norm(imu.gyro.mean(axis=0)) < max_bias)
     R = rotation_between(a_mean, np.array([0.0, 0.0, 1.0]))
     bg = imu.gyro.mean(axis=0) if static else np.zeros(3)
     return R, bg, static

@@ -128,6 +128,7 @@ class LidarInertialOdometry:
         self._imu = ImuBatch(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)))
         self._imu_mode = False
         self._twist = np.zeros(6)  # LiDAR-only body twist (rho, omega) per second
+        self._last_ref, self._ref_t = np.eye(4), 0.0  # LiDAR-only: last mid-sweep pose, time
         self._stamps: list[float] = []
         self._poses: list[np.ndarray] = []
         self.diagnostics: list[FrameDiagnostics] = []
@@ -178,14 +179,14 @@ class LidarInertialOdometry:
         diag = FrameDiagnostics(index=len(self._stamps), stamp=scan.stamp, mode="lidar",
                                 n_points=len(scan))
         # 1. Range filter (drops far outliers and non-finite points, with a warning)
-        scan = self._range_filter(scan, diag)
+        scan = raw = self._range_filter(scan, diag)
         # 2. Buffer the IMU; start-up alignment on the first frame
         self._buffer_imu(imu)
         if self.state is None:
             return self._initialize(scan, diag, t0)
         # 3. Predict the state at the scan's stamp (IMU propagation or constant velocity)
         prior, P, knots = self._predict(scan, diag)
-        # 4. Deskew every point to the stamp with the predicted motion over the sweep
+        # 4. Deskew every point to the reference time with the predicted motion over the sweep
         scan = self._deskew(scan, knots)
         # 5. Downsample and estimate per-point covariances
         cloud = self._preprocess(scan)
@@ -197,10 +198,12 @@ class LidarInertialOdometry:
         # 8. Add the scan to the local map at its new pose; record the pose
         T = self._T_world_lidar()
         if self._first is not None:
-            cloud, scan = self._rebuild_map(scan, T)
+            cloud, scan = self._rebuild_map(raw, T)
             T = self._T_world_lidar()
         if not diag.lost:
             self.map.insert(cloud, T)
+        if not self._imu_mode:
+            T, scan = self._to_stamp(scan, T)
         return self._finish(scan, T, diag, t0)
 
     # ----------------------------------------------------------------- steps
@@ -250,14 +253,16 @@ class LidarInertialOdometry:
             self.P = np.diag([1e-6] * 6)
             if self.use_imu:
                 log.info("odometry: no IMU with the first scan; running LiDAR-only")
+        if scan.time_offsets is not None and scan.duration > 0:
+            self._first = scan  # deskewed and re-inserted once the motion is known
         if self._imu_mode:  # rotation-only deskew of the first sweep (velocity unknown yet)
             sweep = self.state.copy()
             knots = [(sweep.t, sweep.T_world_imu)]
             propagate(sweep, None, self._imu, scan.stamp + scan.duration, self.g, self.noise,
                       self.max_imu_gap, knots)
             scan = self._deskew(scan, self._knots_to_ref(knots, scan.stamp))
-        elif scan.time_offsets is not None and scan.duration > 0:
-            self._first = scan  # deskewed and re-inserted once the motion is known
+        else:
+            self._last_ref, self._ref_t = self._T_world_lidar(), scan.stamp + scan.duration / 2
         cloud = self._preprocess(scan)
         diag.n_source = cloud.size()
         T = self._T_world_lidar()
@@ -265,26 +270,48 @@ class LidarInertialOdometry:
         return self._finish(scan, T, diag, t0)
 
     def _rebuild_map(self, scan: Scan, T: np.ndarray):
-        """LiDAR-only start-up: the first sweep went into the map skewed (no motion known);
-        once the second frame gives a velocity, rebuild the map from both sweeps deskewed."""
+        """Start-up: the first sweep went into the map deskewed without a velocity (unknown
+        yet); once the second frame gives one, rebuild the map from both raw sweeps deskewed at
+        the two poses' constant velocity, and re-register the second sweep."""
+        first, self._first = self._first, None
         T0 = self._poses[0]
-        dt = max(scan.stamp - self._stamps[0], 1e-6)
-        twist = se3_log(inv(T0) @ T) / dt
-
-        def knots(d: float):
-            return np.array([0.0, max(d, 1e-3)]), np.stack([np.eye(4), se3_exp(twist * d)])
-
-        first = self._deskew(self._first, knots(self._first.duration))
-        self._first = None
+        twist = se3_log(inv(self._last_ref if not self._imu_mode else T0) @ T) / max(
+            scan.stamp - self._stamps[0], 1e-6)
+        knots = _start_knots if self._imu_mode else _mid_knots
+        # LIO registers at sweep starts, LiDAR-only at mid-sweep (see _to_stamp)
+        half = 0.0 if self._imu_mode else 0.5
+        T0_ref = T0 @ se3_exp(twist * first.duration * half)
         self.map = LocalMap(self.map.voxel, self._coarse_factor, self._horizon,
                             self.map.max_correspondence, self.threads)
-        self.map.insert(self._preprocess(first), T0)
-        scan = self._deskew(scan, knots(scan.duration))
+        self.map.insert(self._preprocess(self._deskew(first, knots(twist, first))), T0_ref)
+        scan = self._deskew(scan, knots(twist, scan))
         cloud = self._preprocess(scan)
-        T_new = self.map.register(cloud, T).T_target_source
-        T_wi = T_new @ inv(self.T_il)
+        T_init = T @ se3_exp(twist * scan.duration * half)
+        T_wi = self.map.register(cloud, T_init).T_target_source @ inv(self.T_il)
         self.state.R, self.state.p = T_wi[:3, :3], T_wi[:3, 3]
+        self._last_ref, self._ref_t = T0_ref, self._stamps[0] + first.duration * half
         return cloud, scan
+
+    def _to_stamp(self, scan: Scan, T_ref: np.ndarray) -> tuple[np.ndarray, Scan]:
+        """LiDAR-only: the pose and cloud at the scan's stamp from those at its mid-time.
+
+        Registration runs at the sweep's mid-time so that a velocity error in the deskew does
+        not shift the cloud as a whole (at the sweep start it would, and the constant-velocity
+        loop of deskew -> pose -> velocity oscillates); the twist comes from mid-time poses.
+        """
+        t_ref = scan.stamp + scan.duration / 2
+        dt = t_ref - self._ref_t
+        if dt > 1e-6:
+            self._twist = se3_log(inv(self._last_ref) @ T_ref) / dt
+        self._last_ref, self._ref_t = T_ref, t_ref
+        shift = se3_exp(-self._twist * scan.duration / 2)  # T_ref_stamp
+        if scan.duration > 0:
+            out = scan.select(np.arange(len(scan)))
+            Ti = inv(shift)
+            out.points = (scan.points.astype(np.float64) @ Ti[:3, :3].T + Ti[:3, 3]).astype(
+                np.float32)
+            scan = out
+        return T_ref @ shift, scan
 
     def _predict(self, scan: Scan, diag: FrameDiagnostics):
         """Prior state and covariance at the stamp, and the sweep's knots (times, T_ref)."""
@@ -311,16 +338,16 @@ class LidarInertialOdometry:
         return self._predict_constant_velocity(scan, dt)
 
     def _predict_constant_velocity(self, scan: Scan, dt: float):
+        """Constant-velocity prior at the sweep's mid-time (see :meth:`_to_stamp`)."""
         x = self.state.copy()
         long_gap = dt > self.max_frame_gap
-        T_wi = self._T_world_lidar() @ se3_exp(self._twist * dt) @ inv(self.T_il)
+        dt_ref = scan.stamp + scan.duration / 2 - self._ref_t
+        T_wi = self._last_ref @ se3_exp(self._twist * dt_ref) @ inv(self.T_il)
         x.R, x.p, x.t = T_wi[:3, :3], T_wi[:3, 3], scan.stamp
         st, sr = self.cv_sigma
         scale = max(dt, 0.05) * (3.0 if long_gap else 1.0)
         P = np.diag(np.r_[[(sr * scale) ** 2] * 3, [(st * scale) ** 2] * 3])
-        times = np.array([0.0, max(scan.duration, 1e-3)])
-        T_ref = np.stack([np.eye(4), se3_exp(self._twist * times[1])])
-        return x, P, (times, T_ref)
+        return x, P, _mid_knots(self._twist, scan)
 
     def _deskew(self, scan: Scan, knots) -> Scan:
         if scan.time_offsets is None or scan.duration <= 0 or len(scan) == 0:
@@ -345,11 +372,11 @@ class LidarInertialOdometry:
         reg = self.map.register(cloud, T_pred, coarse=coarse)
         if not self._imu_mode and prior.t - self._stamps[-1] > self.max_frame_gap:
             # after a long pause without IMU the motion model is a guess: also try "stood still"
-            alt = self.map.register(cloud, self._poses[-1], coarse=True)
+            alt = self.map.register(cloud, self._last_ref, coarse=True)
             if alt.num_inliers > reg.num_inliers:
                 reg = alt
                 prior = prior.copy()
-                T_wi = self._poses[-1] @ inv(self.T_il)
+                T_wi = self._last_ref @ inv(self.T_il)
                 prior.R, prior.p = T_wi[:3, :3], T_wi[:3, 3]
         diag.inliers = int(reg.num_inliers)
         if reg.num_inliers < self.min_inliers:
@@ -385,10 +412,6 @@ class LidarInertialOdometry:
 
     def _finish(self, scan: Scan, T: np.ndarray, diag: FrameDiagnostics, t0: float
                 ) -> FrameResult:
-        if not self._imu_mode and self._poses:
-            dt = scan.stamp - self._stamps[-1]
-            if dt > 1e-6:
-                self._twist = se3_log(inv(self._poses[-1]) @ T) / dt
         self._stamps.append(scan.stamp)
         self._poses.append(T)
         diag.time_s = time.perf_counter() - t0
@@ -411,6 +434,18 @@ class LidarInertialOdometry:
         i = max(int(np.searchsorted(st, t, side="right")) - 1, 0)
         self._imu = ImuBatch(st[i:], self._imu.gyro[i:], self._imu.accel[i:],
                              self._imu.frame_id)
+
+
+def _start_knots(twist: np.ndarray, scan: Scan):
+    """Constant-velocity knots: sweep start and end in the frame at the sweep's start."""
+    d = max(scan.duration, 1e-3)
+    return np.array([0.0, d]), np.stack([np.eye(4), se3_exp(twist * d)])
+
+
+def _mid_knots(twist: np.ndarray, scan: Scan):
+    """Constant-velocity knots: sweep start and end in the frame at the sweep's mid-time."""
+    d = max(scan.duration, 1e-3)
+    return np.array([0.0, d]), np.stack([se3_exp(-twist * d / 2), se3_exp(twist * d / 2)])
 
 
 def _level(R_world_lidar: np.ndarray) -> np.ndarray:
