@@ -77,6 +77,23 @@ def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     return out / counts[:, None]
 
 
+def _spread_bits(v: np.ndarray) -> np.ndarray:
+    """Insert two zero bits between each of the low 21 bits (for 3-D Morton codes)."""
+    v = v & 0x1FFFFF
+    for shift, mask in ((32, 0x1F00000000FFFF), (16, 0x1F0000FF0000FF), (8, 0x100F00F00F00F00F),
+                        (4, 0x10C30C30C30C30C3), (2, 0x1249249249249249)):
+        v = (v | (v << shift)) & mask
+    return v
+
+
+def morton_order(points: np.ndarray, cell: float) -> np.ndarray:
+    """A stable permutation sorting points along a Z-order curve of ``cell``-sized cubes."""
+    keys = (np.floor(points / cell).astype(np.int64) + (1 << 20)).astype(np.uint64)
+    code = _spread_bits(keys[:, 0]) | (_spread_bits(keys[:, 1]) << np.uint64(1)) | (
+        _spread_bits(keys[:, 2]) << np.uint64(2))
+    return np.argsort(code, kind="stable")
+
+
 def _xorshift(state):
     state ^= (state << np.uint64(13)) & np.uint64(0xFFFFFFFFFFFFFFFF)
     state ^= state >> np.uint64(7)
@@ -167,7 +184,8 @@ def _point_scores(off, thr, hypotheses, state, reference):
     return ent, dist[k:].mean(), state
 
 
-def _scores_loop(start, count, nbr, pts, base, thr, hypotheses, seed, min_neighbors, reference):
+def _scores_loop(start, count, nbr, pts, ids, base, thr, hypotheses, seed, min_neighbors,
+                 reference):
     m = len(count)
     ent = np.full(m, np.nan)
     pv = np.full(m, np.nan)
@@ -177,7 +195,7 @@ def _scores_loop(start, count, nbr, pts, base, thr, hypotheses, seed, min_neighb
             continue
         rows = np.sort(nbr[start[k]:start[k] + n])  # order-free: same draws in any tree
         off = pts[rows] - pts[base + k]
-        state = np.uint64(seed) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(base + k + 1)
+        state = np.uint64(seed) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(ids[base + k] + 1)
         ent[k], pv[k], _ = _point_scores(off, thr, hypotheses, _xorshift(state), reference)
     return ent, pv
 
@@ -207,14 +225,16 @@ def _kernel():
     return _KERNELS["loop"], _KERNELS["group"]
 
 
-def _chunk_scores(tree, pts, lo, hi, radius, thr, hypotheses, seed, min_neighbors, reference):
+def _chunk_scores(tree, pts, ids, lo, hi, radius, thr, hypotheses, seed, min_neighbors,
+                  reference):
     pairs = cKDTree(pts[lo:hi]).sparse_distance_matrix(tree, radius, output_type="ndarray")
     loop, group = _kernel()
     i, j = np.ascontiguousarray(pairs["i"]), np.ascontiguousarray(pairs["j"])
     count = np.bincount(i, minlength=hi - lo)
     start = np.concatenate([[0], np.cumsum(count)[:-1]])
     nbr = group(i, j, start, hi - lo)
-    ent, pv = loop(start, count, nbr, pts, lo, thr, hypotheses, seed, min_neighbors, reference)
+    ent, pv = loop(start, count, nbr, pts, ids, lo, thr, hypotheses, seed, min_neighbors,
+                   reference)
     return count - 1, ent, pv
 
 
@@ -239,6 +259,8 @@ def map_quality(
         raise InputError(f"solitary must be 'skip' or 'reference', got {solitary!r}")
     if radius <= 0:
         raise InputError(f"radius must be positive, got {radius}", field="radius")
+    ids = morton_order(pts, radius)  # neighbours close in memory: far fewer cache misses
+    pts = np.ascontiguousarray(pts[ids])
     tree = cKDTree(pts)
     n = len(pts)
     nbrs = np.empty(n, dtype=np.int64)
@@ -247,8 +269,11 @@ def map_quality(
     for lo in range(0, n, chunk):
         hi = min(lo + chunk, n)
         nbrs[lo:hi], ent[lo:hi], pv[lo:hi] = _chunk_scores(
-            tree, pts, lo, hi, radius, plane_threshold, hypotheses, seed, min_neighbors,
+            tree, pts, ids, lo, hi, radius, plane_threshold, hypotheses, seed, min_neighbors,
             solitary == "reference")
+    back = np.empty_like(ids)
+    back[ids] = np.arange(n)
+    nbrs, ent, pv = nbrs[back], ent[back], pv[back]  # input order again
     lonely = nbrs < min_neighbors
     finite = np.isfinite(ent)
     degenerate = int(np.count_nonzero(~lonely & ~finite))
