@@ -118,3 +118,38 @@ def test_report_opens_in_headless_chromium_without_errors(run_dir, tmp_path):
                and ("rror" in line or "Uncaught" in line)]
     assert console == []
     assert len(re.findall(r"<img ", dom)) == 4
+
+
+@pytest.mark.realdata
+def test_report_on_real_semantickitti(semantickitti_seq, tmp_path):
+    from mapweave.geometry import inv, transform_points
+    from mapweave.io.kitti import KittiSequenceReader
+    from mapweave.io.trajectory import read_kitti_poses
+    from mapweave.labels import builtin
+
+    reader = KittiSequenceReader(semantickitti_seq)
+    gt3 = reader.ground_truth()
+    ks = builtin("semantickitti")
+    pts, labels = [], []
+    for i in range(3):
+        scan = reader[i]
+        keep = np.arange(0, len(scan), 4)
+        pts.append(transform_points(gt3.poses[i], scan.points[keep].astype(np.float64)))
+        labels.append(ks.map_raw(scan.labels[keep] & 0xFFFF))
+    pts, labels = np.vstack(pts), np.concatenate(labels)
+    run = tmp_path / "kitti"
+    write_summary(run, new_summary("semantickitti-00", "semantickitti"))
+    np.savez(run / "map.npz", points=pts, label=labels)
+    Tr = reader.T_cam_lidar()
+    P = read_kitti_poses(semantickitti_seq / "poses_full_seq00.txt")[:800]
+    gt = Trajectory(np.arange(len(P)) * 0.1, inv(Tr) @ P @ Tr)
+    drift = np.stack([make_pose(Rotation.from_euler("z", 0.002 * k).as_matrix())
+                      for k in range(len(P))])
+    est = Trajectory(gt.stamps, drift @ gt.poses)  # a slowly growing yaw error
+    write_tum(run / "agents" / "car" / "gt.tum", gt)
+    write_tum(run / "agents" / "car" / "trajectory.tum", est)
+    html = write_report(run).read_text()
+    assert len(re.findall(r'src="data:image/png;base64,', html)) == 2
+    assert f"<td>{len(pts)}</td>" in html
+    row = re.search(r"<td>car</td><td>800</td><td>([^<]+)</td>", html)
+    assert row and float(row.group(1)) > 0.1  # the drift shows up after alignment
