@@ -118,3 +118,14 @@ def test_markers_json_and_errors(tmp_path):
     p.write_text(json.dumps({"markers": [{"name": "A"}]}))
     with pytest.raises(InputError, match="position"):
         read_markers_json(p)
+
+
+def test_table1_layout():
+    from mapweave.eval.markers import table1_rows
+
+    rows = table1_rows({"1": [PairError("a", "b", 5.56, 5.78), PairError("c", "d", 7.58, 7.45)],
+                        "2": [PairError("e", "f", 7.94, 7.43)]})
+    assert [r["Experiment"] for r in rows] == ["1", "", "2"]
+    assert rows[0]["Absolute Error(m)"] == 0.22 and rows[0]["Relative Error(%)"] == 3.96
+    assert rows[1]["Absolute Error(m)"] == -0.13 and rows[1]["Relative Error(%)"] == 1.72
+    assert rows[2]["Relative Error(%)"] == 6.42  # 0.51 / 7.94, as printed in the paper

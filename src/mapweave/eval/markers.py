@@ -211,3 +211,19 @@ def summarize(rows: Sequence[PairError]) -> dict[str, float]:
     return {"pairs": len(rows), "mean_abs_m": float(ab.mean()), "max_abs_m": float(ab.max()),
             "rmse_m": float(np.sqrt((ab**2).mean())), "mean_rel_pct": float(rel.mean()),
             "max_rel_pct": float(rel.max())}
+
+
+def table1_rows(experiments: Mapping[str, Sequence[PairError]]) -> list[dict]:
+    """Paper 000's Table 1 layout: Experiment | Truth | Measured | Absolute | Relative error.
+
+    The experiment name is printed on its first row only, as in the paper; the absolute error
+    column carries the sign of ``D_map - D_truth`` (the paper's table prints signed values).
+    """
+    out = []
+    for name, rows in experiments.items():
+        for k, r in enumerate(rows):
+            out.append({"Experiment": name if k == 0 else "", "Truth(m)": round(r.truth, 2),
+                        "Measured Value(m)": round(r.measured, 2),
+                        "Absolute Error(m)": round(r.signed, 2),
+                        "Relative Error(%)": round(r.relative, 2)})
+    return out
