@@ -372,3 +372,28 @@ def test_noisy_segmentation_gives_accurate_voxel_labels():
     assert labelled.sum() > 2000
     assert voxel_acc > point_acc + 0.15  # far voxels seen once cannot beat the source
     assert right_voxel[well_seen].mean() > 0.94  # ~ a 6-view majority vote at 70 %: ~4 % wrong
+
+
+def test_stamp_only_deduplication_matches_bitset(monkeypatch):
+    from mapweave.mapping import integrate
+
+    pts = wall_scene()
+    ref = SemanticVoxelMap(0.2, C3)
+    ref.integrate(pts, make_pose(t=[0.1, 0.1, 0.1]))
+    monkeypatch.setattr(integrate, "MAX_BITSET_BITS", 0)  # as for a scan spanning a huge box
+    m = SemanticVoxelMap(0.2, C3)
+    m.integrate(pts, make_pose(t=[0.1, 0.1, 0.1]))
+    a, b = ref.voxels(), m.voxels()
+    ia, ib = np.argsort(a.keys), np.argsort(b.keys)
+    np.testing.assert_array_equal(a.keys[ia], b.keys[ib])
+    np.testing.assert_allclose(a.occupancy[ia], b.occupancy[ib])
+
+
+def test_empty_and_unlabelled_scans():
+    m = unit_map()
+    m.integrate(np.zeros((0, 3)), ORIGIN, np.zeros((0, C3), np.float32))
+    assert len(m) == 0 and m.scans == 1
+    m.integrate(P_IN_5 - 0.5, ORIGIN, np.zeros((0, C3), np.float32), mask=np.array([False]))
+    known, q = m.lookup(P_IN_5)
+    assert known[0] and q.labels[0] == -1 and m.num_semantic == 0
+    assert len(m.occupied()) == 1
