@@ -174,3 +174,22 @@ def test_edges_can_be_removed_and_bad_input_rejected(mission):
         g.add_agent("d", np.zeros((3, 4)))
     with pytest.raises(InputError):
         MultiAgentPoseGraph.from_config(GraphConfig()).remove_edge(99)
+
+
+def test_round_trip_through_plain_data(mission):
+    import json
+
+    from mapweave.errors import InputError
+
+    gt, odom, true_edges, false_edges = mission
+    g = build(odom, true_edges + false_edges)
+    g.remove_edge(5)
+    data = json.loads(json.dumps(g.to_dict()))
+    h = MultiAgentPoseGraph()
+    h.load_dict(data)
+    assert sorted(h.edges) == sorted(g.edges) and 5 not in h.edges
+    assert all(h.edges[i].kind == g.edges[i].kind for i in g.edges)
+    r1, r2 = g.optimize(), h.optimize()
+    assert max_position_change(r1, r2) < 1e-6
+    with pytest.raises(InputError, match="format_version"):
+        MultiAgentPoseGraph().load_dict({"format_version": 99})

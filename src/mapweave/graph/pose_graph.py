@@ -136,6 +136,39 @@ class MultiAgentPoseGraph:
         if self.edges.pop(edge_id, None) is None:
             raise InputError(f"no edge with id {edge_id}", field="edge")
 
+    # -- plain data (for session files and the UI; the caller writes it atomically) ----------
+    FORMAT_VERSION = 1
+
+    def to_dict(self) -> dict:
+        """Agents' odometry poses and all edges as JSON-compatible data with a format version."""
+        return {
+            "format_version": self.FORMAT_VERSION,
+            "agents": {a: p.tolist() for a, p in self.agents.items()},
+            "edges": [{"id": e.id, "a": list(e.a), "b": list(e.b), "T_a_b": e.T_a_b.tolist(),
+                       "kind": e.kind.value, "sigma_t": e.sigma_t, "sigma_r": e.sigma_r}
+                      for e in self.edges.values()],
+        }
+
+    def load_dict(self, data: dict) -> None:
+        """Adds the agents and edges of :meth:`to_dict` output (edge ids are kept)."""
+        if data.get("format_version") != self.FORMAT_VERSION:
+            raise InputError(f"pose graph format version {data.get('format_version')!r}, "
+                             f"expected {self.FORMAT_VERSION}", field="format_version")
+        try:
+            for agent, poses in data["agents"].items():
+                self.add_agent(agent, np.asarray(poses, dtype=np.float64), odometry=False)
+            for e in data["edges"]:
+                edge = PoseEdge((e["a"][0], int(e["a"][1])), (e["b"][0], int(e["b"][1])),
+                                np.asarray(e["T_a_b"]), EdgeKind(e["kind"]), e.get("sigma_t"),
+                                e.get("sigma_r"))
+                self.add_edge(edge)
+                del self.edges[edge.id]
+                edge.id = int(e["id"])
+                self.edges[edge.id] = edge
+                self._next_id = max(self._next_id, edge.id + 1)
+        except (KeyError, TypeError, ValueError) as err:
+            raise InputError(f"malformed pose graph data ({err})", field="edges") from None
+
     # -- solving ----------------------------------------------------------------------------
     def optimize(self) -> PoseGraphResult:
         """Attach agents, build the gtsam graph and solve it; warm-starts from the last solve."""
