@@ -125,15 +125,15 @@ def _facade_hit(b: Builder, origin, direction):
 
 def _facade_details(b: Builder) -> None:
     """House numbers, shop signs and outdoor markers, placed by casting rays at the facades."""
-    shop = iter(SHOPS)
+    shops = list(SHOPS)
     for y in EW.values():
         for side in (-1, 1):
             for k, x in enumerate(np.arange(-40.0, 186.0, 12.0)):
                 if min(abs(x - xs) for xs in NS.values()) < 14:
                     continue
                 _house_number(b, (x + 0.5, y, 2.6), (0, side, 0), 2 * k + (side > 0))
-                if k % 5 == 2 and (s := next(shop, None)):
-                    _shop(b, s, (x + 6.0, y, 4.4), (0, side, 0))
+                if k % 3 == 2 and shops and _shop(b, shops[0], (x + 6.0, y, 4.4), (0, side, 0)):
+                    shops.pop(0)
     for x in NS.values():
         for side in (-1, 1):
             for k, y in enumerate(np.arange(-40.0, 118.0, 12.0)):
@@ -154,10 +154,12 @@ def _house_number(b: Builder, origin, dirn, number: int) -> None:
         b.sign(str(number + 1), "house_number", p + 0.03 * n, n, (0.6, 0.4), host="facade")
 
 
-def _shop(b: Builder, text: str, origin, dirn) -> None:
-    if (p := _facade_hit(b, origin, dirn)) is not None:
-        n = -np.asarray(dirn, float)
-        b.sign(text, "shop", p + 0.04 * n, n, (0.5 * len(text) + 0.8, 1.0), host="facade")
+def _shop(b: Builder, text: str, origin, dirn) -> bool:
+    if (p := _facade_hit(b, origin, dirn)) is None:
+        return False
+    n = -np.asarray(dirn, float)
+    b.sign(text, "shop", p + 0.04 * n, n, (0.5 * len(text) + 0.8, 1.0), host="facade")
+    return True
 
 
 def _street_furniture(b: Builder) -> None:

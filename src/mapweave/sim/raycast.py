@@ -172,7 +172,7 @@ def _cast(orig, dirs, tmax, kinds, params, global_ids, lo, cell, nx, ny, start, 
         out_id[r] = bid
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def normal_one(k, p, x, y, z, dx, dy, dz):
     """Unit normal of primitive (kind ``k``, params ``p``) at hit (x, y, z) of ray (dx, dy, dz)."""
     nx = ny = nz = 0.0

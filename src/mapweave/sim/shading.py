@@ -53,14 +53,14 @@ def _pack_textures(textures: list[np.ndarray]) -> dict:
                 tex_h=np.array([t.shape[0] for t in textures] or [1], np.int64))
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _hash(x, y, z):
     h = np.sin(np.floor(x * 5.0) * 12.9898 + np.floor(y * 5.0) * 78.233
                + np.floor(z * 5.0) * 37.719) * 43758.5453
     return h - np.floor(h)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def surface_one(i, x, y, z, nx, ny, nz, mats, texids, params, alb_t, refl_t, drop_t, pcode,
                 tex, tex_off, tex_w, tex_h):
     """(r, g, b, reflectivity, dropout) of primitive ``i`` at (x, y, z) with normal n."""
