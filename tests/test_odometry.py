@@ -91,7 +91,7 @@ def test_lio_tracks_room_loop(room_seq):
     msgs, gt = room_seq
     res = _run(msgs, use_imu=True)
     assert len(res.trajectory) == len(gt)
-    assert _ate(gt, res) < 0.08
+    assert _ate(gt, res) < 0.02
     assert all(d.mode == "lio" for d in res.diagnostics[1:])
     assert not res.degenerate_frames
     assert min(d.inliers for d in res.diagnostics[1:]) > 1000
@@ -101,7 +101,36 @@ def test_lidar_only_tracks_room_loop(room_seq):
     msgs, gt = room_seq
     res = _run(msgs, use_imu=False)
     assert all(d.mode == "lidar" for d in res.diagnostics[1:])
-    assert _ate(gt, res) < 0.08
+    assert _ate(gt, res) < 0.02
+
+
+def _spin(t: float) -> np.ndarray:
+    """Turning on the spot at 3 rad/s (172 deg/s) while drifting forward."""
+    c, s = np.cos(3.0 * t), np.sin(3.0 * t)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return make_pose(R, [-5 + 0.8 * t, 0.5 * np.sin(t), 1.5])
+
+
+@pytest.mark.parametrize("use_imu", [True, False])
+def test_fast_rotation(use_imu):
+    msgs, gt = sy.sequence(sy.room_world(), _spin, 20)
+    res = _run(msgs, use_imu=use_imu)
+    assert _ate(gt, res) < 0.03
+
+
+def test_imu_lidar_extrinsic_is_used():
+    T_il = make_pose(so3_exp(np.array([0.05, -0.1, 1.5])), [0.1, -0.05, 0.2])
+    msgs, gt = sy.sequence(sy.room_world(), sy.loop_motion(), 15, T_imu_lidar=T_il, **BIASES)
+    assert _ate(gt, _run(msgs, use_imu=True, T_imu_lidar=T_il)) < 0.02
+
+
+def test_from_config_maps_the_section():
+    from mapweave.config import load_config
+
+    cfg = load_config(overrides={"odometry": {"map_voxel": 0.5, "use_imu": False,
+                                              "T_imu_lidar": np.eye(4).ravel().tolist()}})
+    odo = LidarInertialOdometry.from_config(cfg)
+    assert odo.map.voxel == 0.5 and not odo.use_imu and np.allclose(odo.T_il, np.eye(4))
 
 
 def test_world_is_first_lidar_frame_gravity_aligned():
@@ -155,7 +184,7 @@ def test_far_outliers_are_dropped_with_a_warning(room_seq, caplog):
     with caplog.at_level(logging.WARNING, logger="mapweave.odometry.lio"):
         res = _run(bad, use_imu=True)
     assert "beyond 200 m" in caplog.text
-    assert _ate(gt, res) < 0.08
+    assert _ate(gt, res) < 0.02
 
 
 def test_time_gap_of_seconds_keeps_tracking(caplog):
@@ -171,7 +200,7 @@ def test_time_gap_of_seconds_keeps_tracking(caplog):
             res = _run(kept, use_imu=use_imu)
         assert "time gap" in caplog.text or "since the previous scan" in caplog.text
         assert len(res.trajectory) == keep.sum()
-        assert _ate(gt_k, res) < 0.15, use_imu
+        assert _ate(gt_k, res) < 0.05, use_imu
 
 
 def test_missing_imu_stretch_is_bridged_with_a_warning(room_seq, caplog):
@@ -186,7 +215,7 @@ def test_missing_imu_stretch_is_bridged_with_a_warning(room_seq, caplog):
         res = _run(holed, use_imu=True)
     assert any(d.imu_gap for d in res.diagnostics)
     assert "IMU" in caplog.text and "gap" in caplog.text.lower()
-    assert _ate(gt, res) < 0.1
+    assert _ate(gt, res) < 0.03
 
 
 # ------------------------------------------------------------------ real scans

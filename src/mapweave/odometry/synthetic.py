@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mapweave.geometry import make_pose, so3_exp, so3_log
+from mapweave.geometry import make_pose, so3_log
 from mapweave.types import ImuBatch, Scan, Trajectory
 
 Motion = Callable[[float], np.ndarray]  # t -> T_world_lidar (4x4)
@@ -69,6 +69,15 @@ def field_world() -> BoxWorld:
     return BoxWorld(np.array([[[-500, -500, -1], [500, 500, 0]]], float))
 
 
+def _rot(axis: int, angle: float) -> np.ndarray:
+    """Rotation about one coordinate axis (fast path for the analytic motions)."""
+    c, s = np.cos(angle), np.sin(angle)
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
+    R = np.eye(3)
+    R[i, i], R[i, j], R[j, i], R[j, j] = c, -s, s, c
+    return R
+
+
 def loop_motion(radius=(8.0, 4.0), period: float = 25.0, height: float = 1.5,
                 yaw_wiggle: float = 0.4, tilt: float = 0.08) -> Motion:
     """An elliptic loop with the heading along the path plus wiggles and roll/pitch sway."""
@@ -79,8 +88,7 @@ def loop_motion(radius=(8.0, 4.0), period: float = 25.0, height: float = 1.5,
                       height + 0.2 * np.sin(2 * w * t)])
         yaw = np.arctan2(radius[1] * np.cos(w * t), -radius[0] * np.sin(w * t))
         yaw += yaw_wiggle * np.sin(3.1 * w * t)
-        R = (so3_exp(np.array([0, 0, yaw])) @ so3_exp(np.array([0, tilt * np.sin(4 * w * t), 0]))
-             @ so3_exp(np.array([tilt * np.cos(5 * w * t), 0, 0])))
+        R = _rot(2, yaw) @ _rot(1, tilt * np.sin(4 * w * t)) @ _rot(0, tilt * np.cos(5 * w * t))
         return make_pose(R, p)
 
     return T
@@ -89,7 +97,7 @@ def loop_motion(radius=(8.0, 4.0), period: float = 25.0, height: float = 1.5,
 def straight_motion(speed: float = 2.0, height: float = 1.5, yaw_rate: float = 0.0) -> Motion:
     """Constant speed along x (with an optional constant turn rate about z)."""
     def T(t: float) -> np.ndarray:
-        return make_pose(so3_exp(np.array([0, 0, yaw_rate * t])), [speed * t, 0.0, height])
+        return make_pose(_rot(2, yaw_rate * t), [speed * t, 0.0, height])
 
     return T
 
