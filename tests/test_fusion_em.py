@@ -19,7 +19,7 @@ from mapweave.fusion.em_fusion import (
     fuse_occupancy,
     label_effects,
 )
-from mapweave.geometry import inv, make_pose, so3_exp, transform_points
+from mapweave.geometry import inv, make_pose, pose_distance, so3_exp, transform_points
 
 VOXEL = 0.2
 C = 5  # 0 road, 1 building, 2 car, 3 vegetation, 4 pole
@@ -126,6 +126,8 @@ def test_fusion_improves_overlap_accuracy(scene, pose_error):
     fused, stats = fusion.fuse_sequence([(map_a, T_a), (map_b, T_err @ T_b)])
     s = stats[0]
     assert s.matched >= 0.97 * overlap.sum()
+    dt, dr = pose_distance(s.T_correction @ T_err, np.eye(4))  # EM undid the pose error
+    assert dt < 0.01 and np.rad2deg(dr) < 0.05
     assert abs(len(fused) - len(centers)) <= 0.02 * len(centers)
     acc = _fused_overlap_accuracy(fused, centers, labels, overlap)
     assert acc > max(acc_a, acc_b) + 0.05, (acc, acc_a, acc_b)

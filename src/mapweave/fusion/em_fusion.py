@@ -16,9 +16,12 @@ global octomap at a fixed resolution): one voxel per cell, centres at (k + 0.5) 
    (the label term of eq. 14 compares integer labels, whose difference means nothing, so a
    mismatch indicator is used instead). Soft responsibilities are exp(-D/2), normalised
    together with an outlier term exp(-D_out/2), D_out = (radius / s_x)^2 (no match).
-3. M-step, alignment: a weighted Umeyama step moves the incoming map towards the
-   responsibility-weighted mean of its candidates (EM-ICP), repeated ``iterations`` times on a
-   random subsample of at most ``sample`` voxels; this absorbs a small error of the registration.
+3. M-step, alignment: a weighted Umeyama step moves each incoming voxel towards its most
+   responsible candidate, weighted by that responsibility (classification/hard EM; the soft
+   mean over the 8 lattice neighbours is biased because they are not symmetric about the
+   voxel), repeated ``iterations`` times on a random subsample of at most ``sample`` voxels.
+   This absorbs registration errors below about half a voxel; larger ones alias to the wrong
+   cell, so the registration must be that good.
 4. M-step, probability update: each incoming voxel takes its lowest-cost candidate (the
    paper's nearest neighbour) when that beats D_out; one incoming voxel per global voxel (the
    cheapest; further ones are dropped as duplicates). Occupancy by eq. (18), class
@@ -234,12 +237,14 @@ class EMVoxelFusion:
             cost, idx = self._e_step(ctx, c, inc.occupancy[sub], in_labels[sub])
             r = np.exp(-0.5 * cost.astype(np.float64))
             r /= r.sum(axis=1, keepdims=True) + np.exp(-0.5 * self.d_out)
-            w = r.sum(axis=1)
+            best = np.argmax(r, axis=1)
+            rows = np.arange(len(r))
+            w = r[rows, best]
             ok = w > 1e-6
             if ok.sum() < 3:
                 break
-            target = np.einsum("nk,nki->ni", r[ok], gmap.centers[np.maximum(idx[ok], 0)])
-            step, _ = umeyama(c[ok], target / w[ok, None], w[ok])
+            target = gmap.centers[idx[rows[ok], best[ok]]]
+            step, _ = umeyama(c[ok], target, w[ok])
             T_corr = step @ T_corr
             if np.linalg.norm(step[:3, 3]) < 1e-4 and np.allclose(step[:3, :3], np.eye(3),
                                                                   atol=1e-6):
