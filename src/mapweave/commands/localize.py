@@ -1,0 +1,123 @@
+"""``mapweave localize MAP INPUT``: semantic Monte-Carlo localization against a prior map.
+
+MAP is a labelled PLY/PCD point cloud; INPUT any reader input (mapweave.io.open_input) whose
+scans carry per-point labels (a SemanticKITTI-layout folder does; range mode needs none).
+Odometry between scans comes from ``--odometry FILE`` (TUM/KITTI trajectory) or, by default,
+from mapweave's LiDAR odometry run on the same scans. Output: the trajectory from convergence
+on (TUM, ``--out``) and a summary of the convergence.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+class ModeChoice(StrEnum):
+    semantic = "semantic"
+    range = "range"
+
+
+def register(app: typer.Typer) -> None:
+    app.command("localize")(localize)
+
+
+def _frames(reader, spec, odometry, need_labels: bool, odo_cfg):
+    """(stamp, T_odom_lidar, RangeImage) per scan."""
+    from mapweave.errors import InputError
+    from mapweave.localization.range_image import project_scan
+
+    lio = None
+    if odometry is None:
+        from mapweave.odometry import LidarInertialOdometry
+
+        lio = LidarInertialOdometry.from_config(odo_cfg)
+        lio.use_imu = False
+    for scan in reader.scans():
+        if need_labels and scan.labels is None:
+            raise InputError(f"scan {scan.index} has no per-point labels (semantic mode needs "
+                             "them; use --mode range)", path=reader.path, field="labels")
+        labels = scan.labels
+        lset = getattr(reader, "labelset", None)
+        if labels is not None and lset is not None and lset.learning_map:
+            labels = lset.map_raw(labels)
+        T = odometry.interpolate(scan.stamp) if odometry is not None else \
+            lio.register_frame(scan).T_world_lidar
+        yield scan.stamp, T, project_scan(scan.points, labels, spec)
+
+
+def localize(
+    map_path: Annotated[Path, typer.Argument(metavar="MAP", help="Labelled PLY/PCD prior map.")],
+    input_path: Annotated[Path, typer.Argument(metavar="INPUT", help="Scans (any reader).")],
+    particles: Annotated[int | None, typer.Option(help="Particles for global localization.")
+                         ] = None,
+    mode: Annotated[ModeChoice | None, typer.Option(help="Observation model.")] = None,
+    rows: Annotated[int | None, typer.Option(help="Range-image rows.")] = None,
+    cols: Annotated[int | None, typer.Option(help="Range-image columns.")] = None,
+    sensor_height: Annotated[float | None, typer.Option(
+        help="LiDAR height above the map frame (m).")] = None,
+    odometry: Annotated[Path | None, typer.Option(
+        help="Odometry trajectory (TUM/KITTI); default: run mapweave's LiDAR odometry.")] = None,
+    out: Annotated[Path | None, typer.Option(help="Write the trajectory here (TUM).")] = None,
+    max_scans: Annotated[int | None, typer.Option(help="Stop after this many scans.")] = None,
+) -> None:
+    """Localize a scan sequence in a prior semantic map (global, then tracking)."""
+    import itertools
+
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from mapweave.cli import get_config
+    from mapweave.io import open_input
+    from mapweave.io.trajectory import read_trajectory, write_trajectory
+    from mapweave.localization.mcl import MonteCarloLocalizer
+    from mapweave.localization.prior import prior_grid, read_labelled_cloud
+    from mapweave.localization.sequence import localize_sequence
+
+    over = {k: v for k, v in dict(particles=particles, mode=mode and mode.value, rows=rows,
+                                  cols=cols, sensor_height=sensor_height).items()
+            if v is not None}
+    cfg = get_config({"localization": over} if over else None)
+    c = cfg.localization
+    semantic = c.mode == "semantic"
+    pts, labels = read_labelled_cloud(map_path, need_labels=semantic)
+    grid = prior_grid(pts, labels, c)
+    mcl = MonteCarloLocalizer.from_config(grid, c)
+    odo = read_trajectory(odometry) if odometry is not None else None
+    console = Console(stderr=True)
+    with open_input(input_path) as reader:
+        frames = _frames(reader, mcl.spec, odo, semantic, cfg)
+        if max_scans:
+            frames = itertools.islice(frames, max_scans)
+        cols_ = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}"),
+                 TextColumn("{task.fields[state]}"), TimeElapsedColumn())
+        with Progress(*cols_, console=console, transient=True) as bar:
+            task = bar.add_task("localizing", total=max_scans, state="")
+
+            def tick(k, est):
+                state = "converged" if est.converged else \
+                    f"spread {est.spread_xy:.2f} m, {est.n_particles} particles"
+                bar.update(task, advance=1, state=state)
+
+            run = localize_sequence(mcl, frames, on_frame=tick)
+    _summary(console, run, c)
+    if out is not None:
+        write_trajectory(out, run.trajectory(c.sensor_height), "tum")
+        console.print(f"wrote {out}")
+
+
+def _summary(console, run, c) -> None:
+    n = len(run.stamps)
+    if run.converged_at is None:
+        console.print(f"[yellow]did not converge in {n} scans "
+                      f"({run.compute_time:.2f} s of filter time)[/yellow]")
+        return
+    est = run.estimates[run.converged_at]
+    console.print(f"converged at scan {run.converged_at} ({run.scans_to_converge} scans, "
+                  f"{run.time_to_converge:.2f} s filter time, {c.mode} mode); pose x "
+                  f"{est.pose[0]:.2f} y {est.pose[1]:.2f} yaw {est.pose[2]:.3f} rad; "
+                  f"{n - run.converged_at} of {n} scans tracked; total filter time "
+                  f"{run.compute_time:.2f} s")

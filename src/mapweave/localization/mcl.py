@@ -1,0 +1,290 @@
+"""Monte-Carlo localization over (x, y, yaw) against a prior semantic map (paper 003 §3.4).
+
+Each particle is a level pose at the sensor height. Per scan:
+
+1. predict: move every particle by the odometry increment (robot frame) plus Gaussian noise
+   growing with the motion (and a small floor so a standing robot keeps diversity);
+2. observe: compare the observed semantic range image with the image each particle expects
+   (rendered by :mod:`mapweave.localization.render`) at sampled pixels — ``columns`` evenly
+   spaced columns with a random offset per scan, every ``row_step``-th row. Eq. (2) is the mean
+   absolute pixel difference ``d = sum |SRM_r - SRM_p| / (W H)``; here over the sampled pixels
+   that hold an observed return:
+
+   - ``mode="semantic"``: ``d = d_label + range_weight * d_range`` where ``d_label`` is eq. (2)
+     on label images (per pixel 1 for differing labels, or with ``label_scale`` > 0 the
+     paper's literal index difference ``|l_r - l_p| / label_scale`` capped at 1) and
+     ``d_range`` the same on range images with differences clipped at ``range_clip`` and
+     divided by it. ``range_weight = 0`` is eq. (2) on labels alone.
+   - ``mode="range"``: ``d = d_range`` (the paper's range-based baseline).
+
+   The likelihood is ``exp(-d / sigma)``; weights multiply across scans. When one scan would
+   leave fewer than ``min_ess`` effective particles (early in global localization, where the
+   uniform particles are far apart) the likelihood is tempered, ``exp(-beta d / sigma)`` with
+   the largest beta keeping that ESS (adaptive annealing; the filter is then deliberately
+   less certain than Bayes would make it, and cannot declare convergence on that scan);
+3. resample (low variance) when the effective sample size falls under ``ess_threshold * N``;
+   the new particle count follows KLD sampling (Fox 2003) over (0.5 m, 0.5 m, 10 deg) bins,
+   between ``min_particles`` and ``n_particles``;
+4. estimate: weighted mean position, circular mean yaw, covariance; converged when the
+   position spread (sqrt of the summed variances) and the yaw spread (circular std) stay under
+   ``converge_xy`` / ``converge_yaw_deg`` for ``converge_updates`` scans in a row.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from mapweave.errors import InputError
+from mapweave.localization.range_image import RangeImage, RangeImageSpec
+from mapweave.localization.render import MapGrid, score
+
+log = logging.getLogger(__name__)
+
+MODES = ("semantic", "range")
+
+
+@dataclass
+class PoseEstimate:
+    pose: np.ndarray  # (x, y, yaw)
+    cov: np.ndarray  # (3, 3)
+    spread_xy: float
+    spread_yaw: float
+    converged: bool
+    n_particles: int
+    ess: float
+
+
+def wrap(a: np.ndarray | float) -> np.ndarray:
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def compose(pose: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """pose (..., 3) followed by the robot-frame increment delta (..., 3)."""
+    c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
+    return np.stack([pose[..., 0] + c * delta[..., 0] - s * delta[..., 1],
+                     pose[..., 1] + s * delta[..., 0] + c * delta[..., 1],
+                     wrap(pose[..., 2] + delta[..., 2])], axis=-1)
+
+
+def relative(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The robot-frame increment from pose a to pose b (inverse of :func:`compose`)."""
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    dx, dy = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]
+    return np.stack([c * dx + s * dy, -s * dx + c * dy, wrap(b[..., 2] - a[..., 2])], axis=-1)
+
+
+def low_variance_resample(weights: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Indices of ``n`` particles drawn by systematic (low-variance) resampling."""
+    c = np.cumsum(weights)
+    c[-1] = 1.0
+    u = (rng.random() + np.arange(n)) / n
+    return np.minimum(np.searchsorted(c, u, side="left"), len(weights) - 1)
+
+
+def kld_count(bins: int, epsilon: float, z: float = 2.326) -> int:
+    """Particles KLD sampling asks for when the samples occupy ``bins`` histogram bins."""
+    if bins <= 1:
+        return 1
+    k = bins - 1
+    a = 2.0 / (9.0 * k)
+    return int(np.ceil(k / (2 * epsilon) * (1 - a + np.sqrt(a) * z) ** 3))
+
+
+class MonteCarloLocalizer:
+    """Particle filter over (x, y, yaw); see the module docstring for the steps."""
+
+    def __init__(self, grid: MapGrid, spec: RangeImageSpec, *, z_sensor: float,
+                 mode: str = "semantic", n_particles: int = 10000, min_particles: int = 1000,
+                 columns: int = 48, row_step: int = 1, coarse_columns: int = 16,
+                 coarse_row_step: int = 2, coarse_above: int = 2000, max_range: float = 30.0,
+                 range_clip: float = 1.0, range_weight: float = 1.0, label_scale: float = 0.0,
+                 ignore_labels: tuple[int, ...] = (), sigma: float = 0.05,
+                 motion_noise: tuple[float, float, float, float] = (0.05, 0.05, 0.02, 0.005),
+                 ess_threshold: float = 0.5, min_ess: float = 500.0,
+                 kld_epsilon: float = 0.05,
+                 converge_xy: float = 0.2, converge_yaw_deg: float = 1.5,
+                 converge_updates: int = 2, seed: int = 0):
+        if mode not in MODES:
+            raise InputError(f"unknown mode {mode!r} (expected one of {', '.join(MODES)})",
+                             field="mode")
+        self.grid, self.spec, self.z = grid, spec, float(z_sensor)
+        self.mode, self.n_max, self.n_min = mode, int(n_particles), int(min_particles)
+        self.fine = (int(columns), np.arange(0, spec.rows, max(int(row_step), 1)))
+        self.coarse = (int(coarse_columns), np.arange(0, spec.rows, max(int(coarse_row_step), 1)))
+        self.coarse_above = int(coarse_above)
+        self.max_range, self.clip = float(max_range), float(range_clip)
+        self.range_weight, self.label_scale = float(range_weight), float(label_scale)
+        ign = np.zeros(max(ignore_labels, default=0) + 1, dtype=bool)
+        ign[list(ignore_labels)] = True
+        self.ignore = ign
+        self.sigma = float(sigma)
+        self.alpha = tuple(float(a) for a in motion_noise)
+        self.ess_threshold, self.kld_epsilon = float(ess_threshold), float(kld_epsilon)
+        self.min_ess = float(min_ess)
+        self.converge_xy, self.converge_yaw = float(converge_xy), np.radians(converge_yaw_deg)
+        self.converge_updates = max(int(converge_updates), 1)
+        self._compact = 0
+        self.rng = np.random.default_rng(seed)
+        self.particles = np.zeros((0, 3))
+        self.logw = np.zeros(0)
+        self._azimuths = spec.col_azimuths()
+        self._elevations = spec.row_elevations()
+
+    @classmethod
+    def from_config(cls, grid: MapGrid, cfg, *, mode: str | None = None,
+                    n_particles: int | None = None, seed: int | None = None
+                    ) -> MonteCarloLocalizer:
+        """From a ``LocalizationConfig`` (or a whole ``MapweaveConfig``)."""
+        c = getattr(cfg, "localization", cfg)
+        spec = RangeImageSpec(c.rows, c.cols, c.fov_up_deg, c.fov_down_deg)
+        return cls(grid, spec, z_sensor=c.sensor_height, mode=mode or c.mode,
+                   n_particles=n_particles or c.particles, min_particles=c.min_particles,
+                   columns=c.sample_columns, row_step=c.row_step,
+                   coarse_columns=c.coarse_columns, coarse_row_step=c.coarse_row_step,
+                   coarse_above=c.coarse_above, max_range=c.max_range,
+                   range_clip=c.range_clip, range_weight=c.range_weight,
+                   label_scale=c.label_scale, ignore_labels=tuple(c.ignore_labels),
+                   sigma=c.sigma, motion_noise=tuple(c.motion_noise),
+                   ess_threshold=c.ess_threshold, min_ess=c.min_ess,
+                   kld_epsilon=c.kld_epsilon,
+                   converge_xy=c.converge_xy, converge_yaw_deg=c.converge_yaw_deg,
+                   converge_updates=c.converge_updates,
+                   seed=c.seed if seed is None else seed)
+
+    # ------------------------------------------------------------------ initialisation
+    def init_global(self, free_xy: np.ndarray | None = None) -> None:
+        """``n_particles`` spread uniformly over the free cells (default: the grid's free
+        space at the sensor height), yaw uniform."""
+        if free_xy is None:
+            free_xy = self.grid.free_cells(self.z)
+        if len(free_xy) == 0:
+            raise InputError("the prior map has no free space at the sensor height "
+                             f"({self.z} m above the map frame)", field="sensor_height")
+        pick = self.rng.integers(len(free_xy), size=self.n_max)
+        xy = free_xy[pick] + self.rng.uniform(-0.5, 0.5, (self.n_max, 2)) * self.grid.cell
+        yaw = self.rng.uniform(-np.pi, np.pi, self.n_max)
+        self._set(np.column_stack([xy, yaw]))
+
+    def init_pose(self, pose: np.ndarray, std: tuple[float, float, float],
+                  n: int | None = None) -> None:
+        """Particles around a known pose (tracking / relocalization)."""
+        n = n or self.n_max
+        p = np.asarray(pose, float) + self.rng.normal(0, 1, (n, 3)) * np.asarray(std)
+        p[:, 2] = wrap(p[:, 2])
+        self._set(p)
+
+    def _set(self, particles: np.ndarray) -> None:
+        self.particles = particles
+        self.logw = np.zeros(len(particles))
+        self._compact = 0
+
+    # ------------------------------------------------------------------ filter steps
+    def predict(self, delta: np.ndarray) -> None:
+        """Apply the odometry increment (dx, dy, dyaw) in the robot frame, with noise."""
+        d = np.asarray(delta, float)
+        n = len(self.particles)
+        a1, a2, a3, a4 = self.alpha
+        dist = float(np.hypot(d[0], d[1]))
+        s_t = a1 * dist + a3
+        s_r = a2 * abs(d[2]) + 0.2 * a1 * dist + a4
+        noisy = d + self.rng.normal(0, 1, (n, 3)) * [s_t, s_t, s_r]
+        self.particles = compose(self.particles, noisy)
+
+    def observation(self, image: RangeImage, coarse: bool = False
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Sampled pixels: (azimuths, elevations, observed ranges (A, R), labels (A, R))."""
+        ncols, rows = self.coarse if coarse else self.fine
+        step = self.spec.cols / ncols
+        cols = (self.rng.uniform(0, step) + step * np.arange(ncols)).astype(int)
+        obs_r = np.minimum(image.range[rows][:, cols].T, self.max_range)
+        obs_l = image.labels[rows][:, cols].T
+        return self._azimuths[cols], self._elevations[rows], obs_r, obs_l
+
+    def distances(self, image: RangeImage, particles: np.ndarray | None = None) -> np.ndarray:
+        """Eq. (2) distance of every particle (see the module docstring); while there are more
+        than ``coarse_above`` particles only the coarse pixel sample is compared."""
+        p = self.particles if particles is None else particles
+        az, el, obs_r, obs_l = self.observation(image, coarse=len(p) > self.coarse_above)
+        d_range, d_label = score(self.grid, p, self.z, az, el, self.max_range, obs_r, obs_l,
+                                 clip=self.clip, label_scale=self.label_scale,
+                                 ignore=self.ignore)
+        if self.mode == "range":
+            return d_range
+        return d_label + self.range_weight * d_range
+
+    def update(self, image: RangeImage) -> PoseEstimate:
+        """Weight the particles by the scan, resample when needed; the new estimate."""
+        if image.range.shape != (self.spec.rows, self.spec.cols):
+            raise InputError(f"range image is {image.range.shape}, expected "
+                             f"{(self.spec.rows, self.spec.cols)}", field="image")
+        d = self.distances(image)
+        beta = self._temper(d)
+        self.logw = self.logw - beta * d / self.sigma
+        self.logw -= self.logw.max()
+        w = self._weights()
+        ess = 1.0 / float(np.sum(w * w))
+        est = self.estimate(ess)
+        compact = beta == 1.0 and est.spread_xy < self.converge_xy and \
+            est.spread_yaw < self.converge_yaw
+        self._compact = self._compact + 1 if compact else 0
+        est.converged = self._compact >= self.converge_updates
+        if ess < self.ess_threshold * len(w):
+            self._resample(w)
+        return est
+
+    def step(self, delta: np.ndarray | None, image: RangeImage) -> PoseEstimate:
+        if delta is not None:
+            self.predict(delta)
+        return self.update(image)
+
+    def _temper(self, d: np.ndarray) -> float:
+        """Exponent beta in (0, 1] on the likelihood so the ESS stays >= ``min_ess``."""
+        def ess(beta: float) -> float:
+            lw = self.logw - beta * d / self.sigma
+            w = np.exp(lw - lw.max())
+            return float(w.sum() ** 2 / np.sum(w * w))
+
+        target = min(self.min_ess, 0.5 * len(d))
+        if ess(1.0) >= target:
+            return 1.0
+        lo, hi = 0.0, 1.0
+        for _ in range(12):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if ess(mid) >= target else (lo, mid)
+        return max(lo, 1e-4)
+
+    def _weights(self) -> np.ndarray:
+        w = np.exp(self.logw)
+        return w / w.sum()
+
+    def _resample(self, w: np.ndarray) -> None:
+        idx = low_variance_resample(w, len(w), self.rng)
+        p = self.particles[idx]
+        bins = np.column_stack([np.floor(p[:, :2] / 0.5), np.floor(p[:, 2] / np.radians(10))])
+        k = len(np.unique(bins.astype(np.int64), axis=0))
+        n = int(np.clip(kld_count(k, self.kld_epsilon), self.n_min, self.n_max))
+        if n != len(p):
+            p = p[low_variance_resample(np.full(len(p), 1.0 / len(p)), n, self.rng)]
+        compact = self._compact
+        self._set(p)
+        self._compact = compact
+
+    # ------------------------------------------------------------------ estimate
+    def estimate(self, ess: float | None = None) -> PoseEstimate:
+        w = self._weights()
+        p = self.particles
+        xy = w @ p[:, :2]
+        s, c = w @ np.sin(p[:, 2]), w @ np.cos(p[:, 2])
+        yaw = float(np.arctan2(s, c))
+        res = np.column_stack([p[:, :2] - xy, wrap(p[:, 2] - yaw)])
+        cov = (res * w[:, None]).T @ res
+        spread_xy = float(np.sqrt(cov[0, 0] + cov[1, 1]))
+        r = float(np.hypot(s, c))
+        spread_yaw = float(np.sqrt(max(-2.0 * np.log(max(r, 1e-12)), 0.0)))
+        ess = 1.0 / float(np.sum(w * w)) if ess is None else ess
+        ok = self._compact >= self.converge_updates
+        return PoseEstimate(np.array([xy[0], xy[1], yaw]), cov, spread_xy, spread_yaw, ok,
+                            len(p), ess)
