@@ -236,6 +236,45 @@ class SimConfig(Section):
     workers: int = Field(2, ge=1, description="processes (agents run in parallel)")
 
 
+class LocalizationConfig(Section):
+    """Semantic range-image Monte-Carlo localization and periodic relocalization (paper 003)."""
+
+    mode: str = Field("semantic", pattern="^(semantic|range)$",
+                      description="observation model: semantic (labels + range) or range only")
+    rows: int = Field(16, ge=1, description="range-image rows (beams)")
+    cols: int = Field(1800, ge=8, description="range-image columns")
+    fov_up_deg: float = Field(15.0, description="upper edge of the vertical FOV (deg)")
+    fov_down_deg: float = Field(-15.0, description="lower edge of the vertical FOV (deg)")
+    sensor_height: float = Field(0.45, description="LiDAR height above the map frame (m)")
+    particles: int = Field(10000, ge=10, description="particles for global localization")
+    min_particles: int = Field(1000, ge=10, description="fewest particles KLD sampling keeps")
+    sample_columns: int = Field(48, ge=1, description="image columns compared per scan")
+    row_step: int = Field(1, ge=1, description="compare every n-th row")
+    coarse_columns: int = Field(16, ge=1, description="columns compared while particles are many")
+    coarse_row_step: int = Field(2, ge=1, description="row step while particles are many")
+    coarse_above: int = Field(2000, ge=1, description="coarse pixels above this many particles")
+    max_range: float = Field(30.0, gt=0, description="ranges compared up to this (m)")
+    range_clip: float = Field(1.0, gt=0, description="range difference clipped at this (m)")
+    range_weight: float = Field(1.0, ge=0, description="weight of the range term in semantic mode")
+    label_scale: float = Field(0.0, ge=0, description="0: label mismatch; >0: |index diff| / this")
+    ignore_labels: list[int] = Field([7], description="observed labels not compared (noise)")
+    sigma: float = Field(0.05, gt=0, description="likelihood exp(-d / sigma)")
+    motion_noise: list[float] = Field([0.05, 0.05, 0.02, 0.005], min_length=4, max_length=4,
+                                      description="trans/m, rot/rad, trans floor m, rot floor rad")
+    ess_threshold: float = Field(0.5, gt=0, le=1, description="resample below this ESS fraction")
+    min_ess: float = Field(500.0, gt=0, description="temper a scan's likelihood below this ESS")
+    kld_epsilon: float = Field(0.05, gt=0, description="KLD sampling error bound")
+    converge_xy: float = Field(0.2, gt=0, description="converged: position spread below (m)")
+    converge_yaw_deg: float = Field(1.5, gt=0, description="... and yaw spread below (deg)")
+    converge_updates: int = Field(2, ge=1, description="... for this many scans in a row")
+    grid_cell: float = Field(0.25, gt=0, description="prior-map grid cell (m)")
+    grid_dz: float = Field(0.1, gt=0, description="prior-map height level (m)")
+    relocalize_period: float = Field(10.0, gt=0, description="back-end relocalization period (s)")
+    scans_per_fix: int = Field(3, ge=1, description="scans a relocalization uses")
+    tracking_particles: int = Field(1000, ge=10, description="particles of a relocalization")
+    seed: int = Field(0, description="random seed")
+
+
 class MapweaveConfig(Section):
     """The whole configuration. Stages add their section here as they arrive."""
 
@@ -245,6 +284,7 @@ class MapweaveConfig(Section):
     landmarks: LandmarksConfig = LandmarksConfig()
     sync: SyncConfig = SyncConfig()
     odometry: OdometryConfig = OdometryConfig()
+    localization: LocalizationConfig = LocalizationConfig()
     mapping: MappingConfig = MappingConfig()
     sim: SimConfig = SimConfig()
 
