@@ -43,7 +43,7 @@ def noisy_run(sim_bag, tmp_path_factory):
     """Every scan integrated, 30 % of the label-image pixels wrong, session written."""
     cfg = MapweaveConfig()
     cfg.mapping.segmentation.error_rate = 0.3
-    cfg.sync.keyframe_distance = 1.0
+    cfg.sync.keyframe_interval = 1.0  # the drone climbs slowly at first: keyframes by time
     out = tmp_path_factory.mktemp("session") / "S"
     res = AgentPipeline(cfg, perception=False, every_frame=True).run(sim_bag, out)
     return cfg, res, out

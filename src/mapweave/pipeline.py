@@ -151,6 +151,8 @@ class AgentPipeline:
                 if opts.get(key) is None and getattr(io, key) is not None:
                     opts[key] = getattr(io, key)
             return {k: v for k, v in opts.items() if v is not None}
+        if any(v is not None for v in opts.values()):
+            log.warning("pipeline: topic options ignored: %s is not a bag", self.input_path)
         return {}
 
     def _camera(self):

@@ -28,6 +28,8 @@ def map_command(
     lidar_topic: LidarTopic = None,
     imu_topic: ImuTopic = None,
     camera_topic: CameraTopic = None,
+    camera_info_topic: Annotated[str | None, typer.Option(
+        "--camera-info-topic", help="CameraInfo topic (default: beside the image topic).")] = None,
     no_imu: NoImu = False,
     max_frames: MaxFrames = None,
 ) -> None:
@@ -44,7 +46,7 @@ def map_command(
         cfg, agent=agent, mapping=True, perception=False if no_perception else None,
         every_frame=every_frame, max_frames=max_frames,
         reader_options={"lidar_topic": lidar_topic, "imu_topic": imu_topic,
-                        "camera_topic": camera_topic})
+                        "camera_topic": camera_topic, "camera_info_topic": camera_info_topic})
     result = run_with_progress(pipe, input, out=out, overwrite=overwrite)
     extra = [("submaps", str(0 if result.submaps is None else len(result.submaps))),
              ("integrated scans", str(result.integrated_frames)),
