@@ -113,7 +113,7 @@ class RapidOcrRecognizer(TextRecognizer):
             raise MapweaveError("the rapidocr engine needs the rapidocr package "
                                 "(pip install rapidocr)") from e
         model_dir = Path(rapidocr.__file__).parent / "models"
-        params = {"Global.log_level": "warning", "Global.text_score": 0.0,
+        params = {"Global.log_level": "error", "Global.text_score": 0.0,
                   "Global.use_cls": bool(use_angle_cls), "Global.model_root_dir": str(model_dir),
                   "Det.box_thresh": float(box_threshold),
                   "EngineConfig.onnxruntime.intra_op_num_threads": int(threads),
