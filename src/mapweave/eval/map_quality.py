@@ -24,9 +24,9 @@ A neighbourhood whose covariance is singular (an exactly flat or collinear patch
 Approximation: RANSAC here draws ``hypotheses`` samples per point (the least-squares plane being
 one of them) instead of PCL's adaptive number, so on very noisy patches the chosen plane can
 differ slightly from PCL's (hypotheses are drawn from a per-point seeded generator, so results
-do not depend on chunking or threads). Neighbour pairs come from a cKDTree in chunks of points
-(bounding memory); the per-point statistics run in a numba kernel over all cores (compiled on
-first use and cached on disk).
+do not depend on threads). Neighbours are found on a uniform grid of ``radius``-sized cubes (the
+27 cubes around a point hold all points within ``radius``), and everything per point runs in one
+numba kernel over all cores (compiled on first use, cached on disk); no pair list is stored.
 """
 
 from __future__ import annotations
@@ -37,7 +37,6 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-from scipy.spatial import cKDTree
 
 from mapweave.errors import InputError
 
@@ -75,23 +74,6 @@ def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     inverse = inverse.reshape(-1)
     out = np.stack([np.bincount(inverse, weights=pts[:, k]) for k in range(3)], axis=1)
     return out / counts[:, None]
-
-
-def _spread_bits(v: np.ndarray) -> np.ndarray:
-    """Insert two zero bits between each of the low 21 bits (for 3-D Morton codes)."""
-    v = v & 0x1FFFFF
-    for shift, mask in ((32, 0x1F00000000FFFF), (16, 0x1F0000FF0000FF), (8, 0x100F00F00F00F00F),
-                        (4, 0x10C30C30C30C30C3), (2, 0x1249249249249249)):
-        v = (v | (v << shift)) & mask
-    return v
-
-
-def morton_order(points: np.ndarray, cell: float) -> np.ndarray:
-    """A stable permutation sorting points along a Z-order curve of ``cell``-sized cubes."""
-    keys = (np.floor(points / cell).astype(np.int64) + (1 << 20)).astype(np.uint64)
-    code = _spread_bits(keys[:, 0]) | (_spread_bits(keys[:, 1]) << np.uint64(1)) | (
-        _spread_bits(keys[:, 2]) << np.uint64(2))
-    return np.argsort(code, kind="stable")
 
 
 def _xorshift(state):
@@ -184,30 +166,50 @@ def _point_scores(off, thr, hypotheses, state, reference):
     return ent, dist[k:].mean(), state
 
 
-def _scores_loop(start, count, nbr, pts, ids, base, thr, hypotheses, seed, min_neighbors,
-                 reference):
-    m = len(count)
-    ent = np.full(m, np.nan)
-    pv = np.full(m, np.nan)
-    for k in numba.prange(m):
-        n = count[k]
-        if n - 1 < min_neighbors:
+def _scores_loop(pts, code, cell_key, dims, ids, radius, thr, hypotheses, seed,
+                 min_neighbors, reference):
+    """Per point: neighbours from the 27 grid cells around it, then its two scores."""
+    n_pts = pts.shape[0]
+    r2 = radius * radius
+    nbrs = np.zeros(n_pts, dtype=np.int64)
+    ent = np.full(n_pts, np.nan)
+    pv = np.full(n_pts, np.nan)
+    for k in numba.prange(n_pts):
+        lo = np.empty(27, dtype=np.int64)
+        hi = np.empty(27, dtype=np.int64)
+        total = 0
+        c = 0
+        for dx in range(-1, 2):
+            for dy in range(-1, 2):
+                for dz in range(-1, 2):
+                    kx, ky, kz = cell_key[k, 0] + dx, cell_key[k, 1] + dy, cell_key[k, 2] + dz
+                    if kx < 0 or ky < 0 or kz < 0 or kx >= dims[0] or ky >= dims[1] \
+                            or kz >= dims[2]:
+                        lo[c] = hi[c] = 0
+                    else:
+                        key = (kx * dims[1] + ky) * dims[2] + kz
+                        lo[c] = np.searchsorted(code, key, side="left")
+                        hi[c] = np.searchsorted(code, key, side="right")
+                    total += hi[c] - lo[c]
+                    c += 1
+        off = np.empty((total, 3))
+        m = 0
+        for c in range(27):
+            for q in range(lo[c], hi[c]):
+                d0 = pts[q, 0] - pts[k, 0]
+                d1 = pts[q, 1] - pts[k, 1]
+                d2 = pts[q, 2] - pts[k, 2]
+                if d0 * d0 + d1 * d1 + d2 * d2 <= r2:
+                    off[m, 0], off[m, 1], off[m, 2] = d0, d1, d2
+                    m += 1
+        nbrs[k] = m - 1
+        if m - 1 < min_neighbors:
             continue
-        rows = np.sort(nbr[start[k]:start[k] + n])  # order-free: same draws in any tree
-        off = pts[rows] - pts[base + k]
-        state = np.uint64(seed) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(ids[base + k] + 1)
-        ent[k], pv[k], _ = _point_scores(off, thr, hypotheses, _xorshift(state), reference)
-    return ent, pv
-
-
-def _group_by_row(i, j, start, m):
-    """Counting sort: the j's of each row i, contiguous from ``start[i]``."""
-    fill = start.copy()
-    out = np.empty(len(j), dtype=np.int64)
-    for p in range(len(i)):
-        out[fill[i[p]]] = j[p]
-        fill[i[p]] += 1
-    return out
+        state = np.uint64(seed) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(ids[k] + 1)
+        e, v, _ = _point_scores(off[:m], thr, hypotheses, _xorshift(state), reference)
+        ent[k] = e
+        pv[k] = v
+    return nbrs, ent, pv
 
 
 _KERNELS: dict[str, object] = {}
@@ -221,21 +223,20 @@ def _kernel():
         for name in ("_xorshift", "_plane_fit", "_inliers", "_point_scores"):
             g[name] = jit(g[name])
         _KERNELS["loop"] = numba.njit(cache=True, parallel=True)(_scores_loop)
-        _KERNELS["group"] = jit(_group_by_row)
-    return _KERNELS["loop"], _KERNELS["group"]
+    return _KERNELS["loop"]
 
 
-def _chunk_scores(tree, pts, ids, lo, hi, radius, thr, hypotheses, seed, min_neighbors,
-                  reference):
-    pairs = cKDTree(pts[lo:hi]).sparse_distance_matrix(tree, radius, output_type="ndarray")
-    loop, group = _kernel()
-    i, j = np.ascontiguousarray(pairs["i"]), np.ascontiguousarray(pairs["j"])
-    count = np.bincount(i, minlength=hi - lo)
-    start = np.concatenate([[0], np.cumsum(count)[:-1]])
-    nbr = group(i, j, start, hi - lo)
-    ent, pv = loop(start, count, nbr, pts, ids, lo, thr, hypotheses, seed, min_neighbors,
-                   reference)
-    return count - 1, ent, pv
+def _grid(pts: np.ndarray, cell: float):
+    """Points sorted by the linear index of their ``cell``-sized grid cube (stable)."""
+    keys = np.floor(pts / cell).astype(np.int64)
+    keys -= keys.min(axis=0)
+    dims = keys.max(axis=0) + 1
+    if float(dims[0]) * float(dims[1]) * float(dims[2]) > 2.0**62:
+        raise InputError(f"cloud spans too many {cell} m cells ({dims.tolist()})",
+                         field="points")
+    code = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
+    order = np.argsort(code, kind="stable")
+    return order, np.ascontiguousarray(code[order]), np.ascontiguousarray(keys[order]), dims
 
 
 def map_quality(
@@ -246,7 +247,6 @@ def map_quality(
     solitary: str = "skip",
     plane_threshold: float = 0.01,
     hypotheses: int = 8,
-    chunk: int = 100_000,
     seed: int = 0,
     keep_per_point: bool = False,
 ) -> MapQuality:
@@ -259,21 +259,13 @@ def map_quality(
         raise InputError(f"solitary must be 'skip' or 'reference', got {solitary!r}")
     if radius <= 0:
         raise InputError(f"radius must be positive, got {radius}", field="radius")
-    ids = morton_order(pts, radius)  # neighbours close in memory: far fewer cache misses
-    pts = np.ascontiguousarray(pts[ids])
-    tree = cKDTree(pts)
     n = len(pts)
-    nbrs = np.empty(n, dtype=np.int64)
-    ent = np.empty(n)
-    pv = np.empty(n)
-    for lo in range(0, n, chunk):
-        hi = min(lo + chunk, n)
-        nbrs[lo:hi], ent[lo:hi], pv[lo:hi] = _chunk_scores(
-            tree, pts, ids, lo, hi, radius, plane_threshold, hypotheses, seed, min_neighbors,
-            solitary == "reference")
-    back = np.empty_like(ids)
-    back[ids] = np.arange(n)
-    nbrs, ent, pv = nbrs[back], ent[back], pv[back]  # input order again
+    ids, code, cell_key, dims = _grid(pts, radius)  # cell = radius: neighbours in 27 cells
+    sorted_pts = np.ascontiguousarray(pts[ids])
+    nb, en, pl = _kernel()(sorted_pts, code, cell_key, dims, ids, radius, plane_threshold,
+                           hypotheses, seed, min_neighbors, solitary == "reference")
+    nbrs, ent, pv = (np.empty_like(a) for a in (nb, en, pl))
+    nbrs[ids], ent[ids], pv[ids] = nb, en, pl  # back to input order
     lonely = nbrs < min_neighbors
     finite = np.isfinite(ent)
     degenerate = int(np.count_nonzero(~lonely & ~finite))
