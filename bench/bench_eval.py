@@ -6,12 +6,16 @@
   disagreement in RMSE (reference: the 1e-6 tolerance of the tests).
 * Map quality (MME + MPV, r = 0.3 m) on a synthetic 1 M-point garage (noisy floor, ceiling,
   walls and columns, ~100 neighbours per point); reference: the 60 s target of issue 7. The
-  numba kernel is compiled on a small cloud first, so the time is the steady-state one.
+  numba kernel is compiled on a small cloud first, so the time is the steady-state one. The row
+  also records the CPU time of all threads and the load average: on a shared machine the wall
+  time mostly measures the other jobs.
 """
 
 from __future__ import annotations
 
 import copy
+import os
+import time
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -105,9 +109,13 @@ def _map_quality_rows(quick: bool) -> list[dict]:
     map_quality(warm)  # compiles the numba kernel (cached on disk afterwards)
     n = 200_000 if quick else 1_000_000
     pts = garage_cloud(n)
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    cpu0 = time.process_time()
     t, q = best_time(lambda: map_quality(pts), repeat=1)
+    cpu = time.process_time() - cpu0  # all threads: what an idle machine would need in total
     return [result(f"map quality MME+MPV ({n:,} points)", t, "s", "issue 7 target (60 s per 1 M)",
-                   60.0 * n / 1_000_000, mme=q.mme, mpv=q.mpv, solitary=q.solitary)]
+                   60.0 * n / 1_000_000, cpu_s=cpu, load_average=load, mme=q.mme, mpv=q.mpv,
+                   solitary=q.solitary)]
 
 
 def run(quick: bool) -> list[dict]:
