@@ -9,6 +9,7 @@ from mapweave.commands import (
     config_cmd,
     eval_cmd,
     info,
+    localize,
     map_cmd,
     odometry,
     perceive,
@@ -16,4 +17,5 @@ from mapweave.commands import (
     simulate,
 )
 
-COMMAND_MODULES = [info, config_cmd, eval_cmd, perceive, report, simulate, odometry, map_cmd]
+COMMAND_MODULES = [info, config_cmd, eval_cmd, perceive, report, simulate, odometry, map_cmd,
+                   localize]
