@@ -233,7 +233,8 @@ class SimConfig(Section):
     imu_accel_bias_walk: float = Field(3.0e-4, ge=0, description="m/s^3/sqrt(Hz)")
     imu_gyro_bias_init: float = Field(2.0e-3, ge=0, description="initial gyro bias sigma")
     imu_accel_bias_init: float = Field(2.0e-2, ge=0, description="initial accel bias sigma")
-    workers: int = Field(2, ge=1, description="processes (agents run in parallel)")
+    workers: int = Field(0, ge=0, description="processes running agents in parallel; 0 = one "
+                         "per agent, at most 2 per CPU core")
 
 
 class LocalizationConfig(Section):
@@ -264,9 +265,10 @@ class LocalizationConfig(Section):
     ess_threshold: float = Field(0.5, gt=0, le=1, description="resample below this ESS fraction")
     min_ess: float = Field(500.0, gt=0, description="temper a scan's likelihood below this ESS")
     kld_epsilon: float = Field(0.05, gt=0, description="KLD sampling error bound")
+    roughen: float = Field(0.2, ge=0, description="roughening jitter after resampling (Gordon)")
     converge_xy: float = Field(0.2, gt=0, description="converged: position spread below (m)")
     converge_yaw_deg: float = Field(1.5, gt=0, description="... and yaw spread below (deg)")
-    converge_updates: int = Field(2, ge=1, description="... for this many scans in a row")
+    converge_updates: int = Field(3, ge=1, description="... for this many scans in a row")
     grid_cell: float = Field(0.25, gt=0, description="prior-map grid cell (m)")
     grid_dz: float = Field(0.1, gt=0, description="prior-map height level (m)")
     relocalize_period: float = Field(10.0, gt=0, description="back-end relocalization period (s)")

@@ -24,7 +24,8 @@ def simulate(
         help="Seconds per agent (default 60).")] = None,
     lidar: Annotated[str | None, typer.Option(
         help="vlp16 | hdl64 | os1-64 | mid360 (default: the scenario's).")] = None,
-    workers: Annotated[int | None, typer.Option(help="Parallel processes (default 2).")] = None,
+    workers: Annotated[int | None, typer.Option(
+        help="Parallel processes (default: one per agent, at most 2 per core).")] = None,
     quick: Annotated[bool, typer.Option(
         "--quick", help="Short mission (4 s per agent, 320x240 camera) for smoke tests.")] = False,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing folder.")] = False,

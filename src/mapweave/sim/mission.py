@@ -55,7 +55,7 @@ class MissionSpec:
     camera_rate: float = 10.0
     camera_offset: float = 0.023
     imu: ImuModel = field(default_factory=ImuModel)
-    workers: int = 2
+    workers: int = 0  # processes; 0 = one per agent, at most 2 per CPU core
 
     @staticmethod
     def from_config(cfg, **overrides) -> MissionSpec:
@@ -149,7 +149,10 @@ def simulate_mission(spec: MissionSpec, out: str | Path, *, overwrite: bool = Fa
 
 def _run_all(spec: MissionSpec, tmp: Path, per_agent: int, progress) -> list[dict]:
     n = spec.agents
-    workers = max(1, min(spec.workers, n))
+    import os
+
+    workers = spec.workers or 2 * (os.cpu_count() or 1)
+    workers = max(1, min(workers, n))
     if workers == 1:
         counters = [0] * n
         results = []
