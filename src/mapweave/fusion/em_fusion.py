@@ -185,66 +185,68 @@ class EMVoxelFusion:
                              f"{incoming.class_probs.shape[1]}", field="class_probs")
         check_on_lattice(global_map.centers, self.voxel, "global_map.centers")
         table = KeyTable(encode(cell_index(global_map.centers, self.voxel)))
-        ctx = (table, global_map, global_map.labels)
+        # global attributes in key order, so the lookups below gather nearly sequentially
+        ctx = (table, global_map.occupancy[table.order] / np.float32(self.sigma_occ),
+               global_map.labels[table.order])
         in_labels = incoming.labels
         T = np.asarray(T_global_incoming, dtype=np.float64)
-        T_corr = self._refine_alignment(ctx, incoming, in_labels, T)
+        T_corr = self._refine_alignment(ctx, global_map, incoming, in_labels, T)
         centers = transform_points(T_corr @ T, incoming.centers)
-        cost, idx = self._e_step(ctx, centers, incoming.occupancy, in_labels)
-        best = np.argmin(cost, axis=1)
-        rows = np.arange(len(cost))
-        return self._m_step(table, global_map, incoming, centers, cost[rows, best],
-                            idx[rows, best], T_corr)
+        best_cost, best_row, _ = self._e_step(ctx, centers, incoming.occupancy, in_labels)
+        return self._m_step(table, global_map, incoming, centers, best_cost, best_row, T_corr)
 
     def _e_step(self, ctx, centers, occ, labels):
-        """Candidate global rows (n, 8), -1 where none, and their eq. (14) cost (inf there)."""
-        table, gmap, g_labels = ctx
+        """Per incoming voxel: the lowest eq. (14) cost among its candidates (inf when none),
+        that candidate's global row (-1 when none) and its responsibility against the others
+        and the no-match term."""
+        table, g_occ, g_labels = ctx
         v = self.voxel
         base = np.floor(centers / v - 0.5).astype(np.int64)
         base_key = encode(base)
-        order = np.argsort(base_key)
-        sorted_key = base_key[order]
-        frac = (centers / v - 0.5 - base).astype(np.float32)  # position inside the cube, [0, 1)
-        cost = np.empty((len(centers), 8), dtype=np.float32)
-        idx = np.empty((len(centers), 8), dtype=np.int64)
-        occ = occ / np.float32(self.sigma_occ)
-        g_occ = gmap.occupancy / np.float32(self.sigma_occ)
+        order = np.argsort(base_key)  # work in key order: sorted lookups, then scatter back
+        key = base_key[order]
+        frac = (centers[order] / v - 0.5 - base[order]).astype(np.float32)  # in [0, 1)^3
+        sq = [np.stack([f * f, (1 - f) * (1 - f)]) for f in frac.T]  # per axis, offset 0 / 1
+        occ_s = occ[order] / np.float32(self.sigma_occ)
+        lab_s = labels[order]
         scale = np.float32((v / self.sigma_pos) ** 2)
         r2 = np.float32((self.radius / v) ** 2)
-        for c, d in enumerate(_CUBE):
-            hit = np.empty(len(centers), dtype=np.int64)
-            hit[order] = table.find(sorted_key + offset_key(d))
-            diff = frac - np.asarray(d, dtype=np.float32)
-            d2 = np.einsum("ni,ni->n", diff, diff)  # squared distance in voxel units
-            h = np.maximum(hit, 0)
-            col = d2 * scale + (g_occ[h] - occ) ** 2 + np.float32(self.label_penalty) * (
-                g_labels[h] != labels)
-            cost[:, c] = np.where((hit >= 0) & (d2 <= r2), col, np.inf)
-            idx[:, c] = hit
-        return cost, idx
+        best = np.full(len(key), np.inf, dtype=np.float32)
+        best_pos = np.full(len(key), -1, dtype=np.int64)
+        total = np.zeros(len(key), dtype=np.float32)
+        for d in _CUBE:
+            pos = table.find_sorted(key + offset_key(d))
+            d2 = sq[0][d[0]] + sq[1][d[1]] + sq[2][d[2]]  # squared distance in voxel units
+            h = np.maximum(pos, 0)
+            col = d2 * scale + (g_occ[h] - occ_s) ** 2 + np.float32(self.label_penalty) * (
+                g_labels[h] != lab_s)
+            col[(pos < 0) | (d2 > r2)] = np.inf
+            total += np.exp(np.float32(-0.5) * col)
+            better = col < best
+            best[better], best_pos[better] = col[better], pos[better]
+        resp = np.exp(np.float32(-0.5) * best) / (total + np.float32(np.exp(-0.5 * self.d_out)))
+        n = len(key)
+        out_cost, out_row, out_resp = np.empty(n, np.float32), np.empty(n, np.int64), np.empty(
+            n, np.float32)
+        out_cost[order], out_resp[order] = best, resp
+        out_row[order] = np.where(best_pos >= 0, table.order[np.maximum(best_pos, 0)], -1)
+        return out_cost, out_row, out_resp
 
-    def _refine_alignment(self, ctx, inc, in_labels, T) -> np.ndarray:
-        """EM-ICP correction (4x4, global frame) from soft responsibilities on a subsample."""
+    def _refine_alignment(self, ctx, gmap, inc, in_labels, T) -> np.ndarray:
+        """Hard-EM correction (4x4, global frame) on a subsample; see the module docstring."""
         T_corr = np.eye(4)
         n = len(inc)
         if self.iterations == 0 or n < 3:
             return T_corr
         rng = np.random.default_rng(self.seed)
         sub = rng.choice(n, self.sample, replace=False) if n > self.sample else np.arange(n)
-        gmap = ctx[1]
         for _ in range(self.iterations):
             c = transform_points(T_corr @ T, inc.centers[sub])
-            cost, idx = self._e_step(ctx, c, inc.occupancy[sub], in_labels[sub])
-            r = np.exp(-0.5 * cost.astype(np.float64))
-            r /= r.sum(axis=1, keepdims=True) + np.exp(-0.5 * self.d_out)
-            best = np.argmax(r, axis=1)
-            rows = np.arange(len(r))
-            w = r[rows, best]
-            ok = w > 1e-6
+            _, row, w = self._e_step(ctx, c, inc.occupancy[sub], in_labels[sub])
+            ok = (row >= 0) & (w > 1e-6)
             if ok.sum() < 3:
                 break
-            target = gmap.centers[idx[rows[ok], best[ok]]]
-            step, _ = umeyama(c[ok], target, w[ok])
+            step, _ = umeyama(c[ok], gmap.centers[row[ok]], w[ok])
             T_corr = step @ T_corr
             if np.linalg.norm(step[:3, 3]) < 1e-4 and np.allclose(step[:3, :3], np.eye(3),
                                                                   atol=1e-6):
@@ -267,17 +269,19 @@ class EMVoxelFusion:
         _, uniq = np.unique(keys[new_cells], return_index=True)
         new = np.flatnonzero(free)[np.flatnonzero(new_cells)[uniq]]
         new_ijk = ijk[np.flatnonzero(new_cells)[uniq]]
-        before = gmap.class_probs[i].argmax(axis=1)
+        q_i = gmap.class_probs[i]
+        q_fused = fuse_class_probs(q_i, inc.class_probs[j])  # eq. (19)
         occ = np.concatenate([gmap.occupancy, inc.occupancy[new]])
         probs = np.concatenate([gmap.class_probs, inc.class_probs[new]])
-        occ[i] = fuse_occupancy(occ[i], inc.occupancy[j])
-        probs[i] = fuse_class_probs(probs[i], inc.class_probs[j])
+        occ[i] = fuse_occupancy(occ[i], inc.occupancy[j])  # eq. (18)
+        probs[i] = q_fused
         fused = VoxelMapArrays(np.concatenate([gmap.centers, centers_of(new_ijk, self.voxel)]),
                                occ, probs)
+        changed = int(np.sum(q_i.argmax(axis=1) != q_fused.argmax(axis=1)))  # eq. (20)
         stats = FusionStats(matched=len(j), added=len(new),
                             duplicates=len(inc) - len(j) - len(new),
                             T_correction=T_corr, pairs=np.column_stack([i, j]),
-                            label_changed=int(np.sum(before != probs[i].argmax(axis=1))))
+                            label_changed=changed)
         return fused, stats
 
 

@@ -47,11 +47,16 @@ def centers_of(ijk: np.ndarray, voxel: float) -> np.ndarray:
 
 
 def check_on_lattice(centers: np.ndarray, voxel: float, field: str = "centers",
-                     tol: float = 1e-3) -> None:
-    """Raise InputError unless every centre is a lattice cell centre (within tol * voxel)."""
+                     tol: float = 1e-3, max_checked: int = 100_000) -> None:
+    """Raise InputError unless the centres are lattice cell centres (within tol * voxel).
+
+    Checks an evenly strided sample of at most ``max_checked`` rows (a sanity check against
+    maps from another lattice, not a proof for every row).
+    """
     if len(centers) == 0:
         return
-    f = np.asarray(centers, dtype=np.float64) / voxel - 0.5
+    step = max(1, len(centers) // max_checked)
+    f = np.asarray(centers[::step], dtype=np.float64) / voxel - 0.5
     worst = float(np.abs(f - np.round(f)).max())
     if worst > tol:
         raise InputError(f"voxel centres are not on the {voxel} m lattice (off by {worst:.3f} "
@@ -67,11 +72,16 @@ class KeyTable:
         if len(self.sorted) > 1 and np.any(self.sorted[1:] == self.sorted[:-1]):
             raise InputError("two voxels share one lattice cell", field="centers")
 
-    def find(self, queries: np.ndarray) -> np.ndarray:
-        """Row index of each query key, -1 where absent (fastest with sorted queries)."""
+    def find_sorted(self, queries: np.ndarray) -> np.ndarray:
+        """Position of each query key in the sorted keys (``order[pos]`` is the row), -1 where
+        absent; fastest with sorted queries."""
         if len(self.sorted) == 0:
             return np.full(len(queries), -1, dtype=np.int64)
         pos = np.searchsorted(self.sorted, queries)
-        pos = np.minimum(pos, len(self.sorted) - 1)
-        hit = self.sorted[pos] == queries
-        return np.where(hit, self.order[pos], -1)
+        np.minimum(pos, len(self.sorted) - 1, out=pos)
+        return np.where(self.sorted[pos] == queries, pos, -1)
+
+    def find(self, queries: np.ndarray) -> np.ndarray:
+        """Row index of each query key, -1 where absent."""
+        pos = self.find_sorted(queries)
+        return np.where(pos >= 0, self.order[np.maximum(pos, 0)], -1)
