@@ -66,8 +66,8 @@ def _emit(data: dict, as_json: bool, title: str, rows: list[tuple[str, str]] | N
     if table:
         cols, body = table
         t = Table(title=None if rows else title)
-        for c in cols:
-            t.add_column(c, justify="right")
+        for k, c in enumerate(cols):
+            t.add_column(c, justify="left" if k == 0 else "right")
         for r in body:
             t.add_row(*r)
         console.print(t)
