@@ -207,3 +207,23 @@ def test_keyframe_registration_falls_back_to_geometry():
     assert fb.info["tried"] == ["landmarks+gicp", "fpfh+gicp"] and fb.accepted
     for r in (sem, geo, fb):
         assert_close(r.T_tgt_src, T_true)
+
+
+def test_low_similarity_threshold_still_works():
+    """With every compatible pair allowed, negative cosines weigh (almost) nothing."""
+    rng = np.random.default_rng(4)
+    tgt = street_landmarks(rng)
+    src = observed_from(tgt, T_CASES[1], rng)
+    res = SemanticRegistration(min_similarity=-1.0).register(src, tgt)
+    assert res.accepted
+    assert_close(res.T_tgt_src, T_CASES[1])
+
+
+def test_ransac_with_weight_on_two_pairs_terminates():
+    from mapweave.fusion.robust import ransac_rigid
+
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(6, 3))
+    w = np.array([1.0, 1.0, 0, 0, 0, 0])
+    T, inl = ransac_rigid(p, p, w + 1e-12, 0.1, 50, rng)
+    assert T is not None and inl.all()

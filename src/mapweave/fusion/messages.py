@@ -63,6 +63,8 @@ def encode_message(msg: MapMessage, top_k: int = 3) -> bytes:
     if not agent or len(agent) > 16:
         raise InputError(f"agent id must be 1-16 UTF-8 bytes, got {msg.agent!r}", field="agent")
     v, C = msg.voxels, msg.voxels.class_probs.shape[1]
+    if C > 256:
+        raise InputError(f"at most 256 classes fit a message, got {C}", field="class_probs")
     k = int(min(top_k, C))
     check_on_lattice(v.centers, msg.voxel_size, "voxels.centers")
     keys = encode(cell_index(v.centers, msg.voxel_size))

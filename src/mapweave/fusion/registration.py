@@ -160,6 +160,7 @@ class SemanticRegistration:
 
     def _landmark_pose(self, p: np.ndarray, q: np.ndarray, w: np.ndarray):
         rng = np.random.default_rng(self.seed)
+        w = np.clip(w, 1e-3, None)  # a cosine <= 0 (allowed by a low threshold) is no weight
         T, inl = ransac_rigid(p, q, w, self.inlier_threshold, self.ransac_iterations, rng)
         if T is None or inl.sum() < 3:
             return None, inl

@@ -106,10 +106,14 @@ def _inliers(src, tgt, T, threshold) -> np.ndarray:
 def _draw_samples(n: int, k: int, p: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """(k, 3) index triples without repeats inside a triple."""
     idx = rng.choice(n, size=(k, 3), p=p)
-    bad = (idx[:, 0] == idx[:, 1]) | (idx[:, 0] == idx[:, 2]) | (idx[:, 1] == idx[:, 2])
-    while bad.any():
-        idx[bad] = rng.choice(n, size=(int(bad.sum()), 3), p=p)
+    for attempt in range(20):
         bad = (idx[:, 0] == idx[:, 1]) | (idx[:, 0] == idx[:, 2]) | (idx[:, 1] == idx[:, 2])
+        if not bad.any():
+            return idx
+        if attempt < 10:
+            idx[bad] = rng.choice(n, size=(int(bad.sum()), 3), p=p)
+        else:  # the weights concentrate on fewer than 3 pairs: fall back to uniform triples
+            idx[bad] = np.stack([rng.choice(n, 3, replace=False) for _ in range(int(bad.sum()))])
     return idx
 
 
