@@ -227,3 +227,23 @@ def test_ransac_with_weight_on_two_pairs_terminates():
     w = np.array([1.0, 1.0, 0, 0, 0, 0])
     T, inl = ransac_rigid(p, p, w + 1e-12, 0.1, 50, rng)
     assert T is not None and inl.all()
+
+
+def test_fpfh_is_invariant_to_rotation_and_discriminates_shapes():
+    from mapweave.fusion.cloud import voxel_downsample
+    from mapweave.fusion.fpfh import compute_fpfh
+
+    rng = np.random.default_rng(6)
+    pts = voxel_downsample(structured_cloud(rng), 0.5)
+    R = so3_exp([0.1, -0.2, 2.5])
+    f1 = compute_fpfh(pts, radius=2.5)
+    f2 = compute_fpfh(pts @ R.T, radius=2.5)
+    assert f1.shape == (len(pts), 33)
+    assert np.allclose(f1.reshape(len(pts), 3, 11).sum(axis=2), 100.0)
+    # equal up to the rounding of values lying on a bin edge (planar neighbourhoods)
+    diff = np.abs(f1 - f2).max(axis=1)
+    assert np.median(diff) < 1e-9 and np.mean(diff > 1.0) < 0.05
+    # a point on the ground plane and one on a box corner look different
+    ground = np.argmin(np.abs(pts[:, 2]) + np.abs(pts[:, 0]))
+    tall = np.argmax(pts[:, 2])
+    assert np.linalg.norm(f1[ground] - f1[tall]) > 10.0
