@@ -29,7 +29,8 @@ def _sign_with_marker():
     return img
 
 
-def test_perceive_json_reports_text_markers_and_timings(tmp_path, capsys):
+def test_perceive_json_reports_text_markers_and_timings(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("MAPWEAVE__LANDMARKS__OCR__DET_MIN_SIDE", "320")  # no 3x upsampling
     img = _write(tmp_path / "sign.png", _sign_with_marker())
     assert main(["perceive", str(img), "--json", "--fiducials", "DICT_4X4_50"]) == 0
     [res] = json.loads(capsys.readouterr().out)

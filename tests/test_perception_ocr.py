@@ -42,10 +42,15 @@ def offline():
 
 @pytest.fixture(scope="module")
 def ocr(offline) -> RapidOcrRecognizer:
-    """One engine per module; models load on the first read, which runs here, offline."""
-    rec = RapidOcrRecognizer(min_confidence=0.5)
-    rec.read(_sign("WARMUP"))
-    return rec
+    """One engine per module, built offline. Its detector works at a short side of 320 px
+    (default 736) so the small rendered test images are not upsampled 4x: ~5x faster."""
+    return RapidOcrRecognizer(min_confidence=0.5, det_min_side=320)
+
+
+@pytest.fixture(scope="module")
+def ocr_default(offline) -> RapidOcrRecognizer:
+    """The engine as configured by default, for the real photos."""
+    return recognizer_from_config(OcrConfig(min_confidence=0.5))
 
 
 def _sign(text: str, scale: float = 1.6, fg=20, bg=235) -> np.ndarray:
@@ -71,14 +76,6 @@ def test_reads_a_rendered_sign_offline_with_all_record_fields(ocr):
     assert r.to_dict()["box"] == [round(v, 1) for v in r.box]
 
 
-def test_time_since_start_defaults_to_the_first_stamp_seen(offline):
-    rec = RapidOcrRecognizer()
-    assert rec.read(np.full((40, 40, 3), 255, np.uint8), stamp=50.0) == []
-    assert rec.recording_start == 50.0
-    recs = rec.read(_sign("EXIT 7"), stamp=52.5)
-    assert [r.t_rel for r in recs] == [2.5]
-
-
 class _ScriptedEngine(TextRecognizer):
     """An engine returning fixed lines, to check the base class's filtering exactly."""
 
@@ -96,6 +93,14 @@ def test_confidence_threshold_and_box_from_polygon():
     assert len(_ScriptedEngine(min_confidence=0.5).read(np.zeros((60, 60), np.uint8))) == 2
 
 
+def test_time_since_start_defaults_to_the_first_stamp_seen():
+    rec = _ScriptedEngine()
+    rec.read(np.zeros((8, 8), np.uint8), stamp=50.0)
+    assert rec.recording_start == 50.0
+    assert [r.t_rel for r in rec.read(np.zeros((8, 8), np.uint8), stamp=52.5)] == [2.5]
+    assert rec.read(np.zeros((8, 8), np.uint8), stamp=52.5, start=52.0)[0].t_rel == 0.5
+
+
 def test_real_engine_applies_its_threshold(ocr):
     recs = ocr.read(_sign("PLATFORM 9"))
     assert recs and all(r.confidence >= ocr.min_confidence for r in recs)
@@ -105,8 +110,8 @@ def test_a_blank_image_gives_no_text(ocr):
     assert ocr.read(np.full((200, 300, 3), 128, np.uint8)) == []
 
 
-def test_engine_choice_and_errors(offline):
-    assert isinstance(recognizer_from_config(OcrConfig()), RapidOcrRecognizer)
+def test_engine_choice_and_errors(ocr_default):
+    assert isinstance(ocr_default, RapidOcrRecognizer)
     with pytest.raises(MapweaveError, match="unknown OCR engine"):
         make_recognizer("easyocr")
     with pytest.raises(MapweaveError, match="min_confidence"):
@@ -138,11 +143,11 @@ SIGN_WORDS = {  # words a person reads at a glance in each photo (looked at by e
 @pytest.mark.realdata
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(SIGN_WORDS))
-def test_obvious_words_of_real_sign_photos_are_read(ocr, name):
+def test_obvious_words_of_real_sign_photos_are_read(ocr_default, name):
     import cv2
 
     path = shared_path("text_photos", "signs", name)
     img = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)
-    found = normalize_text(" ".join(r.text for r in ocr.read(img)))
+    found = normalize_text(" ".join(r.text for r in ocr_default.read(img)))
     missing = [w for w in SIGN_WORDS[name] if normalize_text(w) not in found]
     assert not missing, f"{name}: not read: {missing}"

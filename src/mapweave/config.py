@@ -92,6 +92,7 @@ class OcrConfig(Section):
     min_confidence: float = Field(0.6, ge=0, le=1, description="keep text read above this")
     box_threshold: float = Field(0.5, ge=0, le=1, description="text-detector box score threshold")
     threads: int = Field(2, ge=1, description="inference threads")
+    det_min_side: int = Field(736, ge=32, description="text detector upsamples to this short side")
     tesseract_lang: str = Field("eng", description="Tesseract language(s), e.g. eng+fra")
 
 
@@ -249,8 +250,8 @@ class LocalizationConfig(Section):
     sensor_height: float = Field(0.45, description="LiDAR height above the map frame (m)")
     particles: int = Field(10000, ge=10, description="particles for global localization")
     min_particles: int = Field(1000, ge=10, description="fewest particles KLD sampling keeps")
-    sample_columns: int = Field(48, ge=1, description="image columns compared per scan")
-    row_step: int = Field(1, ge=1, description="compare every n-th row")
+    sample_columns: int = Field(32, ge=1, description="image columns compared per scan")
+    row_step: int = Field(2, ge=1, description="compare every n-th row")
     coarse_columns: int = Field(16, ge=1, description="columns compared while particles are many")
     coarse_row_step: int = Field(2, ge=1, description="row step while particles are many")
     coarse_above: int = Field(2000, ge=1, description="coarse pixels above this many particles")

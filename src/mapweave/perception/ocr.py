@@ -100,12 +100,17 @@ class TextRecognizer(ABC):
 
 
 class RapidOcrRecognizer(TextRecognizer):
-    """rapidocr with its bundled ONNX models, no downloads, ``threads`` onnxruntime threads."""
+    """rapidocr with its bundled ONNX models, no downloads, ``threads`` onnxruntime threads.
+
+    The text detector resizes an image so that its short side is at least ``det_min_side``
+    pixels (rapidocr's default 736: small images are upsampled, which helps small text and
+    costs time roughly in proportion to the resized area).
+    """
 
     name = "rapidocr"
 
     def __init__(self, *, min_confidence: float = 0.6, box_threshold: float = 0.5,
-                 threads: int = 2, use_angle_cls: bool = True):
+                 threads: int = 2, use_angle_cls: bool = True, det_min_side: int = 736):
         super().__init__(min_confidence=min_confidence)
         try:
             import rapidocr
@@ -116,6 +121,7 @@ class RapidOcrRecognizer(TextRecognizer):
         params = {"Global.log_level": "error", "Global.text_score": 0.0,
                   "Global.use_cls": bool(use_angle_cls), "Global.model_root_dir": str(model_dir),
                   "Det.box_thresh": float(box_threshold),
+                  "Det.limit_type": "min", "Det.limit_side_len": int(det_min_side),
                   "EngineConfig.onnxruntime.intra_op_num_threads": int(threads),
                   "EngineConfig.onnxruntime.inter_op_num_threads": 1}
         for stage, fname in RAPIDOCR_MODELS.items():
@@ -198,4 +204,4 @@ def recognizer_from_config(cfg) -> TextRecognizer:
     if cfg.engine == "tesseract":
         return TesseractRecognizer(min_confidence=cfg.min_confidence, lang=cfg.tesseract_lang)
     return RapidOcrRecognizer(min_confidence=cfg.min_confidence, box_threshold=cfg.box_threshold,
-                              threads=cfg.threads)
+                              threads=cfg.threads, det_min_side=cfg.det_min_side)
