@@ -122,6 +122,12 @@ def test_repeated_sightings_merge_with_confidence_weights():
     assert np.linalg.norm(lm.descriptor) == pytest.approx(1.0, abs=1e-6)
 
 
+def test_merger_can_start_from_loaded_landmarks():
+    m = LandmarkMerger(landmarks=[_lm("EXIT", 3.0, 0.8)])
+    assert m.add(_lm("EX1T", 3.4, 0.8)) == 0
+    assert m.landmarks[0].position[0] == pytest.approx(3.2) and m.landmarks[0].observations == 2
+
+
 def test_different_text_or_far_sightings_stay_apart():
     m = LandmarkMerger(min_similarity=0.8, max_distance=1.0)
     idx = m.add_all([_lm("214", 8.0, 0.9), _lm("241", 8.1, 0.9), _lm("214", 15.0, 0.9),

@@ -148,6 +148,10 @@ class LandmarkMerger:
     landmarks: list[Landmark] = field(default_factory=list)
     _best: list[float] = field(default_factory=list, repr=False)
 
+    def __post_init__(self) -> None:
+        self.landmarks = [_copy(lm) for lm in self.landmarks]
+        self._best = [lm.confidence for lm in self.landmarks]
+
     @classmethod
     def from_config(cls, cfg) -> LandmarkMerger:
         return cls(min_similarity=cfg.merge_similarity, max_distance=cfg.merge_distance)
