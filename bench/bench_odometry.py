@@ -1,11 +1,13 @@
-"""Odometry accuracy and speed vs KISS-ICP on the same synthetic sequence.
+"""Odometry accuracy and speed vs KISS-ICP, side by side on the same data.
 
-Data: until the mission simulator writes bags, the analytic box hall of
-:mod:`mapweave.odometry.synthetic` (16-ring spinning LiDAR at 10 Hz with per-point timestamps,
-200 Hz IMU with noise and biases, an elliptic loop with yaw wiggles and roll/pitch sway).
-ATE is SE(3)-aligned translation RMSE (mapweave.eval.trajectory.ate); time is the mean
-per-frame wall time. KISS-ICP (the `peers` extra) runs on the same scans with its own deskew
-(normalised point times), evaluated at mid-sweep, where its deskew puts its poses.
+Data: the mission simulator (:mod:`mapweave.sim`, urban canyon, Livox-Mid360-like LiDAR, 200 Hz
+IMU with noise and biases), all three agents run in memory, when it is importable; and the
+analytic box hall of :mod:`mapweave.odometry.synthetic` (16-ring spinning LiDAR, an elliptic
+loop with yaw wiggles and roll/pitch sway). ATE is the SE(3)-aligned translation RMSE
+(mapweave.eval.trajectory.ate) over all agents' frames; time is the mean per-frame wall time
+(first frame excluded), both single-threaded. KISS-ICP (the `peers` extra; default config, 1 m
+voxels, deskew on with normalised point times) deskews to mid-sweep, so its poses are compared with the ground truth
+at mid-sweep; ours with the ground truth at the sweep stamps.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ def _kiss(scans, voxel: float):
     cfg.data.deskew = True
     cfg.data.max_range = 100.0
     cfg.data.min_range = 1.0
+    cfg.registration.max_num_threads = 1  # like ours (small_gicp threads=1): same footing
     k = KissICP(cfg)
     poses, times = [], []
     for s in scans:
@@ -34,48 +37,96 @@ def _kiss(scans, voxel: float):
         k.register_frame(s.points.astype(np.float64), ts)
         times.append(time.perf_counter() - t0)
         poses.append(k.last_pose.copy())
-    return np.array(poses), float(np.mean(times[1:]))
+    return np.array(poses), times[1:]
 
 
-def _ours(msgs, use_imu: bool):
+def _ours(msgs, use_imu: bool, T_imu_lidar=None):
     from mapweave.odometry import LidarInertialOdometry
     from mapweave.sync import Synchronizer
 
-    odo = LidarInertialOdometry(use_imu=use_imu)
+    odo = LidarInertialOdometry(use_imu=use_imu, T_imu_lidar=T_imu_lidar)
     res = odo.run(Synchronizer(expect_imu=use_imu).run(msgs))
-    return res.trajectory, float(np.mean([d.time_s for d in res.diagnostics[1:]]))
+    return res.trajectory, [d.time_s for d in res.diagnostics[1:]]
 
 
-def run(quick: bool) -> list[dict]:
+def _errors(gt, est) -> np.ndarray:
     from mapweave.eval.trajectory import ate
+
+    return ate(gt, est).errors
+
+
+def _runs(quick: bool):
+    """(label, messages, ground truth, ground truth at mid-sweep, T_imu_lidar) per run."""
     from mapweave.odometry import synthetic
     from mapweave.types import Scan, Trajectory
 
-    n = 40 if quick else 150
-    msgs, gt = synthetic.sequence(synthetic.room_world(), synthetic.loop_motion(), n,
+    runs = []
+    try:
+        import mapweave.sim.mission  # noqa: F401
+        have_sim = True
+    except ImportError:
+        have_sim = False
+    if have_sim:
+        for agent in range(3):
+            msgs, gt, T_il = synthetic.simulated_run("urban-canyon", agent=agent,
+                                                     duration=4.0 if quick else 20.0)
+            runs.append(("sim", msgs, gt, None, T_il))
+    motion = synthetic.loop_motion()
+    msgs, gt = synthetic.sequence(synthetic.room_world(), motion, 40 if quick else 150,
                                   gyro_bias=(0.01, -0.005, 0.003),
                                   accel_bias=(0.05, -0.03, 0.02))
     scans = [m for m in msgs if isinstance(m, Scan)]
-    kp, kt = _kiss(scans, voxel=1.0)
-    # KISS-ICP deskews to the middle of the sweep (its poses are mid-sweep poses): compare it
-    # with the ground truth there, ours with the ground truth at the sweep starts
-    motion = synthetic.loop_motion()
     mid = gt.stamps + 0.5 * np.array([s.duration for s in scans])
-    gt_mid = Trajectory(mid, np.stack([motion(float(t)) for t in mid]))
-    k_ate = ate(gt_mid, Trajectory(mid, kp)).stats.rmse
+    runs.append(("hall", msgs, gt, Trajectory(mid, np.stack([motion(float(t)) for t in mid])),
+                 None))
+    return runs
+
+
+def _sim_mid_gt(gt, scans, T_il):
+    """Simulator ground truth at mid-sweep, interpolated (sweeps are 0.1 s, poses smooth)."""
+    from mapweave.types import Trajectory
+
+    mid = gt.stamps + 0.5 * np.array([s.duration for s in scans])
+    return Trajectory(mid, gt.interpolate(mid))
+
+
+def run(quick: bool) -> list[dict]:
+    from mapweave.types import Scan, Trajectory
+
     machine = f"{platform.machine()} {platform.processor() or ''}".strip()
+    acc: dict[str, dict[str, list]] = {}
+    for label, msgs, gt, gt_mid, T_il in _runs(quick):
+        scans = [m for m in msgs if isinstance(m, Scan)]
+        if gt_mid is None:
+            gt_mid = _sim_mid_gt(gt, scans, T_il)
+        d = acc.setdefault(label, {k: [] for k in ("kiss_e", "kiss_t", "lio_e", "lio_t",
+                                                   "lidar_e", "lidar_t")})
+        kp, kt = _kiss(scans, voxel=1.0)
+        d["kiss_e"].append(_errors(gt_mid, Trajectory(gt_mid.stamps, kp)))
+        d["kiss_t"] += kt
+        for use_imu, key in ((True, "lio"), (False, "lidar")):
+            traj, t = _ours(msgs, use_imu, T_il)
+            d[f"{key}_e"].append(_errors(gt, traj))
+            d[f"{key}_t"] += t
     out = []
-    for use_imu, label in ((True, "lio"), (False, "lidar_only")):
-        traj, t = _ours(msgs, use_imu)
-        a = ate(gt, traj).stats.rmse
-        out.append(dict(name=f"odometry_{label}_ate", value=a, unit="m", reference="kiss-icp",
-                        reference_value=k_ate, ratio=a / k_ate, machine=machine))
-        out.append(dict(name=f"odometry_{label}_frame_time", value=t, unit="s",
-                        reference="kiss-icp", reference_value=kt, ratio=t / kt,
-                        machine=machine))
+    for label, d in acc.items():
+        k_ate = float(np.sqrt(np.mean(np.concatenate(d["kiss_e"]) ** 2)))
+        k_t = float(np.mean(d["kiss_t"]))
+        for key, name in (("lio", "lio"), ("lidar", "lidar_only")):
+            a = float(np.sqrt(np.mean(np.concatenate(d[f"{key}_e"]) ** 2)))
+            t = float(np.mean(d[f"{key}_t"]))
+            out.append(dict(name=f"odometry_{label}_{name}_ate", value=a, unit="m",
+                            reference="kiss-icp", reference_value=k_ate, ratio=a / k_ate,
+                            machine=machine))
+            out.append(dict(name=f"odometry_{label}_{name}_frame_time", value=t, unit="s",
+                            reference="kiss-icp", reference_value=k_t, ratio=t / k_t,
+                            machine=machine))
     return out
 
 
 if __name__ == "__main__":
+    import logging
+
+    logging.basicConfig(level=logging.ERROR)
     for row in run(quick=True):
         print(row)

@@ -3,28 +3,14 @@
 Each point was measured at ``stamp + time_offset`` from a moving sensor. Given the sensor's
 poses relative to the reference time at a few knots (IMU sample times, or the two ends of a
 constant-velocity sweep), every point is moved into the sensor frame at the reference time:
-``p_ref = T_ref_lidar(t_i) p_i``. Between knots the pose is interpolated linearly in
-translation and along the relative rotation vector (slerp), which is exact for constant
-rates within a knot interval.
+``p_ref = T_ref_lidar(t_i) p_i``. Between knots the transformed points are blended
+linearly (a first-order rotation interpolation, accurate to ~theta^2/8 of the knot-to-knot
+angle).
 """
 
 from __future__ import annotations
 
 import numpy as np
-
-from mapweave.geometry import so3_log
-
-
-def rodrigues(w: np.ndarray) -> np.ndarray:
-    """Rotation matrices (N, 3, 3) of rotation vectors (N, 3), vectorised."""
-    th = np.linalg.norm(w, axis=1)
-    small = th < 1e-9
-    k = w / np.where(small, 1.0, th)[:, None]
-    K = np.zeros((len(w), 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
-    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
-    s, c = np.sin(th)[:, None, None], (1 - np.cos(th))[:, None, None]
-    return np.eye(3)[None] + s * K + c * (K @ K)
 
 
 def deskew(points: np.ndarray, offsets: np.ndarray, knot_times: np.ndarray,
@@ -33,6 +19,9 @@ def deskew(points: np.ndarray, offsets: np.ndarray, knot_times: np.ndarray,
 
     ``knot_times`` (K,) increasing and ``T_ref_knots`` (K, 4, 4) poses of the sensor at those
     times in the reference sensor frame. Offsets outside the knots are clamped to the ends.
+    Between two knots the transformed point is blended linearly,
+    ``(1 - a) T_k p + a T_k+1 p``: for the rotation this differs from slerp by about
+    theta^2 / 8 of the knot-to-knot angle theta (2.5e-5 rad at 3 rad/s with 200 Hz knots).
     """
     pts = np.asarray(points, dtype=np.float64)
     if len(knot_times) < 2 or len(pts) == 0:
@@ -42,11 +31,16 @@ def deskew(points: np.ndarray, offsets: np.ndarray, knot_times: np.ndarray,
         return pts.astype(np.float32)
     tau = np.clip(offsets, knot_times[0], knot_times[-1])
     seg = np.clip(np.searchsorted(knot_times, tau, side="right") - 1, 0, len(knot_times) - 2)
-    t0, t1 = knot_times[seg], knot_times[seg + 1]
-    alpha = np.where(t1 > t0, (tau - t0) / np.maximum(t1 - t0, 1e-12), 0.0)
-    R0 = T_ref_knots[:-1, :3, :3]
-    dphi = so3_log(np.swapaxes(R0, 1, 2) @ T_ref_knots[1:, :3, :3])  # (K-1, 3)
-    R = R0[seg] @ rodrigues(dphi[seg] * alpha[:, None])
-    a = alpha[:, None]
-    t = (1 - a) * T_ref_knots[seg, :3, 3] + a * T_ref_knots[seg + 1, :3, 3]
-    return (np.einsum("nij,nj->ni", R, pts) + t).astype(np.float32)
+    out = np.empty_like(pts)
+    order = np.argsort(seg, kind="stable")
+    bounds = np.searchsorted(seg[order], np.arange(len(knot_times)))
+    for k in range(len(knot_times) - 1):
+        idx = order[bounds[k]:bounds[k + 1]]
+        if len(idx) == 0:
+            continue
+        t0, t1 = knot_times[k], knot_times[k + 1]
+        a = ((tau[idx] - t0) / (t1 - t0) if t1 > t0 else np.zeros(len(idx)))[:, None]
+        p = pts[idx]
+        A, B = T_ref_knots[k], T_ref_knots[k + 1]
+        out[idx] = (1 - a) * (p @ A[:3, :3].T + A[:3, 3]) + a * (p @ B[:3, :3].T + B[:3, 3])
+    return out.astype(np.float32)

@@ -61,6 +61,15 @@ class ImuNoise:
     gap_accel: float = 2.0  # m/s^2 assumed while bridging an IMU hole
 
 
+def exp_so3(w: np.ndarray) -> np.ndarray:
+    """Rodrigues' formula for one rotation vector (faster than scipy for a single 3-vector)."""
+    th = float(np.sqrt(w @ w))
+    K = skew(w)
+    if th < 1e-10:
+        return np.eye(3) + K
+    return np.eye(3) + (np.sin(th) / th) * K + ((1 - np.cos(th)) / th**2) * (K @ K)
+
+
 def _step(x: NavState, P: np.ndarray | None, w: np.ndarray, a: np.ndarray, dt: float,
           g: np.ndarray, noise: ImuNoise, blind: bool = False) -> None:
     """Advance ``x`` (and ``P``) in place by ``dt`` with bias-corrected rate ``w``/force ``a``."""
@@ -70,7 +79,7 @@ def _step(x: NavState, P: np.ndarray | None, w: np.ndarray, a: np.ndarray, dt: f
         acc_w = np.zeros(3)
     else:
         acc_w = x.R @ a + g
-    dR = so3_exp(w * dt)
+    dR = exp_so3(w * dt)
     if P is not None:
         F = np.eye(N_ERR)
         F[TH, TH] = dR.T

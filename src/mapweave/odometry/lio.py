@@ -436,16 +436,24 @@ class LidarInertialOdometry:
                              self._imu.frame_id)
 
 
-def _start_knots(twist: np.ndarray, scan: Scan):
-    """Constant-velocity knots: sweep start and end in the frame at the sweep's start."""
+def _cv_knots(twist: np.ndarray, scan: Scan, ref: float):
+    """Constant-velocity knots over a sweep, in the frame at ``ref`` (fraction of the sweep).
+
+    Knots are close enough (<= 0.02 rad apart) for the linear blend in :func:`deskew`."""
     d = max(scan.duration, 1e-3)
-    return np.array([0.0, d]), np.stack([np.eye(4), se3_exp(twist * d)])
+    n = int(np.clip(np.ceil(np.linalg.norm(twist[3:]) * d / 0.02), 1, 50)) + 1
+    t = np.linspace(0.0, d, n)
+    return t, np.stack([se3_exp(twist * (ti - ref * d)) for ti in t])
+
+
+def _start_knots(twist: np.ndarray, scan: Scan):
+    """Constant-velocity knots in the frame at the sweep's start."""
+    return _cv_knots(twist, scan, 0.0)
 
 
 def _mid_knots(twist: np.ndarray, scan: Scan):
-    """Constant-velocity knots: sweep start and end in the frame at the sweep's mid-time."""
-    d = max(scan.duration, 1e-3)
-    return np.array([0.0, d]), np.stack([se3_exp(-twist * d / 2), se3_exp(twist * d / 2)])
+    """Constant-velocity knots in the frame at the sweep's mid-time."""
+    return _cv_knots(twist, scan, 0.5)
 
 
 def _level(R_world_lidar: np.ndarray) -> np.ndarray:

@@ -168,3 +168,38 @@ def sequence(world: BoxWorld, motion: Motion, n_scans: int, *, period: float = 0
         msgs.insert(0, full.between(-np.inf, t0 - 1e-9))
     gt = Trajectory(stamps, np.stack([motion(float(t)) for t in stamps]))
     return msgs, gt
+
+
+def simulated_run(scenario: str = "urban-canyon", *, agent: int = 0, duration: float = 5.0,
+                  seed: int = 0, lidar: str | None = None):
+    """A short in-memory run of one agent of the mission simulator (:mod:`mapweave.sim`):
+    time-ordered Scan/ImuBatch messages (as a bag reader yields them, no camera), the ground
+    truth ``T_world_lidar`` at the sweep stamps, and ``T_imu_lidar`` (IMU = base_link)."""
+    from mapweave.geometry import inv
+    from mapweave.sim.agent import AgentRecorder
+    from mapweave.sim.imu import simulate_imu
+    from mapweave.sim.lidar import simulate_sweep
+    from mapweave.sim.mission import MissionSpec, agent_plans, sensors_for
+    from mapweave.sim.scenarios import build_scene
+    from mapweave.sim.trajectory import SplineTrajectory
+
+    spec = MissionSpec(scenario=scenario, agents=agent + 1, seed=seed, duration=duration,
+                       lidar=lidar)
+    scene = build_scene(scenario, seed)
+    plan = agent_plans(scene, spec.agents)[agent]
+    traj = SplineTrajectory.from_route(plan.waypoints, plan.speed, duration, tilt=plan.tilt)
+    rec = AgentRecorder(scene.world, traj, sensors_for(scene, spec), seed=seed, index=agent,
+                        t0=0.0)
+    per = 1.0 / rec.s.lidar.rate
+    imu = simulate_imu(traj, rec.s.imu, duration, rec.rng(0))
+    msgs, stamps = [], []
+    for k in range(rec.n):
+        tk = k * per
+        sw = simulate_sweep(scene.world, rec.s.lidar, rec.lidar_poses, tk, k, rec.rng(1, k))
+        msgs.append(Scan(stamp=tk, points=sw["points"], intensity=sw["intensity"],
+                         time_offsets=sw["time_offsets"], ring=sw["ring"], index=k))
+        m = (imu["stamps"] >= tk - 1e-9) & (imu["stamps"] < tk + per - 1e-9)
+        msgs.append(ImuBatch(imu["stamps"][m], imu["gyro"][m], imu["accel"][m]))
+        stamps.append(tk)
+    gt = Trajectory(np.array(stamps), rec.lidar_poses(np.array(stamps)))
+    return msgs, gt, inv(np.eye(4)) @ rec.s.T_base_lidar
