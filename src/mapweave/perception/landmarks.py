@@ -10,6 +10,11 @@ that cluster's points. A box with no such cluster gives no landmark. The median 
 flat sign lies on the sign; on a curved or tilted surface it is an approximation within the
 cluster's extent.
 
+Inputs are the projection's arrays, e.g. ``uv, depth, ok = project_to_image(points, camera)``
+from :mod:`mapweave.perception.projection`, then ``builder.build(points, uv, ok, texts=...)``;
+pass ``ok & visible`` to keep only unoccluded points. Clustering uses the range from the LiDAR
+origin (close to camera depth along a box's narrow viewing cone).
+
 **Merging** (paper 000 eq. (3)-(4) used within one agent): a new sighting joins the existing
 landmark of the same kind whose descriptor cosine similarity is >= ``min_similarity`` and whose
 position is within ``max_distance`` (the most similar one if several); the position becomes the
