@@ -20,11 +20,13 @@ Each particle is a level pose at the sensor height. Per scan:
    The likelihood is ``exp(-d / sigma)``; weights multiply across scans. When one scan would
    leave fewer than ``min_ess`` effective particles (early in global localization, where the
    uniform particles are far apart) the likelihood is tempered, ``exp(-beta d / sigma)`` with
-   the largest beta keeping that ESS (adaptive annealing; the filter is then deliberately
-   less certain than Bayes would make it, and cannot declare convergence on that scan);
+   the largest beta keeping that ESS (at most 5 % of the particles; adaptive annealing: the
+   filter is then deliberately less certain than Bayes would make it, and a scan with
+   beta < 0.5 does not count towards convergence);
 3. resample (low variance) when the effective sample size falls under ``ess_threshold * N``;
    the new particle count follows KLD sampling (Fox 2003) over (0.5 m, 0.5 m, 10 deg) bins,
-   between ``min_particles`` and ``n_particles``;
+   between ``min_particles`` and ``n_particles``; resampled particles are roughened (Gordon
+   et al. 1993) so that copies of one particle spread out again;
 4. estimate: weighted mean position, circular mean yaw, covariance; converged when the
    position spread (sqrt of the summed variances) and the yaw spread (circular std) stay under
    ``converge_xy`` / ``converge_yaw_deg`` for ``converge_updates`` scans in a row.
@@ -98,15 +100,15 @@ class MonteCarloLocalizer:
 
     def __init__(self, grid: MapGrid, spec: RangeImageSpec, *, z_sensor: float,
                  mode: str = "semantic", n_particles: int = 10000, min_particles: int = 1000,
-                 columns: int = 48, row_step: int = 1, coarse_columns: int = 16,
+                 columns: int = 32, row_step: int = 2, coarse_columns: int = 16,
                  coarse_row_step: int = 2, coarse_above: int = 2000, max_range: float = 30.0,
                  range_clip: float = 1.0, range_weight: float = 1.0, label_scale: float = 0.0,
                  ignore_labels: tuple[int, ...] = (), sigma: float = 0.05,
                  motion_noise: tuple[float, float, float, float] = (0.05, 0.05, 0.02, 0.005),
                  ess_threshold: float = 0.5, min_ess: float = 500.0,
-                 kld_epsilon: float = 0.05,
+                 kld_epsilon: float = 0.05, roughen: float = 0.2,
                  converge_xy: float = 0.2, converge_yaw_deg: float = 1.5,
-                 converge_updates: int = 2, seed: int = 0):
+                 converge_updates: int = 3, seed: int = 0):
         if mode not in MODES:
             raise InputError(f"unknown mode {mode!r} (expected one of {', '.join(MODES)})",
                              field="mode")
@@ -123,7 +125,7 @@ class MonteCarloLocalizer:
         self.sigma = float(sigma)
         self.alpha = tuple(float(a) for a in motion_noise)
         self.ess_threshold, self.kld_epsilon = float(ess_threshold), float(kld_epsilon)
-        self.min_ess = float(min_ess)
+        self.min_ess, self.roughen = float(min_ess), float(roughen)
         self.converge_xy, self.converge_yaw = float(converge_xy), np.radians(converge_yaw_deg)
         self.converge_updates = max(int(converge_updates), 1)
         self._compact = 0
@@ -149,7 +151,7 @@ class MonteCarloLocalizer:
                    label_scale=c.label_scale, ignore_labels=tuple(c.ignore_labels),
                    sigma=c.sigma, motion_noise=tuple(c.motion_noise),
                    ess_threshold=c.ess_threshold, min_ess=c.min_ess,
-                   kld_epsilon=c.kld_epsilon,
+                   kld_epsilon=c.kld_epsilon, roughen=c.roughen,
                    converge_xy=c.converge_xy, converge_yaw_deg=c.converge_yaw_deg,
                    converge_updates=c.converge_updates,
                    seed=c.seed if seed is None else seed)
@@ -227,7 +229,7 @@ class MonteCarloLocalizer:
         w = self._weights()
         ess = 1.0 / float(np.sum(w * w))
         est = self.estimate(ess)
-        compact = beta == 1.0 and est.spread_xy < self.converge_xy and \
+        compact = beta >= 0.5 and est.spread_xy < self.converge_xy and \
             est.spread_yaw < self.converge_yaw
         self._compact = self._compact + 1 if compact else 0
         est.converged = self._compact >= self.converge_updates
@@ -247,7 +249,7 @@ class MonteCarloLocalizer:
             w = np.exp(lw - lw.max())
             return float(w.sum() ** 2 / np.sum(w * w))
 
-        target = min(self.min_ess, 0.5 * len(d))
+        target = min(self.min_ess, 0.05 * len(d))
         if ess(1.0) >= target:
             return 1.0
         lo, hi = 0.0, 1.0
@@ -269,8 +271,26 @@ class MonteCarloLocalizer:
         if n != len(p):
             p = p[low_variance_resample(np.full(len(p), 1.0 / len(p)), n, self.rng)]
         compact = self._compact
-        self._set(p)
+        self._set(self._roughen(p))
         self._compact = compact
+
+    def _roughen(self, p: np.ndarray) -> np.ndarray:
+        """Gordon's roughening: jitter of ``roughen * extent * N^(-1/3)`` per dimension, so
+        copies of one particle spread out again (large while the set is wide, tiny once it is
+        compact)."""
+        if self.roughen <= 0 or len(p) < 2:
+            return p
+        ext = np.ptp(p[:, :2], axis=0)
+        yaw_ext = 2.0 * self.estimate_spread_yaw(p)
+        sd = self.roughen * np.r_[ext, yaw_ext] * len(p) ** (-1.0 / 3.0)
+        q = p + self.rng.normal(0, 1, p.shape) * sd
+        q[:, 2] = wrap(q[:, 2])
+        return q
+
+    @staticmethod
+    def estimate_spread_yaw(p: np.ndarray) -> float:
+        r = float(np.hypot(np.sin(p[:, 2]).mean(), np.cos(p[:, 2]).mean()))
+        return float(np.sqrt(max(-2.0 * np.log(max(r, 1e-12)), 0.0)))
 
     # ------------------------------------------------------------------ estimate
     def estimate(self, ess: float | None = None) -> PoseEstimate:

@@ -1,0 +1,228 @@
+"""Semantic range images (eq. 1), map rendering and MCL on a labelled box garage.
+
+Ground truth comes from hand-computed pixels and from the analytic scans of
+:mod:`mapweave.localization.synthetic` at known poses (slab ray casting that shares no code
+with the renderer or the filter).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mapweave.errors import InputError
+from mapweave.localization import synthetic as S
+from mapweave.localization.mcl import (
+    MonteCarloLocalizer,
+    compose,
+    kld_count,
+    low_variance_resample,
+    relative,
+    wrap,
+)
+from mapweave.localization.range_image import RangeImageSpec, project_scan
+from mapweave.localization.render import MapGrid, render, score
+
+Z = 0.45
+
+
+@pytest.fixture(scope="module")
+def garage():
+    scene = S.garage(0)
+    pts, labels = scene.surface_points(0.15)
+    return scene, MapGrid.from_points(pts, labels)
+
+
+# ---------------------------------------------------------------- eq. (1)
+def test_projection_hand_values():
+    spec = RangeImageSpec(rows=16, cols=1800, fov_up_deg=15, fov_down_deg=-15)
+    # straight ahead, level: azimuth 0 -> column W/2; elevation 0 -> between rows 7 and 8
+    # (rounded to 8: (1 - 15/30) * 15 = 7.5); +15 deg -> row 0; -15 deg -> row 15
+    el = np.radians([15.0, -15.0, 1.0])
+    pts = np.array([[10.0, 0.0, 0.0], [0.0, 5.0, 0.0], [-4.0, 0.0, 0.0],
+                    [np.cos(el[0]), 0, np.sin(el[0])], [0, np.cos(el[1]), np.sin(el[1])],
+                    [2 * np.cos(el[2]), 0, 2 * np.sin(el[2])]])
+    row, col, r = spec.pixel_of(pts)
+    assert col.tolist()[:3] == [900, 450, 0]  # y left (az +90) -> W/4; behind -> column 0
+    assert row.tolist() == [8, 8, 8, 0, 15, 7]  # +1 deg: (1 - 16/30) * 15 = 7.0
+    assert r[0] == pytest.approx(10.0) and r[1] == pytest.approx(5.0)
+    # outside the vertical FOV
+    row2, _, _ = spec.pixel_of(np.array([[1.0, 0, 1.0]]))  # 45 deg up
+    assert row2[0] == -1
+
+
+def test_projection_keeps_nearest_point():
+    spec = RangeImageSpec(rows=4, cols=8, fov_up_deg=3, fov_down_deg=-3)
+    pts = np.array([[5.0, 0, 0], [2.0, -0.01, 0], [9.0, 0, 0.0]], dtype=np.float32)
+    img = project_scan(pts, np.array([1, 2, 3]), spec)
+    assert img.valid.sum() == 1
+    r, c = np.argwhere(img.valid)[0]
+    assert img.range[r, c] == pytest.approx(2.0, abs=1e-4) and img.labels[r, c] == 2
+    assert (img.labels[~img.valid] == -1).all()
+
+
+def test_projection_rejects_bad_input():
+    spec = RangeImageSpec()
+    with pytest.raises(InputError, match="points"):
+        project_scan(np.zeros((4, 2)), None, spec)
+    with pytest.raises(InputError, match="labels"):
+        project_scan(np.zeros((4, 3)), np.zeros(3), spec)
+    with pytest.raises(InputError, match="fov"):
+        RangeImageSpec(fov_up_deg=-20, fov_down_deg=10)
+
+
+def test_row_and_column_centres_invert_eq1():
+    spec = RangeImageSpec(rows=16, cols=1800)
+    az, el = spec.col_azimuths(), spec.row_elevations()
+    d = np.stack([np.cos(el[3]) * np.cos(az), np.cos(el[3]) * np.sin(az),
+                  np.full_like(az, np.sin(el[3]))], axis=1) * 7.0
+    row, col, _ = spec.pixel_of(d)
+    assert (row == 3).all() and (col == np.arange(1800)).all()
+
+
+# ---------------------------------------------------------------- rendering
+def test_render_single_wall_hand_values():
+    # a wall at x = 10 (label 5) and a floor at z = 0 (label 3)
+    y, z = np.meshgrid(np.arange(-20, 20, 0.05), np.arange(0, 3, 0.05))
+    wall = np.column_stack([np.full(y.size, 10.0), y.ravel(), z.ravel()])
+    fx, fy = np.meshgrid(np.arange(-10, 10, 0.1), np.arange(-20, 20, 0.1))
+    floor = np.column_stack([fx.ravel(), fy.ravel(), np.zeros(fx.size)])
+    grid = MapGrid.from_points(np.vstack([wall, floor]),
+                               np.r_[np.full(len(wall), 5), np.full(len(floor), 3)],
+                               cell=0.1, dz=0.05)
+    el = np.radians([0.0, -15.0])
+    r, lab = render(grid, np.array([[0.0, 0.0, 0.0]]), 1.0, np.array([0.0]), el, 50.0)
+    assert lab[0, 0].tolist() == [5, 3]
+    assert r[0, 0, 0] == pytest.approx(10.0, abs=0.1)  # horizontal beam hits the wall
+    assert r[0, 0, 1] == pytest.approx(1.0 / np.sin(np.radians(15)), abs=0.25)  # the floor
+    # turned by 180 deg the level beam sees no wall within 8 m (the floor ends at x=-10)
+    r2, lab2 = render(grid, np.array([[0.0, 0.0, np.pi]]), 1.0, np.array([0.0]), el[:1], 8.0)
+    assert r2[0, 0, 0] == 0 and lab2[0, 0, 0] == -1
+
+
+def test_render_matches_analytic_scan(garage):
+    scene, grid = garage
+    rng = np.random.default_rng(3)
+    spec = RangeImageSpec()
+    pose = S.random_free_pose(scene, rng, Z)
+    pts, lab = S.simulate_scan(scene, pose, Z, rng, dropout=0.0, range_noise=0.0)
+    img = project_scan(pts, lab, spec)
+    cols = np.arange(0, 1800, 25)
+    er, el = render(grid, pose[None], Z, spec.col_azimuths()[cols], spec.row_elevations(),
+                    100.0)
+    obs_r, obs_l = img.range[:, cols].T, img.labels[:, cols].T
+    m = obs_r > 0
+    err = np.abs(er[0][m] - obs_r[m])
+    assert np.median(err) < 0.3  # cell-boundary approximation (0.25 m cells)
+    assert (el[0][m] == obs_l[m]).mean() > 0.85
+
+
+def test_score_prefers_true_pose(garage):
+    scene, grid = garage
+    rng = np.random.default_rng(4)
+    spec = RangeImageSpec()
+    pose = S.random_free_pose(scene, rng, Z)
+    pts, lab = S.simulate_scan(scene, pose, Z, rng)
+    img = project_scan(pts, lab, spec)
+    cols = np.arange(0, 1800, 40)
+    others = pose + np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, 0.1], [3.0, 2.0, 1.0]])
+    dr, dl = score(grid, np.vstack([pose, others]), Z, spec.col_azimuths()[cols],
+                   spec.row_elevations(), 30.0, np.minimum(img.range[:, cols].T, 30.0),
+                   img.labels[:, cols].T)
+    assert dr.argmin() == 0 and dl.argmin() == 0
+
+
+def test_free_cells_are_free(garage):
+    scene, grid = garage
+    free = grid.free_cells(Z)
+    assert len(free) > 0.3 * 48 * 30 / grid.cell ** 2 * 0.5
+    hit = scene.occupied(free, 0.0, Z)
+    assert hit.mean() < 0.05  # cells straddling an obstacle's edge
+
+
+def test_map_grid_rejects_bad_input():
+    with pytest.raises(InputError, match="map"):
+        MapGrid.from_points(np.zeros((0, 3)), np.zeros(0))
+    with pytest.raises(InputError, match="labels"):
+        MapGrid.from_points(np.zeros((5, 3)), np.zeros(4))
+
+
+# ---------------------------------------------------------------- filter pieces
+def test_compose_relative_roundtrip():
+    rng = np.random.default_rng(0)
+    a = rng.uniform(-5, 5, (50, 3))
+    b = rng.uniform(-5, 5, (50, 3))
+    b[:, 2] = wrap(b[:, 2])
+    assert np.allclose(compose(a, relative(a, b)), b)
+    # hand value: facing +y, moving 1 m forward goes to +y
+    assert np.allclose(compose(np.array([1.0, 2.0, np.pi / 2]), np.array([1.0, 0, 0])),
+                       [1.0, 3.0, np.pi / 2])
+
+
+def test_low_variance_resampling_counts():
+    w = np.array([0.5, 0.25, 0.25, 0.0])
+    idx = low_variance_resample(w, 8, np.random.default_rng(0))
+    assert np.bincount(idx, minlength=4).tolist() == [4, 2, 2, 0]
+
+
+def test_kld_count_grows_with_bins():
+    assert kld_count(1, 0.05) == 1
+    assert kld_count(10, 0.05) < kld_count(100, 0.05) < kld_count(1000, 0.05)
+    assert 1000 < kld_count(100, 0.05) < 2000  # ~ (k-1)/(2 eps) for chi-square, z = 2.33
+
+
+def test_estimate_circular_mean_and_covariance(garage):
+    _, grid = garage
+    mcl = MonteCarloLocalizer(grid, RangeImageSpec(), z_sensor=Z, n_particles=4)
+    mcl._set(np.array([[1.0, 1.0, np.pi - 0.1], [3.0, 1.0, -np.pi + 0.1],
+                       [1.0, 3.0, np.pi - 0.1], [3.0, 3.0, -np.pi + 0.1]]))
+    est = mcl.estimate()
+    assert np.allclose(est.pose[:2], [2.0, 2.0])
+    assert abs(wrap(est.pose[2] - np.pi)) < 1e-9  # not 0: the circular mean
+    assert est.cov[0, 0] == pytest.approx(1.0) and est.cov[2, 2] == pytest.approx(0.01)
+
+
+def test_unknown_mode_rejected(garage):
+    with pytest.raises(InputError, match="mode"):
+        MonteCarloLocalizer(garage[1], RangeImageSpec(), z_sensor=Z, mode="lidar")
+
+
+# ---------------------------------------------------------------- localization
+def _drive(scene, mcl, rng, steps=40, start=None):
+    gt = S.random_walk(scene, S.random_free_pose(scene, rng, Z) if start is None else start,
+                       steps, rng, Z)
+    spec = mcl.spec
+    for k in range(len(gt)):
+        pts, lab = S.simulate_scan(scene, gt[k], Z, rng)
+        delta = None if k == 0 else relative(gt[k - 1], gt[k]) + \
+            rng.normal(0, [0.02, 0.02, 0.005])
+        est = mcl.step(delta, project_scan(pts, lab, spec))
+        if est.converged:
+            return est, gt[k]
+    return est, gt[-1]
+
+
+def test_tracking_from_near_pose(garage):
+    scene, grid = garage
+    rng = np.random.default_rng(11)
+    start = S.random_free_pose(scene, rng, Z)
+    mcl = MonteCarloLocalizer(grid, RangeImageSpec(), z_sensor=Z, n_particles=1000, seed=1)
+    mcl.init_pose(start + [0.4, -0.3, 0.05], (0.5, 0.5, 0.1))
+    est, truth = _drive(scene, mcl, rng, steps=15, start=start)
+    assert est.converged
+    assert np.hypot(*(est.pose[:2] - truth[:2])) < 0.3
+    assert abs(np.degrees(wrap(est.pose[2] - truth[2]))) < 1.5
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["semantic", "range"])
+def test_global_localization_converges(garage, mode):
+    scene, grid = garage
+    rng = np.random.default_rng(21)
+    mcl = MonteCarloLocalizer(grid, RangeImageSpec(), z_sensor=Z, mode=mode,
+                              n_particles=10000, ignore_labels=(S.NOISE,), seed=2)
+    mcl.init_global()
+    est, truth = _drive(scene, mcl, rng)
+    assert est.converged
+    assert np.hypot(*(est.pose[:2] - truth[:2])) < 0.5
+    assert abs(np.degrees(wrap(est.pose[2] - truth[2]))) < 2.0
