@@ -2,7 +2,8 @@
 segmentation source against the source's own per-point accuracy.
 
 Data: a short simulated urban-canyon mission (one agent; :mod:`mapweave.sim`), written once per
-run. The real-time factor is sensor time / wall time of ``AgentPipeline.run`` with the default
+run. The real-time factor is sensor time / wall time (and / CPU time of the process, for a shared
+machine) of ``AgentPipeline.run`` with the default
 configuration (keyframe scans integrated, no perception: OCR is timed by its own benchmark),
 reference 2.0 (the issue's target; "faster than the sensor" on 2 cores). The label figure runs
 with ``--every-frame`` and a LabelImageSource with 30 % of the pixels given a wrong class;
@@ -115,11 +116,17 @@ def run(quick: bool) -> list[dict]:
     with tempfile.TemporaryDirectory() as tmp:
         bag = simulate(Path(tmp) / "mission", 4.0 if quick else 12.0)
         AgentPipeline(MapweaveConfig(), perception=False, max_frames=3).run(bag)  # JIT warm-up
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = AgentPipeline(MapweaveConfig(), perception=False).run(bag, Path(tmp) / "s1")
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         rows.append(_row("map_realtime_factor", res.duration / wall, "x",
                          "sensor rate (issue target)", 2.0))
+        # CPU seconds of this process: the figure on a machine shared with other jobs
+        rows.append(_row("map_realtime_factor_cpu_time", res.duration / cpu, "x",
+                         "sensor rate (issue target)", 2.0))
+        for stage, sec in res.timings.items():
+            rows.append(_row(f"map_stage_{stage}_per_frame", sec / res.frames * 1e3, "ms",
+                             "sensor period", 100.0))
         cfg = MapweaveConfig()
         cfg.mapping.segmentation.error_rate = 0.3
         noisy = AgentPipeline(cfg, perception=False, every_frame=True).run(bag)

@@ -107,6 +107,9 @@ class AgentPipeline:
             progress: Progress | None = None, overwrite: bool = False) -> AgentResult:
         """Process ``input_path``; write a session folder to ``out`` when given."""
         t_start = time.perf_counter()
+        if out is not None and Path(out).exists() and not overwrite:  # fail before any work
+            raise InputError("output folder already exists (use --overwrite to replace it)",
+                             path=out)
         self._open(input_path)
         try:
             self._build_stages()
@@ -140,6 +143,7 @@ class AgentPipeline:
         self._total = min(n, self.max_frames) if n and self.max_frames else (n or self.max_frames)
         self.notes: list[str] = []
         self.timer = _Timer()
+        self.ground_truth = self.reader.ground_truth() or _sim_ground_truth(self.input_path)
 
     def _reader_kwargs(self) -> dict:
         from mapweave.io.registry import detect
@@ -233,7 +237,10 @@ class AgentPipeline:
                 return
 
     def _messages(self) -> Iterator:
-        for msg in self.reader.messages():
+        wanted = ("lidar", "imu") + (("camera",) if self.mapping or self._perceive else ())
+        stream = (self.reader.messages(wanted) if hasattr(self.reader, "topics_of")
+                  else self.reader.messages())  # a bag reads only the topics needed
+        for msg in stream:
             if isinstance(msg, Scan):
                 msg.labels = msg.instances = None  # never let ground truth into the pipeline
             elif isinstance(msg, CameraFrame):
@@ -323,15 +330,12 @@ class AgentPipeline:
         if len(res.trajectory) == 0:
             raise InputError("no scans in the input", path=self.input_path)
         lms = self.landmark_stage.merged() if self._perceive else []
-        gt = self.reader.ground_truth() if hasattr(self.reader, "ground_truth") else None
-        if gt is None:
-            gt = _sim_ground_truth(self.input_path)
         return AgentResult(
             agent=self.agent or _agent_name(self.input_path), input_path=self.input_path,
             kind=self.kind, trajectory=res.trajectory, keyframes=self.keyframes,
             keyframe_frames=self.keyframe_frames, submaps=self.submaps, landmarks=lms,
             diagnostics=res.diagnostics, timings=dict(self.timer), notes=self.notes,
-            ground_truth=gt, labelset=getattr(self, "labelset", None),
+            ground_truth=self.ground_truth, labelset=getattr(self, "labelset", None),
             image_topic=_image_topic(self.reader), integrated_frames=self.integrated,
             labelled_points=self.labelled, wall_s=wall_s)
 
