@@ -63,8 +63,8 @@ def _odometry_chain(n: int, rng) -> tuple[np.ndarray, np.ndarray]:
     return np.stack(poses), step
 
 
-def _time_pose_graph(n: int, rng) -> tuple[float, float]:
-    """(our batch LM s, gtsam ISAM2 loop-update s) for n poses and one loop closure."""
+def _time_pose_graph(n: int, rng) -> tuple[float, float, float]:
+    """(our batch LM wall s, its cpu s, gtsam ISAM2 loop-update wall s) for n poses + a loop."""
     import gtsam
 
     from mapweave.graph.pose_graph import EdgeKind, MultiAgentPoseGraph, PoseEdge
@@ -77,9 +77,9 @@ def _time_pose_graph(n: int, rng) -> tuple[float, float]:
     g2 = MultiAgentPoseGraph()
     g2.add_agent("a", poses)
     g2.add_edge(PoseEdge(("a", n - 1), ("a", 0), loop_T, EdgeKind.LOOP))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     g2.optimize()
-    ours = time.perf_counter() - t0
+    ours, ours_cpu = time.perf_counter() - t0, time.process_time() - c0
 
     noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([0.005] * 3 + [0.05] * 3))
     isam = gtsam.ISAM2()
@@ -96,7 +96,7 @@ def _time_pose_graph(n: int, rng) -> tuple[float, float]:
     t0 = time.perf_counter()
     isam.update(loop, gtsam.Values())
     isam.calculateEstimate()
-    return ours, time.perf_counter() - t0
+    return ours, ours_cpu, time.perf_counter() - t0
 
 
 def _message_size(n: int, rng) -> float:
@@ -114,7 +114,7 @@ def run(quick: bool) -> list[dict]:
     times = {n: _time_fusion(n, rng) for n in sizes}
     wall, cpu, kd = times[full]
     slope = float(np.polyfit(np.log(sizes), np.log([times[n][0] for n in sizes]), 1)[0])
-    ours, isam = _time_pose_graph(1000, rng)
+    ours, ours_cpu, isam = _time_pose_graph(1000, rng)
     bpv = _message_size(full // 8, rng)
     tag = f"2x{full // 1000}k"
     return [
@@ -127,6 +127,9 @@ def run(quick: bool) -> list[dict]:
              reference_value=1.0, ratio=slope, machine=machine),
         dict(name="pose_graph_1000_loop", value=ours, unit="s", reference="gtsam ISAM2 update",
              reference_value=isam, ratio=ours / isam, machine=machine),
+        dict(name="pose_graph_1000_loop_cpu", value=ours_cpu, unit="s",
+             reference="design notes (40 ms)", reference_value=0.040, ratio=ours_cpu / 0.040,
+             machine=machine),
         dict(name="map_message_bytes_per_voxel", value=bpv, unit="B",
              reference="float32 arrays", reference_value=92.0, ratio=bpv / 92.0,
              machine=machine),
