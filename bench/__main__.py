@@ -25,7 +25,7 @@ HERE = Path(__file__).resolve().parent
 def discover(names: list[str]) -> list[str]:
     mods = sorted(p.stem for p in HERE.glob("bench_*.py"))
     if names:
-        mods = [m for m in mods if any(n == m[len("bench_"):] or n in m for n in names)]
+        mods = [m for m in mods if any(n == m[len("bench_") :] or n in m for n in names)]
     return mods
 
 
@@ -50,9 +50,14 @@ def print_table(rows: list[dict]) -> None:
     for c in ("name", "value", "unit", "reference", "reference value", "ratio"):
         t.add_column(c, justify="left" if c in ("name", "reference") else "right")
     for r in rows:
-        t.add_row(str(r["name"]), f"{r['value']:.4g}", str(r.get("unit", "")),
-                  str(r.get("reference", "")), f"{r['reference_value']:.4g}",
-                  f"{r['ratio']:.3g}")
+        t.add_row(
+            str(r["name"]),
+            f"{r['value']:.4g}",
+            str(r.get("unit", "")),
+            str(r.get("reference", "")),
+            f"{r['reference_value']:.4g}",
+            f"{r['ratio']:.3g}",
+        )
     Console().print(t)
 
 
@@ -87,8 +92,9 @@ def main(argv: list[str] | None = None) -> int:
     print_table(rows)
     from mapweave.io.atomic import atomic_write_text
 
-    atomic_write_text(args.out, json.dumps(_merge(args.out, rows, mods), indent=2,
-                                           default=float) + "\n")
+    atomic_write_text(
+        args.out, json.dumps(_merge(args.out, rows, mods), indent=2, default=float) + "\n"
+    )
     print(f"wrote {args.out}", file=sys.stderr)
     return 1 if any(math.isnan(r["value"]) for r in rows) else 0
 

@@ -53,8 +53,9 @@ def _evo(ref, est, kind: str):
         e.align(r, correct_scale=True)
         m = metrics.APE(metrics.PoseRelation.translation_part)
     else:
-        m = metrics.RPE(metrics.PoseRelation.translation_part, delta=1,
-                        delta_unit=metrics.Unit.frames)
+        m = metrics.RPE(
+            metrics.PoseRelation.translation_part, delta=1, delta_unit=metrics.Unit.frames
+        )
     m.process_data((r, e))
     return m.get_statistic(metrics.StatisticsType.rmse)
 
@@ -64,15 +65,26 @@ def _trajectory_rows(quick: bool) -> list[dict]:
 
     n = 1000 if quick else 5000
     ref, est = _trajectories(n)
-    ours = {"ate": lambda: ate(ref, est, align=Alignment.sim3).stats.rmse,
-            "rpe": lambda: rpe(ref, est, delta=1).stats.rmse}
+    ours = {
+        "ate": lambda: ate(ref, est, align=Alignment.sim3).stats.rmse,
+        "rpe": lambda: rpe(ref, est, delta=1).stats.rmse,
+    }
     rows = []
     for kind, fn in ours.items():
         t_ours, v_ours = best_time(fn)
         t_evo, v_evo = best_time(lambda k=kind: _evo(ref, est, k), repeat=1 if not quick else 2)
         rows.append(result(f"{kind} time ({n} poses)", t_ours, "s", "evo 1.38", t_evo))
-        rows.append(result(f"{kind} rmse |ours - evo|", abs(v_ours - v_evo), "m",
-                           "test tolerance", 1e-6, rmse=v_ours, evo_rmse=v_evo))
+        rows.append(
+            result(
+                f"{kind} rmse |ours - evo|",
+                abs(v_ours - v_evo),
+                "m",
+                "test tolerance",
+                1e-6,
+                rmse=v_ours,
+                evo_rmse=v_evo,
+            )
+        )
     return rows
 
 
@@ -84,12 +96,14 @@ def garage_cloud(n: int, seed: int = 1, noise: float = 0.01) -> np.ndarray:
     areas = np.array([L * W, L * W, L * H, L * H, W * H, W * H, len(cols) * 4 * 0.6 * H])
     counts = rng.multinomial(n, areas / areas.sum())
     u = [rng.uniform(0, 1, (c, 2)) for c in counts]
-    parts = [np.c_[u[0] * [L, W], np.zeros(counts[0])],
-             np.c_[u[1] * [L, W], np.full(counts[1], H)],
-             np.c_[u[2][:, 0] * L, np.zeros(counts[2]), u[2][:, 1] * H],
-             np.c_[u[3][:, 0] * L, np.full(counts[3], W), u[3][:, 1] * H],
-             np.c_[np.zeros(counts[4]), u[4][:, 0] * W, u[4][:, 1] * H],
-             np.c_[np.full(counts[5], L), u[5][:, 0] * W, u[5][:, 1] * H]]
+    parts = [
+        np.c_[u[0] * [L, W], np.zeros(counts[0])],
+        np.c_[u[1] * [L, W], np.full(counts[1], H)],
+        np.c_[u[2][:, 0] * L, np.zeros(counts[2]), u[2][:, 1] * H],
+        np.c_[u[3][:, 0] * L, np.full(counts[3], W), u[3][:, 1] * H],
+        np.c_[np.zeros(counts[4]), u[4][:, 0] * W, u[4][:, 1] * H],
+        np.c_[np.full(counts[5], L), u[5][:, 0] * W, u[5][:, 1] * H],
+    ]
     c = counts[6]
     which = rng.integers(0, len(cols), c)
     side = rng.integers(0, 4, c)
@@ -113,9 +127,20 @@ def _map_quality_rows(quick: bool) -> list[dict]:
     cpu0 = time.process_time()
     t, q = best_time(lambda: map_quality(pts), repeat=1)
     cpu = time.process_time() - cpu0  # all threads: what an idle machine would need in total
-    return [result(f"map quality MME+MPV ({n:,} points)", t, "s", "issue 7 target (60 s per 1 M)",
-                   60.0 * n / 1_000_000, cpu_s=cpu, load_average=load, mme=q.mme, mpv=q.mpv,
-                   solitary=q.solitary)]
+    return [
+        result(
+            f"map quality MME+MPV ({n:,} points)",
+            t,
+            "s",
+            "issue 7 target (60 s per 1 M)",
+            60.0 * n / 1_000_000,
+            cpu_s=cpu,
+            load_average=load,
+            mme=q.mme,
+            mpv=q.mpv,
+            solitary=q.solitary,
+        )
+    ]
 
 
 def run(quick: bool) -> list[dict]:

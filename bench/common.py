@@ -37,11 +37,26 @@ def best_time(fn: Callable[[], object], repeat: int = 3) -> tuple[float, object]
     return best, out
 
 
-def result(name: str, value: float, unit: str, reference: str, reference_value: float,
-           ratio: float | None = None, **extra) -> dict:
+def result(
+    name: str,
+    value: float,
+    unit: str,
+    reference: str,
+    reference_value: float,
+    ratio: float | None = None,
+    **extra,
+) -> dict:
     """One measurement row; ``ratio`` defaults to value / reference_value."""
     if ratio is None:
         ratio = value / reference_value if reference_value else math.nan
-    return {"name": name, "value": float(value), "unit": unit, "reference": reference,
-            "reference_value": float(reference_value), "ratio": float(ratio),
-            "machine": machine(), "format_version": FORMAT_VERSION, **extra}
+    return {
+        "name": name,
+        "value": float(value),
+        "unit": unit,
+        "reference": reference,
+        "reference_value": float(reference_value),
+        "ratio": float(ratio),
+        "machine": machine(),
+        "format_version": FORMAT_VERSION,
+        **extra,
+    }

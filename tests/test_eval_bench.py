@@ -28,8 +28,9 @@ def test_discover_and_filter():
 def test_merge_keeps_rows_of_modules_not_run(tmp_path):
     bm = _bench_main()
     out = tmp_path / "results.json"
-    out.write_text(json.dumps([{"name": "a", "module": "bench_x"},
-                               {"name": "b", "module": "bench_eval"}]))
+    out.write_text(
+        json.dumps([{"name": "a", "module": "bench_x"}, {"name": "b", "module": "bench_eval"}])
+    )
     merged = bm._merge(out, [{"name": "c", "module": "bench_eval"}], ["bench_eval"])
     assert [r["name"] for r in merged] == ["a", "c"]
 
@@ -45,7 +46,12 @@ def test_result_row_and_machine():
 
 
 def test_unknown_name_exits_2():
-    proc = subprocess.run([sys.executable, "-m", "bench", "no-such-benchmark"], cwd=REPO,
-                          capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "bench", "no-such-benchmark"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 2
     assert "no benchmark matches" in proc.stderr

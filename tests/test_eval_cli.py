@@ -33,11 +33,22 @@ def test_eval_ate_json(tmp_path, capsys):
     ref = _line(20, 1.0)
     write_tum(tmp_path / "ref.tum", ref)
     write_tum(tmp_path / "est.tum", ref.transformed(make_pose(t=[3.0, 4.0, 0.0])))
-    d = _json(capsys, ["eval", "ate", str(tmp_path / "ref.tum"), str(tmp_path / "est.tum"),
-                       "--align", "none", "--json"])
+    d = _json(
+        capsys,
+        [
+            "eval",
+            "ate",
+            str(tmp_path / "ref.tum"),
+            str(tmp_path / "est.tum"),
+            "--align",
+            "none",
+            "--json",
+        ],
+    )
     assert d["rmse"] == pytest.approx(5.0)  # every pose 5 m off
-    d = _json(capsys, ["eval", "ate", str(tmp_path / "ref.tum"), str(tmp_path / "est.tum"),
-                       "--json"])
+    d = _json(
+        capsys, ["eval", "ate", str(tmp_path / "ref.tum"), str(tmp_path / "est.tum"), "--json"]
+    )
     assert d["rmse"] < 1e-9
     assert main(["eval", "ate", str(tmp_path / "ref.tum"), str(tmp_path / "est.tum")]) == 0
     assert "rmse" in capsys.readouterr().out
@@ -46,8 +57,18 @@ def test_eval_ate_json(tmp_path, capsys):
 def test_eval_rpe_json(tmp_path, capsys):
     write_tum(tmp_path / "ref.tum", _line(11, 1.0))
     write_tum(tmp_path / "est.tum", _line(11, 1.1))
-    d = _json(capsys, ["eval", "rpe", str(tmp_path / "ref.tum"), str(tmp_path / "est.tum"),
-                       "--delta", "2", "--json"])
+    d = _json(
+        capsys,
+        [
+            "eval",
+            "rpe",
+            str(tmp_path / "ref.tum"),
+            str(tmp_path / "est.tum"),
+            "--delta",
+            "2",
+            "--json",
+        ],
+    )
     assert d["rmse"] == pytest.approx(0.2)
     assert d["count"] == 5
 
@@ -61,20 +82,47 @@ def test_eval_markers_json(tmp_path, capsys):
         pts.append(np.asarray(p) + np.c_[rng.uniform(-0.04, 0.04, (30, 2)), np.zeros(30)])
         inten.append(np.full(30, 240.0))
     pts, inten = np.vstack(pts), np.concatenate(inten)
-    write_ply(tmp_path / "map.ply", {"x": pts[:, 0], "y": pts[:, 1], "z": pts[:, 2],
-                                     "intensity": inten.astype(np.float32)})
-    (tmp_path / "markers.json").write_text(json.dumps(
-        {"format_version": 1, "markers": [{"name": k, "position": v} for k, v in known.items()],
-         "pairs": [["A", "B"]]}))
+    write_ply(
+        tmp_path / "map.ply",
+        {"x": pts[:, 0], "y": pts[:, 1], "z": pts[:, 2], "intensity": inten.astype(np.float32)},
+    )
+    (tmp_path / "markers.json").write_text(
+        json.dumps(
+            {
+                "format_version": 1,
+                "markers": [{"name": k, "position": v} for k, v in known.items()],
+                "pairs": [["A", "B"]],
+            }
+        )
+    )
     (tmp_path / "d.csv").write_text("name_a,name_b,distance_m\nA,B,5.2\nA,C,6.0\n")
-    d = _json(capsys, ["eval", "markers", str(tmp_path / "map.ply"), "--markers",
-                       str(tmp_path / "markers.json"), "--json"])
+    d = _json(
+        capsys,
+        [
+            "eval",
+            "markers",
+            str(tmp_path / "map.ply"),
+            "--markers",
+            str(tmp_path / "markers.json"),
+            "--json",
+        ],
+    )
     assert d["detected"] == 3
     assert d["pairs"][0]["truth_m"] == pytest.approx(5.0)
     assert d["pairs"][0]["absolute_error_m"] < 0.02
-    d = _json(capsys, ["eval", "markers", str(tmp_path / "map.ply"), "--markers",
-                       str(tmp_path / "markers.json"), "--distances", str(tmp_path / "d.csv"),
-                       "--json"])
+    d = _json(
+        capsys,
+        [
+            "eval",
+            "markers",
+            str(tmp_path / "map.ply"),
+            "--markers",
+            str(tmp_path / "markers.json"),
+            "--distances",
+            str(tmp_path / "d.csv"),
+            "--json",
+        ],
+    )
     ab = d["pairs"][0]
     assert ab["truth_m"] == 5.2
     assert ab["absolute_error_m"] == pytest.approx(0.2, abs=0.02)
@@ -86,16 +134,28 @@ def test_eval_map_quality_json(tmp_path, capsys):
     n, sigma = 8000, 0.01
     pts = np.c_[rng.uniform(0, 5, n), rng.uniform(0, 5, n), rng.normal(0, sigma, n)]
     np.savez(tmp_path / "plane.npz", points=pts)
-    d = _json(capsys, ["eval", "map-quality", str(tmp_path / "plane.npz"), "--voxels", "none",
-                       "--json"])
+    d = _json(
+        capsys, ["eval", "map-quality", str(tmp_path / "plane.npz"), "--voxels", "none", "--json"]
+    )
     assert d["results"][0]["mpv"] == pytest.approx(1.6467 * sigma, rel=0.08)
 
 
 def test_eval_miou_json(tmp_path, capsys):
     np.save(tmp_path / "gt.npy", np.array([0, 0, 0, 1, 1, 2]))
     np.save(tmp_path / "pred.npy", np.array([0, 0, 1, 1, 2, 2]))
-    d = _json(capsys, ["eval", "miou", str(tmp_path / "gt.npy"), str(tmp_path / "pred.npy"),
-                       "--labelset", "garage8", "--no-raw", "--json"])
+    d = _json(
+        capsys,
+        [
+            "eval",
+            "miou",
+            str(tmp_path / "gt.npy"),
+            str(tmp_path / "pred.npy"),
+            "--labelset",
+            "garage8",
+            "--no-raw",
+            "--json",
+        ],
+    )
     assert d["miou"] == pytest.approx(0.5)  # IoUs 2/3, 1/3, 1/2 (hand-computed)
 
 

@@ -30,12 +30,16 @@ MARKERS = {
 
 def synthetic_cloud(rng, markers=MARKERS, per_marker=40, background=20000):
     """Dim floor and wall points plus a 10 cm square of bright tape around each marker."""
-    floor = np.c_[rng.uniform(-2, 10, background), rng.uniform(-2, 10, background),
-                  rng.normal(0, 0.01, background)]
+    floor = np.c_[
+        rng.uniform(-2, 10, background),
+        rng.uniform(-2, 10, background),
+        rng.normal(0, 0.01, background),
+    ]
     pts, inten = [floor], [rng.uniform(0, 40, background)]
     for p in markers.values():
-        patch = np.asarray(p) + np.c_[rng.uniform(-0.05, 0.05, (per_marker, 2)),
-                                      np.zeros(per_marker)]
+        patch = (
+            np.asarray(p) + np.c_[rng.uniform(-0.05, 0.05, (per_marker, 2)), np.zeros(per_marker)]
+        )
         pts.append(patch)
         inten.append(rng.uniform(200, 255, per_marker))
     return np.vstack(pts), np.concatenate(inten)
@@ -103,8 +107,15 @@ def test_pair_errors_from_measured_csv(tmp_path):
 
 def test_markers_json_and_errors(tmp_path):
     p = tmp_path / "markers.json"
-    p.write_text(json.dumps({"format_version": 1, "markers": [
-        {"name": k, "position": v} for k, v in MARKERS.items()], "pairs": [["A", "C"]]}))
+    p.write_text(
+        json.dumps(
+            {
+                "format_version": 1,
+                "markers": [{"name": k, "position": v} for k, v in MARKERS.items()],
+                "pairs": [["A", "C"]],
+            }
+        )
+    )
     pos, pairs = read_markers_json(p)
     assert pairs == [("A", "C")]
     assert truth_from_positions(pos, pairs)[("A", "C")] == pytest.approx(np.sqrt(64 + 1 + 1))
@@ -123,8 +134,12 @@ def test_markers_json_and_errors(tmp_path):
 def test_table1_layout():
     from mapweave.eval.markers import table1_rows
 
-    rows = table1_rows({"1": [PairError("a", "b", 5.56, 5.78), PairError("c", "d", 7.58, 7.45)],
-                        "2": [PairError("e", "f", 7.94, 7.43)]})
+    rows = table1_rows(
+        {
+            "1": [PairError("a", "b", 5.56, 5.78), PairError("c", "d", 7.58, 7.45)],
+            "2": [PairError("e", "f", 7.94, 7.43)],
+        }
+    )
     assert [r["Experiment"] for r in rows] == ["1", "", "2"]
     assert rows[0]["Absolute Error(m)"] == 0.22 and rows[0]["Relative Error(%)"] == 3.96
     assert rows[1]["Absolute Error(m)"] == -0.13 and rows[1]["Relative Error(%)"] == 1.72

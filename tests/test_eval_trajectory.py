@@ -52,8 +52,7 @@ def to_evo(traj: Trajectory):
 def evo_ape(ref, est, relation, align, scale, max_diff, offset=0.0):
     from evo.core import metrics, sync
 
-    r, e = sync.associate_trajectories(to_evo(ref), to_evo(est), max_diff=max_diff,
-                                       offset_2=offset)
+    r, e = sync.associate_trajectories(to_evo(ref), to_evo(est), max_diff=max_diff, offset_2=offset)
     e = copy.deepcopy(e)
     if align or scale:
         e.align(r, correct_scale=scale)
@@ -66,33 +65,43 @@ def evo_rpe(ref, est, relation, delta, unit, all_pairs, max_diff):
     from evo.core import metrics, sync
 
     r, e = sync.associate_trajectories(to_evo(ref), to_evo(est), max_diff=max_diff)
-    m = metrics.RPE(getattr(metrics.PoseRelation, relation.name), delta=delta,
-                    delta_unit=metrics.Unit.meters if unit is DeltaUnit.meters
-                    else metrics.Unit.frames, all_pairs=all_pairs)
+    m = metrics.RPE(
+        getattr(metrics.PoseRelation, relation.name),
+        delta=delta,
+        delta_unit=metrics.Unit.meters if unit is DeltaUnit.meters else metrics.Unit.frames,
+        all_pairs=all_pairs,
+    )
     m.process_data((r, e))
     return m.get_all_statistics(), m.error
 
 
 def random_T(rng):
-    return make_pose(Rotation.random(random_state=rng.integers(1 << 31)).as_matrix(),
-                     rng.uniform(-20, 20, 3))
+    return make_pose(
+        Rotation.random(random_state=rng.integers(1 << 31)).as_matrix(), rng.uniform(-20, 20, 3)
+    )
 
 
 STAT_KEYS = ("rmse", "mean", "median", "std", "min", "max", "sse")
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-@pytest.mark.parametrize("relation", [PoseRelation.translation_part,
-                                      PoseRelation.rotation_angle_deg,
-                                      PoseRelation.full_transformation])
+@pytest.mark.parametrize(
+    "relation",
+    [
+        PoseRelation.translation_part,
+        PoseRelation.rotation_angle_deg,
+        PoseRelation.full_transformation,
+    ],
+)
 @pytest.mark.parametrize("align", [Alignment.none, Alignment.se3, Alignment.sim3])
 def test_ate_matches_evo(seed, relation, align):
     rng = np.random.default_rng(seed)
     ref = random_trajectory(rng)
     est = noisy_copy(rng, ref, random_T(rng), scale=1.3 if align is Alignment.sim3 else 1.0)
     ours = ate(ref, est, relation=relation, align=align, max_diff=0.01)
-    stats, errors = evo_ape(ref, est, relation, align is not Alignment.none,
-                            align is Alignment.sim3, 0.01)
+    stats, errors = evo_ape(
+        ref, est, relation, align is not Alignment.none, align is Alignment.sim3, 0.01
+    )
     assert len(ours.errors) == len(errors)
     np.testing.assert_allclose(ours.errors, errors, rtol=1e-6, atol=1e-6)
     for k in STAT_KEYS:
@@ -111,13 +120,19 @@ def test_ate_time_offset_matches_evo():
 
 
 @pytest.mark.parametrize("seed", [0, 3])
-@pytest.mark.parametrize("relation", [PoseRelation.translation_part,
-                                      PoseRelation.rotation_angle_deg,
-                                      PoseRelation.point_distance])
-@pytest.mark.parametrize("delta,unit,all_pairs", [(1, DeltaUnit.frames, False),
-                                                  (5, DeltaUnit.frames, True),
-                                                  (3.0, DeltaUnit.meters, False),
-                                                  (4.0, DeltaUnit.meters, True)])
+@pytest.mark.parametrize(
+    "relation",
+    [PoseRelation.translation_part, PoseRelation.rotation_angle_deg, PoseRelation.point_distance],
+)
+@pytest.mark.parametrize(
+    "delta,unit,all_pairs",
+    [
+        (1, DeltaUnit.frames, False),
+        (5, DeltaUnit.frames, True),
+        (3.0, DeltaUnit.meters, False),
+        (4.0, DeltaUnit.meters, True),
+    ],
+)
 def test_rpe_matches_evo(seed, relation, delta, unit, all_pairs):
     rng = np.random.default_rng(seed)
     ref = random_trajectory(rng)
@@ -132,8 +147,9 @@ def test_rpe_matches_evo(seed, relation, delta, unit, all_pairs):
 def test_rotated_translated_copy_has_zero_ate_after_alignment():
     rng = np.random.default_rng(7)
     ref = random_trajectory(rng, n=50)
-    T = make_pose(Rotation.from_euler("zyx", [70, 20, -10], degrees=True).as_matrix(),
-                  [12.0, -3.0, 4.5])
+    T = make_pose(
+        Rotation.from_euler("zyx", [70, 20, -10], degrees=True).as_matrix(), [12.0, -3.0, 4.5]
+    )
     est = ref.transformed(T)
     assert ate(ref, est, align=Alignment.none).stats.rmse > 1.0
     for rel in (PoseRelation.translation_part, PoseRelation.rotation_angle_deg):

@@ -44,9 +44,14 @@ def run_dir(tmp_path):
     write_summary(run, new_summary("unit-run", "garage8"))
     for name, agent, sec in STAGES:
         add_stage_timing(run, name, sec, agent)
-    add_metrics(run, "markers", {"summary": {"pairs": 1, "mean_abs_m": 0.22},
-                                 "pairs": [{"a": "M1", "b": "M2", "truth_m": 5.56,
-                                            "measured_m": 5.78}]})
+    add_metrics(
+        run,
+        "markers",
+        {
+            "summary": {"pairs": 1, "mean_abs_m": 0.22},
+            "pairs": [{"a": "M1", "b": "M2", "truth_m": 5.56, "measured_m": 5.78}],
+        },
+    )
     gt = helix()
     T = make_pose(Rotation.from_euler("z", 30, degrees=True).as_matrix(), [1.0, 2.0, 0.0])
     write_tum(run / "agents" / "uav1" / "gt.tum", gt)
@@ -55,9 +60,15 @@ def run_dir(tmp_path):
     rng = np.random.default_rng(0)
     pts = np.c_[rng.uniform(-12, 12, 5000), rng.uniform(-12, 12, 5000), rng.uniform(0, 3, 5000)]
     labels = (np.floor((pts[:, 0] + 12) / 4) % 7).astype(np.int32)
-    write_ply(run / "map.ply", {"x": pts[:, 0].astype(np.float32),
-                                "y": pts[:, 1].astype(np.float32),
-                                "z": pts[:, 2].astype(np.float32), "label": labels})
+    write_ply(
+        run / "map.ply",
+        {
+            "x": pts[:, 0].astype(np.float32),
+            "y": pts[:, 1].astype(np.float32),
+            "z": pts[:, 2].astype(np.float32),
+            "label": labels,
+        },
+    )
     return run
 
 
@@ -105,17 +116,33 @@ def test_report_opens_in_headless_chromium_without_errors(run_dir, tmp_path):
     if exe is None:
         pytest.skip("chromium not installed (apt-get install -y chromium)")
     report = write_report(run_dir)
-    args = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
-            "--no-first-run", "--disable-background-networking", "--disable-component-update",
-            "--disable-sync", f"--user-data-dir={tmp_path / 'profile'}", "--enable-logging=stderr",
-            "--v=0", "--virtual-time-budget=3000", "--dump-dom", report.as_uri()]
+    args = [
+        exe,
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        f"--user-data-dir={tmp_path / 'profile'}",
+        "--enable-logging=stderr",
+        "--v=0",
+        "--virtual-time-budget=3000",
+        "--dump-dom",
+        report.as_uri(),
+    ]
     proc = subprocess.run(args, capture_output=True, text=True, timeout=120)
     dom = proc.stdout
     assert 'data-report-loaded="1"' in dom, proc.stderr[-2000:]
     errors = re.search(r'<pre id="report-errors">(.*?)</pre>', dom, re.S)
     assert errors is not None and errors.group(1).strip() == ""
-    console = [line for line in proc.stderr.splitlines() if "CONSOLE" in line
-               and ("rror" in line or "Uncaught" in line)]
+    console = [
+        line
+        for line in proc.stderr.splitlines()
+        if "CONSOLE" in line and ("rror" in line or "Uncaught" in line)
+    ]
     assert console == []
     assert len(re.findall(r"<img ", dom)) == 4
 
@@ -143,8 +170,9 @@ def test_report_on_real_semantickitti(semantickitti_seq, tmp_path):
     Tr = reader.T_cam_lidar()
     P = read_kitti_poses(semantickitti_seq / "poses_full_seq00.txt")[:800]
     gt = Trajectory(np.arange(len(P)) * 0.1, inv(Tr) @ P @ Tr)
-    drift = np.stack([make_pose(Rotation.from_euler("z", 0.002 * k).as_matrix())
-                      for k in range(len(P))])
+    drift = np.stack(
+        [make_pose(Rotation.from_euler("z", 0.002 * k).as_matrix()) for k in range(len(P))]
+    )
     est = Trajectory(gt.stamps, drift @ gt.poses)  # a slowly growing yaw error
     write_tum(run / "agents" / "car" / "gt.tum", gt)
     write_tum(run / "agents" / "car" / "trajectory.tum", est)

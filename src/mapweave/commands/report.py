@@ -14,10 +14,14 @@ def register(app: typer.Typer) -> None:
 
 def report(
     run: Annotated[Path, typer.Argument(help="Run folder (summary.json, agents/, map.ply ...).")],
-    out: Annotated[Path | None, typer.Option("--out", "-o", help="HTML file to write "
-                                             "(default RUN/report.html).")] = None,
-    map_quality: Annotated[bool, typer.Option(
-        "--map-quality", help="Also compute MME/MPV of the map (slow for big maps).")] = False,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", "-o", help="HTML file to write (default RUN/report.html)."),
+    ] = None,
+    map_quality: Annotated[
+        bool,
+        typer.Option("--map-quality", help="Also compute MME/MPV of the map (slow for big maps)."),
+    ] = False,
 ) -> None:
     """HTML report: trajectory errors and plots, map by class, metric tables, stage timings."""
     from mapweave.report.render import write_report

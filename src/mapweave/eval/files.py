@@ -45,8 +45,11 @@ def read_markers_json(
             name = str(m["name"])
             pos = np.asarray(m["position"], dtype=np.float64).reshape(3)
         except (KeyError, TypeError, ValueError):
-            raise InputError('each marker needs "name" and a 3-element "position"', path=path,
-                             field=f"markers[{k}]") from None
+            raise InputError(
+                'each marker needs "name" and a 3-element "position"',
+                path=path,
+                field=f"markers[{k}]",
+            ) from None
         if name in out:
             raise InputError(f"marker name {name!r} appears twice", path=path, field="markers")
         out[name] = pos
@@ -55,8 +58,9 @@ def read_markers_json(
         try:
             pairs = [(str(a), str(b)) for a, b in pairs]
         except (TypeError, ValueError):
-            raise InputError("pairs must be a list of [name_a, name_b]", path=path,
-                             field="pairs") from None
+            raise InputError(
+                "pairs must be a list of [name_a, name_b]", path=path, field="pairs"
+            ) from None
     return out, pairs
 
 
@@ -70,19 +74,26 @@ def read_pair_distances_csv(path: str | Path) -> dict[tuple[str, str], float]:
     reader = csv.DictReader(line for line in text.splitlines() if line.strip())
     need = {"name_a", "name_b", "distance_m"}
     if reader.fieldnames is None or not need <= {f.strip() for f in reader.fieldnames}:
-        raise InputError(f"expected a header with {', '.join(sorted(need))}, got "
-                         f"{reader.fieldnames}", path=path, field="header")
+        raise InputError(
+            f"expected a header with {', '.join(sorted(need))}, got {reader.fieldnames}",
+            path=path,
+            field="header",
+        )
     out = {}
     for line, row in enumerate(reader, start=2):
         row = {k.strip(): (v or "").strip() for k, v in row.items() if k}
         try:
             d = float(row["distance_m"])
         except ValueError:
-            raise InputError(f"line {line}: distance_m {row['distance_m']!r} is not a number",
-                             path=path, field="distance_m") from None
+            raise InputError(
+                f"line {line}: distance_m {row['distance_m']!r} is not a number",
+                path=path,
+                field="distance_m",
+            ) from None
         if not np.isfinite(d) or d <= 0:
-            raise InputError(f"line {line}: distance_m must be positive, got {d}", path=path,
-                             field="distance_m")
+            raise InputError(
+                f"line {line}: distance_m must be positive, got {d}", path=path, field="distance_m"
+            )
         out[(row["name_a"], row["name_b"])] = d
     if not out:
         raise InputError("no distances in the file", path=path)
@@ -142,10 +153,12 @@ def read_cloud(path: str | Path) -> dict[str, np.ndarray]:
     else:
         raise InputError("expected a .ply, .pcd or .npz point cloud", path=path)
     if not {"x", "y", "z"} <= set(fields):
-        raise InputError(f"needs x, y, z fields, has {', '.join(fields)}", path=path,
-                         field="fields")
-    out = {"points": np.stack([np.asarray(fields[k], np.float64).reshape(-1)
-                               for k in "xyz"], axis=1)}
+        raise InputError(
+            f"needs x, y, z fields, has {', '.join(fields)}", path=path, field="fields"
+        )
+    out = {
+        "points": np.stack([np.asarray(fields[k], np.float64).reshape(-1) for k in "xyz"], axis=1)
+    }
     for k, v in fields.items():
         if k not in ("x", "y", "z"):
             a = np.asarray(v)

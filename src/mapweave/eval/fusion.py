@@ -64,11 +64,15 @@ def fusion_stats(
 
     ``prob_*`` is the probability of the voxel's winning label.
     """
-    arrays = [np.asarray(a).reshape(-1) for a in (labels_before, prob_before, labels_after,
-                                                  prob_after, gt)]
+    arrays = [
+        np.asarray(a).reshape(-1)
+        for a in (labels_before, prob_before, labels_after, prob_after, gt)
+    ]
     if len({a.size for a in arrays}) != 1:
-        raise InputError("all per-voxel arrays must have one length, got "
-                         f"{[a.size for a in arrays]}", field="voxels")
+        raise InputError(
+            f"all per-voxel arrays must have one length, got {[a.size for a in arrays]}",
+            field="voxels",
+        )
     lb, pb, la, pa, g = arrays
     valid = ~np.isin(g, list(ignore))
     lb, pb, la, pa, g = (a[valid] for a in (lb, pb, la, pa, g))
@@ -128,8 +132,10 @@ def exchange_summary(
     sent_bytes: Mapping[str, int], raw_bytes: Mapping[str, int] | None = None
 ) -> dict:
     """Bytes each agent sent for fusion, the total, and the ratio to its raw sensor data."""
-    out = {"per_agent": {k: int(v) for k, v in sent_bytes.items()},
-           "total_bytes": int(sum(sent_bytes.values()))}
+    out = {
+        "per_agent": {k: int(v) for k, v in sent_bytes.items()},
+        "total_bytes": int(sum(sent_bytes.values())),
+    }
     if raw_bytes:
         raw = int(sum(raw_bytes.values()))
         out["raw_bytes"] = raw

@@ -60,8 +60,10 @@ class MapQuality:
     plane_variance: np.ndarray | None = None
 
     def to_dict(self) -> dict:
-        return {k: getattr(self, k) for k in ("mme", "mpv", "points", "solitary", "degenerate",
-                                               "radius", "voxel")}
+        return {
+            k: getattr(self, k)
+            for k in ("mme", "mpv", "points", "solitary", "degenerate", "radius", "voxel")
+        }
 
 
 def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
@@ -89,8 +91,15 @@ def _plane_fit(off, thr, nrm, anc, use_all):
     sx = sy = sz = 0.0
     cnt = 0
     for r in range(n):
-        if use_all or abs((off[r, 0] - anc[0]) * nrm[0] + (off[r, 1] - anc[1]) * nrm[1]
-                          + (off[r, 2] - anc[2]) * nrm[2]) <= thr:
+        if (
+            use_all
+            or abs(
+                (off[r, 0] - anc[0]) * nrm[0]
+                + (off[r, 1] - anc[1]) * nrm[1]
+                + (off[r, 2] - anc[2]) * nrm[2]
+            )
+            <= thr
+        ):
             sx += off[r, 0]
             sy += off[r, 1]
             sz += off[r, 2]
@@ -98,8 +107,15 @@ def _plane_fit(off, thr, nrm, anc, use_all):
     mu = np.array([sx / cnt, sy / cnt, sz / cnt])
     cov = np.zeros((3, 3))
     for r in range(n):
-        if use_all or abs((off[r, 0] - anc[0]) * nrm[0] + (off[r, 1] - anc[1]) * nrm[1]
-                          + (off[r, 2] - anc[2]) * nrm[2]) <= thr:
+        if (
+            use_all
+            or abs(
+                (off[r, 0] - anc[0]) * nrm[0]
+                + (off[r, 1] - anc[1]) * nrm[1]
+                + (off[r, 2] - anc[2]) * nrm[2]
+            )
+            <= thr
+        ):
             dx, dy, dz = off[r, 0] - mu[0], off[r, 1] - mu[1], off[r, 2] - mu[2]
             cov[0, 0] += dx * dx
             cov[0, 1] += dx * dy
@@ -115,8 +131,11 @@ def _plane_fit(off, thr, nrm, anc, use_all):
 def _inliers(off, nrm, anc, thr):
     cnt = 0
     for r in range(off.shape[0]):
-        d = ((off[r, 0] - anc[0]) * nrm[0] + (off[r, 1] - anc[1]) * nrm[1]
-             + (off[r, 2] - anc[2]) * nrm[2])
+        d = (
+            (off[r, 0] - anc[0]) * nrm[0]
+            + (off[r, 1] - anc[1]) * nrm[1]
+            + (off[r, 2] - anc[2]) * nrm[2]
+        )
         if abs(d) <= thr:
             cnt += 1
     return cnt
@@ -156,18 +175,22 @@ def _point_scores(off, thr, hypotheses, state, reference):
     centre, normal, _ = _plane_fit(off, thr, best_n, best_a, False)
     dist = np.empty(n)
     for r in range(n):
-        dist[r] = abs((off[r, 0] - centre[0]) * normal[0] + (off[r, 1] - centre[1]) * normal[1]
-                      + (off[r, 2] - centre[2]) * normal[2])
+        dist[r] = abs(
+            (off[r, 0] - centre[0]) * normal[0]
+            + (off[r, 1] - centre[1]) * normal[1]
+            + (off[r, 2] - centre[2]) * normal[2]
+        )
     dist.sort()
     q = n // 4
     if reference:
-        return ent, dist[3 * q:].sum() / max(q, 1), state
+        return ent, dist[3 * q :].sum() / max(q, 1), state
     k = n - (n + 3) // 4  # keep the ceil(n / 4) largest
     return ent, dist[k:].mean(), state
 
 
-def _scores_loop(pts, code, cell_key, dims, ids, radius, thr, hypotheses, seed,
-                 min_neighbors, reference):
+def _scores_loop(
+    pts, code, cell_key, dims, ids, radius, thr, hypotheses, seed, min_neighbors, reference
+):
     """Per point: neighbours from the 27 grid cells around it, then its two scores."""
     n_pts = pts.shape[0]
     r2 = radius * radius
@@ -183,8 +206,14 @@ def _scores_loop(pts, code, cell_key, dims, ids, radius, thr, hypotheses, seed,
             for dy in range(-1, 2):
                 for dz in range(-1, 2):
                     kx, ky, kz = cell_key[k, 0] + dx, cell_key[k, 1] + dy, cell_key[k, 2] + dz
-                    if kx < 0 or ky < 0 or kz < 0 or kx >= dims[0] or ky >= dims[1] \
-                            or kz >= dims[2]:
+                    if (
+                        kx < 0
+                        or ky < 0
+                        or kz < 0
+                        or kx >= dims[0]
+                        or ky >= dims[1]
+                        or kz >= dims[2]
+                    ):
                         lo[c] = hi[c] = 0
                     else:
                         key = (kx * dims[1] + ky) * dims[2] + kz
@@ -232,8 +261,7 @@ def _grid(pts: np.ndarray, cell: float):
     keys -= keys.min(axis=0)
     dims = keys.max(axis=0) + 1
     if float(dims[0]) * float(dims[1]) * float(dims[2]) > 2.0**62:
-        raise InputError(f"cloud spans too many {cell} m cells ({dims.tolist()})",
-                         field="points")
+        raise InputError(f"cloud spans too many {cell} m cells ({dims.tolist()})", field="points")
     code = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
     order = np.argsort(code, kind="stable")
     return order, np.ascontiguousarray(code[order]), np.ascontiguousarray(keys[order]), dims
@@ -253,8 +281,9 @@ def map_quality(
     """MME and MPV of an (N, 3) cloud (see the module docstring for the exact definitions)."""
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
-        raise InputError(f"expected a non-empty (N, 3) point array, got shape {pts.shape}",
-                         field="points")
+        raise InputError(
+            f"expected a non-empty (N, 3) point array, got shape {pts.shape}", field="points"
+        )
     if solitary not in ("skip", "reference"):
         raise InputError(f"solitary must be 'skip' or 'reference', got {solitary!r}")
     if radius <= 0:
@@ -262,8 +291,19 @@ def map_quality(
     n = len(pts)
     ids, code, cell_key, dims = _grid(pts, radius)  # cell = radius: neighbours in 27 cells
     sorted_pts = np.ascontiguousarray(pts[ids])
-    nb, en, pl = _kernel()(sorted_pts, code, cell_key, dims, ids, radius, plane_threshold,
-                           hypotheses, seed, min_neighbors, solitary == "reference")
+    nb, en, pl = _kernel()(
+        sorted_pts,
+        code,
+        cell_key,
+        dims,
+        ids,
+        radius,
+        plane_threshold,
+        hypotheses,
+        seed,
+        min_neighbors,
+        solitary == "reference",
+    )
     nbrs, ent, pv = (np.empty_like(a) for a in (nb, en, pl))
     nbrs[ids], ent[ids], pv[ids] = nb, en, pl  # back to input order
     lonely = nbrs < min_neighbors
@@ -277,11 +317,23 @@ def map_quality(
         mpv = float(np.nanmean(pv)) if np.isfinite(pv).any() else float("nan")
     n_lonely = int(lonely.sum())
     if n_lonely > n // 2:
-        log.warning("%d of %d points have fewer than %d neighbours within %.2f m; consider a "
-                    "larger radius", n_lonely, n, min_neighbors, radius)
-    return MapQuality(mme, mpv, n, n_lonely, degenerate, radius,
-                      entropy=ent if keep_per_point else None,
-                      plane_variance=pv if keep_per_point else None)
+        log.warning(
+            "%d of %d points have fewer than %d neighbours within %.2f m; consider a larger radius",
+            n_lonely,
+            n,
+            min_neighbors,
+            radius,
+        )
+    return MapQuality(
+        mme,
+        mpv,
+        n,
+        n_lonely,
+        degenerate,
+        radius,
+        entropy=ent if keep_per_point else None,
+        plane_variance=pv if keep_per_point else None,
+    )
 
 
 def map_quality_table(

@@ -59,8 +59,10 @@ def detect_markers(
     pts = np.asarray(points, dtype=np.float64)
     inten = np.asarray(intensity, dtype=np.float64).reshape(-1)
     if pts.ndim != 2 or pts.shape[1] != 3 or len(inten) != len(pts):
-        raise InputError(f"need (N, 3) points and N intensities, got {pts.shape} and "
-                         f"{inten.shape}", field="intensity")
+        raise InputError(
+            f"need (N, 3) points and N intensities, got {pts.shape} and {inten.shape}",
+            field="intensity",
+        )
     bright = inten >= threshold
     p, w = pts[bright], inten[bright]
     empty = DetectedMarkers(np.zeros((0, 3)), np.zeros(0, int), np.zeros(0))
@@ -119,8 +121,10 @@ def match_markers(
         if not align:
             break
         if len(rows) < 3:
-            raise ProcessingError(f"only {len(rows)} markers within {max_distance} m of a known "
-                                  "marker: cannot align (give a better initial pose)")
+            raise ProcessingError(
+                f"only {len(rows)} markers within {max_distance} m of a known "
+                "marker: cannot align (give a better initial pose)"
+            )
         T_new, _ = umeyama(D[rows], K[cols])
         if np.allclose(T_new, T, atol=1e-10):
             break
@@ -128,8 +132,13 @@ def match_markers(
     moved = transform_points(T, D)
     res = np.linalg.norm(moved[rows] - K[cols], axis=1)
     matched = {int(c) for c in cols}
-    return MarkerMatch([names[c] for c in cols], D[rows], res, T,
-                       [n for k, n in enumerate(names) if k not in matched])
+    return MarkerMatch(
+        [names[c] for c in cols],
+        D[rows],
+        res,
+        T,
+        [n for k, n in enumerate(names) if k not in matched],
+    )
 
 
 def _assign(src: np.ndarray, dst: np.ndarray, max_distance: float):
@@ -164,9 +173,15 @@ class PairError:
         return self.absolute / self.truth * 100.0
 
     def as_dict(self) -> dict:
-        return {"a": self.a, "b": self.b, "truth_m": self.truth, "measured_m": self.measured,
-                "signed_error_m": self.signed, "absolute_error_m": self.absolute,
-                "relative_error_pct": self.relative}
+        return {
+            "a": self.a,
+            "b": self.b,
+            "truth_m": self.truth,
+            "measured_m": self.measured,
+            "signed_error_m": self.signed,
+            "absolute_error_m": self.absolute,
+            "relative_error_pct": self.relative,
+        }
 
 
 def truth_from_positions(
@@ -175,7 +190,7 @@ def truth_from_positions(
     """True pair distances from known positions (all pairs when ``pairs`` is None)."""
     names = list(positions)
     if pairs is None:
-        pairs = [(a, b) for k, a in enumerate(names) for b in names[k + 1:]]
+        pairs = [(a, b) for k, a in enumerate(names) for b in names[k + 1 :]]
     out = {}
     for a, b in pairs:
         for n in (a, b):
@@ -192,8 +207,9 @@ def pair_errors(
     rows = []
     for (a, b), d_true in truth.items():
         if d_true <= 0:
-            raise InputError(f"true distance of ({a}, {b}) must be positive, got {d_true}",
-                             field="distance_m")
+            raise InputError(
+                f"true distance of ({a}, {b}) must be positive, got {d_true}", field="distance_m"
+            )
         if a in measured and b in measured:
             d_map = float(np.linalg.norm(np.subtract(measured[a], measured[b])))
             rows.append(PairError(a, b, float(d_true), d_map))
@@ -208,9 +224,14 @@ def summarize(rows: Sequence[PairError]) -> dict[str, float]:
         return {"pairs": 0}
     ab = np.array([r.absolute for r in rows])
     rel = np.array([r.relative for r in rows])
-    return {"pairs": len(rows), "mean_abs_m": float(ab.mean()), "max_abs_m": float(ab.max()),
-            "rmse_m": float(np.sqrt((ab**2).mean())), "mean_rel_pct": float(rel.mean()),
-            "max_rel_pct": float(rel.max())}
+    return {
+        "pairs": len(rows),
+        "mean_abs_m": float(ab.mean()),
+        "max_abs_m": float(ab.max()),
+        "rmse_m": float(np.sqrt((ab**2).mean())),
+        "mean_rel_pct": float(rel.mean()),
+        "max_rel_pct": float(rel.max()),
+    }
 
 
 def table1_rows(experiments: Mapping[str, Sequence[PairError]]) -> list[dict]:
@@ -222,8 +243,13 @@ def table1_rows(experiments: Mapping[str, Sequence[PairError]]) -> list[dict]:
     out = []
     for name, rows in experiments.items():
         for k, r in enumerate(rows):
-            out.append({"Experiment": name if k == 0 else "", "Truth(m)": round(r.truth, 2),
-                        "Measured Value(m)": round(r.measured, 2),
-                        "Absolute Error(m)": round(r.signed, 2),
-                        "Relative Error(%)": round(r.relative, 2)})
+            out.append(
+                {
+                    "Experiment": name if k == 0 else "",
+                    "Truth(m)": round(r.truth, 2),
+                    "Measured Value(m)": round(r.measured, 2),
+                    "Absolute Error(m)": round(r.signed, 2),
+                    "Relative Error(%)": round(r.relative, 2),
+                }
+            )
     return out

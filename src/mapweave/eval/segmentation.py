@@ -26,10 +26,14 @@ def confusion_matrix(gt: np.ndarray, pred: np.ndarray, num_classes: int) -> np.n
         raise InputError(f"{g.size} ground-truth labels but {p.size} predictions", field="labels")
     for name, a in (("ground truth", g), ("prediction", p)):
         if a.size and (a.min() < 0 or a.max() >= num_classes):
-            raise InputError(f"{name} holds class ids outside 0..{num_classes - 1} "
-                             f"(min {a.min()}, max {a.max()})", field="labels")
+            raise InputError(
+                f"{name} holds class ids outside 0..{num_classes - 1} "
+                f"(min {a.min()}, max {a.max()})",
+                field="labels",
+            )
     return np.bincount(g * num_classes + p, minlength=num_classes**2).reshape(
-        num_classes, num_classes)
+        num_classes, num_classes
+    )
 
 
 @dataclass
@@ -44,13 +48,19 @@ class SegmentationResult:
     ignore: tuple[int, ...]
 
     def per_class(self) -> dict[str, float]:
-        return {n: float(v) for n, v, k in zip(self.class_names, self.iou, range(len(self.iou)),
-                                                strict=True) if k not in self.ignore}
+        return {
+            n: float(v)
+            for n, v, k in zip(self.class_names, self.iou, range(len(self.iou)), strict=True)
+            if k not in self.ignore
+        }
 
     def to_dict(self) -> dict:
-        return {"miou": self.miou, "accuracy": self.accuracy,
-                "iou": {k: (None if np.isnan(v) else v) for k, v in self.per_class().items()},
-                "points": int(self.confusion.sum())}
+        return {
+            "miou": self.miou,
+            "accuracy": self.accuracy,
+            "iou": {k: (None if np.isnan(v) else v) for k, v in self.per_class().items()},
+            "points": int(self.confusion.sum()),
+        }
 
 
 def scores_from_confusion(
@@ -77,10 +87,12 @@ def scores_from_confusion(
     names = tuple(class_names) if class_names is not None else tuple(str(i) for i in range(c))
     valid = ~np.isnan(iou)
     return SegmentationResult(
-        confusion=cm, iou=iou,
+        confusion=cm,
+        iou=iou,
         miou=float(iou[valid].mean()) if valid.any() else float("nan"),
         accuracy=float(tp.sum() / total) if total else float("nan"),
-        class_names=names, ignore=ign,
+        class_names=names,
+        ignore=ign,
     )
 
 

@@ -79,8 +79,13 @@ class ErrorStats:
             raise InputError("no errors to summarise (no matched poses or pairs)")
         sq = e * e
         return ErrorStats(
-            rmse=float(np.sqrt(sq.mean())), mean=float(e.mean()), median=float(np.median(e)),
-            std=float(e.std()), min=float(e.min()), max=float(e.max()), sse=float(sq.sum()),
+            rmse=float(np.sqrt(sq.mean())),
+            mean=float(e.mean()),
+            median=float(np.median(e)),
+            std=float(e.std()),
+            min=float(e.min()),
+            max=float(e.max()),
+            sse=float(sq.sum()),
             count=int(e.size),
         )
 
@@ -109,9 +114,14 @@ class PoseErrorResult:
 
     def to_dict(self) -> dict:
         return {
-            "metric": self.metric, "relation": self.relation.value, "unit": self.unit,
-            "alignment": self.alignment.value, "scale": self.scale, "matched": self.matched,
-            "T_align": self.T_align.tolist(), **self.stats.as_dict(),
+            "metric": self.metric,
+            "relation": self.relation.value,
+            "unit": self.unit,
+            "alignment": self.alignment.value,
+            "scale": self.scale,
+            "matched": self.matched,
+            "T_align": self.T_align.tolist(),
+            **self.stats.as_dict(),
         }
 
 
@@ -220,8 +230,9 @@ def ate(
         errors = np.linalg.norm(P[:, :3, 3] - r.poses[:, :3, 3], axis=1)
     else:
         errors = _relation_errors(inv(P) @ r.poses, relation)
-    return PoseErrorResult("ate", relation, errors, ErrorStats.of(errors), r.stamps, T, s, align,
-                           matched=len(r))
+    return PoseErrorResult(
+        "ate", relation, errors, ErrorStats.of(errors), r.stamps, T, s, align, matched=len(r)
+    )
 
 
 def pair_indices(
@@ -293,8 +304,11 @@ def rpe(
     P, Q = apply_alignment(e.poses, T, s), r.poses
     pairs = pair_indices(P, delta, delta_unit, all_pairs, rel_delta_tol)
     if len(pairs) == 0:
-        raise InputError(f"delta = {delta} {delta_unit.value} leaves no pose pairs "
-                         f"among {len(P)} poses; try a smaller delta", field="delta")
+        raise InputError(
+            f"delta = {delta} {delta_unit.value} leaves no pose pairs "
+            f"among {len(P)} poses; try a smaller delta",
+            field="delta",
+        )
     i, j = pairs[:, 0], pairs[:, 1]
     if relation is PoseRelation.point_distance:
         d_ref = np.linalg.norm(Q[j, :3, 3] - Q[i, :3, 3], axis=1)
@@ -304,5 +318,15 @@ def rpe(
         Q_rel = inv(Q[i]) @ Q[j]
         P_rel = inv(P[i]) @ P[j]
         errors = _relation_errors(inv(Q_rel) @ P_rel, relation)
-    return PoseErrorResult("rpe", relation, errors, ErrorStats.of(errors), r.stamps[j], T, s,
-                           align, pairs=pairs, matched=len(r))
+    return PoseErrorResult(
+        "rpe",
+        relation,
+        errors,
+        ErrorStats.of(errors),
+        r.stamps[j],
+        T,
+        s,
+        align,
+        pairs=pairs,
+        matched=len(r),
+    )

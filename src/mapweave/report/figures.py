@@ -27,8 +27,12 @@ def _png(fig) -> bytes:
     return buf.getvalue()
 
 
-def trajectory_plot(name: str, estimate: Trajectory | None, ground_truth: Trajectory | None,
-                    aligned: np.ndarray | None = None) -> bytes:
+def trajectory_plot(
+    name: str,
+    estimate: Trajectory | None,
+    ground_truth: Trajectory | None,
+    aligned: np.ndarray | None = None,
+) -> bytes:
     """Top-down (x, y) plot of an agent's estimate (aligned when given) against ground truth."""
     fig = _figure()
     ax = fig.add_subplot()
@@ -37,8 +41,14 @@ def trajectory_plot(name: str, estimate: Trajectory | None, ground_truth: Trajec
         ax.plot(p[:, 0], p[:, 1], "-", color="0.3", lw=2, label="ground truth")
     if estimate is not None:
         p = aligned if aligned is not None else estimate.positions
-        ax.plot(p[:, 0], p[:, 1], "-", color="tab:red", lw=1.2,
-                label="estimate (aligned)" if aligned is not None else "estimate")
+        ax.plot(
+            p[:, 0],
+            p[:, 1],
+            "-",
+            color="tab:red",
+            lw=1.2,
+            label="estimate (aligned)" if aligned is not None else "estimate",
+        )
         ax.plot(p[:1, 0], p[:1, 1], "o", color="tab:red", ms=5)
     ax.set_title(f"{name}: trajectory (top view)")
     ax.set_xlabel("x (m)")
@@ -49,8 +59,9 @@ def trajectory_plot(name: str, estimate: Trajectory | None, ground_truth: Trajec
     return _png(fig)
 
 
-def map_topdown(points: np.ndarray, labels: np.ndarray | None, labelset: LabelSet | None,
-                seed: int = 0) -> bytes:
+def map_topdown(
+    points: np.ndarray, labels: np.ndarray | None, labelset: LabelSet | None, seed: int = 0
+) -> bytes:
     """Top-down scatter of the map coloured by class (by height when there are no labels)."""
     pts = np.asarray(points)
     idx = np.arange(len(pts))
@@ -68,8 +79,9 @@ def map_topdown(points: np.ndarray, labels: np.ndarray | None, labelset: LabelSe
         ax.scatter(p[:, 0], p[:, 1], c=lut[lab] / 255.0, s=size, marker=".", linewidths=0)
         _legend(ax, np.unique(lab), labelset)
     else:
-        sc = ax.scatter(p[:, 0], p[:, 1], c=p[:, 2], s=size, marker=".", linewidths=0,
-                        cmap="viridis")
+        sc = ax.scatter(
+            p[:, 0], p[:, 1], c=p[:, 2], s=size, marker=".", linewidths=0, cmap="viridis"
+        )
         fig.colorbar(sc, ax=ax, label="z (m)")
     ax.set_title(f"map, top view ({len(pts):,} points)")
     ax.set_xlabel("x (m)")
@@ -81,12 +93,18 @@ def map_topdown(points: np.ndarray, labels: np.ndarray | None, labelset: LabelSe
 def _legend(ax, present: np.ndarray, labelset: LabelSet) -> None:
     from matplotlib.patches import Patch
 
-    handles = [Patch(color=np.asarray(labelset.colors[labelset.ids.index(int(c))]) / 255.0,
-                     label=labelset.name_of(int(c)))
-               for c in present if int(c) in labelset.ids]
+    handles = [
+        Patch(
+            color=np.asarray(labelset.colors[labelset.ids.index(int(c))]) / 255.0,
+            label=labelset.name_of(int(c)),
+        )
+        for c in present
+        if int(c) in labelset.ids
+    ]
     if handles:
-        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8,
-                  frameon=False)
+        ax.legend(
+            handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False
+        )
 
 
 def timings_bar(stages: list[dict]) -> bytes:

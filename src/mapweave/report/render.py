@@ -62,8 +62,9 @@ def _img(png: bytes, alt: str) -> str:
 
 
 def _kv_table(d: dict) -> str:
-    rows = "".join(f'<tr><td class="k">{_e(k)}</td><td>{_e(_fmt(v))}</td></tr>'
-                   for k, v in d.items())
+    rows = "".join(
+        f'<tr><td class="k">{_e(k)}</td><td>{_e(_fmt(v))}</td></tr>' for k, v in d.items()
+    )
     return f"<table>{rows}</table>"
 
 
@@ -72,8 +73,9 @@ def _rows_table(rows: list[dict]) -> str:
     for r in rows:
         cols += [k for k in r if k not in cols]
     head = "".join(f"<th>{_e(c)}</th>" for c in cols)
-    body = "".join("<tr>" + "".join(f"<td>{_e(_fmt(r.get(c)))}</td>" for c in cols) + "</tr>"
-                   for r in rows)
+    body = "".join(
+        "<tr>" + "".join(f"<td>{_e(_fmt(r.get(c)))}</td>" for c in cols) + "</tr>" for r in rows
+    )
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
@@ -81,8 +83,12 @@ def render_value(title: str, value, level: int = 3) -> str:
     """A metric block: scalars as a key/value table, lists of records as a table, recursively."""
     h = f"<h{min(level, 6)}>{_e(title)}</h{min(level, 6)}>"
     if isinstance(value, dict):
-        flat = {k: v for k, v in value.items() if not isinstance(v, dict | list)
-                or (isinstance(v, list) and not any(isinstance(x, dict | list) for x in v))}
+        flat = {
+            k: v
+            for k, v in value.items()
+            if not isinstance(v, dict | list)
+            or (isinstance(v, list) and not any(isinstance(x, dict | list) for x in v))
+        }
         parts = [_kv_table(flat)] if flat else []
         parts += [render_value(k, v, level + 1) for k, v in value.items() if k not in flat]
         return h + "".join(parts)
@@ -105,21 +111,33 @@ def _trajectory_section(run: RunData) -> str:
             try:
                 res = ate(a.ground_truth, a.estimate, align=Alignment.se3, max_diff=0.02)
                 rel = rpe(a.ground_truth, a.estimate, delta=1)
-                row.update({"ATE rmse (m)": res.stats.rmse, "ATE mean (m)": res.stats.mean,
-                            "ATE max (m)": res.stats.max, "RPE rmse (m/frame)": rel.stats.rmse,
-                            "matched": res.matched})
-                aligned = (a.estimate.poses[:, :3, 3] @ res.T_align[:3, :3].T
-                           + res.T_align[:3, 3])
+                row.update(
+                    {
+                        "ATE rmse (m)": res.stats.rmse,
+                        "ATE mean (m)": res.stats.mean,
+                        "ATE max (m)": res.stats.max,
+                        "RPE rmse (m/frame)": rel.stats.rmse,
+                        "matched": res.matched,
+                    }
+                )
+                aligned = a.estimate.poses[:, :3, 3] @ res.T_align[:3, :3].T + res.T_align[:3, 3]
             except InputError as e:
                 row["note"] = e.bare_message
         elif a.ground_truth is None:
             row["note"] = "no ground truth"
         rows.append(row)
-        plots.append(_img(figures.trajectory_plot(a.name, a.estimate, a.ground_truth, aligned),
-                          f"trajectory of {a.name}"))
-    return ("<h2>Trajectories</h2>" + _rows_table(rows)
-            + '<p class="muted">ATE after SE(3) Umeyama alignment; RPE over consecutive poses.</p>'
-            + f'<div class="grid">{"".join(plots)}</div>')
+        plots.append(
+            _img(
+                figures.trajectory_plot(a.name, a.estimate, a.ground_truth, aligned),
+                f"trajectory of {a.name}",
+            )
+        )
+    return (
+        "<h2>Trajectories</h2>"
+        + _rows_table(rows)
+        + '<p class="muted">ATE after SE(3) Umeyama alignment; RPE over consecutive poses.</p>'
+        + f'<div class="grid">{"".join(plots)}</div>'
+    )
 
 
 def _map_section(run: RunData, map_quality: bool) -> str:
@@ -133,8 +151,9 @@ def _map_section(run: RunData, map_quality: bool) -> str:
             ls = load_labelset(run.summary.get("labelset") or "garage8")
         except Exception as e:  # noqa: BLE001 - a bad label set only loses the colours
             log.warning("label set not usable (%s); colouring by height", e)
-    out = "<h2>Map</h2>" + _img(figures.map_topdown(run.map_points, run.map_labels, ls),
-                                "map, top view")
+    out = "<h2>Map</h2>" + _img(
+        figures.map_topdown(run.map_points, run.map_labels, ls), "map, top view"
+    )
     if map_quality:
         from mapweave.eval.map_quality import map_quality_table
 
@@ -147,30 +166,47 @@ def _timings_section(stages: list[dict]) -> str:
     if not stages:
         return ""
     total = sum(float(s.get("seconds", 0.0)) for s in stages)
-    return ("<h2>Timings</h2>" + _rows_table(stages)
-            + f"<p>total: {_e(_fmt(total))} s</p>" + _img(figures.timings_bar(stages), "timings"))
+    return (
+        "<h2>Timings</h2>"
+        + _rows_table(stages)
+        + f"<p>total: {_e(_fmt(total))} s</p>"
+        + _img(figures.timings_bar(stages), "timings")
+    )
 
 
 def render_report(run: RunData, *, map_quality: bool = False) -> str:
     """The report of a loaded run as one HTML string."""
     s = run.summary
-    head = {"run": run.name, "created": s.get("created", "-"), "label set": s.get("labelset"),
-            "agents": len(run.agents),
-            "map points": None if run.map_points is None else len(run.map_points)}
+    head = {
+        "run": run.name,
+        "created": s.get("created", "-"),
+        "label set": s.get("labelset"),
+        "agents": len(run.agents),
+        "map points": None if run.map_points is None else len(run.map_points),
+    }
     metrics = "".join(render_value(k, v) for k, v in s.get("metrics", {}).items())
     metrics += "".join(render_value(k, v) for k, v in run.evals.items())
-    body = [f"<h1>mapweave report: {_e(run.name)}</h1>", '<pre id="report-errors"></pre>',
-            _kv_table(head), _trajectory_section(run), _map_section(run, map_quality),
-            "<h2>Metrics</h2>" + metrics if metrics else "", _timings_section(s.get("stages", []))]
-    return ("<!DOCTYPE html>\n"
-            f"<!-- mapweave report format {FORMAT_VERSION} -->\n"
-            '<html lang="en"><head><meta charset="utf-8">'
-            f"<title>mapweave report: {_e(run.name)}</title><style>{CSS}</style></head>"
-            f"<body>{''.join(body)}{ERROR_HOOK}</body></html>\n")
+    body = [
+        f"<h1>mapweave report: {_e(run.name)}</h1>",
+        '<pre id="report-errors"></pre>',
+        _kv_table(head),
+        _trajectory_section(run),
+        _map_section(run, map_quality),
+        "<h2>Metrics</h2>" + metrics if metrics else "",
+        _timings_section(s.get("stages", [])),
+    ]
+    return (
+        "<!DOCTYPE html>\n"
+        f"<!-- mapweave report format {FORMAT_VERSION} -->\n"
+        '<html lang="en"><head><meta charset="utf-8">'
+        f"<title>mapweave report: {_e(run.name)}</title><style>{CSS}</style></head>"
+        f"<body>{''.join(body)}{ERROR_HOOK}</body></html>\n"
+    )
 
 
-def write_report(run_dir: str | Path, out: str | Path | None = None, *,
-                 map_quality: bool = False) -> Path:
+def write_report(
+    run_dir: str | Path, out: str | Path | None = None, *, map_quality: bool = False
+) -> Path:
     """Render ``RUN/report.html`` (or ``out``) atomically and return its path."""
     run = load_run(run_dir)
     path = Path(out) if out is not None else Path(run_dir) / "report.html"

@@ -58,9 +58,14 @@ class RunData:
 
 
 def new_summary(name: str, labelset: str | None = None) -> dict:
-    return {"format_version": FORMAT_VERSION, "name": name,
-            "created": datetime.now(UTC).isoformat(timespec="seconds"),
-            "labelset": labelset, "stages": [], "metrics": {}}
+    return {
+        "format_version": FORMAT_VERSION,
+        "name": name,
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+        "labelset": labelset,
+        "stages": [],
+        "metrics": {},
+    }
 
 
 def read_summary(run: str | Path) -> dict:
@@ -75,8 +80,11 @@ def read_summary(run: str | Path) -> dict:
         raise InputError("expected a JSON object", path=path)
     version = doc.get("format_version")
     if version != FORMAT_VERSION:
-        raise InputError(f"format_version {version!r} is not supported (expected "
-                         f"{FORMAT_VERSION})", path=path, field="format_version")
+        raise InputError(
+            f"format_version {version!r} is not supported (expected {FORMAT_VERSION})",
+            path=path,
+            field="format_version",
+        )
     for key, kind in (("stages", list), ("metrics", dict)):
         if not isinstance(doc.setdefault(key, kind()), kind):
             raise InputError(f"must be a {kind.__name__}", path=path, field=key)
@@ -116,8 +124,13 @@ def load_run(run: str | Path) -> RunData:
     if agents_dir.is_dir():
         for d in sorted(p for p in agents_dir.iterdir() if p.is_dir()):
             est, gt = d / "trajectory.tum", d / "gt.tum"
-            data.agents.append(AgentData(d.name, read_tum(est) if est.is_file() else None,
-                                         read_tum(gt) if gt.is_file() else None))
+            data.agents.append(
+                AgentData(
+                    d.name,
+                    read_tum(est) if est.is_file() else None,
+                    read_tum(gt) if gt.is_file() else None,
+                )
+            )
     data.map_points, data.map_labels = _load_map(run)
     eval_dir = run / "eval"
     if eval_dir.is_dir():
