@@ -116,7 +116,7 @@ def test_cli_odometry_kitti(semantickitti_seq, tmp_path, capsys):
 
 def test_cli_map_kitti(semantickitti_seq, tmp_path):
     out = tmp_path / "S"
-    assert main(["map", str(semantickitti_seq), "--out", str(out), "--every-frame"]) == 0
+    assert main(["map", str(semantickitti_seq), "--out", str(out)]) == 0  # 1 keyframe scan
     s = Session.load(out)
     assert s.manifest["kind"] == "kitti-sequence" and s.manifest["counts"]["frames"] == 3
     rendered = s.submaps().render()
@@ -148,7 +148,7 @@ def test_cli_odometry_and_map_pcd_folder(tmp_path):
     err = np.linalg.norm(est.positions - truth[:, :3, 3], axis=1)
     assert err.max() < 0.1, err
     assert main(["map", str(tmp_path / "pcd"), "--out", str(tmp_path / "S"),
-                 "--max-frames", "5"]) == 0
+                 "--max-frames", "5", "--every-frame"]) == 0
     s = Session.load(tmp_path / "S")
     assert s.manifest["counts"]["frames"] == 5 and len(s.submaps()) >= 1
 

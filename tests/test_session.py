@@ -100,3 +100,13 @@ def test_bad_manifest(tmp_path, damage, message):
 def test_not_a_folder(tmp_path):
     with pytest.raises(InputError, match="no manifest.json"):
         Session.load(tmp_path / "missing")
+
+
+def test_report_reads_a_session(tmp_path):
+    """A session is also a run folder (docs/run_folder.md): `mapweave report` works on it."""
+    from mapweave.report.run_folder import load_run
+
+    out = write_session(tmp_path / "S", _result(tmp_path), MapweaveConfig())
+    run = load_run(out)
+    assert run.name == "r1" and [a.name for a in run.agents] == ["r1"]
+    assert run.agents[0].ground_truth is not None and len(run.map_points) == 2
