@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from mapweave.eval.trajectory import ate
-from mapweave.geometry import inv, make_pose, pose_distance, so3_exp
+from mapweave.geometry import inv, make_pose, pose_distance, rotation_angle, so3_exp
 from mapweave.odometry import LidarInertialOdometry
 from mapweave.odometry import synthetic as sy
 from mapweave.odometry.deskew import deskew
@@ -60,8 +60,8 @@ def test_imu_propagation_follows_analytic_motion():
     h = 1e-3
     v0 = (motion(h)[:3, 3] - motion(-h)[:3, 3]) / (2 * h)
     x = NavState(t=0.0, R=T0[:3, :3], p=T0[:3, 3], v=v0)
-    P = np.eye(15) * 1e-6
-    gap = propagate(x, P, imu, 1.0, np.array([0, 0, -9.81]), ImuNoise())
+    P = np.eye(18) * 1e-6
+    gap = propagate(x, P, imu, 1.0, ImuNoise())
     assert not gap
     dt, dr = pose_distance(x.T_world_imu, T1)
     assert dt < 0.01 and dr < 1e-3
@@ -141,6 +141,8 @@ def test_world_is_first_lidar_frame_gravity_aligned():
     res = _run(msgs, use_imu=True)
     T0 = res.trajectory.poses[0]
     assert np.allclose(T0[:3, 3], 0)
+    level = np.degrees(rotation_angle(res.T_level_world[:3, :3]))
+    assert level < 0.5  # a steady start: the start-up alignment is already level
     up_est = T0[:3, :3].T @ [0, 0, 1]  # world up seen in the first LiDAR frame
     up_gt = gt.poses[0][:3, :3].T @ [0, 0, 1]
     assert np.degrees(np.arccos(np.clip(up_est @ up_gt, -1, 1))) < 0.5

@@ -51,14 +51,14 @@ def pose_jacobian(R_world_imu: np.ndarray, T_imu_lidar: np.ndarray, n: int) -> n
 
 
 def boxminus(x: NavState, x0: NavState, n: int) -> np.ndarray:
-    """Error-state coordinates of ``x`` relative to ``x0`` (first ``n`` of 15)."""
+    """Error-state coordinates of ``x`` relative to ``x0`` (first ``n`` of 18)."""
     e = np.concatenate([so3_log(x0.R.T @ x.R), x.p - x0.p, x.v - x0.v, x.bg - x0.bg,
-                        x.ba - x0.ba])
+                        x.ba - x0.ba, x.g - x0.g])
     return e[:n]
 
 
 def boxplus(x: NavState, dx: np.ndarray) -> NavState:
-    """``x`` corrected by an error-state step (6 or 15 entries)."""
+    """``x`` corrected by an error-state step (6 or 18 entries; gravity keeps its norm)."""
     y = x.copy()
     y.R = x.R @ so3_exp(dx[:3])
     y.p = x.p + dx[3:6]
@@ -66,6 +66,9 @@ def boxplus(x: NavState, dx: np.ndarray) -> NavState:
         y.v = x.v + dx[6:9]
         y.bg = x.bg + dx[9:12]
         y.ba = x.ba + dx[12:15]
+    if len(dx) >= 18:
+        g = x.g + dx[15:18]
+        y.g = g * (np.linalg.norm(x.g) / np.linalg.norm(g))
     return y
 
 

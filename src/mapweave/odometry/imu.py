@@ -1,13 +1,15 @@
 """IMU state, strapdown propagation with error-state covariance, and gravity alignment.
 
 The nominal state is :class:`NavState` (rotation ``R`` = R_world_imu, position, velocity, gyro
-and accel biases) at time ``t``. The error state is 15-dimensional, ordered
-``[dtheta, dp, dv, dbg, dba]`` with a right-perturbed rotation (R_true = R exp(dtheta)) and
-additive world-frame position/velocity errors -- the order small_gicp uses for poses
-(rotation first), so the LiDAR Jacobian in :mod:`mapweave.odometry.eskf` stays simple.
-Gravity is a fixed world vector ``(0, 0, -g)``: the world frame is gravity-aligned at start-up
-(:func:`gravity_align`) and residual tilt lives in the attitude error (FAST-LIO2 estimates
-gravity on S2 instead; fixing it is the usual simplification and is exact once aligned).
+and accel biases, gravity vector in the world frame) at time ``t``. The error state is
+18-dimensional, ordered ``[dtheta, dp, dv, dbg, dba, dg]`` with a right-perturbed rotation
+(R_true = R exp(dtheta)) and additive world-frame position/velocity/gravity errors -- the order
+small_gicp uses for poses (rotation first), so the LiDAR Jacobian in
+:mod:`mapweave.odometry.eskf` stays simple. The world frame is fixed by the start-up alignment
+(:func:`gravity_align`); gravity is estimated in it, as FAST-LIO2 does (there on S2; here as a
+3-vector whose magnitude is reset to the known value after each update), because the LiDAR
+map anchors the world frame: a tilt of the initial alignment (a moving start) can only be
+corrected through the gravity estimate.
 
 Integration is piecewise constant between samples using the mean of consecutive samples
 (midpoint rule, as FAST-LIO2); a hole longer than ``max_gap`` is bridged at constant velocity
@@ -26,8 +28,9 @@ from mapweave.types import ImuBatch
 
 log = logging.getLogger(__name__)
 
-N_ERR = 15
-TH, P_, V_, BG, BA = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15))
+N_ERR = 18
+TH, P_, V_, BG, BA, G_ = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15),
+                          slice(15, 18))
 
 
 @dataclass
@@ -40,10 +43,11 @@ class NavState:
     v: np.ndarray = field(default_factory=lambda: np.zeros(3))
     bg: np.ndarray = field(default_factory=lambda: np.zeros(3))
     ba: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    g: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, -9.81]))
 
     def copy(self) -> NavState:
         return NavState(self.t, self.R.copy(), self.p.copy(), self.v.copy(), self.bg.copy(),
-                        self.ba.copy())
+                        self.ba.copy(), self.g.copy())
 
     @property
     def T_world_imu(self) -> np.ndarray:
@@ -59,6 +63,7 @@ class ImuNoise:
     gyro_walk: float = 1e-4
     accel_walk: float = 1e-3
     gap_accel: float = 2.0  # m/s^2 assumed while bridging an IMU hole
+    gravity_walk: float = 1e-4  # m/s^2/sqrt(s): lets the gravity estimate move
 
 
 def exp_so3(w: np.ndarray) -> np.ndarray:
@@ -71,14 +76,14 @@ def exp_so3(w: np.ndarray) -> np.ndarray:
 
 
 def _step(x: NavState, P: np.ndarray | None, w: np.ndarray, a: np.ndarray, dt: float,
-          g: np.ndarray, noise: ImuNoise, blind: bool = False) -> None:
+          noise: ImuNoise, blind: bool = False) -> None:
     """Advance ``x`` (and ``P``) in place by ``dt`` with bias-corrected rate ``w``/force ``a``."""
     if dt <= 0:
         return
     if blind:  # no IMU: keep velocity, keep turning at the last rate
         acc_w = np.zeros(3)
     else:
-        acc_w = x.R @ a + g
+        acc_w = x.R @ a + x.g
     dR = exp_so3(w * dt)
     if P is not None:
         F = np.eye(N_ERR)
@@ -88,11 +93,13 @@ def _step(x: NavState, P: np.ndarray | None, w: np.ndarray, a: np.ndarray, dt: f
         if not blind:
             F[V_, TH] = -x.R @ skew(a) * dt
             F[V_, BA] = -x.R * dt
+            F[V_, G_] = np.eye(3) * dt
         q = np.zeros(N_ERR)
         q[TH] = noise.gyro**2 * dt
         q[V_] = (noise.gap_accel if blind else noise.accel) ** 2 * dt
         q[BG] = noise.gyro_walk**2 * dt
         q[BA] = noise.accel_walk**2 * dt
+        q[G_] = noise.gravity_walk**2 * dt
         P[:] = F @ P @ F.T + np.diag(q)
     x.p = x.p + x.v * dt + 0.5 * acc_w * dt * dt
     x.v = x.v + acc_w * dt
@@ -101,7 +108,7 @@ def _step(x: NavState, P: np.ndarray | None, w: np.ndarray, a: np.ndarray, dt: f
 
 
 def propagate(x: NavState, P: np.ndarray | None, imu: ImuBatch, t_end: float,
-              g: np.ndarray, noise: ImuNoise, max_gap: float = 0.05,
+              noise: ImuNoise, max_gap: float = 0.05,
               knots: list[tuple[float, np.ndarray]] | None = None) -> bool:
     """Integrate ``x`` (and ``P`` when given) in place from ``x.t`` to ``t_end``.
 
@@ -127,7 +134,7 @@ def propagate(x: NavState, P: np.ndarray | None, imu: ImuBatch, t_end: float,
             hole = st[after] - st[before]
         blind = bool(hole > max_gap)
         bridged |= blind
-        _step(x, P, w - x.bg, a - x.ba, t_next - x.t, g, noise, blind)
+        _step(x, P, w - x.bg, a - x.ba, t_next - x.t, noise, blind)
         if after is not None and st[after] <= t_end + 1e-12:
             idx += 1
         if knots is not None:

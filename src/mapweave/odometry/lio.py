@@ -8,11 +8,16 @@ with the registration cost (:mod:`mapweave.odometry.eskf`), a degeneracy check o
 registration Hessian, and the map update.
 
 Poses are ``T_world_lidar`` at each scan's ``stamp`` (points are deskewed to that time). The
-world frame is the first LiDAR frame, rotated so that z is up when an IMU gives gravity
-(LiDAR-only: the first LiDAR frame itself). This is a loosely-tightly hybrid: the LiDAR enters
-the filter through small_gicp's VGICP Hessian/gradient re-linearised at every iteration (so
-degenerate directions get no LiDAR information and follow the prediction), rather than through
-FAST-LIO2's per-point point-to-plane residuals.
+world frame is the first LiDAR frame, rotated so that z is up by the start-up gravity
+alignment when an IMU is present (LiDAR-only: the first LiDAR frame itself); gravity is then
+estimated in that fixed frame and :attr:`LidarInertialOdometry.T_level_world` levels it
+exactly (it differs from identity when the start was not static).
+
+The LiDAR enters the filter through small_gicp's VGICP Hessian and gradient, re-linearised at
+every iteration of the iterated update (so degenerate directions get no LiDAR information and
+follow the prediction) -- tightly coupled at the level of the registration cost, but with
+GICP distribution-to-distribution residuals rather than FAST-LIO2's per-point point-to-plane
+ones. LiDAR-only mode registers at mid-sweep (see ``_to_stamp``).
 """
 
 from __future__ import annotations
@@ -28,7 +33,14 @@ import small_gicp
 from mapweave.geometry import inv, make_pose, se3_exp, se3_log
 from mapweave.odometry.deskew import deskew
 from mapweave.odometry.eskf import Linearization, iterated_update
-from mapweave.odometry.imu import N_ERR, ImuNoise, NavState, gravity_align, propagate
+from mapweave.odometry.imu import (
+    N_ERR,
+    ImuNoise,
+    NavState,
+    gravity_align,
+    propagate,
+    rotation_between,
+)
 from mapweave.odometry.local_map import LocalMap
 from mapweave.types import ImuBatch, Scan, Trajectory
 
@@ -69,8 +81,14 @@ class FrameResult:
 
 @dataclass
 class OdometryResult:
+    """Trajectory (T_world_lidar), per-frame diagnostics, and ``T_level_world``: the rotation
+    that makes the world's z axis point against the final gravity estimate (identity without
+    IMU). The world frame itself is fixed at start-up (the map lives in it); apply
+    ``T_level_world`` for an exactly gravity-aligned frame."""
+
     trajectory: Trajectory
     diagnostics: list[FrameDiagnostics]
+    T_level_world: np.ndarray = field(default_factory=lambda: np.eye(4))
 
     @property
     def degenerate_frames(self) -> list[int]:
@@ -165,9 +183,16 @@ class LidarInertialOdometry:
         return self.register_frame(synced.scan, synced.imu)
 
     def result(self) -> OdometryResult:
-        return OdometryResult(Trajectory(np.array(self._stamps), np.array(self._poses)
-                                         if self._poses else np.zeros((0, 4, 4)),
-                                         child_frame_id="lidar"), list(self.diagnostics))
+        traj = Trajectory(np.array(self._stamps), np.array(self._poses) if self._poses else
+                          np.zeros((0, 4, 4)), child_frame_id="lidar")
+        return OdometryResult(traj, list(self.diagnostics), self.T_level_world)
+
+    @property
+    def T_level_world(self) -> np.ndarray:
+        """Rotation taking the world frame to one whose z is up by the gravity estimate."""
+        if self.state is None or not self._imu_mode:
+            return np.eye(4)
+        return make_pose(rotation_between(-self.state.g, np.array([0.0, 0.0, 1.0])))
 
     @property
     def trajectory(self) -> Trajectory:
@@ -247,7 +272,12 @@ class LidarInertialOdometry:
             self.state.R = R_wl @ self.T_il[:3, :3].T
             self.state.p = -self.state.R @ self.T_il[:3, 3]
             self.state.bg = bg
-            self.P = np.diag(np.r_[[1e-4] * 3, [1e-6] * 3, [4.0] * 3, [1e-4] * 3, [1e-2] * 3])
+            self.state.g = self.g.copy()
+            # moving start: the tilt from the mean force is uncertain (accelerations bias it);
+            # the world frame is fixed by the map, so the gravity estimate takes the tilt
+            g_h = self.g[2] * (0.01 if static else 0.05)
+            self.P = np.diag(np.r_[[1e-6] * 3, [1e-6] * 3, [4.0] * 3, [1e-4] * 3,
+                                   [0.05**2] * 3, g_h**2, g_h**2, 1e-6])
             self._drop_imu_before(scan.stamp)
         else:
             self.P = np.diag([1e-6] * 6)
@@ -258,7 +288,7 @@ class LidarInertialOdometry:
         if self._imu_mode:  # rotation-only deskew of the first sweep (velocity unknown yet)
             sweep = self.state.copy()
             knots = [(sweep.t, sweep.T_world_imu)]
-            propagate(sweep, None, self._imu, scan.stamp + scan.duration, self.g, self.noise,
+            propagate(sweep, None, self._imu, scan.stamp + scan.duration, self.noise,
                       self.max_imu_gap, knots)
             scan = self._deskew(scan, self._knots_to_ref(knots, scan.stamp))
         else:
@@ -323,7 +353,7 @@ class LidarInertialOdometry:
         if self._imu_mode:
             diag.mode = "lio"
             x, P = self.state.copy(), self.P.copy()
-            diag.imu_gap = propagate(x, P, self._imu, scan.stamp, self.g, self.noise,
+            diag.imu_gap = propagate(x, P, self._imu, scan.stamp, self.noise,
                                      self.max_imu_gap)
             if diag.imu_gap:
                 msg = "IMU missing over part of the interval: bridged at constant velocity"
@@ -331,7 +361,7 @@ class LidarInertialOdometry:
                 diag.notes.append(msg)
             sweep = x.copy()
             knots = [(x.t, x.T_world_imu)]
-            propagate(sweep, None, self._imu, scan.stamp + scan.duration, self.g, self.noise,
+            propagate(sweep, None, self._imu, scan.stamp + scan.duration, self.noise,
                       self.max_imu_gap, knots)
             self._drop_imu_before(scan.stamp)
             return x, P, self._knots_to_ref(knots, scan.stamp)
