@@ -4,10 +4,10 @@ Reference system: rapidocr called directly with its own defaults (the bundled mo
 default 0.5 text score, no mapweave preprocessing), on the same images in the same run.
 
 - ``icdar_recall``: ten real ICDAR 2015 street photos (../shared/data/text_photos/icdar2015, read
-  in place). A ground-truth polygon not marked ``ignore`` is found when a text line's polygon
-  overlaps it with IoU >= 0.5 (one-to-one, greedy by IoU; polygons made convex by their hull,
-  an approximation for the rare non-convex quadrilateral). Precision leaves out lines matching
-  an ``ignore`` region, as the ICDAR protocol does.
+  in place), with and without mapweave's preprocessing. A ground-truth polygon not marked
+  ``ignore`` is found when a text line's polygon overlaps it with IoU >= 0.5 (one-to-one,
+  greedy by IoU; polygons made convex by their hull, an approximation for the rare non-convex
+  quadrilateral). Precision leaves out lines matching an ``ignore`` region, as ICDAR does.
 - ``sign_words``: share of the obvious words (chosen by eye) read in the sign photos.
 - ``dim_ocr_recall``: synthetic dim frames made like the simulator's camera (sRGB albedo to
   linear, indoor light, auto-exposure gain capped at 1.6, gamma 1/2.2, 2 DN read noise): a text
@@ -109,7 +109,7 @@ def _icdar_rows(stages, ref, limit: int) -> tuple[dict, dict]:
 
     pre, rec, fid = stages
     builder, cloud = LandmarkBuilder(), _fake_cloud()
-    counts = {"ours": np.zeros(3), "ref": np.zeros(3)}
+    counts = {"ours": np.zeros(3), "ref": np.zeros(3), "plain": np.zeros(3)}
     times: dict[str, list[float]] = {k: [] for k in
                                      ("preprocess", "ocr", "fiducials", "landmarks", "ref")}
     for path, gts, ign in _icdar(limit):
@@ -125,6 +125,7 @@ def _icdar_rows(stages, ref, limit: int) -> tuple[dict, dict]:
         ref_polys, t = _timed(_reference_polys, ref, rgb)
         times["ref"].append(t)
         counts["ours"] += match_counts([r.polygon for r in texts], gts, ign)
+        counts["plain"] += match_counts([r.polygon for r in rec.read(rgb)], gts, ign)
         counts["ref"] += match_counts(ref_polys, gts, ign)
     return counts, {k: float(np.mean(v)) for k, v in times.items()}
 
@@ -198,11 +199,14 @@ def run(quick: bool) -> list[dict]:
     pre, rec = Preprocessor(), RapidOcrRecognizer(threads=2)
     fid, ref = FiducialDetector(), _reference_engine()
     counts, times = _icdar_rows((pre, rec, fid), ref, limit=5 if quick else 10)
-    (m, g, p), (rm, rg, rp) = counts["ours"], counts["ref"]
-    rows = [_row("perception_icdar_recall", m / g, "fraction", "rapidocr defaults", rm / rg,
-                 machine),
-            _row("perception_icdar_precision", m / max(p, 1), "fraction", "rapidocr defaults",
-                 rm / max(rp, 1), machine)]
+    rows = []
+    (rm, rg, rp) = counts["ref"]
+    for key, suffix in (("ours", ""), ("plain", "_no_preprocess")):
+        m, g, p = counts[key]
+        rows += [_row(f"perception_icdar_recall{suffix}", m / g, "fraction", "rapidocr defaults",
+                      rm / rg, machine),
+                 _row(f"perception_icdar_precision{suffix}", m / max(p, 1), "fraction",
+                      "rapidocr defaults", rp and rm / rp, machine)]
     ours, _ = _sign_share(rec, pre)
     plain, _ = _sign_share(rec, Preprocessor(equalize="none", blur_sigma=0))
     rows.append(_row("perception_sign_words", ours, "fraction", "no preprocessing", plain,
