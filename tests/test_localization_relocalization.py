@@ -90,3 +90,17 @@ def test_relocalizer_rejects_bad_arguments():
     traj = Trajectory(np.arange(3.0), np.tile(np.eye(4), (3, 1, 1)))
     with pytest.raises(InputError, match="scans"):
         reloc.run(traj, [None, None], initial_pose=np.zeros(3))
+
+
+def test_from_config_uses_the_section():
+    from mapweave.config import load_config
+
+    cfg = load_config(overrides={"localization": {"relocalize_period": 4.0, "scans_per_fix": 2,
+                                                  "tracking_particles": 123}})
+    scene = S.garage(0)
+    pts, labels = scene.surface_points(0.3)
+    grid = MapGrid.from_points(pts, labels)
+    reloc = PeriodicRelocalizer.from_config(grid, cfg)
+    assert (reloc.period, reloc.scans_per_fix, reloc.tracking_particles) == (4.0, 2, 123)
+    mcl = reloc.make_localizer()
+    assert mcl.n_max == cfg.localization.particles and mcl.mode == "semantic"

@@ -34,8 +34,8 @@ def _frames(reader, spec, odometry, need_labels: bool, odo_cfg):
     if odometry is None:
         from mapweave.odometry import LidarInertialOdometry
 
-        lio = LidarInertialOdometry.from_config(odo_cfg)
-        lio.use_imu = False
+        lio = LidarInertialOdometry.from_config(
+            odo_cfg.odometry.model_copy(update={"use_imu": False}))
     for scan in reader.scans():
         if need_labels and scan.labels is None:
             raise InputError(f"scan {scan.index} has no per-point labels (semantic mode needs "

@@ -84,6 +84,20 @@ class PeriodicRelocalizer:
         self.accept_xy, self.accept_yaw = float(accept_xy), np.radians(accept_yaw_deg)
         self.global_scans = int(global_scans)
 
+    @classmethod
+    def from_config(cls, grid, cfg) -> PeriodicRelocalizer:
+        """From a ``LocalizationConfig`` (or a whole ``MapweaveConfig``): fixes every
+        ``relocalize_period`` s with ``tracking_particles`` particles; the global fallback
+        uses ``particles``."""
+        c = getattr(cfg, "localization", cfg)
+        seeds = iter(range(c.seed, c.seed + 1_000_000))
+
+        def make() -> MonteCarloLocalizer:
+            return MonteCarloLocalizer.from_config(grid, c, seed=next(seeds))
+
+        return cls(make, period=c.relocalize_period, scans_per_fix=c.scans_per_fix,
+                   tracking_particles=c.tracking_particles)
+
     def run(self, odometry: Trajectory, images: Sequence[RangeImage] | Callable[[int], RangeImage],
             initial_pose: np.ndarray | None = None) -> RelocalizationResult:
         """Corrected trajectory for odometry poses and the range image of each scan."""
