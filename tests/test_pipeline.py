@@ -190,3 +190,12 @@ def test_camera_without_calibration_maps_without_labels(tmp_path, caplog):
     assert any("without calibration" in n for n in res.notes)
     assert "without calibration" in caplog.text
     assert len(Session.load(tmp_path / "S").submaps().render()) > 100
+
+
+def test_from_config_flags():
+    cfg = MapweaveConfig()
+    assert AgentPipeline.from_config(cfg).perception is None  # auto: on with a calibrated camera
+    cfg.pipeline.perception, cfg.pipeline.every_frame = False, True
+    pipe = AgentPipeline.from_config(cfg)
+    assert pipe.perception is False and pipe.every_frame is True
+    assert AgentPipeline.from_config(cfg, every_frame=False).every_frame is False

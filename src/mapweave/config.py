@@ -278,6 +278,15 @@ class LocalizationConfig(Section):
     seed: int = Field(0, description="random seed")
 
 
+class PipelineConfig(Section):
+    """One agent end to end (mapweave.pipeline.AgentPipeline, ``mapweave map``)."""
+
+    perception: bool = Field(True, description="landmarks (OCR, detectors) on keyframe images "
+                             "when the input has a calibrated camera")
+    every_frame: bool = Field(False, description="integrate every scan into the submaps "
+                              "(default: keyframe scans only)")
+
+
 class MapweaveConfig(Section):
     """The whole configuration. Stages add their section here as they arrive."""
 
@@ -290,6 +299,7 @@ class MapweaveConfig(Section):
     localization: LocalizationConfig = LocalizationConfig()
     mapping: MappingConfig = MappingConfig()
     sim: SimConfig = SimConfig()
+    pipeline: PipelineConfig = PipelineConfig()
 
 
 def _deep_update(base: dict, update: Mapping) -> dict:

@@ -100,6 +100,9 @@ class AgentPipeline:
 
     @classmethod
     def from_config(cls, cfg: MapweaveConfig, **kwargs) -> AgentPipeline:
+        """``cfg.pipeline`` gives ``perception`` / ``every_frame`` unless passed here."""
+        kwargs.setdefault("perception", None if cfg.pipeline.perception else False)
+        kwargs.setdefault("every_frame", cfg.pipeline.every_frame)
         return cls(cfg, **kwargs)
 
     # ----------------------------------------------------------------- the steps

@@ -42,9 +42,11 @@ def map_command(
         raise InputError("output folder already exists (use --overwrite to replace it)",
                          path=out)
     cfg = pipeline_config(no_imu)
+    flags = {"perception": False} if no_perception else {}  # else cfg.pipeline decides
+    if every_frame:
+        flags["every_frame"] = True
     pipe = AgentPipeline.from_config(
-        cfg, agent=agent, mapping=True, perception=False if no_perception else None,
-        every_frame=every_frame, max_frames=max_frames,
+        cfg, agent=agent, mapping=True, max_frames=max_frames, **flags,
         reader_options={"lidar_topic": lidar_topic, "imu_topic": imu_topic,
                         "camera_topic": camera_topic, "camera_info_topic": camera_info_topic})
     result = run_with_progress(pipe, input, out=out, overwrite=overwrite)
