@@ -213,6 +213,17 @@ class MappingConfig(Section):
     segmentation: SegmentationConfig = SegmentationConfig()
 
 
+class MissionConfig(Section):
+    """Multi-agent mission: which keyframe pairs to register, ground-truth overlap radius."""
+
+    landmark_range_m: float = Field(25.0, gt=0, description="landmarks seen from a keyframe (m)")
+    place_candidates: int = Field(2, ge=0, description="place-descriptor partners per keyframe")
+    place_min_similarity: float = Field(0.9, ge=-1, le=1,
+                                        description="place descriptor cosine to pair")
+    max_registrations: int = Field(24, ge=1, description="registrations per agent pair")
+    overlap_m: float = Field(10.0, gt=0, description="true overlap: keyframes this close (m)")
+
+
 class SimConfig(Section):
     """Simulator (mapweave.sim): scenario, agents, sensors, IMU noise (Kalibr units)."""
 
@@ -299,6 +310,7 @@ class MapweaveConfig(Section):
     localization: LocalizationConfig = LocalizationConfig()
     mapping: MappingConfig = MappingConfig()
     sim: SimConfig = SimConfig()
+    mission: MissionConfig = MissionConfig()
     pipeline: PipelineConfig = PipelineConfig()
 
 
