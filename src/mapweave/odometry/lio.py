@@ -25,12 +25,12 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Iterable
-from dataclasses import dataclass, field
 
 import numpy as np
 import small_gicp
 
 from mapweave.geometry import inv, make_pose, se3_exp, se3_log
+from mapweave.odometry.degeneracy import degeneracy
 from mapweave.odometry.deskew import deskew
 from mapweave.odometry.eskf import Linearization, iterated_update
 from mapweave.odometry.imu import (
@@ -42,72 +42,11 @@ from mapweave.odometry.imu import (
     rotation_between,
 )
 from mapweave.odometry.local_map import LocalMap
+from mapweave.odometry.motion import level, mid_knots, start_knots
+from mapweave.odometry.result import FrameDiagnostics, FrameResult, OdometryResult
 from mapweave.types import ImuBatch, Scan, Trajectory
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class FrameDiagnostics:
-    """What happened to one frame (also collected in :class:`OdometryResult`)."""
-
-    index: int
-    stamp: float
-    mode: str  # "init" | "lio" | "lidar"
-    n_points: int = 0
-    n_far: int = 0  # points dropped beyond max_range (or not finite)
-    n_source: int = 0
-    inliers: int = 0
-    iterations: int = 0
-    degenerate: bool = False
-    trans_ratio: float = 1.0  # min/max eigenvalue of the translation block of H
-    rot_ratio: float = 1.0
-    weak_direction: np.ndarray | None = None  # least-constrained translation axis (world)
-    imu_gap: bool = False
-    lost: bool = False  # too few inliers: the pose is the prediction only
-    time_s: float = 0.0
-    notes: list[str] = field(default_factory=list)
-
-
-@dataclass
-class FrameResult:
-    """The pose of one scan, its deskewed, range-filtered cloud and diagnostics."""
-
-    stamp: float
-    T_world_lidar: np.ndarray
-    scan: Scan
-    diagnostics: FrameDiagnostics
-
-
-@dataclass
-class OdometryResult:
-    """Trajectory (T_world_lidar), per-frame diagnostics, and ``T_level_world``: the rotation
-    that makes the world's z axis point against the final gravity estimate (identity without
-    IMU). The world frame itself is fixed at start-up (the map lives in it); apply
-    ``T_level_world`` for an exactly gravity-aligned frame."""
-
-    trajectory: Trajectory
-    diagnostics: list[FrameDiagnostics]
-    T_level_world: np.ndarray = field(default_factory=lambda: np.eye(4))
-
-    @property
-    def degenerate_frames(self) -> list[int]:
-        return [d.index for d in self.diagnostics if d.degenerate]
-
-
-def degeneracy(H: np.ndarray, world_R: np.ndarray, ratio: float
-               ) -> tuple[bool, float, float, np.ndarray]:
-    """(degenerate, translation ratio, rotation ratio, weakest translation axis in world).
-
-    Eigenvalue ratios min/max of the rotation and translation blocks of the registration
-    Hessian; a ratio under ``ratio`` means a direction the scan barely constrains (a corridor's
-    axis, a flat field's in-plane motion).
-    """
-    et, vt = np.linalg.eigh(H[3:, 3:])
-    er = np.linalg.eigvalsh(H[:3, :3])
-    tr = float(max(et[0], 0.0) / et[-1]) if et[-1] > 0 else 0.0
-    rr = float(max(er[0], 0.0) / er[-1]) if er[-1] > 0 else 0.0
-    return (tr < ratio or rr < ratio), tr, rr, world_R @ vt[:, 0]
 
 
 class LidarInertialOdometry:
@@ -268,7 +207,7 @@ class LidarInertialOdometry:
                 diag.notes.append(msg)
             # world = first LiDAR frame, gravity-aligned: remove the yaw the alignment added
             R_wl = R_wi @ self.T_il[:3, :3]
-            R_wl = _level(R_wl)
+            R_wl = level(R_wl)
             self.state.R = R_wl @ self.T_il[:3, :3].T
             self.state.p = -self.state.R @ self.T_il[:3, 3]
             self.state.bg = bg
@@ -307,7 +246,7 @@ class LidarInertialOdometry:
         T0 = self._poses[0]
         twist = se3_log(inv(self._last_ref if not self._imu_mode else T0) @ T) / max(
             scan.stamp - self._stamps[0], 1e-6)
-        knots = _start_knots if self._imu_mode else _mid_knots
+        knots = start_knots if self._imu_mode else mid_knots
         # LIO registers at sweep starts, LiDAR-only at mid-sweep (see _to_stamp)
         half = 0.0 if self._imu_mode else 0.5
         T0_ref = T0 @ se3_exp(twist * first.duration * half)
@@ -377,7 +316,7 @@ class LidarInertialOdometry:
         st, sr = self.cv_sigma
         scale = max(dt, 0.05) * (3.0 if long_gap else 1.0)
         P = np.diag(np.r_[[(sr * scale) ** 2] * 3, [(st * scale) ** 2] * 3])
-        return x, P, _mid_knots(self._twist, scan)
+        return x, P, mid_knots(self._twist, scan)
 
     def _deskew(self, scan: Scan, knots) -> Scan:
         if scan.time_offsets is None or scan.duration <= 0 or len(scan) == 0:
@@ -464,32 +403,3 @@ class LidarInertialOdometry:
         i = max(int(np.searchsorted(st, t, side="right")) - 1, 0)
         self._imu = ImuBatch(st[i:], self._imu.gyro[i:], self._imu.accel[i:],
                              self._imu.frame_id)
-
-
-def _cv_knots(twist: np.ndarray, scan: Scan, ref: float):
-    """Constant-velocity knots over a sweep, in the frame at ``ref`` (fraction of the sweep).
-
-    Knots are close enough (<= 0.02 rad apart) for the linear blend in :func:`deskew`."""
-    d = max(scan.duration, 1e-3)
-    n = int(np.clip(np.ceil(np.linalg.norm(twist[3:]) * d / 0.02), 1, 50)) + 1
-    t = np.linspace(0.0, d, n)
-    return t, np.stack([se3_exp(twist * (ti - ref * d)) for ti in t])
-
-
-def _start_knots(twist: np.ndarray, scan: Scan):
-    """Constant-velocity knots in the frame at the sweep's start."""
-    return _cv_knots(twist, scan, 0.0)
-
-
-def _mid_knots(twist: np.ndarray, scan: Scan):
-    """Constant-velocity knots in the frame at the sweep's mid-time."""
-    return _cv_knots(twist, scan, 0.5)
-
-
-def _level(R_world_lidar: np.ndarray) -> np.ndarray:
-    """Keep roll/pitch of a gravity-aligned rotation, zero its yaw about world z."""
-    x = R_world_lidar[:, 0]
-    yaw = np.arctan2(x[1], x[0])
-    c, s = np.cos(-yaw), np.sin(-yaw)
-    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return Rz @ R_world_lidar
