@@ -189,6 +189,7 @@ def test_far_outliers_are_dropped_with_a_warning(room_seq, caplog):
     assert _ate(gt, res) < 0.02
 
 
+@pytest.mark.slow
 def test_time_gap_of_seconds_keeps_tracking(caplog):
     motion = sy.loop_motion()
     msgs, gt = sy.sequence(sy.room_world(), motion, 45, **BIASES)

@@ -20,6 +20,7 @@ def canyon_run():
     return simulated_run("urban-canyon", agent=0, duration=3.0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("use_imu", [True, False])
 def test_simulated_canyon_run(canyon_run, use_imu):
     msgs, gt, T_il = canyon_run
