@@ -1,0 +1,150 @@
+"""The frames the app edits: per-frame clouds in the sensor frame, initial poses, ground truth.
+
+A :class:`FrameSet` is built from a session folder (its keyframes) or directly from a reader
+input (PCD/PLY folder, KITTI sequence) plus a poses file — the app then works on every scan.
+Clouds stay in the sensor frame; the world view is always ``pose @ points``, so any pose
+correction moves every point (and its label) with its frame.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mapweave.errors import InputError
+from mapweave.types import Trajectory
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class FrameSet:
+    """Frames of one agent: ``points[i]`` (N_i, 3) float32 in the sensor frame at ``poses[i]``."""
+
+    agent: str
+    stamps: np.ndarray
+    poses: np.ndarray
+    points: list[np.ndarray]
+    intensity: list[np.ndarray]
+    labels: list[np.ndarray] | None = None
+    labelset: str | None = None
+    ground_truth: Trajectory | None = None
+    source: Path | None = None
+    kind: str = "session"
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.stamps = np.asarray(self.stamps, dtype=np.float64).reshape(-1)
+        self.poses = np.asarray(self.poses, dtype=np.float64).reshape(-1, 4, 4)
+        n = len(self.stamps)
+        if len(self.poses) != n or len(self.points) != n or len(self.intensity) != n:
+            raise InputError(f"frame set: {n} stamps, {len(self.poses)} poses, "
+                             f"{len(self.points)} clouds (must be equal)", field="frames")
+        if n == 0:
+            raise InputError("frame set has no frames", field="frames")
+
+    def __len__(self) -> int:
+        return len(self.stamps)
+
+    @property
+    def sizes(self) -> np.ndarray:
+        return np.array([len(p) for p in self.points], dtype=np.int64)
+
+
+def load_frames(path: str | Path, *, poses: str | Path | None = None,
+                every: int = 1, max_frames: int | None = None) -> FrameSet:
+    """A session folder, or any reader input with poses (``poses`` file or the reader's own)."""
+    from mapweave.session import is_session
+
+    path = Path(path)
+    if is_session(path):
+        return from_session(path)
+    return from_reader(path, poses=poses, every=every, max_frames=max_frames)
+
+
+def from_session(path: str | Path) -> FrameSet:
+    """The keyframes of a session folder (docs/session_format.md) with their anchor poses."""
+    from mapweave.session import Session
+
+    s = Session.load(path)
+    pts, inten, stamps, poses = [], [], [], []
+    for i, kf in enumerate(s.keyframes):
+        c = s.keyframe_cloud(i)
+        pts.append(np.asarray(c["points"], np.float32).reshape(-1, 3))
+        inten.append(np.asarray(c.get("intensity", np.zeros(len(pts[-1]))), np.float32))
+        stamps.append(float(kf["stamp"]))
+        poses.append(np.asarray(kf["anchor"], float))
+    gt = _session_gt(Path(path), s.agent)
+    return FrameSet(s.agent, np.array(stamps), np.array(poses), pts, inten,
+                    labelset=s.manifest.get("labelset"), ground_truth=gt, source=Path(path))
+
+
+def _session_gt(path: Path, agent: str) -> Trajectory | None:
+    from mapweave.io.trajectory import read_tum
+
+    f = path / "agents" / agent / "gt.tum"
+    return read_tum(f) if f.is_file() and f.stat().st_size else None
+
+
+def from_reader(path: str | Path, *, poses: str | Path | None = None, every: int = 1,
+                max_frames: int | None = None) -> FrameSet:
+    """Scans of a reader input; poses from ``poses`` (TUM/KITTI) or the reader's ground truth.
+
+    A KITTI poses file has one pose per scan (matched by index); a TUM file is matched by
+    stamp to the nearest scan within 10 ms.
+    """
+    from mapweave.io.registry import open_input
+
+    reader = open_input(path)
+    try:
+        scans = [s for k, s in enumerate(reader.scans()) if k % max(every, 1) == 0]
+        traj = _poses_for(reader, poses, path)
+    finally:
+        reader.close()
+    if max_frames:
+        scans = scans[:max_frames]
+    T = _match_poses(scans, traj, Path(poses) if poses else Path(path))
+    labels = None
+    if all(s.labels is not None for s in scans):
+        labels = [np.asarray(s.labels, np.int32) for s in scans]
+    return FrameSet(Path(path).name, np.array([s.stamp for s in scans]), T,
+                    [np.asarray(s.points, np.float32) for s in scans],
+                    [s.intensity if s.intensity is not None else np.zeros(len(s), np.float32)
+                     for s in scans],
+                    labels=labels, labelset="semantickitti" if labels else None,
+                    ground_truth=None, source=Path(path), kind=reader.kind)
+
+
+def _poses_for(reader, poses, path) -> Trajectory:
+    if poses is not None:
+        from mapweave.io.trajectory import read_trajectory
+
+        return read_trajectory(poses)
+    gt = reader.ground_truth()
+    if gt is None:
+        raise InputError("no poses: pass a TUM/KITTI poses file (--poses)", path=path)
+    return gt
+
+
+def _match_poses(scans, traj: Trajectory, path: Path) -> np.ndarray:
+    if traj.child_frame_id == "lidar" and len(traj) >= max(s.index for s in scans) + 1 and \
+            all(s.index >= 0 for s in scans) and not _is_tum(path):
+        return traj.poses[[s.index for s in scans]]
+    out = []
+    for s in scans:
+        j = int(np.argmin(np.abs(traj.stamps - s.stamp)))
+        if abs(traj.stamps[j] - s.stamp) > 0.01:
+            raise InputError(f"no pose within 10 ms of scan stamp {s.stamp:.3f}", path=path)
+        out.append(traj.poses[j])
+    return np.array(out)
+
+
+def _is_tum(path: Path) -> bool:
+    if not path.is_file():
+        return False
+    from mapweave.io.trajectory import detect_format
+
+    return detect_format(path) == "tum"

@@ -1,0 +1,101 @@
+"""Per-point labels of every frame, and the aggregated map they are edited on.
+
+Labels live with the frames' own points (``labels[i][j]`` is the class of point ``j`` of frame
+``i``; -1 = unlabelled), never with the aggregated map: the map is rebuilt from the current
+poses (``world = pose_i @ p_ij``), and a label set on a map point is written back to the frame
+point it came from, so labelling on a corrected map propagates to every scan, and a later pose
+correction moves the labelled points with their frames.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mapweave.errors import InputError
+from mapweave.fusion.lattice import cell_index, encode
+
+UNLABELLED = -1
+
+
+@dataclass
+class LabelChange:
+    """What :meth:`LabelStore.assign` overwrote (global point indices, previous classes)."""
+
+    indices: np.ndarray
+    previous: np.ndarray
+    value: int
+
+
+class LabelStore:
+    """Labels of all frames as one flat int32 array with per-frame offsets."""
+
+    def __init__(self, sizes: np.ndarray, labels: list[np.ndarray] | None = None) -> None:
+        self.sizes = np.asarray(sizes, dtype=np.int64)
+        self.offsets = np.concatenate([[0], np.cumsum(self.sizes)])
+        self.flat = np.full(int(self.offsets[-1]), UNLABELLED, dtype=np.int32)
+        if labels is not None:
+            if len(labels) != len(self.sizes):
+                raise InputError(f"{len(labels)} label arrays for {len(self.sizes)} frames",
+                                 field="labels")
+            for i, lab in enumerate(labels):
+                self.set_frame(i, lab)
+
+    def __len__(self) -> int:
+        return len(self.flat)
+
+    def frame(self, i: int) -> np.ndarray:
+        """Labels of frame ``i`` (a view)."""
+        return self.flat[self.offsets[i]:self.offsets[i + 1]]
+
+    def set_frame(self, i: int, labels: np.ndarray) -> None:
+        lab = np.asarray(labels).reshape(-1)
+        if len(lab) != self.sizes[i]:
+            raise InputError(f"frame {i}: {len(lab)} labels for {self.sizes[i]} points",
+                             field="labels")
+        self.frame(i)[:] = lab
+
+    def frame_of(self, indices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(frame, point-in-frame) of global point indices."""
+        idx = np.asarray(indices, dtype=np.int64)
+        f = np.searchsorted(self.offsets, idx, side="right") - 1
+        return f, idx - self.offsets[f]
+
+    def assign(self, indices: np.ndarray, value: int) -> LabelChange:
+        """Sets class ``value`` on global point ``indices``; returns the change for undo."""
+        idx = np.unique(np.asarray(indices, dtype=np.int64))
+        if len(idx) and (idx[0] < 0 or idx[-1] >= len(self.flat)):
+            raise InputError("point index out of range", field="indices")
+        change = LabelChange(idx, self.flat[idx].copy(), int(value))
+        self.flat[idx] = value
+        return change
+
+    def revert(self, change: LabelChange) -> None:
+        self.flat[change.indices] = change.previous
+
+    def reapply(self, change: LabelChange) -> None:
+        self.flat[change.indices] = change.value
+
+
+def world_points(points: list[np.ndarray], poses: np.ndarray) -> np.ndarray:
+    """All frames' points in the world frame (float32, frame order = LabelStore order)."""
+    out = [p.astype(np.float64) @ T[:3, :3].T + T[:3, 3] for p, T in zip(points, poses,
+                                                                          strict=True)]
+    return np.concatenate(out).astype(np.float32) if out else np.zeros((0, 3), np.float32)
+
+
+def voxel_representatives(xyz: np.ndarray, voxel: float, budget: int | None = None) -> np.ndarray:
+    """Indices of one point per occupied voxel (the first), for the decimated display.
+
+    ``budget`` caps the count: the voxel grows by 1.5x until at most ``budget`` points remain.
+    Approximate by design: the display shows the map's shape, labels stay per full-res point.
+    """
+    if len(xyz) == 0:
+        return np.zeros(0, np.int64)
+    v = float(voxel)
+    while True:
+        _, first = np.unique(encode(cell_index(xyz, v)), return_index=True)
+        if budget is None or len(first) <= budget:
+            return np.sort(first)
+        v *= 1.5
