@@ -1,8 +1,10 @@
 """Semantic vs range-based global localization, and periodic relocalization vs odometry alone.
 
-Data: the labelled box garage of :mod:`mapweave.localization.synthetic` (48 x 30 m, columns,
-parked cars and motorcycles, pedestrians; garage8 classes) with an analytic VLP-16-like scan
-(16 x 1800) at known poses, until the simulator's garage/urban scenarios are wired in.
+Data: the simulator's ``garage`` scenario (:mod:`mapweave.sim`, 100 x 60 m, garage8 classes,
+VLP-16 sweeps ray-cast against its primitives) when the simulator is importable: the prior map
+is the labelled world points of 128 ground-truth sweeps from the aisles (holes behind parked
+cars included), the scans are fresh sweeps at the walk's poses. Otherwise the labelled box
+garage of :mod:`mapweave.localization.synthetic` (48 x 30 m) with its analytic 16 x 1800 scan.
 
 Global localization (issue 9 target): 10 000 particles spread over the free space, the robot
 drives a random walk (0.4 m per scan, odometry = true increments + noise); a start succeeds
@@ -25,30 +27,99 @@ import numpy as np
 Z = 0.45
 
 
-def _world(seed: int = 0):
+class _GridFreeSpace:
+    """Free space of a map grid for random starts and walks (cells >= 0.75 m from obstacles)."""
+
+    def __init__(self, grid):
+        from scipy.ndimage import binary_erosion
+
+        self.g = grid
+        free = np.zeros((grid.nx, grid.ny), dtype=bool)
+        fc = grid.free_cells(Z)
+        free[((fc[:, 0] - grid.origin[0]) / grid.cell).astype(int),
+             ((fc[:, 1] - grid.origin[1]) / grid.cell).astype(int)] = True
+        self.safe = binary_erosion(free, iterations=3)
+        x0, y0, x1, y1 = grid.extent
+        self.free_area = (x0, y0, x1, y1)
+
+    def occupied(self, xy, margin, z):
+        xy = np.atleast_2d(xy)
+        i = ((xy[:, 0] - self.g.origin[0]) / self.g.cell).astype(int)
+        j = ((xy[:, 1] - self.g.origin[1]) / self.g.cell).astype(int)
+        ok = (i >= 0) & (j >= 0) & (i < self.g.nx) & (j < self.g.ny)
+        out = np.ones(len(xy), dtype=bool)
+        out[ok] = ~self.safe[i[ok], j[ok]]
+        return out
+
+
+def _sim_world(seed: int):
+    """(name, grid, free space, scan(pose, rng, k) -> RangeImage) of the simulator's garage."""
+    from mapweave.localization.range_image import RangeImageSpec, project_scan
+    from mapweave.localization.relocalization import planar_matrix
+    from mapweave.localization.render import MapGrid
+    from mapweave.sim.lidar import lidar_model, simulate_sweep
+    from mapweave.sim.scenarios import build_scene
+
+    world = build_scene("garage", seed).world
+    model = lidar_model("vlp16")
+    rng = np.random.default_rng(seed)
+
+    def sweep(p, k, r):
+        T = planar_matrix(p, Z)
+        return simulate_sweep(world, model, lambda t: np.broadcast_to(T, (len(t), 4, 4)), 0.0,
+                              k, r)
+
+    pts, labs = [], []
+    for y in (7.5, 22.5, 37.5, 52.5):
+        for x in np.arange(3.0, 98.0, 3.0):
+            s = sweep(np.array([x, y, rng.uniform(-np.pi, np.pi)]), len(pts), rng)
+            pts.append(s["world_points"])
+            labs.append(s["labels"])
+    grid = MapGrid.from_points(np.concatenate(pts), np.concatenate(labs))
+
+    def scan(p, r, k):
+        s = sweep(p, k, r)
+        return project_scan(s["points"], s["labels"], RangeImageSpec())
+
+    return "sim-garage", grid, _GridFreeSpace(grid), scan
+
+
+def _box_world(seed: int):
     from mapweave.localization import synthetic as S
+    from mapweave.localization.range_image import RangeImageSpec, project_scan
     from mapweave.localization.render import MapGrid
 
     scene = S.garage(seed)
     pts, labels = scene.surface_points(0.15)
-    return scene, MapGrid.from_points(pts, labels)
+
+    def scan(p, r, k):
+        q, lab = S.simulate_scan(scene, p, Z, r)
+        return project_scan(q, lab, RangeImageSpec())
+
+    return "box-garage", MapGrid.from_points(pts, labels), scene, scan
 
 
-def _walk_scans(scene, seed: int, steps: int):
+def _world(seed: int = 0):
+    try:
+        return _sim_world(seed)
+    except ImportError:
+        return _box_world(seed)
+
+
+def _walk_scans(world, seed: int, steps: int):
     from mapweave.localization import synthetic as S
     from mapweave.localization.mcl import relative
-    from mapweave.localization.range_image import RangeImageSpec, project_scan
 
+    _, _, space, scan = world
     rng = np.random.default_rng(1000 + seed)
-    gt = S.random_walk(scene, S.random_free_pose(scene, rng, Z), steps, rng, Z)
+    gt = S.random_walk(space, S.random_free_pose(space, rng, Z), steps, rng, Z)
     deltas = [None] + [relative(gt[k - 1], gt[k]) + rng.normal(0, [0.02, 0.02, 0.005])
                        for k in range(1, len(gt))]
     cache: dict[int, object] = {}
 
     def image(k: int):
         if k not in cache:
-            pts, lab = S.simulate_scan(scene, gt[k], Z, np.random.default_rng(seed * 97 + k))
-            cache[k] = project_scan(pts, lab, RangeImageSpec())
+            cache[k] = scan(gt[k], np.random.default_rng(seed * 97 + k), k)
         return cache[k]
 
     return gt, deltas, image
@@ -76,11 +147,11 @@ def _global_trial(grid, mode: str, gt, deltas, image, seed: int, particles: int)
                 wall=wall, cpu=cpu)
 
 
-def global_localization(starts: int, particles: int = 10000) -> dict[str, dict]:
-    scene, grid = _world(0)
+def global_localization(world, starts: int, particles: int = 10000) -> dict[str, dict]:
+    grid = world[1]
     out = {m: [] for m in ("semantic", "range")}
     for s in range(starts):
-        gt, deltas, image = _walk_scans(scene, s, 40)
+        gt, deltas, image = _walk_scans(world, s, 40)
         for mode in out:
             out[mode].append(_global_trial(grid, mode, gt, deltas, image, s, particles))
     return {m: dict(success=100.0 * np.mean([r["ok"] for r in rs]),
@@ -90,15 +161,14 @@ def global_localization(starts: int, particles: int = 10000) -> dict[str, dict]:
             for m, rs in out.items()}
 
 
-def relocalization(steps: int, seed: int = 5) -> dict[str, float]:
-    from mapweave.localization import synthetic as S
+def relocalization(world, steps: int, seed: int = 5) -> dict[str, float]:
     from mapweave.localization.mcl import MonteCarloLocalizer, compose, relative, wrap
     from mapweave.localization.range_image import RangeImageSpec
     from mapweave.localization.relocalization import PeriodicRelocalizer, planar, planar_matrix
     from mapweave.types import Trajectory
 
-    scene, grid = _world(1)
-    gt, _, image = _walk_scans(scene, seed, steps)
+    grid = world[1]
+    gt, _, image = _walk_scans(world, seed, steps)
     rng = np.random.default_rng(seed)
     odom = [np.zeros(3)]
     for k in range(1, len(gt)):
@@ -120,7 +190,6 @@ def relocalization(steps: int, seed: int = 5) -> dict[str, float]:
         return float(pos), float(np.degrees(np.sqrt(np.mean(wrap(est[:, 2] - gt[:, 2]) ** 2))))
 
     (po, yo), (pc, yc) = rmse(compose(gt[0], odom)), rmse(planar(res.trajectory.poses))
-    _ = S
     return dict(odom_pos=po, odom_yaw=yo, corr_pos=pc, corr_yaw=yc, fixes=len(res.fixes))
 
 
@@ -132,11 +201,13 @@ def _row(name, value, unit, reference, ref_value, machine):
 
 def run(quick: bool) -> list[dict]:
     machine = f"{platform.machine()} {platform.processor() or ''}".strip()
-    g = global_localization(5 if quick else 30)
-    r = relocalization(60 if quick else 150)
+    world = _world(0)
+    g = global_localization(world, 5 if quick else 30)
+    r = relocalization(world, 60 if quick else 150)
     sem, rng_ = g["semantic"], g["range"]
     ref = "range-based MCL, same starts"
-    return [
+    w = world[0]
+    rows = [
         _row("localization.global_success_semantic", sem["success"], "%", ref,
              rng_["success"], machine),
         _row("localization.global_median_time_semantic", sem["median_wall"], "s", ref,
@@ -154,6 +225,9 @@ def run(quick: bool) -> list[dict]:
         _row("localization.reloc_yaw_rmse", r["corr_yaw"], "deg", "odometry alone",
              r["odom_yaw"], machine),
     ]
+    for row in rows:
+        row["name"] = row["name"].replace("localization.", f"localization.{w}.")
+    return rows
 
 
 if __name__ == "__main__":
