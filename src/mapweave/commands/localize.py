@@ -1,7 +1,8 @@
 """``mapweave localize MAP INPUT``: semantic Monte-Carlo localization against a prior map.
 
 MAP is a labelled PLY/PCD point cloud; INPUT any reader input (mapweave.io.open_input) whose
-scans carry per-point labels (a SemanticKITTI-layout folder does; range mode needs none).
+scans carry per-point labels (a SemanticKITTI-layout folder does; range mode needs none), in
+the same id space as the map's labels (compared as they are).
 Odometry between scans comes from ``--odometry FILE`` (TUM/KITTI trajectory) or, by default,
 from mapweave's LiDAR odometry run on the same scans. Output: the trajectory from convergence
 on (TUM, ``--out``) and a summary of the convergence.
@@ -40,13 +41,9 @@ def _frames(reader, spec, odometry, need_labels: bool, odo_cfg):
         if need_labels and scan.labels is None:
             raise InputError(f"scan {scan.index} has no per-point labels (semantic mode needs "
                              "them; use --mode range)", path=reader.path, field="labels")
-        labels = scan.labels
-        lset = getattr(reader, "labelset", None)
-        if labels is not None and lset is not None and lset.learning_map:
-            labels = lset.map_raw(labels)
         T = odometry.interpolate(scan.stamp) if odometry is not None else \
             lio.register_frame(scan).T_world_lidar
-        yield scan.stamp, T, project_scan(scan.points, labels, spec)
+        yield scan.stamp, T, project_scan(scan.points, scan.labels, spec)
 
 
 def localize(
