@@ -15,7 +15,8 @@ from mapweave.commands import (
     perceive,
     report,
     simulate,
+    ui,
 )
 
 COMMAND_MODULES = [info, config_cmd, eval_cmd, perceive, report, simulate, odometry, map_cmd,
-                   localize]
+                   localize, ui]
