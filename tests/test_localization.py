@@ -202,6 +202,7 @@ def _drive(scene, mcl, rng, steps=40, start=None):
     return est, gt[-1]
 
 
+@pytest.mark.slow
 def test_tracking_from_near_pose(garage):
     scene, grid = garage
     rng = np.random.default_rng(11)
