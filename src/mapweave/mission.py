@@ -69,6 +69,12 @@ class AgentMap:
             self._clouds[k] = (np.asarray(c["points"], float), np.asarray(c["intensity"]))
         return self._clouds[k]
 
+    def submaps(self):
+        """The session's SubmapCollection (loaded once)."""
+        if "submaps" not in self._clouds:
+            self._clouds["submaps"] = self.session.submaps()
+        return self._clouds["submaps"]
+
     @property
     def input_path(self) -> Path:
         return Path(self.session.manifest.get("input", ""))
@@ -203,7 +209,7 @@ class MissionPipeline(AgentPipeline):
             detail = ", ".join(f"{a.agent}: {a.labelset}" for a in agents)
             raise InputError(f"sessions use different label sets ({detail}); fuse maps of one "
                              "label set", path=agents[-1].session.path, field="labelset")
-        ncls = {a.session.submaps().num_classes for a in agents}
+        ncls = {a.submaps().num_classes for a in agents}
         if len(ncls) > 1:
             raise InputError(f"sessions' maps have different class counts {sorted(ncls)}",
                              path=agents[-1].session.path, field="submaps")
@@ -296,7 +302,7 @@ class MissionPipeline(AgentPipeline):
         for a in agents:
             T_go = sol.T_global_origin[a.agent]
             poses = {k: inv(T_go) @ sol.poses[(a.agent, k)] for k in range(len(a.poses))}
-            q = a.session.submaps().merge(poses).occupied()
+            q = a.submaps().merge(poses).occupied()
             out[a.agent] = VoxelMapArrays(q.centers, q.occupancy, q.probabilities)
         self.mtimer["render"] = time.perf_counter() - t0
         return out
@@ -309,7 +315,7 @@ class MissionPipeline(AgentPipeline):
         from mapweave.global_map import GlobalMap
 
         t0 = time.perf_counter()
-        vs = agents[0].session.submaps().voxel_size
+        vs = agents[0].submaps().voxel_size
         gmap = previous.global_map if previous is not None else GlobalMap(
             EMVoxelFusion.from_config(self.cfg.fusion, voxel=vs))
         outbox = []
@@ -343,7 +349,7 @@ def place_descriptors(a: AgentMap, rings: int = 20, sectors: int = 60,
                       max_range: float = 40.0) -> np.ndarray:
     """(K, rings + C) unit rows: ring key of the max height per (ring, sector) cell averaged
     over sectors (yaw-invariant), then the class histogram of the keyframe's submap."""
-    sc = a.session.submaps()
+    sc = a.submaps()
     rows = []
     for k in range(len(a.poses)):
         p = a.cloud(k)[0]

@@ -7,16 +7,19 @@ to ``COMMAND_MODULES`` (the order is the order of ``--help``).
 
 from mapweave.commands import (
     config_cmd,
+    demo,
     eval_cmd,
+    fuse,
     info,
     localize,
     map_cmd,
     odometry,
     perceive,
+    register,
     report,
     simulate,
     ui,
 )
 
 COMMAND_MODULES = [info, config_cmd, eval_cmd, perceive, report, simulate, odometry, map_cmd,
-                   localize, ui]
+                   localize, ui, fuse, register, demo]

@@ -1,0 +1,232 @@
+"""``mapweave fuse SESSION... --out DIR``: the global map of several agents' sessions.
+
+DIR is a run folder (docs/run_folder.md) plus the fusion state, so ``mapweave report DIR``
+works and ``--update`` can add sessions later without redoing the others::
+
+    DIR/map.ply              fused voxels: x, y, z float32, label int32 (-1 none), red/green/blue
+    DIR/global_map.npz       native global map (mapweave.global_map) + DIR/messages/*.mwmp
+    DIR/agents/<a>/trajectory.tum   every scan pose in the global frame (the first agent's
+                             origin); gt.tum = the simulator's world ground truth when known
+    DIR/graph.json           the pose graph (agents' keyframe poses, all edges)
+    DIR/mission.json         format, sessions fused (absolute paths), arrival order
+    DIR/summary.json         stages, fusion metrics and, with ground truth, the evaluation
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+FORMAT = "mapweave.mission"
+FORMAT_VERSION = 1
+
+
+def register(app: typer.Typer) -> None:
+    app.command("fuse")(fuse_command)
+
+
+def fuse_command(
+    sessions: Annotated[list[Path], typer.Argument(help="Session folders (mapweave map).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Run folder to write.")],
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace DIR.")] = False,
+    update: Annotated[bool, typer.Option("--update", help="Add the sessions to the global map "
+                                         "already in DIR (incremental).")] = False,
+) -> None:
+    """Match, register, optimise and EM-fuse the sessions' maps into one global map."""
+    from mapweave.cli import get_config
+    from mapweave.errors import InputError
+    from mapweave.mission import MissionPipeline
+
+    if out.exists() and not (overwrite or update):
+        raise InputError("output folder already exists (use --overwrite or --update)", path=out)
+    cfg = get_config()
+    previous = load_previous(out, cfg) if update and out.exists() else None
+    with progress_bar() as prog:
+        res = MissionPipeline(cfg).run_mission(sessions, progress=prog, previous=previous)
+    metrics = evaluate(res)
+    write_run(out, res, metrics, name=out.name, overwrite=overwrite)
+    print_table(res, metrics)
+    typer.echo(f"wrote {out}")
+
+
+def progress_bar():
+    """A context manager yielding ``progress(step, done, total)`` on a rich bar."""
+    from contextlib import contextmanager
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    @contextmanager
+    def bar():
+        with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                      transient=True) as p:
+            tasks: dict[str, int] = {}
+
+            def prog(step, done, total):
+                if step not in tasks:
+                    tasks[step] = p.add_task(step, total=total)
+                p.update(tasks[step], completed=done, total=total)
+
+            yield prog
+
+    return bar()
+
+
+def load_previous(out: Path, cfg):
+    """The state of an earlier ``fuse`` in ``out`` (agents, pose graph, global map)."""
+    import json
+    from types import SimpleNamespace
+
+    from mapweave.errors import InputError
+    from mapweave.fusion.em_fusion import EMVoxelFusion
+    from mapweave.global_map import GlobalMap
+    from mapweave.graph.pose_graph import MultiAgentPoseGraph
+    from mapweave.mission import AgentMap
+
+    f = out / "mission.json"
+    if not f.is_file():
+        raise InputError("not a fuse output folder (no mission.json)", path=out)
+    doc = json.loads(f.read_text())
+    if doc.get("format") != FORMAT or doc.get("format_version") != FORMAT_VERSION:
+        raise InputError(f"expected {FORMAT} version {FORMAT_VERSION}", path=f, field="format")
+    agents = [AgentMap.load(p) for p in doc["sessions"]]
+    graph = MultiAgentPoseGraph.from_config(cfg.graph)
+    graph.load_dict(json.loads((out / "graph.json").read_text()))
+    vs = agents[0].submaps().voxel_size
+    gmap = GlobalMap.load(out, EMVoxelFusion.from_config(cfg.fusion, voxel=vs))
+    return SimpleNamespace(agents=agents, graph=graph, global_map=gmap)
+
+
+def evaluate(res) -> dict:
+    """Fusion figures; with simulator ground truth also ATE and relative transform errors."""
+    import numpy as np
+
+    from mapweave.eval.fusion import exchange_summary
+    from mapweave.eval.trajectory import Alignment, alignment_transform, ate, matched_pair
+    from mapweave.geometry import inv, pose_distance
+    from mapweave.mission import world_ground_truth
+
+    out = {"matching": [m.as_dict() for m in res.matchings],
+           "registrations": {"tried": res.registrations, "accepted": len(res.edges),
+                             "outliers": len(res.solution.outlier_edges)},
+           "unanchored": res.unanchored, "global_map_voxels": len(res.global_map),
+           "global_map_version": res.global_map.version,
+           "exchange": exchange_summary(res.bytes_sent, {a.agent: a.raw_bytes for a in
+                                                         res.agents if a.raw_bytes})}
+    out["exchange"]["per_agent_ratio"] = {a.agent: res.bytes_sent.get(a.agent, 0) / a.raw_bytes
+                                          for a in res.agents if a.raw_bytes}
+    gts = {a.agent: world_ground_truth(a) for a in res.agents}
+    if any(g is None for g in gts.values()):
+        return out
+    rows, refs, ests = [], [], []
+    anchored = [a for a in res.agents if a.agent not in res.unanchored]
+    for a in anchored:
+        r, e = matched_pair(gts[a.agent], res.trajectory(a), 0.02)
+        refs.append(r.poses)
+        ests.append(e.poses)
+    T, _ = alignment_transform(np.concatenate(refs), np.concatenate(ests), Alignment.se3)
+    ref0 = gts[res.agents[0].agent].poses[0]
+    for a, r, e in zip(anchored, refs, ests, strict=True):
+        err = np.linalg.norm((T @ e)[:, :3, 3] - r[:, :3, 3], axis=1)
+        odo = ate(gts[a.agent], a.session.trajectory, max_diff=0.02).stats.rmse
+        true_rel = inv(ref0) @ gts[a.agent].poses[0]
+        est_rel = inv(res.T_global_origin[res.agents[0].agent]) @ res.T_global_origin[a.agent]
+        dt, dr = pose_distance(est_rel, true_rel)
+        rows.append({"agent": a.agent, "odometry_ate_m": float(odo),
+                     "global_ate_m": float(np.sqrt(np.mean(err ** 2))),
+                     "relative_t_err_m": float(dt), "relative_r_err_deg": float(np.rad2deg(dr))})
+    out["agents"] = rows
+    return out
+
+
+def write_run(out: Path, res, metrics: dict, *, name: str, overwrite: bool = False) -> None:
+    """All DIR files (see the module docstring); fresh folders appear complete or not at all."""
+    from mapweave.io.atomic import atomic_dir
+
+    if out.exists() and (out / "mission.json").is_file() and not overwrite:
+        _write_files(out, res, metrics, name)  # --update: each file replaced atomically
+        return
+    with atomic_dir(out, overwrite=True) as tmp:
+        _write_files(tmp, res, metrics, name)
+
+
+def _write_files(folder: Path, res, metrics: dict, name: str) -> None:
+    import json
+
+    import numpy as np
+
+    from mapweave.io.atomic import atomic_write_text
+    from mapweave.io.ply import write_ply
+    from mapweave.io.trajectory import write_tum
+    from mapweave.mission import world_ground_truth
+    from mapweave.report.run_folder import new_summary, write_summary
+
+    gm = res.global_map
+    labelset = res.agents[0].labelset
+    gm.save(folder)
+    v = gm.voxels
+    if v is not None and len(v):
+        C = v.class_probs.shape[1]
+        labelled = v.class_probs.max(axis=1) > 1.0 / C + 1e-3
+        label = np.where(labelled, v.labels, -1).astype(np.int32)
+        rgb = _colours(labelset, label)
+        write_ply(folder / "map.ply", {"x": v.centers[:, 0].astype(np.float32),
+                                       "y": v.centers[:, 1].astype(np.float32),
+                                       "z": v.centers[:, 2].astype(np.float32), "label": label,
+                                       "red": rgb[:, 0], "green": rgb[:, 1], "blue": rgb[:, 2]})
+    for a in res.agents:
+        if a.agent in res.unanchored:
+            continue
+        write_tum(folder / "agents" / a.agent / "trajectory.tum", res.trajectory(a))
+        gt = world_ground_truth(a)
+        if gt is not None:
+            write_tum(folder / "agents" / a.agent / "gt.tum", gt)
+    atomic_write_text(folder / "graph.json", json.dumps(res.graph.to_dict()))
+    atomic_write_text(folder / "mission.json", json.dumps(
+        {"format": FORMAT, "format_version": FORMAT_VERSION,
+         "sessions": [str(a.session.path.resolve()) for a in res.agents],
+         "order": gm.order, "unanchored": res.unanchored}, indent=2))
+    summary = new_summary(name, labelset)
+    summary["stages"] = [{"name": k, "agent": None, "seconds": float(s)}
+                         for k, s in res.timings.items()]
+    summary["metrics"] = {"fusion": metrics}
+    write_summary(folder, summary)
+
+
+def _colours(labelset: str | None, label):
+    import numpy as np
+
+    from mapweave.labels import load_labelset
+
+    out = np.full((len(label), 3), 128, np.uint8)
+    if labelset:
+        lut = np.asarray(load_labelset(labelset).color_lut(), np.uint8)
+        ok = (label >= 0) & (label < len(lut))
+        out[ok] = lut[label[ok]]
+    return out
+
+
+def print_table(res, metrics: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title="fusion")
+    for c in ("agent", "odometry ATE (m)", "global ATE (m)", "rel. t err (m)",
+              "rel. r err (deg)", "bytes sent", "of raw"):
+        t.add_column(c)
+    ev = {r["agent"]: r for r in metrics.get("agents", [])}
+    ratio = metrics["exchange"].get("per_agent_ratio", {})
+    for a in res.agents:
+        r = ev.get(a.agent, {})
+        t.add_row(a.agent + (" (unanchored)" if a.agent in res.unanchored else ""),
+                  *(f"{r[k]:.3f}" if k in r else "-" for k in (
+                      "odometry_ate_m", "global_ate_m", "relative_t_err_m",
+                      "relative_r_err_deg")),
+                  str(res.bytes_sent.get(a.agent, 0)),
+                  f"{100 * ratio[a.agent]:.2f} %" if a.agent in ratio else "-")
+    Console().print(t)
+    for m in metrics["matching"]:
+        Console().print(f"{m['a']}-{m['b']}: {m['candidates']} of {m['exhaustive']} pairs "
+                        f"registered (saved {100 * m['saved_fraction']:.0f} %), true overlaps "
+                        f"kept {m['kept_overlaps']}/{m['true_overlaps']}")
