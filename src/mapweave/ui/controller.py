@@ -22,6 +22,9 @@ from mapweave.ui.selection import CameraView, Filters, box_mask, brush_mask, las
 log = logging.getLogger(__name__)
 
 
+UNLABELLED_RGB = (196, 160, 110)  # tan: distinct from the built-in sets' greys
+
+
 class ColorBy(StrEnum):
     CLASS = "class"
     AGENT = "agent"
@@ -92,7 +95,7 @@ class AppController:
         m, cb = self.model, self.view.color_by
         if cb is ColorBy.CLASS:
             lab = m.labels.flat[idx]
-            out = np.full((len(idx), 3), 160, np.uint8)
+            out = np.tile(np.array([UNLABELLED_RGB], np.uint8), (len(idx), 1))
             ok = (lab >= 0) & (lab < len(self.lut))
             out[ok] = self.lut[lab[ok]]
             return out
