@@ -100,6 +100,31 @@ def test_render_single_wall_hand_values():
     assert r2[0, 0, 0] == 0 and lab2[0, 0, 0] == -1
 
 
+def test_score_eq2_hand_values():
+    # a wall at x = 10 (label 5) and a floor at z = 0 (label 3)
+    y, z = np.meshgrid(np.arange(-20, 20, 0.05), np.arange(0, 3, 0.05))
+    wall = np.column_stack([np.full(y.size, 10.0), y.ravel(), z.ravel()])
+    fx, fy = np.meshgrid(np.arange(-10, 10, 0.1), np.arange(-20, 20, 0.1))
+    floor = np.column_stack([fx.ravel(), fy.ravel(), np.zeros(fx.size)])
+    grid = MapGrid.from_points(np.vstack([wall, floor]),
+                               np.r_[np.full(len(wall), 5), np.full(len(floor), 3)],
+                               cell=0.1, dz=0.05)
+    pose = np.array([[0.0, 0.0, 0.0]])
+    az, el = np.array([0.0]), np.array([0.0])
+    obs_r, obs_l = np.array([[10.5]]), np.array([[2]])
+    dr, dl = score(grid, pose, 1.0, az, el, 30.0, obs_r, obs_l, clip=1.0)
+    assert dl[0] == 1.0  # label 2 observed, wall (5) expected: a mismatch
+    assert dr[0] == pytest.approx(0.5, abs=0.11)  # |10.5 - 10| / clip, cell-size error
+    _, dl_idx = score(grid, pose, 1.0, az, el, 30.0, obs_r, obs_l, label_scale=6.0)
+    assert dl_idx[0] == pytest.approx(3 / 6)  # eq. (2) literally: |2 - 5| / 6
+    _, dl_ign = score(grid, pose, 1.0, az, el, 30.0, obs_r, obs_l,
+                      ignore=np.array([False, False, True]))
+    assert dl_ign[0] == 0.0  # an ignored observed label is not compared
+    # no expected return (facing away): the range term compares with max_range, clipped
+    dr2, dl2 = score(grid, np.array([[0.0, 0.0, np.pi]]), 1.0, az, el, 30.0, obs_r, obs_l)
+    assert dr2[0] == 1.0 and dl2[0] == 1.0
+
+
 def test_render_matches_analytic_scan(garage):
     scene, grid = garage
     rng = np.random.default_rng(3)
