@@ -13,8 +13,10 @@ default 0.5 text score, no mapweave preprocessing), on the same images in the sa
   linear, indoor light, auto-exposure gain capped at 1.6, gamma 1/2.2, 2 DN read noise): a text
   plate on a wall; a sign counts when a line is within edit distance 1 of its text. Measured
   with the default preprocessing against none (the reference there).
-- ``*_time``: mean seconds per 1280x720 photo and stage, 2 inference threads (the 2-core
-  target); ``landmarks`` places every text line from a 32k-point synthetic cloud.
+- ``*_time``: mean wall seconds per 1280x720 photo and stage, 2 inference threads (the 2-core
+  target); ``landmarks`` places every text line from a 32k-point synthetic cloud. Wall time
+  grows with other load on the machine; ``ocr_cpu_time`` (CPU seconds of this process, both
+  threads) is the load-independent figure: on two idle cores wall ~ cpu / 2 at best.
 """
 
 from __future__ import annotations
@@ -111,19 +113,24 @@ def _icdar_rows(stages, ref, limit: int) -> tuple[dict, dict]:
     builder, cloud = LandmarkBuilder(), _fake_cloud()
     counts = {"ours": np.zeros(3), "ref": np.zeros(3), "plain": np.zeros(3)}
     times: dict[str, list[float]] = {k: [] for k in
-                                     ("preprocess", "ocr", "fiducials", "landmarks", "ref")}
+                                     ("preprocess", "ocr", "fiducials", "landmarks", "ref",
+                                      "ocr_cpu", "ref_cpu")}
     for path, gts, ign in _icdar(limit):
         rgb = _rgb(path)
         img, t = _timed(pre, rgb)
         times["preprocess"].append(t)
+        c = time.process_time()
         texts, t = _timed(rec.read, img)
         times["ocr"].append(t)
+        times["ocr_cpu"].append(time.process_time() - c)
         times["fiducials"].append(_timed(fid.detect, img)[1])
         t = time.perf_counter()
         builder.build(*cloud, texts=texts)
         times["landmarks"].append(time.perf_counter() - t)
+        c = time.process_time()
         ref_polys, t = _timed(_reference_polys, ref, rgb)
         times["ref"].append(t)
+        times["ref_cpu"].append(time.process_time() - c)
         counts["ours"] += match_counts([r.polygon for r in texts], gts, ign)
         counts["plain"] += match_counts([r.polygon for r in rec.read(rgb)], gts, ign)
         counts["ref"] += match_counts(ref_polys, gts, ign)
@@ -218,6 +225,8 @@ def run(quick: bool) -> list[dict]:
     for stage in ("preprocess", "ocr", "fiducials", "landmarks"):
         rows.append(_row(f"perception_{stage}_time", times[stage], "s",
                          "rapidocr defaults (whole OCR call)", times["ref"], machine))
+    rows.append(_row("perception_ocr_cpu_time", times["ocr_cpu"], "cpu-s",
+                     "rapidocr defaults (whole OCR call)", times["ref_cpu"], machine))
     total = sum(times[s] for s in ("preprocess", "ocr", "fiducials", "landmarks"))
     rows.append(_row("perception_total_time", total, "s", "rapidocr defaults (whole OCR call)",
                      times["ref"], machine))
