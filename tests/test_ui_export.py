@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import ui_world
 
+import ui_world
 from mapweave.errors import InputError
 from mapweave.io.kitti import KittiSequenceReader
 from mapweave.io.trajectory import read_tum

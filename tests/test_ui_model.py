@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import ui_world
 
+import ui_world
 from mapweave.errors import InputError
 from mapweave.geometry import inv, pose_distance
 from mapweave.graph.pose_graph import EdgeKind

@@ -9,7 +9,6 @@ tests/artifacts/ui/ (printed).
 
 from __future__ import annotations
 
-import shutil
 import socket
 import sys
 import time

@@ -20,13 +20,14 @@ def register(app: typer.Typer) -> None:
 
 
 def ui(
-    session: Annotated[Path, typer.Argument(metavar="SESSION",
-                                            help="Session folder, KITTI sequence or PCD/PLY folder.")],
+    session: Annotated[Path, typer.Argument(
+        metavar="SESSION", help="Session folder, KITTI sequence or PCD/PLY folder.")],
     port: Annotated[int, typer.Option(help="Port to serve on.")] = 8080,
     host: Annotated[str, typer.Option(
         help="Interface to bind (127.0.0.1 = this machine only).")] = "127.0.0.1",
     poses: Annotated[Path | None, typer.Option(
-        help="Poses file (TUM/KITTI) for a PCD/PLY folder or to override a reader's poses.")] = None,
+        help="Poses file (TUM/KITTI) for a PCD/PLY folder or to override a reader's poses.")
+    ] = None,
     labelset: Annotated[str | None, typer.Option(
         help="Label set (built-in name or YAML); default: the session's.")] = None,
     export_dir: Annotated[Path | None, typer.Option(

@@ -130,7 +130,8 @@ class MapweaveApp:
         self.ctl.view.mode = SelectMode(self.mode.value)
         self.ctl.view.lasso = []
         scene = self.server.scene
-        scene.remove_pointer_callback()
+        scene.remove_click_callback()
+        scene.remove_rect_select_callback()
         if self.ctl.view.mode is SelectMode.BOX:
             scene.on_rect_select()(lambda ev: self._run(lambda: self._box(ev)))
         elif self.ctl.view.mode in (SelectMode.LASSO, SelectMode.BRUSH):

@@ -1,0 +1,116 @@
+"""Controller and viser layer without a browser: display decimation, tools, handlers, HTTP."""
+
+from __future__ import annotations
+
+import socket
+import urllib.request
+
+import numpy as np
+import pytest
+
+import ui_world
+from mapweave.errors import InputError
+from mapweave.ui.controller import AppController, ColorBy
+from mapweave.ui.edits import EditModel
+from mapweave.ui.frames import load_frames
+from mapweave.ui.selection import CameraView
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("uiapp") / "session"
+    truth = ui_world.write_session(folder, n=10)
+    return folder, truth
+
+
+def _top_down(height=20.0):
+    """Looking straight down from (0, 0, height): camera z = world -z, camera y = world -y."""
+    return CameraView(np.diag([1.0, -1.0, -1.0]), np.array([0, 0, height]), np.pi / 2, 1.0)
+
+
+def test_display_is_decimated_and_coloured(session):
+    folder, _ = session
+    ctl = AppController(EditModel(load_frames(folder)))
+    ctl.view.display_budget = 5000
+    d = ctl.display()
+    assert 0 < len(d.points) <= 5000 < len(ctl.model.labels)
+    np.testing.assert_allclose(d.points, ctl.xyz()[d.indices])
+    for cb in ColorBy:
+        ctl.view.color_by = cb
+        c = ctl.colors(d.indices)
+        assert c.shape == (len(d.indices), 3) and c.dtype == np.uint8
+
+
+def test_tools_label_the_right_world_region(session):
+    folder, _ = session
+    ctl = AppController(EditModel(load_frames(folder)))
+    cam = _top_down()
+    # fov 90, aspect 1, height 20: screen u = 0.5 + x / (2 (20 - z)); the box u, v in
+    # [0.5, 0.75] is x in [0, 10 - z/2], y in [-(10 - z/2), 0] (v grows towards -y)
+    ctl.view.class_id = 5
+    n = ctl.label(cam, box=((0.5, 0.5), (0.75, 0.75)))
+    xyz = ctl.xyz()
+    sel = ctl.model.labels.flat == 5
+    assert n == sel.sum() > 0
+    w = xyz[sel]
+    assert (w[:, 0] >= -1e-4).all() and (w[:, 1] <= 1e-4).all()
+    assert (w[:, 0] <= 10 - w[:, 2] / 2 + 1e-3).all()
+    # lasso triangle and brush disc through the controller
+    ctl.view.class_id = 3
+    for uv in [(0.2, 0.2), (0.4, 0.2), (0.2, 0.4)]:
+        ctl.lasso_point(uv)
+    assert ctl.close_lasso(cam) > 0 and ctl.view.lasso == []
+    ctl.view.brush_radius = 0.02
+    ctl.view.class_id = 4
+    assert ctl.label(cam, brush=(0.5, 0.3)) > 0
+    with pytest.raises(InputError):
+        ctl.select(cam)
+
+
+def test_filters_limit_selection(session):
+    folder, _ = session
+    ctl = AppController(EditModel(load_frames(folder)))
+    ctl.view.filters.hide_ground = True
+    idx = ctl.select(_top_down(), box=((0, 0), (1, 1)))
+    assert len(idx) and (ctl.xyz()[idx, 2] > 0.1).all()
+
+
+def test_app_handlers_and_http(session, tmp_path):
+    from mapweave.ui.app import serve
+
+    folder, _ = session
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    server, app = serve(folder, port=port, export_dir=tmp_path / "exp")
+    try:
+        html = urllib.request.urlopen(f"http://127.0.0.1:{port}", timeout=10).read()
+        assert b"<html" in html.lower()
+        ate0 = app.ctl.model.ate_rmse()
+        app._run(app._propose)
+        app._run(app.ctl.accept)
+        assert app.ctl.model.ate_rmse() < ate0
+        assert "manual 1" in app.status.content
+        app._run(app.ctl.accept)  # nothing to accept: an error in the panel, not a crash
+        assert "error" in app.status.content
+        app.pose_fmt.value = "kitti"
+        app._run(app._export_poses)
+        assert (folder / "corrected_keyframes.kitti").is_file()
+        app._run(app._save)
+        assert (folder / "ui_edits.json").is_file()
+        app._run(app._export_dataset)
+        assert (tmp_path / "exp" / "labels" / "000009.label").is_file()
+        app.mode.value = "box"
+        app.mode.value = "lasso"
+        app.mode.value = "off"
+    finally:
+        server.stop()
+
+
+def test_cli_help():
+    from typer.testing import CliRunner
+
+    from mapweave.cli import app
+
+    r = CliRunner().invoke(app, ["ui", "--help"])
+    assert r.exit_code == 0 and "--host" in r.output and "127.0.0.1" in r.output
