@@ -41,9 +41,12 @@ def files(tmp_path_factory):
     return root, gt, stamps
 
 
-def test_read_labelled_cloud(files):
-    root, _, _ = files
-    pts, labels = read_labelled_cloud(root / "map.ply")
+def test_read_labelled_cloud(tmp_path):
+    pts0, labels0 = S.garage(2).surface_points(0.5)
+    write_ply(tmp_path / "m.ply", {"x": pts0[:, 0], "y": pts0[:, 1], "z": pts0[:, 2],
+                                   "label": labels0.astype(np.int32)})
+    pts, labels = read_labelled_cloud(tmp_path / "m.ply")
+    assert np.allclose(pts, pts0, atol=1e-6) and (labels == labels0).all()
     assert pts.shape[1] == 3 and len(labels) == len(pts)
     assert set(np.unique(labels)) <= set(range(8)) and S.COLUMN in labels
 
