@@ -72,6 +72,8 @@ class AppController:
         self.lut = lut if lut is not None else _default_lut()
         self._xyz: np.ndarray | None = None
         self._xyz_poses: np.ndarray | None = None
+        self._display_key: tuple | None = None
+        self._display_idx = np.zeros(0, np.int64)
 
     # -- map --------------------------------------------------------------------------------
     def xyz(self) -> np.ndarray:
@@ -85,11 +87,21 @@ class AppController:
         return self.view.filters.mask(self.xyz())
 
     def display(self) -> Display:
-        """Voxel-decimated visible points with colours (labels stay full resolution)."""
-        vis = np.flatnonzero(self.visible())
-        xyz = self.xyz()[vis]
-        keep = vis[voxel_representatives(xyz, self.view.display_voxel, self.view.display_budget)]
-        return Display(self.xyz()[keep], self.colors(keep), keep)
+        """Voxel-decimated visible points with colours (labels stay full resolution).
+
+        The decimation is cached per pose state and filter settings, so recolouring and
+        labelling redraw without re-voxelising.
+        """
+        xyz = self.xyz()
+        key = (id(xyz), repr(self.view.filters), self.view.display_voxel,
+               self.view.display_budget)
+        if self._display_key != key:
+            vis = np.flatnonzero(self.visible())
+            sub = voxel_representatives(xyz[vis], self.view.display_voxel,
+                                        self.view.display_budget)
+            self._display_idx, self._display_key = vis[sub], key
+        keep = self._display_idx
+        return Display(xyz[keep], self.colors(keep), keep)
 
     def colors(self, idx: np.ndarray) -> np.ndarray:
         m, cb = self.model, self.view.color_by

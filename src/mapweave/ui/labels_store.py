@@ -64,7 +64,9 @@ class LabelStore:
 
     def assign(self, indices: np.ndarray, value: int) -> LabelChange:
         """Sets class ``value`` on global point ``indices``; returns the change for undo."""
-        idx = np.unique(np.asarray(indices, dtype=np.int64))
+        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+        if len(idx) > 1 and not np.all(idx[1:] > idx[:-1]):
+            idx = np.unique(idx)
         if len(idx) and (idx[0] < 0 or idx[-1] >= len(self.flat)):
             raise InputError("point index out of range", field="indices")
         change = LabelChange(idx, self.flat[idx].copy(), int(value))
@@ -88,14 +90,28 @@ def world_points(points: list[np.ndarray], poses: np.ndarray) -> np.ndarray:
 def voxel_representatives(xyz: np.ndarray, voxel: float, budget: int | None = None) -> np.ndarray:
     """Indices of one point per occupied voxel (the first), for the decimated display.
 
-    ``budget`` caps the count: the voxel grows by 1.5x until at most ``budget`` points remain.
-    Approximate by design: the display shows the map's shape, labels stay per full-res point.
+    ``budget`` caps the count (level of detail for large maps): a map of more than 4x
+    ``budget`` points is first thinned by a regular stride, and the voxel grows (by the
+    square root of the excess, maps being mostly surfaces) until at most ``budget`` remain.
+    Approximate by design: the display shows the map's shape; labels stay per full-res point.
     """
-    if len(xyz) == 0:
+    n = len(xyz)
+    if n == 0:
         return np.zeros(0, np.int64)
-    v = float(voxel)
+    stride = max(1, -(-n // (4 * budget))) if budget else 1
+    base = np.arange(0, n, stride)
+    pts, v = xyz[base], float(voxel)
     while True:
-        _, first = np.unique(encode(cell_index(xyz, v)), return_index=True)
+        first = _first_per_key(encode(cell_index(pts, v)))
         if budget is None or len(first) <= budget:
-            return np.sort(first)
-        v *= 1.5
+            return base[first]
+        v *= max(1.1, 1.05 * np.sqrt(len(first) / budget))
+
+
+def _first_per_key(keys: np.ndarray) -> np.ndarray:
+    """Sorted indices of one element per distinct key (an unstable sort: any one of them)."""
+    order = np.argsort(keys)
+    k = keys[order]
+    start = np.ones(len(k), dtype=bool)
+    start[1:] = k[1:] != k[:-1]
+    return np.sort(order[start])

@@ -35,13 +35,14 @@ class CameraView:
 
     def project(self, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Normalised image coordinates (N, 2) and an in-front mask (N,)."""
-        p = (np.asarray(xyz, np.float64) - self.position) @ self.R_world_cam
+        p = (np.asarray(xyz, np.float32) - self.position.astype(np.float32)) @ \
+            self.R_world_cam.astype(np.float32)
         z = p[:, 2]
         front = z > 1e-6
-        zs = np.where(front, z, 1.0)
-        t = np.tan(self.fov / 2.0)
-        u = 0.5 + p[:, 0] / zs / (2.0 * t * self.aspect)
-        v = 0.5 + p[:, 1] / zs / (2.0 * t)
+        t = np.float32(np.tan(self.fov / 2.0))
+        inv_z = np.float32(1.0) / np.maximum(z, np.float32(1e-6))
+        u = 0.5 + p[:, 0] * inv_z / (2.0 * t * np.float32(self.aspect))
+        v = 0.5 + p[:, 1] * inv_z / (2.0 * t)
         return np.column_stack([u, v]), front
 
 
