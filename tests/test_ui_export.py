@@ -87,3 +87,25 @@ def test_corrected_pose_files(model, tmp_path):
     t = read_tum(tmp_path / "kf.tum")
     np.testing.assert_allclose(t.poses, m.poses, atol=1e-6)
     assert len((tmp_path / "kf.txt").read_text().strip().splitlines()) == 13  # header + 12
+
+
+def test_frames_from_pcd_folder_with_poses(model, tmp_path):
+    """A PCD folder + a TUM poses file (stamps matched) and a KITTI one (matched by index)."""
+    from mapweave.io.pointfiles import write_scan
+    from mapweave.io.trajectory import write_kitti, write_tum
+    from mapweave.types import Scan, Trajectory
+
+    m, truth = model
+    folder = tmp_path / "pcd"
+    for i in range(4):
+        write_scan(folder / f"{i:04d}.pcd", Scan(i * 0.1, m.frames.points[i]))
+    traj = Trajectory(np.arange(4) * 0.1, truth["gt"][:4])
+    write_tum(tmp_path / "gt.tum", traj)
+    write_kitti(tmp_path / "gt.kitti", traj)
+    for f in ("gt.tum", "gt.kitti"):
+        fs = load_frames(folder, poses=tmp_path / f)
+        assert len(fs) == 4 and fs.labels is None
+        np.testing.assert_allclose(fs.poses, truth["gt"][:4], atol=1e-6)
+        np.testing.assert_allclose(fs.points[2], m.frames.points[2], atol=1e-6)
+    with pytest.raises(InputError):
+        load_frames(folder)  # no poses anywhere
