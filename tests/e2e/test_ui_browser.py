@@ -22,7 +22,7 @@ import ui_world  # noqa: E402
 
 CHROMIUM, DRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
 HEIGHT = 15.0  # top-down camera height for the labelling step (m)
-PEDESTRIAN = 2  # garage8 id of the class the test paints
+PEDESTRIAN, ROAD = 2, 3  # garage8 ids of the classes the test paints
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts" / "ui"
 
 pytestmark = [
@@ -125,7 +125,16 @@ def test_browser_loop_closure_and_labelling(tmp_path, browser):
         _wait(lambda: (m.labels.flat >= 0).sum() > 0, 20, "labelled points")
         time.sleep(2)
         _shot(drv, "03_labelled")
-        n_lab = int((m.labels.flat >= 0).sum())
+        n_lab = int((m.labels.flat == PEDESTRIAN).sum())
+
+        # brush: one real click on the canvas paints a disc with class "road"
+        app.cls.value = "road"
+        app.mode.value = "brush"
+        time.sleep(1.0)
+        _click_canvas(drv, (0.3, 0.5))
+        _wait(lambda: (m.labels.flat == ROAD).sum() > 0, 20, "brushed points")
+        with app.lock:
+            assert (m.labels.flat == PEDESTRIAN).sum() == n_lab  # the disc is off the box
         _click_button(drv, "Export dataset")
         _wait(lambda: (tmp_path / "export" / "poses.txt").is_file(), 60, "export")
         _shot(drv, "04_exported")
@@ -167,3 +176,14 @@ def _drag_box(drv, lo, hi) -> None:
         a.move_to_element_with_offset(canvas, *off(lo[0] + t * (hi[0] - lo[0]),
                                                    lo[1] + t * (hi[1] - lo[1])))
     a.release().perform()
+
+
+def _click_canvas(drv, uv) -> None:
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
+
+    canvas = max(drv.find_elements(By.TAG_NAME, "canvas"),
+                 key=lambda c: c.size["width"] * c.size["height"])
+    w, h = canvas.size["width"], canvas.size["height"]
+    ActionChains(drv).move_to_element_with_offset(
+        canvas, int((uv[0] - 0.5) * w), int((uv[1] - 0.5) * h)).click().perform()
