@@ -67,6 +67,16 @@ def test_tools_label_the_right_world_region(session):
         ctl.select(cam)
 
 
+def test_pick_keyframe_by_ray(session):
+    folder, _ = session
+    ctl = AppController(EditModel(load_frames(folder)))
+    P = ctl.model.poses[:, :3, 3]
+    # a ray straight down onto keyframe 4 from 10 m above it
+    assert ctl.pick_keyframe(P[4] + [0, 0, 10], (0, 0, -1)) == 4
+    assert ctl.pick_keyframe(P[4] + [0, 0, 10], (0, 0, 1)) is None  # behind the camera
+    assert ctl.pick_keyframe(P[4] + [50, 50, 10], (0, 0, -1)) is None  # misses everything
+
+
 def test_filters_limit_selection(session):
     folder, _ = session
     ctl = AppController(EditModel(load_frames(folder)))
@@ -102,6 +112,7 @@ def test_app_handlers_and_http(session, tmp_path):
         assert (tmp_path / "exp" / "labels" / "000009.label").is_file()
         app.mode.value = "box"
         app.mode.value = "lasso"
+        app.mode.value = "pick keyframes"
         app.mode.value = "off"
     finally:
         server.stop()

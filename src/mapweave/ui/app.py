@@ -134,7 +134,7 @@ class MapweaveApp:
         scene.remove_rect_select_callback()
         if self.ctl.view.mode is SelectMode.BOX:
             scene.on_rect_select()(lambda ev: self._run(lambda: self._box(ev)))
-        elif self.ctl.view.mode in (SelectMode.LASSO, SelectMode.BRUSH):
+        elif self.ctl.view.mode in (SelectMode.LASSO, SelectMode.BRUSH, SelectMode.PICK):
             scene.on_click()(lambda ev: self._run(lambda: self._click(ev)))
 
     def _box(self, ev) -> None:
@@ -142,6 +142,14 @@ class MapweaveApp:
         self.message = f"labelled {n} points"
 
     def _click(self, ev) -> None:
+        if self.ctl.view.mode is SelectMode.PICK:
+            k = self.ctl.pick_keyframe(ev.ray_origin, ev.ray_direction)
+            if k is not None:  # clicks alternate between keyframe A and B
+                target = self.kf_b if getattr(self, "_picked_a", False) else self.kf_a
+                self._picked_a = target is self.kf_a
+                target.value = k
+            self.message = f"picked keyframe {k}"
+            return
         if self.ctl.view.mode is SelectMode.LASSO:
             self.ctl.lasso_point(ev.screen_pos)
             self.message = f"lasso: {len(self.ctl.view.lasso)} vertices"

@@ -37,6 +37,7 @@ class SelectMode(StrEnum):
     BOX = "box"
     LASSO = "lasso"
     BRUSH = "brush"
+    PICK = "pick keyframes"
 
 
 @dataclass
@@ -146,6 +147,18 @@ class AppController:
         return self.label(cam, polygon=poly)
 
     # -- pose graph -------------------------------------------------------------------------
+    def pick_keyframe(self, ray_origin, ray_direction, max_distance: float = 2.0) -> int | None:
+        """The keyframe nearest to a click ray (within ``max_distance`` m of it, in front)."""
+        o = np.asarray(ray_origin, float)
+        d = np.asarray(ray_direction, float)
+        d = d / np.linalg.norm(d)
+        rel = self.model.poses[:, :3, 3] - o
+        along = rel @ d
+        dist = np.linalg.norm(rel - along[:, None] * d, axis=1)
+        dist[along <= 0] = np.inf
+        k = int(np.argmin(dist))
+        return k if dist[k] <= max_distance else None
+
     def propose(self, a: int, b: int) -> LoopProposal:
         self.view.proposal = self.model.propose_loop(a, b)
         return self.view.proposal
