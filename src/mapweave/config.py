@@ -221,7 +221,9 @@ class MissionConfig(Section):
     place_min_similarity: float = Field(0.9, ge=-1, le=1,
                                         description="place descriptor cosine to pair")
     max_registrations: int = Field(24, ge=1, description="registrations per agent pair")
-    overlap_m: float = Field(10.0, gt=0, description="true overlap: keyframes this close (m)")
+    overlap_m: float = Field(15.0, gt=0, description="true overlap: keyframes this close (m)")
+    min_feature_inliers: int = Field(8, ge=3, description="inter-agent FPFH inliers to accept")
+    min_fitness: float = Field(0.45, ge=0, le=1, description="inter-agent cloud fitness to accept")
 
 
 class SimConfig(Section):
@@ -233,8 +235,8 @@ class SimConfig(Section):
     duration: float = Field(60.0, ge=0.2, description="seconds per agent")
     lidar: str | None = Field(None, description="vlp16 | hdl64 | os1-64 | mid360; None = the "
                               "scenario's default")
-    camera_width: int = Field(640, ge=16, description="image width (px)")
-    camera_height: int = Field(480, ge=16, description="image height (px)")
+    camera_width: int = Field(512, ge=16, description="image width (px)")
+    camera_height: int = Field(384, ge=16, description="image height (px)")
     camera_hfov_deg: float = Field(80.0, gt=10, lt=170, description="horizontal field of view")
     camera_rate: float = Field(10.0, gt=0, description="frames per second (<= LiDAR rate)")
     camera_offset: float = Field(0.023, ge=0, lt=0.1, description="camera stamp - sweep stamp")

@@ -251,7 +251,9 @@ class MissionPipeline(AgentPipeline):
         from mapweave.fusion.keyframe_registration import KeyframeRegistration
 
         t0 = time.perf_counter()
-        reg = KeyframeRegistration.from_config(self.cfg.fusion)
+        m = self.cfg.mission  # inter-agent acceptance (single scans overlap less than loops)
+        reg = KeyframeRegistration.from_config(self.cfg.fusion.model_copy(update={
+            "min_feature_inliers": m.min_feature_inliers, "min_fitness": m.min_fitness}))
         by = {a.agent: a for a in agents}
         lm_cache = {a.agent: keyframe_landmarks(a, self.cfg.mission.landmark_range_m)
                     for a in agents}
@@ -294,16 +296,21 @@ class MissionPipeline(AgentPipeline):
 
     # ----------------------------------------------------------------- maps
     def _render(self, agents, sol) -> dict:
-        """Each agent's submaps merged under its optimised poses, in its own origin frame."""
-        from mapweave.fusion.em_fusion import VoxelMapArrays
+        """Each agent's occupied submap voxels under its optimised poses, in its own origin
+        frame, snapped to its lattice (of voxels sharing a cell the most occupied one stays:
+        overlapping submaps are not evidence-summed as ``SubmapCollection.merge`` would, which
+        costs seconds per million free voxels)."""
+        from mapweave.fusion.em_fusion import EMVoxelFusion, VoxelMapArrays
 
         t0 = time.perf_counter()
         out = {}
         for a in agents:
             T_go = sol.T_global_origin[a.agent]
             poses = {k: inv(T_go) @ sol.poses[(a.agent, k)] for k in range(len(a.poses))}
-            q = a.submaps().merge(poses).occupied()
-            out[a.agent] = VoxelMapArrays(q.centers, q.occupancy, q.probabilities)
+            r = a.submaps().render(poses)
+            snap = EMVoxelFusion(voxel=a.submaps().voxel_size)
+            out[a.agent] = snap.to_lattice(VoxelMapArrays(r.points, r.occupancy,
+                                                          r.probabilities), np.eye(4))
         self.mtimer["render"] = time.perf_counter() - t0
         return out
 
