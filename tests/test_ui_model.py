@@ -120,3 +120,32 @@ def test_optimize_few_hundred_frames_is_interactive():
     assert time.perf_counter() - t0 < 2.0
     dt, _ = pose_distance(inv(m.poses[0]) @ m.poses[299], T)
     assert dt < 0.05
+
+
+def test_session_written_by_the_pipeline_writer(tmp_path):
+    """A folder from mapweave.session.write_session (what `mapweave map` writes) loads as is."""
+    from mapweave.config import MapweaveConfig
+    from mapweave.pipeline import AgentResult
+    from mapweave.session import write_session
+    from mapweave.types import Keyframe, Scan, Trajectory
+
+    gt = ui_world.circle_poses(6)
+    odo = ui_world.drifted(gt, yaw_per_frame=0.02)
+    clouds, _, inten = ui_world.scans(gt)
+    stamps = ui_world.STAMP0 + np.arange(6) * 0.1
+    kfs = [Keyframe(index=i, stamp=stamps[i], T_world_lidar=odo[i],
+                    scan=Scan(stamps[i], clouds[i], intensity=inten[i])) for i in range(6)]
+    res = AgentResult(agent="r1", input_path=tmp_path / "in", kind="point-files",
+                      trajectory=Trajectory(stamps, odo), keyframes=kfs,
+                      keyframe_frames=list(range(6)), submaps=None, landmarks=[],
+                      diagnostics=[], timings={}, ground_truth=Trajectory(stamps, gt),
+                      wall_s=0.1)
+    folder = write_session(tmp_path / "S", res, MapweaveConfig())
+    fs = load_frames(folder)
+    assert fs.agent == "r1" and len(fs) == 6
+    np.testing.assert_allclose(fs.poses, odo, atol=1e-9)
+    np.testing.assert_array_equal(fs.points[2], clouds[2])
+    m = EditModel(fs)
+    ate0 = m.ate_rmse()
+    m.accept(m.propose_loop(0, 5))
+    assert m.ate_rmse() < ate0
