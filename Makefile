@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: install demo test test-quick bench lint format clean constraints
+.PHONY: install demo test test-quick test-deps bench lint format clean constraints
 
 $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -17,6 +17,9 @@ install: $(STAMP)  ## create ./.venv and install mapweave with its dev extras (p
 
 demo: $(STAMP)  ## run the main job on the embedded default scenario
 	$(BIN)/mapweave demo
+
+test-deps:  ## system packages for the browser tests (Debian chromium; needs root + apt)
+	bash scripts/install-test-deps.sh
 
 test: $(STAMP)  ## the whole test suite
 	$(BIN)/python -m pytest -n 2 $(PYTEST_ARGS)
