@@ -12,10 +12,11 @@ mostly changes nothing and smoothing slightly blurs small text, so the CLI offer
 ``--no-preprocess`` and the bench measures both ways.
 
 Measured (bench/bench_perception.py, rapidocr PP-OCRv6): on the real sign photos the defaults
-read 19/19 of the obvious words against 18/19 without; on the ICDAR street photos recall is
-unchanged (0.52) and precision slightly higher (0.65 vs 0.61); on simulator-like dim frames
-(indoor light, capped auto-exposure, read noise) OCR already reads every sign without it, so
-preprocessing adds nothing there but ~0.2 s per 1280x720 frame. Global equalisation *hurts* on
+read 19/19 of the obvious words against 18/19 without; on the ten ICDAR street photos text
+detection recall is unchanged overall (11/21 regions either way: one gained, one lost); on
+simulator-like dim frames (indoor light, capped auto-exposure, read noise) OCR already reads
+every sign without it, so preprocessing adds nothing there but its cost (0.1 s per 1280x720
+frame measured on the loaded 2-core machine). Global equalisation *hurts* on
 dim, noisy frames (it stretches the noise with the text: 4/16 signs read vs 16/16 in a trial on
 14 px text), which is why CLAHE is the default.
 """
