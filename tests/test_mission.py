@@ -16,7 +16,10 @@ import pytest
 from mapweave.cli import main
 from mapweave.config import MapweaveConfig
 from mapweave.errors import InputError
-from mapweave.geometry import inv, pose_distance
+from mapweave.fusion.em_fusion import EMVoxelFusion, VoxelMapArrays
+from mapweave.fusion.messages import MapMessage, encode_message
+from mapweave.geometry import inv, make_pose, pose_distance, so3_exp
+from mapweave.global_map import GlobalMap
 from mapweave.io.trajectory import read_tum
 
 ROUTES = {"uav0": [(0, 0, 0.2), (0, 0, 4), (14, 0, 5)],
@@ -24,26 +27,10 @@ ROUTES = {"uav0": [(0, 0, 0.2), (0, 0, 4), (14, 0, 5)],
 
 
 def tiny_mission(out: Path, duration: float = 4.0) -> Path:
-    """Write a 2-agent mission folder (same layout as ``mapweave simulate``) at ``out``."""
-    from mapweave.io.atomic import atomic_write_text
-    from mapweave.io.ros2_writer import Ros2BagWriter
-    from mapweave.sim.agent import AgentRecorder
-    from mapweave.sim.mission import T0, MissionSpec, sensors_for
-    from mapweave.sim.scenarios import build_scene
-    from mapweave.sim.trajectory import SplineTrajectory
+    """A 2-agent mission folder (``mapweave simulate``'s layout) of the routes above."""
+    from mapweave.commands.demo import simulate_routes
 
-    spec = MissionSpec(duration=duration, camera_width=320, camera_height=240, agents=2)
-    scene = build_scene("urban-canyon", 0)
-    for i, (name, wp) in enumerate(ROUTES.items()):
-        traj = SplineTrajectory.from_route(np.array(wp, float), 3.0, duration)
-        rec = AgentRecorder(scene.world, traj, sensors_for(scene, spec), seed=0, index=i, t0=T0)
-        with Ros2BagWriter(out / name / "bag", storage="mcap") as bag:
-            gt = rec.record(bag, None)
-        rec.write_ground_truth(out / name, gt)
-    atomic_write_text(out / "mission.json", json.dumps(
-        {"format_version": 1, "scenario": "urban-canyon", "seed": 0,
-         "agents": [{"name": n, "bag": f"{n}/bag"} for n in ROUTES]}))
-    return out
+    return simulate_routes(out, list(ROUTES.values()), duration)
 
 
 def mission_config() -> MapweaveConfig:
@@ -82,6 +69,7 @@ def _true_relative(mission: Path) -> np.ndarray:
     return inv(T[0]) @ T[1]
 
 
+@pytest.mark.slow
 def test_relative_transform_recovered(fused, mission):
     assert not fused.unanchored
     est = inv(fused.T_global_origin["uav0"]) @ fused.T_global_origin["uav1"]
@@ -89,17 +77,20 @@ def test_relative_transform_recovered(fused, mission):
     assert dt < 0.2 and np.rad2deg(dr) < 1.0
 
 
+@pytest.mark.slow
 def test_bytes_exchanged_below_two_percent(fused):
     for a in fused.agents:
         assert fused.bytes_sent[a.agent] <= 0.02 * a.raw_bytes
 
 
+@pytest.mark.slow
 def test_matching_saves_registrations_and_keeps_overlaps(fused):
     m = fused.matchings[0]
     assert len(m.pairs) <= m.exhaustive
     assert m.true_overlaps is not None and m.kept_overlaps >= 1
 
 
+@pytest.mark.slow
 def test_duplicate_and_lost_messages_do_not_corrupt(sessions, fused):
     from mapweave.mission import MissionPipeline
 
@@ -122,6 +113,7 @@ def test_duplicate_and_lost_messages_do_not_corrupt(sessions, fused):
     assert len(res.global_map) == len(res.local_maps["uav0"].centers) or len(res.global_map) > 0
 
 
+@pytest.mark.slow
 def test_false_matches_do_not_bend_trajectories(sessions, fused):
     """20 % false inter-agent edges (random poses) move the optimised keyframes <= 0.1 m."""
     from mapweave.geometry import make_pose, so3_exp
@@ -145,9 +137,8 @@ def test_false_matches_do_not_bend_trajectories(sessions, fused):
     assert max(moved) <= 0.1
 
 
+@pytest.mark.slow
 def test_global_map_save_load_and_incremental(sessions, tmp_path):
-    from mapweave.fusion.em_fusion import EMVoxelFusion
-    from mapweave.global_map import GlobalMap
     from mapweave.mission import MissionPipeline
 
     first = MissionPipeline(mission_config()).run_mission(sessions[:1])
@@ -159,6 +150,7 @@ def test_global_map_save_load_and_incremental(sessions, tmp_path):
     assert back.version == both.global_map.version and len(back) == len(both.global_map)
 
 
+@pytest.mark.slow
 def test_mismatched_label_sets_rejected(sessions, tmp_path):
     import shutil
 
@@ -180,6 +172,7 @@ def test_non_session_folder_rejected(tmp_path):
         MissionPipeline(mission_config()).run_mission([tmp_path])
 
 
+@pytest.mark.slow
 def test_fuse_and_register_cli(sessions, tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["fuse", *map(str, sessions), "--out", str(out)]) == 0
@@ -191,3 +184,104 @@ def test_fuse_and_register_cli(sessions, tmp_path, capsys):
     doc = json.loads(capsys.readouterr().out)
     assert np.asarray(doc["T_tgt_src"]).shape == (4, 4) and 0 <= doc["fitness"] <= 1
     assert main(["fuse", str(tmp_path), "--out", str(tmp_path / "x")]) == 2
+
+
+# ------------------------------------------------------------------ fast: synthetic maps
+def _wall(labels_true: int, wrong: float, seed: int, n: int = 40) -> VoxelMapArrays:
+    """A 0.2 m voxel wall (n x n) of class ``labels_true``, a ``wrong`` fraction labelled 0."""
+    rng = np.random.default_rng(seed)
+    ij = np.stack(np.meshgrid(np.arange(n), np.arange(n)), -1).reshape(-1, 2)
+    c = np.column_stack([ij * 0.2 + 0.1, np.full(len(ij), 0.1)])
+    p = np.full((len(c), 4), 0.1, np.float32)
+    p[:, labels_true] = 0.7
+    bad = rng.random(len(c)) < wrong  # a wrong, less confident label: 0.5 vs 0.3 for the truth
+    p[bad, 0], p[bad, labels_true] = 0.5, 0.3
+    return VoxelMapArrays(c, np.full(len(c), 0.8), p)
+
+
+def _msg(agent: str, seq: int, v: VoxelMapArrays) -> bytes:
+    return encode_message(MapMessage(agent, seq, 0.2, v))
+
+
+def test_global_map_fuses_in_arrival_order_and_counts_versions():
+    T = make_pose(so3_exp([0, 0, 0.0]), [0.0, 0, 0])
+    gm = GlobalMap(EMVoxelFusion(voxel=0.2))
+    assert gm.receive(_msg("a", 0, _wall(2, 0.2, 0)), np.eye(4))
+    assert gm.receive(_msg("b", 0, _wall(2, 0.2, 1)), T)
+    assert gm.order == ["a", "b"] and gm.version == 2 and len(gm) == 1600
+    # two maps, 20 % wrong each, independent errors: fused accuracy beats both (~0.96)
+    acc = np.mean(gm.voxels.labels == 2)
+    assert acc > 0.9
+
+
+def test_global_map_ignores_duplicate_old_and_corrupt_messages():
+    gm = GlobalMap(EMVoxelFusion(voxel=0.2))
+    a1, b1 = _msg("a", 1, _wall(2, 0.2, 0)), _msg("b", 0, _wall(2, 0.2, 1))
+    gm.receive(a1, np.eye(4))
+    gm.receive(b1, np.eye(4))
+    ref = gm.voxels.class_probs.copy()
+    bad = bytearray(b1)
+    bad[40] ^= 0xFF
+    assert not gm.receive(a1, np.eye(4))  # duplicate
+    assert not gm.receive(_msg("a", 0, _wall(3, 0.0, 5)), np.eye(4))  # older snapshot
+    assert not gm.receive(bytes(bad), np.eye(4))  # corrupt
+    assert gm.version == 2 and np.array_equal(gm.voxels.class_probs, ref)
+    assert gm.receiver.stats.duplicates == 2 and gm.receiver.stats.corrupt == 1
+
+
+def test_global_map_rebuilds_when_an_agent_moves_and_survives_save_load(tmp_path):
+    gm = GlobalMap(EMVoxelFusion(voxel=0.2))
+    gm.receive(_msg("a", 0, _wall(2, 0.0, 0)), np.eye(4))
+    gm.receive(_msg("b", 0, _wall(2, 0.0, 1)), make_pose(t=[0, 0, 2.0]))  # a second wall
+    assert len(gm) == 3200
+    assert gm.replace_transforms({"b": np.eye(4)})  # re-optimised: b lies on a
+    assert len(gm) == 1600 and gm.order == ["a", "b"]
+    assert not gm.replace_transforms({"b": np.eye(4)})
+    gm.save(tmp_path)
+    back = GlobalMap.load(tmp_path, EMVoxelFusion(voxel=0.2))
+    assert back.version == gm.version and np.allclose(back.voxels.centers, gm.voxels.centers)
+    (tmp_path / "messages" / "b.mwmp").write_bytes(b"MWMP broken")
+    with pytest.raises(InputError, match="corrupt"):
+        GlobalMap.load(tmp_path, EMVoxelFusion(voxel=0.2))
+
+
+def test_fuse_cli_rejects_non_session(tmp_path):
+    (tmp_path / "junk").mkdir()
+    assert main(["fuse", str(tmp_path / "junk"), "--out", str(tmp_path / "out")]) == 2
+    assert not (tmp_path / "out").exists()
+
+
+def test_register_cli_on_scan_files(tmp_path, capsys):
+    """A scan and the same scan moved by a known pose: T_tgt_src recovered."""
+    from mapweave.io.ply import write_ply
+
+    rng = np.random.default_rng(0)
+    # an L-shaped corner with a box: enough structure for FPFH
+    g = rng.uniform(0, 10, (6000, 2))
+    pts = np.concatenate([np.column_stack([g[:2000, 0], g[:2000, 1], np.zeros(2000)]),
+                          np.column_stack([g[2000:4000, 0], np.zeros(2000), g[2000:4000, 1] / 3]),
+                          np.column_stack([np.zeros(2000), g[4000:, 0], g[4000:, 1] / 3]),
+                          rng.uniform([4, 4, 0], [6, 5, 1.5], (1500, 3))])
+    T = make_pose(so3_exp([0, 0, 0.3]), [0.8, -0.5, 0.0])
+    moved = (pts - T[:3, 3]) @ T[:3, :3]  # tgt = T @ src  => src = T^-1 tgt
+    for name, p in (("src", moved), ("tgt", pts)):
+        write_ply(tmp_path / f"{name}.ply", {k: p[:, i].astype(np.float32)
+                                             for i, k in enumerate("xyz")})
+    assert main(["register", str(tmp_path / "src.ply"), str(tmp_path / "tgt.ply"),
+                 "--method", "geometric", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    dt, dr = pose_distance(np.asarray(doc["T_tgt_src"]), T)
+    assert dt < 0.1 and dr < np.deg2rad(1.0)
+    assert main(["register", str(tmp_path / "src.ply"), str(tmp_path / "tgt.ply"),
+                 "--method", "nope"]) == 2
+
+
+@pytest.mark.slow
+def test_demo_quick_end_to_end(tmp_path):
+    out = tmp_path / "demo"
+    assert main(["demo", "--quick", "--agents", "2", "--out", str(out)]) == 0
+    doc = json.loads((out / "summary.json").read_text())
+    assert (out / "report.html").is_file() and (out / "map.ply").is_file()
+    rows = doc["metrics"]["fusion"]["agents"]
+    assert len(rows) == 2 and all(r["global_ate_m"] <= 1.5 * max(r["odometry_ate_m"], 0.01)
+                                  for r in rows)
