@@ -149,3 +149,30 @@ def test_session_written_by_the_pipeline_writer(tmp_path):
     ate0 = m.ate_rmse()
     m.accept(m.propose_loop(0, 5))
     assert m.ate_rmse() < ate0
+
+
+def test_two_agents_joined_by_an_inter_agent_edge():
+    """Agent b's frames are in its own origin; one accepted link places it in a's world."""
+    from mapweave.ui.frames import merge_frame_sets
+
+    gt_a = ui_world.circle_poses(12)
+    off = ui_world.rotz(np.deg2rad(6.0))
+    off[:3, 3] = [0.6, -0.4, 0.0]
+    gt_b = gt_a[:8] @ off  # b drives a similar arc from a nearby start
+    clouds_a, _, ia = ui_world.scans(gt_a)
+    clouds_b, _, ib = ui_world.scans(gt_b, seed=2)
+    odo_b = inv(gt_b[0]) @ gt_b  # b's odometry frame: its own first pose
+    a = FrameSet("a", np.arange(12.0), gt_a, clouds_a, ia)
+    b = FrameSet("b", 100 + np.arange(8.0), odo_b, clouds_b, ib)
+    fs = merge_frame_sets([a, b])
+    assert fs.agents == ["a", "b"] and len(fs) == 20 and fs.frame_of_node(("b", 3)) == 15
+    m = EditModel(fs)
+    # before: b sits at a's origin frame, ~6.5 m from where it belongs
+    err0 = np.linalg.norm(m.poses[12][:3, 3] - gt_b[0][:3, 3])
+    p = m.propose_loop(0, 12)
+    eid = m.accept(p)
+    assert m.graph.edges[eid].kind == EdgeKind.INTER_AGENT
+    errs = [pose_distance(m.poses[12 + k], gt_b[k])[0] for k in range(8)]
+    assert err0 > 3.0 and max(errs) < 0.05, (err0, errs)
+    with pytest.raises(InputError):
+        merge_frame_sets([a, a])

@@ -1,7 +1,8 @@
 """``mapweave ui SESSION``: the browser app (viser) to fix poses, add loop closures, label the map.
 
-SESSION is a session folder (``mapweave map``) or any reader input with poses: a KITTI /
-SemanticKITTI sequence (poses.txt), or a PCD/PLY folder with ``--poses FILE`` (TUM/KITTI).
+SESSION is a session folder (``mapweave map``; several, one per agent, for a multi-agent
+correction) or any reader input with poses: a KITTI / SemanticKITTI sequence (poses.txt),
+or a PCD/PLY folder with ``--poses FILE`` (TUM/KITTI).
 Serves on 127.0.0.1 unless ``--host`` names another interface. Edits are saved into the
 session folder (``ui_edits.json``, ``ui_labels.npz``) or, for other inputs, beside them in
 ``INPUT.mapweave-edits/``. See docs/ui.md.
@@ -20,8 +21,9 @@ def register(app: typer.Typer) -> None:
 
 
 def ui(
-    session: Annotated[Path, typer.Argument(
-        metavar="SESSION", help="Session folder, KITTI sequence or PCD/PLY folder.")],
+    session: Annotated[list[Path], typer.Argument(
+        metavar="SESSION...",
+        help="Session folder(s) (one per agent), a KITTI sequence or a PCD/PLY folder.")],
     port: Annotated[int, typer.Option(help="Port to serve on.")] = 8080,
     host: Annotated[str, typer.Option(
         help="Interface to bind (127.0.0.1 = this machine only).")] = "127.0.0.1",
@@ -33,6 +35,9 @@ def ui(
     export_dir: Annotated[Path | None, typer.Option(
         help="Where 'Export dataset' writes the SemanticKITTI folder.")] = None,
     every: Annotated[int, typer.Option(help="Use every n-th scan of a reader input.")] = 1,
+    edits: Annotated[Path | None, typer.Option(
+        help="Folder for saved edits (default: the session, or INPUT.mapweave-edits).")
+    ] = None,
 ) -> None:
     """Serve the pose-graph / labelling app in the browser."""
     import time
@@ -40,7 +45,7 @@ def ui(
     from mapweave.ui.app import serve
 
     server, app = serve(session, host=host, port=port, poses=poses, labelset=labelset,
-                        export_dir=export_dir, every=every)
+                        export_dir=export_dir, every=every, edits=edits)
     n = len(app.ctl.model.frames)
     typer.echo(f"mapweave ui: {n} frames, {len(app.ctl.model.labels)} points; "
                f"open http://{host}:{server.get_port()} (Ctrl-C to stop)")

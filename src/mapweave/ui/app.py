@@ -176,7 +176,9 @@ class MapweaveApp:
         scene.add_point_cloud("/keyframes", P.astype(np.float32), (255, 200, 0),
                               point_size=0.35, point_shape="circle")
         for kind, color in EDGE_COLORS.items():
-            segs = [(P[e.a[1]], P[e.b[1]]) for e in self.ctl.model.edges() if e.kind == kind]
+            f = self.ctl.model.frames
+            segs = [(P[f.frame_of_node(e.a)], P[f.frame_of_node(e.b)])
+                    for e in self.ctl.model.edges() if e.kind == kind]
             old = self._edges.pop(kind, None)
             if old is not None:
                 old.remove()
@@ -205,18 +207,26 @@ def camera_of(client) -> CameraView:
     return CameraView.from_wxyz(cam.wxyz, cam.position, cam.fov, cam.aspect)
 
 
-def build_controller(path: str | Path, *, poses: str | Path | None = None,
-                     labelset: str | None = None, every: int = 1):
-    """Frames of ``path`` + saved edits (when present) -> (controller, label set, save dir)."""
+def build_controller(path: str | Path | list, *, poses: str | Path | None = None,
+                     labelset: str | None = None, every: int = 1,
+                     edits: str | Path | None = None):
+    """Frames of ``path`` (one or several agents' inputs) + saved edits (when present).
+
+    Returns (controller, label set, save dir). Edits are kept in the session folder of a
+    single session, else in ``edits`` or ``<first input>.mapweave-edits``.
+    """
     from mapweave.labels import load_labelset
     from mapweave.session import is_session
     from mapweave.ui.edits import EditModel
     from mapweave.ui.export import load_edits
-    from mapweave.ui.frames import load_frames
+    from mapweave.ui.frames import load_frames, merge_frame_sets
 
-    path = Path(path)
-    frames = load_frames(path, poses=poses, every=every)
-    save_dir = path if is_session(path) else path.with_name(path.name + ".mapweave-edits")
+    paths = [Path(p) for p in (path if isinstance(path, list | tuple) else [path])]
+    frames = merge_frame_sets([load_frames(p, poses=poses, every=every) for p in paths])
+    first = paths[0]
+    save_dir = Path(edits) if edits else (
+        first if len(paths) == 1 and is_session(first)
+        else first.with_name(first.name + ".mapweave-edits"))
     doc, labels = load_edits(save_dir) if save_dir.is_dir() else (None, None)
     model = EditModel.restore(frames, doc, labels)
     ls = load_labelset(labelset or frames.labelset or "semantickitti")
@@ -224,13 +234,15 @@ def build_controller(path: str | Path, *, poses: str | Path | None = None,
     return ctl, ls, save_dir
 
 
-def serve(path: str | Path, *, host: str = "127.0.0.1", port: int = 8080,
+def serve(path: str | Path | list, *, host: str = "127.0.0.1", port: int = 8080,
           poses: str | Path | None = None, labelset: str | None = None,
-          export_dir: str | Path | None = None, every: int = 1):
+          export_dir: str | Path | None = None, every: int = 1,
+          edits: str | Path | None = None):
     """Starts the viser server with the app on it; returns (server, app)."""
     import viser
 
-    ctl, ls, save_dir = build_controller(path, poses=poses, labelset=labelset, every=every)
+    ctl, ls, save_dir = build_controller(path, poses=poses, labelset=labelset, every=every,
+                                         edits=edits)
     server = viser.ViserServer(host=host, port=port, verbose=False)
     server.gui.configure_theme(control_width="large")
     if len(ctl.model.frames):

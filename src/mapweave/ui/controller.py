@@ -25,6 +25,10 @@ log = logging.getLogger(__name__)
 UNLABELLED_RGB = (196, 160, 110)  # tan: distinct from the built-in sets' greys
 
 
+AGENT_RGB = np.array([[230, 120, 30], [40, 120, 230], [60, 180, 75], [200, 50, 160],
+                      [120, 90, 40], [0, 170, 170]], np.uint8)
+
+
 class ColorBy(StrEnum):
     CLASS = "class"
     AGENT = "agent"
@@ -113,7 +117,10 @@ class AppController:
             out[ok] = self.lut[lab[ok]]
             return out
         if cb is ColorBy.AGENT:
-            return np.tile(np.array([[230, 120, 30]], np.uint8), (len(idx), 1))
+            f = m.frames
+            agent_id = np.array([f.agents.index(a) for a in f.frame_agent])
+            per_point = np.repeat(agent_id, f.sizes)[idx]
+            return AGENT_RGB[per_point % len(AGENT_RGB)]
         if cb is ColorBy.HEIGHT:
             v = self.xyz()[idx, 2]
         else:

@@ -68,9 +68,14 @@ class EditModel:
                  registration: RegistrationParams | None = None) -> None:
         self.frames = frames
         self.reg = registration or RegistrationParams()
-        self.graph = graph or MultiAgentPoseGraph(robust="none")
-        if frames.agent not in self.graph.agents:
-            self.graph.add_agent(frames.agent, frames.poses)
+        # min_support=1: one accepted inter-agent edge is enough to attach an agent
+        self.graph = graph or MultiAgentPoseGraph(robust="none", min_support=1)
+        for agent in frames.agents:
+            if agent not in self.graph.agents:
+                self.graph.add_agent(agent, frames.poses[frames.frames_of(agent)])
+        if set(self.graph.agents) != set(frames.agents):
+            raise InputError(f"saved pose graph has agents {sorted(self.graph.agents)}, the "
+                             f"input {sorted(frames.agents)}", field="graph.agents")
         self.poses = frames.poses.copy()
         self.labels = LabelStore(frames.sizes, frames.labels)
         self.undo_stack: list[Edit] = []
@@ -84,7 +89,7 @@ class EditModel:
         """A model resumed from :func:`mapweave.ui.export.load_edits` output."""
         graph = None
         if doc is not None:
-            graph = MultiAgentPoseGraph(robust="none")
+            graph = MultiAgentPoseGraph(robust="none", min_support=1)
             graph.load_dict(doc["graph"])
         if labels is not None:
             frames.labels = labels
@@ -97,21 +102,33 @@ class EditModel:
     def node(self, i: int) -> tuple[str, int]:
         if not 0 <= i < len(self.frames):
             raise InputError(f"frame {i} out of range (0..{len(self.frames) - 1})", field="frame")
-        return (self.frames.agent, int(i))
+        return (self.frames.frame_agent[i], int(self.frames.local_index[i]))
 
     def edges(self) -> list[PoseEdge]:
         return sorted(self.graph.edges.values(), key=lambda e: e.id)
 
-    def propose_loop(self, a: int, b: int) -> LoopProposal:
-        """Registers frame b's cloud onto frame a's, starting from their current relative pose."""
+    def propose_loop(self, a: int, b: int, global_init: bool | None = None) -> LoopProposal:
+        """Registers frame b's cloud onto frame a's, starting from their current relative pose.
+
+        With ``global_init`` (default: when a and b belong to agents not yet linked, whose
+        relative placement is unknown) the start comes from geometry-only global
+        registration (:class:`mapweave.fusion.global_registration.GlobalRegistration`, FPFH +
+        RANSAC) instead of the current poses.
+        """
         from mapweave.fusion.cloud import alignment_fitness, gicp_refine
 
-        self.node(a), self.node(b)
+        na, nb = self.node(a), self.node(b)
         if a == b:
             raise InputError("a loop closure needs two different frames", field="frame")
         T0 = inv(self.poses[a]) @ self.poses[b]
         tgt = self.frames.points[a].astype(np.float64)
         src = self.frames.points[b].astype(np.float64)
+        if global_init is None:
+            global_init = na[0] != nb[0] and not self._linked(na[0], nb[0])
+        if global_init:
+            from mapweave.fusion.global_registration import GlobalRegistration
+
+            T0 = GlobalRegistration().register(src, tgt).T_tgt_src
         T, ok = gicp_refine(tgt, src, T0, downsample=self.reg.downsample,
                             max_correspondence=self.reg.max_correspondence,
                             max_iterations=self.reg.max_iterations)
@@ -119,9 +136,15 @@ class EditModel:
         dt, dr = pose_distance(T0, T)
         return LoopProposal(a, b, T, T0, fit.fitness, fit.inlier_rmse, ok, dt, dr)
 
+    def _linked(self, x: str, y: str) -> bool:
+        return any({e.a[0], e.b[0]} == {x, y} for e in self.graph.edges.values())
+
     def accept(self, p: LoopProposal) -> int:
         """Adds the proposal as a manual edge; returns its id."""
         edge = PoseEdge(self.node(p.a), self.node(p.b), p.T_a_b, EdgeKind.MANUAL)
+        if edge.a[0] != edge.b[0]:
+            edge.kind = EdgeKind.INTER_AGENT
+            edge.sigma_t, edge.sigma_r = self.graph.odom_sigmas  # trusted like odometry
         self.apply(Edit("add_edge", edge=edge, description=f"loop {p.a}-{p.b}"))
         return edge.id
 
@@ -137,8 +160,7 @@ class EditModel:
 
         t0 = time.perf_counter()
         res = self.graph.optimize()
-        agent = self.frames.agent
-        self.poses = np.array([res.poses[(agent, k)] for k in range(len(self.frames))])
+        self.poses = np.array([res.poses[self.node(i)] for i in range(len(self.frames))])
         self.last_optimize_s = time.perf_counter() - t0
 
     # -- labels -----------------------------------------------------------------------------
@@ -199,15 +221,20 @@ class EditModel:
 
     # -- evaluation -------------------------------------------------------------------------
     def ate_rmse(self) -> float | None:
-        """ATE RMSE (m, SE(3)-aligned) of the current frame poses against the ground truth."""
-        gt = self.frames.ground_truth
-        if gt is None:
-            return None
+        """ATE RMSE (m) of the current frame poses against ground truth, over all agents.
+
+        Each agent is SE(3)-aligned to its own ground truth (evo's convention), so this does
+        not measure how well agents are placed relative to each other.
+        """
         from mapweave.eval.trajectory import ate
         from mapweave.types import Trajectory
 
-        res = ate(gt, Trajectory(self.frames.stamps, self.poses), max_diff=0.02)
-        return float(res.stats.rmse)
+        sse = count = 0.0
+        for agent, gt in self.frames.ground_truths.items():
+            idx = self.frames.frames_of(agent)
+            res = ate(gt, Trajectory(self.frames.stamps[idx], self.poses[idx]), max_diff=0.02)
+            sse, count = sse + res.stats.sse, count + res.stats.count
+        return float(np.sqrt(sse / count)) if count else None
 
 
 @dataclass

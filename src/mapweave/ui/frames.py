@@ -35,6 +35,8 @@ class FrameSet:
     source: Path | None = None
     kind: str = "session"
     extra: dict = field(default_factory=dict)
+    frame_agent: list[str] | None = None
+    ground_truths: dict[str, Trajectory] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.stamps = np.asarray(self.stamps, dtype=np.float64).reshape(-1)
@@ -45,13 +47,52 @@ class FrameSet:
                              f"{len(self.points)} clouds (must be equal)", field="frames")
         if n == 0:
             raise InputError("frame set has no frames", field="frames")
+        if self.frame_agent is None:
+            self.frame_agent = [self.agent] * n
+        if self.ground_truth is not None and not self.ground_truths:
+            self.ground_truths = {self.agent: self.ground_truth}
+        names = np.array(self.frame_agent)
+        self.local_index = np.zeros(n, dtype=np.int64)
+        for a in self.agents:
+            sel = np.flatnonzero(names == a)
+            self.local_index[sel] = np.arange(len(sel))
 
     def __len__(self) -> int:
         return len(self.stamps)
 
     @property
+    def agents(self) -> list[str]:
+        """Agent names in order of first appearance."""
+        return list(dict.fromkeys(self.frame_agent))
+
+    def frames_of(self, agent: str) -> np.ndarray:
+        return np.flatnonzero(np.array(self.frame_agent) == agent)
+
+    def frame_of_node(self, node: tuple[str, int]) -> int:
+        return int(self.frames_of(node[0])[node[1]])
+
+    @property
     def sizes(self) -> np.ndarray:
         return np.array([len(p) for p in self.points], dtype=np.int64)
+
+
+def merge_frame_sets(sets: list[FrameSet]) -> FrameSet:
+    """Several agents' frames as one set (each keeps its agent name; names must differ)."""
+    if len(sets) == 1:
+        return sets[0]
+    names = [a for s in sets for a in s.agents]
+    if len(set(names)) != len(names):
+        raise InputError(f"agent names repeat across inputs ({', '.join(names)})", field="agent")
+    gts = {a: t for s in sets for a, t in s.ground_truths.items()}
+    labels = None
+    if all(s.labels is not None for s in sets):
+        labels = [lab for s in sets for lab in s.labels]
+    return FrameSet(sets[0].agent, np.concatenate([s.stamps for s in sets]),
+                    np.concatenate([s.poses for s in sets]),
+                    [p for s in sets for p in s.points], [i for s in sets for i in s.intensity],
+                    labels=labels, labelset=sets[0].labelset, source=sets[0].source,
+                    kind=sets[0].kind, frame_agent=[a for s in sets for a in s.frame_agent],
+                    ground_truths=gts)
 
 
 def load_frames(path: str | Path, *, poses: str | Path | None = None,
