@@ -45,7 +45,7 @@ def _sensor_rows() -> list[dict]:
         rays = len(model.rays(0, rng)[0])
         rows.append(result(f"sim.lidar_sweep {name} ({rays} rays, {n} returns)", dt, "s",
                            "target (well under 1 s)", 1.0))
-    for w, h in ((640, 480), (320, 240)):
+    for w, h in ((640, 480), (512, 384), (320, 240)):
         cam = pinhole(w, h, 80.0, default_T_cam_lidar())
         rays = pixel_rays(cam)
         T = poses(np.array([20.0]))[0] @ inv(cam.T_cam_lidar)
@@ -88,5 +88,5 @@ def run(quick: bool) -> list[dict]:
                              duration=4.0, camera_width=320, camera_height=240))
     rows[-1]["note"] += f"; first call incl. numba compile/cache load: {warm:.1f} s"
     if not quick:
-        rows.append(_mission_row("sim.mission default (3 agents x 60 s, 640x480)", 180.0))
+        rows.append(_mission_row("sim.mission default (3 agents x 60 s, 512x384)", 180.0))
     return rows

@@ -49,8 +49,8 @@ class MissionSpec:
     seed: int = 0
     duration: float = 60.0
     lidar: str | None = None  # None: the scenario's default
-    camera_width: int = 640
-    camera_height: int = 480
+    camera_width: int = 512
+    camera_height: int = 384
     camera_hfov_deg: float = 80.0
     camera_rate: float = 10.0
     camera_offset: float = 0.023
