@@ -125,3 +125,26 @@ def test_cli_help():
 
     r = CliRunner().invoke(app, ["ui", "--help"])
     assert r.exit_code == 0 and "--host" in r.output and "127.0.0.1" in r.output
+
+
+def test_two_sessions_served_together(session, tmp_path):
+    from mapweave.ui.app import serve
+    from mapweave.ui.controller import AGENT_RGB
+
+    folder, _ = session
+    ui_world.write_session(tmp_path / "s2", n=5, agent="uav1")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    server, app = serve([folder, tmp_path / "s2"], port=port)
+    try:
+        f = app.ctl.model.frames
+        assert f.agents == ["uav0", "uav1"] and len(f) == 15
+        assert app.save_dir == folder.with_name(folder.name + ".mapweave-edits")
+        app.ctl.view.color_by = ColorBy.AGENT
+        c = app.ctl.colors(np.array([0, len(app.ctl.model.labels) - 1]))
+        np.testing.assert_array_equal(c, AGENT_RGB[:2])
+        app._run(app._save)
+        assert (app.save_dir / "ui_edits.json").is_file()
+    finally:
+        server.stop()

@@ -85,7 +85,7 @@ def scans(gt: np.ndarray, max_range: float = 11.0, noise: float = 0.01, seed: in
     return clouds, classes, inten
 
 
-def write_session(folder: Path, n: int = 40) -> dict:
+def write_session(folder: Path, n: int = 40, agent: str = "uav0") -> dict:
     """A session folder (docs/session_format.md) with drifted keyframe poses + gt.tum."""
     from mapweave.io.trajectory import write_tum
     from mapweave.types import Trajectory
@@ -106,8 +106,8 @@ def write_session(folder: Path, n: int = 40) -> dict:
                       "anchor": odo[k].tolist()})
     write_tum(folder / "trajectory.tum", Trajectory(stamps, odo))
     write_tum(folder / "keyframes.tum", Trajectory(stamps, odo))
-    write_tum(folder / "agents" / "uav0" / "gt.tum", Trajectory(stamps, gt))
-    manifest = {"format": "mapweave.session", "format_version": 1, "agent": "uav0",
+    write_tum(folder / "agents" / agent / "gt.tum", Trajectory(stamps, gt))
+    manifest = {"format": "mapweave.session", "format_version": 1, "agent": agent,
                 "input": "synthetic", "kind": "synthetic", "labelset": "garage8",
                 "counts": {"frames": n, "keyframes": n}, "keyframes": table}
     (folder / "manifest.json").write_text(json.dumps(manifest))
