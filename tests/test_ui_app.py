@@ -148,3 +148,33 @@ def test_two_sessions_served_together(session, tmp_path):
         assert (app.save_dir / "ui_edits.json").is_file()
     finally:
         server.stop()
+
+
+def test_cli_serves_and_bad_input_is_clean(session, tmp_path):
+    """`mapweave ui SESSION --port P` answers HTTP on 127.0.0.1; a bad input exits cleanly."""
+    import subprocess
+    import sys
+    import time
+
+    folder, _ = session
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    code = "import sys; from mapweave.cli import main; sys.exit(main(sys.argv[1:]))"
+    proc = subprocess.Popen([sys.executable, "-c", code, "ui", str(folder), "--port", str(port)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        t0, ok = time.time(), False
+        while time.time() - t0 < 60 and not ok and proc.poll() is None:
+            try:
+                ok = b"<html" in urllib.request.urlopen(f"http://127.0.0.1:{port}",
+                                                        timeout=2).read().lower()
+            except OSError:
+                time.sleep(0.5)
+        assert ok, proc.stdout.read() if proc.poll() is not None else "no answer"
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    bad = subprocess.run([sys.executable, "-c", code, "ui", str(tmp_path / "nothing")],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode != 0 and "Traceback" not in bad.stderr + bad.stdout
