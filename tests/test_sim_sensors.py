@@ -183,3 +183,11 @@ def test_agents_overlap_and_revisit_in_opposite_directions(canyon):
     assert opposite
     starts = [tr.position(0.0)[0] for tr in trajs]
     assert min(np.linalg.norm(a - b) for k, a in enumerate(starts) for b in starts[k + 1:]) > 20
+
+
+@pytest.mark.parametrize("name", ["urban-canyon", "sparse", "garage"])
+def test_routes_keep_clear_of_the_world(name):
+    sc = build_scene(name, 0)
+    for tr in trajectories(sc, MissionSpec(scenario=name, duration=90.0)):
+        p = tr.position(np.linspace(4, 90, 400))
+        assert distance_to_surfaces(sc.world, p).min() > 0.4  # ground robots ride at 0.45 m

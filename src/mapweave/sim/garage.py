@@ -45,7 +45,8 @@ def build_sparse(seed: int) -> Scene:
         b.marker((x, y - side * 0.13, 1.3), (0, -side, 0), "pole", size=0.2)
     plans = [
         FlightPlan("uav0", np.array([(0, 0, 0.2), (12, 0, 5), (200, 0, 5), (200, 30, 6)]), 4.0),
-        FlightPlan("uav1", np.array([(205, 3, 0.2), (193, 3, 5), (60, 3, 5), (0, 30, 6)]), 4.0),
+        FlightPlan("uav1", np.array([(205, 3, 0.2), (193, 3, 5), (60, 3, 5), (20, 3, 5),
+                                     (0, -30, 6)]), 4.0),
         FlightPlan("uav2", np.array([(60, -40, 0.2), (60, -28, 6), (60, 20, 6), (140, 20, 6),
                                      (140, -20, 5), (200, -20, 5)]), 4.0),
     ]
@@ -84,8 +85,8 @@ def build_garage(seed: int) -> Scene:
                         b.car(cx + 4.0 + rng.uniform(-2, 2), cy + side * 1.5, along_x=False,
                               cls="motorcycle", size=(2.0, 0.7))
     for _ in range(8):
-        b.person(rng.uniform(5, 95), rng.choice(AISLES_Y) + rng.uniform(-2.5, 2.5), 0.0,
-                 cls="pedestrian")
+        off = rng.choice([-1, 1]) * rng.uniform(1.3, 2.4)  # beside the robots' aisle centre
+        b.person(rng.uniform(5, 95), rng.choice(AISLES_Y) + off, 0.0, cls="pedestrian")
     for x in (0.02, 99.98):
         b.sign("EXIT", "stop", (x, 30.0, 2.2), (1 if x < 50 else -1, 0, 0), (1.0, 0.4),
                cls="wall", host="wall")

@@ -139,6 +139,7 @@ def simulate_mission(spec: MissionSpec, out: str | Path, *, overwrite: bool = Fa
     per_agent = int(np.floor(spec.duration * sensors.lidar.rate + 1e-9))
     t_start = time.perf_counter()
     with atomic_dir(out, overwrite=overwrite) as tmp:
+        Path(tmp).chmod(0o755)  # mkdtemp makes 0700; a mission folder is meant to be shared
         agents = _run_all(spec, tmp, per_agent, progress)
         manifest = _manifest(spec, scene, sensors, agents, time.perf_counter() - t_start)
         _write_world_files(tmp, scene)
