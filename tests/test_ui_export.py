@@ -109,3 +109,23 @@ def test_frames_from_pcd_folder_with_poses(model, tmp_path):
         np.testing.assert_allclose(fs.points[2], m.frames.points[2], atol=1e-6)
     with pytest.raises(InputError):
         load_frames(folder)  # no poses anywhere
+
+
+def test_real_semantickitti_round_trip(semantickitti_seq, tmp_path):
+    """Real SemanticKITTI scans open in the app model and export back unchanged."""
+    from mapweave.ui.controller import AppController, export_dataset
+
+    src = KittiSequenceReader(semantickitti_seq)
+    fs = load_frames(semantickitti_seq)
+    assert fs.labelset == "semantickitti" and fs.labels is not None
+    m = EditModel(fs)
+    ctl = AppController(m)
+    assert 0 < len(ctl.display().points) < len(m.labels)
+    export_dataset(m, tmp_path / "out")
+    r = KittiSequenceReader(tmp_path / "out")
+    gt = src.ground_truth()
+    np.testing.assert_allclose(r.ground_truth().poses, gt.poses, atol=1e-5)
+    for i in range(len(src)):
+        a, b = src[i], r[i]
+        np.testing.assert_array_equal(a.points, b.points)
+        np.testing.assert_array_equal(a.labels, b.labels)  # raw SemanticKITTI ids kept
