@@ -1,7 +1,7 @@
 """Scenarios ``sparse`` (a feature-poor open site) and ``garage`` (an underground car park).
 
 ``sparse``: grass land with one road along x, three low buildings far apart, a few trees, cars,
-three text signs and 10 marker posts (reflective tape on 1.6 m posts); three UAVs fly 5 m
+three text signs and 10 marker posts (reflective tape on 1.6 m posts); three UAVs fly 9 m
 above the road, one of them in the opposite direction. Classes: Cityscapes-19.
 
 ``garage``: a 100 x 60 x 3 m underground garage (label set garage8: vehicle, motorcycle,
@@ -43,12 +43,12 @@ def build_sparse(seed: int) -> Scene:
         y = side * rng.uniform(6.5, 9.0)
         b.box((x - 0.12, y - 0.12, 0), (x + 0.12, y + 0.12, 1.6), "pole", "metal", b.instance())
         b.marker((x, y - side * 0.13, 1.3), (0, -side, 0), "pole", size=0.2)
-    plans = [
-        FlightPlan("uav0", np.array([(0, 0, 0.2), (12, 0, 5), (200, 0, 5), (200, 30, 6)]), 4.0),
-        FlightPlan("uav1", np.array([(205, 3, 0.2), (193, 3, 5), (60, 3, 5), (20, 3, 5),
-                                     (0, -30, 6)]), 4.0),
-        FlightPlan("uav2", np.array([(60, -40, 0.2), (60, -28, 6), (60, 20, 6), (140, 20, 6),
-                                     (140, -20, 5), (200, -20, 5)]), 4.0),
+    plans = [  # 9 m: above the tree crowns (at most ~7.5 m)
+        FlightPlan("uav0", np.array([(0, 0, 0.2), (14, 0, 9), (200, 0, 9), (200, 30, 9)]), 4.0),
+        FlightPlan("uav1", np.array([(205, 3, 0.2), (191, 3, 9), (60, 3, 9), (20, 3, 9),
+                                     (0, -30, 9)]), 4.0),
+        FlightPlan("uav2", np.array([(60, -40, 0.2), (60, -26, 9), (60, 20, 9), (140, 20, 9),
+                                     (140, -20, 9), (200, -20, 9)]), 4.0),
     ]
     return Scene("sparse", w, plans, lidar="mid360")
 
