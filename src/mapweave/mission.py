@@ -174,15 +174,18 @@ class MissionPipeline(AgentPipeline):
     def _sessions(self, inputs, sessions_dir) -> list[AgentMap]:
         out = []
         for i, path in enumerate(inputs):
-            path = Path(path)
+            path, mapped = Path(path), None
             if not is_session(path):
-                path = self._map_agent(path, sessions_dir)
-            out.append(AgentMap.load(path))
+                path, mapped = self._map_agent(path, sessions_dir)
+            a = AgentMap.load(path)
+            if mapped is not None and mapped.submaps is not None:  # skip re-reading them
+                a._clouds["submaps"] = mapped.submaps
+            out.append(a)
             self._progress("agents", i + 1, len(inputs))
         return out
 
-    def _map_agent(self, path: Path, sessions_dir) -> Path:
-        """Run the inherited single-agent steps on a sensor input; returns its session."""
+    def _map_agent(self, path: Path, sessions_dir):
+        """Run the inherited single-agent steps on a sensor input: (session, AgentResult)."""
         if sessions_dir is None:
             raise InputError("not a session folder (and no folder to map sensor input into)",
                              path=path)
@@ -196,9 +199,9 @@ class MissionPipeline(AgentPipeline):
         def prog(done, total):
             self._progress(f"map {name}", done, total)
 
-        self.run(path, out, progress=prog)
+        result = self.run(path, out, progress=prog)
         self.mtimer[f"map:{name}"] = time.perf_counter() - t0
-        return out
+        return out, result
 
     def _check_agents(self, agents: list[AgentMap]) -> None:
         names = [a.agent for a in agents]
