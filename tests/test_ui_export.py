@@ -129,3 +129,4 @@ def test_real_semantickitti_round_trip(semantickitti_seq, tmp_path):
         a, b = src[i], r[i]
         np.testing.assert_array_equal(a.points, b.points)
         np.testing.assert_array_equal(a.labels, b.labels)  # raw SemanticKITTI ids kept
+        np.testing.assert_array_equal(a.instances, b.instances)

@@ -196,7 +196,8 @@ def export_dataset(model: EditModel, out: str | Path, *, overwrite: bool = False
     f = model.frames
     return export_semantickitti(out, f.points, f.intensity, model.poses,
                                 [model.labels.frame(i) for i in range(len(f))], f.stamps,
-                                labelset=f.labelset, overwrite=overwrite)
+                                labelset=f.labelset, overwrite=overwrite,
+                                instances=f.instances)
 
 
 def _ramp(v: np.ndarray) -> np.ndarray:

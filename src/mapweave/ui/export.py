@@ -3,8 +3,9 @@
 SemanticKITTI layout (read back by :class:`mapweave.io.kitti.KittiSequenceReader`)::
 
     OUT/velodyne/NNNNNN.bin   float32 x y z remission per point, LiDAR frame
-    OUT/labels/NNNNNN.label   uint32 per point: class id in the lower 16 bits, instance (0)
-                              in the upper 16 bits; unlabelled points get ``unlabelled_id``
+    OUT/labels/NNNNNN.label   uint32 per point: class id in the lower 16 bits, instance id
+                              (the input's, else 0) in the upper 16; unlabelled points get
+                              ``unlabelled_id``
     OUT/poses.txt             3x4 row-major poses of camera 0 (KITTI convention):
                               ``P_i = Tr @ inv(T_0) @ T_i @ inv(Tr)`` with ``T_i`` the
                               corrected ``T_world_lidar`` — the first pose is the identity
@@ -40,8 +41,9 @@ def _rows(mats: np.ndarray) -> str:
 def export_semantickitti(out: str | Path, points: list[np.ndarray], intensity: list[np.ndarray],
                          poses: np.ndarray, labels: list[np.ndarray], stamps: np.ndarray, *,
                          T_cam_lidar: np.ndarray | None = None, unlabelled_id: int = 0,
-                         labelset: str | None = None, overwrite: bool = False) -> Path:
-    """Writes the dataset folder atomically; returns its path."""
+                         labelset: str | None = None, overwrite: bool = False,
+                         instances: list[np.ndarray] | None = None) -> Path:
+    """Writes the dataset folder atomically; returns its path (``instances``: upper 16 bits)."""
     n = len(points)
     if not (len(intensity) == len(poses) == len(labels) == len(stamps) == n):
         raise InputError("export: points, intensity, poses, labels and stamps differ in length",
@@ -51,7 +53,8 @@ def export_semantickitti(out: str | Path, points: list[np.ndarray], intensity: l
     P_cam = Tr @ rel @ inv(Tr)
     with atomic_dir(Path(out), overwrite=overwrite) as tmp:
         for i in range(n):
-            _write_scan(tmp, i, points[i], intensity[i], labels[i], unlabelled_id)
+            inst = None if instances is None else instances[i]
+            _write_scan(tmp, i, points[i], intensity[i], labels[i], unlabelled_id, inst)
         atomic_write_text(tmp / "poses.txt", _rows(P_cam))
         atomic_write_text(tmp / "calib.txt", _calib_text(Tr))
         t = np.asarray(stamps, float) - float(stamps[0])
@@ -63,7 +66,7 @@ def export_semantickitti(out: str | Path, points: list[np.ndarray], intensity: l
     return Path(out)
 
 
-def _write_scan(folder: Path, i: int, pts, inten, lab, unlabelled_id: int) -> None:
+def _write_scan(folder: Path, i: int, pts, inten, lab, unlabelled_id: int, inst=None) -> None:
     pts = np.asarray(pts, np.float32).reshape(-1, 3)
     lab = np.asarray(lab).reshape(-1)
     if len(lab) != len(pts):
@@ -72,6 +75,8 @@ def _write_scan(folder: Path, i: int, pts, inten, lab, unlabelled_id: int) -> No
     raw = np.where(lab < 0, unlabelled_id, lab).astype(np.int64)
     if raw.size and (raw.min() < 0 or raw.max() > 0xFFFF):
         raise InputError(f"frame {i}: class ids must fit in 16 bits", field="labels")
+    if inst is not None:
+        raw |= (np.asarray(inst, np.int64).reshape(-1) & 0xFFFF) << 16
     with atomic_open(folder / "velodyne" / f"{i:06d}.bin", "wb") as f:
         f.write(data.tobytes())
     with atomic_open(folder / "labels" / f"{i:06d}.label", "wb") as f:

@@ -37,6 +37,7 @@ class FrameSet:
     extra: dict = field(default_factory=dict)
     frame_agent: list[str] | None = None
     ground_truths: dict[str, Trajectory] = field(default_factory=dict)
+    instances: list[np.ndarray] | None = None
 
     def __post_init__(self) -> None:
         self.stamps = np.asarray(self.stamps, dtype=np.float64).reshape(-1)
@@ -148,15 +149,18 @@ def from_reader(path: str | Path, *, poses: str | Path | None = None, every: int
     if max_frames:
         scans = scans[:max_frames]
     T = _match_poses(scans, traj, Path(poses) if poses else Path(path))
-    labels = None
+    labels = instances = None
     if all(s.labels is not None for s in scans):
         labels = [np.asarray(s.labels, np.int32) for s in scans]
+    if all(s.instances is not None for s in scans):
+        instances = [np.asarray(s.instances, np.int32) for s in scans]
     return FrameSet(Path(path).name, np.array([s.stamp for s in scans]), T,
                     [np.asarray(s.points, np.float32) for s in scans],
                     [s.intensity if s.intensity is not None else np.zeros(len(s), np.float32)
                      for s in scans],
                     labels=labels, labelset="semantickitti" if labels else None,
-                    ground_truth=None, source=Path(path), kind=reader.kind)
+                    ground_truth=None, source=Path(path), kind=reader.kind,
+                    instances=instances)
 
 
 def _poses_for(reader, poses, path) -> Trajectory:
