@@ -145,13 +145,13 @@ class OdometryConfig(Section):
     min_range: float = Field(1.0, ge=0, description="drop points nearer than this (m)")
     max_range: float = Field(100.0, gt=0, description="drop points farther than this (m)")
     downsample: float = Field(0.5, gt=0, description="scan voxel downsampling (m)")
-    map_voxel: float = Field(1.0, gt=0, description="local-map VGICP voxel size (m)")
+    map_voxel: float = Field(0.5, gt=0, description="local-map VGICP voxel size (m)")
     coarse_factor: float = Field(3.0, ge=1, description="coarse-stage voxel = map_voxel * this")
-    map_horizon: int = Field(100, ge=1, description="frames a voxel survives unseen (LRU)")
+    map_horizon: int = Field(30, ge=1, description="frames a voxel survives unseen (LRU)")
     max_iterations: int = Field(5, ge=1, description="iterated-EKF iterations per frame")
     max_correspondence: float = Field(1.0, gt=0, description="VGICP max correspondence (m)")
     lidar_info_scale: float = Field(1.0, gt=0, description="scale on the VGICP Hessian")
-    degeneracy_ratio: float = Field(0.02, gt=0, description="min/max Hessian eigenvalue below "
+    degeneracy_ratio: float = Field(0.01, gt=0, description="min/max Hessian eigenvalue below "
                                     "this (per translation/rotation block) = degenerate")
     gyro_noise: float = Field(2e-3, gt=0, description="gyro white noise (rad/s/sqrt(Hz))")
     accel_noise: float = Field(2e-2, gt=0, description="accel white noise (m/s^2/sqrt(Hz))")

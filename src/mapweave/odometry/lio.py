@@ -55,10 +55,10 @@ class LidarInertialOdometry:
     or :meth:`run` on an iterable of SyncedScan."""
 
     def __init__(self, *, use_imu: bool = True, min_range: float = 1.0,
-                 max_range: float = 100.0, downsample: float = 0.5, map_voxel: float = 1.0,
-                 coarse_factor: float = 3.0, map_horizon: int = 100, max_iterations: int = 5,
+                 max_range: float = 100.0, downsample: float = 0.5, map_voxel: float = 0.5,
+                 coarse_factor: float = 3.0, map_horizon: int = 30, max_iterations: int = 5,
                  max_correspondence: float = 1.0, lidar_info_scale: float = 1.0,
-                 degeneracy_ratio: float = 0.02, noise: ImuNoise | None = None,
+                 degeneracy_ratio: float = 0.01, noise: ImuNoise | None = None,
                  gravity: float = 9.81, cv_trans_sigma: float = 1.0, cv_rot_sigma: float = 0.5,
                  max_frame_gap: float = 1.0, max_imu_gap: float = 0.05,
                  T_imu_lidar: np.ndarray | None = None, threads: int = 1,
