@@ -130,8 +130,13 @@ class AppController:
     # -- selection --------------------------------------------------------------------------
     def select(self, cam: CameraView, *, box=None, polygon=None, brush=None) -> np.ndarray:
         """Full-resolution indices of visible points inside the screen shape."""
-        vis = np.flatnonzero(self.visible())
-        uv, front = cam.project(self.xyz()[vis])
+        mask = self.visible()
+        if mask.all():  # no filter: skip a copy of the whole map
+            vis, uv_front = np.arange(len(mask)), cam.project(self.xyz())
+        else:
+            vis = np.flatnonzero(mask)
+            uv_front = cam.project(self.xyz()[vis])
+        uv, front = uv_front
         if box is not None:
             mask = box_mask(uv, front, *box)
         elif polygon is not None:

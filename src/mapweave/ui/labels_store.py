@@ -81,31 +81,42 @@ class LabelStore:
 
 
 def world_points(points: list[np.ndarray], poses: np.ndarray) -> np.ndarray:
-    """All frames' points in the world frame (float32, frame order = LabelStore order)."""
-    out = [p.astype(np.float64) @ T[:3, :3].T + T[:3, 3] for p, T in zip(points, poses,
-                                                                          strict=True)]
-    return np.concatenate(out).astype(np.float32) if out else np.zeros((0, 3), np.float32)
+    """All frames' points in the world frame (float32, frame order = LabelStore order).
+
+    Computed per axis in float32 (sub-millimetre for maps within a few km of the origin).
+    """
+    n = sum(len(p) for p in points)
+    out = np.empty((n, 3), np.float32)
+    k = 0
+    for p, T in zip(points, poses, strict=True):
+        R, t = T[:3, :3].astype(np.float32), T[:3, 3].astype(np.float32)
+        q = np.asarray(p, np.float32)
+        for j in range(3):
+            out[k:k + len(q), j] = q[:, 0] * R[j, 0] + q[:, 1] * R[j, 1] + q[:, 2] * R[j, 2] + t[j]
+        k += len(q)
+    return out
 
 
 def voxel_representatives(xyz: np.ndarray, voxel: float, budget: int | None = None) -> np.ndarray:
     """Indices of one point per occupied voxel (the first), for the decimated display.
 
-    ``budget`` caps the count (level of detail for large maps): a map of more than 4x
+    ``budget`` caps the count (level of detail for large maps): a map of more than 2x
     ``budget`` points is first thinned by a regular stride, and the voxel grows (by the
-    square root of the excess, maps being mostly surfaces) until at most ``budget`` remain.
+    square root of the excess, maps being mostly surfaces, at least 1.3x a step) until at
+    most ``budget`` remain.
     Approximate by design: the display shows the map's shape; labels stay per full-res point.
     """
     n = len(xyz)
     if n == 0:
         return np.zeros(0, np.int64)
-    stride = max(1, -(-n // (4 * budget))) if budget else 1
+    stride = max(1, -(-n // (2 * budget))) if budget else 1
     base = np.arange(0, n, stride)
     pts, v = xyz[base], float(voxel)
     while True:
         first = _first_per_key(encode(cell_index(pts, v)))
         if budget is None or len(first) <= budget:
             return base[first]
-        v *= max(1.1, 1.05 * np.sqrt(len(first) / budget))
+        v *= max(1.3, 1.05 * np.sqrt(len(first) / budget))
 
 
 def _first_per_key(keys: np.ndarray) -> np.ndarray:

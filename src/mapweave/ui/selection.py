@@ -35,14 +35,16 @@ class CameraView:
 
     def project(self, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Normalised image coordinates (N, 2) and an in-front mask (N,)."""
-        p = (np.asarray(xyz, np.float32) - self.position.astype(np.float32)) @ \
-            self.R_world_cam.astype(np.float32)
-        z = p[:, 2]
+        # columns of (xyz - position) @ R, computed per axis on a transposed copy: numpy's
+        # (N, 3) @ (3, 3) matmul is several times slower for millions of points
+        d = (np.asarray(xyz, np.float32) - self.position.astype(np.float32)).T.copy()
+        R = self.R_world_cam.astype(np.float32)
+        x, y, z = (d[0] * R[0, k] + d[1] * R[1, k] + d[2] * R[2, k] for k in range(3))
         front = z > 1e-6
         t = np.float32(np.tan(self.fov / 2.0))
         inv_z = np.float32(1.0) / np.maximum(z, np.float32(1e-6))
-        u = 0.5 + p[:, 0] * inv_z / (2.0 * t * np.float32(self.aspect))
-        v = 0.5 + p[:, 1] * inv_z / (2.0 * t)
+        u = 0.5 + x * inv_z / (2.0 * t * np.float32(self.aspect))
+        v = 0.5 + y * inv_z / (2.0 * t)
         return np.column_stack([u, v]), front
 
 
