@@ -3,7 +3,7 @@
 # browser-app tests drive it). Installed only when missing and only when we may (root + apt);
 # otherwise the tests that need it skip with a reason.
 set -euo pipefail
-if command -v chromium >/dev/null 2>&1; then
+if command -v chromium >/dev/null 2>&1 && command -v chromedriver >/dev/null 2>&1; then
   echo "chromium: $(chromium --version 2>/dev/null || echo present)"
   exit 0
 fi
