@@ -184,6 +184,12 @@ def test_fuse_and_register_cli(sessions, tmp_path, capsys):
     doc = json.loads(capsys.readouterr().out)
     assert np.asarray(doc["T_tgt_src"]).shape == (4, 4) and 0 <= doc["fitness"] <= 1
     assert main(["fuse", str(tmp_path), "--out", str(tmp_path / "x")]) == 2
+    inc = tmp_path / "inc"  # one agent, then the second added incrementally
+    assert main(["fuse", str(sessions[0]), "--out", str(inc)]) == 0
+    assert main(["fuse", str(sessions[1]), "--out", str(inc), "--update"]) == 0
+    assert json.loads((inc / "mission.json").read_text())["order"] == ["uav0", "uav1"]
+    with np.load(inc / "global_map.npz") as z:
+        assert json.loads(str(z["meta"]))["version"] == 2
 
 
 # ------------------------------------------------------------------ fast: synthetic maps
