@@ -190,6 +190,20 @@ class SegmentationConfig(Section):
     label_map: str | None = Field(None, description="onnx: label map file")
 
 
+class PointSegmentationConfig(Section):
+    """LiDAR point segmentation (mapweave.perception.point_segmenter): scans -> (N, C)."""
+
+    source: str = Field("none", description="none | onnx | labels (scan labels through a "
+                        "confusion model)")
+    model: str = Field("garage", description="onnx: a shipped model (garage | urban) or a path")
+    label_map: str | None = Field(None, description="label set checked against the model's "
+                                  "(labels: the set whose valid ids are the classes)")
+    threads: int = Field(2, ge=1, description="onnxruntime threads")
+    error_rate: float = Field(0.0, ge=0, le=1, description="labels: points given a wrong class")
+    confidence: float = Field(0.7, gt=0, le=1, description="labels: probability on the class")
+    seed: int = Field(0, description="labels: noise seed")
+
+
 class MappingConfig(Section):
     """Semantic voxel submaps (mapweave.mapping): eq. (8) occupancy, eq. (9) classes."""
 
@@ -311,6 +325,7 @@ class MapweaveConfig(Section):
     odometry: OdometryConfig = OdometryConfig()
     localization: LocalizationConfig = LocalizationConfig()
     mapping: MappingConfig = MappingConfig()
+    point_segmentation: PointSegmentationConfig = PointSegmentationConfig()
     sim: SimConfig = SimConfig()
     mission: MissionConfig = MissionConfig()
     pipeline: PipelineConfig = PipelineConfig()

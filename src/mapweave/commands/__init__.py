@@ -18,8 +18,9 @@ from mapweave.commands import (
     register,
     report,
     simulate,
+    train_seg,
     ui,
 )
 
 COMMAND_MODULES = [info, config_cmd, eval_cmd, perceive, report, simulate, odometry, map_cmd,
-                   localize, ui, fuse, register, demo]
+                   localize, ui, fuse, register, demo, train_seg]

@@ -1,0 +1,141 @@
+"""Training loop of :class:`.model.RangeSegNet` (torch, CPU).
+
+Loss: cross-entropy on pixels (each pixel = its nearest point), class weights ``1/sqrt(freq)``
+normalised to mean 1, ignored pixels (empty, ignore ids) left out. AdamW with a one-cycle
+learning-rate schedule. Augmentation per batch: a random yaw (a circular shift of the columns
+with the x/y channels rotated to match, exact up to the column quantisation) and a random
+left-right mirror (y -> -y, columns reversed; off by at most one column). Validation after each
+epoch scores the *points* (pixel probabilities back-projected by
+:func:`.range_projection.backproject`) with :func:`mapweave.eval.segmentation.evaluate`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from mapweave.eval.segmentation import SegmentationResult, evaluate
+from mapweave.learning.dataset import IGNORE, Frames
+from mapweave.learning.model import RangeSegNet
+from mapweave.learning.range_projection import backproject
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class TrainOptions:
+    epochs: int = 8
+    batch_size: int = 8
+    lr: float = 4e-3
+    weight_decay: float = 1e-4
+    width: int = 8
+    seed: int = 0
+    threads: int = 1
+
+
+@dataclass
+class TrainResult:
+    model: RangeSegNet
+    history: list[dict] = field(default_factory=list)  # per epoch: loss, miou, seconds
+    best: SegmentationResult | None = None
+    seconds: float = 0.0
+
+
+def class_weights(targets: np.ndarray, num_classes: int) -> torch.Tensor:
+    counts = np.bincount(targets[targets >= 0].ravel(), minlength=num_classes).astype(float)
+    w = 1.0 / np.sqrt(np.maximum(counts, 1.0))
+    w[counts == 0] = 0.0
+    return torch.tensor(w / w[w > 0].mean(), dtype=torch.float32)
+
+
+def augment(x: torch.Tensor, y: torch.Tensor, rng: np.random.Generator
+            ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Random yaw + mirror of a batch (B, 6, H, W) / (B, H, W)."""
+    W = x.shape[-1]
+    k = int(rng.integers(W))
+    theta = -2.0 * math.pi * k / W  # columns grow clockwise: +k columns = -k steps of yaw
+    x, y = torch.roll(x, k, dims=-1), torch.roll(y, k, dims=-1)
+    c, s = math.cos(theta), math.sin(theta)
+    px, py = x[:, 1].clone(), x[:, 2].clone()
+    x[:, 1], x[:, 2] = c * px - s * py, s * px + c * py
+    if rng.random() < 0.5:
+        x, y = torch.flip(x, dims=[-1]), torch.flip(y, dims=[-1])
+        x[:, 2] = -x[:, 2]
+    return x, y
+
+
+def predict_pixels(model: RangeSegNet, inputs: np.ndarray, batch: int = 8) -> np.ndarray:
+    """Softmax probabilities (F, C, H, W) of projected frames."""
+    model.eval()
+    out = []
+    with torch.no_grad():
+        for i in range(0, len(inputs), batch):
+            out.append(F.softmax(model(torch.from_numpy(inputs[i:i + batch])), 1).numpy())
+    return np.concatenate(out)
+
+
+def validate(model: RangeSegNet, frames: Frames, class_names: list[str]) -> SegmentationResult:
+    """Point-level scores on frames loaded with ``keep_points``."""
+    C = model.num_classes
+    probs = predict_pixels(model, frames.inputs)
+    gts, preds = [], []
+    for p, fp in zip(probs, frames.points, strict=True):
+        preds.append(backproject(p, fp["proj"]).argmax(1))
+        gts.append(np.where(fp["labels"] == IGNORE, C, fp["labels"]))
+    return evaluate(np.concatenate(gts), np.concatenate(preds), C + 1, ignore=[C],
+                    class_names=[*class_names, "ignored"])
+
+
+def train(train_frames: Frames, val_frames: Frames, num_classes: int, class_names: list[str],
+          opts: TrainOptions, *, on_step: Callable[[int, int, float], None] | None = None,
+          on_epoch: Callable[[dict], None] | None = None) -> TrainResult:
+    """Train, validate each epoch, return the epoch with the best validation mIoU."""
+    torch.set_num_threads(opts.threads)
+    torch.manual_seed(opts.seed)
+    rng = np.random.default_rng(opts.seed)
+    model = RangeSegNet(num_classes, in_channels=train_frames.inputs.shape[1], width=opts.width)
+    weights = class_weights(train_frames.targets, num_classes)
+    n = len(train_frames.inputs)
+    steps = math.ceil(n / opts.batch_size)
+    optim = torch.optim.AdamW(model.parameters(), lr=opts.lr, weight_decay=opts.weight_decay)
+    sched = torch.optim.lr_scheduler.OneCycleLR(optim, opts.lr, total_steps=steps * opts.epochs,
+                                                pct_start=0.15)
+    result, best_state, t_start = TrainResult(model), None, time.perf_counter()
+    for epoch in range(opts.epochs):
+        model.train()
+        t0, losses, order = time.perf_counter(), [], rng.permutation(n)
+        for b, start in enumerate(range(0, n, opts.batch_size)):
+            idx = order[start:start + opts.batch_size]
+            x = torch.from_numpy(train_frames.inputs[idx])
+            y = torch.from_numpy(train_frames.targets[idx])
+            x, y = augment(x, y, rng)
+            loss = F.cross_entropy(model(x), y, weight=weights, ignore_index=IGNORE)
+            optim.zero_grad()
+            loss.backward()
+            optim.step()
+            sched.step()
+            losses.append(loss.item())
+            if on_step:
+                on_step(epoch, b + 1, losses[-1])
+        score = validate(model, val_frames, class_names)
+        rec = dict(epoch=epoch + 1, loss=float(np.mean(losses)), miou=score.miou,
+                   seconds=time.perf_counter() - t0)
+        result.history.append(rec)
+        if result.best is None or score.miou > result.best.miou:
+            result.best = score
+            best_state = {k: v.clone() for k, v in model.state_dict().items()}
+        log.info("epoch %d: loss %.4f, val mIoU %.4f", rec["epoch"], rec["loss"], rec["miou"])
+        if on_epoch:
+            on_epoch(rec)
+    model.load_state_dict(best_state)
+    model.eval()
+    result.seconds = time.perf_counter() - t_start
+    return result
+

@@ -1,0 +1,244 @@
+"""LiDAR point segmentation with onnxruntime: points -> per-point class probabilities (N, C).
+
+:class:`PointSegmenter` loads an ONNX range-image model and the metadata beside it
+(``<model>.json``, format ``mapweave.segmodel``, written by :mod:`mapweave.learning.export`):
+the label set, the label-set id of each output channel and the input projection. A scan is
+projected (:func:`mapweave.learning.range_projection.project`), run through the network and the
+pixel probabilities are back-projected to every point with a range-consistent neighbourhood
+vote (:func:`~mapweave.learning.range_projection.backproject`; fixes "bleeding" of a near
+object's class onto the points hidden behind it in the same pixel). No torch is imported.
+
+Shipped models (:func:`shipped_model`): ``garage`` (garage8, 7 classes) and ``urban``
+(cityscapes19), both for a 16-beam LiDAR (VLP-16, +-15 deg), trained on simulator scans
+(see docs/learning.md).
+
+Point-side segmentation sources mirror the camera-side registry of
+:mod:`mapweave.perception.segmentation_source`: a :class:`PointSegmentationSource` gives
+``probabilities(scan) -> (N, C)`` in the label set's id order ``class_ids``;
+:func:`register_point_source` / :func:`point_source_from_config` pick one by name from the
+``point_segmentation`` config section (``onnx``: this segmenter; ``labels``: the scan's own
+labels through a confusion model, for tests and the simulator; ``none``: no point source).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from mapweave.errors import ConfigError, InputError
+from mapweave.labels import LabelSet, load_labelset
+from mapweave.learning.range_projection import ProjectionSpec, backproject, project
+from mapweave.types import Scan
+
+log = logging.getLogger(__name__)
+FORMAT = "mapweave.segmodel"
+SHIPPED = {"garage": "garage_rangenet.onnx", "urban": "urban_rangenet.onnx"}
+
+
+def shipped_model(name: str) -> Path:
+    """Path of a model shipped in ``mapweave/models`` (``garage`` or ``urban``)."""
+    if name not in SHIPPED:
+        raise InputError(f"unknown shipped model {name!r} (known: {', '.join(SHIPPED)})",
+                         field="model")
+    return Path(str(resources.files("mapweave") / "models" / SHIPPED[name]))
+
+
+def read_metadata(model: Path) -> dict:
+    """The ``<model>.json`` beside an ONNX model, checked."""
+    path = model.with_suffix(".json")
+    if not path.is_file():
+        raise InputError(f"no metadata file {path.name} beside the model (label set, input "
+                         "layout; written by mapweave train-seg)", path=path)
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise InputError(f"not readable JSON ({e})", path=path) from e
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise InputError(f"expected format {FORMAT!r}", path=path, field="format")
+    for key in ("class_ids", "input", "labelset"):
+        if key not in meta:
+            raise InputError(f"missing {key!r}", path=path, field=key)
+    return meta
+
+
+class PointSegmenter:
+    """An ONNX range-image segmenter. ``model``: a path or a shipped name (default ``garage``).
+
+    ``labelset`` (a name, YAML path or LabelSet) is checked against the model's: the class
+    names of the output channels must match, otherwise :class:`InputError`. ``threads`` is
+    onnxruntime's intra-op thread count.
+    """
+
+    def __init__(self, model: str | Path = "garage", *, labelset: str | Path | LabelSet | None
+                 = None, threads: int = 2, window: tuple[int, int] = (3, 5),
+                 range_sigma: float = 0.3):
+        path = shipped_model(str(model)) if str(model) in SHIPPED else Path(model)
+        if not path.is_file():
+            raise InputError("model file not found", path=path)
+        self.path, self.meta = path, read_metadata(path)
+        self.spec = ProjectionSpec(**self.meta["input"]["projection"])
+        self.class_ids = [int(i) for i in self.meta["class_ids"]]
+        self.labelset = self._check_labels(labelset)
+        self.window, self.range_sigma = tuple(window), float(range_sigma)
+        self.session = self._open(threads)
+
+    @property
+    def num_classes(self) -> int:
+        return len(self.class_ids)
+
+    def _check_labels(self, labelset) -> LabelSet:
+        mine = load_labelset(self.meta["labelset"])
+        if labelset is None:
+            return mine
+        theirs = labelset if isinstance(labelset, LabelSet) else load_labelset(labelset)
+        want = [mine.name_of(i) for i in self.class_ids]
+        missing = [i for i in self.class_ids if i not in theirs.ids]
+        got = [theirs.name_of(i) for i in self.class_ids if i not in missing]
+        if missing or got != want:
+            raise InputError(f"label map {theirs.name!r} does not match the model's "
+                             f"{mine.name!r}: output classes {want}, the label map has "
+                             f"{[theirs.name_of(i) for i in theirs.ids]}",
+                             path=self.path.with_suffix(".json"), field="class_ids")
+        return theirs
+
+    def _open(self, threads: int):
+        import onnxruntime as ort
+
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads, opts.inter_op_num_threads = int(threads), 1
+        opts.log_severity_level = 3
+        try:
+            sess = ort.InferenceSession(str(self.path), opts, providers=["CPUExecutionProvider"])
+        except Exception as e:  # onnxruntime raises its own untyped errors on bad files
+            raise InputError(f"not a loadable ONNX model ({type(e).__name__}: "
+                             f"{str(e).splitlines()[0][:200]})", path=self.path) from e
+        inp, out = sess.get_inputs()[0], sess.get_outputs()[0]
+        shape = [d if isinstance(d, int) else None for d in inp.shape]
+        want = [None, 6, self.spec.rows, self.spec.cols]
+        if len(shape) != 4 or shape[1:] != want[1:]:
+            raise InputError(f"model input {inp.name} has shape {inp.shape}, the metadata "
+                             f"says (B, 6, {self.spec.rows}, {self.spec.cols})", path=self.path,
+                             field="input")
+        ch = out.shape[1] if len(out.shape) == 4 else None
+        if isinstance(ch, int) and ch != self.num_classes:
+            raise InputError(f"model outputs {ch} classes, the metadata names "
+                             f"{self.num_classes}", path=self.path, field="class_ids")
+        self._in, self._out = inp.name, out.name
+        return sess
+
+    def probabilities(self, points: np.ndarray, intensity: np.ndarray | None = None
+                      ) -> np.ndarray:
+        """(N, C) float32 per-point class probabilities (rows sum to one); column ``k`` is
+        label-set id ``class_ids[k]``."""
+        proj = project(points, intensity, self.spec)
+        if len(proj.row) == 0:
+            return np.zeros((0, self.num_classes), np.float32)
+        probs = self.session.run([self._out], {self._in: proj.image[None]})[0][0]
+        if probs.shape[0] != self.num_classes:
+            raise InputError(f"model returned {probs.shape[0]} classes, expected "
+                             f"{self.num_classes}", path=self.path, field="probs")
+        return backproject(probs, proj, window=self.window, range_sigma=self.range_sigma)
+
+    def predict(self, points: np.ndarray, intensity: np.ndarray | None = None) -> np.ndarray:
+        """(N,) int64 label-set ids of the most probable class."""
+        return np.asarray(self.class_ids)[self.probabilities(points, intensity).argmax(1)]
+
+
+# -- point-side segmentation sources -------------------------------------------------------
+class PointSegmentationSource(ABC):
+    """Per-point class probabilities of a scan; column k is label-set id ``class_ids[k]``."""
+
+    class_ids: list[int]
+
+    @property
+    def num_classes(self) -> int:
+        return len(self.class_ids)
+
+    @abstractmethod
+    def probabilities(self, scan: Scan) -> np.ndarray:
+        """(N, C) float32, each row summing to one."""
+
+
+class OnnxPointSource(PointSegmentationSource):
+    """A :class:`PointSegmenter` on each scan's points and intensities."""
+
+    def __init__(self, segmenter: PointSegmenter):
+        self.segmenter, self.class_ids = segmenter, segmenter.class_ids
+
+    def probabilities(self, scan: Scan) -> np.ndarray:
+        return self.segmenter.probabilities(scan.points, scan.intensity)
+
+
+class LabelPointSource(PointSegmentationSource):
+    """The scan's own labels as probabilities: ``confidence`` on the labelled class, the rest
+    shared; a fraction ``error_rate`` of points (independent, seeded by (seed, scan index))
+    reports a uniformly drawn other class; unknown ids give uniform rows."""
+
+    def __init__(self, class_ids: list[int], *, error_rate: float = 0.0,
+                 confidence: float = 0.7, seed: int = 0):
+        C = len(class_ids)
+        if C < 2 or not 0 <= error_rate <= 1 or not 1.0 / C <= confidence <= 1:
+            raise InputError(f"need >= 2 classes, error_rate in [0, 1], confidence in [1/C, 1] "
+                             f"(got {C}, {error_rate}, {confidence})", field="point_segmentation")
+        self.class_ids, self.error_rate, self.seed = list(class_ids), error_rate, seed
+        self._lut = np.full(max(class_ids) + 1, C, dtype=np.int64)
+        self._lut[self.class_ids] = np.arange(C)
+        self._table = np.full((C + 1, C), (1.0 - confidence) / (C - 1), np.float32)
+        self._table[np.arange(C), np.arange(C)] = confidence
+        self._table[C] = 1.0 / C
+
+    def probabilities(self, scan: Scan) -> np.ndarray:
+        if scan.labels is None:
+            raise InputError("scan has no labels", field="labels")
+        lab = np.asarray(scan.labels, np.int64)
+        ok = (lab >= 0) & (lab < len(self._lut))
+        k = np.where(ok, self._lut[np.clip(lab, 0, len(self._lut) - 1)], self.num_classes)
+        if self.error_rate > 0:
+            rng = np.random.default_rng([self.seed & 0xFFFFFFFF, max(scan.index, 0)])
+            flip = (k < self.num_classes) & (rng.random(len(k)) < self.error_rate)
+            k[flip] = (k[flip] + rng.integers(1, self.num_classes, int(flip.sum()))) % \
+                self.num_classes
+        return self._table[k]
+
+
+POINT_SOURCES: dict[str, Callable[..., PointSegmentationSource | None]] = {}
+
+
+def register_point_source(name: str, builder: Callable[..., PointSegmentationSource | None]
+                          ) -> None:
+    """Make a source available to :func:`point_source_from_config` (``builder(section)``)."""
+    POINT_SOURCES[name] = builder
+
+
+def _onnx(section) -> PointSegmentationSource:
+    return OnnxPointSource(PointSegmenter(section.model, labelset=section.label_map,
+                                          threads=section.threads))
+
+
+def _labels(section) -> PointSegmentationSource:
+    ids = sorted(load_labelset(section.label_map or "garage8").valid_ids)
+    return LabelPointSource(ids, error_rate=section.error_rate, confidence=section.confidence,
+                            seed=section.seed)
+
+
+register_point_source("onnx", _onnx)
+register_point_source("labels", _labels)
+register_point_source("none", lambda section: None)
+
+
+def point_source_from_config(cfg) -> PointSegmentationSource | None:
+    """The source named by ``point_segmentation.source`` (MapweaveConfig or the section);
+    None for ``none``."""
+    section = getattr(cfg, "point_segmentation", cfg)
+    try:
+        builder = POINT_SOURCES[section.source]
+    except KeyError:
+        raise ConfigError(f"point_segmentation.source: unknown source {section.source!r} "
+                          f"(known: {', '.join(sorted(POINT_SOURCES))})") from None
+    return builder(section)
