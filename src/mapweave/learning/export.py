@@ -36,13 +36,15 @@ class _WithSoftmax(nn.Module):
 
 
 def onnx_bytes(model: RangeSegNet, spec: ProjectionSpec) -> bytes:
-    """The serialized ONNX graph (batch dimension dynamic, image size fixed by ``spec``)."""
-    model.eval()
+    """The serialized ONNX graph (batch dimension dynamic, image size fixed by ``spec``).
+
+    The model is exported (and left) in eval mode: the exporter restores the wrapper's mode,
+    so a wrapper in training mode would switch the model back to training afterwards."""
     buf = io.BytesIO()
     dummy = torch.zeros(1, model.in_channels, spec.rows, spec.cols)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
-        torch.onnx.export(_WithSoftmax(model), (dummy,), buf, input_names=["input"],
+        torch.onnx.export(_WithSoftmax(model).eval(), (dummy,), buf, input_names=["input"],
                           output_names=["probs"], opset_version=OPSET, dynamo=False,
                           dynamic_axes={"input": {0: "batch"}, "probs": {0: "batch"}})
     return buf.getvalue()
