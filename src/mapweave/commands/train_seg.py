@@ -9,7 +9,6 @@ the ``learn`` extra (torch).
 from __future__ import annotations
 
 import shlex
-import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -84,9 +83,16 @@ def train_seg(
             bar.console.print(f"epoch {rec['epoch']}: loss {rec['loss']:.4f}  val mIoU "
                               f"{100 * rec['miou']:.1f}%  ({rec['seconds']:.0f} s)")
 
-        record = train_segmentation(p, out, opts, spec, command=shlex.join(
-            ["mapweave", *sys.argv[1:]]) if sys.argv else "", on_load=lambda n: bar.advance(
-            load, n), on_step=on_step, on_epoch=on_epoch)
+        command = shlex.join(["mapweave", "train-seg", *map(str, datasets), "--out", str(out),
+                              "--epochs", str(epochs), *sum((["--val", v] for v in val or []),
+                                                            []),
+                              "--labelset", p.labelset.name, "--width", str(width), "--cols",
+                              str(cols), "--rows", str(rows), "--fov-up", str(fov_up),
+                              "--fov-down", str(fov_down), "--batch-size", str(batch_size),
+                              "--lr", str(lr), "--seed", str(seed), "--threads", str(threads)])
+        record = train_segmentation(p, out, opts, spec, command=command,
+                                    on_load=lambda n: bar.advance(load, n), on_step=on_step,
+                                    on_epoch=on_epoch)
     best = record["val_miou"]
     typer.echo(f"{out}: val mIoU {100 * best:.1f}% after {record['seconds']:.0f} s "
                f"({record['train_frames']} training scans)")
