@@ -90,36 +90,43 @@ def backproject(probs: np.ndarray, proj: Projection, *, window: tuple[int, int] 
                 range_sigma: float = 0.3) -> np.ndarray:
     """Per-point class probabilities (N, C) from pixel probabilities (C, rows, cols).
 
-    Approximate, RangeNet++-style: each point averages the probabilities of the occupied
-    pixels in a ``window`` (rows x cols) around its own pixel, weighted by
-    ``exp(-|r_point - r_pixel| / range_sigma)``, so a point hidden behind a nearer object
-    (back-projection "bleeding") takes the class of pixels at its own range. Points outside
-    the vertical FOV take the nearest column's pixel of the closest row (clipped row index).
+    A point whose range is within ``2 * range_sigma`` of its pixel's (the pixel's own point
+    and the points on the same surface) takes the pixel's probabilities. Any other point — one
+    hidden behind a nearer object in the same pixel, the back-projection "bleeding" — averages
+    the occupied pixels of a ``window`` (rows x cols) around its pixel weighted by
+    ``exp(-|r_point - r_pixel| / range_sigma)`` (approximate, RangeNet++-style kNN), so it
+    takes the class of the pixels at its own range. Points outside the vertical FOV take the
+    nearest row's pixel in their column. ``window=(1, 1)`` is the plain nearest-pixel lookup.
     """
     C, H, W = probs.shape
-    n = len(proj.row)
-    row = np.clip(np.where(proj.row >= 0, proj.row, 0), 0, H - 1)
+    row = np.clip(proj.row, 0, H - 1)
     col = proj.col % W
-    pix_range = proj.image[0] * _SCALE[0]
-    occupied = proj.image[5] > 0
-    acc = np.zeros((n, C), dtype=np.float32)
-    wsum = np.zeros(n, dtype=np.float32)
     flat = probs.reshape(C, -1).T  # (H*W, C)
+    pix_range = (proj.image[0] * _SCALE[0]).reshape(-1)
+    own = row * W + col
+    out = flat[own].astype(np.float32)
+    far = np.flatnonzero(np.abs(proj.range - pix_range[own]) > 2 * range_sigma)
+    if len(far) and window != (1, 1):
+        out[far] = _vote(flat, pix_range, proj.image[5].reshape(-1) > 0, row[far], col[far],
+                         proj.range[far], (H, W), window, range_sigma, out[far])
+    return out
+
+
+def _vote(flat, pix_range, occupied, row, col, rng, shape, window, sigma, fallback
+          ) -> np.ndarray:
+    H, W = shape
+    acc = np.zeros_like(fallback)
+    wsum = np.zeros(len(row), dtype=np.float32)
     for dr in range(-(window[0] // 2), window[0] // 2 + 1):
         rr = row + dr
         inside = (rr >= 0) & (rr < H)
         rr = np.clip(rr, 0, H - 1)
         for dc in range(-(window[1] // 2), window[1] // 2 + 1):
-            cc = (col + dc) % W
-            idx = rr * W + cc
-            wgt = np.exp(-np.abs(proj.range - pix_range.reshape(-1)[idx]) / range_sigma)
-            wgt *= inside & occupied.reshape(-1)[idx]
-            acc += wgt[:, None] * flat[idx]
+            idx = rr * W + (col + dc) % W
+            wgt = np.exp(-np.abs(rng - pix_range[idx]) / sigma) * (inside & occupied[idx])
+            acc += wgt[:, None].astype(np.float32) * flat[idx]
             wsum += wgt
-    own = flat[row * W + col]
     empty = wsum < 1e-6
-    acc[empty] = own[empty]
-    wsum[empty] = 1.0
-    out = acc / wsum[:, None]
-    out /= np.maximum(out.sum(1, keepdims=True), 1e-12)
-    return out.astype(np.float32)
+    acc[empty], wsum[empty] = fallback[empty], 1.0
+    acc /= wsum[:, None]
+    return acc / np.maximum(acc.sum(1, keepdims=True), 1e-12)
