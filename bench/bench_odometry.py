@@ -82,7 +82,7 @@ def _runs(quick: bool):
     return runs
 
 
-def _sim_mid_gt(gt, scans, T_il):
+def _sim_mid_gt(gt, scans):
     """Simulator ground truth at mid-sweep, interpolated (sweeps are 0.1 s, poses smooth)."""
     from mapweave.types import Trajectory
 
@@ -98,7 +98,7 @@ def run(quick: bool) -> list[dict]:
     for label, msgs, gt, gt_mid, T_il in _runs(quick):
         scans = [m for m in msgs if isinstance(m, Scan)]
         if gt_mid is None:
-            gt_mid = _sim_mid_gt(gt, scans, T_il)
+            gt_mid = _sim_mid_gt(gt, scans)
         d = acc.setdefault(label, {k: [] for k in ("kiss_e", "kiss_t", "lio_e", "lio_t",
                                                    "lidar_e", "lidar_t")})
         kp, kt = _kiss(scans, voxel=1.0)
