@@ -6,8 +6,10 @@ analytic box hall of :mod:`mapweave.odometry.synthetic` (16-ring spinning LiDAR,
 loop with yaw wiggles and roll/pitch sway). ATE is the SE(3)-aligned translation RMSE
 (mapweave.eval.trajectory.ate) over all agents' frames; time is the mean per-frame wall time
 (first frame excluded), both single-threaded. KISS-ICP (the `peers` extra; default config, 1 m
-voxels, deskew on with normalised point times) deskews to mid-sweep, so its poses are compared with the ground truth
-at mid-sweep; ours with the ground truth at the sweep stamps.
+voxels, deskew on with normalised point times) deskews to mid-sweep, so its poses are
+compared with the ground truth at mid-sweep; ours with the ground truth at the sweep stamps.
+Measured (2 shared cores, full run): simulated canyon, 3 agents x 20 s -- with IMU ATE 0.031 m
+vs KISS-ICP 0.151 m (0.21x), 0.48x its per-frame time; LiDAR-only 0.062 m (0.41x), 0.51x.
 """
 
 from __future__ import annotations
