@@ -54,14 +54,19 @@ def score(seg, scans: list[dict], *, window=(3, 5)) -> float:
     return res.miou
 
 
-def scans_per_second(seg, scans: list[dict], repeat: int) -> float:
-    best = np.inf
+def scans_per_second(seg, scans: list[dict], repeat: int) -> tuple[float, float]:
+    """(scans per wall second, scans per CPU second of this process), best of ``repeat``.
+
+    Wall time grows with other load on the shared cores; the CPU figure does not: on two
+    idle cores the wall rate is at least the CPU rate (both threads' time is counted)."""
+    wall = cpu = np.inf
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for s in scans:
             seg.probabilities(s["points"], s["intensity"])
-        best = min(best, (time.perf_counter() - t0) / len(scans))
-    return 1.0 / best
+        wall = min(wall, (time.perf_counter() - t0) / len(scans))
+        cpu = min(cpu, (time.process_time() - c0) / len(scans))
+    return 1.0 / wall, 1.0 / cpu
 
 
 def run(quick: bool) -> list[dict]:
@@ -79,9 +84,12 @@ def run(quick: bool) -> list[dict]:
         rows.append(result(f"segmentation_{name}_miou_vs_nearest_pixel", miou, "fraction",
                            "nearest-pixel back-projection (same model, same run)", base))
         if name == "garage":
-            fps = scans_per_second(seg, scans[:20], 1 if quick else 3)
+            fps, cpu_fps = scans_per_second(seg, scans[:20], 1 if quick else 3)
+            npts = int(np.mean([len(s["points"]) for s in scans]))
             rows.append(result("segmentation_scans_per_second", fps, "scans/s",
                                PAPER + "; target 20 on 2 cores", POLARSEG_FPS,
-                               threads=2, points_per_scan=int(np.mean(
-                                   [len(s["points"]) for s in scans]))))
+                               threads=2, points_per_scan=npts))
+            rows.append(result("segmentation_scans_per_cpu_second", cpu_fps, "scans/cpu-s",
+                               PAPER + "; target 20 on 2 cores", POLARSEG_FPS,
+                               threads=2, points_per_scan=npts))
     return rows
