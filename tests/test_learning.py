@@ -51,7 +51,7 @@ def test_projection_hand_values():
 def test_backproject_fixes_bleeding():
     # A near object (class 0, 2 m) in pixel (8, 32); the wall behind it (class 1, 10 m) fills
     # the neighbouring pixels. The wall point hidden in the object's pixel must get class 1.
-    pts, lab = [], []
+    pts = []
     for c in range(28, 37):
         az = np.pi * (1 - 2 * (c + 0.5) / 64)
         pts.append([10 * np.cos(az), 10 * np.sin(az), 0])
