@@ -106,3 +106,16 @@ def test_split_errors(tmp_path):
         split_sequences(find_sequences([root]))
     with pytest.raises(InputError, match="sequences/"):
         find_sequences([tmp_path])
+
+
+def test_train_seg_cli_input_errors(tmp_path, capsys):
+    from mapweave.cli import main
+
+    out = str(tmp_path / "m.onnx")
+    assert main(["train-seg", str(tmp_path), "--out", out]) == 2
+    assert "no sequences/ folder" in capsys.readouterr().err
+    root = str(write_fake(tmp_path / "ds", n_seq=2, frames=1))
+    assert main(["train-seg", root, "--out", out, "--val", "09"]) == 2
+    assert "validation sequences ['09'] not found" in capsys.readouterr().err
+    assert main(["train-seg", root, "--out", out, "--cols", "100"]) == 2
+    assert "multiple of 8" in capsys.readouterr().err

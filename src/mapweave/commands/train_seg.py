@@ -53,15 +53,15 @@ def train_seg(
     from mapweave.learning.range_projection import ProjectionSpec
     from mapweave.learning.run import plan, train_segmentation
 
+    if cols % 8 or rows % 2:
+        raise InputError(f"cols must be a multiple of 8 and rows even (got {rows}x{cols})",
+                         field="cols/rows")
+    p = plan(datasets, val, labelset)
     try:
         from mapweave.learning.train import TrainOptions
     except ImportError as e:
         raise InputError(f"train-seg needs torch (pip install 'mapweave[learn]'): {e}") from e
-    if cols % 8 or rows % 2:
-        raise InputError(f"cols must be a multiple of 8 and rows even (got {rows}x{cols})",
-                         field="cols/rows")
     console = Console(stderr=True)
-    p = plan(datasets, val, labelset)
     console.print(f"label set {p.labelset.name}: train {len(p.train)} sequences "
                   f"({p.train_frames} scans), val {', '.join(s.key for s in p.val)} "
                   f"({p.val_frames} scans)")
