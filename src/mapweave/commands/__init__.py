@@ -22,5 +22,20 @@ from mapweave.commands import (
     ui,
 )
 
-COMMAND_MODULES = [info, config_cmd, eval_cmd, perceive, report, simulate, odometry, map_cmd,
-                   localize, ui, fuse, register, demo, train_seg]
+# The order of --help: the main job first, then the stages in data-flow order, then tools.
+COMMAND_MODULES = [
+    demo,
+    simulate,
+    info,
+    odometry,
+    map_cmd,
+    fuse,
+    register,
+    localize,
+    ui,
+    train_seg,
+    eval_cmd,
+    report,
+    perceive,
+    config_cmd,
+]
