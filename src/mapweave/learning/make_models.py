@@ -17,7 +17,7 @@ from pathlib import Path
 SCENARIOS = {"garage": "garage", "urban": "urban-canyon"}
 SEEDS = (1, 2, 3, 4, 5)
 VAL = ("12", "13", "14")  # seed 5's three agents
-EPOCHS = {"garage": 6, "urban": 12}
+EPOCHS = {"garage": 10, "urban": 12}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -25,7 +25,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--work", type=Path, default=Path("segdata"), help="dataset folder")
     ap.add_argument("--out", type=Path, default=Path(__file__).parents[1] / "models")
     ap.add_argument("--only", choices=sorted(SCENARIOS), action="append")
-    ap.add_argument("--epochs", type=int, help="default: 6 garage, 12 urban")
+    ap.add_argument("--epochs", type=int, help="default: 10 garage, 12 urban")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO)
     from mapweave.cli import app
