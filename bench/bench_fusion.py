@@ -46,8 +46,9 @@ def _time_fusion(n: int, rng) -> tuple[float, float, float]:
     EMVoxelFusion().fuse(a, b, T)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     t0 = time.perf_counter()
-    cKDTree(a.centers).query(transform_points(T, b.centers), k=1, distance_upper_bound=0.3,
-                             workers=2)
+    cKDTree(a.centers).query(
+        transform_points(T, b.centers), k=1, distance_upper_bound=0.3, workers=2
+    )
     return wall, cpu, time.perf_counter() - t0
 
 
@@ -58,8 +59,9 @@ def _odometry_chain(n: int, rng) -> tuple[np.ndarray, np.ndarray]:
     step = make_pose(None, [1.0, 0, 0]) @ se3_exp([0, 0, 0, 0, 0, 2 * np.pi / n])
     poses = [np.eye(4)]
     for _ in range(n - 1):
-        poses.append(poses[-1] @ step @ se3_exp(np.r_[rng.normal(0, 0.01, 3),
-                                                      rng.normal(0, 0.001, 3)]))
+        poses.append(
+            poses[-1] @ step @ se3_exp(np.r_[rng.normal(0, 0.01, 3), rng.normal(0, 0.001, 3)])
+        )
     return np.stack(poses), step
 
 
@@ -88,8 +90,11 @@ def _time_pose_graph(n: int, rng) -> tuple[float, float, float]:
     for k in range(n):
         values.insert(k, gtsam.Pose3(poses[k]))
         if k:
-            graph.add(gtsam.BetweenFactorPose3(k - 1, k, gtsam.Pose3(np.linalg.inv(poses[k - 1])
-                                                                     @ poses[k]), noise))
+            graph.add(
+                gtsam.BetweenFactorPose3(
+                    k - 1, k, gtsam.Pose3(np.linalg.inv(poses[k - 1]) @ poses[k]), noise
+                )
+            )
     isam.update(graph, values)
     loop = gtsam.NonlinearFactorGraph()
     loop.add(gtsam.BetweenFactorPose3(n - 1, 0, gtsam.Pose3(loop_T), noise))
@@ -118,21 +123,60 @@ def run(quick: bool) -> list[dict]:
     bpv = _message_size(full // 8, rng)
     tag = f"2x{full // 1000}k"
     return [
-        dict(name=f"fusion_{tag}_wall", value=wall, unit="s", reference="cKDTree 1-NN only",
-             reference_value=kd, ratio=wall / kd, machine=machine),
-        dict(name=f"fusion_{tag}_cpu", value=cpu, unit="s", reference="target (issue 6)",
-             reference_value=5.0 * full / 1_000_000, ratio=cpu / (5.0 * full / 1_000_000),
-             machine=machine),
-        dict(name="fusion_scaling_exponent", value=slope, unit="", reference="linear",
-             reference_value=1.0, ratio=slope, machine=machine),
-        dict(name="pose_graph_1000_loop", value=ours, unit="s", reference="gtsam ISAM2 update",
-             reference_value=isam, ratio=ours / isam, machine=machine),
-        dict(name="pose_graph_1000_loop_cpu", value=ours_cpu, unit="s",
-             reference="design notes (40 ms)", reference_value=0.040, ratio=ours_cpu / 0.040,
-             machine=machine),
-        dict(name="map_message_bytes_per_voxel", value=bpv, unit="B",
-             reference="float32 arrays", reference_value=92.0, ratio=bpv / 92.0,
-             machine=machine),
+        dict(
+            name=f"fusion_{tag}_wall",
+            value=wall,
+            unit="s",
+            reference="cKDTree 1-NN only",
+            reference_value=kd,
+            ratio=wall / kd,
+            machine=machine,
+        ),
+        dict(
+            name=f"fusion_{tag}_cpu",
+            value=cpu,
+            unit="s",
+            reference="target (issue 6)",
+            reference_value=5.0 * full / 1_000_000,
+            ratio=cpu / (5.0 * full / 1_000_000),
+            machine=machine,
+        ),
+        dict(
+            name="fusion_scaling_exponent",
+            value=slope,
+            unit="",
+            reference="linear",
+            reference_value=1.0,
+            ratio=slope,
+            machine=machine,
+        ),
+        dict(
+            name="pose_graph_1000_loop",
+            value=ours,
+            unit="s",
+            reference="gtsam ISAM2 update",
+            reference_value=isam,
+            ratio=ours / isam,
+            machine=machine,
+        ),
+        dict(
+            name="pose_graph_1000_loop_cpu",
+            value=ours_cpu,
+            unit="s",
+            reference="design notes (40 ms)",
+            reference_value=0.040,
+            ratio=ours_cpu / 0.040,
+            machine=machine,
+        ),
+        dict(
+            name="map_message_bytes_per_voxel",
+            value=bpv,
+            unit="B",
+            reference="float32 arrays",
+            reference_value=92.0,
+            ratio=bpv / 92.0,
+            machine=machine,
+        ),
     ]
 
 

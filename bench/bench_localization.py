@@ -36,8 +36,10 @@ class _GridFreeSpace:
         self.g = grid
         free = np.zeros((grid.nx, grid.ny), dtype=bool)
         fc = grid.free_cells(Z)
-        free[((fc[:, 0] - grid.origin[0]) / grid.cell).astype(int),
-             ((fc[:, 1] - grid.origin[1]) / grid.cell).astype(int)] = True
+        free[
+            ((fc[:, 0] - grid.origin[0]) / grid.cell).astype(int),
+            ((fc[:, 1] - grid.origin[1]) / grid.cell).astype(int),
+        ] = True
         self.safe = binary_erosion(free, iterations=3)
         x0, y0, x1, y1 = grid.extent
         self.free_area = (x0, y0, x1, y1)
@@ -66,8 +68,7 @@ def _sim_world(seed: int):
 
     def sweep(p, k, r):
         T = planar_matrix(p, Z)
-        return simulate_sweep(world, model, lambda t: np.broadcast_to(T, (len(t), 4, 4)), 0.0,
-                              k, r)
+        return simulate_sweep(world, model, lambda t: np.broadcast_to(T, (len(t), 4, 4)), 0.0, k, r)
 
     pts, labs = [], []
     for y in (7.5, 22.5, 37.5, 52.5):
@@ -113,8 +114,9 @@ def _walk_scans(world, seed: int, steps: int):
     _, _, space, scan = world
     rng = np.random.default_rng(1000 + seed)
     gt = S.random_walk(space, S.random_free_pose(space, rng, Z), steps, rng, Z)
-    deltas = [None] + [relative(gt[k - 1], gt[k]) + rng.normal(0, [0.02, 0.02, 0.005])
-                       for k in range(1, len(gt))]
+    deltas = [None] + [
+        relative(gt[k - 1], gt[k]) + rng.normal(0, [0.02, 0.02, 0.005]) for k in range(1, len(gt))
+    ]
     cache: dict[int, object] = {}
 
     def image(k: int):
@@ -129,8 +131,15 @@ def _global_trial(grid, mode: str, gt, deltas, image, seed: int, particles: int)
     from mapweave.localization.mcl import MonteCarloLocalizer, wrap
     from mapweave.localization.range_image import RangeImageSpec
 
-    mcl = MonteCarloLocalizer(grid, RangeImageSpec(), z_sensor=Z, mode=mode,
-                              n_particles=particles, ignore_labels=(7,), seed=seed)
+    mcl = MonteCarloLocalizer(
+        grid,
+        RangeImageSpec(),
+        z_sensor=Z,
+        mode=mode,
+        n_particles=particles,
+        ignore_labels=(7,),
+        seed=seed,
+    )
     mcl.init_global()
     wall = cpu = 0.0
     for k in range(len(gt)):
@@ -143,8 +152,14 @@ def _global_trial(grid, mode: str, gt, deltas, image, seed: int, particles: int)
             break
     e = float(np.hypot(*(est.pose[:2] - gt[k][:2])))
     ey = float(np.degrees(abs(wrap(est.pose[2] - gt[k][2]))))
-    return dict(ok=bool(est.converged and e < 0.5 and ey < 2.0), err=e, yaw=ey, scans=k + 1,
-                wall=wall, cpu=cpu)
+    return dict(
+        ok=bool(est.converged and e < 0.5 and ey < 2.0),
+        err=e,
+        yaw=ey,
+        scans=k + 1,
+        wall=wall,
+        cpu=cpu,
+    )
 
 
 def global_localization(world, starts: int, particles: int = 10000) -> dict[str, dict]:
@@ -154,11 +169,16 @@ def global_localization(world, starts: int, particles: int = 10000) -> dict[str,
         gt, deltas, image = _walk_scans(world, s, 40)
         for mode in out:
             out[mode].append(_global_trial(grid, mode, gt, deltas, image, s, particles))
-    return {m: dict(success=100.0 * np.mean([r["ok"] for r in rs]),
-                    median_wall=float(np.median([r["wall"] for r in rs])),
-                    median_cpu=float(np.median([r["cpu"] for r in rs])),
-                    median_scans=float(np.median([r["scans"] for r in rs])), trials=rs)
-            for m, rs in out.items()}
+    return {
+        m: dict(
+            success=100.0 * np.mean([r["ok"] for r in rs]),
+            median_wall=float(np.median([r["wall"] for r in rs])),
+            median_cpu=float(np.median([r["cpu"] for r in rs])),
+            median_scans=float(np.median([r["scans"] for r in rs])),
+            trials=rs,
+        )
+        for m, rs in out.items()
+    }
 
 
 def relocalization(world, steps: int, seed: int = 5) -> dict[str, float]:
@@ -175,15 +195,23 @@ def relocalization(world, steps: int, seed: int = 5) -> dict[str, float]:
         d = relative(gt[k - 1], gt[k]) * [1.03, 1.03, 1.0] + [0, 0, np.radians(0.4)]
         odom.append(compose(odom[-1], d + rng.normal(0, [0.01, 0.01, 0.002])))
     odom = np.array(odom)
-    traj = Trajectory(np.arange(len(gt), dtype=float),
-                      np.array([planar_matrix(p, Z) for p in odom]))
+    traj = Trajectory(
+        np.arange(len(gt), dtype=float), np.array([planar_matrix(p, Z) for p in odom])
+    )
 
     def make():
-        return MonteCarloLocalizer(grid, RangeImageSpec(), z_sensor=Z, n_particles=1000,
-                                   min_particles=300, seed=int(rng.integers(1 << 30)))
+        return MonteCarloLocalizer(
+            grid,
+            RangeImageSpec(),
+            z_sensor=Z,
+            n_particles=1000,
+            min_particles=300,
+            seed=int(rng.integers(1 << 30)),
+        )
 
-    res = PeriodicRelocalizer(make, period=10.0, scans_per_fix=3).run(traj, image,
-                                                                     initial_pose=gt[0])
+    res = PeriodicRelocalizer(make, period=10.0, scans_per_fix=3).run(
+        traj, image, initial_pose=gt[0]
+    )
 
     def rmse(est):
         pos = np.sqrt(np.mean(np.sum((est[:, :2] - gt[:, :2]) ** 2, axis=1)))
@@ -195,8 +223,15 @@ def relocalization(world, steps: int, seed: int = 5) -> dict[str, float]:
 
 def _row(name, value, unit, reference, ref_value, machine):
     ratio = value / ref_value if ref_value else float("nan")
-    return dict(name=name, value=round(value, 4), unit=unit, reference=reference,
-                reference_value=round(ref_value, 4), ratio=round(ratio, 4), machine=machine)
+    return dict(
+        name=name,
+        value=round(value, 4),
+        unit=unit,
+        reference=reference,
+        reference_value=round(ref_value, 4),
+        ratio=round(ratio, 4),
+        machine=machine,
+    )
 
 
 def run(quick: bool) -> list[dict]:
@@ -208,22 +243,70 @@ def run(quick: bool) -> list[dict]:
     ref = "range-based MCL, same starts"
     w = world[0]
     rows = [
-        _row("localization.global_success_semantic", sem["success"], "%", ref,
-             rng_["success"], machine),
-        _row("localization.global_median_time_semantic", sem["median_wall"], "s", ref,
-             rng_["median_wall"], machine),
-        _row("localization.global_median_cpu_semantic", sem["median_cpu"], "s", ref,
-             rng_["median_cpu"], machine),
-        _row("localization.global_median_scans_semantic", sem["median_scans"], "scans", ref,
-             rng_["median_scans"], machine),
-        _row("localization.global_success_target", sem["success"], "%",
-             "issue 9 target (>= 90 %)", 90.0, machine),
-        _row("localization.global_median_time_vs_paper", sem["median_wall"], "s",
-             "paper 003 Table 6 semantic average (10.02 s)", 10.02, machine),
-        _row("localization.reloc_location_rmse", r["corr_pos"], "m", "odometry alone",
-             r["odom_pos"], machine),
-        _row("localization.reloc_yaw_rmse", r["corr_yaw"], "deg", "odometry alone",
-             r["odom_yaw"], machine),
+        _row(
+            "localization.global_success_semantic",
+            sem["success"],
+            "%",
+            ref,
+            rng_["success"],
+            machine,
+        ),
+        _row(
+            "localization.global_median_time_semantic",
+            sem["median_wall"],
+            "s",
+            ref,
+            rng_["median_wall"],
+            machine,
+        ),
+        _row(
+            "localization.global_median_cpu_semantic",
+            sem["median_cpu"],
+            "s",
+            ref,
+            rng_["median_cpu"],
+            machine,
+        ),
+        _row(
+            "localization.global_median_scans_semantic",
+            sem["median_scans"],
+            "scans",
+            ref,
+            rng_["median_scans"],
+            machine,
+        ),
+        _row(
+            "localization.global_success_target",
+            sem["success"],
+            "%",
+            "issue 9 target (>= 90 %)",
+            90.0,
+            machine,
+        ),
+        _row(
+            "localization.global_median_time_vs_paper",
+            sem["median_wall"],
+            "s",
+            "paper 003 Table 6 semantic average (10.02 s)",
+            10.02,
+            machine,
+        ),
+        _row(
+            "localization.reloc_location_rmse",
+            r["corr_pos"],
+            "m",
+            "odometry alone",
+            r["odom_pos"],
+            machine,
+        ),
+        _row(
+            "localization.reloc_yaw_rmse",
+            r["corr_yaw"],
+            "deg",
+            "odometry alone",
+            r["odom_yaw"],
+            machine,
+        ),
     ]
     for row in rows:
         row["name"] = row["name"].replace("localization.", f"localization.{w}.")

@@ -23,8 +23,14 @@ import numpy as np
 
 from bench.common import best_time, result
 
-KITTI = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "semantickitti" / \
-    "sequences" / "00"
+KITTI = (
+    Path(__file__).resolve().parents[1].parent
+    / "shared"
+    / "data"
+    / "semantickitti"
+    / "sequences"
+    / "00"
+)
 VOXEL, MAX_RANGE, CLASSES = 0.2, 50.0, 19
 
 
@@ -40,8 +46,7 @@ def _kitti_scans() -> list[tuple[np.ndarray, np.ndarray]]:
     out = []
     for f, P in zip(files, poses, strict=False):
         T = np.vstack([P, [0, 0, 0, 1]])
-        out.append((np.fromfile(f, np.float32).reshape(-1, 4)[:, :3],
-                    np.linalg.inv(Tr) @ T @ Tr))
+        out.append((np.fromfile(f, np.float32).reshape(-1, 4)[:, :3], np.linalg.inv(Tr) @ T @ Tr))
     return out
 
 
@@ -50,9 +55,12 @@ def _synthetic_scans(n: int) -> list[tuple[np.ndarray, np.ndarray]]:
     side = rng.choice([-1, 1], 40) * rng.uniform(6, 25, 40)
     lo = np.column_stack([rng.uniform(-20, 80, 40), side, np.full(40, -1.8)])
     boxes = [(np.array([-200.0, -200, -3]), np.array([200.0, 200, -1.8]))] + [
-        (a, a + rng.uniform([3, 3, 2], [12, 12, 15])) for a in lo]
-    az, el = np.meshgrid(np.radians(np.linspace(-180, 180, 1800, endpoint=False)),
-                         np.radians(np.linspace(-25, 3, 64)))
+        (a, a + rng.uniform([3, 3, 2], [12, 12, 15])) for a in lo
+    ]
+    az, el = np.meshgrid(
+        np.radians(np.linspace(-180, 180, 1800, endpoint=False)),
+        np.radians(np.linspace(-25, 3, 64)),
+    )
     d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], -1).reshape(-1, 3)
     out = []
     for i in range(n):
@@ -103,21 +111,47 @@ def _speed_rows(label: str, scans, repeat: int) -> list[dict]:
         t_octo, tree = best_time(lambda d=disc: _octomap(scans, d), repeat)
         maps[disc] = (m, tree)
         mode = "discretize" if disc else "exact"
-        rows.append(result(
-            f"voxel integration {label} ({mode}, {VOXEL} m, {MAX_RANGE:.0f} m, {CLASSES} classes)",
-            n_pts / t_ours, "points/s", f"octomap insertPointCloud ({mode})", n_pts / t_octo,
-            seconds=t_ours, reference_seconds=t_octo, points=n_pts, scans=len(scans),
-            voxels=len(m), occupied=len(m.occupied()), octomap_leaves=tree.getNumLeafNodes()))
+        rows.append(
+            result(
+                f"voxel integration {label} ({mode}, {VOXEL} m, {MAX_RANGE:.0f} m, "
+                f"{CLASSES} classes)",
+                n_pts / t_ours,
+                "points/s",
+                f"octomap insertPointCloud ({mode})",
+                n_pts / t_octo,
+                seconds=t_ours,
+                reference_seconds=t_octo,
+                points=n_pts,
+                scans=len(scans),
+                voxels=len(m),
+                occupied=len(m.occupied()),
+                octomap_leaves=tree.getNumLeafNodes(),
+            )
+        )
     m, tree = maps[False]
     allocated = m.memory_bytes() / len(m)
     m.compact()
-    rows.append(result(f"memory per observed voxel {label} ({CLASSES} classes)",
-                       m.memory_bytes() / len(m), "bytes", "issue 4 target", 64.0,
-                       allocated_while_mapping=allocated, voxels=len(m),
-                       voxels_with_classes=m.num_semantic))
-    rows.append(result(f"memory per voxel {label}: mapweave (19 classes) vs octomap leaf "
-                       "(occupancy only)", m.memory_bytes() / len(m), "bytes",
-                       "octomap memoryUsage / leaf", tree.memoryUsage() / tree.getNumLeafNodes()))
+    rows.append(
+        result(
+            f"memory per observed voxel {label} ({CLASSES} classes)",
+            m.memory_bytes() / len(m),
+            "bytes",
+            "issue 4 target",
+            64.0,
+            allocated_while_mapping=allocated,
+            voxels=len(m),
+            voxels_with_classes=m.num_semantic,
+        )
+    )
+    rows.append(
+        result(
+            f"memory per voxel {label}: mapweave (19 classes) vs octomap leaf (occupancy only)",
+            m.memory_bytes() / len(m),
+            "bytes",
+            "octomap memoryUsage / leaf",
+            tree.memoryUsage() / tree.getNumLeafNodes(),
+        )
+    )
     return rows
 
 
@@ -133,9 +167,15 @@ def _projection_row(scans, repeat: int) -> dict:
     proj = SemanticProjector()
     proj.label(pts, cam, pm)
     t, sem = best_time(lambda: proj.label(pts, cam, pm), max(repeat, 3))
-    return result(f"semantic point cloud: project + z-buffer + label {len(pts):,} points "
-                  "(1242x375, 19 classes)", t * 1e3, "ms", "issue 4 brief (a few ms per 100k)",
-                  5.0 * len(pts) / 1e5, labelled=int(sem.mask.sum()))
+    return result(
+        f"semantic point cloud: project + z-buffer + label {len(pts):,} points "
+        "(1242x375, 19 classes)",
+        t * 1e3,
+        "ms",
+        "issue 4 brief (a few ms per 100k)",
+        5.0 * len(pts) / 1e5,
+        labelled=int(sem.mask.sum()),
+    )
 
 
 def run(quick: bool) -> list[dict]:

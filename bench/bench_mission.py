@@ -21,8 +21,15 @@ TABLE1_MEAN_REL_PCT = 44.77 / 12  # paper 000 Table 1: mean of the 12 relative e
 
 def _row(name, value, unit, reference, ref_value):
     ratio = value / ref_value if ref_value else None
-    return {"name": name, "value": value, "unit": unit, "reference": reference,
-            "reference_value": ref_value, "ratio": ratio, "machine": machine()}
+    return {
+        "name": name,
+        "value": value,
+        "unit": unit,
+        "reference": reference,
+        "reference_value": ref_value,
+        "ratio": ratio,
+        "machine": machine(),
+    }
 
 
 def _demo(quick: bool, out: Path) -> tuple[dict, float]:
@@ -39,25 +46,67 @@ def _demo(quick: bool, out: Path) -> tuple[dict, float]:
 def rows_of(m: dict, wall: float, tag: str, budget: float) -> list[dict]:
     rows = [_row(f"demo {tag} wall time", wall, "s", f"issue 6 budget ({budget:.0f} s)", budget)]
     for a in m.get("agents", []):
-        rows.append(_row(f"demo {tag} {a['agent']} global ATE", a["global_ate_m"], "m",
-                         "1.5 x its odometry ATE", 1.5 * a["odometry_ate_m"]))
+        rows.append(
+            _row(
+                f"demo {tag} {a['agent']} global ATE",
+                a["global_ate_m"],
+                "m",
+                "1.5 x its odometry ATE",
+                1.5 * a["odometry_ate_m"],
+            )
+        )
         if a["relative_t_err_m"] > 0 or a["relative_r_err_deg"] > 0:
-            rows.append(_row(f"demo {tag} {a['agent']} relative t error",
-                             a["relative_t_err_m"], "m", "issue 6 target", 0.2))
-            rows.append(_row(f"demo {tag} {a['agent']} relative r error",
-                             a["relative_r_err_deg"], "deg", "issue 6 target", 1.0))
+            rows.append(
+                _row(
+                    f"demo {tag} {a['agent']} relative t error",
+                    a["relative_t_err_m"],
+                    "m",
+                    "issue 6 target",
+                    0.2,
+                )
+            )
+            rows.append(
+                _row(
+                    f"demo {tag} {a['agent']} relative r error",
+                    a["relative_r_err_deg"],
+                    "deg",
+                    "issue 6 target",
+                    1.0,
+                )
+            )
     for agent, r in m["exchange"].get("per_agent_ratio", {}).items():
         rows.append(_row(f"demo {tag} {agent} bytes / raw", 100 * r, "%", "issue 6 target", 2.0))
     for r in m.get("labels", {}).get("per_agent", []):
-        rows.append(_row(f"demo {tag} {r['agent']} overlap label accuracy fused",
-                         r["accuracy_after"], "", "local map's accuracy", r["accuracy_before"]))
+        rows.append(
+            _row(
+                f"demo {tag} {r['agent']} overlap label accuracy fused",
+                r["accuracy_after"],
+                "",
+                "local map's accuracy",
+                r["accuracy_before"],
+            )
+        )
     mk = m.get("markers", {}).get("summary")
     if mk and mk.get("pairs"):
-        rows.append(_row(f"demo {tag} marker mean relative error", mk["mean_rel_pct"], "%",
-                         "half paper 000 Table 1 mean", TABLE1_MEAN_REL_PCT / 2))
+        rows.append(
+            _row(
+                f"demo {tag} marker mean relative error",
+                mk["mean_rel_pct"],
+                "%",
+                "half paper 000 Table 1 mean",
+                TABLE1_MEAN_REL_PCT / 2,
+            )
+        )
     for mt in m.get("matching", []):
-        rows.append(_row(f"demo {tag} {mt['a']}-{mt['b']} registrations", mt["candidates"],
-                         "pairs", "exhaustive matching", mt["exhaustive"]))
+        rows.append(
+            _row(
+                f"demo {tag} {mt['a']}-{mt['b']} registrations",
+                mt["candidates"],
+                "pairs",
+                "exhaustive matching",
+                mt["exhaustive"],
+            )
+        )
     return rows
 
 

@@ -34,8 +34,11 @@ def _kiss(scans, voxel: float):
     poses, times = [], []
     for s in scans:
         t0 = time.perf_counter()
-        ts = s.time_offsets / max(s.duration, 1e-6) if s.time_offsets is not None else \
-            np.zeros(len(s))
+        ts = (
+            s.time_offsets / max(s.duration, 1e-6)
+            if s.time_offsets is not None
+            else np.zeros(len(s))
+        )
         k.register_frame(s.points.astype(np.float64), ts)
         times.append(time.perf_counter() - t0)
         poses.append(k.last_pose.copy())
@@ -65,22 +68,29 @@ def _runs(quick: bool):
     runs = []
     try:
         import mapweave.sim.mission  # noqa: F401
+
         have_sim = True
     except ImportError:
         have_sim = False
     if have_sim:
         for agent in range(3):
-            msgs, gt, T_il = synthetic.simulated_run("urban-canyon", agent=agent,
-                                                     duration=4.0 if quick else 20.0)
+            msgs, gt, T_il = synthetic.simulated_run(
+                "urban-canyon", agent=agent, duration=4.0 if quick else 20.0
+            )
             runs.append(("sim", msgs, gt, None, T_il))
     motion = synthetic.loop_motion()
-    msgs, gt = synthetic.sequence(synthetic.room_world(), motion, 40 if quick else 150,
-                                  gyro_bias=(0.01, -0.005, 0.003),
-                                  accel_bias=(0.05, -0.03, 0.02))
+    msgs, gt = synthetic.sequence(
+        synthetic.room_world(),
+        motion,
+        40 if quick else 150,
+        gyro_bias=(0.01, -0.005, 0.003),
+        accel_bias=(0.05, -0.03, 0.02),
+    )
     scans = [m for m in msgs if isinstance(m, Scan)]
     mid = gt.stamps + 0.5 * np.array([s.duration for s in scans])
-    runs.append(("hall", msgs, gt, Trajectory(mid, np.stack([motion(float(t)) for t in mid])),
-                 None))
+    runs.append(
+        ("hall", msgs, gt, Trajectory(mid, np.stack([motion(float(t)) for t in mid])), None)
+    )
     return runs
 
 
@@ -101,8 +111,9 @@ def run(quick: bool) -> list[dict]:
         scans = [m for m in msgs if isinstance(m, Scan)]
         if gt_mid is None:
             gt_mid = _sim_mid_gt(gt, scans)
-        d = acc.setdefault(label, {k: [] for k in ("kiss_e", "kiss_t", "lio_e", "lio_t",
-                                                   "lidar_e", "lidar_t")})
+        d = acc.setdefault(
+            label, {k: [] for k in ("kiss_e", "kiss_t", "lio_e", "lio_t", "lidar_e", "lidar_t")}
+        )
         kp, kt = _kiss(scans, voxel=1.0)
         d["kiss_e"].append(_errors(gt_mid, Trajectory(gt_mid.stamps, kp)))
         d["kiss_t"] += kt
@@ -117,12 +128,28 @@ def run(quick: bool) -> list[dict]:
         for key, name in (("lio", "lio"), ("lidar", "lidar_only")):
             a = float(np.sqrt(np.mean(np.concatenate(d[f"{key}_e"]) ** 2)))
             t = float(np.mean(d[f"{key}_t"]))
-            out.append(dict(name=f"odometry_{label}_{name}_ate", value=a, unit="m",
-                            reference="kiss-icp", reference_value=k_ate, ratio=a / k_ate,
-                            machine=machine))
-            out.append(dict(name=f"odometry_{label}_{name}_frame_time", value=t, unit="s",
-                            reference="kiss-icp", reference_value=k_t, ratio=t / k_t,
-                            machine=machine))
+            out.append(
+                dict(
+                    name=f"odometry_{label}_{name}_ate",
+                    value=a,
+                    unit="m",
+                    reference="kiss-icp",
+                    reference_value=k_ate,
+                    ratio=a / k_ate,
+                    machine=machine,
+                )
+            )
+            out.append(
+                dict(
+                    name=f"odometry_{label}_{name}_frame_time",
+                    value=t,
+                    unit="s",
+                    reference="kiss-icp",
+                    reference_value=k_t,
+                    ratio=t / k_t,
+                    machine=machine,
+                )
+            )
     return out
 
 

@@ -35,10 +35,26 @@ SIGN_WORDS = {
     "demo_text_recog.jpg": ["STAR"],  # curved letters on a shop window
     "french.jpg": ["MAIRIE", "LOUVRE", "PALAIS", "MUSEE", "DECORATIFS", "THEATRE", "ROYAL"],
 }
-DIM_SIGNS = ["ROOM B-214", "EXIT 7", "MAIN STREET", "OAK AVENUE 12", "PLATFORM 9", "STOP",
-             "LEVEL -2", "GATE 41", "BAKER ST 221", "CAFE ROMA", "NO PARKING", "ZONE C"]
-PLATES = [((20, 110, 60), (255, 255, 255)), ((25, 60, 150), (255, 255, 255)),
-          ((240, 230, 200), (30, 30, 30)), ((250, 250, 250), (20, 20, 20))]
+DIM_SIGNS = [
+    "ROOM B-214",
+    "EXIT 7",
+    "MAIN STREET",
+    "OAK AVENUE 12",
+    "PLATFORM 9",
+    "STOP",
+    "LEVEL -2",
+    "GATE 41",
+    "BAKER ST 221",
+    "CAFE ROMA",
+    "NO PARKING",
+    "ZONE C",
+]
+PLATES = [
+    ((20, 110, 60), (255, 255, 255)),
+    ((25, 60, 150), (255, 255, 255)),
+    ((240, 230, 200), (30, 30, 30)),
+    ((250, 250, 250), (20, 20, 20)),
+]
 
 
 def polygon_iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -53,8 +69,10 @@ def polygon_iou(a: np.ndarray, b: np.ndarray) -> float:
 
 def match_counts(preds: list, gts: list, ignore: list) -> tuple[int, int, int]:
     """(matched ground truth, ground truth, predictions not on ignore regions)."""
-    pairs = sorted(((polygon_iou(p, g), i, j) for i, p in enumerate(preds)
-                    for j, g in enumerate(gts)), reverse=True)
+    pairs = sorted(
+        ((polygon_iou(p, g), i, j) for i, p in enumerate(preds) for j, g in enumerate(gts)),
+        reverse=True,
+    )
     used_p, used_g = set(), set()
     for iou, i, j in pairs:
         if iou >= 0.5 and i not in used_p and j not in used_g:
@@ -68,10 +86,14 @@ def match_counts(preds: list, gts: list, ignore: list) -> tuple[int, int, int]:
 def _icdar(limit: int):
     doc = json.loads((DATA / "icdar2015" / "textdet_test.json").read_text())
     for item in doc["data_list"][:limit]:
-        polys = [(np.array(i["polygon"], float).reshape(-1, 2), i["ignore"])
-                 for i in item["instances"]]
-        yield (DATA / "icdar2015" / Path(item["img_path"]).name,
-               [p for p, ign in polys if not ign], [p for p, ign in polys if ign])
+        polys = [
+            (np.array(i["polygon"], float).reshape(-1, 2), i["ignore"]) for i in item["instances"]
+        ]
+        yield (
+            DATA / "icdar2015" / Path(item["img_path"]).name,
+            [p for p, ign in polys if not ign],
+            [p for p, ign in polys if ign],
+        )
 
 
 def _rgb(path: Path) -> np.ndarray:
@@ -112,9 +134,9 @@ def _icdar_rows(stages, ref, limit: int) -> tuple[dict, dict]:
     pre, rec, fid = stages
     builder, cloud = LandmarkBuilder(), _fake_cloud()
     counts = {"ours": np.zeros(3), "ref": np.zeros(3), "plain": np.zeros(3)}
-    times: dict[str, list[float]] = {k: [] for k in
-                                     ("preprocess", "ocr", "fiducials", "landmarks", "ref",
-                                      "ocr_cpu", "ref_cpu")}
+    times: dict[str, list[float]] = {
+        k: [] for k in ("preprocess", "ocr", "fiducials", "landmarks", "ref", "ocr_cpu", "ref_cpu")
+    }
     for path, gts, ign in _icdar(limit):
         rgb = _rgb(path)
         img, t = _timed(pre, rgb)
@@ -156,8 +178,7 @@ def dim_frame(text: str, plate, light: float, rng, text_px: int = 16) -> np.ndar
     (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, thick)
     x0, y0 = int(rng.integers(20, 440 - tw)), int(rng.integers(40, 210))
     cv2.rectangle(img, (x0 - 10, y0 - th - 10), (x0 + tw + 10, y0 + 12), plate[0], -1)
-    cv2.putText(img, text, (x0, y0), cv2.FONT_HERSHEY_SIMPLEX, scale, plate[1], thick,
-                cv2.LINE_AA)
+    cv2.putText(img, text, (x0, y0), cv2.FONT_HERSHEY_SIMPLEX, scale, plate[1], thick, cv2.LINE_AA)
     rad = (img / 255.0) ** 2.2 * light
     gain = float(np.clip(0.30 / (rad.mean() + 1e-6), 0.5, 1.6)) * np.exp(rng.normal(0, 0.05))
     out = 255.0 * np.clip(gain * rad, 0, 1) ** (1 / 2.2) + rng.normal(0, 2.0, rad.shape)
@@ -191,8 +212,15 @@ def _sign_share(rec, pre) -> tuple[float, float]:
 def _row(name, value, unit, reference, ref_value, machine):
     value, ref_value = float(value), float(ref_value)
     ratio = value / ref_value if ref_value else float("nan")
-    return dict(name=name, value=value, unit=unit, reference=reference,
-                reference_value=ref_value, ratio=ratio, machine=machine)
+    return dict(
+        name=name,
+        value=value,
+        unit=unit,
+        reference=reference,
+        reference_value=ref_value,
+        ratio=ratio,
+        machine=machine,
+    )
 
 
 def run(quick: bool) -> list[dict]:
@@ -210,26 +238,71 @@ def run(quick: bool) -> list[dict]:
     (rm, rg, rp) = counts["ref"]
     for key, suffix in (("ours", ""), ("plain", "_no_preprocess")):
         m, g, p = counts[key]
-        rows += [_row(f"perception_icdar_recall{suffix}", m / g, "fraction", "rapidocr defaults",
-                      rm / rg, machine),
-                 _row(f"perception_icdar_precision{suffix}", m / max(p, 1), "fraction",
-                      "rapidocr defaults", rp and rm / rp, machine)]
+        rows += [
+            _row(
+                f"perception_icdar_recall{suffix}",
+                m / g,
+                "fraction",
+                "rapidocr defaults",
+                rm / rg,
+                machine,
+            ),
+            _row(
+                f"perception_icdar_precision{suffix}",
+                m / max(p, 1),
+                "fraction",
+                "rapidocr defaults",
+                rp and rm / rp,
+                machine,
+            ),
+        ]
     ours, _ = _sign_share(rec, pre)
     plain, _ = _sign_share(rec, Preprocessor(equalize="none", blur_sigma=0))
-    rows.append(_row("perception_sign_words", ours, "fraction", "no preprocessing", plain,
-                     machine))
+    rows.append(_row("perception_sign_words", ours, "fraction", "no preprocessing", plain, machine))
     for light in (0.03,) if quick else (0.10, 0.015):
         with_pre, without = _dim_recall(rec, pre, light, 6 if quick else len(DIM_SIGNS))
-        rows.append(_row(f"perception_dim_ocr_recall_light{light}", with_pre, "fraction",
-                         "no preprocessing", without, machine))
+        rows.append(
+            _row(
+                f"perception_dim_ocr_recall_light{light}",
+                with_pre,
+                "fraction",
+                "no preprocessing",
+                without,
+                machine,
+            )
+        )
     for stage in ("preprocess", "ocr", "fiducials", "landmarks"):
-        rows.append(_row(f"perception_{stage}_time", times[stage], "s",
-                         "rapidocr defaults (whole OCR call)", times["ref"], machine))
-    rows.append(_row("perception_ocr_cpu_time", times["ocr_cpu"], "cpu-s",
-                     "rapidocr defaults (whole OCR call)", times["ref_cpu"], machine))
+        rows.append(
+            _row(
+                f"perception_{stage}_time",
+                times[stage],
+                "s",
+                "rapidocr defaults (whole OCR call)",
+                times["ref"],
+                machine,
+            )
+        )
+    rows.append(
+        _row(
+            "perception_ocr_cpu_time",
+            times["ocr_cpu"],
+            "cpu-s",
+            "rapidocr defaults (whole OCR call)",
+            times["ref_cpu"],
+            machine,
+        )
+    )
     total = sum(times[s] for s in ("preprocess", "ocr", "fiducials", "landmarks"))
-    rows.append(_row("perception_total_time", total, "s", "rapidocr defaults (whole OCR call)",
-                     times["ref"], machine))
+    rows.append(
+        _row(
+            "perception_total_time",
+            total,
+            "s",
+            "rapidocr defaults (whole OCR call)",
+            times["ref"],
+            machine,
+        )
+    )
     return rows
 
 

@@ -27,9 +27,18 @@ def simulate(folder: Path, duration: float, width: int = 320, height: int = 240)
     """One-agent mission; returns the agent's bag folder."""
     from mapweave.sim.mission import MissionSpec, simulate_mission
 
-    simulate_mission(MissionSpec(scenario="urban-canyon", agents=1, duration=duration,
-                                 camera_width=width, camera_height=height, workers=1),
-                     folder, overwrite=True)
+    simulate_mission(
+        MissionSpec(
+            scenario="urban-canyon",
+            agents=1,
+            duration=duration,
+            camera_width=width,
+            camera_height=height,
+            workers=1,
+        ),
+        folder,
+        overwrite=True,
+    )
     return folder / "uav0" / "bag"
 
 
@@ -50,7 +59,7 @@ def gt_points(bag: Path, traj) -> tuple[np.ndarray, np.ndarray, list]:
             T = traj.interpolate(scan.stamp + scan.time_offsets)
             p = np.einsum("nij,nj->ni", T[:, :3, :3], scan.points.astype(float)) + T[:, :3, 3]
             pts.append(p)
-            lab.append(labels[starts[k]:starts[k + 1]])
+            lab.append(labels[starts[k] : starts[k + 1]])
     return np.concatenate(pts), np.concatenate(lab), scans
 
 
@@ -94,8 +103,9 @@ def source_point_accuracy(bag: Path, scans: list, labels_per_scan: list, cfg) ->
         i = int(np.argmin(np.abs(stamps - scan.stamp)))
         if abs(stamps[i] - scan.stamp) > 0.06:
             continue
-        frame = CameraFrame(stamps[i], np.zeros((*images[i].shape, 3), np.uint8), cam,
-                            labels=images[i], index=k)
+        frame = CameraFrame(
+            stamps[i], np.zeros((*images[i].shape, 3), np.uint8), cam, labels=images[i], index=k
+        )
         cloud = proj.label(scan.points, cam, source.probabilities(frame))
         hits += int((cloud.labels[cloud.mask] == lab[cloud.mask]).sum())
         total += int(cloud.mask.sum())
@@ -103,9 +113,15 @@ def source_point_accuracy(bag: Path, scans: list, labels_per_scan: list, cfg) ->
 
 
 def _row(name, value, unit, reference, ref_value):
-    return {"name": name, "value": value, "unit": unit, "reference": reference,
-            "reference_value": ref_value, "ratio": value / ref_value if ref_value else None,
-            "machine": machine()}
+    return {
+        "name": name,
+        "value": value,
+        "unit": unit,
+        "reference": reference,
+        "reference_value": ref_value,
+        "ratio": value / ref_value if ref_value else None,
+        "machine": machine(),
+    }
 
 
 def run(quick: bool) -> list[dict]:
@@ -119,14 +135,29 @@ def run(quick: bool) -> list[dict]:
         t0, c0 = time.perf_counter(), time.process_time()
         res = AgentPipeline(MapweaveConfig(), perception=False).run(bag, Path(tmp) / "s1")
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-        rows.append(_row("map_realtime_factor", res.duration / wall, "x",
-                         "sensor rate (issue target)", 2.0))
+        rows.append(
+            _row("map_realtime_factor", res.duration / wall, "x", "sensor rate (issue target)", 2.0)
+        )
         # CPU seconds of this process: the figure on a machine shared with other jobs
-        rows.append(_row("map_realtime_factor_cpu_time", res.duration / cpu, "x",
-                         "sensor rate (issue target)", 2.0))
+        rows.append(
+            _row(
+                "map_realtime_factor_cpu_time",
+                res.duration / cpu,
+                "x",
+                "sensor rate (issue target)",
+                2.0,
+            )
+        )
         for stage, sec in res.timings.items():
-            rows.append(_row(f"map_stage_{stage}_per_frame", sec / res.frames * 1e3, "ms",
-                             "sensor period", 100.0))
+            rows.append(
+                _row(
+                    f"map_stage_{stage}_per_frame",
+                    sec / res.frames * 1e3,
+                    "ms",
+                    "sensor period",
+                    100.0,
+                )
+            )
         cfg = MapweaveConfig()
         cfg.mapping.segmentation.error_rate = 0.3
         noisy = AgentPipeline(cfg, perception=False, every_frame=True).run(bag)
@@ -135,8 +166,15 @@ def run(quick: bool) -> list[dict]:
         counts = [len(s) for s in scans]
         per_scan = np.split(lab, np.cumsum(counts)[:-1])
         src = source_point_accuracy(bag, scans, per_scan, cfg)
-        rows.append(_row("voxel_label_accuracy_noisy30", acc, "fraction",
-                         "segmentation source per-point accuracy", src))
+        rows.append(
+            _row(
+                "voxel_label_accuracy_noisy30",
+                acc,
+                "fraction",
+                "segmentation source per-point accuracy",
+                src,
+            )
+        )
         rows.append(_row("voxels_compared", float(n), "voxels", "none", 0.0))
     return rows
 

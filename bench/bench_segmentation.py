@@ -30,10 +30,13 @@ def held_out_scans(scenario: str, quick: bool) -> list[dict]:
 
     scans = []
     for agent in (0,) if quick else (0, 1, 2):
-        d = simulate_sequence(scenario, SEED, agent, duration=8.0 if quick else 20.0,
-                              stride=8 if quick else 4)
-        scans += [dict(points=p, intensity=i, labels=lab) for p, i, lab in
-                  zip(d["points"], d["intensity"], d["labels"], strict=True)]
+        d = simulate_sequence(
+            scenario, SEED, agent, duration=8.0 if quick else 20.0, stride=8 if quick else 4
+        )
+        scans += [
+            dict(points=p, intensity=i, labels=lab)
+            for p, i, lab in zip(d["points"], d["intensity"], d["labels"], strict=True)
+        ]
     return scans
 
 
@@ -79,17 +82,49 @@ def run(quick: bool) -> list[dict]:
         miou = score(seg, scans)
         plain = PointSegmenter(name, threads=2, window=(1, 1), range_sigma=1e9)
         base = score(plain, scans)
-        rows.append(result(f"segmentation_{name}_miou", miou, "fraction", PAPER, POLARSEG_MIOU,
-                           scans=len(scans), seed=SEED))
-        rows.append(result(f"segmentation_{name}_miou_vs_nearest_pixel", miou, "fraction",
-                           "nearest-pixel back-projection (same model, same run)", base))
+        rows.append(
+            result(
+                f"segmentation_{name}_miou",
+                miou,
+                "fraction",
+                PAPER,
+                POLARSEG_MIOU,
+                scans=len(scans),
+                seed=SEED,
+            )
+        )
+        rows.append(
+            result(
+                f"segmentation_{name}_miou_vs_nearest_pixel",
+                miou,
+                "fraction",
+                "nearest-pixel back-projection (same model, same run)",
+                base,
+            )
+        )
         if name == "garage":
             fps, cpu_fps = scans_per_second(seg, scans[:20], 1 if quick else 3)
             npts = int(np.mean([len(s["points"]) for s in scans]))
-            rows.append(result("segmentation_scans_per_second", fps, "scans/s",
-                               PAPER + "; target 20 on 2 cores", POLARSEG_FPS,
-                               threads=2, points_per_scan=npts))
-            rows.append(result("segmentation_scans_per_cpu_second", cpu_fps, "scans/cpu-s",
-                               PAPER + "; target 20 on 2 cores", POLARSEG_FPS,
-                               threads=2, points_per_scan=npts))
+            rows.append(
+                result(
+                    "segmentation_scans_per_second",
+                    fps,
+                    "scans/s",
+                    PAPER + "; target 20 on 2 cores",
+                    POLARSEG_FPS,
+                    threads=2,
+                    points_per_scan=npts,
+                )
+            )
+            rows.append(
+                result(
+                    "segmentation_scans_per_cpu_second",
+                    cpu_fps,
+                    "scans/cpu-s",
+                    PAPER + "; target 20 on 2 cores",
+                    POLARSEG_FPS,
+                    threads=2,
+                    points_per_scan=npts,
+                )
+            )
     return rows

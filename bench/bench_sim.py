@@ -40,18 +40,27 @@ def _sensor_rows() -> list[dict]:
         model = lidar_model(name)
         rng = np.random.default_rng(0)
         n = len(simulate_sweep(scene.world, model, poses, 20.0, 0, rng)["points"])
-        dt, _ = best_time(lambda m=model, r=rng: simulate_sweep(scene.world, m, poses, 20.0, 1, r),
-                          5)
+        dt, _ = best_time(
+            lambda m=model, r=rng: simulate_sweep(scene.world, m, poses, 20.0, 1, r), 5
+        )
         rays = len(model.rays(0, rng)[0])
-        rows.append(result(f"sim.lidar_sweep {name} ({rays} rays, {n} returns)", dt, "s",
-                           "target (well under 1 s)", 1.0))
+        rows.append(
+            result(
+                f"sim.lidar_sweep {name} ({rays} rays, {n} returns)",
+                dt,
+                "s",
+                "target (well under 1 s)",
+                1.0,
+            )
+        )
     for w, h in ((640, 480), (512, 384), (320, 240)):
         cam = pinhole(w, h, 80.0, default_T_cam_lidar())
         rays = pixel_rays(cam)
         T = poses(np.array([20.0]))[0] @ inv(cam.T_cam_lidar)
         dt, _ = best_time(lambda c=cam, r=rays, T=T: render(scene.world, c, T, r), 3)
-        rows.append(result(f"sim.camera_frame {w}x{h}", dt, "s", "target (as fast as a sweep)",
-                           1.0))
+        rows.append(
+            result(f"sim.camera_frame {w}x{h}", dt, "s", "target (as fast as a sweep)", 1.0)
+        )
     return rows
 
 
@@ -63,11 +72,20 @@ def _mission_row(name: str, target: float, **spec) -> dict:
         man = simulate_mission(MissionSpec(**spec), Path(tmp) / "m")
         wall, cpu = time.perf_counter() - t0, _cpu() - c0
         size = sum(f.stat().st_size for f in Path(tmp).rglob("*") if f.is_file())
-    return result(name, wall, "s", "target (issue 3)", target, agents=len(man["agents"]),
-                  duration_per_agent=spec.get("duration", 60.0), output_mb=round(size / 2**20),
-                  cpu_s=round(cpu, 1), load_avg_1min=os.getloadavg()[0],
-                  note=f"CPU time (all processes) {cpu:.1f} s; on an idle 2-core machine the "
-                       f"wall time is about CPU / 2 (+ the last agent's tail)")
+    return result(
+        name,
+        wall,
+        "s",
+        "target (issue 3)",
+        target,
+        agents=len(man["agents"]),
+        duration_per_agent=spec.get("duration", 60.0),
+        output_mb=round(size / 2**20),
+        cpu_s=round(cpu, 1),
+        load_avg_1min=os.getloadavg()[0],
+        note=f"CPU time (all processes) {cpu:.1f} s; on an idle 2-core machine the "
+        f"wall time is about CPU / 2 (+ the last agent's tail)",
+    )
 
 
 def _cpu() -> float:
@@ -80,12 +98,21 @@ def run(quick: bool) -> list[dict]:
 
     with tempfile.TemporaryDirectory() as tmp:  # compile / load the numba kernels
         t0 = time.perf_counter()
-        simulate_mission(MissionSpec(agents=1, duration=0.3, camera_width=32, camera_height=24,
-                                     workers=1), Path(tmp) / "warm")
+        simulate_mission(
+            MissionSpec(agents=1, duration=0.3, camera_width=32, camera_height=24, workers=1),
+            Path(tmp) / "warm",
+        )
         warm = time.perf_counter() - t0
     rows = _sensor_rows()
-    rows.append(_mission_row("sim.mission --quick (3 agents x 4 s, 320x240)", 30.0,
-                             duration=4.0, camera_width=320, camera_height=240))
+    rows.append(
+        _mission_row(
+            "sim.mission --quick (3 agents x 4 s, 320x240)",
+            30.0,
+            duration=4.0,
+            camera_width=320,
+            camera_height=240,
+        )
+    )
     rows[-1]["note"] += f"; first call incl. numba compile/cache load: {warm:.1f} s"
     if not quick:
         rows.append(_mission_row("sim.mission default (3 agents x 60 s, 512x384)", 180.0))

@@ -29,8 +29,9 @@ def _controller(n_frames: int, per_frame: int):
     pts = [rng.uniform(-30, 30, (per_frame, 3)).astype(np.float32) for _ in range(n_frames)]
     poses = np.tile(np.eye(4), (n_frames, 1, 1))
     poses[:, 0, 3] = np.arange(n_frames)
-    fs = FrameSet("a", np.arange(float(n_frames)), poses, pts,
-                  [np.zeros(per_frame, np.float32)] * n_frames)
+    fs = FrameSet(
+        "a", np.arange(float(n_frames)), poses, pts, [np.zeros(per_frame, np.float32)] * n_frames
+    )
     return AppController(EditModel(fs))
 
 
@@ -49,8 +50,14 @@ def _display_rows(quick: bool) -> list[dict]:
     cam = CameraView(np.diag([1.0, -1.0, -1.0]), np.array([30.0, 0, 80.0]), np.pi / 3, 1.8)
     t_sel, _ = best_time(lambda: ctl.label(cam, box=((0.4, 0.4), (0.6, 0.6))))
     return [
-        result("ui.display_points", len(d.points), "points", f"full-resolution map ({n})", n,
-               map_points=n),
+        result(
+            "ui.display_points",
+            len(d.points),
+            "points",
+            f"full-resolution map ({n})",
+            n,
+            map_points=n,
+        ),
         result("ui.display_rebuild_s", t_disp, "s", "issue 8 budget", BUDGET_S, map_points=n),
         result("ui.box_label_s", t_sel, "s", "issue 8 budget", BUDGET_S, map_points=n),
     ]
@@ -67,8 +74,13 @@ def _optimize_rows() -> list[dict]:
         gt = np.array([make_pose(t=(10 * np.cos(t), 10 * np.sin(t), 0)) for t in a])
         odo = gt.copy()
         odo[:, 0, 3] += 0.002 * np.arange(n)  # drift
-        fs = FrameSet("a", np.arange(float(n)), odo, [np.zeros((1, 3), np.float32)] * n,
-                      [np.zeros(1, np.float32)] * n)
+        fs = FrameSet(
+            "a",
+            np.arange(float(n)),
+            odo,
+            [np.zeros((1, 3), np.float32)] * n,
+            [np.zeros(1, np.float32)] * n,
+        )
         T = inv(gt[0]) @ gt[-1]
 
         def accept_undo(m=EditModel(fs), T=T, n=n):
@@ -76,8 +88,7 @@ def _optimize_rows() -> list[dict]:
             m.undo()
 
         t, _ = best_time(accept_undo)
-        rows.append(result(f"ui.optimize_{n}_keyframes_s", t / 2, "s", "issue 8 budget",
-                           BUDGET_S))
+        rows.append(result(f"ui.optimize_{n}_keyframes_s", t / 2, "s", "issue 8 budget", BUDGET_S))
     return rows
 
 

@@ -26,9 +26,20 @@ def header(ts, ns: int, frame_id: str = "lidar", ros1: bool = False):
     return t["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id)
 
 
-def pack_cloud(layout, columns: dict[str, list], ns: int, *, point_step: int, width: int,
-               height: int = 1, row_pad: int = 0, bigendian: bool = False, ts=TS2,
-               ros1: bool = False, frame_id: str = "lidar"):
+def pack_cloud(
+    layout,
+    columns: dict[str, list],
+    ns: int,
+    *,
+    point_step: int,
+    width: int,
+    height: int = 1,
+    row_pad: int = 0,
+    bigendian: bool = False,
+    ts=TS2,
+    ros1: bool = False,
+    frame_id: str = "lidar",
+):
     """PointCloud2 with fields ``layout`` = [(name, offset, typecode)], packed with struct.
 
     ``columns`` holds width*height values per field in row-major order; each row is followed
@@ -46,12 +57,21 @@ def pack_cloud(layout, columns: dict[str, list], ns: int, *, point_step: int, wi
         rows.append(bytes(row) + b"\xcd" * row_pad)
     data = np.frombuffer(b"".join(rows), dtype=np.uint8)
     t = ts.types
-    fields = [t["sensor_msgs/msg/PointField"](name=n, offset=o, datatype=CODES[ty], count=1)
-              for n, o, ty in layout]
+    fields = [
+        t["sensor_msgs/msg/PointField"](name=n, offset=o, datatype=CODES[ty], count=1)
+        for n, o, ty in layout
+    ]
     return t["sensor_msgs/msg/PointCloud2"](
-        header=header(ts, ns, frame_id, ros1), height=height, width=width, fields=fields,
-        is_bigendian=bigendian, point_step=point_step, row_step=width * point_step + row_pad,
-        data=data, is_dense=False)
+        header=header(ts, ns, frame_id, ros1),
+        height=height,
+        width=width,
+        fields=fields,
+        is_bigendian=bigendian,
+        point_step=point_step,
+        row_step=width * point_step + row_pad,
+        data=data,
+        is_dense=False,
+    )
 
 
 def write_ros2_raw(path: Path, messages, storage: str = "mcap") -> None:

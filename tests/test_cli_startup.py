@@ -7,24 +7,64 @@ import sys
 
 from mapweave.cli import main
 
-HEAVY = ("numpy", "scipy", "rosbags", "small_gicp", "gtsam", "cv2", "torch", "matplotlib",
-         "numba", "onnxruntime", "viser", "pydantic")
+HEAVY = (
+    "numpy",
+    "scipy",
+    "rosbags",
+    "small_gicp",
+    "gtsam",
+    "cv2",
+    "torch",
+    "matplotlib",
+    "numba",
+    "onnxruntime",
+    "viser",
+    "pydantic",
+)
 
 
 def test_help_imports_no_heavy_module():
-    code = ("import sys; import mapweave.cli as c; "
-            "c.main(['--help']); "
-            f"print([m for m in {HEAVY!r} if m in sys.modules])")
+    code = (
+        "import sys; import mapweave.cli as c; "
+        "c.main(['--help']); "
+        f"print([m for m in {HEAVY!r} if m in sys.modules])"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip().splitlines()[-1] == "[]"
-    for command in ("demo", "simulate", "info", "odometry", "map", "fuse", "register",
-                    "localize", "ui", "train-seg", "eval", "report", "perceive", "config"):
+    for command in (
+        "demo",
+        "simulate",
+        "info",
+        "odometry",
+        "map",
+        "fuse",
+        "register",
+        "localize",
+        "ui",
+        "train-seg",
+        "eval",
+        "report",
+        "perceive",
+        "config",
+    ):
         assert command in out.stdout
 
 
 def test_every_command_has_help(capsys):
-    for command in ("demo", "simulate", "info", "odometry", "map", "fuse", "register",
-                    "localize", "ui", "train-seg", "report", "perceive"):
+    for command in (
+        "demo",
+        "simulate",
+        "info",
+        "odometry",
+        "map",
+        "fuse",
+        "register",
+        "localize",
+        "ui",
+        "train-seg",
+        "report",
+        "perceive",
+    ):
         assert main([command, "--help"]) == 0
         assert "Usage" in capsys.readouterr().out
 

@@ -36,8 +36,13 @@ def world(rng):
         labels.append(np.ones(xs.size, int))
     for _ in range(6):  # cars and trees as blocks
         c = np.round(np.array([rng.uniform(2, 28), rng.uniform(-3, 3), 0]) / VOXEL) * VOXEL
-        g = np.stack(np.meshgrid(*[np.arange(0, s, VOXEL) for s in (1.6, 1.0, 1.2)],
-                                 indexing="ij"), -1).reshape(-1, 3) + c + [0, 0, VOXEL]
+        g = (
+            np.stack(
+                np.meshgrid(*[np.arange(0, s, VOXEL) for s in (1.6, 1.0, 1.2)], indexing="ij"), -1
+            ).reshape(-1, 3)
+            + c
+            + [0, 0, VOXEL]
+        )
         parts.append(g)
         labels.append(np.full(len(g), rng.choice([2, 3, 4])))
     pts = np.round(np.concatenate(parts) / VOXEL).astype(np.int64)
@@ -134,8 +139,9 @@ def test_fusion_improves_overlap_accuracy(scene, pose_error):
     # non-overlap voxels keep their local labels
     only_a = in_a & ~in_b
     acc_only = _fused_overlap_accuracy(fused, centers, labels, only_a)
-    assert acc_only == pytest.approx(np.mean(map_a.labels[only_a[in_a]] == labels[only_a]),
-                                     abs=0.01)
+    assert acc_only == pytest.approx(
+        np.mean(map_a.labels[only_a[in_a]] == labels[only_a]), abs=0.01
+    )
 
 
 def test_label_corrections_and_strengthening_counted(scene):
@@ -149,8 +155,9 @@ def test_label_corrections_and_strengthening_counted(scene):
     eff = label_effects(map_a.class_probs[i], map_b.class_probs[j], fused.class_probs[i], truth)
     n_false_inputs = np.sum((map_a.labels[i] != truth) | (map_b.labels[j] != truth))
     assert eff["corrected"] >= 0.5 * n_false_inputs  # most disagreements resolved correctly
-    assert eff["strengthened"] >= 0.95 * np.sum((map_a.labels[i] == truth)
-                                                & (map_b.labels[j] == truth))
+    assert eff["strengthened"] >= 0.95 * np.sum(
+        (map_a.labels[i] == truth) & (map_b.labels[j] == truth)
+    )
     assert eff["corrupted"] == 0
     assert eff["corrected"] > eff["kept_false"]
 
@@ -166,8 +173,9 @@ def test_mismatched_inputs_rejected():
         EMVoxelFusion().fuse(a, b, np.eye(4))
     with pytest.raises(InputError):
         EMVoxelFusion().fuse_sequence([])
-    off = VoxelMapArrays(np.full((3, 3), 0.05) + np.arange(3)[:, None], np.full(3, 0.5),
-                         np.full((3, 4), 0.25))
+    off = VoxelMapArrays(
+        np.full((3, 3), 0.05) + np.arange(3)[:, None], np.full(3, 0.5), np.full((3, 4), 0.25)
+    )
     with pytest.raises(InputError, match="lattice"):
         EMVoxelFusion().fuse(off, a, np.eye(4))
     # a map off the lattice is snapped by to_lattice: centres become cell centres

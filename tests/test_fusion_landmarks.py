@@ -14,8 +14,11 @@ def test_merge_by_hand():
     g = LandmarkSet([[10.0, 0, 0], [0, 5, 0]], [[1.0, 0], [0, 1.0]], ["text", "object:car"])
     # incoming frame: rotated 90 degrees about z and shifted by (10, 0, 0)
     T = make_pose(so3_exp([0, 0, np.pi / 2]), [10.0, 0, 0])
-    inc = LandmarkSet([[0.2, 0, 0], [1, 1, 0], [5, 0, 0]], [[0.8, 0.6], [0, 1.0], [0.0, 1.0]],
-                      ["text", "text", "object:car"])
+    inc = LandmarkSet(
+        [[0.2, 0, 0], [1, 1, 0], [5, 0, 0]],
+        [[0.8, 0.6], [0, 1.0], [0.0, 1.0]],
+        ["text", "text", "object:car"],
+    )
     merged, obs, pairs = merge_landmarks(g, inc, T, radius=1.0, min_similarity=0.5)
     # eq. (3): incoming 0 -> (10, 0.2, 0), matches global 0 (cos = 0.8)
     # incoming 2 -> (10, 5, 0): no global car within 1 m -> appended; incoming 1 -> (9, 1, 0)

@@ -22,8 +22,11 @@ def lattice_map(rng, n=20_000, C=19, origin=(0, 0, 0)):
 
 
 def message(rng, agent="uav1", seq=0, **kw):
-    lm = LandmarkSet(rng.normal(size=(4, 3)) * 10, rng.normal(size=(4, 8)),
-                     ["text", "object:car", "text", "object:sign"])
+    lm = LandmarkSet(
+        rng.normal(size=(4, 3)) * 10,
+        rng.normal(size=(4, 8)),
+        ["text", "object:car", "text", "object:sign"],
+    )
     return MapMessage(agent, seq, V, lattice_map(rng, **kw), lm, np.array([1, 2, 3, 4.0]))
 
 
@@ -89,9 +92,16 @@ def test_receiver_survives_loss_duplicates_corruption_and_dropout():
     corrupt = bytearray(wire[("uav1", 3)])
     corrupt[60] ^= 0xFF
     rx = MapReceiver()
-    sequence = [wire[("uav1", 0)], wire[("uav2", 0)], wire[("uav1", 1)], wire[("uav1", 1)],
-                # uav1 seq 2 is lost; uav2 seq 1 arrives after seq 2 (reordered: too old)
-                wire[("uav2", 2)], wire[("uav2", 1)], bytes(corrupt)]
+    sequence = [
+        wire[("uav1", 0)],
+        wire[("uav2", 0)],
+        wire[("uav1", 1)],
+        wire[("uav1", 1)],
+        # uav1 seq 2 is lost; uav2 seq 1 arrives after seq 2 (reordered: too old)
+        wire[("uav2", 2)],
+        wire[("uav2", 1)],
+        bytes(corrupt),
+    ]
     # ... and uav2 then drops out of the mission
     accepted = [rx.receive(d) for d in sequence]
     assert [m is not None for m in accepted] == [True, True, True, False, True, False, False]
@@ -103,7 +113,11 @@ def test_receiver_survives_loss_duplicates_corruption_and_dropout():
     # the global map from the snapshots equals fusing the last good maps directly
     fusion = EMVoxelFusion(voxel=V, iterations=0)
     from_rx, _ = fusion.fuse_sequence([(m.voxels, np.eye(4)) for m in snaps])
-    direct, _ = fusion.fuse_sequence([(decode_message(wire[("uav1", 1)]).voxels, np.eye(4)),
-                                      (decode_message(wire[("uav2", 2)]).voxels, np.eye(4))])
+    direct, _ = fusion.fuse_sequence(
+        [
+            (decode_message(wire[("uav1", 1)]).voxels, np.eye(4)),
+            (decode_message(wire[("uav2", 2)]).voxels, np.eye(4)),
+        ]
+    )
     assert np.array_equal(from_rx.centers, direct.centers)
     assert np.array_equal(from_rx.class_probs, direct.class_probs)

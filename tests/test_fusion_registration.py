@@ -24,12 +24,25 @@ T_CASES = [
 
 def structured_cloud(rng, n_boxes=14, extent=25.0, density=6.0):
     """Ground plane, two facades and boxes of random size: a synthetic street (float64)."""
-    parts = [np.column_stack([rng.uniform(-extent, extent, (int(400 * density), 2)),
-                              rng.normal(0, 0.01, int(400 * density))])]
+    parts = [
+        np.column_stack(
+            [
+                rng.uniform(-extent, extent, (int(400 * density), 2)),
+                rng.normal(0, 0.01, int(400 * density)),
+            ]
+        )
+    ]
     for y in (-8.0, 9.0):
         n = int(300 * density)
-        parts.append(np.column_stack([rng.uniform(-extent, extent, n), np.full(n, y)
-                                      + rng.normal(0, 0.01, n), rng.uniform(0, 6, n)]))
+        parts.append(
+            np.column_stack(
+                [
+                    rng.uniform(-extent, extent, n),
+                    np.full(n, y) + rng.normal(0, 0.01, n),
+                    rng.uniform(0, 6, n),
+                ]
+            )
+        )
     for _ in range(n_boxes):
         c = np.array([rng.uniform(-extent, extent), rng.uniform(-7, 8), 0.0])
         size = rng.uniform([0.5, 0.5, 0.5], [3.0, 3.0, 3.0])
@@ -47,15 +60,15 @@ def street_landmarks(rng):
     desc = rng.normal(size=(12, 16))
     desc[1] = desc[0]
     desc[2] = desc[0]  # "PHARMACY" is written on three shops along the street
-    pos = np.column_stack([rng.uniform(-20, 20, 12), rng.uniform(-7, 8, 12),
-                           rng.uniform(0, 4, 12)])
+    pos = np.column_stack([rng.uniform(-20, 20, 12), rng.uniform(-7, 8, 12), rng.uniform(0, 4, 12)])
     return LandmarkSet(pos, desc, classes)
 
 
 def observed_from(tgt: LandmarkSet, T_tgt_src, rng, noise=0.05, keep=None):
     keep = np.arange(len(tgt)) if keep is None else keep
-    pos = transform_points(inv(T_tgt_src), tgt.positions[keep]) + rng.normal(0, noise,
-                                                                             (len(keep), 3))
+    pos = transform_points(inv(T_tgt_src), tgt.positions[keep]) + rng.normal(
+        0, noise, (len(keep), 3)
+    )
     desc = tgt.descriptors[keep] + rng.normal(0, 0.1, tgt.descriptors[keep].shape)
     return LandmarkSet(pos, desc, tgt.classes[keep])
 
@@ -67,8 +80,9 @@ def assert_close(T, T_true, t_tol=0.2, r_tol_deg=1.0):
 
 def test_correspondence_weights_are_cosine_similarity_of_compatible_pairs():
     a = LandmarkSet([[0, 0, 0], [1, 0, 0]], [[1, 0], [0, 1]], ["text", "object:car"])
-    b = LandmarkSet([[0, 0, 0], [1, 1, 0], [2, 0, 0]], [[3, 4], [0, 1], [1, 0]],
-                    ["text", "text", "object:car"])
+    b = LandmarkSet(
+        [[0, 0, 0], [1, 1, 0], [2, 0, 0]], [[3, 4], [0, 1], [1, 0]], ["text", "text", "object:car"]
+    )
     i, j, w = semantic_correspondences(a, b, min_similarity=0.5)
     # text 0 ~ text 0: cos = 3/5; text 0 ~ text 1: cos = 0 (dropped); car 1 ~ car 2: cos = 0
     assert list(zip(i, j, strict=True)) == [(0, 0)]
@@ -104,8 +118,11 @@ def test_unrelated_landmarks_are_rejected():
     other = LandmarkSet(rng.uniform(-20, 20, (12, 3)), tgt.descriptors, tgt.classes)
     res = SemanticRegistration().register(other, tgt)
     assert not res.accepted
-    assert not SemanticRegistration().register(LandmarkSet(np.zeros((0, 3)), np.zeros((0, 16)),
-                                                           []), tgt).accepted
+    assert (
+        not SemanticRegistration()
+        .register(LandmarkSet(np.zeros((0, 3)), np.zeros((0, 16)), []), tgt)
+        .accepted
+    )
 
 
 def test_bad_landmark_input_names_the_field():

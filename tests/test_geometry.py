@@ -42,8 +42,11 @@ def test_quaternion_round_trip(q):
     assert min(np.abs(q2 - q).max(), np.abs(q2 + q).max()) < 1e-9
 
 
-@given(arrays(np.float64, 6, elements=st.floats(-2.5, 2.5)).filter(
-    lambda xi: np.linalg.norm(xi[3:]) < np.pi - 1e-3))
+@given(
+    arrays(np.float64, 6, elements=st.floats(-2.5, 2.5)).filter(
+        lambda xi: np.linalg.norm(xi[3:]) < np.pi - 1e-3
+    )
+)
 def test_se3_exp_log_round_trip(xi):
     """log is the inverse of exp inside the principal range (angle < pi)."""
     np.testing.assert_allclose(g.se3_log(g.se3_exp(xi)), xi, atol=1e-7)
@@ -88,8 +91,9 @@ def test_interpolation_hits_midpoint():
     np.testing.assert_allclose(mid[:3, 3], [1.0, 0, 0], atol=1e-12)
     assert g.rotation_angle(mid[:3, :3]) == pytest.approx(np.pi / 4)
     # clamped outside the range
-    np.testing.assert_allclose(g.interpolate_poses(np.array([0.0, 1.0]), np.stack([T0, T1]), 5.0),
-                               T1, atol=1e-12)
+    np.testing.assert_allclose(
+        g.interpolate_poses(np.array([0.0, 1.0]), np.stack([T0, T1]), 5.0), T1, atol=1e-12
+    )
 
 
 def test_projection_pinhole_hand_computed():

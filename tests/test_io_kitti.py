@@ -25,8 +25,14 @@ from mapweave.types import CameraFrame, Scan
 TR = "Tr: 0 -1 0 0.1 0 0 -1 0.2 1 0 0 0.3\n"  # velodyne -> camera: x_cam = -y_lidar, ...
 
 
-def _sequence(tmp_path: Path, scans: list[np.ndarray], labels: list[np.ndarray] | None = None,
-              times: str | None = None, calib: str | None = TR, poses: str | None = None):
+def _sequence(
+    tmp_path: Path,
+    scans: list[np.ndarray],
+    labels: list[np.ndarray] | None = None,
+    times: str | None = None,
+    calib: str | None = TR,
+    poses: str | None = None,
+):
     (tmp_path / "velodyne").mkdir()
     for i, pts in enumerate(scans):
         np.asarray(pts, dtype="<f4").tofile(tmp_path / "velodyne" / f"{i:06d}.bin")
@@ -83,16 +89,23 @@ def test_kitti_object_projection(kitti_object):
     assert (cam.width, cam.height) == (1224, 370)
     scan = reader[0]
     uv, z = project_points(cam.K, transform_points(cam.T_cam_lidar, scan.points))
-    inside = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (
-        uv[:, 1] < cam.height)
+    inside = (
+        (z > 0)
+        & (uv[:, 0] >= 0)
+        & (uv[:, 0] < cam.width)
+        & (uv[:, 1] >= 0)
+        & (uv[:, 1] < cam.height)
+    )
     assert 15_000 < inside.sum() < 25_000
     # the KITTI devkit formula, written out independently: x = P2 @ R0_rect @ Tr_velo_to_cam @ X
     c = read_kitti_calib(kitti_object / "calib" / "000000.txt")
     R0, Tr = np.eye(4), np.eye(4)
     R0[:3, :3] = c["R0_rect"].reshape(3, 3)
     Tr[:3, :] = c["Tr_velo_to_cam"].reshape(3, 4)
-    h = np.c_[scan.points, np.ones(len(scan))].astype(np.float64) @ (
-        c["P2"].reshape(3, 4) @ R0 @ Tr).T
+    h = (
+        np.c_[scan.points, np.ones(len(scan))].astype(np.float64)
+        @ (c["P2"].reshape(3, 4) @ R0 @ Tr).T
+    )
     np.testing.assert_allclose(uv[inside], h[inside, :2] / h[inside, 2:], atol=1e-3)
 
 
@@ -105,8 +118,7 @@ def test_kitti_object_messages_and_boxes(kitti_object):
     assert frame.image.shape == (370, 1224, 3) and frame.image.dtype == np.uint8
     assert frame.camera is not None and frame.camera.T_cam_lidar is not None
     boxes = reader.objects(0)
-    assert boxes[0]["type"] == "Pedestrian" and boxes[0]["bbox"] == [712.40, 143.00, 810.73,
-                                                                     307.92]
+    assert boxes[0]["type"] == "Pedestrian" and boxes[0]["bbox"] == [712.40, 143.00, 810.73, 307.92]
     info = reader.info()
     assert {s.kind for s in info.streams} == {"lidar", "camera", "labels", "camera_info"}
 
@@ -124,8 +136,13 @@ def test_p2_baseline_folded_into_extrinsics():
 @pytest.mark.parametrize("which", ["semantickitti_seq", "kitti_object"])
 def test_info_command_on_real_folders(which, request):
     path = request.getfixturevalue(which)
-    out = subprocess.run([sys.executable, "-m", "mapweave.cli", "info", str(path), "--json"],
-                         capture_output=True, text=True, cwd=REPO, timeout=60)
+    out = subprocess.run(
+        [sys.executable, "-m", "mapweave.cli", "info", str(path), "--json"],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=60,
+    )
     assert out.returncode == 0, out.stderr
     assert '"kind": "kitti-' in out.stdout and '"lidar"' in out.stdout
 
@@ -185,9 +202,14 @@ def test_empty_scan_yields_empty_scan_with_warning(tmp_path, caplog):
     assert "empty scan" in caplog.text
 
 
-@pytest.mark.parametrize(("times", "what"), [("0.0\n0.1\n0.1\n", "duplicates"),
-                                             ("0.0\n0.2\n\n0.1\n", "is earlier than"),
-                                             ("0.0\nabc\n0.2\n", "not a timestamp")])
+@pytest.mark.parametrize(
+    ("times", "what"),
+    [
+        ("0.0\n0.1\n0.1\n", "duplicates"),
+        ("0.0\n0.2\n\n0.1\n", "is earlier than"),
+        ("0.0\nabc\n0.2\n", "not a timestamp"),
+    ],
+)
 def test_bad_times(tmp_path, times, what):
     seq = _sequence(tmp_path, [np.ones((1, 4))] * 3, times=times)
     line = len(times.rstrip("\n").split("\n")) if what != "not a timestamp" else 2
@@ -210,8 +232,12 @@ def test_missing_calibration(tmp_path):
 
 
 def test_malformed_calibration(tmp_path):
-    seq = _sequence(tmp_path, [np.ones((1, 4))], calib="Tr: 1 0 0 0 0 1 0 0 0 0 1\n",
-                    poses="1 0 0 0 0 1 0 0 0 0 1 0\n")
+    seq = _sequence(
+        tmp_path,
+        [np.ones((1, 4))],
+        calib="Tr: 1 0 0 0 0 1 0 0 0 0 1\n",
+        poses="1 0 0 0 0 1 0 0 0 0 1 0\n",
+    )
     with pytest.raises(CalibrationError, match=r"\[Tr\].*expected 12 finite numbers, got 11"):
         KittiSequenceReader(seq).ground_truth()
     (seq / "calib.txt").write_text("P0: 1 2 3\n")
@@ -228,7 +254,8 @@ def test_object_reader_missing_or_malformed_calibration(tmp_path):
     with pytest.raises(CalibrationError, match=r"000000\.txt.*missing calibration file"):
         reader.camera_model(0)
     (tmp_path / "calib" / "000000.txt").write_text(
-        "P2: 700 0 600 0 0 700 180 0 0 0 1 0\nR0_rect: 1 0 0 0 1 0 0 0 1\n")
+        "P2: 700 0 600 0 0 700 180 0 0 0 1 0\nR0_rect: 1 0 0 0 1 0 0 0 1\n"
+    )
     with pytest.raises(CalibrationError, match=r"\[Tr_velo_to_cam\].*missing"):
         reader.camera_model(0)
     assert any("calibration unusable" in n for n in reader.info().notes)

@@ -30,12 +30,22 @@ from mapweave.io.pointfiles import (
     write_scan,
 )
 
-PCD_HEAD = ("VERSION 0.7\nFIELDS {fields}\nSIZE {size}\nTYPE {type}\nCOUNT {count}\n"
-            "WIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA {data}\n")
+PCD_HEAD = (
+    "VERSION 0.7\nFIELDS {fields}\nSIZE {size}\nTYPE {type}\nCOUNT {count}\n"
+    "WIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA {data}\n"
+)
 
 
-def _pcd(path: Path, data: str, body: bytes, n: int = 2, fields="x y z", size="4 4 4",
-         type="F F F", count="1 1 1") -> Path:
+def _pcd(
+    path: Path,
+    data: str,
+    body: bytes,
+    n: int = 2,
+    fields="x y z",
+    size="4 4 4",
+    type="F F F",
+    count="1 1 1",
+) -> Path:
     head = PCD_HEAD.format(fields=fields, size=size, type=type, count=count, n=n, data=data)
     path.write_bytes(head.encode() + body)
     return path
@@ -64,8 +74,15 @@ def test_lzf_round_trip(data, repeat):
 # -- PCD -------------------------------------------------------------------------------------
 def test_pcd_ascii_any_order_types_counts_and_padding(tmp_path):
     body = b"7 1.5 -2 0 10 20 -3.25\n255 -1 3 0 11 21 4\n"
-    p = _pcd(tmp_path / "a.pcd", "ascii", body, fields="ring y label _ n x",
-             size="1 8 2 4 4 4", type="U F I F U F", count="1 1 1 1 2 1")
+    p = _pcd(
+        tmp_path / "a.pcd",
+        "ascii",
+        body,
+        fields="ring y label _ n x",
+        size="1 8 2 4 4 4",
+        type="U F I F U F",
+        count="1 1 1 1 2 1",
+    )
     f = read_pcd(p)
     assert list(f) == ["ring", "y", "label", "n", "x"]
     np.testing.assert_array_equal(f["ring"], np.array([7, 255], np.uint8))
@@ -78,8 +95,15 @@ def test_pcd_ascii_any_order_types_counts_and_padding(tmp_path):
 
 def test_pcd_binary_written_by_hand(tmp_path):
     body = struct.pack("<fHd", 1.0, 3, 2.5) + struct.pack("<fHd", -1.0, 65535, 1e300)
-    p = _pcd(tmp_path / "b.pcd", "binary", body, fields="x ring t", size="4 2 8",
-             type="F U F", count="1 1 1")
+    p = _pcd(
+        tmp_path / "b.pcd",
+        "binary",
+        body,
+        fields="x ring t",
+        size="4 2 8",
+        type="F U F",
+        count="1 1 1",
+    )
     f = read_pcd(p)
     np.testing.assert_array_equal(f["x"], [1.0, -1.0])
     np.testing.assert_array_equal(f["ring"], [3, 65535])
@@ -93,8 +117,16 @@ def test_pcd_binary_compressed_is_stored_field_by_field(tmp_path):
     raw = np.frombuffer(x.tobytes() + i.tobytes(), np.uint8)
     packed = lzf_compress(raw)
     body = struct.pack("<II", len(packed), len(raw)) + packed.tobytes()
-    p = _pcd(tmp_path / "c.pcd", "binary_compressed", body, n=3, fields="x intensity",
-             size="4 2", type="F U", count="1 1")
+    p = _pcd(
+        tmp_path / "c.pcd",
+        "binary_compressed",
+        body,
+        n=3,
+        fields="x intensity",
+        size="4 2",
+        type="F U",
+        count="1 1",
+    )
     f = read_pcd(p)
     np.testing.assert_array_equal(f["x"], x)
     np.testing.assert_array_equal(f["intensity"], i)
@@ -103,21 +135,33 @@ def test_pcd_binary_compressed_is_stored_field_by_field(tmp_path):
 @pytest.mark.parametrize(
     ("make", "what"),
     [
-        (lambda p: p.write_bytes(b"VERSION 0.7\nSIZE 4\nTYPE F\nWIDTH 1\nHEIGHT 1\nPOINTS 1\n"
-                                 b"DATA ascii\n1\n"), "missing FIELDS"),
+        (
+            lambda p: p.write_bytes(
+                b"VERSION 0.7\nSIZE 4\nTYPE F\nWIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA ascii\n1\n"
+            ),
+            "missing FIELDS",
+        ),
         (lambda p: _pcd(p, "ascii", b"1 2 3\n", n=1, size="4 4"), "2 SIZE entries for 3"),
         (lambda p: _pcd(p, "ascii", b"1 2 3\n", n=1, type="F F Q"), "unsupported TYPE Q"),
-        (lambda p: p.write_bytes(PCD_HEAD.format(fields="x", size="4", type="F", count="1",
-                                                 n=2, data="ascii").replace("POINTS 2",
-                                                                            "POINTS 3")
-                                 .encode()), "POINTS 3 != WIDTH"),
+        (
+            lambda p: p.write_bytes(
+                PCD_HEAD.format(fields="x", size="4", type="F", count="1", n=2, data="ascii")
+                .replace("POINTS 2", "POINTS 3")
+                .encode()
+            ),
+            "POINTS 3 != WIDTH",
+        ),
         (lambda p: _pcd(p, "ascii", b"1 2 3\n4 5\n"), "holds 5 values"),
         (lambda p: _pcd(p, "ascii", b"1 2 3\n4 5 zz\n"), "bad value in field"),
         (lambda p: _pcd(p, "binary", b"\0" * 20), "binary data truncated: 20 of 24"),
-        (lambda p: _pcd(p, "binary_compressed", struct.pack("<II", 50, 24) + b"\0" * 10),
-         "truncated: 10 of 50"),
-        (lambda p: _pcd(p, "binary_compressed", struct.pack("<II", 2, 24) + b"\x05a"),
-         "LZF data is corrupt"),
+        (
+            lambda p: _pcd(p, "binary_compressed", struct.pack("<II", 50, 24) + b"\0" * 10),
+            "truncated: 10 of 50",
+        ),
+        (
+            lambda p: _pcd(p, "binary_compressed", struct.pack("<II", 2, 24) + b"\x05a"),
+            "LZF data is corrupt",
+        ),
         (lambda p: _pcd(p, "lzma", b""), "DATA 'lzma'"),
         (lambda p: p.write_bytes(b"VERSION 0.7\nFIELDS x\n"), "ends before a DATA line"),
     ],
@@ -164,21 +208,28 @@ def test_pcd_round_trip(seed, n, enc):
 # -- PLY -------------------------------------------------------------------------------------
 def test_ply_ascii_by_hand_with_faces(tmp_path):
     p = tmp_path / "a.ply"
-    p.write_text("ply\nformat ascii 1.0\ncomment made by hand\nelement vertex 3\n"
-                 "property float x\nproperty float y\nproperty float z\nproperty uchar ring\n"
-                 "element face 1\nproperty list uchar int vertex_indices\nend_header\n"
-                 "0 0 0 1\n1 0.5 0 2\n0 1 -2.5 255\n3 0 1 2\n")
+    p.write_text(
+        "ply\nformat ascii 1.0\ncomment made by hand\nelement vertex 3\n"
+        "property float x\nproperty float y\nproperty float z\nproperty uchar ring\n"
+        "element face 1\nproperty list uchar int vertex_indices\nend_header\n"
+        "0 0 0 1\n1 0.5 0 2\n0 1 -2.5 255\n3 0 1 2\n"
+    )
     f = read_ply(p)
     np.testing.assert_array_equal(f["z"], [0, 0, -2.5])
     np.testing.assert_array_equal(f["ring"], np.array([1, 2, 255], np.uint8))
 
 
 def test_ply_big_endian_by_hand_after_scalar_element(tmp_path):
-    head = ("ply\nformat binary_big_endian 1.0\nelement meta 1\nproperty int id\n"
-            "element vertex 2\nproperty double x\nproperty float y\nproperty float z\n"
-            "property ushort t\nend_header\n")
-    body = struct.pack(">i", 42) + struct.pack(">dffH", 1.25, 2, 3, 7) + struct.pack(
-        ">dffH", -1, -2, -3, 65000)
+    head = (
+        "ply\nformat binary_big_endian 1.0\nelement meta 1\nproperty int id\n"
+        "element vertex 2\nproperty double x\nproperty float y\nproperty float z\n"
+        "property ushort t\nend_header\n"
+    )
+    body = (
+        struct.pack(">i", 42)
+        + struct.pack(">dffH", 1.25, 2, 3, 7)
+        + struct.pack(">dffH", -1, -2, -3, 65000)
+    )
     p = tmp_path / "b.ply"
     p.write_bytes(head.encode() + body)
     f = read_ply(p)
@@ -192,14 +243,21 @@ def test_ply_big_endian_by_hand_after_scalar_element(tmp_path):
     [
         (b"plx\nformat ascii 1.0\nend_header\n", "not a PLY file"),
         (b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\n", "not a PLY file"),
-        (b"ply\nformat ascii 1.0\nelement vertex 2\nproperty half x\nend_header\n",
-         "unsupported property"),
+        (
+            b"ply\nformat ascii 1.0\nelement vertex 2\nproperty half x\nend_header\n",
+            "unsupported property",
+        ),
         (b"ply\nformat ascii 1.0\nelement face 1\nend_header\n", "no 'vertex' element"),
         (b"ply\nelement vertex 1\nproperty float x\nend_header\n1\n", "no format line"),
-        (b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nend_header\n1\n",
-         "ascii data truncated"),
-        (b"ply\nformat binary_little_endian 1.0\nelement vertex 2\nproperty float x\n"
-         b"end_header\n\0\0\0\0", "binary data truncated"),
+        (
+            b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nend_header\n1\n",
+            "ascii data truncated",
+        ),
+        (
+            b"ply\nformat binary_little_endian 1.0\nelement vertex 2\nproperty float x\n"
+            b"end_header\n\0\0\0\0",
+            "binary data truncated",
+        ),
     ],
 )
 def test_corrupt_ply(tmp_path, text, what):
@@ -213,8 +271,11 @@ def test_corrupt_ply(tmp_path, text, what):
 @settings(max_examples=15, deadline=None)
 @given(seed=st.integers(0, 2**31), n=st.integers(0, 300), enc=st.sampled_from(PLY_ENCODINGS))
 def test_ply_round_trip(seed, n, enc):
-    fields = {k: v for k, v in _random_fields(seed, n, with_counts=False).items()
-              if v.dtype.itemsize < 8 or v.dtype.kind == "f"}  # PLY has no 64-bit ints
+    fields = {
+        k: v
+        for k, v in _random_fields(seed, n, with_counts=False).items()
+        if v.dtype.itemsize < 8 or v.dtype.kind == "f"
+    }  # PLY has no 64-bit ints
     with tempfile.TemporaryDirectory() as d:
         write_ply(Path(d) / "r.ply", fields, enc)
         back = read_ply(Path(d) / "r.ply")
@@ -237,8 +298,12 @@ def test_ply_rejects_64_bit_ints(tmp_path):
         (np.array([0, 50_000, 100_000], np.uint32), "us", [0, 0.05, 0.1], None),
         (np.array([-0.1, -0.05, 0.0], np.float32), "s", [-0.1, -0.05, 0.0], None),
         (np.array([1.7e9 + 0.02, 1.7e9, 1.7e9 + 0.08]), "s", [0.02, 0, 0.08], 1.7e9),
-        (np.array([1_700_000_000_000_000_001, 1_700_000_000_050_000_000], np.uint64), "ns",
-         [0, 0.049999999], 1.7e9),
+        (
+            np.array([1_700_000_000_000_000_001, 1_700_000_000_050_000_000], np.uint64),
+            "ns",
+            [0, 0.049999999],
+            1.7e9,
+        ),
     ],
 )
 def test_normalise_point_times(values, unit, expected, start):
@@ -248,10 +313,16 @@ def test_normalise_point_times(values, unit, expected, start):
     assert got_start == (None if start is None else pytest.approx(start))
 
 
-@pytest.mark.parametrize(("name", "stamp"), [("1700000000.25.pcd", 1700000000.25),
-                                             ("scan_1700000000123456789.pcd", 1700000000.1234568),
-                                             ("1700000000123.ply", 1700000000.123),
-                                             ("000012.pcd", None), ("cloud.pcd", None)])
+@pytest.mark.parametrize(
+    ("name", "stamp"),
+    [
+        ("1700000000.25.pcd", 1700000000.25),
+        ("scan_1700000000123456789.pcd", 1700000000.1234568),
+        ("1700000000123.ply", 1700000000.123),
+        ("000012.pcd", None),
+        ("cloud.pcd", None),
+    ],
+)
 def test_name_stamp(name, stamp):
     assert name_stamp(Path(name)) == (None if stamp is None else pytest.approx(stamp))
 
@@ -263,10 +334,17 @@ def _cloud(n: int, seed: int = 0, **extra) -> dict[str, np.ndarray]:
 
 def test_folder_natural_sort_index_stamps_and_fields(tmp_path):
     for i in (10, 2, 1):
-        write_pcd(tmp_path / f"scan{i}.pcd", _cloud(4, i, intensity=np.full(4, i, "f4"),
-                                                    t=np.arange(4, dtype=np.uint32) * 25_000_000,
-                                                    ring=np.arange(4, dtype=np.uint16),
-                                                    label=np.array([1, 2, 3, 4], np.uint32)))
+        write_pcd(
+            tmp_path / f"scan{i}.pcd",
+            _cloud(
+                4,
+                i,
+                intensity=np.full(4, i, "f4"),
+                t=np.arange(4, dtype=np.uint32) * 25_000_000,
+                ring=np.arange(4, dtype=np.uint16),
+                label=np.array([1, 2, 3, 4], np.uint32),
+            ),
+        )
     assert detect(tmp_path).kind == "point-files"
     reader = PointFileReader(tmp_path)
     scans = list(reader.scans())
@@ -318,8 +396,10 @@ def test_missing_xyz_nan_points_and_empty_file(tmp_path, caplog):
     write_pcd(tmp_path / "noz.pcd", {"x": np.zeros(2, "f4"), "y": np.zeros(2, "f4")})
     with pytest.raises(InputError, match=r"noz\.pcd \[FIELDS\]: no z field"):
         PointFileReader(tmp_path / "noz.pcd")[0]
-    write_pcd(tmp_path / "nan.pcd", {"x": np.array([1, np.nan, 3], "f4"),
-                                     "y": np.zeros(3, "f4"), "z": np.zeros(3, "f4")})
+    write_pcd(
+        tmp_path / "nan.pcd",
+        {"x": np.array([1, np.nan, 3], "f4"), "y": np.zeros(3, "f4"), "z": np.zeros(3, "f4")},
+    )
     write_ply(tmp_path / "empty.ply", {c: np.zeros(0, "f4") for c in "xyz"})
     with caplog.at_level(logging.WARNING):
         nan_scan = PointFileReader(tmp_path / "nan.pcd")[0]
@@ -334,10 +414,15 @@ def test_write_scan_round_trip(tmp_path, suffix):
     from mapweave.types import Scan
 
     rng = np.random.default_rng(1)
-    scan = Scan(3.0, rng.normal(size=(50, 3)), intensity=rng.random(50),
-                time_offsets=np.linspace(0, 0.1, 50), ring=np.arange(50) % 16,
-                labels=rng.integers(0, 260, 50).astype(np.int32),
-                instances=rng.integers(0, 5, 50).astype(np.int32))
+    scan = Scan(
+        3.0,
+        rng.normal(size=(50, 3)),
+        intensity=rng.random(50),
+        time_offsets=np.linspace(0, 0.1, 50),
+        ring=np.arange(50) % 16,
+        labels=rng.integers(0, 260, 50).astype(np.int32),
+        instances=rng.integers(0, 5, 50).astype(np.int32),
+    )
     write_scan(tmp_path / f"s{suffix}", scan)
     back = PointFileReader(tmp_path / f"s{suffix}")[0]
     for name in ("points", "intensity", "time_offsets", "ring", "labels", "instances"):
@@ -361,8 +446,13 @@ def test_real_scan_through_pcd_and_ply(semantickitti_seq, tmp_path):
         np.testing.assert_array_equal(back.points, direct[:, :3])
         np.testing.assert_array_equal(back.intensity, direct[:, 3])
         np.testing.assert_array_equal(back.labels, raw_labels & 0xFFFF)
-    out = subprocess.run([sys.executable, "-m", "mapweave.cli", "info", str(tmp_path)],
-                         capture_output=True, text=True, cwd=REPO, timeout=60,
-                         env={**os.environ, "COLUMNS": "200"})
+    out = subprocess.run(
+        [sys.executable, "-m", "mapweave.cli", "info", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=60,
+        env={**os.environ, "COLUMNS": "200"},
+    )
     assert out.returncode == 0, out.stderr
     assert "point-files" in out.stdout and "x,y,z,intensity,label,instance" in out.stdout

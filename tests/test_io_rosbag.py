@@ -35,9 +35,16 @@ def make_scans(rng, n=4, pts=300, t0=EPOCH):
     scans = []
     for i in range(n):
         offs = np.sort(rng.uniform(0, 0.1, pts)).astype(np.float32).astype(np.float64)
-        scans.append(Scan(stamp=t0 + i / 8, points=rng.normal(0, 10, (pts, 3)),
-                          intensity=rng.uniform(0, 255, pts), time_offsets=offs,
-                          labels=rng.integers(0, 20, pts), ring=rng.integers(0, 64, pts)))
+        scans.append(
+            Scan(
+                stamp=t0 + i / 8,
+                points=rng.normal(0, 10, (pts, 3)),
+                intensity=rng.uniform(0, 255, pts),
+                time_offsets=offs,
+                labels=rng.integers(0, 20, pts),
+                ring=rng.integers(0, 64, pts),
+            )
+        )
     return scans
 
 
@@ -49,8 +56,12 @@ def camera():
 def write_full_bag(path: Path, storage: str, rng):
     """A bag with everything the writer knows; returns the ground truth written."""
     scans = make_scans(rng)
-    imu = ImuBatch(EPOCH + np.arange(40) * 0.0125, rng.normal(size=(40, 3)),
-                   rng.normal(size=(40, 3)), frame_id="imu")
+    imu = ImuBatch(
+        EPOCH + np.arange(40) * 0.0125,
+        rng.normal(size=(40, 3)),
+        rng.normal(size=(40, 3)),
+        frame_id="imu",
+    )
     rgb = rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
     mono16 = rng.integers(0, 65536, (48, 64), dtype=np.uint16)
     with Ros2BagWriter(path, storage=storage) as bag:
@@ -62,8 +73,9 @@ def write_full_bag(path: Path, storage: str, rng):
         for k, enc in enumerate(("rgb8", "bgr8")):
             bag.add_image(f"/cam/{enc}", CameraFrame(EPOCH + 0.05 * k, rgb, frame_id="cam"), enc)
         bag.add_image("/depth", CameraFrame(EPOCH + 0.3, mono16, frame_id="cam"), "mono16")
-        bag.add_compressed_image("/cam/image/compressed",
-                                 CameraFrame(EPOCH + 0.2, rgb, frame_id="cam"), "png")
+        bag.add_compressed_image(
+            "/cam/image/compressed", CameraFrame(EPOCH + 0.2, rgb, frame_id="cam"), "png"
+        )
     return {"scans": scans, "imu": imu, "rgb": rgb, "mono16": mono16}
 
 
@@ -103,8 +115,11 @@ def test_round_trip_ros2(tmp_path, storage):
 
 def test_round_trip_images_and_header_nanoseconds(tmp_path):
     truth = write_full_bag(tmp_path / "bag", "mcap", np.random.default_rng(4))
-    for topic, want in (("/cam/rgb8", truth["rgb"]), ("/depth", truth["mono16"]),
-                        ("/cam/image/compressed", truth["rgb"])):
+    for topic, want in (
+        ("/cam/rgb8", truth["rgb"]),
+        ("/depth", truth["mono16"]),
+        ("/cam/image/compressed", truth["rgb"]),
+    ):
         with RosbagReader(tmp_path / "bag", camera_topic=topic) as r:
             (frame,) = list(r.frames())
         np.testing.assert_array_equal(frame.image, want)
@@ -125,14 +140,22 @@ def test_info_of_written_bag(tmp_path):
     streams = {s.name: s for s in info.streams}
     lidar = streams["/lidar/points"]
     assert (lidar.kind, lidar.count, lidar.frame_id) == ("lidar", 4, "lidar")
-    assert lidar.fields == ["x:f32", "y:f32", "z:f32", "intensity:f32", "t:f32", "label:u16",
-                            "ring:u16"]
+    assert lidar.fields == [
+        "x:f32",
+        "y:f32",
+        "z:f32",
+        "intensity:f32",
+        "t:f32",
+        "label:u16",
+        "ring:u16",
+    ]
     assert lidar.rate == pytest.approx(8.0)
     assert streams["/imu"].count == 40 and streams["/imu"].rate == pytest.approx(80.0)
     assert streams["/cam/camera_info"].kind == "camera_info"
     assert all(s.usable for s in info.streams)
-    assert any(c.startswith("CameraInfo /cam/camera_info: 64x48 fx=500.00") for c in
-               info.calibration)
+    assert any(
+        c.startswith("CameraInfo /cam/camera_info: 64x48 fx=500.00") for c in info.calibration
+    )
     assert any(c.startswith("tf_static: cam -> lidar") for c in info.calibration)
     assert any("several" in n and "--camera-topic" in n for n in info.notes)
 
@@ -146,26 +169,53 @@ def test_ros1_bag_round_trip(tmp_path):
     offs = np.linspace(0, 0.099, 50).astype(np.float32)
     cols = {"x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2], "time": offs}
     ns0 = EPOCH * 10**9 + 250_000_000
-    clouds = [pack_cloud(layout, cols, ns0 + i * 10**8, point_step=16, width=50, ts=ts,
-                         ros1=True, frame_id="velodyne") for i in range(3)]
+    clouds = [
+        pack_cloud(
+            layout,
+            cols,
+            ns0 + i * 10**8,
+            point_step=16,
+            width=50,
+            ts=ts,
+            ros1=True,
+            frame_id="velodyne",
+        )
+        for i in range(3)
+    ]
     vec = t["geometry_msgs/msg/Vector3"]
     imu = t["sensor_msgs/msg/Imu"](
         header=header(ts, ns0, "imu", ros1=True),
         orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
-        orientation_covariance=np.zeros(9), angular_velocity=vec(x=0.1, y=0.2, z=0.3),
-        angular_velocity_covariance=np.zeros(9), linear_acceleration=vec(x=0.0, y=0.0, z=9.81),
-        linear_acceleration_covariance=np.zeros(9))
+        orientation_covariance=np.zeros(9),
+        angular_velocity=vec(x=0.1, y=0.2, z=0.3),
+        angular_velocity_covariance=np.zeros(9),
+        linear_acceleration=vec(x=0.0, y=0.0, z=9.81),
+        linear_acceleration_covariance=np.zeros(9),
+    )
     K = camera().K
     info = t["sensor_msgs/msg/CameraInfo"](
-        header=header(ts, ns0, "cam", ros1=True), height=48, width=64,
-        distortion_model="plumb_bob", D=np.array([0.1, 0, 0, 0, 0.0]), K=K.reshape(9),
-        R=np.eye(3).reshape(9), P=np.zeros(12), binning_x=0, binning_y=0,
-        roi=t["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0,
-                                                  do_rectify=False))
-    msgs = [("/cam/camera_info", "sensor_msgs/msg/CameraInfo", ns0, info),
-            ("/imu/data", "sensor_msgs/msg/Imu", ns0, imu)]
-    msgs += [("/velodyne_points", "sensor_msgs/msg/PointCloud2", ns0 + i * 10**8 + 10**7, c)
-             for i, c in enumerate(clouds)]
+        header=header(ts, ns0, "cam", ros1=True),
+        height=48,
+        width=64,
+        distortion_model="plumb_bob",
+        D=np.array([0.1, 0, 0, 0, 0.0]),
+        K=K.reshape(9),
+        R=np.eye(3).reshape(9),
+        P=np.zeros(12),
+        binning_x=0,
+        binning_y=0,
+        roi=t["sensor_msgs/msg/RegionOfInterest"](
+            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+        ),
+    )
+    msgs = [
+        ("/cam/camera_info", "sensor_msgs/msg/CameraInfo", ns0, info),
+        ("/imu/data", "sensor_msgs/msg/Imu", ns0, imu),
+    ]
+    msgs += [
+        ("/velodyne_points", "sensor_msgs/msg/PointCloud2", ns0 + i * 10**8 + 10**7, c)
+        for i, c in enumerate(clouds)
+    ]
     write_ros1(tmp_path / "x.bag", msgs, ts)
     assert detect(tmp_path / "x.bag").kind == "ros1-bag"
     with open_input(tmp_path / "x.bag") as r:
@@ -186,15 +236,24 @@ def test_ros1_bag_round_trip(tmp_path):
 def test_unusual_layout_big_endian_padded_organised():
     """float64 x, float32 y/z at odd offsets, uint16 intensity, uint32 ns time, uint8 ring,
     junk padding in point_step and row_step, big-endian, 2 x 3 organised."""
-    layout = [("x", 0, "f8"), ("intensity", 8, "u2"), ("y", 12, "f4"), ("z", 16, "f4"),
-              ("t", 20, "u4"), ("ring", 25, "u1")]
-    cols = {"x": [1.5, -2.25, 3.0, 4.125, 5.0, -6.5], "y": [0.5, 1.0, 1.5, 2.0, 2.5, 3.0],
-            "z": [-1.0, -2.0, -3.0, -4.0, -5.0, -6.0], "intensity": [0, 10, 200, 65535, 7, 8],
-            "t": [0, 20_000_000, 40_000_000, 60_000_000, 80_000_000, 99_000_000],
-            "ring": [0, 1, 2, 0, 1, 2]}
+    layout = [
+        ("x", 0, "f8"),
+        ("intensity", 8, "u2"),
+        ("y", 12, "f4"),
+        ("z", 16, "f4"),
+        ("t", 20, "u4"),
+        ("ring", 25, "u1"),
+    ]
+    cols = {
+        "x": [1.5, -2.25, 3.0, 4.125, 5.0, -6.5],
+        "y": [0.5, 1.0, 1.5, 2.0, 2.5, 3.0],
+        "z": [-1.0, -2.0, -3.0, -4.0, -5.0, -6.0],
+        "intensity": [0, 10, 200, 65535, 7, 8],
+        "t": [0, 20_000_000, 40_000_000, 60_000_000, 80_000_000, 99_000_000],
+        "ring": [0, 1, 2, 0, 1, 2],
+    }
     ns = EPOCH * 10**9 + 5
-    msg = pack_cloud(layout, cols, ns, point_step=32, width=3, height=2, row_pad=12,
-                     bigendian=True)
+    msg = pack_cloud(layout, cols, ns, point_step=32, width=3, height=2, row_pad=12, bigendian=True)
     scan = scan_from_cloud(msg, "/ouster/points", max_sweep=0.15)
     want = np.array([cols["x"], cols["y"], cols["z"]]).T
     np.testing.assert_array_equal(scan.points, want.astype(np.float32))
@@ -205,14 +264,30 @@ def test_unusual_layout_big_endian_padded_organised():
 
 
 def test_unusual_layout_through_a_bag(tmp_path):
-    layout = [("t", 0, "u4"), ("x", 4, "f8"), ("y", 12, "f8"), ("z", 20, "f8"),
-              ("reflectivity", 28, "u1")]
-    cols = {"t": [3, 1000, 50_000_000], "x": [1.0, 2.0, 3.0], "y": [0.0, -1.0, 1e-3],
-            "z": [2.0, 2.5, 3.0], "reflectivity": [9, 99, 255]}
+    layout = [
+        ("t", 0, "u4"),
+        ("x", 4, "f8"),
+        ("y", 12, "f8"),
+        ("z", 20, "f8"),
+        ("reflectivity", 28, "u1"),
+    ]
+    cols = {
+        "t": [3, 1000, 50_000_000],
+        "x": [1.0, 2.0, 3.0],
+        "y": [0.0, -1.0, 1e-3],
+        "z": [2.0, 2.5, 3.0],
+        "reflectivity": [9, 99, 255],
+    }
     ns = EPOCH * 10**9
-    msgs = [("/points", "sensor_msgs/msg/PointCloud2", ns + i * 10**8,
-             pack_cloud(layout, cols, ns + i * 10**8, point_step=30, width=3))
-            for i in range(5)]
+    msgs = [
+        (
+            "/points",
+            "sensor_msgs/msg/PointCloud2",
+            ns + i * 10**8,
+            pack_cloud(layout, cols, ns + i * 10**8, point_step=30, width=3),
+        )
+        for i in range(5)
+    ]
     write_ros2_raw(tmp_path / "bag", msgs, "sqlite3")
     with RosbagReader(tmp_path / "bag") as r:
         scans = list(r.scans())
@@ -222,22 +297,25 @@ def test_unusual_layout_through_a_bag(tmp_path):
     np.testing.assert_allclose(scans[2].time_offsets, [3e-9, 1e-6, 0.05], rtol=1e-12)
 
 
-@pytest.mark.parametrize("values, header_ns, max_sweep, stamp, offsets", [
-    # Ouster t: uint32 ns relative to the header stamp
-    (np.array([0, 50_000_000, 99_000_000], np.uint32), 10**18, 0.15, 1e9, [0, 0.05, 0.099]),
-    # Livox offset_time in a 100 Hz packet: uint32 ns spanning only 0.1 ms
-    (np.array([1000, 51_000, 101_000], np.uint32), 10**18, 0.015, 1e9, [1e-6, 5.1e-5, 1.01e-4]),
-    # Velodyne time: float32 s relative (negative: header stamped at the end of the sweep)
-    (np.array([-0.1, -0.05, 0.0], np.float32), 10**18, 0.15, 1e9, [-0.1, -0.05, 0.0]),
-    # microseconds as uint32
-    (np.array([0, 40_000, 99_000], np.uint32), 10**18, 0.15, 1e9, [0, 0.04, 0.099]),
-    # Hesai timestamp: float64 absolute seconds
-    (np.array([1e9 + 0.01, 1e9 + 0.06]), 10**18, 0.15, 1e9, [0.01, 0.06]),
-    # absolute uint64 ns; header stamp zero → stamp is the earliest point time
-    (np.array([10**18 + 7, 10**18 + 20_000_007], np.uint64), 0, 0.15, 1e9 + 7e-9, [0, 0.02]),
-    # small simulator clock: relative seconds while the header is at 5 s
-    (np.array([0.0, 0.05], np.float32), 5 * 10**9, 0.15, 5.0, [0, 0.05]),
-])
+@pytest.mark.parametrize(
+    "values, header_ns, max_sweep, stamp, offsets",
+    [
+        # Ouster t: uint32 ns relative to the header stamp
+        (np.array([0, 50_000_000, 99_000_000], np.uint32), 10**18, 0.15, 1e9, [0, 0.05, 0.099]),
+        # Livox offset_time in a 100 Hz packet: uint32 ns spanning only 0.1 ms
+        (np.array([1000, 51_000, 101_000], np.uint32), 10**18, 0.015, 1e9, [1e-6, 5.1e-5, 1.01e-4]),
+        # Velodyne time: float32 s relative (negative: header stamped at the end of the sweep)
+        (np.array([-0.1, -0.05, 0.0], np.float32), 10**18, 0.15, 1e9, [-0.1, -0.05, 0.0]),
+        # microseconds as uint32
+        (np.array([0, 40_000, 99_000], np.uint32), 10**18, 0.15, 1e9, [0, 0.04, 0.099]),
+        # Hesai timestamp: float64 absolute seconds
+        (np.array([1e9 + 0.01, 1e9 + 0.06]), 10**18, 0.15, 1e9, [0.01, 0.06]),
+        # absolute uint64 ns; header stamp zero → stamp is the earliest point time
+        (np.array([10**18 + 7, 10**18 + 20_000_007], np.uint64), 0, 0.15, 1e9 + 7e-9, [0, 0.02]),
+        # small simulator clock: relative seconds while the header is at 5 s
+        (np.array([0.0, 0.05], np.float32), 5 * 10**9, 0.15, 5.0, [0, 0.05]),
+    ],
+)
 def test_time_units_are_normalised(values, header_ns, max_sweep, stamp, offsets):
     got_stamp, got = normalise_times(values, header_ns, max_sweep=max_sweep)
     assert got_stamp == pytest.approx(stamp, abs=1e-9)
@@ -255,8 +333,13 @@ def test_nan_points_dropped_and_counted(caplog):
 
 
 def test_cloud_without_xyz_names_topic_and_fields():
-    msg = pack_cloud([("range", 0, "f4"), ("intensity", 4, "u2")],
-                     {"range": [1.0], "intensity": [3]}, 0, point_step=8, width=1)
+    msg = pack_cloud(
+        [("range", 0, "f4"), ("intensity", 4, "u2")],
+        {"range": [1.0], "intensity": [3]},
+        0,
+        point_step=8,
+        width=1,
+    )
     with pytest.raises(InputError, match=r"/scan.*no x/y/z.*range, intensity"):
         scan_from_cloud(msg, "/scan")
 
@@ -267,11 +350,27 @@ def test_empty_duplicated_and_out_of_order_clouds(tmp_path, caplog):
     one = {"x": [1.0], "y": [2.0], "z": [3.0]}
     base = EPOCH * 10**9
     # (header ns, bag ns, points)
-    plan = [(0, 1, 1), (2, 3, 1), (1, 4, 1), (3, 5, 0), (4, 6, 1), (4, 7, 1), (0, 30, 1),
-            (31, 32, 1)]
-    msgs = [("/p", "sensor_msgs/msg/PointCloud2", base + b * 10**8,
-             pack_cloud(layout, {k: v * n for k, v in one.items()}, base + h * 10**8,
-                        point_step=12, width=n)) for h, b, n in plan]
+    plan = [
+        (0, 1, 1),
+        (2, 3, 1),
+        (1, 4, 1),
+        (3, 5, 0),
+        (4, 6, 1),
+        (4, 7, 1),
+        (0, 30, 1),
+        (31, 32, 1),
+    ]
+    msgs = [
+        (
+            "/p",
+            "sensor_msgs/msg/PointCloud2",
+            base + b * 10**8,
+            pack_cloud(
+                layout, {k: v * n for k, v in one.items()}, base + h * 10**8, point_step=12, width=n
+            ),
+        )
+        for h, b, n in plan
+    ]
     write_ros2_raw(tmp_path / "bag", msgs)
     with caplog.at_level(logging.WARNING), RosbagReader(tmp_path / "bag") as r:
         stamps = [round((s.stamp - EPOCH) * 10) for s in r.scans()]
@@ -362,8 +461,10 @@ def test_writer_is_atomic(tmp_path):
     assert "mapweave_format_version" in (tmp_path / "bag" / "metadata.yaml").read_text()
     with pytest.raises(InputError, match="already exists"), Ros2BagWriter(tmp_path / "bag"):
         pass
-    with pytest.raises(InputError, match="does not fit encoding mono8"), \
-            Ros2BagWriter(tmp_path / "other") as bag:
+    with (
+        pytest.raises(InputError, match="does not fit encoding mono8"),
+        Ros2BagWriter(tmp_path / "other") as bag,
+    ):
         bag.add_image("/img", CameraFrame(1.0, np.zeros((4, 4, 3), np.uint8)), "mono8")
     assert sorted(os.listdir(tmp_path)) == ["bag"]
 
@@ -371,10 +472,17 @@ def test_writer_is_atomic(tmp_path):
 def test_corrupt_compressed_image_is_skipped(tmp_path, caplog):
     ok, png = cv2.imencode(".png", np.full((4, 4, 3), 7, np.uint8))
     t = TS2.types
-    msgs = [("/c", "sensor_msgs/msg/CompressedImage", (EPOCH + i) * 10**9,
-             t["sensor_msgs/msg/CompressedImage"](header=header(TS2, (EPOCH + i) * 10**9, "c"),
-                                                  format="png", data=d))
-            for i, d in enumerate([png.reshape(-1), np.frombuffer(b"garbage", np.uint8)])]
+    msgs = [
+        (
+            "/c",
+            "sensor_msgs/msg/CompressedImage",
+            (EPOCH + i) * 10**9,
+            t["sensor_msgs/msg/CompressedImage"](
+                header=header(TS2, (EPOCH + i) * 10**9, "c"), format="png", data=d
+            ),
+        )
+        for i, d in enumerate([png.reshape(-1), np.frombuffer(b"garbage", np.uint8)])
+    ]
     write_ros2_raw(tmp_path / "bag", msgs)
     with caplog.at_level(logging.WARNING), RosbagReader(tmp_path / "bag") as r:
         frames = list(r.frames())
@@ -420,8 +528,9 @@ SIZES = {"i1": 1, "u1": 1, "i2": 2, "u2": 2, "i4": 4, "u4": 4, "f4": 4, "f8": 8}
 @st.composite
 def cloud_layouts(draw):
     """Random PointCloud2 layouts: field order, types, gaps, endianness, organised shape."""
-    names = ["x", "y", "z"] + draw(st.lists(st.sampled_from(["intensity", "ring", "ambient"]),
-                                            unique=True, max_size=3))
+    names = ["x", "y", "z"] + draw(
+        st.lists(st.sampled_from(["intensity", "ring", "ambient"]), unique=True, max_size=3)
+    )
     names = draw(st.permutations(names))
     types = {n: draw(st.sampled_from(["f4", "f8"] if n in "xyz" else list(SIZES))) for n in names}
     layout, off = [], 0
@@ -432,8 +541,12 @@ def cloud_layouts(draw):
     step = off + draw(st.integers(0, 5))
     h, w = draw(st.integers(1, 3)), draw(st.integers(1, 5))
     coord = st.floats(-1e4, 1e4, allow_nan=False, width=32)
-    cols = {n: draw(st.lists(coord if n in "xyz" else st.integers(0, 100), min_size=h * w,
-                             max_size=h * w)) for n in names}
+    cols = {
+        n: draw(
+            st.lists(coord if n in "xyz" else st.integers(0, 100), min_size=h * w, max_size=h * w)
+        )
+        for n in names
+    }
     return layout, cols, step, h, w, draw(st.integers(0, 7)), draw(st.booleans())
 
 
@@ -441,11 +554,20 @@ def cloud_layouts(draw):
 @given(cloud_layouts())
 def test_any_layout_decodes_to_the_packed_values(case):
     layout, cols, step, h, w, row_pad, big = case
-    msg = pack_cloud(layout, cols, EPOCH * 10**9, point_step=step, width=w, height=h,
-                     row_pad=row_pad, bigendian=big)
+    msg = pack_cloud(
+        layout,
+        cols,
+        EPOCH * 10**9,
+        point_step=step,
+        width=w,
+        height=h,
+        row_pad=row_pad,
+        bigendian=big,
+    )
     scan = scan_from_cloud(msg, "/p")
-    np.testing.assert_array_equal(scan.points,
-                                  np.array([cols["x"], cols["y"], cols["z"]], np.float32).T)
+    np.testing.assert_array_equal(
+        scan.points, np.array([cols["x"], cols["y"], cols["z"]], np.float32).T
+    )
     if "intensity" in cols:
         np.testing.assert_array_equal(scan.intensity, cols["intensity"])
     if "ring" in cols:
@@ -454,10 +576,10 @@ def test_any_layout_decodes_to_the_packed_values(case):
 
 def test_info_notes_header_stamps_on_another_clock(tmp_path):
     layout = [("x", 0, "f4"), ("y", 4, "f4"), ("z", 8, "f4")]
-    cloud = pack_cloud(layout, {"x": [1.0], "y": [2.0], "z": [3.0]}, 100 * 10**9,
-                       point_step=12, width=1)  # sensor clock: 100 s after boot
-    write_ros2_raw(tmp_path / "bag", [("/p", "sensor_msgs/msg/PointCloud2", EPOCH * 10**9,
-                                       cloud)])
+    cloud = pack_cloud(
+        layout, {"x": [1.0], "y": [2.0], "z": [3.0]}, 100 * 10**9, point_step=12, width=1
+    )  # sensor clock: 100 s after boot
+    write_ros2_raw(tmp_path / "bag", [("/p", "sensor_msgs/msg/PointCloud2", EPOCH * 10**9, cloud)])
     with RosbagReader(tmp_path / "bag") as r:
         (stream,) = r.info().streams
         (scan,) = list(r.scans())

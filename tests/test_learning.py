@@ -25,12 +25,18 @@ def write_fake(root, n_seq=3, frames=2):
     """Sequences whose every point carries the label ``seq index + 1`` (garage8 ids 1..n)."""
     rng = np.random.default_rng(0)
     for s in range(n_seq):
-        pts = [rng.uniform(-10, 10, (50, 3)).astype(np.float32) * [1, 1, 0.1] for _ in
-               range(frames)]
-        export_semantickitti(root / "sequences" / f"{s:02d}", pts, [np.zeros(50)] * frames,
-                             np.repeat(np.eye(4)[None], frames, 0),
-                             [np.full(50, s + 1)] * frames, np.arange(frames) * 0.1,
-                             labelset="garage8")
+        pts = [
+            rng.uniform(-10, 10, (50, 3)).astype(np.float32) * [1, 1, 0.1] for _ in range(frames)
+        ]
+        export_semantickitti(
+            root / "sequences" / f"{s:02d}",
+            pts,
+            [np.zeros(50)] * frames,
+            np.repeat(np.eye(4)[None], frames, 0),
+            [np.full(50, s + 1)] * frames,
+            np.arange(frames) * 0.1,
+            labelset="garage8",
+        )
     return root
 
 
@@ -71,8 +77,7 @@ def test_backproject_fixes_bleeding():
 def test_training_ids_garage_and_semantickitti():
     g = builtin("garage8")
     assert class_ids(g) == [0, 1, 2, 3, 4, 5, 6]
-    np.testing.assert_array_equal(to_training(np.array([0, 6, 7, 99]), g), [0, 6, IGNORE,
-                                                                             IGNORE])
+    np.testing.assert_array_equal(to_training(np.array([0, 6, 7, 99]), g), [0, 6, IGNORE, IGNORE])
     sk = builtin("semantickitti")
     assert class_ids(sk) == list(range(1, 20))
     # raw 10 (car) -> learning id 1 -> channel 0; raw 0 (unlabeled) -> ignored

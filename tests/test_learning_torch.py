@@ -26,8 +26,15 @@ def test_onnx_matches_torch(tmp_path):
                 m.running_var.uniform_(0.5, 2.0)
     model.eval()
     out = tmp_path / "m.onnx"
-    meta = export_model(model, out, spec, labelset="garage8", class_ids=[0, 1, 2, 3, 4],
-                        class_names=list("abcde"), training={"command": "test"})
+    meta = export_model(
+        model,
+        out,
+        spec,
+        labelset="garage8",
+        class_ids=[0, 1, 2, 3, 4],
+        class_names=list("abcde"),
+        training={"command": "test"},
+    )
     x = np.random.default_rng(1).normal(size=(2, 6, 16, 128)).astype(np.float32)
     with torch.no_grad():
         ref = torch.softmax(model(torch.from_numpy(x)), 1).numpy()
@@ -46,8 +53,23 @@ def test_train_seg_cli_tiny(tmp_path):
 
     root = write_fake(tmp_path / "ds", n_seq=3, frames=4)
     out = tmp_path / "seg.onnx"
-    res = CliRunner().invoke(app, ["train-seg", str(root), "--out", str(out), "--epochs", "2",
-                                   "--width", "4", "--cols", "64", "--val", "02"])
+    res = CliRunner().invoke(
+        app,
+        [
+            "train-seg",
+            str(root),
+            "--out",
+            str(out),
+            "--epochs",
+            "2",
+            "--width",
+            "4",
+            "--cols",
+            "64",
+            "--val",
+            "02",
+        ],
+    )
     assert res.exit_code == 0, res.output
     meta = json.loads(out.with_suffix(".json").read_text())
     tr = meta["training"]

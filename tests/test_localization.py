@@ -39,9 +39,16 @@ def test_projection_hand_values():
     # straight ahead, level: azimuth 0 -> column W/2; elevation 0 -> between rows 7 and 8
     # (rounded to 8: (1 - 15/30) * 15 = 7.5); +15 deg -> row 0; -15 deg -> row 15
     el = np.radians([15.0, -15.0, 1.0])
-    pts = np.array([[10.0, 0.0, 0.0], [0.0, 5.0, 0.0], [-4.0, 0.0, 0.0],
-                    [np.cos(el[0]), 0, np.sin(el[0])], [0, np.cos(el[1]), np.sin(el[1])],
-                    [2 * np.cos(el[2]), 0, 2 * np.sin(el[2])]])
+    pts = np.array(
+        [
+            [10.0, 0.0, 0.0],
+            [0.0, 5.0, 0.0],
+            [-4.0, 0.0, 0.0],
+            [np.cos(el[0]), 0, np.sin(el[0])],
+            [0, np.cos(el[1]), np.sin(el[1])],
+            [2 * np.cos(el[2]), 0, 2 * np.sin(el[2])],
+        ]
+    )
     row, col, r = spec.pixel_of(pts)
     assert col.tolist()[:3] == [900, 450, 0]  # y left (az +90) -> W/4; behind -> column 0
     assert row.tolist() == [8, 8, 8, 0, 15, 7]  # +1 deg: (1 - 16/30) * 15 = 7.0
@@ -74,8 +81,17 @@ def test_projection_rejects_bad_input():
 def test_row_and_column_centres_invert_eq1():
     spec = RangeImageSpec(rows=16, cols=1800)
     az, el = spec.col_azimuths(), spec.row_elevations()
-    d = np.stack([np.cos(el[3]) * np.cos(az), np.cos(el[3]) * np.sin(az),
-                  np.full_like(az, np.sin(el[3]))], axis=1) * 7.0
+    d = (
+        np.stack(
+            [
+                np.cos(el[3]) * np.cos(az),
+                np.cos(el[3]) * np.sin(az),
+                np.full_like(az, np.sin(el[3])),
+            ],
+            axis=1,
+        )
+        * 7.0
+    )
     row, col, _ = spec.pixel_of(d)
     assert (row == 3).all() and (col == np.arange(1800)).all()
 
@@ -87,9 +103,12 @@ def test_render_single_wall_hand_values():
     wall = np.column_stack([np.full(y.size, 10.0), y.ravel(), z.ravel()])
     fx, fy = np.meshgrid(np.arange(-10, 10, 0.1), np.arange(-20, 20, 0.1))
     floor = np.column_stack([fx.ravel(), fy.ravel(), np.zeros(fx.size)])
-    grid = MapGrid.from_points(np.vstack([wall, floor]),
-                               np.r_[np.full(len(wall), 5), np.full(len(floor), 3)],
-                               cell=0.1, dz=0.05)
+    grid = MapGrid.from_points(
+        np.vstack([wall, floor]),
+        np.r_[np.full(len(wall), 5), np.full(len(floor), 3)],
+        cell=0.1,
+        dz=0.05,
+    )
     el = np.radians([0.0, -15.0])
     r, lab = render(grid, np.array([[0.0, 0.0, 0.0]]), 1.0, np.array([0.0]), el, 50.0)
     assert lab[0, 0].tolist() == [5, 3]
@@ -106,9 +125,12 @@ def test_score_eq2_hand_values():
     wall = np.column_stack([np.full(y.size, 10.0), y.ravel(), z.ravel()])
     fx, fy = np.meshgrid(np.arange(-10, 10, 0.1), np.arange(-20, 20, 0.1))
     floor = np.column_stack([fx.ravel(), fy.ravel(), np.zeros(fx.size)])
-    grid = MapGrid.from_points(np.vstack([wall, floor]),
-                               np.r_[np.full(len(wall), 5), np.full(len(floor), 3)],
-                               cell=0.1, dz=0.05)
+    grid = MapGrid.from_points(
+        np.vstack([wall, floor]),
+        np.r_[np.full(len(wall), 5), np.full(len(floor), 3)],
+        cell=0.1,
+        dz=0.05,
+    )
     pose = np.array([[0.0, 0.0, 0.0]])
     az, el = np.array([0.0]), np.array([0.0])
     obs_r, obs_l = np.array([[10.5]]), np.array([[2]])
@@ -117,8 +139,9 @@ def test_score_eq2_hand_values():
     assert dr[0] == pytest.approx(0.5, abs=0.11)  # |10.5 - 10| / clip, cell-size error
     _, dl_idx = score(grid, pose, 1.0, az, el, 30.0, obs_r, obs_l, label_scale=6.0)
     assert dl_idx[0] == pytest.approx(3 / 6)  # eq. (2) literally: |2 - 5| / 6
-    _, dl_ign = score(grid, pose, 1.0, az, el, 30.0, obs_r, obs_l,
-                      ignore=np.array([False, False, True]))
+    _, dl_ign = score(
+        grid, pose, 1.0, az, el, 30.0, obs_r, obs_l, ignore=np.array([False, False, True])
+    )
     assert dl_ign[0] == 0.0  # an ignored observed label is not compared
     # no expected return (facing away): the range term compares with max_range, clipped
     dr2, dl2 = score(grid, np.array([[0.0, 0.0, np.pi]]), 1.0, az, el, 30.0, obs_r, obs_l)
@@ -133,8 +156,7 @@ def test_render_matches_analytic_scan(garage):
     pts, lab = S.simulate_scan(scene, pose, Z, rng, dropout=0.0, range_noise=0.0)
     img = project_scan(pts, lab, spec)
     cols = np.arange(0, 1800, 25)
-    er, el = render(grid, pose[None], Z, spec.col_azimuths()[cols], spec.row_elevations(),
-                    100.0)
+    er, el = render(grid, pose[None], Z, spec.col_azimuths()[cols], spec.row_elevations(), 100.0)
     obs_r, obs_l = img.range[:, cols].T, img.labels[:, cols].T
     m = obs_r > 0
     err = np.abs(er[0][m] - obs_r[m])
@@ -151,16 +173,23 @@ def test_score_prefers_true_pose(garage):
     img = project_scan(pts, lab, spec)
     cols = np.arange(0, 1800, 40)
     others = pose + np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, 0.1], [3.0, 2.0, 1.0]])
-    dr, dl = score(grid, np.vstack([pose, others]), Z, spec.col_azimuths()[cols],
-                   spec.row_elevations(), 30.0, np.minimum(img.range[:, cols].T, 30.0),
-                   img.labels[:, cols].T)
+    dr, dl = score(
+        grid,
+        np.vstack([pose, others]),
+        Z,
+        spec.col_azimuths()[cols],
+        spec.row_elevations(),
+        30.0,
+        np.minimum(img.range[:, cols].T, 30.0),
+        img.labels[:, cols].T,
+    )
     assert dr.argmin() == 0 and dl.argmin() == 0
 
 
 def test_free_cells_are_free(garage):
     scene, grid = garage
     free = grid.free_cells(Z)
-    assert len(free) > 0.3 * 48 * 30 / grid.cell ** 2 * 0.5
+    assert len(free) > 0.3 * 48 * 30 / grid.cell**2 * 0.5
     hit = scene.occupied(free, 0.0, Z)
     assert hit.mean() < 0.05  # cells straddling an obstacle's edge
 
@@ -180,8 +209,9 @@ def test_compose_relative_roundtrip():
     b[:, 2] = wrap(b[:, 2])
     assert np.allclose(compose(a, relative(a, b)), b)
     # hand value: facing +y, moving 1 m forward goes to +y
-    assert np.allclose(compose(np.array([1.0, 2.0, np.pi / 2]), np.array([1.0, 0, 0])),
-                       [1.0, 3.0, np.pi / 2])
+    assert np.allclose(
+        compose(np.array([1.0, 2.0, np.pi / 2]), np.array([1.0, 0, 0])), [1.0, 3.0, np.pi / 2]
+    )
 
 
 def test_low_variance_resampling_counts():
@@ -199,8 +229,16 @@ def test_kld_count_grows_with_bins():
 def test_estimate_circular_mean_and_covariance(garage):
     _, grid = garage
     mcl = MonteCarloLocalizer(grid, RangeImageSpec(), z_sensor=Z, n_particles=4)
-    mcl._set(np.array([[1.0, 1.0, np.pi - 0.1], [3.0, 1.0, -np.pi + 0.1],
-                       [1.0, 3.0, np.pi - 0.1], [3.0, 3.0, -np.pi + 0.1]]))
+    mcl._set(
+        np.array(
+            [
+                [1.0, 1.0, np.pi - 0.1],
+                [3.0, 1.0, -np.pi + 0.1],
+                [1.0, 3.0, np.pi - 0.1],
+                [3.0, 3.0, -np.pi + 0.1],
+            ]
+        )
+    )
     est = mcl.estimate()
     assert np.allclose(est.pose[:2], [2.0, 2.0])
     assert abs(wrap(est.pose[2] - np.pi)) < 1e-9  # not 0: the circular mean
@@ -214,13 +252,13 @@ def test_unknown_mode_rejected(garage):
 
 # ---------------------------------------------------------------- localization
 def _drive(scene, mcl, rng, steps=40, start=None):
-    gt = S.random_walk(scene, S.random_free_pose(scene, rng, Z) if start is None else start,
-                       steps, rng, Z)
+    gt = S.random_walk(
+        scene, S.random_free_pose(scene, rng, Z) if start is None else start, steps, rng, Z
+    )
     spec = mcl.spec
     for k in range(len(gt)):
         pts, lab = S.simulate_scan(scene, gt[k], Z, rng)
-        delta = None if k == 0 else relative(gt[k - 1], gt[k]) + \
-            rng.normal(0, [0.02, 0.02, 0.005])
+        delta = None if k == 0 else relative(gt[k - 1], gt[k]) + rng.normal(0, [0.02, 0.02, 0.005])
         est = mcl.step(delta, project_scan(pts, lab, spec))
         if est.converged:
             return est, gt[k]
@@ -245,8 +283,15 @@ def test_tracking_from_near_pose(garage):
 def test_global_localization_converges(garage, mode):
     scene, grid = garage
     rng = np.random.default_rng(21)
-    mcl = MonteCarloLocalizer(grid, RangeImageSpec(), z_sensor=Z, mode=mode,
-                              n_particles=10000, ignore_labels=(S.NOISE,), seed=2)
+    mcl = MonteCarloLocalizer(
+        grid,
+        RangeImageSpec(),
+        z_sensor=Z,
+        mode=mode,
+        n_particles=10000,
+        ignore_labels=(S.NOISE,),
+        seed=2,
+    )
     mcl.init_global()
     est, truth = _drive(scene, mcl, rng)
     assert est.converged

@@ -24,8 +24,10 @@ def files(tmp_path_factory):
     root = tmp_path_factory.mktemp("loc")
     scene = S.garage(2)
     pts, labels = scene.surface_points(0.2)
-    write_ply(root / "map.ply", {"x": pts[:, 0], "y": pts[:, 1], "z": pts[:, 2],
-                                 "label": labels.astype(np.int32)})
+    write_ply(
+        root / "map.ply",
+        {"x": pts[:, 0], "y": pts[:, 1], "z": pts[:, 2], "label": labels.astype(np.int32)},
+    )
     rng = np.random.default_rng(8)
     gt = S.random_walk(scene, S.random_free_pose(scene, rng, Z), 24, rng, Z)
     scans = root / "scans"
@@ -36,15 +38,18 @@ def files(tmp_path_factory):
         write_scan(scans / f"{stamps[k]:.6f}.ply", Scan(stamps[k], p, labels=lab))
     offset = np.array([5.0, -3.0, 0.4])  # the odometry frame is not the map frame
     odom = compose(np.broadcast_to(offset, gt.shape), gt)
-    write_trajectory(root / "odom.tum",
-                     Trajectory(stamps, np.array([planar_matrix(q, 0.0) for q in odom])))
+    write_trajectory(
+        root / "odom.tum", Trajectory(stamps, np.array([planar_matrix(q, 0.0) for q in odom]))
+    )
     return root, gt, stamps
 
 
 def test_read_labelled_cloud(tmp_path):
     pts0, labels0 = S.garage(2).surface_points(0.5)
-    write_ply(tmp_path / "m.ply", {"x": pts0[:, 0], "y": pts0[:, 1], "z": pts0[:, 2],
-                                   "label": labels0.astype(np.int32)})
+    write_ply(
+        tmp_path / "m.ply",
+        {"x": pts0[:, 0], "y": pts0[:, 1], "z": pts0[:, 2], "label": labels0.astype(np.int32)},
+    )
     pts, labels = read_labelled_cloud(tmp_path / "m.ply")
     assert np.allclose(pts, pts0, atol=1e-6) and (labels == labels0).all()
     assert pts.shape[1] == 3 and len(labels) == len(pts)
@@ -52,8 +57,10 @@ def test_read_labelled_cloud(tmp_path):
 
 
 def test_unlabelled_map_is_refused_in_semantic_mode(tmp_path, capsys):
-    write_ply(tmp_path / "bare.ply", {"x": np.zeros(3, np.float32), "y": np.zeros(3, np.float32),
-                                      "z": np.zeros(3, np.float32)})
+    write_ply(
+        tmp_path / "bare.ply",
+        {"x": np.zeros(3, np.float32), "y": np.zeros(3, np.float32), "z": np.zeros(3, np.float32)},
+    )
     rc = main(["localize", str(tmp_path / "bare.ply"), str(tmp_path)])
     assert rc == 2 and "label" in capsys.readouterr().err
 
@@ -62,8 +69,19 @@ def test_unlabelled_map_is_refused_in_semantic_mode(tmp_path, capsys):
 def test_localize_command(files, capsys):
     root, gt, stamps = files
     out = root / "traj.tum"
-    rc = main(["localize", str(root / "map.ply"), str(root / "scans"), "--odometry",
-               str(root / "odom.tum"), "--particles", "10000", "--out", str(out)])
+    rc = main(
+        [
+            "localize",
+            str(root / "map.ply"),
+            str(root / "scans"),
+            "--odometry",
+            str(root / "odom.tum"),
+            "--particles",
+            "10000",
+            "--out",
+            str(out),
+        ]
+    )
     err = capsys.readouterr().err
     assert rc == 0, err
     assert "converged at scan" in err

@@ -26,8 +26,9 @@ from mapweave.types import Trajectory
 Z = 0.45
 
 
-def drifting_odometry(gt: np.ndarray, rng: np.random.Generator, scale: float = 1.03,
-                      yaw_bias: float = np.radians(0.4)) -> np.ndarray:
+def drifting_odometry(
+    gt: np.ndarray, rng: np.random.Generator, scale: float = 1.03, yaw_bias: float = np.radians(0.4)
+) -> np.ndarray:
     """Odometry poses (from the origin) integrating biased, noisy true increments."""
     out = [np.zeros(3)]
     for k in range(1, len(gt)):
@@ -69,8 +70,9 @@ def test_relocalization_halves_drift_error():
         return cache[k]
 
     def make():
-        return MonteCarloLocalizer(grid, spec, z_sensor=Z, n_particles=1000, min_particles=300,
-                                   seed=len(cache))
+        return MonteCarloLocalizer(
+            grid, spec, z_sensor=Z, n_particles=1000, min_particles=300, seed=len(cache)
+        )
 
     reloc = PeriodicRelocalizer(make, period=10.0, scans_per_fix=3)
     res = reloc.run(traj, image, initial_pose=gt[0])
@@ -95,8 +97,15 @@ def test_relocalizer_rejects_bad_arguments():
 def test_from_config_uses_the_section():
     from mapweave.config import load_config
 
-    cfg = load_config(overrides={"localization": {"relocalize_period": 4.0, "scans_per_fix": 2,
-                                                  "tracking_particles": 123}})
+    cfg = load_config(
+        overrides={
+            "localization": {
+                "relocalize_period": 4.0,
+                "scans_per_fix": 2,
+                "tracking_particles": 123,
+            }
+        }
+    )
     scene = S.garage(0)
     pts, labels = scene.surface_points(0.3)
     grid = MapGrid.from_points(pts, labels)

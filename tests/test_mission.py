@@ -22,8 +22,10 @@ from mapweave.geometry import inv, make_pose, pose_distance, so3_exp
 from mapweave.global_map import GlobalMap
 from mapweave.io.trajectory import read_tum
 
-ROUTES = {"uav0": [(0, 0, 0.2), (0, 0, 4), (14, 0, 5)],
-          "uav1": [(12, -2, 0.2), (12, -2, 4), (0, -2, 5)]}
+ROUTES = {
+    "uav0": [(0, 0, 0.2), (0, 0, 4), (14, 0, 5)],
+    "uav1": [(12, -2, 0.2), (12, -2, 4), (0, -2, 5)],
+}
 
 
 def tiny_mission(out: Path, duration: float = 4.0) -> Path:
@@ -52,7 +54,8 @@ def sessions(mission, tmp_path_factory) -> list[Path]:
     paths = []
     for name in ROUTES:
         AgentPipeline(mission_config(), agent=name, perception=False).run(
-            mission / name / "bag", out / name)
+            mission / name / "bag", out / name
+        )
         paths.append(out / name)
     return paths
 
@@ -129,11 +132,19 @@ def test_false_matches_do_not_bend_trajectories(sessions, fused):
     ka, kb = len(fused.agents[0].poses), len(fused.agents[1].poses)
     for _ in range(n_false):
         T = make_pose(so3_exp(rng.normal(0, 0.5, 3)), rng.uniform(-10, 10, 3))
-        g.add_edge(PoseEdge(("uav0", int(rng.integers(ka))), ("uav1", int(rng.integers(kb))),
-                            T, EdgeKind.INTER_AGENT))
+        g.add_edge(
+            PoseEdge(
+                ("uav0", int(rng.integers(ka))),
+                ("uav1", int(rng.integers(kb))),
+                T,
+                EdgeKind.INTER_AGENT,
+            )
+        )
     sol = g.optimize()
-    moved = [np.linalg.norm(sol.poses[n][:3, 3] - fused.solution.poses[n][:3, 3])
-             for n in fused.solution.poses]
+    moved = [
+        np.linalg.norm(sol.poses[n][:3, 3] - fused.solution.poses[n][:3, 3])
+        for n in fused.solution.poses
+    ]
     assert max(moved) <= 0.1
 
 
@@ -264,22 +275,40 @@ def test_register_cli_on_scan_files(tmp_path, capsys):
     rng = np.random.default_rng(0)
     # an L-shaped corner with a box: enough structure for FPFH
     g = rng.uniform(0, 10, (6000, 2))
-    pts = np.concatenate([np.column_stack([g[:2000, 0], g[:2000, 1], np.zeros(2000)]),
-                          np.column_stack([g[2000:4000, 0], np.zeros(2000), g[2000:4000, 1] / 3]),
-                          np.column_stack([np.zeros(2000), g[4000:, 0], g[4000:, 1] / 3]),
-                          rng.uniform([4, 4, 0], [6, 5, 1.5], (1500, 3))])
+    pts = np.concatenate(
+        [
+            np.column_stack([g[:2000, 0], g[:2000, 1], np.zeros(2000)]),
+            np.column_stack([g[2000:4000, 0], np.zeros(2000), g[2000:4000, 1] / 3]),
+            np.column_stack([np.zeros(2000), g[4000:, 0], g[4000:, 1] / 3]),
+            rng.uniform([4, 4, 0], [6, 5, 1.5], (1500, 3)),
+        ]
+    )
     T = make_pose(so3_exp([0, 0, 0.3]), [0.8, -0.5, 0.0])
     moved = (pts - T[:3, 3]) @ T[:3, :3]  # tgt = T @ src  => src = T^-1 tgt
     for name, p in (("src", moved), ("tgt", pts)):
-        write_ply(tmp_path / f"{name}.ply", {k: p[:, i].astype(np.float32)
-                                             for i, k in enumerate("xyz")})
-    assert main(["register", str(tmp_path / "src.ply"), str(tmp_path / "tgt.ply"),
-                 "--method", "geometric", "--json"]) == 0
+        write_ply(
+            tmp_path / f"{name}.ply", {k: p[:, i].astype(np.float32) for i, k in enumerate("xyz")}
+        )
+    assert (
+        main(
+            [
+                "register",
+                str(tmp_path / "src.ply"),
+                str(tmp_path / "tgt.ply"),
+                "--method",
+                "geometric",
+                "--json",
+            ]
+        )
+        == 0
+    )
     doc = json.loads(capsys.readouterr().out)
     dt, dr = pose_distance(np.asarray(doc["T_tgt_src"]), T)
     assert dt < 0.1 and dr < np.deg2rad(1.0)
-    assert main(["register", str(tmp_path / "src.ply"), str(tmp_path / "tgt.ply"),
-                 "--method", "nope"]) == 2
+    assert (
+        main(["register", str(tmp_path / "src.ply"), str(tmp_path / "tgt.ply"), "--method", "nope"])
+        == 2
+    )
 
 
 @pytest.mark.slow
@@ -289,5 +318,6 @@ def test_demo_quick_end_to_end(tmp_path):
     doc = json.loads((out / "summary.json").read_text())
     assert (out / "report.html").is_file() and (out / "map.ply").is_file()
     rows = doc["metrics"]["fusion"]["agents"]
-    assert len(rows) == 2 and all(r["global_ate_m"] <= 1.5 * max(r["odometry_ate_m"], 0.01)
-                                  for r in rows)
+    assert len(rows) == 2 and all(
+        r["global_ate_m"] <= 1.5 * max(r["odometry_ate_m"], 0.01) for r in rows
+    )

@@ -47,8 +47,12 @@ def test_deskew_matches_ground_truth_motion():
     Tk = np.stack([inv(motion(3.0)) @ motion(3.0 + t) for t in kt])
     ref = deskew(scan.points, scan.time_offsets, kt, Tk)
     sel = slice(None, None, 97)
-    world_true = np.stack([(motion(3.0 + o) @ np.r_[p, 1.0])[:3]
-                           for o, p in zip(scan.time_offsets[sel], scan.points[sel], strict=True)])
+    world_true = np.stack(
+        [
+            (motion(3.0 + o) @ np.r_[p, 1.0])[:3]
+            for o, p in zip(scan.time_offsets[sel], scan.points[sel], strict=True)
+        ]
+    )
     world_desk = ref[sel].astype(float) @ motion(3.0)[:3, :3].T + motion(3.0)[:3, 3]
     assert np.abs(world_true - world_desk).max() < 1e-3
 
@@ -127,8 +131,15 @@ def test_imu_lidar_extrinsic_is_used():
 def test_from_config_maps_the_section():
     from mapweave.config import load_config
 
-    cfg = load_config(overrides={"odometry": {"map_voxel": 0.5, "use_imu": False,
-                                              "T_imu_lidar": np.eye(4).ravel().tolist()}})
+    cfg = load_config(
+        overrides={
+            "odometry": {
+                "map_voxel": 0.5,
+                "use_imu": False,
+                "T_imu_lidar": np.eye(4).ravel().tolist(),
+            }
+        }
+    )
     odo = LidarInertialOdometry.from_config(cfg)
     assert odo.map.voxel == 0.5 and not odo.use_imu and np.allclose(odo.T_il, np.eye(4))
 
@@ -180,8 +191,11 @@ def test_far_outliers_are_dropped_with_a_warning(room_seq, caplog):
         if isinstance(m, Scan) and len(bad) % 3 == 0:
             junk = rng.normal(size=(200, 3))
             junk *= rng.uniform(300, 900, (200, 1)) / np.linalg.norm(junk, axis=1, keepdims=True)
-            m = Scan(m.stamp, np.vstack([m.points, junk]),
-                     time_offsets=np.r_[m.time_offsets, np.zeros(200)])
+            m = Scan(
+                m.stamp,
+                np.vstack([m.points, junk]),
+                time_offsets=np.r_[m.time_offsets, np.zeros(200)],
+            )
         bad.append(m)
     with caplog.at_level(logging.WARNING, logger="mapweave.odometry.lio"):
         res = _run(bad, use_imu=True)
@@ -223,8 +237,10 @@ def test_missing_imu_stretch_is_bridged_with_a_warning(room_seq, caplog):
 
 # ------------------------------------------------------------------ real scans
 def _kitti_scans(seq):
-    return [np.fromfile(p, dtype=np.float32).reshape(-1, 4)[:, :3]
-            for p in sorted((seq / "velodyne").glob("*.bin"))]
+    return [
+        np.fromfile(p, dtype=np.float32).reshape(-1, 4)[:, :3]
+        for p in sorted((seq / "velodyne").glob("*.bin"))
+    ]
 
 
 def _kitti_gt(seq):
@@ -239,8 +255,9 @@ def _kitti_gt(seq):
 
 def _ours_kitti(scans):
     odo = LidarInertialOdometry(use_imu=False)
-    return np.stack([odo.register_frame(Scan(0.1 * i, s)).T_world_lidar
-                     for i, s in enumerate(scans)])
+    return np.stack(
+        [odo.register_frame(Scan(0.1 * i, s)).T_world_lidar for i, s in enumerate(scans)]
+    )
 
 
 def test_kitti_known_rigid_motion_of_a_real_scan(semantickitti_seq):
@@ -272,10 +289,12 @@ def test_kitti_three_scans_agree_with_kiss_icp(semantickitti_seq):
         assert pose_distance(a, b)[0] < 0.05
 
 
-@pytest.mark.xfail(reason="the 3 sample scans do not match poses.txt: our VGICP, small_gicp "
-                   "GICP scan-to-scan and KISS-ICP all measure ~0.69 m/frame where poses.txt "
-                   "says 0.86 m/frame (17 cm apart), so the 5 cm target vs poses.txt is unmet",
-                   strict=False)
+@pytest.mark.xfail(
+    reason="the 3 sample scans do not match poses.txt: our VGICP, small_gicp "
+    "GICP scan-to-scan and KISS-ICP all measure ~0.69 m/frame where poses.txt "
+    "says 0.86 m/frame (17 cm apart), so the 5 cm target vs poses.txt is unmet",
+    strict=False,
+)
 def test_kitti_three_scans_vs_published_poses(semantickitti_seq):
     scans = _kitti_scans(semantickitti_seq)
     gt = _kitti_gt(semantickitti_seq)

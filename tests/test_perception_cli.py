@@ -22,8 +22,9 @@ def _sign_with_marker():
     import cv2
 
     img = np.full((240, 480, 3), 235, np.uint8)
-    cv2.putText(img, "EXIT 12", (150, 90), cv2.FONT_HERSHEY_SIMPLEX, 1.6, (20, 20, 20), 4,
-                cv2.LINE_AA)
+    cv2.putText(
+        img, "EXIT 12", (150, 90), cv2.FONT_HERSHEY_SIMPLEX, 1.6, (20, 20, 20), 4, cv2.LINE_AA
+    )
     d = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50)
     img[130:210, 20:100] = cv2.aruco.generateImageMarker(d, 5, 80)[:, :, None]
     return img
@@ -47,8 +48,18 @@ def test_perceive_table_with_a_user_onnx_detector(tmp_path, capsys):
     model = const_model(tmp_path / "m.onnx", CANDIDATES.T[None].copy())
     (tmp_path / "names.txt").write_text("sign\ncar\n")
     img = _write(tmp_path / "blank.png", np.zeros((240, 320, 3), np.uint8))
-    rc = main(["perceive", str(img), "--no-ocr", "--no-preprocess", "--detector", str(model),
-               "--classes", str(tmp_path / "names.txt")])
+    rc = main(
+        [
+            "perceive",
+            str(img),
+            "--no-ocr",
+            "--no-preprocess",
+            "--detector",
+            str(model),
+            "--classes",
+            str(tmp_path / "names.txt"),
+        ]
+    )
     out = capsys.readouterr().out
     assert rc == 0 and "detector" in out and out.count("car") == 2 and out.count("sign") == 1
 

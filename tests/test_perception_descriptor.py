@@ -26,25 +26,31 @@ def test_normalisation_folds_ocr_confusions_case_accents_and_punctuation():
     assert normalize_text(" - ") == ""
 
 
-@pytest.mark.parametrize("a,b", [
-    ("Ro0m B-214", "Room B-214"),          # the example (0 for o)
-    ("Palais du L0UVRE", "Palais du LOUVRE"),
-    ("Rue de Rivol1", "Rue de Rivoli"),
-    ("Octavia Hil", "Octavia Hill"),        # a dropped character
-    ("Musee du LOUVRE", "Musée du LOUVRE"),
-    ("ALLYEAR", "ALL YEAR"),                # OCR merged the words
-])
+@pytest.mark.parametrize(
+    "a,b",
+    [
+        ("Ro0m B-214", "Room B-214"),  # the example (0 for o)
+        ("Palais du L0UVRE", "Palais du LOUVRE"),
+        ("Rue de Rivol1", "Rue de Rivoli"),
+        ("Octavia Hil", "Octavia Hill"),  # a dropped character
+        ("Musee du LOUVRE", "Musée du LOUVRE"),
+        ("ALLYEAR", "ALL YEAR"),  # OCR merged the words
+    ],
+)
 def test_ocr_variants_are_close(enc, a, b):
     assert sim(enc, a, b) > 0.8
 
 
-@pytest.mark.parametrize("a,b", [
-    ("214", "241"),                         # swapped digits of a house number
-    ("12", "21"),
-    ("Main Street", "Oak Avenue"),
-    ("Baker Street", "Abbey Road"),
-    ("Rue de Rivoli", "Palais du LOUVRE"),
-])
+@pytest.mark.parametrize(
+    "a,b",
+    [
+        ("214", "241"),  # swapped digits of a house number
+        ("12", "21"),
+        ("Main Street", "Oak Avenue"),
+        ("Baker Street", "Abbey Road"),
+        ("Rue de Rivoli", "Palais du LOUVRE"),
+    ],
+)
 def test_different_names_and_numbers_are_far(enc, a, b):
     assert sim(enc, a, b) < 0.5
 

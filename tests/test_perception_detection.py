@@ -21,14 +21,19 @@ from mapweave.perception.detection import (
 
 NAMES = ["sign", "car"]
 # candidates in model pixels (640 x 640 input): cx, cy, w, h, score(sign), score(car)
-CANDIDATES = np.array([
-    [200, 280, 100, 60, 0.90, 0.10],   # A: sign -> kept
-    [205, 282, 100, 60, 0.80, 0.05],   # B: sign overlapping A (IoU 0.85) -> suppressed
-    [205, 282, 100, 60, 0.02, 0.70],   # C: a car at B's place -> kept (class-wise NMS)
-    [500, 400, 80, 80, 0.30, 0.20],    # D: below the 0.5 threshold -> dropped
-    [600, 600, 100, 100, 0.00, 0.95],  # E: car partly outside the image -> clipped
-    [0, 0, 0, 0, 0, 0], [0, 0, 0, 0, 0, 0], [0, 0, 0, 0, 0, 0],
-], dtype=np.float32)
+CANDIDATES = np.array(
+    [
+        [200, 280, 100, 60, 0.90, 0.10],  # A: sign -> kept
+        [205, 282, 100, 60, 0.80, 0.05],  # B: sign overlapping A (IoU 0.85) -> suppressed
+        [205, 282, 100, 60, 0.02, 0.70],  # C: a car at B's place -> kept (class-wise NMS)
+        [500, 400, 80, 80, 0.30, 0.20],  # D: below the 0.5 threshold -> dropped
+        [600, 600, 100, 100, 0.00, 0.95],  # E: car partly outside the image -> clipped
+        [0, 0, 0, 0, 0, 0],
+        [0, 0, 0, 0, 0, 0],
+        [0, 0, 0, 0, 0, 0],
+    ],
+    dtype=np.float32,
+)
 # the image is 320 x 240: scale 2, the 640 x 480 resize is padded by 80 rows top and bottom
 EXPECTED = [  # (class, score, box in image pixels) sorted by score
     ("car", 0.95, (275.0, 235.0, 320.0, 240.0)),
@@ -44,15 +49,18 @@ def const_model(path, output: np.ndarray, input_shape=(1, 3, 640, 640)):
     nodes = [
         helper.make_node("Constant", [], ["c"], value=numpy_helper.from_array(output, "c")),
         helper.make_node("ReduceMean", ["images"], ["m"], keepdims=0),
-        helper.make_node("Constant", [], ["zero"],
-                         value=numpy_helper.from_array(np.float32(0.0), "zero")),
+        helper.make_node(
+            "Constant", [], ["zero"], value=numpy_helper.from_array(np.float32(0.0), "zero")
+        ),
         helper.make_node("Mul", ["m", "zero"], ["z"]),
         helper.make_node("Add", ["c", "z"], ["output0"]),
     ]
     graph = helper.make_graph(
-        nodes, "const_yolo",
+        nodes,
+        "const_yolo",
         [helper.make_tensor_value_info("images", TensorProto.FLOAT, list(input_shape))],
-        [helper.make_tensor_value_info("output0", TensorProto.FLOAT, list(output.shape))])
+        [helper.make_tensor_value_info("output0", TensorProto.FLOAT, list(output.shape))],
+    )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     model.ir_version = 8
     onnx.checker.check_model(model)
@@ -80,13 +88,17 @@ def test_yolov5_layout_multiplies_objectness(tmp_path):
     rows = np.concatenate([rows, [[300, 300, 50, 50, 0.5, 0.9, 0.0]]]).astype(np.float32)
     model = const_model(tmp_path / "v5.onnx", rows[None])  # (1, N, 5 + nc)
     # the extra row scores 0.5 * 0.9 = 0.45 < 0.5: dropped, so the result is unchanged
-    _check(OnnxYoloDetector(model, NAMES, min_score=0.5, layout="v5").detect(
-        np.zeros((240, 320, 3), np.uint8)))
+    _check(
+        OnnxYoloDetector(model, NAMES, min_score=0.5, layout="v5").detect(
+            np.zeros((240, 320, 3), np.uint8)
+        )
+    )
 
 
 def test_dynamic_input_uses_configured_size_and_grey_images(tmp_path):
-    model = const_model(tmp_path / "dyn.onnx", CANDIDATES.T[None].copy(),
-                        input_shape=("batch", 3, "h", "w"))
+    model = const_model(
+        tmp_path / "dyn.onnx", CANDIDATES.T[None].copy(), input_shape=("batch", 3, "h", "w")
+    )
     det = OnnxYoloDetector(model, NAMES, input_size=640)
     assert det.input_hw == (640, 640)
     _check(det.detect(np.zeros((240, 320), np.uint8)))

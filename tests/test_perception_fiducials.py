@@ -17,14 +17,17 @@ def _scene(dictionary: str, marker_id: int, side=100, at=(60, 50)):
     marker = cv2.aruco.generateImageMarker(d, marker_id, side)
     img = np.full((240, 320), 255, np.uint8)
     x, y = at
-    img[y:y + side, x:x + side] = marker
+    img[y : y + side, x : x + side] = marker
     return np.repeat(img[:, :, None], 3, axis=2)
 
 
-@pytest.mark.parametrize("dictionary,marker_id,family", [
-    ("DICT_4X4_50", 7, "4x450"),
-    ("DICT_APRILTAG_36h11", 23, "36h11"),
-])
+@pytest.mark.parametrize(
+    "dictionary,marker_id,family",
+    [
+        ("DICT_4X4_50", 7, "4x450"),
+        ("DICT_APRILTAG_36h11", 23, "36h11"),
+    ],
+)
 def test_marker_found_with_id_and_corners(dictionary, marker_id, family):
     img = _scene(dictionary, marker_id)
     dets = FiducialDetector(dictionary).detect(img)

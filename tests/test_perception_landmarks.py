@@ -41,8 +41,12 @@ def plane(x, y0, y1, z0, z1, step):
 
 def box_of(points, margin_px=15.0):
     uv, _ = project(points)
-    return (uv[:, 0].min() - margin_px, uv[:, 1].min() - margin_px,
-            uv[:, 0].max() + margin_px, uv[:, 1].max() + margin_px)
+    return (
+        uv[:, 0].min() - margin_px,
+        uv[:, 1].min() - margin_px,
+        uv[:, 0].max() + margin_px,
+        uv[:, 1].max() + margin_px,
+    )
 
 
 @pytest.fixture
@@ -89,12 +93,18 @@ def test_builder_makes_text_and_object_landmarks_in_the_world_frame(scene):
     T = np.eye(4)
     T[:3, 3] = [100.0, 50.0, 2.0]
     enc = DescriptorEncoder()
-    lms = LandmarkBuilder(enc).build(pts, uv, valid, texts=[text], detections=[far], stamp=12.0,
-                                     keyframe=4, T_world_lidar=T)
+    lms = LandmarkBuilder(enc).build(
+        pts, uv, valid, texts=[text], detections=[far], stamp=12.0, keyframe=4, T_world_lidar=T
+    )
     assert len(lms) == 1
     lm = lms[0]
     assert (lm.kind, lm.label, lm.text, lm.keyframe, lm.frame_id) == (
-        "text", "Room B-214", "Room B-214", 4, "map")
+        "text",
+        "Room B-214",
+        "Room B-214",
+        4,
+        "map",
+    )
     np.testing.assert_allclose(lm.position, [108.0, 50.0, 2.3], atol=0.05)
     assert lm.confidence == 0.93 and lm.stamp == 12.0
     np.testing.assert_allclose(lm.descriptor, enc.encode("text", "Ro0m B-214"), atol=1e-6)
@@ -106,14 +116,23 @@ def _lm(text, x, conf, kind="text"):
     enc = DescriptorEncoder()
     from mapweave.types import Landmark
 
-    return Landmark(kind=kind, label=text, text=text, position=np.array([x, 0.0, 0.0]),
-                    descriptor=enc.encode("text", text), confidence=conf, stamp=x, keyframe=int(x))
+    return Landmark(
+        kind=kind,
+        label=text,
+        text=text,
+        position=np.array([x, 0.0, 0.0]),
+        descriptor=enc.encode("text", text),
+        confidence=conf,
+        stamp=x,
+        keyframe=int(x),
+    )
 
 
 def test_repeated_sightings_merge_with_confidence_weights():
     m = LandmarkMerger.from_config(LandmarksConfig(merge_similarity=0.8, merge_distance=1.0))
-    assert m.add_all([_lm("Ro0m B-214", 8.2, 0.6), _lm("Room B-214", 8.0, 0.9),
-                      _lm("Room B-214", 8.3, 0.5)]) == [0, 0, 0]
+    assert m.add_all(
+        [_lm("Ro0m B-214", 8.2, 0.6), _lm("Room B-214", 8.0, 0.9), _lm("Room B-214", 8.3, 0.5)]
+    ) == [0, 0, 0]
     lm = m.landmarks[0]
     # (0.6 * 8.2 + 0.9 * 8.0 + 0.5 * 8.3) / (0.6 + 0.9 + 0.5) = 8.135
     assert lm.position[0] == pytest.approx(8.135)
@@ -130,8 +149,14 @@ def test_merger_can_start_from_loaded_landmarks():
 
 def test_different_text_or_far_sightings_stay_apart():
     m = LandmarkMerger(min_similarity=0.8, max_distance=1.0)
-    idx = m.add_all([_lm("214", 8.0, 0.9), _lm("241", 8.1, 0.9), _lm("214", 15.0, 0.9),
-                     _lm("214", 8.1, 0.9, kind="object")])
+    idx = m.add_all(
+        [
+            _lm("214", 8.0, 0.9),
+            _lm("241", 8.1, 0.9),
+            _lm("214", 15.0, 0.9),
+            _lm("214", 8.1, 0.9, kind="object"),
+        ]
+    )
     assert idx == [0, 1, 2, 3]
 
 
@@ -147,22 +172,30 @@ def test_landmarks_json_round_trip(tmp_path):
     back = load_landmarks(path)
     assert back.descriptor_params == enc.params()
     for a, b in zip(lms, back.landmarks, strict=True):
-        assert (a.kind, a.label, a.text, a.keyframe, a.box) == (b.kind, b.label, b.text,
-                                                                  b.keyframe, b.box)
+        assert (a.kind, a.label, a.text, a.keyframe, a.box) == (
+            b.kind,
+            b.label,
+            b.text,
+            b.keyframe,
+            b.box,
+        )
         np.testing.assert_allclose(a.position, b.position)
         np.testing.assert_allclose(a.descriptor, b.descriptor, atol=1e-6)
 
 
-@pytest.mark.parametrize("edit,field", [
-    (lambda d: d.update(format_version=99), "format_version"),
-    (lambda d: d.update(format="other"), "format"),
-    (lambda d: d["landmarks"][0].pop("position"), "landmarks[0].position"),
-    (lambda d: d["landmarks"][0].update(position=[1, 2]), "landmarks[0].position"),
-    (lambda d: d["landmarks"][0].update(confidence=1.5), "landmarks[0].confidence"),
-    (lambda d: d["landmarks"][0].update(kind="tree"), "landmarks[0].kind"),
-    (lambda d: d["landmarks"][0].update(keyframe=True), "landmarks[0].keyframe"),
-    (lambda d: d["landmarks"][0].update(descriptor=[1.0, "x"]), "landmarks[0].descriptor"),
-])
+@pytest.mark.parametrize(
+    "edit,field",
+    [
+        (lambda d: d.update(format_version=99), "format_version"),
+        (lambda d: d.update(format="other"), "format"),
+        (lambda d: d["landmarks"][0].pop("position"), "landmarks[0].position"),
+        (lambda d: d["landmarks"][0].update(position=[1, 2]), "landmarks[0].position"),
+        (lambda d: d["landmarks"][0].update(confidence=1.5), "landmarks[0].confidence"),
+        (lambda d: d["landmarks"][0].update(kind="tree"), "landmarks[0].kind"),
+        (lambda d: d["landmarks"][0].update(keyframe=True), "landmarks[0].keyframe"),
+        (lambda d: d["landmarks"][0].update(descriptor=[1.0, "x"]), "landmarks[0].descriptor"),
+    ],
+)
 def test_bad_landmark_files_raise_input_errors_naming_the_field(tmp_path, edit, field):
     path = tmp_path / "landmarks.json"
     save_landmarks(path, [_lm("EXIT", 3.0, 0.7)])

@@ -57,8 +57,7 @@ def _sign(text: str, scale: float = 1.6, fg=20, bg=235) -> np.ndarray:
     import cv2
 
     img = np.full((160, 520, 3), bg, np.uint8)
-    cv2.putText(img, text, (20, 100), cv2.FONT_HERSHEY_SIMPLEX, scale, (fg, fg, fg), 4,
-                cv2.LINE_AA)
+    cv2.putText(img, text, (20, 100), cv2.FONT_HERSHEY_SIMPLEX, scale, (fg, fg, fg), 4, cv2.LINE_AA)
     return img
 
 
@@ -124,6 +123,7 @@ def test_tesseract_is_optional_with_a_clear_error():
 
     try:
         import pytesseract  # noqa: F401
+
         have = shutil.which("tesseract") is not None
     except ImportError:
         have = False

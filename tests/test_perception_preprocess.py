@@ -48,8 +48,9 @@ def test_equalisation_of_a_colour_image_keeps_hue():
     out = Preprocessor(equalize="clahe", blur_sigma=0)(rgb)
     assert out.shape == rgb.shape and out.dtype == np.uint8
     g = to_gray(out)
-    assert g[strokes].mean() - g[~strokes].mean() > 1.3 * (to_gray(rgb)[strokes].mean()
-                                                           - to_gray(rgb)[~strokes].mean())
+    assert g[strokes].mean() - g[~strokes].mean() > 1.3 * (
+        to_gray(rgb)[strokes].mean() - to_gray(rgb)[~strokes].mean()
+    )
     mean = out[strokes].mean(axis=0)
     assert mean[0] > mean[1] > mean[2]  # red still dominant, green above blue
 

@@ -133,8 +133,10 @@ def _pcd_folder(folder: Path, n: int = 12):
     msgs, gt = synthetic.sequence(synthetic.room_world(), motion, n, imu=False)
     folder.mkdir()
     for k, m in enumerate(msgs):
-        write_scan(folder / f"{k:04d}.pcd", Scan(m.stamp, m.points, intensity=np.ones(len(m)),
-                                                  time_offsets=m.time_offsets))
+        write_scan(
+            folder / f"{k:04d}.pcd",
+            Scan(m.stamp, m.points, intensity=np.ones(len(m)), time_offsets=m.time_offsets),
+        )
     (folder / "times.txt").write_text("".join(f"{t:.6f}\n" for t in gt.stamps))
     return gt
 
@@ -147,8 +149,20 @@ def test_cli_odometry_and_map_pcd_folder(tmp_path):
     truth = inv(gt.poses[0]) @ gt.poses  # odometry starts at identity (LiDAR-only)
     err = np.linalg.norm(est.positions - truth[:, :3, 3], axis=1)
     assert err.max() < 0.1, err
-    assert main(["map", str(tmp_path / "pcd"), "--out", str(tmp_path / "S"),
-                 "--max-frames", "5", "--every-frame"]) == 0
+    assert (
+        main(
+            [
+                "map",
+                str(tmp_path / "pcd"),
+                "--out",
+                str(tmp_path / "S"),
+                "--max-frames",
+                "5",
+                "--every-frame",
+            ]
+        )
+        == 0
+    )
     s = Session.load(tmp_path / "S")
     assert s.manifest["counts"]["frames"] == 5 and len(s.submaps()) >= 1
 
@@ -179,10 +193,16 @@ def test_camera_without_calibration_maps_without_labels(tmp_path, caplog):
     with Ros2BagWriter(agent / "bag") as bag:
         for m, t in zip(msgs, stamps, strict=True):
             bag.add_scan("/lidar/points", m, frame_id="lidar")
-            bag.add_image("/camera/image_raw",
-                          CameraFrame(t, np.zeros((24, 32, 3), np.uint8), frame_id="camera"))
-    np.savez(agent / "label_images.npz", stamps=stamps, labels=np.zeros((6, 24, 32), np.uint8),
-             labelset=np.array("cityscapes19"))
+            bag.add_image(
+                "/camera/image_raw",
+                CameraFrame(t, np.zeros((24, 32, 3), np.uint8), frame_id="camera"),
+            )
+    np.savez(
+        agent / "label_images.npz",
+        stamps=stamps,
+        labels=np.zeros((6, 24, 32), np.uint8),
+        labelset=np.array("cityscapes19"),
+    )
     cfg = MapweaveConfig()
     cfg.sync.expect_imu = False
     res = AgentPipeline(cfg, every_frame=True).run(agent / "bag", tmp_path / "S")

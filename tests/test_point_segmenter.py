@@ -29,9 +29,9 @@ def test_inference_imports_without_torch():
         "s = PointSegmenter('garage', threads=1)\n"
         "p = s.probabilities(np.array([[4, 1, -1], [-3, 2, 0.5]], np.float32))\n"
         "assert p.shape == (2, 7) and abs(p.sum() - 2) < 1e-4\n"
-        "print('ok', s.num_classes)\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=120)
+        "print('ok', s.num_classes)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "ok 7"
 

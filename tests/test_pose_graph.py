@@ -23,9 +23,14 @@ def circle_trajectory(center, radius, phase, direction, n=N_KF, step=1.0):
     poses = np.tile(np.eye(4), (n, 1, 1))
     yaw = s + direction * np.pi / 2
     for k in range(n):
-        poses[k] = make_pose(so3_exp([0, 0, yaw[k]]),
-                             [center[0] + radius * np.cos(s[k]),
-                              center[1] + radius * np.sin(s[k]), 0.5 * np.sin(s[k] * 2)])
+        poses[k] = make_pose(
+            so3_exp([0, 0, yaw[k]]),
+            [
+                center[0] + radius * np.cos(s[k]),
+                center[1] + radius * np.sin(s[k]),
+                0.5 * np.sin(s[k] * 2),
+            ],
+        )
     return poses
 
 
@@ -46,9 +51,11 @@ def measured(gt_a, gt_b, rng, sigma_t=0.02, sigma_r=0.002):
 @pytest.fixture(scope="module")
 def mission():
     rng = np.random.default_rng(42)
-    gt = {"a": circle_trajectory((0, 0), 20, 0.0, 1),
-          "b": circle_trajectory((6, 2), 20, 2.0, -1),
-          "c": circle_trajectory((-4, 5), 19, 4.0, 1)}
+    gt = {
+        "a": circle_trajectory((0, 0), 20, 0.0, 1),
+        "b": circle_trajectory((6, 2), 20, 2.0, -1),
+        "c": circle_trajectory((-4, 5), 19, 4.0, 1),
+    }
     odom = {k: noisy_odometry(v, rng) for k, v in gt.items()}
     true_edges, false_edges = [], []
     names = list(gt)
@@ -61,8 +68,9 @@ def mission():
             pick = rng.choice(len(ii), size=min(12, len(ii)), replace=False)
             kind = EdgeKind.LOOP if a == b else EdgeKind.INTER_AGENT
             for i, j in zip(ii[pick], jj[pick], strict=True):
-                true_edges.append(PoseEdge((a, int(i)), (b, int(j)),
-                                           measured(gt[a][i], gt[b][j], rng), kind))
+                true_edges.append(
+                    PoseEdge((a, int(i)), (b, int(j)), measured(gt[a][i], gt[b][j], rng), kind)
+                )
     n_inter = sum(e.kind == EdgeKind.INTER_AGENT for e in true_edges)
     for _ in range(int(round(0.25 * n_inter))):  # 20% of all inter-agent edges are false
         a, b = rng.choice(names, size=2, replace=False)
@@ -117,8 +125,11 @@ def test_false_edges_flagged_as_outliers(mission):
     gt, odom, true_edges, false_edges = mission
     g = build(odom, true_edges + false_edges)
     res = g.optimize()
-    false_ids = {i for i, e in g.edges.items() if any(
-        e.a == f.a and e.b == f.b and np.allclose(e.T_a_b, f.T_a_b) for f in false_edges)}
+    false_ids = {
+        i
+        for i, e in g.edges.items()
+        if any(e.a == f.a and e.b == f.b and np.allclose(e.T_a_b, f.T_a_b) for f in false_edges)
+    }
     flagged = set(res.outlier_edges)
     assert len(flagged & false_ids) >= 0.9 * len(false_ids)
     assert len(flagged - false_ids) <= 2
@@ -137,8 +148,9 @@ def test_agent_without_inter_agent_edges_is_unanchored(mission):
 def test_single_false_match_cannot_anchor_an_agent(mission):
     gt, odom, true_edges, false_edges = mission
     edges = [e for e in true_edges if "c" not in (e.a[0], e.b[0]) or e.a[0] == e.b[0]]
-    bad = PoseEdge(("a", 3), ("c", 40), make_pose(so3_exp([0, 0, 1.0]), [2, 1, 0]),
-                   EdgeKind.INTER_AGENT)
+    bad = PoseEdge(
+        ("a", 3), ("c", 40), make_pose(so3_exp([0, 0, 1.0]), [2, 1, 0]), EdgeKind.INTER_AGENT
+    )
     g = build(odom, edges + [bad])
     res = g.optimize()
     assert res.unanchored == ["c"] and len(res.unused_edges) == 1
@@ -163,8 +175,9 @@ def test_edges_can_be_removed_and_bad_input_rejected(mission):
 
     gt, odom, true_edges, _ = mission
     g = build(odom, true_edges)
-    inter = [i for i, e in g.edges.items() if e.kind == EdgeKind.INTER_AGENT and "c" in
-             (e.a[0], e.b[0])]
+    inter = [
+        i for i, e in g.edges.items() if e.kind == EdgeKind.INTER_AGENT and "c" in (e.a[0], e.b[0])
+    ]
     for i in inter:
         g.remove_edge(i)
     assert "c" in g.optimize().unanchored

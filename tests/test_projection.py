@@ -26,8 +26,8 @@ def two_class_map(h=480, w=640, c=4):
     """Class 1 on the left half of the image, class 2 on the right half (probability 0.9)."""
     pm = np.full((h, w, c), 0.1 / (c - 1), np.float32)
     pm[:, : w // 2, 1] = 0.9
-    pm[:, w // 2:, 2] = 0.9
-    pm[:, : w // 2, 2] = pm[:, w // 2:, 1] = 0.1 / (c - 1)
+    pm[:, w // 2 :, 2] = 0.9
+    pm[:, : w // 2, 2] = pm[:, w // 2 :, 1] = 0.1 / (c - 1)
     return pm
 
 
@@ -44,8 +44,9 @@ def test_hand_projection():
 def test_distortion_matches_opencv():
     dist = [-0.3, 0.1, 0.001, -0.002, 0.01]
     rng = np.random.default_rng(1)
-    pts = np.column_stack([rng.uniform(5, 20, 500), rng.uniform(-5, 5, 500),
-                           rng.uniform(-3, 3, 500)])
+    pts = np.column_stack(
+        [rng.uniform(5, 20, 500), rng.uniform(-5, 5, 500), rng.uniform(-3, 3, 500)]
+    )
     uv, _, ok = project_to_image(pts, camera(dist))
     ref, _ = cv2.projectPoints((pts @ R_CL.T)[ok], np.zeros(3), np.zeros(3), K, np.array(dist))
     np.testing.assert_allclose(uv[ok], ref.reshape(-1, 2), atol=1e-6)
@@ -69,8 +70,9 @@ def test_probabilities_attached_from_the_map():
     assert sem.labels.tolist() == [1, 2, -1]  # left half, right half, not seen
     np.testing.assert_allclose(sem.probabilities.sum(axis=1), 1.0, rtol=1e-6)
     np.testing.assert_allclose(sem.probabilities[2], 0.25)  # unlabelled: uniform
-    np.testing.assert_allclose(sem.labelled_probabilities[0], [0.1 / 3, 0.9, 0.1 / 3, 0.1 / 3],
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        sem.labelled_probabilities[0], [0.1 / 3, 0.9, 0.1 / 3, 0.1 / 3], rtol=1e-6
+    )
     half = SemanticProjector().label(pts, camera(), two_class_map(240, 320))  # lower resolution
     assert half.labels.tolist() == [1, 2, -1]
 
@@ -127,12 +129,12 @@ def test_label_image_source_confusion_model():
 
 
 def test_source_from_config():
-    src = source_from_config(load_config(overrides={"mapping": {"num_classes": 7, "segmentation":
-                                                               {"error_rate": 0.2}}}))
+    src = source_from_config(
+        load_config(overrides={"mapping": {"num_classes": 7, "segmentation": {"error_rate": 0.2}}})
+    )
     assert isinstance(src, LabelImageSource) and src.num_classes == 7 and src.error_rate == 0.2
     with pytest.raises(ConfigError, match="unknown source"):
-        source_from_config(load_config(overrides={"mapping": {"segmentation":
-                                                              {"source": "nope"}}}))
+        source_from_config(load_config(overrides={"mapping": {"segmentation": {"source": "nope"}}}))
 
 
 # --------------------------------------------------------------------------- real KITTI frame
@@ -166,8 +168,13 @@ def test_kitti_object_frame(kitti_object):
     X = P2 @ R0 @ Tr @ np.vstack([velo.T.astype(np.float64), np.ones(len(velo))])
     ref = (X[:2] / X[2]).T
     front = X[2] > 0.1
-    inside = front & (ref[:, 0] >= -0.5) & (ref[:, 0] < w - 0.5) & (ref[:, 1] >= -0.5) & (
-        ref[:, 1] < h - 0.5)
+    inside = (
+        front
+        & (ref[:, 0] >= -0.5)
+        & (ref[:, 0] < w - 0.5)
+        & (ref[:, 1] >= -0.5)
+        & (ref[:, 1] < h - 0.5)
+    )
     np.testing.assert_allclose(uv[inside], ref[inside], atol=1e-6)
     assert np.array_equal(ok, inside) and 15_000 < ok.sum() < 30_000
     # the labelled pedestrian: LiDAR points inside its 3D box project into its 2D box
@@ -179,14 +186,18 @@ def test_kitti_object_frame(kitti_object):
     c, s = np.cos(ry), np.sin(ry)
     Ry = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
     obj = (rect - loc) @ Ry  # into the object frame (x along length, y down, z along width)
-    in_box = (np.abs(obj[:, 0]) <= ll / 2) & (obj[:, 1] <= 0) & (obj[:, 1] >= -hh) & (
-        np.abs(obj[:, 2]) <= ww / 2)
+    in_box = (
+        (np.abs(obj[:, 0]) <= ll / 2)
+        & (obj[:, 1] <= 0)
+        & (obj[:, 1] >= -hh)
+        & (np.abs(obj[:, 2]) <= ww / 2)
+    )
     assert in_box.sum() > 100
     u, v = uv[in_box, 0], uv[in_box, 1]
     assert np.all((u > box2d[0] - 3) & (u < box2d[2] + 3) & (v > box2d[1] - 3) & (v < box2d[3] + 3))
     pm = np.full((h, w, 2), [0.9, 0.1], np.float32)
     x0, y0, x1, y1 = box2d.astype(int)
-    pm[y0:y1 + 1, x0:x1 + 1] = [0.1, 0.9]
+    pm[y0 : y1 + 1, x0 : x1 + 1] = [0.1, 0.9]
     sem = SemanticProjector().label(velo, cam, pm)
     assert sem.mask[in_box].mean() > 0.95  # the unoccluded pedestrian is visible
     assert (sem.labels[in_box] == 1).mean() > 0.95

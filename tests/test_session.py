@@ -24,21 +24,38 @@ def _result(tmp_path: Path) -> AgentResult:
     stamps = np.arange(4) * 0.1
     poses = np.stack([make_pose(t=(float(i), 0.0, 0.0)) for i in range(4)])
     pts = np.array([[2.05, 0.05, 0.05]] * 3, np.float32)
-    kfs = [Keyframe(index=j, stamp=stamps[i], T_world_lidar=poses[i],
-                    scan=Scan(stamps[i], pts, intensity=np.array([1, 2, 3], np.float32)))
-           for j, i in enumerate((0, 2))]
+    kfs = [
+        Keyframe(
+            index=j,
+            stamp=stamps[i],
+            T_world_lidar=poses[i],
+            scan=Scan(stamps[i], pts, intensity=np.array([1, 2, 3], np.float32)),
+        )
+        for j, i in enumerate((0, 2))
+    ]
     sc = SubmapCollection(voxel_size=0.2, num_classes=3)
     probs = np.array([[0.1, 0.8, 0.1]] * 3, np.float32)
     for kf in kfs:
         sc.add(kf.index, kf.T_world_lidar)
         sc.integrate(kf.index, pts, kf.T_world_lidar, probs)
-    diags = [FrameDiagnostics(index=i, stamp=float(t), mode="lidar", degenerate=i == 3)
-             for i, t in enumerate(stamps)]
-    return AgentResult(agent="r1", input_path=tmp_path / "in", kind="point-files",
-                       trajectory=Trajectory(stamps, poses), keyframes=kfs,
-                       keyframe_frames=[0, 2], submaps=sc, landmarks=[], diagnostics=diags,
-                       timings={"odometry": 0.5}, ground_truth=Trajectory(stamps, poses),
-                       wall_s=0.1)
+    diags = [
+        FrameDiagnostics(index=i, stamp=float(t), mode="lidar", degenerate=i == 3)
+        for i, t in enumerate(stamps)
+    ]
+    return AgentResult(
+        agent="r1",
+        input_path=tmp_path / "in",
+        kind="point-files",
+        trajectory=Trajectory(stamps, poses),
+        keyframes=kfs,
+        keyframe_frames=[0, 2],
+        submaps=sc,
+        landmarks=[],
+        diagnostics=diags,
+        timings={"odometry": 0.5},
+        ground_truth=Trajectory(stamps, poses),
+        wall_s=0.1,
+    )
 
 
 def test_write_and_load(tmp_path):
@@ -83,13 +100,20 @@ def test_failed_write_leaves_nothing(tmp_path):
     assert not (tmp_path / "S").exists() and not list(tmp_path.iterdir())
 
 
-@pytest.mark.parametrize("damage, message", [
-    (lambda m: m.unlink(), "no manifest.json"),
-    (lambda m: m.write_text("{not json"), "corrupt manifest"),
-    (lambda m: m.write_text(json.dumps({"format": "other"})), "not a mapweave session"),
-    (lambda m: m.write_text(json.dumps({"format": "mapweave.session", "format_version": 99})),
-     "format_version 99"),
-])
+@pytest.mark.parametrize(
+    "damage, message",
+    [
+        (lambda m: m.unlink(), "no manifest.json"),
+        (lambda m: m.write_text("{not json"), "corrupt manifest"),
+        (lambda m: m.write_text(json.dumps({"format": "other"})), "not a mapweave session"),
+        (
+            lambda m: m.write_text(
+                json.dumps({"format": "mapweave.session", "format_version": 99})
+            ),
+            "format_version 99",
+        ),
+    ],
+)
 def test_bad_manifest(tmp_path, damage, message):
     out = write_session(tmp_path / "S", _result(tmp_path), MapweaveConfig())
     damage(out / "manifest.json")

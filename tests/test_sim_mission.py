@@ -12,8 +12,15 @@ from mapweave.sim.mission import MissionSpec, simulate_mission
 from mapweave.sim.raycast import distance_to_surfaces
 from mapweave.sim.scenarios import build_scene
 
-SPEC = dict(scenario="urban-canyon", agents=1, seed=0, duration=1.5, camera_width=160,
-            camera_height=120, workers=1)
+SPEC = dict(
+    scenario="urban-canyon",
+    agents=1,
+    seed=0,
+    duration=1.5,
+    camera_width=160,
+    camera_height=120,
+    workers=1,
+)
 
 
 @pytest.fixture(scope="module")
@@ -123,7 +130,7 @@ def test_labels_agree_with_the_label_images(mission):
     T_bl = np.asarray(man["sensors"]["T_base_lidar"])
     agree = total = 0
     for k in (2, 7, 12):
-        labels = lab["labels"][offs[k]:offs[k + 1]]
+        labels = lab["labels"][offs[k] : offs[k + 1]]
         np.testing.assert_array_equal(labels, scans[k].labels)  # npz == PointCloud2 field
         pw = _world_points(out, agent, scans[k])
         T_wc = interpolate_poses(st["stamps"], st["T_world_base"], frames[k].stamp) @ T_bl
@@ -168,16 +175,31 @@ def test_workers_do_not_change_the_result(tmp_path):
     simulate_mission(MissionSpec(**{**spec, "workers": 1}), tmp_path / "w1")
     simulate_mission(MissionSpec(**{**spec, "workers": 2}), tmp_path / "w2")
     for name in ("uav0", "uav1"):
-        assert ((tmp_path / "w1" / name / "bag" / "bag.mcap").read_bytes()
-                == (tmp_path / "w2" / name / "bag" / "bag.mcap").read_bytes())
+        assert (tmp_path / "w1" / name / "bag" / "bag.mcap").read_bytes() == (
+            tmp_path / "w2" / name / "bag" / "bag.mcap"
+        ).read_bytes()
 
 
 def test_cli_quick_runs_and_refuses_an_existing_folder(tmp_path):
     from mapweave.cli import main
 
     out = tmp_path / "cli"
-    args = ["simulate", "--out", str(out), "--agents", "1", "--duration", "0.3", "--lidar",
-            "vlp16", "--scenario", "garage", "--workers", "1", "--quick"]
+    args = [
+        "simulate",
+        "--out",
+        str(out),
+        "--agents",
+        "1",
+        "--duration",
+        "0.3",
+        "--lidar",
+        "vlp16",
+        "--scenario",
+        "garage",
+        "--workers",
+        "1",
+        "--quick",
+    ]
     assert main(args) == 0
     man = json.loads((out / "mission.json").read_text())
     assert man["scenario"] == "garage" and man["sensors"]["lidar"]["name"] == "vlp16"

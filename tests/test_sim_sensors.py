@@ -63,8 +63,14 @@ def test_noise_free_imu_integrates_to_the_ground_truth(traj, t0):
     imu = simulate_imu(traj, ImuModel().noise_free(), 60.0, np.random.default_rng(0))
     m = (imu["stamps"] >= t0 - 1e-9) & (imu["stamps"] <= t0 + 1.0 + 1e-9)
     t = imu["stamps"][m]
-    R, p, v = integrate(t, imu["gyro"][m], imu["accel"][m], traj.rotation(t[0])[0],
-                        traj.position(t[0])[0], traj.velocity(t[0])[0])
+    R, p, v = integrate(
+        t,
+        imu["gyro"][m],
+        imu["accel"][m],
+        traj.rotation(t[0])[0],
+        traj.position(t[0])[0],
+        traj.velocity(t[0])[0],
+    )
     assert np.linalg.norm(p - traj.position(t[-1])[0]) < 5e-3
     assert np.linalg.norm(v - traj.velocity(t[-1])[0]) < 5e-3
     assert np.degrees(np.linalg.norm(so3_log(R.T @ traj.rotation(t[-1])[0]))) < 0.05
@@ -124,8 +130,14 @@ def test_reflective_tape_is_bright():
     w.add_box((5, -5, -3), (6, 5, 3), cls=2, material="concrete")
     w.markers.append({})
     w.add_quad((4.99, 0, 0), (-1, 0, 0), (0, 1, 0), 0.3, 0.3, cls=2, material="tape")
-    out = simulate_sweep(w, lidar_model("vlp16"), lambda t: np.repeat(np.eye(4)[None], len(t), 0),
-                         0.0, 0, np.random.default_rng(0))
+    out = simulate_sweep(
+        w,
+        lidar_model("vlp16"),
+        lambda t: np.repeat(np.eye(4)[None], len(t), 0),
+        0.0,
+        0,
+        np.random.default_rng(0),
+    )
     pw = out["world_points"]
     on_tape = (np.abs(pw[:, 1]) < 0.28) & (np.abs(pw[:, 2]) < 0.28) & (pw[:, 0] < 5.0)
     assert on_tape.sum() > 10
@@ -176,13 +188,14 @@ def test_agents_overlap_and_revisit_in_opposite_directions(canyon):
             close = d < 4.0
             close_to_other |= close.any()
             vi, vj = V[i][:, None, :2], V[j][None, :, :2]
-            cos = (vi * vj).sum(2) / (np.linalg.norm(vi, axis=2) * np.linalg.norm(vj, axis=2)
-                                      + 1e-9)
+            cos = (vi * vj).sum(2) / (
+                np.linalg.norm(vi, axis=2) * np.linalg.norm(vj, axis=2) + 1e-9
+            )
             opposite |= bool((close & (cos < -0.9)).any())
         assert close_to_other, f"agent {i} shares no place with another agent"
     assert opposite
     starts = [tr.position(0.0)[0] for tr in trajs]
-    assert min(np.linalg.norm(a - b) for k, a in enumerate(starts) for b in starts[k + 1:]) > 20
+    assert min(np.linalg.norm(a - b) for k, a in enumerate(starts) for b in starts[k + 1 :]) > 20
 
 
 @pytest.mark.parametrize("name", ["urban-canyon", "sparse", "garage"])

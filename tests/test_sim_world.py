@@ -22,8 +22,9 @@ def small_world() -> World:
 
 def test_hand_computed_hits():
     w = small_world()
-    dirs = np.array([[1, 0, 0], [0, 0, 1], [0, 1, 0], [-1, 0, 0],
-                     [np.sqrt(0.5), np.sqrt(0.5), 0]], float)
+    dirs = np.array(
+        [[1, 0, 0], [0, 0, 1], [0, 1, 0], [-1, 0, 0], [np.sqrt(0.5), np.sqrt(0.5), 0]], float
+    )
     o = np.array([[0, 0, 0], [0.5, 0.2, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0]], float)
     t, ids = cast_rays(w, o, dirs, 100.0)
     assert t[0] == pytest.approx(1.0) and ids[0] == 0  # box face x = 1
@@ -38,8 +39,12 @@ def test_hand_computed_hits():
 
 def test_cylinder_side_and_cap():
     w = small_world()
-    t, ids = cast_rays(w, np.array([[5.0, 0.0, 0.0], [5.0, 3.5, 4.0]]),
-                       np.array([[0, 1, 0], [0, 0, -1]], float), 100.0)
+    t, ids = cast_rays(
+        w,
+        np.array([[5.0, 0.0, 0.0], [5.0, 3.5, 4.0]]),
+        np.array([[0, 1, 0], [0, 0, -1]], float),
+        100.0,
+    )
     assert t[0] == pytest.approx(2.0) and ids[0] == 1  # side at y = 3 - 1
     assert t[1] == pytest.approx(3.0) and ids[1] == 1  # top cap z = 1
 
@@ -109,8 +114,9 @@ def test_grid_walk_matches_brute_force_in_the_canyon():
     w = build_scene("urban-canyon", 0).world
     rng = np.random.default_rng(1)
     n = 3000
-    o = np.column_stack([rng.uniform(-40, 180, n), rng.choice([0.0, 70.0], n),
-                         rng.uniform(0.5, 30, n)])
+    o = np.column_stack(
+        [rng.uniform(-40, 180, n), rng.choice([0.0, 70.0], n), rng.uniform(0.5, 30, n)]
+    )
     d = rng.normal(size=(n, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     t, _ = cast_rays(w, o, d, 150.0)
@@ -126,8 +132,17 @@ def test_urban_canyon_contents():
     a = w.finalize()
     ls = builtin("cityscapes19")
     assert set(np.unique(a["classes"])) <= set(ls.ids)
-    for name in ("road", "sidewalk", "building", "pole", "traffic sign", "vegetation", "terrain",
-                 "person", "car"):
+    for name in (
+        "road",
+        "sidewalk",
+        "building",
+        "pole",
+        "traffic sign",
+        "vegetation",
+        "terrain",
+        "person",
+        "car",
+    ):
         assert (a["classes"] == ls.id_of(name)).any(), name
     bld = (a["classes"] == ls.id_of("building")) & (a["kinds"] == 0)
     assert a["aabb"][bld, 5].max() >= 40 and np.median(a["aabb"][bld, 5]) >= 20
@@ -151,8 +166,7 @@ def test_other_scenarios(name):
     assert len(sc.world.markers) >= 10
     if name == "garage":
         names = {ls.name_of(c) for c in np.unique(a["classes"])}
-        assert names == {"vehicle", "motorcycle", "pedestrian", "road", "column", "wall",
-                         "ceiling"}
+        assert names == {"vehicle", "motorcycle", "pedestrian", "road", "column", "wall", "ceiling"}
 
 
 def test_same_seed_same_world_other_seed_other_world():

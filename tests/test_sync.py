@@ -28,7 +28,7 @@ def _stream(n=10, imu_hole=None, scan_gap_after=None, cam_offset=0.02):
         msgs.append(Scan(stamp=ts, points=np.ones((50, 3)), time_offsets=offs))
         msgs.append(CameraFrame(stamp=ts + 0.05 + cam_offset, image=np.zeros((2, 2, 3), np.uint8)))
     for k in range(0, len(imu_t), 2):
-        s = imu_t[k:k + 2]
+        s = imu_t[k : k + 2]
         msgs.append(ImuBatch(s, np.zeros((len(s), 3)), np.tile([0, 0, 9.81], (len(s), 1))))
     stamp = [m.stamp if not isinstance(m, ImuBatch) else m.stamps[0] for m in msgs]
     return [msgs[i] for i in np.argsort(stamp, kind="stable")], t_scan
@@ -74,11 +74,16 @@ def test_time_gap_is_reported(caplog):
 
 def test_keyframes_by_distance_rotation_and_time():
     poses = np.stack([make_pose(t=[float(i), 0, 0]) for i in range(12)])
-    assert KeyframeSelector(distance=5.0, rotation=0).select(np.arange(12.0), poses).tolist() \
-        == [0, 5, 10]
+    assert KeyframeSelector(distance=5.0, rotation=0).select(np.arange(12.0), poses).tolist() == [
+        0,
+        5,
+        10,
+    ]
     turn = np.stack([make_pose(so3_exp(np.array([0, 0, np.deg2rad(10 * i)]))) for i in range(8)])
     assert KeyframeSelector(distance=5.0, rotation=np.deg2rad(25)).select(
-        np.arange(8.0), turn).tolist() == [0, 3, 6]
+        np.arange(8.0), turn
+    ).tolist() == [0, 3, 6]
     still = np.repeat(np.eye(4)[None], 6, axis=0)
     assert KeyframeSelector(distance=5.0, rotation=0, interval=2.0).select(
-        np.arange(6.0), still).tolist() == [0, 2, 4]
+        np.arange(6.0), still
+    ).tolist() == [0, 2, 4]

@@ -161,20 +161,30 @@ def test_cli_serves_and_bad_input_is_clean(session, tmp_path):
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     code = "import sys; from mapweave.cli import main; sys.exit(main(sys.argv[1:]))"
-    proc = subprocess.Popen([sys.executable, "-c", code, "ui", str(folder), "--port", str(port)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code, "ui", str(folder), "--port", str(port)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         t0, ok = time.time(), False
         while time.time() - t0 < 60 and not ok and proc.poll() is None:
             try:
-                ok = b"<html" in urllib.request.urlopen(f"http://127.0.0.1:{port}",
-                                                        timeout=2).read().lower()
+                ok = (
+                    b"<html"
+                    in urllib.request.urlopen(f"http://127.0.0.1:{port}", timeout=2).read().lower()
+                )
             except OSError:
                 time.sleep(0.5)
         assert ok, proc.stdout.read() if proc.poll() is not None else "no answer"
     finally:
         proc.terminate()
         proc.wait(10)
-    bad = subprocess.run([sys.executable, "-c", code, "ui", str(tmp_path / "nothing")],
-                         capture_output=True, text=True, timeout=60)
+    bad = subprocess.run(
+        [sys.executable, "-c", code, "ui", str(tmp_path / "nothing")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert bad.returncode != 0 and "Traceback" not in bad.stderr + bad.stdout

@@ -35,9 +35,16 @@ def test_export_reads_back_with_labels_and_poses(model, tmp_path):
     out = tmp_path / "seq"
     Tr = np.eye(4)
     Tr[:3, :3] = [[0, -1, 0], [0, 0, -1], [1, 0, 0]]  # KITTI-like velodyne -> camera axes
-    export_semantickitti(out, m.frames.points, m.frames.intensity, m.poses,
-                         [m.labels.frame(i) for i in range(len(m.frames))], m.frames.stamps,
-                         T_cam_lidar=Tr, labelset="garage8")
+    export_semantickitti(
+        out,
+        m.frames.points,
+        m.frames.intensity,
+        m.poses,
+        [m.labels.frame(i) for i in range(len(m.frames))],
+        m.frames.stamps,
+        T_cam_lidar=Tr,
+        labelset="garage8",
+    )
     r = KittiSequenceReader(out)
     assert len(r) == 12
     wall_true = wall_got = 0
@@ -55,15 +62,21 @@ def test_export_reads_back_with_labels_and_poses(model, tmp_path):
     gt = r.ground_truth()  # poses.txt through Tr back into the LiDAR frame
     rel = np.linalg.inv(m.poses[0]) @ m.poses
     np.testing.assert_allclose(gt.poses, rel, atol=1e-6)
-    np.testing.assert_allclose(gt.stamps - gt.stamps[0], m.frames.stamps - m.frames.stamps[0],
-                               atol=1e-5)
+    np.testing.assert_allclose(
+        gt.stamps - gt.stamps[0], m.frames.stamps - m.frames.stamps[0], atol=1e-5
+    )
 
 
 def test_export_rejects_bad_labels(tmp_path):
     with pytest.raises(InputError):
-        export_semantickitti(tmp_path / "x", [np.zeros((2, 3), np.float32)],
-                             [np.zeros(2, np.float32)], np.eye(4)[None],
-                             [np.array([1, 70000])], np.zeros(1))
+        export_semantickitti(
+            tmp_path / "x",
+            [np.zeros((2, 3), np.float32)],
+            [np.zeros(2, np.float32)],
+            np.eye(4)[None],
+            [np.array([1, 70000])],
+            np.zeros(1),
+        )
 
 
 def test_frames_from_kitti_folder_roundtrip(model, tmp_path):
@@ -71,8 +84,7 @@ def test_frames_from_kitti_folder_roundtrip(model, tmp_path):
     m, _ = model
     out = tmp_path / "seq2"
     labs = [np.full(len(p), 3) for p in m.frames.points]
-    export_semantickitti(out, m.frames.points, m.frames.intensity, m.poses, labs,
-                         m.frames.stamps)
+    export_semantickitti(out, m.frames.points, m.frames.intensity, m.poses, labs, m.frames.stamps)
     fs = load_frames(out)
     assert len(fs) == 12 and fs.labels is not None and (fs.labels[5] == 3).all()
     np.testing.assert_allclose(fs.poses, np.linalg.inv(m.poses[0]) @ m.poses, atol=1e-6)

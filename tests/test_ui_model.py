@@ -133,13 +133,29 @@ def test_session_written_by_the_pipeline_writer(tmp_path):
     odo = ui_world.drifted(gt, yaw_per_frame=0.02)
     clouds, _, inten = ui_world.scans(gt)
     stamps = ui_world.STAMP0 + np.arange(6) * 0.1
-    kfs = [Keyframe(index=i, stamp=stamps[i], T_world_lidar=odo[i],
-                    scan=Scan(stamps[i], clouds[i], intensity=inten[i])) for i in range(6)]
-    res = AgentResult(agent="r1", input_path=tmp_path / "in", kind="point-files",
-                      trajectory=Trajectory(stamps, odo), keyframes=kfs,
-                      keyframe_frames=list(range(6)), submaps=None, landmarks=[],
-                      diagnostics=[], timings={}, ground_truth=Trajectory(stamps, gt),
-                      wall_s=0.1)
+    kfs = [
+        Keyframe(
+            index=i,
+            stamp=stamps[i],
+            T_world_lidar=odo[i],
+            scan=Scan(stamps[i], clouds[i], intensity=inten[i]),
+        )
+        for i in range(6)
+    ]
+    res = AgentResult(
+        agent="r1",
+        input_path=tmp_path / "in",
+        kind="point-files",
+        trajectory=Trajectory(stamps, odo),
+        keyframes=kfs,
+        keyframe_frames=list(range(6)),
+        submaps=None,
+        landmarks=[],
+        diagnostics=[],
+        timings={},
+        ground_truth=Trajectory(stamps, gt),
+        wall_s=0.1,
+    )
     folder = write_session(tmp_path / "S", res, MapweaveConfig())
     fs = load_frames(folder)
     assert fs.agent == "r1" and len(fs) == 6

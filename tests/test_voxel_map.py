@@ -78,8 +78,9 @@ def test_eq9_categorical_two_observations():
     known, q = m.lookup(P_IN_5)
     assert known[0]
     # posterior ∝ prior (uniform) * z1 * z2 = (0.30, 0.06, 0.03) / 0.39
-    np.testing.assert_allclose(q.probabilities[0], [0.30 / 0.39, 0.06 / 0.39, 0.03 / 0.39],
-                               atol=2e-3)
+    np.testing.assert_allclose(
+        q.probabilities[0], [0.30 / 0.39, 0.06 / 0.39, 0.03 / 0.39], atol=2e-3
+    )
     assert q.labels[0] == 0
 
 
@@ -99,10 +100,10 @@ def test_points_of_one_scan_in_one_voxel():
     mean, prod = unit_map(point_fusion="mean"), unit_map(point_fusion="product")
     mean.integrate(pts, ORIGIN, z)
     prod.integrate(pts, ORIGIN, z)
-    np.testing.assert_allclose(mean.lookup(P_IN_5)[1].probabilities[0], (Z1 + Z2)[0] / 2,
-                               atol=2e-3)
-    np.testing.assert_allclose(prod.lookup(P_IN_5)[1].probabilities[0],
-                               [0.30 / 0.39, 0.06 / 0.39, 0.03 / 0.39], atol=2e-3)
+    np.testing.assert_allclose(mean.lookup(P_IN_5)[1].probabilities[0], (Z1 + Z2)[0] / 2, atol=2e-3)
+    np.testing.assert_allclose(
+        prod.lookup(P_IN_5)[1].probabilities[0], [0.30 / 0.39, 0.06 / 0.39, 0.03 / 0.39], atol=2e-3
+    )
     assert mean.occupancy_of(P_IN_5)[0] == pytest.approx(0.7, abs=1e-6)  # one update per scan
 
 
@@ -178,8 +179,11 @@ def test_growth_and_lookup_consistency():
     for _ in range(3):
         d = rng.normal(size=(3000, 3))
         pts = d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(2, 15, (3000, 1))
-        m.integrate(pts, make_pose(t=rng.uniform(-1, 1, 3)),
-                    rng.dirichlet(np.ones(5), 3000).astype(np.float32))
+        m.integrate(
+            pts,
+            make_pose(t=rng.uniform(-1, 1, 3)),
+            rng.dirichlet(np.ones(5), 3000).astype(np.float32),
+        )
     allv = m.voxels()
     assert len(allv) == len(m) > 10_000
     known, q = m.lookup(allv.centers)
@@ -250,8 +254,9 @@ def test_submaps_render_under_corrected_poses():
 def test_submaps_merge_and_roundtrip(tmp_path):
     sc, A, _ = _scene_submaps()
     sc.add(8, A)  # a second submap seeing the same wall from the same pose
-    sc.integrate(8, wall_scene(), A @ make_pose(t=[0.45, 0.0, 0.0]),
-                 np.tile(Z2, (len(wall_scene()), 1)))
+    sc.integrate(
+        8, wall_scene(), A @ make_pose(t=[0.45, 0.0, 0.0]), np.tile(Z2, (len(wall_scene()), 1))
+    )
     T = make_pose(t=[1.0, 2.0, 0.4])  # whole voxels: the world grid matches the submaps'
     merged = sc.merge({7: T, 8: T})
     occ = merged.occupied()
@@ -260,14 +265,16 @@ def test_submaps_merge_and_roundtrip(tmp_path):
     assert 0.5 * len(occ) < len(rotated.occupied()) <= len(occ)
     # evidence adds: two hits -> eq. (8) twice; classes multiply: z1 * z2 -> class 0
     assert np.median(occ.occupancy) == pytest.approx(eq8(eq8(0.5, 0.7), 0.7), abs=1e-3)
-    np.testing.assert_allclose(np.median(occ.probabilities, axis=0),
-                               [0.30 / 0.39, 0.06 / 0.39, 0.03 / 0.39], atol=5e-3)
+    np.testing.assert_allclose(
+        np.median(occ.probabilities, axis=0), [0.30 / 0.39, 0.06 / 0.39, 0.03 / 0.39], atol=5e-3
+    )
     save_submaps(tmp_path / "s.npz", sc)
     sc2 = load_submaps(tmp_path / "s.npz")
     assert sorted(sc2.submaps) == [7, 8]
     np.testing.assert_allclose(sc2.anchors[7], A)
-    np.testing.assert_allclose(np.sort(sc2.render().points, axis=0),
-                               np.sort(sc.render().points, axis=0))
+    np.testing.assert_allclose(
+        np.sort(sc2.render().points, axis=0), np.sort(sc.render().points, axis=0)
+    )
 
 
 def test_memory_per_voxel_on_a_real_scan(semantickitti_seq):
@@ -285,9 +292,13 @@ def test_memory_per_voxel_on_a_real_scan(semantickitti_seq):
 # An analytic scene: axis-aligned boxes with a class each (ground, wall, two boxes, a pole).
 # Faces lie mid-voxel (0.1 + k 0.2) so that no point sits on a voxel boundary, where the map
 # and this test's own voxel ground truth could round differently.
-BOXES = [((-100, -100, -1), (100, 100, -0.1), 0), ((15.1, -20.1, -0.1), (16.1, 20.1, 6.1), 1),
-         ((5.1, -1.9, -0.1), (7.1, 0.1, 2.1), 2), ((8.1, 1.5, -0.1), (10.1, 3.5, 1.3), 3),
-         ((6.1, 3.1, -0.1), (6.5, 3.5, 4.1), 4)]
+BOXES = [
+    ((-100, -100, -1), (100, 100, -0.1), 0),
+    ((15.1, -20.1, -0.1), (16.1, 20.1, 6.1), 1),
+    ((5.1, -1.9, -0.1), (7.1, 0.1, 2.1), 2),
+    ((8.1, 1.5, -0.1), (10.1, 3.5, 1.3), 3),
+    ((6.1, 3.1, -0.1), (6.5, 3.5, 4.1), 4),
+]
 R_CAM_LIDAR = np.array([[0.0, -1, 0], [0, 0, -1], [1, 0, 0]])
 CAM_T = make_pose(R_CAM_LIDAR, [0.0, 0.08, -0.1])  # camera 10 cm ahead, 8 cm below the LiDAR
 
@@ -318,8 +329,9 @@ def lidar_scan(T_world_lidar):
 
 def label_image(T_world_lidar, K, w, h):
     u, v = np.meshgrid(np.arange(w), np.arange(h))
-    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u, float)],
-                    -1).reshape(-1, 3)
+    rays = np.stack(
+        [(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u, float)], -1
+    ).reshape(-1, 3)
     T_world_cam = T_world_lidar @ inv(CAM_T)
     dw = rays @ T_world_cam[:3, :3].T
     _, cls = cast_scene(np.broadcast_to(T_world_cam[:3, 3], dw.shape), dw)
@@ -342,8 +354,9 @@ def test_noisy_segmentation_gives_accurate_voxel_labels():
     for i, (x, y, yaw) in enumerate(views):
         T = make_pose(so3_exp(np.array([0.0, 0.0, yaw])), [x, y, 1.5])
         pts, cls = lidar_scan(T)
-        frame = CameraFrame(float(i), np.zeros((H, W, 3), np.uint8), cam,
-                            labels=label_image(T, K, W, H), index=i)
+        frame = CameraFrame(
+            float(i), np.zeros((H, W, 3), np.uint8), cam, labels=label_image(T, K, W, H), index=i
+        )
         sem = projector.label(pts, cam, source.probabilities(frame))
         m.integrate(pts, T, sem.labelled_probabilities, sem.mask)
         right.append(sem.labels[sem.mask] == cls[sem.mask])
@@ -365,9 +378,11 @@ def test_noisy_segmentation_gives_accurate_voxel_labels():
     pairs = np.unique(np.stack([inv_idx, np.concatenate(seen_in)]), axis=1)[0]
     n_views = np.bincount(pairs, minlength=len(uk))[np.searchsorted(uk, occ.keys[labelled])]
     well_seen = n_views >= 6  # voxels hit in at least 6 of the 8 views
-    print(f"per-point source accuracy {point_acc:.3f}, voxel label accuracy {voxel_acc:.3f} "
-          f"({labelled.sum()} labelled voxels; {right_voxel[well_seen].mean():.3f} on the "
-          f"{well_seen.sum()} hit in >= 6 views)")
+    print(
+        f"per-point source accuracy {point_acc:.3f}, voxel label accuracy {voxel_acc:.3f} "
+        f"({labelled.sum()} labelled voxels; {right_voxel[well_seen].mean():.3f} on the "
+        f"{well_seen.sum()} hit in >= 6 views)"
+    )
     assert 0.6 < point_acc < 0.75  # 30 % of pixels wrong, plus edge effects
     assert labelled.sum() > 2000
     assert voxel_acc > point_acc + 0.15  # far voxels seen once cannot beat the source

@@ -43,8 +43,9 @@ def world_points(step: float = 0.25, seed: int = 0) -> tuple[np.ndarray, np.ndar
             pillars.append(np.column_stack([x, y, z.ravel()]))
     walls, pillars = np.concatenate(walls), np.concatenate(pillars)
     pts = np.concatenate([ground, walls, pillars])
-    cls = np.concatenate([np.full(len(ground), ROAD), np.full(len(walls), WALL),
-                          np.full(len(pillars), COLUMN)])
+    cls = np.concatenate(
+        [np.full(len(ground), ROAD), np.full(len(walls), WALL), np.full(len(pillars), COLUMN)]
+    )
     return pts, cls
 
 
@@ -98,17 +99,38 @@ def write_session(folder: Path, n: int = 40, agent: str = "uav0") -> dict:
     table = []
     for k in range(n):
         name = f"keyframes/{k:06d}.npz"
-        np.savez_compressed(folder / name, points=clouds[k], intensity=inten[k],
-                            T_world_lidar=odo[k], stamp=np.array(stamps[k]),
-                            format_version=np.array(1))
-        table.append({"id": k, "frame": k, "stamp": float(stamps[k]), "cloud": name,
-                      "points": len(clouds[k]), "image": None, "landmarks": 0,
-                      "anchor": odo[k].tolist()})
+        np.savez_compressed(
+            folder / name,
+            points=clouds[k],
+            intensity=inten[k],
+            T_world_lidar=odo[k],
+            stamp=np.array(stamps[k]),
+            format_version=np.array(1),
+        )
+        table.append(
+            {
+                "id": k,
+                "frame": k,
+                "stamp": float(stamps[k]),
+                "cloud": name,
+                "points": len(clouds[k]),
+                "image": None,
+                "landmarks": 0,
+                "anchor": odo[k].tolist(),
+            }
+        )
     write_tum(folder / "trajectory.tum", Trajectory(stamps, odo))
     write_tum(folder / "keyframes.tum", Trajectory(stamps, odo))
     write_tum(folder / "agents" / agent / "gt.tum", Trajectory(stamps, gt))
-    manifest = {"format": "mapweave.session", "format_version": 1, "agent": agent,
-                "input": "synthetic", "kind": "synthetic", "labelset": "garage8",
-                "counts": {"frames": n, "keyframes": n}, "keyframes": table}
+    manifest = {
+        "format": "mapweave.session",
+        "format_version": 1,
+        "agent": agent,
+        "input": "synthetic",
+        "kind": "synthetic",
+        "labelset": "garage8",
+        "counts": {"frames": n, "keyframes": n},
+        "keyframes": table,
+    }
     (folder / "manifest.json").write_text(json.dumps(manifest))
     return {"gt": gt, "odo": odo, "clouds": clouds, "classes": classes, "stamps": stamps}

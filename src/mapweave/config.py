@@ -40,8 +40,9 @@ class FusionConfig(Section):
     """Registration between agents, EM voxel association, map fusion (000 §3.4, 004 §IV-C)."""
 
     min_similarity: float = Field(0.5, ge=-1, le=1, description="landmark cosine to pair")
-    match_min_similarity: float = Field(0.8, ge=-1, le=1,
-                                        description="keyframe matching: landmark similarity")
+    match_min_similarity: float = Field(
+        0.8, ge=-1, le=1, description="keyframe matching: landmark similarity"
+    )
     match_min_shared: int = Field(2, ge=1, description="keyframe matching: shared landmarks")
     match_max_candidates: int = Field(5, ge=1, description="candidate partners per keyframe")
     landmark_inlier_m: float = Field(1.0, gt=0, description="landmark RANSAC inlier (m)")
@@ -78,8 +79,11 @@ class GraphConfig(Section):
 class PreprocessConfig(Section):
     """Image preprocessing before OCR and detection (paper 000 §3.2)."""
 
-    equalize: str = Field("clahe", pattern="^(none|clahe|global)$",
-                          description="histogram equalisation of the LAB L channel")
+    equalize: str = Field(
+        "clahe",
+        pattern="^(none|clahe|global)$",
+        description="histogram equalisation of the LAB L channel",
+    )
     clahe_clip: float = Field(2.0, gt=0, description="CLAHE contrast clip limit")
     clahe_tiles: int = Field(8, ge=1, description="CLAHE tiles per image side")
     blur_sigma: float = Field(0.8, ge=0, description="Gaussian smoothing sigma (px); 0 = off")
@@ -106,8 +110,9 @@ class DetectorConfig(Section):
     min_score: float = Field(0.5, ge=0, le=1, description="keep detections above this")
     nms_iou: float = Field(0.45, gt=0, le=1, description="class-wise NMS IoU threshold")
     threads: int = Field(2, ge=1, description="inference threads")
-    fiducials: str | None = Field(None, description="ArUco/AprilTag dictionary name, "
-                                  "e.g. DICT_APRILTAG_36h11; None = off")
+    fiducials: str | None = Field(
+        None, description="ArUco/AprilTag dictionary name, e.g. DICT_APRILTAG_36h11; None = off"
+    )
 
 
 class LandmarksConfig(Section):
@@ -151,19 +156,25 @@ class OdometryConfig(Section):
     max_iterations: int = Field(5, ge=1, description="iterated-EKF iterations per frame")
     max_correspondence: float = Field(1.0, gt=0, description="VGICP max correspondence (m)")
     lidar_info_scale: float = Field(1.0, gt=0, description="scale on the VGICP Hessian")
-    degeneracy_ratio: float = Field(0.01, gt=0, description="min/max Hessian eigenvalue below "
-                                    "this (per translation/rotation block) = degenerate")
+    degeneracy_ratio: float = Field(
+        0.01,
+        gt=0,
+        description="min/max Hessian eigenvalue below "
+        "this (per translation/rotation block) = degenerate",
+    )
     gyro_noise: float = Field(2e-3, gt=0, description="gyro white noise (rad/s/sqrt(Hz))")
     accel_noise: float = Field(2e-2, gt=0, description="accel white noise (m/s^2/sqrt(Hz))")
     gyro_bias_walk: float = Field(1e-4, gt=0, description="gyro bias random walk")
     accel_bias_walk: float = Field(1e-3, gt=0, description="accel bias random walk")
     gravity: float = Field(9.81, gt=0, description="gravity magnitude (m/s^2)")
-    cv_trans_sigma: float = Field(1.0, gt=0, description="LiDAR-only: motion-model translation "
-                                  "sigma per second (m/s)")
+    cv_trans_sigma: float = Field(
+        1.0, gt=0, description="LiDAR-only: motion-model translation sigma per second (m/s)"
+    )
     cv_rot_sigma: float = Field(0.5, gt=0, description="LiDAR-only: rotation sigma (rad/s)")
     max_frame_gap: float = Field(1.0, gt=0, description="longer pauses reset the motion prior")
-    T_imu_lidar: list[float] | None = Field(None, description="16 row-major values; None = "
-                                           "identity (or from the input's calibration)")
+    T_imu_lidar: list[float] | None = Field(
+        None, description="16 row-major values; None = identity (or from the input's calibration)"
+    )
     threads: int = Field(1, ge=1, description="small_gicp threads")
 
 
@@ -171,10 +182,14 @@ class ProjectionConfig(Section):
     """Semantic point cloud (mapweave.perception.projection): points -> image labels."""
 
     zbuffer_cell: int = Field(4, ge=1, description="z-buffer cell size (pixels)")
-    zbuffer_neighbourhood: int = Field(1, ge=0, description="cells each side a point's depth is "
-                                       "compared against (0 = own cell only)")
-    depth_tolerance: float = Field(0.05, ge=0, description="visible if depth <= nearest * "
-                                   "(1 + this) + depth_tolerance_abs")
+    zbuffer_neighbourhood: int = Field(
+        1,
+        ge=0,
+        description="cells each side a point's depth is compared against (0 = own cell only)",
+    )
+    depth_tolerance: float = Field(
+        0.05, ge=0, description="visible if depth <= nearest * (1 + this) + depth_tolerance_abs"
+    )
     depth_tolerance_abs: float = Field(0.2, ge=0, description="absolute depth slack (m)")
     min_depth: float = Field(0.1, gt=0, description="ignore points nearer to the camera (m)")
 
@@ -193,11 +208,15 @@ class SegmentationConfig(Section):
 class PointSegmentationConfig(Section):
     """LiDAR point segmentation (mapweave.perception.point_segmenter): scans -> (N, C)."""
 
-    source: str = Field("none", description="none | onnx | labels (scan labels through a "
-                        "confusion model)")
+    source: str = Field(
+        "none", description="none | onnx | labels (scan labels through a confusion model)"
+    )
     model: str = Field("garage", description="onnx: a shipped model (garage | urban) or a path")
-    label_map: str | None = Field(None, description="label set checked against the model's "
-                                  "(labels: the set whose valid ids are the classes)")
+    label_map: str | None = Field(
+        None,
+        description="label set checked against the model's "
+        "(labels: the set whose valid ids are the classes)",
+    )
     threads: int = Field(2, ge=1, description="onnxruntime threads")
     error_rate: float = Field(0.0, ge=0, le=1, description="labels: points given a wrong class")
     confidence: float = Field(0.7, gt=0, le=1, description="labels: probability on the class")
@@ -216,10 +235,15 @@ class MappingConfig(Section):
     max_range: float = Field(50.0, ge=0, description="rays truncated here (m); 0 = unlimited")
     min_range: float = Field(0.0, ge=0, description="points nearer are ignored (m)")
     discretize: bool = Field(False, description="one ray per end voxel (approximate, faster)")
-    max_ray_collisions: int = Field(0, ge=0, description="stop a ray after this many voxels "
-                                    "already freed in the scan (approximate); 0 = exact")
-    semantic_model: str = Field("categorical", description="categorical | binary (eq. 9 as "
-                                "printed, per-class odds)")
+    max_ray_collisions: int = Field(
+        0,
+        ge=0,
+        description="stop a ray after this many voxels "
+        "already freed in the scan (approximate); 0 = exact",
+    )
+    semantic_model: str = Field(
+        "categorical", description="categorical | binary (eq. 9 as printed, per-class odds)"
+    )
     point_fusion: str = Field("mean", description="points of a scan in one voxel: mean | product")
     semantic_floor: float = Field(20.0, gt=0, le=31, description="class log-probability clamp")
     likelihood_eps: float = Field(1e-3, gt=0, lt=0.5, description="class likelihood floor")
@@ -232,8 +256,9 @@ class MissionConfig(Section):
 
     landmark_range_m: float = Field(25.0, gt=0, description="landmarks seen from a keyframe (m)")
     place_candidates: int = Field(2, ge=0, description="place-descriptor partners per keyframe")
-    place_min_similarity: float = Field(0.9, ge=-1, le=1,
-                                        description="place descriptor cosine to pair")
+    place_min_similarity: float = Field(
+        0.9, ge=-1, le=1, description="place descriptor cosine to pair"
+    )
     max_registrations: int = Field(24, ge=1, description="registrations per agent pair")
     overlap_m: float = Field(15.0, gt=0, description="true overlap: keyframes this close (m)")
     min_feature_inliers: int = Field(8, ge=3, description="inter-agent FPFH inliers to accept")
@@ -247,8 +272,9 @@ class SimConfig(Section):
     agents: int = Field(3, ge=1, description="number of agents")
     seed: int = Field(0, description="world and noise seed")
     duration: float = Field(60.0, ge=0.2, description="seconds per agent")
-    lidar: str | None = Field(None, description="vlp16 | hdl64 | os1-64 | mid360; None = the "
-                              "scenario's default")
+    lidar: str | None = Field(
+        None, description="vlp16 | hdl64 | os1-64 | mid360; None = the scenario's default"
+    )
     camera_width: int = Field(512, ge=16, description="image width (px)")
     camera_height: int = Field(384, ge=16, description="image height (px)")
     camera_hfov_deg: float = Field(80.0, gt=10, lt=170, description="horizontal field of view")
@@ -261,15 +287,22 @@ class SimConfig(Section):
     imu_accel_bias_walk: float = Field(3.0e-4, ge=0, description="m/s^3/sqrt(Hz)")
     imu_gyro_bias_init: float = Field(2.0e-3, ge=0, description="initial gyro bias sigma")
     imu_accel_bias_init: float = Field(2.0e-2, ge=0, description="initial accel bias sigma")
-    workers: int = Field(0, ge=0, description="processes running agents in parallel; 0 = one "
-                         "per agent, at most 2 per CPU core")
+    workers: int = Field(
+        0,
+        ge=0,
+        description="processes running agents in parallel; 0 = one "
+        "per agent, at most 2 per CPU core",
+    )
 
 
 class LocalizationConfig(Section):
     """Semantic range-image Monte-Carlo localization and periodic relocalization (paper 003)."""
 
-    mode: str = Field("semantic", pattern="^(semantic|range)$",
-                      description="observation model: semantic (labels + range) or range only")
+    mode: str = Field(
+        "semantic",
+        pattern="^(semantic|range)$",
+        description="observation model: semantic (labels + range) or range only",
+    )
     rows: int = Field(16, ge=1, description="range-image rows (beams)")
     cols: int = Field(1800, ge=8, description="range-image columns")
     fov_up_deg: float = Field(15.0, description="upper edge of the vertical FOV (deg)")
@@ -288,8 +321,12 @@ class LocalizationConfig(Section):
     label_scale: float = Field(0.0, ge=0, description="0: label mismatch; >0: |index diff| / this")
     ignore_labels: list[int] = Field([7], description="observed labels not compared (noise)")
     sigma: float = Field(0.05, gt=0, description="likelihood exp(-d / sigma)")
-    motion_noise: list[float] = Field([0.05, 0.05, 0.02, 0.005], min_length=4, max_length=4,
-                                      description="trans/m, rot/rad, trans floor m, rot floor rad")
+    motion_noise: list[float] = Field(
+        [0.05, 0.05, 0.02, 0.005],
+        min_length=4,
+        max_length=4,
+        description="trans/m, rot/rad, trans floor m, rot floor rad",
+    )
     ess_threshold: float = Field(0.5, gt=0, le=1, description="resample below this ESS fraction")
     min_ess: float = Field(500.0, gt=0, description="temper a scan's likelihood below this ESS")
     kld_epsilon: float = Field(0.05, gt=0, description="KLD sampling error bound")
@@ -308,10 +345,14 @@ class LocalizationConfig(Section):
 class PipelineConfig(Section):
     """One agent end to end (mapweave.pipeline.AgentPipeline, ``mapweave map``)."""
 
-    perception: bool = Field(True, description="landmarks (OCR, detectors) on keyframe images "
-                             "when the input has a calibrated camera")
-    every_frame: bool = Field(False, description="integrate every scan into the submaps "
-                              "(default: keyframe scans only)")
+    perception: bool = Field(
+        True,
+        description="landmarks (OCR, detectors) on keyframe images "
+        "when the input has a calibrated camera",
+    )
+    every_frame: bool = Field(
+        False, description="integrate every scan into the submaps (default: keyframe scans only)"
+    )
 
 
 class MapweaveConfig(Section):
@@ -349,7 +390,7 @@ def env_overrides(environ: Mapping[str, str] | None = None) -> dict:
     for key, raw in environ.items():
         if not key.startswith(ENV_PREFIX):
             continue
-        parts = [p.lower() for p in key[len(ENV_PREFIX):].split("__") if p]
+        parts = [p.lower() for p in key[len(ENV_PREFIX) :].split("__") if p]
         if not parts:
             continue
         try:

@@ -54,8 +54,10 @@ def skew(v: np.ndarray) -> np.ndarray:
 
 def so3_exp(w: np.ndarray) -> np.ndarray:
     """Rotation matrix of a rotation vector (axis * angle); batched over leading dims."""
-    return Rotation.from_rotvec(np.asarray(w, dtype=np.float64).reshape(-1, 3)).as_matrix().reshape(
-        np.shape(w)[:-1] + (3, 3)
+    return (
+        Rotation.from_rotvec(np.asarray(w, dtype=np.float64).reshape(-1, 3))
+        .as_matrix()
+        .reshape(np.shape(w)[:-1] + (3, 3))
     )
 
 
@@ -160,8 +162,9 @@ def umeyama(
     src = np.asarray(src, dtype=np.float64)
     dst = np.asarray(dst, dtype=np.float64)
     if src.shape != dst.shape or src.ndim != 2 or src.shape[1] != 3:
-        raise InputError(f"umeyama needs two (N, 3) arrays of equal shape, got {src.shape} "
-                         f"and {dst.shape}")
+        raise InputError(
+            f"umeyama needs two (N, 3) arrays of equal shape, got {src.shape} and {dst.shape}"
+        )
     n = len(src)
     w = np.ones(n) if weights is None else np.asarray(weights, dtype=np.float64).reshape(n)
     if n < 3 or w.sum() <= 0:
@@ -202,8 +205,10 @@ def project_points(
         k1, k2, p1, p2, k3 = d
         r2 = x * x + y * y
         radial = 1 + k1 * r2 + k2 * r2**2 + k3 * r2**3
-        x, y = (x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
-                y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)
+        x, y = (
+            x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
+            y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y,
+        )
     u = K[0, 0] * x + K[0, 1] * y + K[0, 2]
     v = K[1, 1] * y + K[1, 2]
     return np.stack([u, v], axis=1), z

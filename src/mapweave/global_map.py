@@ -91,14 +91,23 @@ class GlobalMap:
             self._fuse(msg, self.transforms[msg.agent], len(data))
         return True
 
-    def replace_transforms(self, transforms: dict[str, np.ndarray], tol_m: float = 0.01,
-                           tol_rad: float = np.deg2rad(0.05)) -> bool:
+    def replace_transforms(
+        self,
+        transforms: dict[str, np.ndarray],
+        tol_m: float = 0.01,
+        tol_rad: float = np.deg2rad(0.05),
+    ) -> bool:
         """New ``T_global_agent`` (after re-optimisation); rebuilds when any fused agent moved
         more than the tolerances. Returns whether it rebuilt."""
-        moved = [a for a in self.order if a in transforms and any(
-            np.greater(pose_distance(self.transforms[a], transforms[a]), (tol_m, tol_rad)))]
-        self.transforms.update({a: np.asarray(T, float) for a, T in transforms.items()
-                                if a in self.transforms})
+        moved = [
+            a
+            for a in self.order
+            if a in transforms
+            and any(np.greater(pose_distance(self.transforms[a], transforms[a]), (tol_m, tol_rad)))
+        ]
+        self.transforms.update(
+            {a: np.asarray(T, float) for a, T in transforms.items() if a in self.transforms}
+        )
         if moved:
             log.info("global map: agents %s moved; rebuilding from snapshots", moved)
             self._rebuild()
@@ -121,38 +130,71 @@ class GlobalMap:
             self.voxels, s = self.fusion.fuse(self.voxels, msg.voxels, T_total)
             matched, added, changed = s.matched, s.added, s.label_changed
         if msg.landmarks is not None and len(msg.landmarks):
-            if len(self.landmarks) and self.landmarks.descriptors.shape[1] != \
-                    msg.landmarks.descriptors.shape[1]:
-                raise InputError("landmark descriptor sizes differ between agents",
-                                 field=f"{msg.agent}.landmarks")
-            base = self.landmarks if len(self.landmarks) else LandmarkSet(
-                np.zeros((0, 3)), np.zeros((0, msg.landmarks.descriptors.shape[1])),
-                np.zeros(0, dtype=str))
+            if (
+                len(self.landmarks)
+                and self.landmarks.descriptors.shape[1] != msg.landmarks.descriptors.shape[1]
+            ):
+                raise InputError(
+                    "landmark descriptor sizes differ between agents",
+                    field=f"{msg.agent}.landmarks",
+                )
+            base = (
+                self.landmarks
+                if len(self.landmarks)
+                else LandmarkSet(
+                    np.zeros((0, 3)),
+                    np.zeros((0, msg.landmarks.descriptors.shape[1])),
+                    np.zeros(0, dtype=str),
+                )
+            )
             self.landmarks, self.landmark_obs, _ = merge_landmarks(
-                base, msg.landmarks, T_total, global_obs=self.landmark_obs,
-                incoming_obs=msg.landmark_obs)
+                base,
+                msg.landmarks,
+                T_total,
+                global_obs=self.landmark_obs,
+                incoming_obs=msg.landmark_obs,
+            )
         self.version += 1
-        self.history.append(Contribution(msg.agent, msg.seq, self.version, int(matched),
-                                         int(added), int(changed), int(nbytes)))
+        self.history.append(
+            Contribution(
+                msg.agent,
+                msg.seq,
+                self.version,
+                int(matched),
+                int(added),
+                int(changed),
+                int(nbytes),
+            )
+        )
 
     # ------------------------------------------------------------------ files
     def save(self, folder: str | Path) -> None:
         """``folder/global_map.npz`` and ``folder/messages/<agent>.mwmp`` (atomic writes)."""
         folder = Path(folder)
         v = self.voxels or VoxelMapArrays(np.zeros((0, 3)), np.zeros(0), np.zeros((0, 1)))
-        meta = {"order": self.order, "version": self.version,
-                "transforms": {a: T.tolist() for a, T in self.transforms.items()},
-                "history": [c.__dict__ for c in self.history], "voxel": self.fusion.voxel}
+        meta = {
+            "order": self.order,
+            "version": self.version,
+            "transforms": {a: T.tolist() for a, T in self.transforms.items()},
+            "history": [c.__dict__ for c in self.history],
+            "voxel": self.fusion.voxel,
+        }
         for agent, data in self.messages.items():
             atomic_write_bytes(folder / "messages" / f"{agent}.mwmp", data)
         with atomic_open(folder / "global_map.npz", "wb") as f:
-            np.savez_compressed(f, format=FORMAT, format_version=FORMAT_VERSION,
-                                meta=json.dumps(meta), centers=v.centers,
-                                occupancy=v.occupancy, class_probs=v.class_probs,
-                                landmark_positions=self.landmarks.positions,
-                                landmark_descriptors=self.landmarks.descriptors,
-                                landmark_classes=self.landmarks.classes.astype(str),
-                                landmark_obs=self.landmark_obs)
+            np.savez_compressed(
+                f,
+                format=FORMAT,
+                format_version=FORMAT_VERSION,
+                meta=json.dumps(meta),
+                centers=v.centers,
+                occupancy=v.occupancy,
+                class_probs=v.class_probs,
+                landmark_positions=self.landmarks.positions,
+                landmark_descriptors=self.landmarks.descriptors,
+                landmark_classes=self.landmarks.classes.astype(str),
+                landmark_obs=self.landmark_obs,
+            )
 
     @classmethod
     def load(cls, folder: str | Path, fusion: EMVoxelFusion) -> GlobalMap:
@@ -163,15 +205,16 @@ class GlobalMap:
                 d = {k: z[k] for k in z.files}
         except (OSError, ValueError) as e:
             raise InputError(f"not a readable global map ({e})", path=path) from None
-        if str(d.get("format", "")) != FORMAT or int(d.get("format_version", -1)) != \
-                FORMAT_VERSION:
-            raise InputError(f"expected {FORMAT} version {FORMAT_VERSION}", path=path,
-                             field="format")
+        if str(d.get("format", "")) != FORMAT or int(d.get("format_version", -1)) != FORMAT_VERSION:
+            raise InputError(
+                f"expected {FORMAT} version {FORMAT_VERSION}", path=path, field="format"
+            )
         meta = json.loads(str(d["meta"]))
         gm = cls(fusion)
         gm.voxels = VoxelMapArrays(d["centers"], d["occupancy"], d["class_probs"])
-        gm.landmarks = LandmarkSet(d["landmark_positions"], d["landmark_descriptors"],
-                                   d["landmark_classes"])
+        gm.landmarks = LandmarkSet(
+            d["landmark_positions"], d["landmark_descriptors"], d["landmark_classes"]
+        )
         gm.landmark_obs = d["landmark_obs"]
         gm.version, gm.order = int(meta["version"]), list(meta["order"])
         gm.transforms = {a: np.asarray(T, float) for a, T in meta["transforms"].items()}

@@ -7,7 +7,7 @@ Built-ins: ``cityscapes19`` (image segmentation), ``garage8`` (the indoor-garage
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cache
 from importlib import resources
 from pathlib import Path
 
@@ -44,8 +44,9 @@ class LabelSet:
         try:
             return self.ids[self.names.index(name)]
         except ValueError:
-            raise InputError(f"class {name!r} is not in label set {self.name!r} "
-                             f"(known: {', '.join(self.names)})") from None
+            raise InputError(
+                f"class {name!r} is not in label set {self.name!r} (known: {', '.join(self.names)})"
+            ) from None
 
     def name_of(self, class_id: int) -> str:
         try:
@@ -80,12 +81,17 @@ class LabelSet:
             names = tuple(str(c[1]) for c in classes)
             colors = tuple(tuple(int(v) for v in c[2]) for c in classes)
         except (KeyError, IndexError, TypeError, ValueError) as e:
-            raise InputError(f"label set {name!r}: each class must be [id, name, [r, g, b]] ({e})",
-                             field="classes") from None
+            raise InputError(
+                f"label set {name!r}: each class must be [id, name, [r, g, b]] ({e})",
+                field="classes",
+            ) from None
         if len(set(ids)) != len(ids):
             raise InputError(f"label set {name!r} has duplicated ids", field="classes")
         return LabelSet(
-            name=name, ids=ids, names=names, colors=colors,
+            name=name,
+            ids=ids,
+            names=names,
+            colors=colors,
             ignore=frozenset(int(i) for i in d.get("ignore", [])),
             learning_map={int(k): int(v) for k, v in d.get("learning_map", {}).items()},
             raw_names={int(k): str(v) for k, v in d.get("raw_names", {}).items()},
@@ -112,7 +118,7 @@ class LabelSet:
         return LabelSet.from_dict(name or path.stem, doc)
 
 
-@lru_cache(maxsize=None)
+@cache
 def builtin(name: str) -> LabelSet:
     """One of the built-in label sets: cityscapes19, garage8, semantickitti."""
     import yaml

@@ -59,8 +59,14 @@ class AgentMap:
         if not kfs:
             raise InputError("session has no keyframes", path=path, field="keyframes")
         poses = np.array([np.asarray(k["anchor"], float) for k in kfs]).reshape(-1, 4, 4)
-        return cls(s.agent, s, poses, np.array([int(k["frame"]) for k in kfs]),
-                   s.manifest.get("labelset"), _size_of(Path(s.manifest.get("input", ""))))
+        return cls(
+            s.agent,
+            s,
+            poses,
+            np.array([int(k["frame"]) for k in kfs]),
+            s.manifest.get("labelset"),
+            _size_of(Path(s.manifest.get("input", ""))),
+        )
 
     def cloud(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """(points (N, 3) in the keyframe frame, intensity (N,))."""
@@ -101,10 +107,16 @@ class PairMatching:
     kept_overlaps: int | None = None
 
     def as_dict(self) -> dict:
-        return {"a": self.a, "b": self.b, "candidates": int(len(self.pairs)),
-                "exhaustive": self.exhaustive, "semantic": self.semantic,
-                "saved_fraction": 1 - len(self.pairs) / self.exhaustive if self.exhaustive else 0,
-                "true_overlaps": self.true_overlaps, "kept_overlaps": self.kept_overlaps}
+        return {
+            "a": self.a,
+            "b": self.b,
+            "candidates": int(len(self.pairs)),
+            "exhaustive": self.exhaustive,
+            "semantic": self.semantic,
+            "saved_fraction": 1 - len(self.pairs) / self.exhaustive if self.exhaustive else 0,
+            "true_overlaps": self.true_overlaps,
+            "kept_overlaps": self.kept_overlaps,
+        }
 
 
 @dataclass
@@ -134,8 +146,9 @@ class MissionResult:
         traj = agent.session.trajectory
         kf_poses = self.keyframe_poses(agent.agent)
         corr = np.array([kf_poses[k] @ inv(agent.poses[k]) for k in range(len(agent.poses))])
-        idx = np.clip(np.searchsorted(agent.frames, np.arange(len(traj)), side="right") - 1,
-                      0, len(corr) - 1)
+        idx = np.clip(
+            np.searchsorted(agent.frames, np.arange(len(traj)), side="right") - 1, 0, len(corr) - 1
+        )
         return Trajectory(traj.stamps, corr[idx] @ traj.poses)
 
 
@@ -143,14 +156,26 @@ class MissionPipeline(AgentPipeline):
     """Maps every agent (an :class:`AgentPipeline` run per bag, or an existing session) and
     fuses them; the single-agent steps are inherited, the mission steps are added."""
 
-    def __init__(self, cfg: MapweaveConfig | None = None, *, transport: Transport | None = None,
-                 perception: bool | None = False, **kwargs) -> None:
+    def __init__(
+        self,
+        cfg: MapweaveConfig | None = None,
+        *,
+        transport: Transport | None = None,
+        perception: bool | None = False,
+        **kwargs,
+    ) -> None:
         super().__init__(cfg, perception=perception, **kwargs)
         self.transport = transport or (lambda msgs: msgs)
 
     # ----------------------------------------------------------------- the steps
-    def run_mission(self, inputs: list[str | Path], sessions_dir: str | Path | None = None, *,
-                    progress: Progress | None = None, previous=None) -> MissionResult:
+    def run_mission(
+        self,
+        inputs: list[str | Path],
+        sessions_dir: str | Path | None = None,
+        *,
+        progress: Progress | None = None,
+        previous=None,
+    ) -> MissionResult:
         """Fuse ``inputs`` (sessions, or sensor inputs mapped into ``sessions_dir``).
 
         ``previous``: a :class:`MissionResult`-like state (agents, graph, global map) to extend
@@ -166,9 +191,20 @@ class MissionPipeline(AgentPipeline):
         graph, sol = self._optimise(agents, edges, previous)
         local = self._render(agents, sol)
         gmap, sent = self._exchange(agents, local, sol, previous)
-        return MissionResult(agents, matchings, edges, n_reg, graph, sol, gmap,
-                             {a.agent: sol.T_global_origin[a.agent] for a in agents},
-                             list(sol.unanchored), sent, dict(self.mtimer), local)
+        return MissionResult(
+            agents,
+            matchings,
+            edges,
+            n_reg,
+            graph,
+            sol,
+            gmap,
+            {a.agent: sol.T_global_origin[a.agent] for a in agents},
+            list(sol.unanchored),
+            sent,
+            dict(self.mtimer),
+            local,
+        )
 
     # ----------------------------------------------------------------- agents
     def _sessions(self, inputs, sessions_dir) -> list[AgentMap]:
@@ -187,8 +223,9 @@ class MissionPipeline(AgentPipeline):
     def _map_agent(self, path: Path, sessions_dir):
         """Run the inherited single-agent steps on a sensor input: (session, AgentResult)."""
         if sessions_dir is None:
-            raise InputError("not a session folder (and no folder to map sensor input into)",
-                             path=path)
+            raise InputError(
+                "not a session folder (and no folder to map sensor input into)", path=path
+            )
         from mapweave.pipeline import _agent_name
 
         name = _agent_name(path)
@@ -210,12 +247,18 @@ class MissionPipeline(AgentPipeline):
         sets = {a.labelset for a in agents}
         if len(sets) > 1:
             detail = ", ".join(f"{a.agent}: {a.labelset}" for a in agents)
-            raise InputError(f"sessions use different label sets ({detail}); fuse maps of one "
-                             "label set", path=agents[-1].session.path, field="labelset")
+            raise InputError(
+                f"sessions use different label sets ({detail}); fuse maps of one label set",
+                path=agents[-1].session.path,
+                field="labelset",
+            )
         ncls = {a.submaps().num_classes for a in agents}
         if len(ncls) > 1:
-            raise InputError(f"sessions' maps have different class counts {sorted(ncls)}",
-                             path=agents[-1].session.path, field="submaps")
+            raise InputError(
+                f"sessions' maps have different class counts {sorted(ncls)}",
+                path=agents[-1].session.path,
+                field="submaps",
+            )
 
     # ----------------------------------------------------------------- matching
     def _match(self, agents: list[AgentMap], n_old: int) -> list[PairMatching]:
@@ -225,8 +268,7 @@ class MissionPipeline(AgentPipeline):
         out = []
         for j in range(max(1, n_old), len(agents)):
             for i in range(j):
-                out.append(self._match_pair(agents[i], agents[j], desc[i], desc[j], lms[i],
-                                            lms[j]))
+                out.append(self._match_pair(agents[i], agents[j], desc[i], desc[j], lms[i], lms[j]))
         self.mtimer["matching"] = time.perf_counter() - t0
         return out
 
@@ -255,24 +297,36 @@ class MissionPipeline(AgentPipeline):
 
         t0 = time.perf_counter()
         m = self.cfg.mission  # inter-agent acceptance (single scans overlap less than loops)
-        reg = KeyframeRegistration.from_config(self.cfg.fusion.model_copy(update={
-            "min_feature_inliers": m.min_feature_inliers, "min_fitness": m.min_fitness}))
+        reg = KeyframeRegistration.from_config(
+            self.cfg.fusion.model_copy(
+                update={"min_feature_inliers": m.min_feature_inliers, "min_fitness": m.min_fitness}
+            )
+        )
         by = {a.agent: a for a in agents}
-        lm_cache = {a.agent: keyframe_landmarks(a, self.cfg.mission.landmark_range_m)
-                    for a in agents}
+        lm_cache = {
+            a.agent: keyframe_landmarks(a, self.cfg.mission.landmark_range_m) for a in agents
+        }
         total = sum(len(m.pairs) for m in matchings)
         edges, done = [], 0
         for m in matchings:
             A, B = by[m.a], by[m.b]
             for i, j in m.pairs:
-                res = reg.register(B.cloud(int(j))[0], A.cloud(int(i))[0],
-                                   lm_cache[m.b][j], lm_cache[m.a][i])
+                res = reg.register(
+                    B.cloud(int(j))[0], A.cloud(int(i))[0], lm_cache[m.b][j], lm_cache[m.a][i]
+                )
                 done += 1
                 self._progress("register", done, total)
                 if res.accepted:
-                    edges.append({"a": [m.a, int(i)], "b": [m.b, int(j)],
-                                  "T_a_b": res.T_tgt_src, "fitness": float(res.fitness),
-                                  "rmse": float(res.inlier_rmse), "method": res.method})
+                    edges.append(
+                        {
+                            "a": [m.a, int(i)],
+                            "b": [m.b, int(j)],
+                            "T_a_b": res.T_tgt_src,
+                            "fitness": float(res.fitness),
+                            "rmse": float(res.inlier_rmse),
+                            "method": res.method,
+                        }
+                    )
         self.mtimer["registration"] = time.perf_counter() - t0
         log.info("mission: %d of %d registrations accepted", len(edges), total)
         return edges, total
@@ -282,19 +336,24 @@ class MissionPipeline(AgentPipeline):
         from mapweave.graph.pose_graph import EdgeKind, MultiAgentPoseGraph, PoseEdge
 
         t0 = time.perf_counter()
-        graph = previous.graph if previous is not None else MultiAgentPoseGraph.from_config(
-            self.cfg.graph)
+        graph = (
+            previous.graph
+            if previous is not None
+            else MultiAgentPoseGraph.from_config(self.cfg.graph)
+        )
         for a in agents:
             if a.agent not in graph.agents:
                 graph.add_agent(a.agent, a.poses)
         for e in edges:
-            graph.add_edge(PoseEdge(tuple(e["a"]), tuple(e["b"]), e["T_a_b"],
-                                    EdgeKind.INTER_AGENT))
+            graph.add_edge(PoseEdge(tuple(e["a"]), tuple(e["b"]), e["T_a_b"], EdgeKind.INTER_AGENT))
         sol = graph.optimize()
         self.mtimer["pose_graph"] = time.perf_counter() - t0
         if sol.unanchored:
-            log.warning("mission: agents %s could not be anchored to %s (not fused)",
-                        sol.unanchored, agents[0].agent)
+            log.warning(
+                "mission: agents %s could not be anchored to %s (not fused)",
+                sol.unanchored,
+                agents[0].agent,
+            )
         return graph, sol
 
     # ----------------------------------------------------------------- maps
@@ -312,8 +371,9 @@ class MissionPipeline(AgentPipeline):
             poses = {k: inv(T_go) @ sol.poses[(a.agent, k)] for k in range(len(a.poses))}
             r = a.submaps().render(poses)
             snap = EMVoxelFusion(voxel=a.submaps().voxel_size)
-            out[a.agent] = snap.to_lattice(VoxelMapArrays(r.points, r.occupancy,
-                                                          r.probabilities), np.eye(4))
+            out[a.agent] = snap.to_lattice(
+                VoxelMapArrays(r.points, r.occupancy, r.probabilities), np.eye(4)
+            )
         self.mtimer["render"] = time.perf_counter() - t0
         return out
 
@@ -326,16 +386,26 @@ class MissionPipeline(AgentPipeline):
 
         t0 = time.perf_counter()
         vs = agents[0].submaps().voxel_size
-        gmap = previous.global_map if previous is not None else GlobalMap(
-            EMVoxelFusion.from_config(self.cfg.fusion, voxel=vs))
+        gmap = (
+            previous.global_map
+            if previous is not None
+            else GlobalMap(EMVoxelFusion.from_config(self.cfg.fusion, voxel=vs))
+        )
         outbox = []
         for a in agents:
             if a.agent in sol.unanchored or a.agent in gmap.messages:
                 continue
             lms = LandmarkSet.from_landmarks(a.session.landmarks())
-            msg = MapMessage(a.agent, 0, vs, local[a.agent], lms if len(lms) else None,
-                             np.array([lm.observations for lm in a.session.landmarks()], float)
-                             if len(lms) else None)
+            msg = MapMessage(
+                a.agent,
+                0,
+                vs,
+                local[a.agent],
+                lms if len(lms) else None,
+                np.array([lm.observations for lm in a.session.landmarks()], float)
+                if len(lms)
+                else None,
+            )
             outbox.append((a.agent, encode_message(msg, self.cfg.fusion.top_k_classes)))
         sent: dict[str, int] = {}
         for agent, data in outbox:
@@ -355,8 +425,9 @@ def _agent_of(data: bytes) -> str:
 
 
 # --------------------------------------------------------------------- descriptors
-def place_descriptors(a: AgentMap, rings: int = 20, sectors: int = 60,
-                      max_range: float = 40.0) -> np.ndarray:
+def place_descriptors(
+    a: AgentMap, rings: int = 20, sectors: int = 60, max_range: float = 40.0
+) -> np.ndarray:
     """(K, rings + C) unit rows: ring key of the max height per (ring, sector) cell averaged
     over sectors (yaw-invariant), then the class histogram of the keyframe's submap."""
     sc = a.submaps()
@@ -366,8 +437,9 @@ def place_descriptors(a: AgentMap, rings: int = 20, sectors: int = 60,
         r = np.hypot(p[:, 0], p[:, 1])
         ok = r < max_range
         ri = np.minimum((r[ok] / max_range * rings).astype(int), rings - 1)
-        si = ((np.arctan2(p[ok, 1], p[ok, 0]) + np.pi) / (2 * np.pi) * sectors).astype(int) \
-            % sectors
+        si = ((np.arctan2(p[ok, 1], p[ok, 0]) + np.pi) / (2 * np.pi) * sectors).astype(
+            int
+        ) % sectors
         h = np.full(rings * sectors, 0.0)
         np.maximum.at(h, ri * sectors + si, np.clip(p[ok, 2] + 5.0, 0, None))
         ring = h.reshape(rings, sectors).mean(axis=1)
@@ -393,10 +465,18 @@ def keyframe_landmarks(a: AgentMap, radius: float) -> list:
     full = LandmarkSet.from_landmarks(lms)
     out = []
     for T in a.poses:
-        near = np.linalg.norm(full.positions - T[:3, 3], axis=1) < radius if len(full) else \
-            np.zeros(0, bool)
-        out.append(LandmarkSet(transform_points(inv(T), full.positions[near]),
-                               full.descriptors[near], full.classes[near]))
+        near = (
+            np.linalg.norm(full.positions - T[:3, 3], axis=1) < radius
+            if len(full)
+            else np.zeros(0, bool)
+        )
+        out.append(
+            LandmarkSet(
+                transform_points(inv(T), full.positions[near]),
+                full.descriptors[near],
+                full.classes[near],
+            )
+        )
     return out
 
 

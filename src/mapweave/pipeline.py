@@ -86,10 +86,17 @@ class AgentPipeline:
     ``perception`` None = on when the input has a calibrated camera; ``every_frame`` integrates
     every scan into the submaps (default: keyframe scans only)."""
 
-    def __init__(self, cfg: MapweaveConfig | None = None, *, agent: str | None = None,
-                 mapping: bool = True, perception: bool | None = None,
-                 every_frame: bool = False, max_frames: int | None = None,
-                 reader_options: dict | None = None) -> None:
+    def __init__(
+        self,
+        cfg: MapweaveConfig | None = None,
+        *,
+        agent: str | None = None,
+        mapping: bool = True,
+        perception: bool | None = None,
+        every_frame: bool = False,
+        max_frames: int | None = None,
+        reader_options: dict | None = None,
+    ) -> None:
         self.cfg = cfg or MapweaveConfig()
         self.agent = agent
         self.mapping = mapping
@@ -106,13 +113,20 @@ class AgentPipeline:
         return cls(cfg, **kwargs)
 
     # ----------------------------------------------------------------- the steps
-    def run(self, input_path: str | Path, out: str | Path | None = None, *,
-            progress: Progress | None = None, overwrite: bool = False) -> AgentResult:
+    def run(
+        self,
+        input_path: str | Path,
+        out: str | Path | None = None,
+        *,
+        progress: Progress | None = None,
+        overwrite: bool = False,
+    ) -> AgentResult:
         """Process ``input_path``; write a session folder to ``out`` when given."""
         t_start = time.perf_counter()
         if out is not None and Path(out).exists() and not overwrite:  # fail before any work
-            raise InputError("output folder already exists (use --overwrite to replace it)",
-                             path=out)
+            raise InputError(
+                "output folder already exists (use --overwrite to replace it)", path=out
+            )
         self._open(input_path)
         try:
             self._build_stages()
@@ -209,8 +223,10 @@ class AgentPipeline:
         if self.cfg.mapping.segmentation.source == "labels":
             self.label_images = _label_images(self.input_path)
             if self.label_images is None:
-                self._note("segmentation source 'labels' needs label images (the simulator's "
-                           "label_images.npz beside the bag); none found: occupancy only")
+                self._note(
+                    "segmentation source 'labels' needs label images (the simulator's "
+                    "label_images.npz beside the bag); none found: occupancy only"
+                )
                 return None
             self.labelset = self.label_images.labelset
         return source, SemanticProjector.from_config(self.cfg)
@@ -219,8 +235,7 @@ class AgentPipeline:
         if self.perception is False or not self._has_camera_stream():
             return False
         if self.camera is None:
-            self._note("camera frames without calibration (CameraInfo + T_cam_lidar): "
-                       "no landmarks")
+            self._note("camera frames without calibration (CameraInfo + T_cam_lidar): no landmarks")
             return False
         self.landmark_stage = _LandmarkStage(self.cfg.landmarks)
         return True
@@ -241,8 +256,11 @@ class AgentPipeline:
 
     def _messages(self) -> Iterator:
         wanted = ("lidar", "imu") + (("camera",) if self.mapping or self._perceive else ())
-        stream = (self.reader.messages(wanted) if hasattr(self.reader, "topics_of")
-                  else self.reader.messages())  # a bag reads only the topics needed
+        stream = (
+            self.reader.messages(wanted)
+            if hasattr(self.reader, "topics_of")
+            else self.reader.messages()
+        )  # a bag reads only the topics needed
         for msg in stream:
             if isinstance(msg, Scan):
                 msg.labels = msg.instances = None  # never let ground truth into the pipeline
@@ -260,9 +278,13 @@ class AgentPipeline:
         if not self.selector.is_keyframe(frame.stamp, frame.T_world_lidar):
             return False
         i = len(self.odom.diagnostics) - 1
-        kf = Keyframe(index=len(self.keyframes), stamp=frame.stamp,
-                      T_world_lidar=frame.T_world_lidar.copy(), scan=frame.scan,
-                      image=synced.image)
+        kf = Keyframe(
+            index=len(self.keyframes),
+            stamp=frame.stamp,
+            T_world_lidar=frame.T_world_lidar.copy(),
+            scan=frame.scan,
+            image=synced.image,
+        )
         self.keyframes.append(kf)
         self.keyframe_frames.append(i)
         if self.submaps is not None:
@@ -278,8 +300,9 @@ class AgentPipeline:
             self._note("camera frame without calibration: mapped without labels", once=True)
             return None, None
         if synced.image.labels is None and self.label_images is not None:
-            self._note(f"no label image for the camera frame at {synced.image.stamp:.3f}",
-                       once=True)
+            self._note(
+                f"no label image for the camera frame at {synced.image.stamp:.3f}", once=True
+            )
             return None, None
         t0 = time.perf_counter()
         source, projector = self.segmentation
@@ -304,8 +327,9 @@ class AgentPipeline:
             return
         t0 = time.perf_counter()
         probs, mask = semantics
-        self.submaps.integrate(self.keyframes[-1].index, frame.scan.points,
-                               frame.T_world_lidar, probs, mask)
+        self.submaps.integrate(
+            self.keyframes[-1].index, frame.scan.points, frame.T_world_lidar, probs, mask
+        )
         self.integrated += 1
         self.labelled += 0 if mask is None else int(mask.sum())
         self.timer.add("mapping", t0)
@@ -317,8 +341,11 @@ class AgentPipeline:
         kf = self.keyframes[-1]
         cam = synced.image.camera or self.camera
         pts = _points_at_camera(frame.scan.points, self._relative_pose(frame, synced.image.stamp))
-        kf.landmarks.extend(self.landmark_stage.detect(
-            frame.scan.points, pts, synced.image, cam, kf.index, frame.T_world_lidar))
+        kf.landmarks.extend(
+            self.landmark_stage.detect(
+                frame.scan.points, pts, synced.image, cam, kf.index, frame.T_world_lidar
+            )
+        )
         self.timer.add("landmarks", t0)
 
     # ----------------------------------------------------------------- results
@@ -334,13 +361,24 @@ class AgentPipeline:
             raise InputError("no scans in the input", path=self.input_path)
         lms = self.landmark_stage.merged() if self._perceive else []
         return AgentResult(
-            agent=self.agent or _agent_name(self.input_path), input_path=self.input_path,
-            kind=self.kind, trajectory=res.trajectory, keyframes=self.keyframes,
-            keyframe_frames=self.keyframe_frames, submaps=self.submaps, landmarks=lms,
-            diagnostics=res.diagnostics, timings=dict(self.timer), notes=self.notes,
-            ground_truth=self.ground_truth, labelset=getattr(self, "labelset", None),
-            image_topic=_image_topic(self.reader), integrated_frames=self.integrated,
-            labelled_points=self.labelled, wall_s=wall_s)
+            agent=self.agent or _agent_name(self.input_path),
+            input_path=self.input_path,
+            kind=self.kind,
+            trajectory=res.trajectory,
+            keyframes=self.keyframes,
+            keyframe_frames=self.keyframe_frames,
+            submaps=self.submaps,
+            landmarks=lms,
+            diagnostics=res.diagnostics,
+            timings=dict(self.timer),
+            notes=self.notes,
+            ground_truth=self.ground_truth,
+            labelset=getattr(self, "labelset", None),
+            image_topic=_image_topic(self.reader),
+            integrated_frames=self.integrated,
+            labelled_points=self.labelled,
+            wall_s=wall_s,
+        )
 
     def _evaluate(self, result: AgentResult) -> None:
         if result.ground_truth is None or len(result.trajectory) < 3:
@@ -440,8 +478,15 @@ class _LandmarkStage:
         self.merger = LandmarkMerger.from_config(cfg)
         self.sightings = 0
 
-    def detect(self, points, points_cam_time, frame: CameraFrame, camera, keyframe: int,
-               T_world_lidar: np.ndarray) -> list[Landmark]:
+    def detect(
+        self,
+        points,
+        points_cam_time,
+        frame: CameraFrame,
+        camera,
+        keyframe: int,
+        T_world_lidar: np.ndarray,
+    ) -> list[Landmark]:
         """Landmarks of one keyframe image, positioned with the scan (world frame)."""
         from mapweave.perception.projection import project_to_image
 
@@ -451,9 +496,17 @@ class _LandmarkStage:
         if not texts and not dets:
             return []
         uv, _, ok = project_to_image(points_cam_time, camera)
-        found = self.builder.build(points, uv, ok, texts=texts, detections=dets,
-                                   stamp=frame.stamp, keyframe=keyframe,
-                                   T_world_lidar=T_world_lidar, frame_id="map")
+        found = self.builder.build(
+            points,
+            uv,
+            ok,
+            texts=texts,
+            detections=dets,
+            stamp=frame.stamp,
+            keyframe=keyframe,
+            T_world_lidar=T_world_lidar,
+            frame_id="map",
+        )
         self.sightings += len(found)
         self.merger.add_all(found)
         return found
@@ -468,8 +521,17 @@ def _detectors(d) -> list:
 
     out = []
     if d.model:
-        out.append(make_detector(d.model, d.classes, min_score=d.min_score, nms_iou=d.nms_iou,
-                                 layout=d.layout, input_size=d.input_size, threads=d.threads))
+        out.append(
+            make_detector(
+                d.model,
+                d.classes,
+                min_score=d.min_score,
+                nms_iou=d.nms_iou,
+                layout=d.layout,
+                input_size=d.input_size,
+                threads=d.threads,
+            )
+        )
     if d.fiducials:
         out.append(FiducialDetector.from_config(d))
     return out

@@ -78,23 +78,39 @@ def write_session(path: str | Path, result, cfg, *, overwrite: bool = False) -> 
 
 def _keyframe_trajectory(result) -> Trajectory:
     kfs = result.keyframes
-    return Trajectory(np.array([k.stamp for k in kfs]),
-                      np.array([k.T_world_lidar for k in kfs]).reshape(-1, 4, 4))
+    return Trajectory(
+        np.array([k.stamp for k in kfs]), np.array([k.T_world_lidar for k in kfs]).reshape(-1, 4, 4)
+    )
 
 
 def _write_keyframe(folder: Path, result, kf) -> dict:
     name = f"keyframes/{kf.index:06d}.npz"
     scan = kf.scan
     inten = scan.intensity if scan.intensity is not None else np.zeros(len(scan), np.float32)
-    _save_npz(folder / name, points=scan.points, intensity=inten, T_world_lidar=kf.T_world_lidar,
-              stamp=np.array(kf.stamp))
+    _save_npz(
+        folder / name,
+        points=scan.points,
+        intensity=inten,
+        T_world_lidar=kf.T_world_lidar,
+        stamp=np.array(kf.stamp),
+    )
     image = None
     if kf.image is not None:
-        image = {"topic": result.image_topic, "stamp": float(kf.image.stamp),
-                 "source": str(result.input_path)}
-    entry = {"id": kf.index, "frame": int(result.keyframe_frames[kf.index]),
-             "stamp": float(kf.stamp), "cloud": name, "points": len(scan), "image": image,
-             "landmarks": len(kf.landmarks), "anchor": np.asarray(kf.T_world_lidar).tolist()}
+        image = {
+            "topic": result.image_topic,
+            "stamp": float(kf.image.stamp),
+            "source": str(result.input_path),
+        }
+    entry = {
+        "id": kf.index,
+        "frame": int(result.keyframe_frames[kf.index]),
+        "stamp": float(kf.stamp),
+        "cloud": name,
+        "points": len(scan),
+        "image": image,
+        "landmarks": len(kf.landmarks),
+        "anchor": np.asarray(kf.T_world_lidar).tolist(),
+    }
     if result.submaps is not None and kf.index in result.submaps:
         entry["submap"] = f"submaps/{kf.index:06d}.npz"
     return entry
@@ -116,29 +132,56 @@ def _write_landmarks(folder: Path, result) -> None:
 
 
 def _diagnostics(result) -> dict:
-    keys = ("index", "stamp", "mode", "n_points", "n_far", "inliers", "iterations", "degenerate",
-            "trans_ratio", "rot_ratio", "imu_gap", "lost", "time_s", "notes")
-    return {"format": "mapweave.diagnostics", "format_version": FORMAT_VERSION,
-            "notes": list(result.notes),
-            "frames": [{k: getattr(d, k) for k in keys} for d in result.diagnostics]}
+    keys = (
+        "index",
+        "stamp",
+        "mode",
+        "n_points",
+        "n_far",
+        "inliers",
+        "iterations",
+        "degenerate",
+        "trans_ratio",
+        "rot_ratio",
+        "imu_gap",
+        "lost",
+        "time_s",
+        "notes",
+    )
+    return {
+        "format": "mapweave.diagnostics",
+        "format_version": FORMAT_VERSION,
+        "notes": list(result.notes),
+        "frames": [{k: getattr(d, k) for k in keys} for d in result.diagnostics],
+    }
 
 
 def _manifest(result, table: list[dict]) -> dict:
     return {
-        "format": FORMAT, "format_version": FORMAT_VERSION, "mapweave_version": _version(),
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "mapweave_version": _version(),
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
-        "agent": result.agent, "input": str(result.input_path), "kind": result.kind,
+        "agent": result.agent,
+        "input": str(result.input_path),
+        "kind": result.kind,
         "labelset": result.labelset,
-        "counts": {"frames": result.frames, "keyframes": len(result.keyframes),
-                   "submaps": 0 if result.submaps is None else len(result.submaps),
-                   "landmarks": len(result.landmarks),
-                   "integrated_frames": result.integrated_frames,
-                   "labelled_points": result.labelled_points,
-                   "degenerate_frames": len(result.degenerate_frames)},
-        "duration_s": result.duration, "wall_s": result.wall_s,
+        "counts": {
+            "frames": result.frames,
+            "keyframes": len(result.keyframes),
+            "submaps": 0 if result.submaps is None else len(result.submaps),
+            "landmarks": len(result.landmarks),
+            "integrated_frames": result.integrated_frames,
+            "labelled_points": result.labelled_points,
+            "degenerate_frames": len(result.degenerate_frames),
+        },
+        "duration_s": result.duration,
+        "wall_s": result.wall_s,
         "realtime_factor": result.realtime_factor,
         "timings": {k: float(v) for k, v in result.timings.items()},
-        "ate": result.ate, "notes": list(result.notes), "keyframes": table,
+        "ate": result.ate,
+        "notes": list(result.notes),
+        "keyframes": table,
     }
 
 
@@ -150,20 +193,33 @@ def write_run_files(folder: Path, result) -> None:
     write_tum(agent / "trajectory.tum", result.trajectory)
     if result.ground_truth is not None:
         write_tum(agent / "gt.tum", result.ground_truth)
-    summary = {"format_version": 1, "name": result.agent,
-               "created": datetime.now(UTC).isoformat(timespec="seconds"),
-               "labelset": result.labelset,
-               "stages": [{"name": k, "agent": result.agent, "seconds": float(v)}
-                          for k, v in result.timings.items()],
-               "metrics": {"run": {"frames": result.frames, "keyframes": len(result.keyframes),
-                                   "realtime_factor": round(result.realtime_factor, 3),
-                                   "degenerate_frames": len(result.degenerate_frames)}}}
+    summary = {
+        "format_version": 1,
+        "name": result.agent,
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+        "labelset": result.labelset,
+        "stages": [
+            {"name": k, "agent": result.agent, "seconds": float(v)}
+            for k, v in result.timings.items()
+        ],
+        "metrics": {
+            "run": {
+                "frames": result.frames,
+                "keyframes": len(result.keyframes),
+                "realtime_factor": round(result.realtime_factor, 3),
+                "degenerate_frames": len(result.degenerate_frames),
+            }
+        },
+    }
     if result.ate:
         summary["metrics"]["ate"] = result.ate
     if result.submaps is not None and len(result.submaps):
         rendered = result.submaps.render()
-        _save_npz(folder / "map.npz", points=rendered.points.astype(np.float32),
-                  label=rendered.labels.astype(np.int32))
+        _save_npz(
+            folder / "map.npz",
+            points=rendered.points.astype(np.float32),
+            label=rendered.labels.astype(np.int32),
+        )
     atomic_write_text(folder / "summary.json", json.dumps(summary, indent=2))
 
 
@@ -184,8 +240,11 @@ class Session:
         manifest = read_manifest(path)
         traj = read_tum(path / "trajectory.tum")
         kf = path / "keyframes.tum"
-        kf_traj = (read_tum(kf) if kf.is_file() and kf.stat().st_size
-                   else Trajectory(np.zeros(0), np.zeros((0, 4, 4))))
+        kf_traj = (
+            read_tum(kf)
+            if kf.is_file() and kf.stat().st_size
+            else Trajectory(np.zeros(0), np.zeros((0, 4, 4)))
+        )
         return cls(path, manifest, traj, kf_traj)
 
     @property
@@ -219,8 +278,9 @@ class Session:
                 continue
             m = load_map(self.path / k["submap"])
             if sc is None:
-                sc = SubmapCollection(voxel_size=m.voxel_size, num_classes=m.num_classes,
-                                      **m.params)
+                sc = SubmapCollection(
+                    voxel_size=m.voxel_size, num_classes=m.num_classes, **m.params
+                )
             sc.anchors[int(k["id"])] = np.asarray(k["anchor"], float)
             sc.submaps[int(k["id"])] = m
         if sc is None:
@@ -248,12 +308,16 @@ def read_manifest(path: Path) -> dict:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise InputError(f"corrupt manifest ({e})", path=f) from None
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
-        raise InputError(f"not a mapweave session manifest (format {FORMAT!r} expected)",
-                         path=f, field="format")
+        raise InputError(
+            f"not a mapweave session manifest (format {FORMAT!r} expected)", path=f, field="format"
+        )
     if doc.get("format_version") != FORMAT_VERSION:
-        raise InputError(f"session format_version {doc.get('format_version')!r} is not "
-                         f"supported (this mapweave reads {FORMAT_VERSION})", path=f,
-                         field="format_version")
+        raise InputError(
+            f"session format_version {doc.get('format_version')!r} is not "
+            f"supported (this mapweave reads {FORMAT_VERSION})",
+            path=f,
+            field="format_version",
+        )
     for key in ("agent", "keyframes", "counts"):
         if key not in doc:
             raise InputError(f"manifest lacks {key!r}", path=f, field=key)

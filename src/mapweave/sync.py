@@ -94,9 +94,13 @@ class Synchronizer:
     def from_config(cls, cfg) -> Synchronizer:
         """From a ``SyncConfig`` section (or a whole ``MapweaveConfig``)."""
         s = getattr(cfg, "sync", cfg)
-        return cls(camera_tolerance=s.camera_tolerance, imu_wait=s.imu_wait,
-                   max_imu_gap=s.max_imu_gap, max_scan_gap=s.max_scan_gap,
-                   expect_imu=s.expect_imu)
+        return cls(
+            camera_tolerance=s.camera_tolerance,
+            imu_wait=s.imu_wait,
+            max_imu_gap=s.max_imu_gap,
+            max_scan_gap=s.max_scan_gap,
+            expect_imu=s.expect_imu,
+        )
 
     def run(self, messages: Iterable[object]) -> Iterator[SyncedScan]:
         """Every SyncedScan of a time-ordered message stream, flushing at its end."""
@@ -166,12 +170,17 @@ class Synchronizer:
                 log.warning("sync: no IMU samples seen yet; odometry will run LiDAR-only")
             return self.expect_imu
         lo = start if self._last_end is None else self._last_end
-        times = np.concatenate([[lo], imu.stamps[imu.stamps >= lo], [end]]) if len(imu) else \
-            np.array([lo, end])
+        times = (
+            np.concatenate([[lo], imu.stamps[imu.stamps >= lo], [end]])
+            if len(imu)
+            else np.array([lo, end])
+        )
         holes = np.diff(np.sort(times))
         if len(imu) == 0 or holes.max(initial=0.0) > self.max_imu_gap:
-            msg = (f"IMU gap of {holes.max(initial=0.0):.3f} s in [{lo:.3f}, {end:.3f}] "
-                   f"({len(imu)} samples)")
+            msg = (
+                f"IMU gap of {holes.max(initial=0.0):.3f} s in [{lo:.3f}, {end:.3f}] "
+                f"({len(imu)} samples)"
+            )
             log.warning("sync: %s", msg)
             out.notes.append(msg)
             return True
@@ -193,8 +202,9 @@ class KeyframeSelector:
     """Keyframe when the pose moved ``distance`` m, turned ``rotation`` rad or ``interval`` s
     passed since the last keyframe (any threshold <= 0 is disabled). The first pose is one."""
 
-    def __init__(self, *, distance: float = 5.0, rotation: float = np.deg2rad(30.0),
-                 interval: float = 0.0) -> None:
+    def __init__(
+        self, *, distance: float = 5.0, rotation: float = np.deg2rad(30.0), interval: float = 0.0
+    ) -> None:
         self.distance = distance
         self.rotation = rotation
         self.interval = interval
@@ -204,8 +214,11 @@ class KeyframeSelector:
     @classmethod
     def from_config(cls, cfg) -> KeyframeSelector:
         s = getattr(cfg, "sync", cfg)
-        return cls(distance=s.keyframe_distance, rotation=np.deg2rad(s.keyframe_rotation_deg),
-                   interval=s.keyframe_interval)
+        return cls(
+            distance=s.keyframe_distance,
+            rotation=np.deg2rad(s.keyframe_rotation_deg),
+            interval=s.keyframe_interval,
+        )
 
     def is_keyframe(self, stamp: float, T_world_lidar: np.ndarray) -> bool:
         """Decide for one pose; when true, it becomes the new reference."""
@@ -217,11 +230,19 @@ class KeyframeSelector:
 
     def _exceeds(self, stamp: float, T: np.ndarray) -> bool:
         dt, dr = pose_distance(self._last_pose, T)
-        return ((self.distance > 0 and dt >= self.distance)
-                or (self.rotation > 0 and dr >= self.rotation)
-                or (self.interval > 0 and stamp - self._last_stamp >= self.interval))
+        return (
+            (self.distance > 0 and dt >= self.distance)
+            or (self.rotation > 0 and dr >= self.rotation)
+            or (self.interval > 0 and stamp - self._last_stamp >= self.interval)
+        )
 
     def select(self, stamps: np.ndarray, poses: np.ndarray) -> np.ndarray:
         """Indices of the keyframes of a whole trajectory."""
-        return np.array([i for i, (t, T) in enumerate(zip(stamps, poses, strict=True))
-                         if self.is_keyframe(float(t), T)], dtype=int)
+        return np.array(
+            [
+                i
+                for i, (t, T) in enumerate(zip(stamps, poses, strict=True))
+                if self.is_keyframe(float(t), T)
+            ],
+            dtype=int,
+        )

@@ -150,7 +150,7 @@ class CameraModel:
 
 @dataclass
 class CameraFrame:
-    """One image. ``image`` is HxWx3 uint8 RGB (or HxW mono); ``labels`` a ground-truth label image."""
+    """One image: ``image`` HxWx3 uint8 RGB (or HxW mono); ``labels`` a ground-truth label image."""
 
     stamp: float
     image: np.ndarray
@@ -196,8 +196,9 @@ class Trajectory:
         return interpolate_poses(self.stamps, self.poses, t)
 
     def transformed(self, T_new_world: np.ndarray) -> Trajectory:
-        return Trajectory(self.stamps.copy(), T_new_world @ self.poses, self.frame_id,
-                          self.child_frame_id)
+        return Trajectory(
+            self.stamps.copy(), T_new_world @ self.poses, self.frame_id, self.child_frame_id
+        )
 
 
 @dataclass

@@ -27,9 +27,11 @@ ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts" / "ui"
 
 pytestmark = [
     pytest.mark.slow,
-    pytest.mark.skipif(not (Path(CHROMIUM).exists() and Path(DRIVER).exists()),
-                       reason="chromium / chromedriver not installed "
-                              "(scripts/install-test-deps.sh or apt-get install chromium-driver)"),
+    pytest.mark.skipif(
+        not (Path(CHROMIUM).exists() and Path(DRIVER).exists()),
+        reason="chromium / chromedriver not installed "
+        "(scripts/install-test-deps.sh or apt-get install chromium-driver)",
+    ),
 ]
 
 
@@ -56,10 +58,20 @@ def browser(tmp_path):
 
     opts = webdriver.ChromeOptions()
     opts.binary_location = CHROMIUM
-    for a in ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-              "--disable-background-networking", "--disable-component-update", "--disable-sync",
-              "--window-size=1400,900", f"--user-data-dir={tmp_path / 'chrome'}",
-              "--enable-unsafe-swiftshader", "--use-angle=swiftshader"):
+    for a in (
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--window-size=1400,900",
+        f"--user-data-dir={tmp_path / 'chrome'}",
+        "--enable-unsafe-swiftshader",
+        "--use-angle=swiftshader",
+    ):
         opts.add_argument(a)
     drv = webdriver.Chrome(service=Service(DRIVER), options=opts)
     yield drv
@@ -77,8 +89,15 @@ def _shot(drv, name: str) -> Path:
 def _click_button(drv, label: str) -> None:
     from selenium.webdriver.common.by import By
 
-    btn = _wait(lambda: [b for b in drv.find_elements(By.TAG_NAME, "button")
-                         if b.text.strip() == label and b.is_displayed()], 20, label)[0]
+    btn = _wait(
+        lambda: [
+            b
+            for b in drv.find_elements(By.TAG_NAME, "button")
+            if b.text.strip() == label and b.is_displayed()
+        ],
+        20,
+        label,
+    )[0]
     drv.execute_script("arguments[0].scrollIntoView({block: 'center'});", btn)
     btn.click()
 
@@ -88,8 +107,7 @@ def test_browser_loop_closure_and_labelling(tmp_path, browser):
     from mapweave.ui.app import serve
 
     truth = ui_world.write_session(tmp_path / "session", n=40)
-    server, app = serve(tmp_path / "session", port=_free_port(),
-                        export_dir=tmp_path / "export")
+    server, app = serve(tmp_path / "session", port=_free_port(), export_dir=tmp_path / "export")
     try:
         drv = browser
         drv.get(f"http://127.0.0.1:{server.get_port()}")
@@ -162,8 +180,9 @@ def _drag_box(drv, lo, hi) -> None:
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.by import By
 
-    canvas = max(drv.find_elements(By.TAG_NAME, "canvas"),
-                 key=lambda c: c.size["width"] * c.size["height"])
+    canvas = max(
+        drv.find_elements(By.TAG_NAME, "canvas"), key=lambda c: c.size["width"] * c.size["height"]
+    )
     w, h = canvas.size["width"], canvas.size["height"]
 
     def off(u, v):
@@ -173,8 +192,9 @@ def _drag_box(drv, lo, hi) -> None:
     a.move_to_element_with_offset(canvas, *off(*lo)).click_and_hold()
     for k in range(1, 6):
         t = k / 5
-        a.move_to_element_with_offset(canvas, *off(lo[0] + t * (hi[0] - lo[0]),
-                                                   lo[1] + t * (hi[1] - lo[1])))
+        a.move_to_element_with_offset(
+            canvas, *off(lo[0] + t * (hi[0] - lo[0]), lo[1] + t * (hi[1] - lo[1]))
+        )
     a.release().perform()
 
 
@@ -182,8 +202,10 @@ def _click_canvas(drv, uv) -> None:
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.by import By
 
-    canvas = max(drv.find_elements(By.TAG_NAME, "canvas"),
-                 key=lambda c: c.size["width"] * c.size["height"])
+    canvas = max(
+        drv.find_elements(By.TAG_NAME, "canvas"), key=lambda c: c.size["width"] * c.size["height"]
+    )
     w, h = canvas.size["width"], canvas.size["height"]
     ActionChains(drv).move_to_element_with_offset(
-        canvas, int((uv[0] - 0.5) * w), int((uv[1] - 0.5) * h)).click().perform()
+        canvas, int((uv[0] - 0.5) * w), int((uv[1] - 0.5) * h)
+    ).click().perform()

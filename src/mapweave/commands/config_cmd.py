@@ -10,7 +10,7 @@ def register(app: typer.Typer) -> None:
 
     @config_app.command("dump")
     def dump() -> None:
-        """Print the effective configuration (defaults + --config file + MAPWEAVE__* env) as YAML."""
+        """Print the effective configuration (defaults, --config file, MAPWEAVE__* env) as YAML."""
         from mapweave.cli import get_config
         from mapweave.config import dump_config
 

@@ -22,9 +22,11 @@ from typing import Annotated
 
 import typer
 
-QUICK_ROUTES = [[(0, 0, 0.2), (0, 0, 4), (14, 0, 5)],
-                [(12, -2, 0.2), (12, -2, 4), (0, -2, 5)],
-                [(6, 2, 0.2), (6, 2, 4), (-4, 2, 5)]]
+QUICK_ROUTES = [
+    [(0, 0, 0.2), (0, 0, 4), (14, 0, 5)],
+    [(12, -2, 0.2), (12, -2, 4), (0, -2, 5)],
+    [(6, 2, 0.2), (6, 2, 4), (-4, 2, 5)],
+]
 
 
 def register(app: typer.Typer) -> None:
@@ -33,8 +35,10 @@ def register(app: typer.Typer) -> None:
 
 def demo_command(
     quick: Annotated[bool, typer.Option("--quick", help="Short routes, 4 s per agent.")] = False,
-    out: Annotated[Path | None, typer.Option("--out", "-o", help="Run folder (default "
-                                             "./runs/demo-<timestamp>).")] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", "-o", help="Run folder (default ./runs/demo-<timestamp>)."),
+    ] = None,
     seed: Annotated[int, typer.Option(help="World and noise seed.")] = 0,
     agents: Annotated[int, typer.Option(help="Number of UAVs.")] = 3,
     duration: Annotated[float, typer.Option(help="Seconds per agent (default mission).")] = 40.0,
@@ -51,8 +55,7 @@ def demo_command(
     work = out.parent / f".{out.name}.work"
     mission = work / "mission"
     with progress_bar() as prog:
-        simulate(mission, quick=quick, seed=seed, agents=agents, duration=duration,
-                 progress=prog)
+        simulate(mission, quick=quick, seed=seed, agents=agents, duration=duration, progress=prog)
         bags = sorted(mission.glob("*/bag"))
         pipe = MissionPipeline(cfg)
         res = pipe.run_mission(bags, work / "sessions", progress=prog)
@@ -69,8 +72,9 @@ def demo_command(
     typer.echo(f"demo took {metrics['wall_s']:.1f} s")
 
 
-def simulate(folder: Path, *, quick: bool, seed: int, agents: int, duration: float,
-             progress=None) -> None:
+def simulate(
+    folder: Path, *, quick: bool, seed: int, agents: int, duration: float, progress=None
+) -> None:
     """The mission folder: the default scenario, or the quick routes (same layout)."""
     if folder.exists():
         import shutil
@@ -79,8 +83,9 @@ def simulate(folder: Path, *, quick: bool, seed: int, agents: int, duration: flo
     if not quick:
         from mapweave.sim.mission import MissionSpec, simulate_mission
 
-        spec = MissionSpec(agents=agents, seed=seed, duration=duration, camera_width=320,
-                           camera_height=240)
+        spec = MissionSpec(
+            agents=agents, seed=seed, duration=duration, camera_width=320, camera_height=240
+        )
 
         def prog(done, total):
             if progress:
@@ -91,8 +96,7 @@ def simulate(folder: Path, *, quick: bool, seed: int, agents: int, duration: flo
     simulate_routes(folder, QUICK_ROUTES[:agents], 4.0, seed, progress)
 
 
-def simulate_routes(folder: Path, routes, duration: float, seed: int = 0,
-                    progress=None) -> Path:
+def simulate_routes(folder: Path, routes, duration: float, seed: int = 0, progress=None) -> Path:
     """A mission folder (``mapweave simulate``'s layout) of custom routes in the urban canyon."""
     import json
 
@@ -105,23 +109,32 @@ def simulate_routes(folder: Path, routes, duration: float, seed: int = 0,
     from mapweave.sim.scenarios import build_scene
     from mapweave.sim.trajectory import SplineTrajectory
 
-    spec = MissionSpec(duration=duration, camera_width=320, camera_height=240,
-                       agents=len(routes), seed=seed)
+    spec = MissionSpec(
+        duration=duration, camera_width=320, camera_height=240, agents=len(routes), seed=seed
+    )
     scene = build_scene("urban-canyon", seed)
     names = [f"uav{i}" for i in range(len(routes))]
     for i, (name, wp) in enumerate(zip(names, routes, strict=True)):
         traj = SplineTrajectory.from_route(np.array(wp, float), 3.0, duration)
-        rec = AgentRecorder(scene.world, traj, sensors_for(scene, spec), seed=seed, index=i,
-                            t0=T0)
+        rec = AgentRecorder(scene.world, traj, sensors_for(scene, spec), seed=seed, index=i, t0=T0)
         with Ros2BagWriter(folder / name / "bag", storage="mcap") as bag:
             gt = rec.record(bag, None)
         rec.write_ground_truth(folder / name, gt)
         if progress:
             progress("simulate", i + 1, len(routes))
     _write_world_files(folder, scene)
-    atomic_write_text(folder / "mission.json", json.dumps(
-        {"format_version": 1, "kind": "mapweave-sim-mission", "scenario": "urban-canyon",
-         "seed": seed, "agents": [{"name": n, "bag": f"{n}/bag"} for n in names]}))
+    atomic_write_text(
+        folder / "mission.json",
+        json.dumps(
+            {
+                "format_version": 1,
+                "kind": "mapweave-sim-mission",
+                "scenario": "urban-canyon",
+                "seed": seed,
+                "agents": [{"name": n, "bag": f"{n}/bag"} for n in names],
+            }
+        ),
+    )
     return folder
 
 
@@ -137,7 +150,8 @@ def ground_truth_maps(res, mission: Path, label_samples: int = 20000) -> dict:
     world = build_scene(doc.get("scenario", "urban-canyon"), int(doc.get("seed", 0))).world
     gts = {a.agent: world_ground_truth(a) for a in res.agents}
     T_wg = gts[res.agents[0].agent].poses[0] @ __import__("numpy").linalg.inv(
-        res.T_global_origin[res.agents[0].agent])
+        res.T_global_origin[res.agents[0].agent]
+    )
     out = {"labels": _label_accuracy(res, world, T_wg, label_samples)}
     out["markers"] = _markers(res, mission, T_wg)
     return out
@@ -181,8 +195,11 @@ def _label_accuracy(res, world, T_wg, n_max: int) -> dict:
         qf = g.class_probs[idx]
         s = fusion_stats(qa.argmax(1), qa.max(1), qf.argmax(1), qf.max(1), gt)
         rows.append({"agent": a, **s.to_dict()})
-    return {"overlap_voxels": int((seen >= 2).sum()), "evaluated": int(valid.sum()),
-            "per_agent": rows}
+    return {
+        "overlap_voxels": int((seen >= 2).sum()),
+        "evaluated": int(valid.sum()),
+        "per_agent": rows,
+    }
 
 
 def nearest_surface_class(world, points):
@@ -195,10 +212,14 @@ def nearest_surface_class(world, points):
     kinds, params, classes = a["kinds"], a["params"], a["classes"]
     best = np.full(len(points), np.inf)
     cls = np.full(len(points), -1, np.int64)
-    fns = ((0, raycast._dist_box), (1, raycast._dist_cylinder), (2, raycast._dist_sphere),
-           (3, raycast._dist_quad))
+    fns = (
+        (0, raycast._dist_box),
+        (1, raycast._dist_cylinder),
+        (2, raycast._dist_sphere),
+        (3, raycast._dist_quad),
+    )
     for s in range(0, len(points), 1024):
-        p = points[s:s + 1024, None, :]
+        p = points[s : s + 1024, None, :]
         for kind, fn in fns:
             ids = np.flatnonzero(kinds == kind)
             if not len(ids):
@@ -206,9 +227,9 @@ def nearest_surface_class(world, points):
             d = fn(p, params[ids][None])
             j = d.argmin(axis=1)
             dj = d[np.arange(len(j)), j]
-            better = dj < best[s:s + 1024]
-            best[s:s + 1024][better] = dj[better]
-            cls[s:s + 1024][better] = classes[ids[j[better]]]
+            better = dj < best[s : s + 1024]
+            best[s : s + 1024][better] = dj[better]
+            cls[s : s + 1024][better] = classes[ids[j[better]]]
     return cls, best
 
 
@@ -231,22 +252,35 @@ def _markers(res, mission: Path, T_wg, threshold: float = 185.0) -> dict:
             pts.append(transform_points(T, p))
             inten.append(i)
     doc = json.loads((mission / "markers.json").read_text())
-    known = {m["name"]: transform_points(inv(T_wg), np.array([m["position"]]))[0]
-             for m in doc["markers"]}
-    det = detect_markers(np.concatenate(pts), np.concatenate(inten), threshold=threshold,
-                         cluster_radius=0.15, min_points=3)
+    known = {
+        m["name"]: transform_points(inv(T_wg), np.array([m["position"]]))[0] for m in doc["markers"]
+    }
+    det = detect_markers(
+        np.concatenate(pts),
+        np.concatenate(inten),
+        threshold=threshold,
+        cluster_radius=0.15,
+        min_points=3,
+    )
     try:
         mm = match_markers(det.centroids, known, max_distance=0.75)
     except MapweaveError as e:
         return {"error": str(e)}
     measured = dict(zip(mm.names, mm.positions, strict=True))
-    truth = {(p["a"], p["b"]): p["distance"] for p in doc["pair_distances"]
-             if p["a"] in measured and p["b"] in measured}
+    truth = {
+        (p["a"], p["b"]): p["distance"]
+        for p in doc["pair_distances"]
+        if p["a"] in measured and p["b"] in measured
+    }
     if not truth:
         return {"detected": len(det), "matched": len(mm.names)}
     rows = pair_errors(measured, truth)
-    return {"detected": len(det), "matched": len(mm.names), "summary": summarize(rows),
-            "pairs": [r.as_dict() for r in rows]}
+    return {
+        "detected": len(det),
+        "matched": len(mm.names),
+        "summary": summarize(rows),
+        "pairs": [r.as_dict() for r in rows],
+    }
 
 
 def _print_maps(metrics: dict) -> None:
@@ -255,12 +289,17 @@ def _print_maps(metrics: dict) -> None:
 
     lab = metrics.get("labels", {})
     t = Table(title=f"voxel labels on the overlap ({lab.get('evaluated', 0)} voxels evaluated)")
-    for c in ("agent", "accuracy local", "accuracy fused", "corrected", "strengthened",
-              "broken"):
+    for c in ("agent", "accuracy local", "accuracy fused", "corrected", "strengthened", "broken"):
         t.add_column(c)
     for r in lab.get("per_agent", []):
-        t.add_row(r["agent"], f"{r['accuracy_before']:.3f}", f"{r['accuracy_after']:.3f}",
-                  str(r["corrected"]), str(r["strengthened"]), str(r["broken"]))
+        t.add_row(
+            r["agent"],
+            f"{r['accuracy_before']:.3f}",
+            f"{r['accuracy_after']:.3f}",
+            str(r["corrected"]),
+            str(r["strengthened"]),
+            str(r["broken"]),
+        )
     Console().print(t)
     mk = metrics.get("markers", {})
     if "summary" in mk:

@@ -31,8 +31,12 @@ def fuse_command(
     sessions: Annotated[list[Path], typer.Argument(help="Session folders (mapweave map).")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Run folder to write.")],
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace DIR.")] = False,
-    update: Annotated[bool, typer.Option("--update", help="Add the sessions to the global map "
-                                         "already in DIR (incremental).")] = False,
+    update: Annotated[
+        bool,
+        typer.Option(
+            "--update", help="Add the sessions to the global map already in DIR (incremental)."
+        ),
+    ] = False,
 ) -> None:
     """Match, register, optimise and EM-fuse the sessions' maps into one global map."""
     from mapweave.cli import get_config
@@ -59,8 +63,12 @@ def progress_bar():
 
     @contextmanager
     def bar():
-        with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                      transient=True) as p:
+        with Progress(
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            transient=True,
+        ) as p:
             tasks: dict[str, int] = {}
 
             def prog(step, done, total):
@@ -107,15 +115,23 @@ def evaluate(res) -> dict:
     from mapweave.geometry import inv, pose_distance
     from mapweave.mission import world_ground_truth
 
-    out = {"matching": [m.as_dict() for m in res.matchings],
-           "registrations": {"tried": res.registrations, "accepted": len(res.edges),
-                             "outliers": len(res.solution.outlier_edges)},
-           "unanchored": res.unanchored, "global_map_voxels": len(res.global_map),
-           "global_map_version": res.global_map.version,
-           "exchange": exchange_summary(res.bytes_sent, {a.agent: a.raw_bytes for a in
-                                                         res.agents if a.raw_bytes})}
-    out["exchange"]["per_agent_ratio"] = {a.agent: res.bytes_sent.get(a.agent, 0) / a.raw_bytes
-                                          for a in res.agents if a.raw_bytes}
+    out = {
+        "matching": [m.as_dict() for m in res.matchings],
+        "registrations": {
+            "tried": res.registrations,
+            "accepted": len(res.edges),
+            "outliers": len(res.solution.outlier_edges),
+        },
+        "unanchored": res.unanchored,
+        "global_map_voxels": len(res.global_map),
+        "global_map_version": res.global_map.version,
+        "exchange": exchange_summary(
+            res.bytes_sent, {a.agent: a.raw_bytes for a in res.agents if a.raw_bytes}
+        ),
+    }
+    out["exchange"]["per_agent_ratio"] = {
+        a.agent: res.bytes_sent.get(a.agent, 0) / a.raw_bytes for a in res.agents if a.raw_bytes
+    }
     gts = {a.agent: world_ground_truth(a) for a in res.agents}
     if any(g is None for g in gts.values()):
         return out
@@ -133,9 +149,15 @@ def evaluate(res) -> dict:
         true_rel = inv(ref0) @ gts[a.agent].poses[0]
         est_rel = inv(res.T_global_origin[res.agents[0].agent]) @ res.T_global_origin[a.agent]
         dt, dr = pose_distance(est_rel, true_rel)
-        rows.append({"agent": a.agent, "odometry_ate_m": float(odo),
-                     "global_ate_m": float(np.sqrt(np.mean(err ** 2))),
-                     "relative_t_err_m": float(dt), "relative_r_err_deg": float(np.rad2deg(dr))})
+        rows.append(
+            {
+                "agent": a.agent,
+                "odometry_ate_m": float(odo),
+                "global_ate_m": float(np.sqrt(np.mean(err**2))),
+                "relative_t_err_m": float(dt),
+                "relative_r_err_deg": float(np.rad2deg(dr)),
+            }
+        )
     out["agents"] = rows
     return out
 
@@ -171,10 +193,18 @@ def _write_files(folder: Path, res, metrics: dict, name: str) -> None:
         labelled = v.class_probs.max(axis=1) > 1.0 / C + 1e-3
         label = np.where(labelled, v.labels, -1).astype(np.int32)
         rgb = _colours(labelset, label)
-        write_ply(folder / "map.ply", {"x": v.centers[:, 0].astype(np.float32),
-                                       "y": v.centers[:, 1].astype(np.float32),
-                                       "z": v.centers[:, 2].astype(np.float32), "label": label,
-                                       "red": rgb[:, 0], "green": rgb[:, 1], "blue": rgb[:, 2]})
+        write_ply(
+            folder / "map.ply",
+            {
+                "x": v.centers[:, 0].astype(np.float32),
+                "y": v.centers[:, 1].astype(np.float32),
+                "z": v.centers[:, 2].astype(np.float32),
+                "label": label,
+                "red": rgb[:, 0],
+                "green": rgb[:, 1],
+                "blue": rgb[:, 2],
+            },
+        )
     for a in res.agents:
         if a.agent in res.unanchored:
             continue
@@ -183,13 +213,23 @@ def _write_files(folder: Path, res, metrics: dict, name: str) -> None:
         if gt is not None:
             write_tum(folder / "agents" / a.agent / "gt.tum", gt)
     atomic_write_text(folder / "graph.json", json.dumps(res.graph.to_dict()))
-    atomic_write_text(folder / "mission.json", json.dumps(
-        {"format": FORMAT, "format_version": FORMAT_VERSION,
-         "sessions": [str(a.session.path.resolve()) for a in res.agents],
-         "order": gm.order, "unanchored": res.unanchored}, indent=2))
+    atomic_write_text(
+        folder / "mission.json",
+        json.dumps(
+            {
+                "format": FORMAT,
+                "format_version": FORMAT_VERSION,
+                "sessions": [str(a.session.path.resolve()) for a in res.agents],
+                "order": gm.order,
+                "unanchored": res.unanchored,
+            },
+            indent=2,
+        ),
+    )
     summary = new_summary(name, labelset)
-    summary["stages"] = [{"name": k, "agent": None, "seconds": float(s)}
-                         for k, s in res.timings.items()]
+    summary["stages"] = [
+        {"name": k, "agent": None, "seconds": float(s)} for k, s in res.timings.items()
+    ]
     summary["metrics"] = {"fusion": metrics}
     write_summary(folder, summary)
 
@@ -212,21 +252,38 @@ def print_table(res, metrics: dict) -> None:
     from rich.table import Table
 
     t = Table(title="fusion")
-    for c in ("agent", "odometry ATE (m)", "global ATE (m)", "rel. t err (m)",
-              "rel. r err (deg)", "bytes sent", "of raw"):
+    for c in (
+        "agent",
+        "odometry ATE (m)",
+        "global ATE (m)",
+        "rel. t err (m)",
+        "rel. r err (deg)",
+        "bytes sent",
+        "of raw",
+    ):
         t.add_column(c)
     ev = {r["agent"]: r for r in metrics.get("agents", [])}
     ratio = metrics["exchange"].get("per_agent_ratio", {})
     for a in res.agents:
         r = ev.get(a.agent, {})
-        t.add_row(a.agent + (" (unanchored)" if a.agent in res.unanchored else ""),
-                  *(f"{r[k]:.3f}" if k in r else "-" for k in (
-                      "odometry_ate_m", "global_ate_m", "relative_t_err_m",
-                      "relative_r_err_deg")),
-                  str(res.bytes_sent.get(a.agent, 0)),
-                  f"{100 * ratio[a.agent]:.2f} %" if a.agent in ratio else "-")
+        t.add_row(
+            a.agent + (" (unanchored)" if a.agent in res.unanchored else ""),
+            *(
+                f"{r[k]:.3f}" if k in r else "-"
+                for k in (
+                    "odometry_ate_m",
+                    "global_ate_m",
+                    "relative_t_err_m",
+                    "relative_r_err_deg",
+                )
+            ),
+            str(res.bytes_sent.get(a.agent, 0)),
+            f"{100 * ratio[a.agent]:.2f} %" if a.agent in ratio else "-",
+        )
     Console().print(t)
     for m in metrics["matching"]:
-        Console().print(f"{m['a']}-{m['b']}: {m['candidates']} of {m['exhaustive']} pairs "
-                        f"registered (saved {100 * m['saved_fraction']:.0f} %), true overlaps "
-                        f"kept {m['kept_overlaps']}/{m['true_overlaps']}")
+        Console().print(
+            f"{m['a']}-{m['b']}: {m['candidates']} of {m['exhaustive']} pairs "
+            f"registered (saved {100 * m['saved_fraction']:.0f} %), true overlaps "
+            f"kept {m['kept_overlaps']}/{m['true_overlaps']}"
+        )

@@ -17,7 +17,7 @@ def info(
     input: Annotated[Path, typer.Argument(help="Bag, .mcap, KITTI folder, PCD/PLY folder.")],
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
 ) -> None:
-    """Kind of input, streams/topics with types, counts, rates, duration, fields, frames, calibration."""
+    """Kind of input, streams with types, counts, rates, duration, fields, frames, calibration."""
     from mapweave.io import open_input
     from mapweave.session import is_session
 
@@ -37,15 +37,24 @@ def _print_info(summary) -> None:
     from rich.table import Table
 
     console = Console()
-    console.print(f"[bold]{summary.path}[/bold]  kind: {summary.kind}  "
-                  f"duration: {summary.duration:.2f} s")
+    console.print(
+        f"[bold]{summary.path}[/bold]  kind: {summary.kind}  duration: {summary.duration:.2f} s"
+    )
     table = Table(show_lines=False)
     for col in ("stream", "kind", "type", "count", "rate Hz", "frame", "fields", "note"):
         table.add_column(col, overflow="fold")  # wrap long topic/type names, never cut them
     for s in summary.streams:
         note = s.note if s.usable else f"[yellow]unusable[/yellow] {s.note}".strip()
-        table.add_row(s.name, s.kind, s.msgtype, str(s.count), f"{s.rate:.1f}" if s.rate else "",
-                      s.frame_id, ",".join(s.fields), note)
+        table.add_row(
+            s.name,
+            s.kind,
+            s.msgtype,
+            str(s.count),
+            f"{s.rate:.1f}" if s.rate else "",
+            s.frame_id,
+            ",".join(s.fields),
+            note,
+        )
     console.print(table)
     for c in summary.calibration:
         console.print(f"calibration: {c}")
@@ -66,14 +75,18 @@ def _session_info(path: Path, as_json: bool) -> None:
         typer.echo(json.dumps({k: v for k, v in m.items() if k != "keyframes"}, indent=2))
         return
     console = Console()
-    console.print(f"[bold]{path}[/bold]  session of agent {m['agent']} from {m['input']} "
-                  f"({m['kind']}), created {m['created']}, format {m['format_version']}")
+    console.print(
+        f"[bold]{path}[/bold]  session of agent {m['agent']} from {m['input']} "
+        f"({m['kind']}), created {m['created']}, format {m['format_version']}"
+    )
     table = Table(show_header=False)
-    rows = [*((k, str(v)) for k, v in m["counts"].items()),
-            ("duration", f"{m['duration_s']:.2f} s"),
-            ("real-time factor", f"{m['realtime_factor']:.2f}"),
-            ("path length", f"{s.trajectory.path_length():.1f} m"),
-            ("labelset", str(m.get("labelset")))]
+    rows = [
+        *((k, str(v)) for k, v in m["counts"].items()),
+        ("duration", f"{m['duration_s']:.2f} s"),
+        ("real-time factor", f"{m['realtime_factor']:.2f}"),
+        ("path length", f"{s.trajectory.path_length():.1f} m"),
+        ("labelset", str(m.get("labelset"))),
+    ]
     if m.get("ate"):
         rows.append(("ATE rmse", f"{m['ate']['rmse']:.3f} m"))
     rows += [(f"time: {k}", f"{v:.2f} s") for k, v in m["timings"].items()]

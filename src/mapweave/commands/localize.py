@@ -36,28 +36,42 @@ def _frames(reader, spec, odometry, need_labels: bool, odo_cfg):
         from mapweave.odometry import LidarInertialOdometry
 
         lio = LidarInertialOdometry.from_config(
-            odo_cfg.odometry.model_copy(update={"use_imu": False}))
+            odo_cfg.odometry.model_copy(update={"use_imu": False})
+        )
     for scan in reader.scans():
         if need_labels and scan.labels is None:
-            raise InputError(f"scan {scan.index} has no per-point labels (semantic mode needs "
-                             "them; use --mode range)", path=reader.path, field="labels")
-        T = odometry.interpolate(scan.stamp) if odometry is not None else \
-            lio.register_frame(scan).T_world_lidar
+            raise InputError(
+                f"scan {scan.index} has no per-point labels (semantic mode needs "
+                "them; use --mode range)",
+                path=reader.path,
+                field="labels",
+            )
+        T = (
+            odometry.interpolate(scan.stamp)
+            if odometry is not None
+            else lio.register_frame(scan).T_world_lidar
+        )
         yield scan.stamp, T, project_scan(scan.points, scan.labels, spec)
 
 
 def localize(
     map_path: Annotated[Path, typer.Argument(metavar="MAP", help="Labelled PLY/PCD prior map.")],
     input_path: Annotated[Path, typer.Argument(metavar="INPUT", help="Scans (any reader).")],
-    particles: Annotated[int | None, typer.Option(help="Particles for global localization.")
-                         ] = None,
+    particles: Annotated[
+        int | None, typer.Option(help="Particles for global localization.")
+    ] = None,
     mode: Annotated[ModeChoice | None, typer.Option(help="Observation model.")] = None,
     rows: Annotated[int | None, typer.Option(help="Range-image rows.")] = None,
     cols: Annotated[int | None, typer.Option(help="Range-image columns.")] = None,
-    sensor_height: Annotated[float | None, typer.Option(
-        help="LiDAR height above the map frame (m).")] = None,
-    odometry: Annotated[Path | None, typer.Option(
-        help="Odometry trajectory (TUM/KITTI); default: run mapweave's LiDAR odometry.")] = None,
+    sensor_height: Annotated[
+        float | None, typer.Option(help="LiDAR height above the map frame (m).")
+    ] = None,
+    odometry: Annotated[
+        Path | None,
+        typer.Option(
+            help="Odometry trajectory (TUM/KITTI); default: run mapweave's LiDAR odometry."
+        ),
+    ] = None,
     out: Annotated[Path | None, typer.Option(help="Write the trajectory here (TUM).")] = None,
     max_scans: Annotated[int | None, typer.Option(help="Stop after this many scans.")] = None,
 ) -> None:
@@ -74,9 +88,17 @@ def localize(
     from mapweave.localization.prior import prior_grid, read_labelled_cloud
     from mapweave.localization.sequence import localize_sequence
 
-    over = {k: v for k, v in dict(particles=particles, mode=mode and mode.value, rows=rows,
-                                  cols=cols, sensor_height=sensor_height).items()
-            if v is not None}
+    over = {
+        k: v
+        for k, v in dict(
+            particles=particles,
+            mode=mode and mode.value,
+            rows=rows,
+            cols=cols,
+            sensor_height=sensor_height,
+        ).items()
+        if v is not None
+    }
     cfg = get_config({"localization": over} if over else None)
     c = cfg.localization
     semantic = c.mode == "semantic"
@@ -89,14 +111,22 @@ def localize(
         frames = _frames(reader, mcl.spec, odo, semantic, cfg)
         if max_scans:
             frames = itertools.islice(frames, max_scans)
-        cols_ = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}"),
-                 TextColumn("{task.fields[state]}"), TimeElapsedColumn())
+        cols_ = (
+            TextColumn("{task.description}"),
+            BarColumn(),
+            TextColumn("{task.completed}"),
+            TextColumn("{task.fields[state]}"),
+            TimeElapsedColumn(),
+        )
         with Progress(*cols_, console=console, transient=True) as bar:
             task = bar.add_task("localizing", total=max_scans, state="")
 
             def tick(k, est):
-                state = "converged" if est.converged else \
-                    f"spread {est.spread_xy:.2f} m, {est.n_particles} particles"
+                state = (
+                    "converged"
+                    if est.converged
+                    else f"spread {est.spread_xy:.2f} m, {est.n_particles} particles"
+                )
                 bar.update(task, advance=1, state=state)
 
             run = localize_sequence(mcl, frames, on_frame=tick)
@@ -109,12 +139,16 @@ def localize(
 def _summary(console, run, c) -> None:
     n = len(run.stamps)
     if run.converged_at is None:
-        console.print(f"[yellow]did not converge in {n} scans "
-                      f"({run.compute_time:.2f} s of filter time)[/yellow]")
+        console.print(
+            f"[yellow]did not converge in {n} scans "
+            f"({run.compute_time:.2f} s of filter time)[/yellow]"
+        )
         return
     est = run.estimates[run.converged_at]
-    console.print(f"converged at scan {run.converged_at} ({run.scans_to_converge} scans, "
-                  f"{run.time_to_converge:.2f} s filter time, {c.mode} mode); pose x "
-                  f"{est.pose[0]:.2f} y {est.pose[1]:.2f} yaw {est.pose[2]:.3f} rad; "
-                  f"{n - run.converged_at} of {n} scans tracked; total filter time "
-                  f"{run.compute_time:.2f} s")
+    console.print(
+        f"converged at scan {run.converged_at} ({run.scans_to_converge} scans, "
+        f"{run.time_to_converge:.2f} s filter time, {c.mode} mode); pose x "
+        f"{est.pose[0]:.2f} y {est.pose[1]:.2f} yaw {est.pose[2]:.3f} rad; "
+        f"{n - run.converged_at} of {n} scans tracked; total filter time "
+        f"{run.compute_time:.2f} s"
+    )

@@ -17,19 +17,31 @@ def register(app: typer.Typer) -> None:
 def map_command(
     input: Annotated[Path, typer.Argument(help="Bag, .mcap, KITTI sequence, PCD/PLY folder.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Session folder to write.")],
-    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing "
-                                            "session folder.")] = False,
-    every_frame: Annotated[bool, typer.Option("--every-frame", help="Integrate every scan "
-                                              "into the submaps (default: keyframes).")] = False,
-    no_perception: Annotated[bool, typer.Option("--no-perception", help="No OCR / detection "
-                                                "landmarks on keyframe images.")] = False,
-    agent: Annotated[str | None, typer.Option("--agent", help="Agent name (default: from "
-                                              "the input path).")] = None,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Replace an existing session folder.")
+    ] = False,
+    every_frame: Annotated[
+        bool,
+        typer.Option(
+            "--every-frame", help="Integrate every scan into the submaps (default: keyframes)."
+        ),
+    ] = False,
+    no_perception: Annotated[
+        bool,
+        typer.Option("--no-perception", help="No OCR / detection landmarks on keyframe images."),
+    ] = False,
+    agent: Annotated[
+        str | None, typer.Option("--agent", help="Agent name (default: from the input path).")
+    ] = None,
     lidar_topic: LidarTopic = None,
     imu_topic: ImuTopic = None,
     camera_topic: CameraTopic = None,
-    camera_info_topic: Annotated[str | None, typer.Option(
-        "--camera-info-topic", help="CameraInfo topic (default: beside the image topic).")] = None,
+    camera_info_topic: Annotated[
+        str | None,
+        typer.Option(
+            "--camera-info-topic", help="CameraInfo topic (default: beside the image topic)."
+        ),
+    ] = None,
     no_imu: NoImu = False,
     max_frames: MaxFrames = None,
 ) -> None:
@@ -39,19 +51,29 @@ def map_command(
     from mapweave.pipeline import AgentPipeline
 
     if out.exists() and not overwrite:  # fail before any work
-        raise InputError("output folder already exists (use --overwrite to replace it)",
-                         path=out)
+        raise InputError("output folder already exists (use --overwrite to replace it)", path=out)
     cfg = pipeline_config(no_imu)
     flags = {"perception": False} if no_perception else {}  # else cfg.pipeline decides
     if every_frame:
         flags["every_frame"] = True
     pipe = AgentPipeline.from_config(
-        cfg, agent=agent, mapping=True, max_frames=max_frames, **flags,
-        reader_options={"lidar_topic": lidar_topic, "imu_topic": imu_topic,
-                        "camera_topic": camera_topic, "camera_info_topic": camera_info_topic})
+        cfg,
+        agent=agent,
+        mapping=True,
+        max_frames=max_frames,
+        **flags,
+        reader_options={
+            "lidar_topic": lidar_topic,
+            "imu_topic": imu_topic,
+            "camera_topic": camera_topic,
+            "camera_info_topic": camera_info_topic,
+        },
+    )
     result = run_with_progress(pipe, input, out=out, overwrite=overwrite)
-    extra = [("submaps", str(0 if result.submaps is None else len(result.submaps))),
-             ("integrated scans", str(result.integrated_frames)),
-             ("labelled points", str(result.labelled_points)),
-             ("landmarks", str(len(result.landmarks)))]
+    extra = [
+        ("submaps", str(0 if result.submaps is None else len(result.submaps))),
+        ("integrated scans", str(result.integrated_frames)),
+        ("labelled points", str(result.labelled_points)),
+        ("landmarks", str(len(result.landmarks))),
+    ]
     print_summary(result, out, extra)

@@ -22,8 +22,9 @@ LidarTopic = Annotated[str | None, typer.Option("--lidar-topic", help="PointClou
 ImuTopic = Annotated[str | None, typer.Option("--imu-topic", help="Imu topic.")]
 CameraTopic = Annotated[str | None, typer.Option("--camera-topic", help="Image topic.")]
 NoImu = Annotated[bool, typer.Option("--no-imu", help="LiDAR-only odometry (ignore any IMU).")]
-MaxFrames = Annotated[int | None, typer.Option("--max-frames", min=1,
-                                               help="Stop after this many scans.")]
+MaxFrames = Annotated[
+    int | None, typer.Option("--max-frames", min=1, help="Stop after this many scans.")
+]
 
 
 def register(app: typer.Typer) -> None:
@@ -45,8 +46,12 @@ def odometry(
 
     cfg = pipeline_config(no_imu)
     pipe = AgentPipeline.from_config(
-        cfg, mapping=False, perception=False, max_frames=max_frames,
-        reader_options={"lidar_topic": lidar_topic, "imu_topic": imu_topic})
+        cfg,
+        mapping=False,
+        perception=False,
+        max_frames=max_frames,
+        reader_options={"lidar_topic": lidar_topic, "imu_topic": imu_topic},
+    )
     result = run_with_progress(pipe, input)
     write_trajectory(out, result.trajectory, fmt.value)
     print_summary(result, out)
@@ -72,8 +77,12 @@ def run_with_progress(pipe, input: Path, **kwargs):
         TimeElapsedColumn,
     )
 
-    cols = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-            TimeElapsedColumn())
+    cols = (
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+    )
     with Progress(*cols, transient=True) as bar:
         task = bar.add_task("scans", total=None)
 
@@ -84,17 +93,25 @@ def run_with_progress(pipe, input: Path, **kwargs):
 
 
 def summary_rows(result) -> list[tuple[str, str]]:
-    rows = [("input", f"{result.input_path} ({result.kind})"), ("frames", str(result.frames)),
-            ("keyframes", str(len(result.keyframes))),
-            ("duration", f"{result.duration:.2f} s"), ("wall time", f"{result.wall_s:.2f} s"),
-            ("real-time factor", f"{result.realtime_factor:.2f}"),
-            ("degenerate frames", str(len(result.degenerate_frames))),
-            ("lost frames", str(sum(d.lost for d in result.diagnostics))),
-            ("mode", ", ".join(sorted({d.mode for d in result.diagnostics} - {"init"}))
-             or "init")]
+    rows = [
+        ("input", f"{result.input_path} ({result.kind})"),
+        ("frames", str(result.frames)),
+        ("keyframes", str(len(result.keyframes))),
+        ("duration", f"{result.duration:.2f} s"),
+        ("wall time", f"{result.wall_s:.2f} s"),
+        ("real-time factor", f"{result.realtime_factor:.2f}"),
+        ("degenerate frames", str(len(result.degenerate_frames))),
+        ("lost frames", str(sum(d.lost for d in result.diagnostics))),
+        ("mode", ", ".join(sorted({d.mode for d in result.diagnostics} - {"init"})) or "init"),
+    ]
     if result.ate:
-        rows.append(("ATE (SE(3) aligned)", f"rmse {result.ate['rmse']:.3f} m, max "
-                     f"{result.ate['max']:.3f} m over {result.ate['count']} poses"))
+        rows.append(
+            (
+                "ATE (SE(3) aligned)",
+                f"rmse {result.ate['rmse']:.3f} m, max "
+                f"{result.ate['max']:.3f} m over {result.ate['count']} poses",
+            )
+        )
     for stage, sec in result.timings.items():
         rows.append((f"time: {stage}", f"{sec:.2f} s"))
     return rows

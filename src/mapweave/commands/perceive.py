@@ -27,14 +27,19 @@ class ImagePerception:
     timings: dict[str, float] = field(default_factory=dict)
 
     def to_dict(self) -> dict:
-        return {"image": self.path, "width": self.size[0], "height": self.size[1],
-                "texts": [t.to_dict() for t in self.texts],
-                "detections": [d.to_dict() for d in self.detections],
-                "timings_s": {k: round(v, 4) for k, v in self.timings.items()}}
+        return {
+            "image": self.path,
+            "width": self.size[0],
+            "height": self.size[1],
+            "texts": [t.to_dict() for t in self.texts],
+            "detections": [d.to_dict() for d in self.detections],
+            "timings_s": {k: round(v, 4) for k, v in self.timings.items()},
+        }
 
 
-def perceive_image(image, *, preprocessor=None, recognizer=None, detectors=(), stamp=0.0,
-                   path: str = "") -> ImagePerception:
+def perceive_image(
+    image, *, preprocessor=None, recognizer=None, detectors=(), stamp=0.0, path: str = ""
+) -> ImagePerception:
     """Preprocess (optional), OCR (optional), then every detector; each stage timed."""
     res = ImagePerception(path, (int(image.shape[1]), int(image.shape[0])))
     if preprocessor is not None:
@@ -79,21 +84,36 @@ def build_stages(cfg, *, preprocess: bool = True, ocr: bool = True):
     dets = []
     d = cfg.detector
     if d.model:
-        dets.append(("detector", make_detector(d.model, d.classes, min_score=d.min_score,
-                                               nms_iou=d.nms_iou, layout=d.layout,
-                                               input_size=d.input_size, threads=d.threads)))
+        dets.append(
+            (
+                "detector",
+                make_detector(
+                    d.model,
+                    d.classes,
+                    min_score=d.min_score,
+                    nms_iou=d.nms_iou,
+                    layout=d.layout,
+                    input_size=d.input_size,
+                    threads=d.threads,
+                ),
+            )
+        )
     if d.fiducials:
         dets.append(("fiducials", FiducialDetector.from_config(d)))
     return pre, rec, dets
 
 
-def perceive_files(paths: list[Path], cfg, *, preprocess: bool = True, ocr: bool = True,
-                   progress=None) -> list[ImagePerception]:
+def perceive_files(
+    paths: list[Path], cfg, *, preprocess: bool = True, ocr: bool = True, progress=None
+) -> list[ImagePerception]:
     pre, rec, dets = build_stages(cfg, preprocess=preprocess, ocr=ocr)
     out = []
     for p in paths:
-        out.append(perceive_image(read_rgb(p), preprocessor=pre, recognizer=rec,
-                                  detectors=dets, path=str(p)))
+        out.append(
+            perceive_image(
+                read_rgb(p), preprocessor=pre, recognizer=rec, detectors=dets, path=str(p)
+            )
+        )
         if progress is not None:
             progress()
     return out
@@ -106,25 +126,33 @@ def register(app: typer.Typer) -> None:
 def perceive(
     images: Annotated[list[Path], typer.Argument(help="Image files (jpg, png, ...).")],
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
-    no_preprocess: Annotated[bool, typer.Option("--no-preprocess",
-                                                help="Skip smoothing/equalisation.")] = False,
+    no_preprocess: Annotated[
+        bool, typer.Option("--no-preprocess", help="Skip smoothing/equalisation.")
+    ] = False,
     engine: Annotated[str | None, typer.Option(help="OCR engine: rapidocr or tesseract.")] = None,
     no_ocr: Annotated[bool, typer.Option("--no-ocr", help="Skip text recognition.")] = False,
-    detector: Annotated[str | None, typer.Option(
-        help="YOLO-style ONNX model, or builtin:NAME.")] = None,
+    detector: Annotated[
+        str | None, typer.Option(help="YOLO-style ONNX model, or builtin:NAME.")
+    ] = None,
     classes: Annotated[Path | None, typer.Option(help="Class names (.txt or .yaml).")] = None,
-    fiducials: Annotated[str | None, typer.Option(
-        help="Marker dictionary, e.g. DICT_APRILTAG_36h11 or DICT_4X4_50.")] = None,
-    min_confidence: Annotated[float | None, typer.Option(
-        help="OCR confidence threshold (0-1).")] = None,
+    fiducials: Annotated[
+        str | None, typer.Option(help="Marker dictionary, e.g. DICT_APRILTAG_36h11 or DICT_4X4_50.")
+    ] = None,
+    min_confidence: Annotated[
+        float | None, typer.Option(help="OCR confidence threshold (0-1).")
+    ] = None,
 ) -> None:
     """Read text, detect objects/markers in images and time each stage (try your own models)."""
     from mapweave.cli import get_config
 
     over: dict = {"ocr": {}, "detector": {}}
-    options = [("ocr", "engine", engine), ("ocr", "min_confidence", min_confidence),
-               ("detector", "model", detector), ("detector", "fiducials", fiducials),
-               ("detector", "classes", None if classes is None else str(classes))]
+    options = [
+        ("ocr", "engine", engine),
+        ("ocr", "min_confidence", min_confidence),
+        ("detector", "model", detector),
+        ("detector", "fiducials", fiducials),
+        ("detector", "classes", None if classes is None else str(classes)),
+    ]
     for section, key, value in options:
         if value is not None:
             over[section][key] = value
@@ -141,8 +169,9 @@ def _run_with_progress(images, cfg, preprocess: bool, ocr: bool, quiet: bool):
 
     with Progress(transient=True, disable=quiet or len(images) < 2) as bar:
         task = bar.add_task("perceiving", total=len(images))
-        return perceive_files(images, cfg, preprocess=preprocess, ocr=ocr,
-                              progress=lambda: bar.advance(task))
+        return perceive_files(
+            images, cfg, preprocess=preprocess, ocr=ocr, progress=lambda: bar.advance(task)
+        )
 
 
 def _print(results: list[ImagePerception]) -> None:

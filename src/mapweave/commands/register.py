@@ -26,11 +26,15 @@ def _load(spec: str):
         try:
             k = int(tail)
         except ValueError:
-            raise InputError(f"keyframe index must be an integer, got {tail!r}",
-                             path=head, field="keyframe") from None
+            raise InputError(
+                f"keyframe index must be an integer, got {tail!r}", path=head, field="keyframe"
+            ) from None
         if not 0 <= k < len(a.poses):
-            raise InputError(f"keyframe {k} out of range (session has {len(a.poses)})",
-                             path=head, field="keyframe")
+            raise InputError(
+                f"keyframe {k} out of range (session has {len(a.poses)})",
+                path=head,
+                field="keyframe",
+            )
         from mapweave.config import MapweaveConfig
 
         lms = keyframe_landmarks(a, MapweaveConfig().mission.landmark_range_m)[k]
@@ -49,11 +53,14 @@ def _load(spec: str):
 
 
 def register_command(
-    src: Annotated[str, typer.Argument(help="Source: scan file (PCD/PLY/.bin/.npz) or "
-                                       "SESSION:KF_INDEX.")],
+    src: Annotated[
+        str, typer.Argument(help="Source: scan file (PCD/PLY/.bin/.npz) or SESSION:KF_INDEX.")
+    ],
     tgt: Annotated[str, typer.Argument(help="Target: same forms as SRC.")],
-    method: Annotated[str, typer.Option("--method", help="auto (landmarks, then geometry) | "
-                                        "semantic | geometric.")] = "auto",
+    method: Annotated[
+        str,
+        typer.Option("--method", help="auto (landmarks, then geometry) | semantic | geometric."),
+    ] = "auto",
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
 ) -> None:
     """Register SRC onto TGT; prints the 4x4 T_tgt_src and the fitness."""
@@ -68,26 +75,37 @@ def register_command(
     from mapweave.fusion.registration import SemanticRegistration
 
     if method not in ("auto", "semantic", "geometric"):
-        raise InputError(f"unknown method {method!r}; expected auto, semantic or geometric",
-                         field="--method")
+        raise InputError(
+            f"unknown method {method!r}; expected auto, semantic or geometric", field="--method"
+        )
     cfg = get_config().fusion
     (ps, ls), (pt, lt) = _load(src), _load(tgt)
     if method == "semantic":
         if ls is None or lt is None:
-            raise InputError("semantic registration needs landmarks on both sides "
-                             "(session keyframes with landmarks)", field="--method")
+            raise InputError(
+                "semantic registration needs landmarks on both sides "
+                "(session keyframes with landmarks)",
+                field="--method",
+            )
         res = SemanticRegistration.from_config(cfg).register(ls, lt, ps, pt)
     elif method == "geometric":
         res = GlobalRegistration.from_config(cfg).register(ps, pt)
     else:
         res = KeyframeRegistration.from_config(cfg).register(ps, pt, ls, lt)
-    doc = {"T_tgt_src": np.asarray(res.T_tgt_src).tolist(), "fitness": float(res.fitness),
-           "inlier_rmse": float(res.inlier_rmse), "inliers": int(res.num_inliers),
-           "accepted": bool(res.accepted), "method": res.method}
+    doc = {
+        "T_tgt_src": np.asarray(res.T_tgt_src).tolist(),
+        "fitness": float(res.fitness),
+        "inlier_rmse": float(res.inlier_rmse),
+        "inliers": int(res.num_inliers),
+        "accepted": bool(res.accepted),
+        "method": res.method,
+    }
     if as_json:
         typer.echo(json.dumps(doc, indent=2))
         return
     typer.echo(np.array2string(np.asarray(res.T_tgt_src), precision=4, suppress_small=True))
-    typer.echo(f"fitness {res.fitness:.3f}  rmse {res.inlier_rmse:.3f} m  inliers "
-               f"{res.num_inliers}  method {res.method}  "
-               f"{'accepted' if res.accepted else 'REJECTED'}")
+    typer.echo(
+        f"fitness {res.fitness:.3f}  rmse {res.inlier_rmse:.3f} m  inliers "
+        f"{res.num_inliers}  method {res.method}  "
+        f"{'accepted' if res.accepted else 'REJECTED'}"
+    )

@@ -16,18 +16,25 @@ def register(app: typer.Typer) -> None:
 
 def simulate(
     out: Annotated[Path, typer.Option("--out", "-o", help="Mission folder to create.")],
-    scenario: Annotated[str | None, typer.Option(
-        help="urban-canyon (default) | sparse | garage.")] = None,
+    scenario: Annotated[
+        str | None, typer.Option(help="urban-canyon (default) | sparse | garage.")
+    ] = None,
     agents: Annotated[int | None, typer.Option(help="Number of agents (default 3).")] = None,
     seed: Annotated[int | None, typer.Option(help="World and noise seed (default 0).")] = None,
-    duration: Annotated[float | None, typer.Option(
-        help="Seconds per agent (default 60).")] = None,
-    lidar: Annotated[str | None, typer.Option(
-        help="vlp16 | hdl64 | os1-64 | mid360 (default: the scenario's).")] = None,
-    workers: Annotated[int | None, typer.Option(
-        help="Parallel processes (default: one per agent, at most 2 per core).")] = None,
-    quick: Annotated[bool, typer.Option(
-        "--quick", help="Short mission (4 s per agent, 320x240 camera) for smoke tests.")] = False,
+    duration: Annotated[float | None, typer.Option(help="Seconds per agent (default 60).")] = None,
+    lidar: Annotated[
+        str | None, typer.Option(help="vlp16 | hdl64 | os1-64 | mid360 (default: the scenario's).")
+    ] = None,
+    workers: Annotated[
+        int | None,
+        typer.Option(help="Parallel processes (default: one per agent, at most 2 per core)."),
+    ] = None,
+    quick: Annotated[
+        bool,
+        typer.Option(
+            "--quick", help="Short mission (4 s per agent, 320x240 camera) for smoke tests."
+        ),
+    ] = False,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing folder.")] = False,
 ) -> None:
     """Simulate agents flying a synthetic world; write one ROS 2 bag (mcap) per agent and the
@@ -39,14 +46,25 @@ def simulate(
     from mapweave.sim.mission import MissionSpec, simulate_mission
 
     cfg = get_config().sim
-    base = {**(QUICK if quick else {}), "scenario": scenario, "agents": agents, "seed": seed,
-            "lidar": lidar, "workers": workers}
+    base = {
+        **(QUICK if quick else {}),
+        "scenario": scenario,
+        "agents": agents,
+        "seed": seed,
+        "lidar": lidar,
+        "workers": workers,
+    }
     if duration is not None:
         base["duration"] = duration
     spec = MissionSpec.from_config(cfg, **base)
     console = Console(stderr=True)
-    with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/"
-                  "{task.total} sweeps"), TimeElapsedColumn(), console=console) as bar:
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} sweeps"),
+        TimeElapsedColumn(),
+        console=console,
+    ) as bar:
         tasks: list[int] = []
 
         def progress(done: list[int], total: int) -> None:
@@ -57,5 +75,7 @@ def simulate(
 
         manifest = simulate_mission(spec, out, overwrite=overwrite, progress=progress)
     names = ", ".join(a["name"] for a in manifest["agents"])
-    typer.echo(f"{out}: {manifest['scenario']} seed {manifest['seed']}, agents {names}, "
-               f"{manifest['duration']:.1f} s each, simulated in {manifest['wall_time_s']:.1f} s")
+    typer.echo(
+        f"{out}: {manifest['scenario']} seed {manifest['seed']}, agents {names}, "
+        f"{manifest['duration']:.1f} s each, simulated in {manifest['wall_time_s']:.1f} s"
+    )

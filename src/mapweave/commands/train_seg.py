@@ -23,11 +23,17 @@ def train_seg(
     datasets: Annotated[list[Path], typer.Argument(help="SemanticKITTI-layout root(s).")],
     out: Annotated[Path, typer.Option("--out", "-o", help="ONNX model to write.")],
     epochs: Annotated[int, typer.Option(help="Training epochs.")] = 8,
-    val: Annotated[list[str] | None, typer.Option(
-        help="Validation sequence (NN or ROOT/NN); repeat for several.")] = None,
-    labelset: Annotated[str | None, typer.Option(
-        help="garage8 | cityscapes19 | semantickitti | a YAML file (default: the one the "
-             "sequences record).")] = None,
+    val: Annotated[
+        list[str] | None,
+        typer.Option(help="Validation sequence (NN or ROOT/NN); repeat for several."),
+    ] = None,
+    labelset: Annotated[
+        str | None,
+        typer.Option(
+            help="garage8 | cityscapes19 | semantickitti | a YAML file (default: the one the "
+            "sequences record)."
+        ),
+    ] = None,
     width: Annotated[int, typer.Option(help="Network width (channels of the first stage).")] = 8,
     cols: Annotated[int, typer.Option(help="Range-image columns (multiple of 8).")] = 1024,
     rows: Annotated[int, typer.Option(help="Range-image rows (beams).")] = 16,
@@ -54,45 +60,94 @@ def train_seg(
     from mapweave.learning.run import plan, train_segmentation
 
     if cols % 8 or rows % 2:
-        raise InputError(f"cols must be a multiple of 8 and rows even (got {rows}x{cols})",
-                         field="cols/rows")
+        raise InputError(
+            f"cols must be a multiple of 8 and rows even (got {rows}x{cols})", field="cols/rows"
+        )
     p = plan(datasets, val, labelset)
     try:
         from mapweave.learning.train import TrainOptions
     except ImportError as e:
         raise InputError(f"train-seg needs torch (pip install 'mapweave[learn]'): {e}") from e
     console = Console(stderr=True)
-    console.print(f"label set {p.labelset.name}: train {len(p.train)} sequences "
-                  f"({p.train_frames} scans), val {', '.join(s.key for s in p.val)} "
-                  f"({p.val_frames} scans)")
+    console.print(
+        f"label set {p.labelset.name}: train {len(p.train)} sequences "
+        f"({p.train_frames} scans), val {', '.join(s.key for s in p.val)} "
+        f"({p.val_frames} scans)"
+    )
     spec = ProjectionSpec(rows=rows, cols=cols, fov_up_deg=fov_up, fov_down_deg=fov_down)
-    opts = TrainOptions(epochs=epochs, batch_size=batch_size, lr=lr, width=width, seed=seed,
-                        threads=threads)
+    opts = TrainOptions(
+        epochs=epochs, batch_size=batch_size, lr=lr, width=width, seed=seed, threads=threads
+    )
     steps = -(-p.train_frames // batch_size)
-    cols_ = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-             TextColumn("{task.fields[info]}"), TimeElapsedColumn(), TimeRemainingColumn())
+    cols_ = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+    )
     with Progress(*cols_, console=console) as bar:
         load = bar.add_task("loading", total=p.train_frames + p.val_frames, info="")
         fit = bar.add_task("training", total=steps * epochs, info="")
 
         def on_step(epoch: int, batch: int, loss: float) -> None:
-            bar.update(fit, completed=epoch * steps + batch,
-                       info=f"epoch {epoch + 1}/{epochs} loss {loss:.3f}")
+            bar.update(
+                fit,
+                completed=epoch * steps + batch,
+                info=f"epoch {epoch + 1}/{epochs} loss {loss:.3f}",
+            )
 
         def on_epoch(rec: dict) -> None:
-            bar.console.print(f"epoch {rec['epoch']}: loss {rec['loss']:.4f}  val mIoU "
-                              f"{100 * rec['miou']:.1f}%  ({rec['seconds']:.0f} s)")
+            bar.console.print(
+                f"epoch {rec['epoch']}: loss {rec['loss']:.4f}  val mIoU "
+                f"{100 * rec['miou']:.1f}%  ({rec['seconds']:.0f} s)"
+            )
 
-        command = shlex.join(["mapweave", "train-seg", *map(str, datasets), "--out", str(out),
-                              "--epochs", str(epochs), *sum((["--val", v] for v in val or []),
-                                                            []),
-                              "--labelset", p.labelset.name, "--width", str(width), "--cols",
-                              str(cols), "--rows", str(rows), "--fov-up", str(fov_up),
-                              "--fov-down", str(fov_down), "--batch-size", str(batch_size),
-                              "--lr", str(lr), "--seed", str(seed), "--threads", str(threads)])
-        record = train_segmentation(p, out, opts, spec, command=command,
-                                    on_load=lambda n: bar.advance(load, n), on_step=on_step,
-                                    on_epoch=on_epoch)
+        command = shlex.join(
+            [
+                "mapweave",
+                "train-seg",
+                *map(str, datasets),
+                "--out",
+                str(out),
+                "--epochs",
+                str(epochs),
+                *sum((["--val", v] for v in val or []), []),
+                "--labelset",
+                p.labelset.name,
+                "--width",
+                str(width),
+                "--cols",
+                str(cols),
+                "--rows",
+                str(rows),
+                "--fov-up",
+                str(fov_up),
+                "--fov-down",
+                str(fov_down),
+                "--batch-size",
+                str(batch_size),
+                "--lr",
+                str(lr),
+                "--seed",
+                str(seed),
+                "--threads",
+                str(threads),
+            ]
+        )
+        record = train_segmentation(
+            p,
+            out,
+            opts,
+            spec,
+            command=command,
+            on_load=lambda n: bar.advance(load, n),
+            on_step=on_step,
+            on_epoch=on_epoch,
+        )
     best = record["val_miou"]
-    typer.echo(f"{out}: val mIoU {100 * best:.1f}% after {record['seconds']:.0f} s "
-               f"({record['train_frames']} training scans)")
+    typer.echo(
+        f"{out}: val mIoU {100 * best:.1f}% after {record['seconds']:.0f} s "
+        f"({record['train_frames']} training scans)"
+    )

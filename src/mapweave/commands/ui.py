@@ -21,22 +21,35 @@ def register(app: typer.Typer) -> None:
 
 
 def ui(
-    session: Annotated[list[Path], typer.Argument(
-        metavar="SESSION...",
-        help="Session folder(s) (one per agent), a KITTI sequence or a PCD/PLY folder.")],
+    session: Annotated[
+        list[Path],
+        typer.Argument(
+            metavar="SESSION...",
+            help="Session folder(s) (one per agent), a KITTI sequence or a PCD/PLY folder.",
+        ),
+    ],
     port: Annotated[int, typer.Option(help="Port to serve on.")] = 8080,
-    host: Annotated[str, typer.Option(
-        help="Interface to bind (127.0.0.1 = this machine only).")] = "127.0.0.1",
-    poses: Annotated[Path | None, typer.Option(
-        help="Poses file (TUM/KITTI) for a PCD/PLY folder or to override a reader's poses.")
+    host: Annotated[
+        str, typer.Option(help="Interface to bind (127.0.0.1 = this machine only).")
+    ] = "127.0.0.1",
+    poses: Annotated[
+        Path | None,
+        typer.Option(
+            help="Poses file (TUM/KITTI) for a PCD/PLY folder or to override a reader's poses."
+        ),
     ] = None,
-    labelset: Annotated[str | None, typer.Option(
-        help="Label set (built-in name or YAML); default: the session's.")] = None,
-    export_dir: Annotated[Path | None, typer.Option(
-        help="Where 'Export dataset' writes the SemanticKITTI folder.")] = None,
+    labelset: Annotated[
+        str | None, typer.Option(help="Label set (built-in name or YAML); default: the session's.")
+    ] = None,
+    export_dir: Annotated[
+        Path | None, typer.Option(help="Where 'Export dataset' writes the SemanticKITTI folder.")
+    ] = None,
     every: Annotated[int, typer.Option(help="Use every n-th scan of a reader input.")] = 1,
-    edits: Annotated[Path | None, typer.Option(
-        help="Folder for saved edits (default: the session, or INPUT.mapweave-edits).")
+    edits: Annotated[
+        Path | None,
+        typer.Option(
+            help="Folder for saved edits (default: the session, or INPUT.mapweave-edits)."
+        ),
     ] = None,
 ) -> None:
     """Serve the pose-graph / labelling app in the browser."""
@@ -44,11 +57,21 @@ def ui(
 
     from mapweave.ui.app import serve
 
-    server, app = serve(session, host=host, port=port, poses=poses, labelset=labelset,
-                        export_dir=export_dir, every=every, edits=edits)
+    server, app = serve(
+        session,
+        host=host,
+        port=port,
+        poses=poses,
+        labelset=labelset,
+        export_dir=export_dir,
+        every=every,
+        edits=edits,
+    )
     n = len(app.ctl.model.frames)
-    typer.echo(f"mapweave ui: {n} frames, {len(app.ctl.model.labels)} points; "
-               f"open http://{host}:{server.get_port()} (Ctrl-C to stop)")
+    typer.echo(
+        f"mapweave ui: {n} frames, {len(app.ctl.model.labels)} points; "
+        f"open http://{host}:{server.get_port()} (Ctrl-C to stop)"
+    )
     try:
         while True:
             time.sleep(3600)

@@ -31,11 +31,13 @@ def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
         return pts.reshape(0, 3)
     from mapweave.fusion.lattice import cell_index, encode
 
-    _, inverse, counts = np.unique(encode(cell_index(pts, voxel)), return_inverse=True,
-                                   return_counts=True)
+    _, inverse, counts = np.unique(
+        encode(cell_index(pts, voxel)), return_inverse=True, return_counts=True
+    )
     inverse = inverse.reshape(-1)
-    sums = np.stack([np.bincount(inverse, weights=pts[:, k], minlength=len(counts))
-                     for k in range(3)], axis=1)
+    sums = np.stack(
+        [np.bincount(inverse, weights=pts[:, k], minlength=len(counts)) for k in range(3)], axis=1
+    )
     return sums / counts[:, None]
 
 

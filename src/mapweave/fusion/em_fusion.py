@@ -66,15 +66,18 @@ class VoxelMapArrays:
         self.centers = np.asarray(self.centers, dtype=np.float64)
         n = len(self.centers)
         if self.centers.ndim != 2 or self.centers.shape[1] != 3:
-            raise InputError(f"expected (N, 3) voxel centres, got {self.centers.shape}",
-                             field="centers")
+            raise InputError(
+                f"expected (N, 3) voxel centres, got {self.centers.shape}", field="centers"
+            )
         self.occupancy = np.asarray(self.occupancy, dtype=np.float32).reshape(-1)
         self.class_probs = np.asarray(self.class_probs, dtype=np.float32)
         if len(self.occupancy) != n:
             raise InputError(f"{len(self.occupancy)} occupancies for {n} voxels", field="occupancy")
         if self.class_probs.ndim != 2 or len(self.class_probs) != n:
-            raise InputError(f"expected ({n}, C) class probabilities, got "
-                             f"{self.class_probs.shape}", field="class_probs")
+            raise InputError(
+                f"expected ({n}, C) class probabilities, got {self.class_probs.shape}",
+                field="class_probs",
+            )
         for name in ("centers", "occupancy", "class_probs"):
             if not np.all(np.isfinite(getattr(self, name))):
                 raise InputError("contains NaN or infinite values", field=name)
@@ -116,8 +119,9 @@ def _odds(p: np.ndarray, eps: float) -> np.ndarray:
     return p / (np.float32(1.0) - p)
 
 
-def fuse_occupancy(p_a: np.ndarray, p_b: np.ndarray, prior: float = 0.5,
-                   eps: float = 1e-3) -> np.ndarray:
+def fuse_occupancy(
+    p_a: np.ndarray, p_b: np.ndarray, prior: float = 0.5, eps: float = 1e-3
+) -> np.ndarray:
     """Eq. (18): odds(fused) = odds(a) * odds(b) / odds(prior)."""
     o = _odds(p_a, eps) * _odds(p_b, eps) * np.float32((1.0 - prior) / prior)
     return (o / (1.0 + o)).astype(np.float32)
@@ -140,9 +144,18 @@ _CUBE = [(dx, dy, dz) for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)]
 class EMVoxelFusion:
     """EM voxel association and Bayesian fusion on a lattice; see the module docstring."""
 
-    def __init__(self, *, voxel: float = 0.2, radius: float = 0.3, sigma_pos: float = 0.1,
-                 sigma_occ: float = 0.3, label_penalty: float = 1.0, iterations: int = 3,
-                 sample: int = 50_000, seed: int = 0) -> None:
+    def __init__(
+        self,
+        *,
+        voxel: float = 0.2,
+        radius: float = 0.3,
+        sigma_pos: float = 0.1,
+        sigma_occ: float = 0.3,
+        label_penalty: float = 1.0,
+        iterations: int = 3,
+        sample: int = 50_000,
+        seed: int = 0,
+    ) -> None:
         self.voxel, self.radius = voxel, radius
         self.sigma_pos, self.sigma_occ = sigma_pos, sigma_occ
         self.label_penalty, self.iterations = label_penalty, iterations
@@ -152,9 +165,15 @@ class EMVoxelFusion:
     @classmethod
     def from_config(cls, cfg, voxel: float = 0.2) -> EMVoxelFusion:
         """From a :class:`mapweave.config.FusionConfig` and the maps' voxel size."""
-        return cls(voxel=voxel, radius=cfg.em_radius_m, sigma_pos=cfg.em_sigma_m,
-                   sigma_occ=cfg.em_sigma_occ, label_penalty=cfg.em_label_penalty,
-                   iterations=cfg.em_iterations, seed=cfg.seed)
+        return cls(
+            voxel=voxel,
+            radius=cfg.em_radius_m,
+            sigma_pos=cfg.em_sigma_m,
+            sigma_occ=cfg.em_sigma_occ,
+            label_penalty=cfg.em_label_penalty,
+            iterations=cfg.em_iterations,
+            seed=cfg.seed,
+        )
 
     def to_lattice(self, m: VoxelMapArrays, T: np.ndarray) -> VoxelMapArrays:
         """Φ(m) snapped to the global lattice; of voxels sharing a cell the most occupied stays."""
@@ -163,11 +182,13 @@ class EMVoxelFusion:
         order = np.lexsort((-m.occupancy, keys))
         _, first = np.unique(keys[order], return_index=True)
         keep = order[first]
-        return VoxelMapArrays(centers_of(ijk[keep], self.voxel), m.occupancy[keep],
-                              m.class_probs[keep])
+        return VoxelMapArrays(
+            centers_of(ijk[keep], self.voxel), m.occupancy[keep], m.class_probs[keep]
+        )
 
-    def fuse_sequence(self, maps: list[tuple[VoxelMapArrays, np.ndarray]]
-                      ) -> tuple[VoxelMapArrays, list[FusionStats]]:
+    def fuse_sequence(
+        self, maps: list[tuple[VoxelMapArrays, np.ndarray]]
+    ) -> tuple[VoxelMapArrays, list[FusionStats]]:
         """Eq. (10): start from the first map and fuse the others one by one in this order."""
         if not maps:
             raise InputError("no maps to fuse", field="maps")
@@ -177,17 +198,24 @@ class EMVoxelFusion:
             stats.append(s)
         return fused, stats
 
-    def fuse(self, global_map: VoxelMapArrays, incoming: VoxelMapArrays,
-             T_global_incoming: np.ndarray) -> tuple[VoxelMapArrays, FusionStats]:
+    def fuse(
+        self, global_map: VoxelMapArrays, incoming: VoxelMapArrays, T_global_incoming: np.ndarray
+    ) -> tuple[VoxelMapArrays, FusionStats]:
         """Fuse ``incoming`` (in its own frame) into ``global_map`` (on the lattice)."""
         if global_map.class_probs.shape[1] != incoming.class_probs.shape[1]:
-            raise InputError(f"class counts differ: {global_map.class_probs.shape[1]} vs "
-                             f"{incoming.class_probs.shape[1]}", field="class_probs")
+            raise InputError(
+                f"class counts differ: {global_map.class_probs.shape[1]} vs "
+                f"{incoming.class_probs.shape[1]}",
+                field="class_probs",
+            )
         check_on_lattice(global_map.centers, self.voxel, "global_map.centers")
         table = KeyTable(encode(cell_index(global_map.centers, self.voxel)))
         # global attributes in key order, so the lookups below gather nearly sequentially
-        ctx = (table, global_map.occupancy[table.order] / np.float32(self.sigma_occ),
-               global_map.labels[table.order])
+        ctx = (
+            table,
+            global_map.occupancy[table.order] / np.float32(self.sigma_occ),
+            global_map.labels[table.order],
+        )
         in_labels = incoming.labels
         T = np.asarray(T_global_incoming, dtype=np.float64)
         T_corr = self._refine_alignment(ctx, global_map, incoming, in_labels, T)
@@ -218,16 +246,22 @@ class EMVoxelFusion:
             pos = table.find_sorted(key + offset_key(d))
             d2 = sq[0][d[0]] + sq[1][d[1]] + sq[2][d[2]]  # squared distance in voxel units
             h = np.maximum(pos, 0)
-            col = d2 * scale + (g_occ[h] - occ_s) ** 2 + np.float32(self.label_penalty) * (
-                g_labels[h] != lab_s)
+            col = (
+                d2 * scale
+                + (g_occ[h] - occ_s) ** 2
+                + np.float32(self.label_penalty) * (g_labels[h] != lab_s)
+            )
             col[(pos < 0) | (d2 > r2)] = np.inf
             total += np.exp(np.float32(-0.5) * col)
             better = col < best
             best[better], best_pos[better] = col[better], pos[better]
         resp = np.exp(np.float32(-0.5) * best) / (total + np.float32(np.exp(-0.5 * self.d_out)))
         n = len(key)
-        out_cost, out_row, out_resp = np.empty(n, np.float32), np.empty(n, np.int64), np.empty(
-            n, np.float32)
+        out_cost, out_row, out_resp = (
+            np.empty(n, np.float32),
+            np.empty(n, np.int64),
+            np.empty(n, np.float32),
+        )
         out_cost[order], out_resp[order] = best, resp
         out_row[order] = np.where(best_pos >= 0, table.order[np.maximum(best_pos, 0)], -1)
         return out_cost, out_row, out_resp
@@ -248,8 +282,9 @@ class EMVoxelFusion:
                 break
             step, _ = umeyama(c[ok], gmap.centers[row[ok]], w[ok])
             T_corr = step @ T_corr
-            if np.linalg.norm(step[:3, 3]) < 1e-4 and np.allclose(step[:3, :3], np.eye(3),
-                                                                  atol=1e-6):
+            if np.linalg.norm(step[:3, 3]) < 1e-4 and np.allclose(
+                step[:3, :3], np.eye(3), atol=1e-6
+            ):
                 break
         log.debug("EM alignment correction: %s", T_corr[:3, 3])
         return T_corr
@@ -275,18 +310,24 @@ class EMVoxelFusion:
         probs = np.concatenate([gmap.class_probs, inc.class_probs[new]])
         occ[i] = fuse_occupancy(occ[i], inc.occupancy[j])  # eq. (18)
         probs[i] = q_fused
-        fused = VoxelMapArrays(np.concatenate([gmap.centers, centers_of(new_ijk, self.voxel)]),
-                               occ, probs)
+        fused = VoxelMapArrays(
+            np.concatenate([gmap.centers, centers_of(new_ijk, self.voxel)]), occ, probs
+        )
         changed = int(np.sum(q_i.argmax(axis=1) != q_fused.argmax(axis=1)))  # eq. (20)
-        stats = FusionStats(matched=len(j), added=len(new),
-                            duplicates=len(inc) - len(j) - len(new),
-                            T_correction=T_corr, pairs=np.column_stack([i, j]),
-                            label_changed=changed)
+        stats = FusionStats(
+            matched=len(j),
+            added=len(new),
+            duplicates=len(inc) - len(j) - len(new),
+            T_correction=T_corr,
+            pairs=np.column_stack([i, j]),
+            label_changed=changed,
+        )
         return fused, stats
 
 
-def label_effects(q_global: np.ndarray, q_incoming: np.ndarray, q_fused: np.ndarray,
-                  true_labels: np.ndarray) -> dict[str, int]:
+def label_effects(
+    q_global: np.ndarray, q_incoming: np.ndarray, q_fused: np.ndarray, true_labels: np.ndarray
+) -> dict[str, int]:
     """Counts over fused pairs (rows aligned) given ground-truth labels (Tables I-II of 004).
 
     ``corrected``: at least one input had a false label and the fused label is true;

@@ -61,8 +61,9 @@ def _histogram(values: np.ndarray, lo: float, hi: float, valid: np.ndarray) -> n
     return np.bincount(flat, minlength=n * BINS).reshape(n, BINS).astype(np.float64)
 
 
-def compute_fpfh(points: np.ndarray, radius: float, max_neighbors: int = 40,
-                 normal_k: int = 20) -> np.ndarray:
+def compute_fpfh(
+    points: np.ndarray, radius: float, max_neighbors: int = 40, normal_k: int = 20
+) -> np.ndarray:
     """FPFH descriptors (N, 33) of ``points`` (N, 3) with feature radius ``radius``."""
     pts = np.asarray(points, dtype=np.float64)
     n = len(pts)
@@ -76,13 +77,19 @@ def compute_fpfh(points: np.ndarray, radius: float, max_neighbors: int = 40,
     valid = np.isfinite(dist)
     idx = np.where(valid, idx, 0)
     alpha, phi, theta = _pair_features(pts[:, None], normals[:, None], pts[idx], normals[idx])
-    spfh = np.concatenate([_histogram(alpha, -1, 1, valid), _histogram(phi, -1, 1, valid),
-                           _histogram(theta, -np.pi, np.pi, valid)], axis=1)
+    spfh = np.concatenate(
+        [
+            _histogram(alpha, -1, 1, valid),
+            _histogram(phi, -1, 1, valid),
+            _histogram(theta, -np.pi, np.pi, valid),
+        ],
+        axis=1,
+    )
     cnt = np.maximum(valid.sum(axis=1, keepdims=True), 1)
     spfh /= cnt
     wgt = np.where(valid, 1.0 / np.maximum(np.where(valid, dist, 1.0), 1e-6), 0.0)
     fpfh = spfh + np.einsum("nk,nkj->nj", wgt, spfh[idx]) / cnt
     for b in range(3):
-        blk = fpfh[:, b * BINS:(b + 1) * BINS]
+        blk = fpfh[:, b * BINS : (b + 1) * BINS]
         blk *= 100.0 / np.maximum(blk.sum(axis=1, keepdims=True), 1e-12)
     return fpfh

@@ -25,8 +25,9 @@ from mapweave.fusion.robust import consistent_subset, ransac_rigid
 log = logging.getLogger(__name__)
 
 
-def mutual_matches(f_src: np.ndarray, f_tgt: np.ndarray, chunk: int = 2048
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def mutual_matches(
+    f_src: np.ndarray, f_tgt: np.ndarray, chunk: int = 2048
+) -> tuple[np.ndarray, np.ndarray]:
     """Index pairs (i, j) where f_src[i] and f_tgt[j] are each other's nearest feature.
 
     Brute force in chunks (|a|^2 + |b|^2 - 2 a.b with BLAS): k-d trees are slow in 33-D.
@@ -40,9 +41,9 @@ def mutual_matches(f_src: np.ndarray, f_tgt: np.ndarray, chunk: int = 2048
     col_best = np.full(len(b), np.inf, dtype=np.float32)
     col_arg = np.zeros(len(b), dtype=np.int64)
     for s in range(0, len(a), chunk):
-        blk = a[s:s + chunk]
+        blk = a[s : s + chunk]
         d = np.einsum("ij,ij->i", blk, blk)[:, None] + nb[None] - 2.0 * blk @ b.T
-        fwd[s:s + chunk] = np.argmin(d, axis=1)
+        fwd[s : s + chunk] = np.argmin(d, axis=1)
         r = np.argmin(d, axis=0)
         m = d[r, np.arange(len(b))]
         better = m < col_best
@@ -55,11 +56,20 @@ def mutual_matches(f_src: np.ndarray, f_tgt: np.ndarray, chunk: int = 2048
 class GlobalRegistration:
     """FPFH + mutual matching + consistency pruning + RANSAC + GICP; see the module docstring."""
 
-    def __init__(self, *, voxel: float = 0.75, ransac_iterations: int = 500,
-                 gicp_downsample: float = 0.25, gicp_max_correspondence: float = 1.0,
-                 fitness_distance: float = 0.5, min_fitness: float = 0.3,
-                 max_rmse: float = 0.3, min_feature_inliers: int = 30, seed: int = 0,
-                 max_correspondences: int = 2500) -> None:
+    def __init__(
+        self,
+        *,
+        voxel: float = 0.75,
+        ransac_iterations: int = 500,
+        gicp_downsample: float = 0.25,
+        gicp_max_correspondence: float = 1.0,
+        fitness_distance: float = 0.5,
+        min_fitness: float = 0.3,
+        max_rmse: float = 0.3,
+        min_feature_inliers: int = 30,
+        seed: int = 0,
+        max_correspondences: int = 2500,
+    ) -> None:
         self.voxel = voxel
         self.ransac_iterations = ransac_iterations
         self.gicp_downsample = gicp_downsample
@@ -74,12 +84,17 @@ class GlobalRegistration:
     @classmethod
     def from_config(cls, cfg) -> GlobalRegistration:
         """From a :class:`mapweave.config.FusionConfig`."""
-        return cls(voxel=cfg.fpfh_voxel_m, ransac_iterations=cfg.ransac_iterations,
-                   gicp_downsample=cfg.gicp_downsample_m,
-                   gicp_max_correspondence=cfg.gicp_max_corr_m,
-                   fitness_distance=cfg.fitness_distance_m, min_fitness=cfg.min_fitness,
-                   max_rmse=cfg.max_rmse_m, min_feature_inliers=cfg.min_feature_inliers,
-                   seed=cfg.seed)
+        return cls(
+            voxel=cfg.fpfh_voxel_m,
+            ransac_iterations=cfg.ransac_iterations,
+            gicp_downsample=cfg.gicp_downsample_m,
+            gicp_max_correspondence=cfg.gicp_max_corr_m,
+            fitness_distance=cfg.fitness_distance_m,
+            min_fitness=cfg.min_fitness,
+            max_rmse=cfg.max_rmse_m,
+            min_feature_inliers=cfg.min_feature_inliers,
+            seed=cfg.seed,
+        )
 
     def coarse(self, src: np.ndarray, tgt: np.ndarray) -> tuple[np.ndarray | None, dict]:
         """Coarse ``T_tgt_src`` from features alone (None when no consistent set is found)."""
@@ -89,15 +104,17 @@ class GlobalRegistration:
         i, j = mutual_matches(fs, ft)
         info = {"src_keypoints": len(ps), "tgt_keypoints": len(pt), "matches": len(i)}
         if len(i) > self.max_correspondences:
-            keep = np.random.default_rng(self.seed).choice(len(i), self.max_correspondences,
-                                                           replace=False)
+            keep = np.random.default_rng(self.seed).choice(
+                len(i), self.max_correspondences, replace=False
+            )
             i, j = i[keep], j[keep]
         P, Q = ps[i], pt[j]
         sel = consistent_subset(P, Q, epsilon=1.5 * self.voxel)
         info["consistent"] = len(sel)
         rng = np.random.default_rng(self.seed)
-        T, inl = ransac_rigid(P[sel], Q[sel], np.ones(len(sel)), 1.5 * self.voxel,
-                              self.ransac_iterations, rng)
+        T, inl = ransac_rigid(
+            P[sel], Q[sel], np.ones(len(sel)), 1.5 * self.voxel, self.ransac_iterations, rng
+        )
         info["ransac_inliers"] = int(inl.sum())
         return T, info
 
@@ -108,15 +125,27 @@ class GlobalRegistration:
         if T0 is None:
             log.debug("global registration found no consistent correspondences: %s", info)
             return RegistrationResult(np.eye(4), 0.0, float("inf"), 0, False, "fpfh", info)
-        T, converged = gicp_refine(tgt, src, T0, downsample=self.gicp_downsample,
-                                   max_correspondence=self.gicp_max_correspondence)
+        T, converged = gicp_refine(
+            tgt,
+            src,
+            T0,
+            downsample=self.gicp_downsample,
+            max_correspondence=self.gicp_max_correspondence,
+        )
         info["gicp_converged"] = converged
-        fit = alignment_fitness(voxel_downsample(tgt, self.gicp_downsample),
-                                voxel_downsample(src, self.gicp_downsample), T,
-                                self.fitness_distance)
+        fit = alignment_fitness(
+            voxel_downsample(tgt, self.gicp_downsample),
+            voxel_downsample(src, self.gicp_downsample),
+            T,
+            self.fitness_distance,
+        )
         # a corridor or a flat ground fits well after GICP even when the places differ, so
         # the feature consensus must also be large
-        ok = (fit.fitness >= self.min_fitness and fit.inlier_rmse <= self.max_rmse
-              and info["ransac_inliers"] >= self.min_feature_inliers)
-        return RegistrationResult(T, fit.fitness, fit.inlier_rmse, fit.num_inliers, ok,
-                                  "fpfh+gicp", info)
+        ok = (
+            fit.fitness >= self.min_fitness
+            and fit.inlier_rmse <= self.max_rmse
+            and info["ransac_inliers"] >= self.min_feature_inliers
+        )
+        return RegistrationResult(
+            T, fit.fitness, fit.inlier_rmse, fit.num_inliers, ok, "fpfh+gicp", info
+        )

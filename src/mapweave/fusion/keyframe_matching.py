@@ -47,9 +47,15 @@ def _stack(keyframes: list[LandmarkSet]) -> tuple[np.ndarray, np.ndarray, np.nda
     return ids, desc, cls
 
 
-def match_keyframes(kf_a: list[LandmarkSet], kf_b: list[LandmarkSet], *,
-                    min_similarity: float = 0.8, min_shared: int = 2,
-                    max_candidates: int = 5, min_ratio: float = 0.5) -> KeyframeMatches:
+def match_keyframes(
+    kf_a: list[LandmarkSet],
+    kf_b: list[LandmarkSet],
+    *,
+    min_similarity: float = 0.8,
+    min_shared: int = 2,
+    max_candidates: int = 5,
+    min_ratio: float = 0.5,
+) -> KeyframeMatches:
     """Semantic candidate pairs between the keyframes of agent a and agent b."""
     exhaustive = len(kf_a) * len(kf_b)
     ia, da, ca = _stack(kf_a)
@@ -81,16 +87,29 @@ def match_keyframes(kf_a: list[LandmarkSet], kf_b: list[LandmarkSet], *,
 class KeyframeMatcher:
     """:func:`match_keyframes` with its options fixed (built from a config by ``from_config``)."""
 
-    def __init__(self, *, min_similarity: float = 0.8, min_shared: int = 2,
-                 max_candidates: int = 5, min_ratio: float = 0.5) -> None:
-        self.options = dict(min_similarity=min_similarity, min_shared=min_shared,
-                            max_candidates=max_candidates, min_ratio=min_ratio)
+    def __init__(
+        self,
+        *,
+        min_similarity: float = 0.8,
+        min_shared: int = 2,
+        max_candidates: int = 5,
+        min_ratio: float = 0.5,
+    ) -> None:
+        self.options = dict(
+            min_similarity=min_similarity,
+            min_shared=min_shared,
+            max_candidates=max_candidates,
+            min_ratio=min_ratio,
+        )
 
     @classmethod
     def from_config(cls, cfg) -> KeyframeMatcher:
         """From a :class:`mapweave.config.FusionConfig`."""
-        return cls(min_similarity=cfg.match_min_similarity, min_shared=cfg.match_min_shared,
-                   max_candidates=cfg.match_max_candidates)
+        return cls(
+            min_similarity=cfg.match_min_similarity,
+            min_shared=cfg.match_min_shared,
+            max_candidates=cfg.match_max_candidates,
+        )
 
     def match(self, kf_a: list[LandmarkSet], kf_b: list[LandmarkSet]) -> KeyframeMatches:
         return match_keyframes(kf_a, kf_b, **self.options)

@@ -18,8 +18,11 @@ from mapweave.fusion.registration import LandmarkSet, RegistrationResult, Semant
 class KeyframeRegistration:
     """Semantic registration with a geometry-only fallback; see the module docstring."""
 
-    def __init__(self, semantic: SemanticRegistration | None = None,
-                 geometric: GlobalRegistration | None = None) -> None:
+    def __init__(
+        self,
+        semantic: SemanticRegistration | None = None,
+        geometric: GlobalRegistration | None = None,
+    ) -> None:
         self.semantic = semantic or SemanticRegistration()
         self.geometric = geometric or GlobalRegistration()
 
@@ -28,13 +31,21 @@ class KeyframeRegistration:
         """From a :class:`mapweave.config.FusionConfig`."""
         return cls(SemanticRegistration.from_config(cfg), GlobalRegistration.from_config(cfg))
 
-    def register(self, src_cloud: np.ndarray, tgt_cloud: np.ndarray,
-                 src_landmarks: LandmarkSet | None = None,
-                 tgt_landmarks: LandmarkSet | None = None) -> RegistrationResult:
+    def register(
+        self,
+        src_cloud: np.ndarray,
+        tgt_cloud: np.ndarray,
+        src_landmarks: LandmarkSet | None = None,
+        tgt_landmarks: LandmarkSet | None = None,
+    ) -> RegistrationResult:
         """``T_tgt_src`` of two keyframe clouds (and their landmarks when known)."""
         tried = []
-        if src_landmarks is not None and tgt_landmarks is not None and len(src_landmarks) \
-                and len(tgt_landmarks):
+        if (
+            src_landmarks is not None
+            and tgt_landmarks is not None
+            and len(src_landmarks)
+            and len(tgt_landmarks)
+        ):
             res = self.semantic.register(src_landmarks, tgt_landmarks, src_cloud, tgt_cloud)
             tried.append(res.method)
             if res.accepted:

@@ -42,14 +42,17 @@ def merge_landmarks(
         desc[g] = (desc[g] + incoming.descriptors[i]) / 2.0  # eq. (4); normalised below
         obs[g] += obs_i[i]
     new = np.setdiff1d(np.arange(n_i), pairs[:, 1] if len(pairs) else [])
-    merged = LandmarkSet(np.concatenate([pos, pos_i[new]]),
-                         np.concatenate([desc, incoming.descriptors[new]]),
-                         np.concatenate([global_set.classes, incoming.classes[new]]))
+    merged = LandmarkSet(
+        np.concatenate([pos, pos_i[new]]),
+        np.concatenate([desc, incoming.descriptors[new]]),
+        np.concatenate([global_set.classes, incoming.classes[new]]),
+    )
     return merged, np.concatenate([obs, obs_i[new]]), pairs
 
 
-def _associate(gset: LandmarkSet, inc: LandmarkSet, pos_i: np.ndarray, radius: float,
-               min_similarity: float) -> np.ndarray:
+def _associate(
+    gset: LandmarkSet, inc: LandmarkSet, pos_i: np.ndarray, radius: float, min_similarity: float
+) -> np.ndarray:
     if len(gset) == 0 or len(inc) == 0:
         return np.zeros((0, 2), dtype=np.int64)
     near = cKDTree(pos_i).query_ball_tree(cKDTree(gset.positions), radius)

@@ -34,8 +34,9 @@ def encode(ijk: np.ndarray) -> np.ndarray:
 def decode(keys: np.ndarray) -> np.ndarray:
     """Inverse of :func:`encode`."""
     keys = np.asarray(keys, dtype=np.int64)
-    return np.column_stack([(keys >> (2 * BITS)) & MASK, (keys >> BITS) & MASK,
-                            keys & MASK]) - OFFSET
+    return (
+        np.column_stack([(keys >> (2 * BITS)) & MASK, (keys >> BITS) & MASK, keys & MASK]) - OFFSET
+    )
 
 
 def offset_key(d: tuple[int, int, int]) -> int:
@@ -46,8 +47,13 @@ def centers_of(ijk: np.ndarray, voxel: float) -> np.ndarray:
     return (np.asarray(ijk, dtype=np.float64) + 0.5) * voxel
 
 
-def check_on_lattice(centers: np.ndarray, voxel: float, field: str = "centers",
-                     tol: float = 1e-3, max_checked: int = 100_000) -> None:
+def check_on_lattice(
+    centers: np.ndarray,
+    voxel: float,
+    field: str = "centers",
+    tol: float = 1e-3,
+    max_checked: int = 100_000,
+) -> None:
     """Raise InputError unless the centres are lattice cell centres (within tol * voxel).
 
     Checks an evenly strided sample of at most ``max_checked`` rows (a sanity check against
@@ -59,8 +65,11 @@ def check_on_lattice(centers: np.ndarray, voxel: float, field: str = "centers",
     f = np.asarray(centers[::step], dtype=np.float64) / voxel - 0.5
     worst = float(np.abs(f - np.round(f)).max())
     if worst > tol:
-        raise InputError(f"voxel centres are not on the {voxel} m lattice (off by {worst:.3f} "
-                         "voxel); snap them first (EMVoxelFusion.to_lattice)", field=field)
+        raise InputError(
+            f"voxel centres are not on the {voxel} m lattice (off by {worst:.3f} "
+            "voxel); snap them first (EMVoxelFusion.to_lattice)",
+            field=field,
+        )
 
 
 class KeyTable:

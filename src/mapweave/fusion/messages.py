@@ -75,18 +75,32 @@ def encode_message(msg: MapMessage, top_k: int = 3) -> bytes:
     q = v.class_probs[order]
     top = np.argsort(-q, axis=1)[:, :k].astype(np.uint8)
     top_p = np.take_along_axis(q, top.astype(np.int64), 1)
-    lm = msg.landmarks if msg.landmarks is not None else LandmarkSet(
-        np.zeros((0, 3)), np.zeros((0, 1)), np.zeros(0, dtype=str))
+    lm = (
+        msg.landmarks
+        if msg.landmarks is not None
+        else LandmarkSet(np.zeros((0, 3)), np.zeros((0, 1)), np.zeros(0, dtype=str))
+    )
     obs = np.ones(len(lm)) if msg.landmark_obs is None else msg.landmark_obs
     names = "\n".join(lm.classes.tolist()).encode("utf-8")
     parts = [
-        _META.pack(msg.voxel_size, C, k, len(keys), len(lm), lm.descriptors.shape[1],
-                   *np.asarray(msg.T_agent_map, dtype=np.float64).ravel()),
+        _META.pack(
+            msg.voxel_size,
+            C,
+            k,
+            len(keys),
+            len(lm),
+            lm.descriptors.shape[1],
+            *np.asarray(msg.T_agent_map, dtype=np.float64).ravel(),
+        ),
         np.diff(keys, prepend=np.int64(0)).astype("<u8").tobytes(),
-        _quantise(v.occupancy[order]).tobytes(), top.tobytes(), _quantise(top_p).tobytes(),
-        lm.positions.astype("<f4").tobytes(), lm.descriptors.astype("<f2").tobytes(),
+        _quantise(v.occupancy[order]).tobytes(),
+        top.tobytes(),
+        _quantise(top_p).tobytes(),
+        lm.positions.astype("<f4").tobytes(),
+        lm.descriptors.astype("<f2").tobytes(),
         np.clip(obs, 0, 65535).astype("<u2").tobytes(),
-        struct.pack("<I", len(names)), names,
+        struct.pack("<I", len(names)),
+        names,
     ]
     payload = zlib.compress(b"".join(parts), 6)
     header = _HEADER.pack(MAGIC, VERSION, KIND_LOCAL_MAP, agent, msg.seq, len(payload), 0)
@@ -97,19 +111,22 @@ def encode_message(msg: MapMessage, top_k: int = 3) -> bytes:
 def decode_message(data: bytes) -> MapMessage:
     """Parse a message; raises InputError on a wrong magic/version, bad CRC or truncation."""
     if len(data) < _HEADER.size:
-        raise InputError(f"message truncated: {len(data)} bytes, header needs {_HEADER.size}",
-                         field="header")
+        raise InputError(
+            f"message truncated: {len(data)} bytes, header needs {_HEADER.size}", field="header"
+        )
     magic, version, kind, agent, seq, length, crc = _HEADER.unpack_from(data)
     if magic != MAGIC:
         raise InputError(f"not a map message (magic {magic!r})", field="magic")
     if version != VERSION or kind != KIND_LOCAL_MAP:
-        raise InputError(f"unsupported message version {version} kind {kind}; expected "
-                         f"{VERSION}/{KIND_LOCAL_MAP}", field="version")
-    payload = data[_HEADER.size:]
+        raise InputError(
+            f"unsupported message version {version} kind {kind}; expected "
+            f"{VERSION}/{KIND_LOCAL_MAP}",
+            field="version",
+        )
+    payload = data[_HEADER.size :]
     if len(payload) != length:
-        raise InputError(f"payload has {len(payload)} bytes, header says {length}",
-                         field="payload")
-    zeroed = data[:_HEADER.size - 4] + b"\0\0\0\0"
+        raise InputError(f"payload has {len(payload)} bytes, header says {length}", field="payload")
+    zeroed = data[: _HEADER.size - 4] + b"\0\0\0\0"
     if zlib.crc32(payload, zlib.crc32(zeroed)) != crc:
         raise InputError("checksum mismatch (corrupt message)", field="crc32")
     try:
@@ -149,13 +166,20 @@ def _parse_payload(raw: bytes) -> MapMessage:
     desc = take("<f2", D * m).reshape(m, D).astype(np.float32)
     obs = take("<u2", m).astype(np.float64)
     (name_len,) = struct.unpack_from("<I", raw, off)
-    names = raw[off + 4: off + 4 + name_len].decode("utf-8").split("\n") if m else []
+    names = raw[off + 4 : off + 4 + name_len].decode("utf-8").split("\n") if m else []
     if len(names) != m:
         raise ValueError("landmark class names do not match the count")
     voxels = VoxelMapArrays(centers_of(decode(keys), vs), occ, probs)
     landmarks = LandmarkSet(pos, desc, np.array(names, dtype=str)) if m else None
-    return MapMessage("", 0, float(vs), voxels, landmarks, obs if m else None,
-                      np.array(T, dtype=np.float64).reshape(4, 4))
+    return MapMessage(
+        "",
+        0,
+        float(vs),
+        voxels,
+        landmarks,
+        obs if m else None,
+        np.array(T, dtype=np.float64).reshape(4, 4),
+    )
 
 
 def _expand_top_k(top: np.ndarray, top_p: np.ndarray, C: int) -> np.ndarray:

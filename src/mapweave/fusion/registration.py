@@ -58,8 +58,9 @@ class LandmarkSet:
         n = len(self.positions)
         d = np.asarray(self.descriptors, dtype=np.float64)
         if d.ndim != 2 or len(d) != n:
-            raise InputError(f"descriptors must be (N, D) with N={n}, got {d.shape}",
-                             field="descriptors")
+            raise InputError(
+                f"descriptors must be (N, D) with N={n}, got {d.shape}", field="descriptors"
+            )
         norm = np.linalg.norm(d, axis=1, keepdims=True)
         self.descriptors = d / np.maximum(norm, 1e-12)
         self.classes = np.asarray(self.classes, dtype=str).reshape(-1)
@@ -75,8 +76,11 @@ class LandmarkSet:
         if not landmarks:
             return cls(np.zeros((0, 3)), np.zeros((0, 1)), np.zeros(0, dtype=str))
         classes = [lm.kind if lm.kind == "text" else f"{lm.kind}:{lm.label}" for lm in landmarks]
-        return cls(np.stack([lm.position for lm in landmarks]),
-                   np.stack([lm.descriptor for lm in landmarks]), np.array(classes))
+        return cls(
+            np.stack([lm.position for lm in landmarks]),
+            np.stack([lm.descriptor for lm in landmarks]),
+            np.array(classes),
+        )
 
 
 def semantic_correspondences(
@@ -87,16 +91,19 @@ def semantic_correspondences(
         e = np.zeros(0, dtype=np.int64)
         return e, e, np.zeros(0)
     if src.descriptors.shape[1] != tgt.descriptors.shape[1]:
-        raise InputError(f"descriptor sizes differ: {src.descriptors.shape[1]} vs "
-                         f"{tgt.descriptors.shape[1]}", field="descriptors")
+        raise InputError(
+            f"descriptor sizes differ: {src.descriptors.shape[1]} vs {tgt.descriptors.shape[1]}",
+            field="descriptors",
+        )
     sim = src.descriptors @ tgt.descriptors.T
     ok = (sim >= min_similarity) & (src.classes[:, None] == tgt.classes[None, :])
     i, j = np.nonzero(ok)
     return i, j, sim[i, j]
 
 
-def lm_refine(src: np.ndarray, tgt: np.ndarray, w: np.ndarray, T0: np.ndarray,
-              scale: float) -> np.ndarray:
+def lm_refine(
+    src: np.ndarray, tgt: np.ndarray, w: np.ndarray, T0: np.ndarray, scale: float
+) -> np.ndarray:
     """Levenberg-Marquardt-style refinement of eq. (1) with a robust soft-L1 loss."""
 
     def residuals(x):
@@ -112,11 +119,20 @@ def lm_refine(src: np.ndarray, tgt: np.ndarray, w: np.ndarray, T0: np.ndarray,
 class SemanticRegistration:
     """Landmark-weighted registration with cloud refinement; see the module docstring."""
 
-    def __init__(self, *, min_similarity: float = 0.5, inlier_threshold: float = 1.0,
-                 ransac_iterations: int = 500, min_inliers: int = 3,
-                 gicp_downsample: float = 0.25, gicp_max_correspondence: float = 1.0,
-                 fitness_distance: float = 0.5, min_fitness: float = 0.3,
-                 max_rmse: float = 0.3, seed: int = 0) -> None:
+    def __init__(
+        self,
+        *,
+        min_similarity: float = 0.5,
+        inlier_threshold: float = 1.0,
+        ransac_iterations: int = 500,
+        min_inliers: int = 3,
+        gicp_downsample: float = 0.25,
+        gicp_max_correspondence: float = 1.0,
+        fitness_distance: float = 0.5,
+        min_fitness: float = 0.3,
+        max_rmse: float = 0.3,
+        seed: int = 0,
+    ) -> None:
         self.min_similarity = min_similarity
         self.inlier_threshold = inlier_threshold
         self.ransac_iterations = ransac_iterations
@@ -131,15 +147,26 @@ class SemanticRegistration:
     @classmethod
     def from_config(cls, cfg) -> SemanticRegistration:
         """From a :class:`mapweave.config.FusionConfig`."""
-        return cls(min_similarity=cfg.min_similarity, inlier_threshold=cfg.landmark_inlier_m,
-                   ransac_iterations=cfg.ransac_iterations, min_inliers=cfg.min_landmark_inliers,
-                   gicp_downsample=cfg.gicp_downsample_m,
-                   gicp_max_correspondence=cfg.gicp_max_corr_m,
-                   fitness_distance=cfg.fitness_distance_m, min_fitness=cfg.min_fitness,
-                   max_rmse=cfg.max_rmse_m, seed=cfg.seed)
+        return cls(
+            min_similarity=cfg.min_similarity,
+            inlier_threshold=cfg.landmark_inlier_m,
+            ransac_iterations=cfg.ransac_iterations,
+            min_inliers=cfg.min_landmark_inliers,
+            gicp_downsample=cfg.gicp_downsample_m,
+            gicp_max_correspondence=cfg.gicp_max_corr_m,
+            fitness_distance=cfg.fitness_distance_m,
+            min_fitness=cfg.min_fitness,
+            max_rmse=cfg.max_rmse_m,
+            seed=cfg.seed,
+        )
 
-    def register(self, src: LandmarkSet, tgt: LandmarkSet, src_cloud: np.ndarray | None = None,
-                 tgt_cloud: np.ndarray | None = None) -> RegistrationResult:
+    def register(
+        self,
+        src: LandmarkSet,
+        tgt: LandmarkSet,
+        src_cloud: np.ndarray | None = None,
+        tgt_cloud: np.ndarray | None = None,
+    ) -> RegistrationResult:
         """``T_tgt_src`` from landmarks (and clouds when both are given)."""
         i, j, w = semantic_correspondences(src, tgt, self.min_similarity)
         info = {"correspondences": len(i)}
@@ -153,10 +180,12 @@ class SemanticRegistration:
         info["landmark_rmse"] = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
         if src_cloud is None or tgt_cloud is None:
             ok = n_lm >= self.min_inliers and info["landmark_rmse"] <= self.inlier_threshold
-            return RegistrationResult(T, n_lm / max(len(src), 1), info["landmark_rmse"], n_lm,
-                                      ok, "landmarks", info)
-        return self._refine_on_clouds(T, as_cloud(src_cloud, "src_cloud"),
-                                      as_cloud(tgt_cloud, "tgt_cloud"), n_lm, info)
+            return RegistrationResult(
+                T, n_lm / max(len(src), 1), info["landmark_rmse"], n_lm, ok, "landmarks", info
+            )
+        return self._refine_on_clouds(
+            T, as_cloud(src_cloud, "src_cloud"), as_cloud(tgt_cloud, "tgt_cloud"), n_lm, info
+        )
 
     def _landmark_pose(self, p: np.ndarray, q: np.ndarray, w: np.ndarray):
         rng = np.random.default_rng(self.seed)
@@ -168,14 +197,26 @@ class SemanticRegistration:
         return T, inl
 
     def _refine_on_clouds(self, T0, src_cloud, tgt_cloud, n_lm, info) -> RegistrationResult:
-        T, converged = gicp_refine(tgt_cloud, src_cloud, T0, downsample=self.gicp_downsample,
-                                   max_correspondence=self.gicp_max_correspondence)
+        T, converged = gicp_refine(
+            tgt_cloud,
+            src_cloud,
+            T0,
+            downsample=self.gicp_downsample,
+            max_correspondence=self.gicp_max_correspondence,
+        )
         # fitness on downsampled clouds: same measure, bounded cost for dense scans
-        fit = alignment_fitness(voxel_downsample(tgt_cloud, self.gicp_downsample),
-                                voxel_downsample(src_cloud, self.gicp_downsample), T,
-                                self.fitness_distance)
+        fit = alignment_fitness(
+            voxel_downsample(tgt_cloud, self.gicp_downsample),
+            voxel_downsample(src_cloud, self.gicp_downsample),
+            T,
+            self.fitness_distance,
+        )
         info["gicp_converged"] = converged
-        ok = (n_lm >= self.min_inliers and fit.fitness >= self.min_fitness
-              and fit.inlier_rmse <= self.max_rmse)
-        return RegistrationResult(T, fit.fitness, fit.inlier_rmse, fit.num_inliers, ok,
-                                  "landmarks+gicp", info)
+        ok = (
+            n_lm >= self.min_inliers
+            and fit.fitness >= self.min_fitness
+            and fit.inlier_rmse <= self.max_rmse
+        )
+        return RegistrationResult(
+            T, fit.fitness, fit.inlier_rmse, fit.num_inliers, ok, "landmarks+gicp", info
+        )

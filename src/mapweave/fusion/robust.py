@@ -54,7 +54,11 @@ def ransac_rigid(
 
 
 def refit(
-    src: np.ndarray, tgt: np.ndarray, weights: np.ndarray, T: np.ndarray, threshold: float,
+    src: np.ndarray,
+    tgt: np.ndarray,
+    weights: np.ndarray,
+    T: np.ndarray,
+    threshold: float,
     rounds: int = 3,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Weighted Umeyama on the inliers of ``T``, repeated a few times; returns (T, inliers)."""

@@ -73,14 +73,26 @@ class PoseGraphResult:
 class MultiAgentPoseGraph:
     """Keyframes of several agents plus edges; :meth:`optimize` solves the whole graph."""
 
-    def __init__(self, *, odom_sigma_t: float = 0.05, odom_sigma_r: float = 0.005,
-                 loop_sigma_t: float = 0.1, loop_sigma_r: float = 0.01, robust: str = "cauchy",
-                 robust_k: float = 1.0, max_iterations: int = 100, min_support: int = 2,
-                 consensus_t: float = 1.0, consensus_r: float = np.deg2rad(3.0),
-                 outlier_chi2: float = 25.0) -> None:
+    def __init__(
+        self,
+        *,
+        odom_sigma_t: float = 0.05,
+        odom_sigma_r: float = 0.005,
+        loop_sigma_t: float = 0.1,
+        loop_sigma_r: float = 0.01,
+        robust: str = "cauchy",
+        robust_k: float = 1.0,
+        max_iterations: int = 100,
+        min_support: int = 2,
+        consensus_t: float = 1.0,
+        consensus_r: float = np.deg2rad(3.0),
+        outlier_chi2: float = 25.0,
+    ) -> None:
         if robust not in ("none", "huber", "cauchy", "gnc"):
-            raise InputError(f"unknown robust kernel {robust!r}; expected none/huber/cauchy/gnc",
-                             field="graph.robust")
+            raise InputError(
+                f"unknown robust kernel {robust!r}; expected none/huber/cauchy/gnc",
+                field="graph.robust",
+            )
         self.odom_sigmas = (odom_sigma_t, odom_sigma_r)
         self.loop_sigmas = (loop_sigma_t, loop_sigma_r)
         self.robust, self.robust_k = robust, robust_k
@@ -99,17 +111,24 @@ class MultiAgentPoseGraph:
     @classmethod
     def from_config(cls, cfg) -> MultiAgentPoseGraph:
         """From a :class:`mapweave.config.GraphConfig`."""
-        return cls(odom_sigma_t=cfg.odom_sigma_m, odom_sigma_r=cfg.odom_sigma_rad,
-                   loop_sigma_t=cfg.loop_sigma_m, loop_sigma_r=cfg.loop_sigma_rad,
-                   robust=cfg.robust, robust_k=cfg.robust_k, max_iterations=cfg.max_iterations)
+        return cls(
+            odom_sigma_t=cfg.odom_sigma_m,
+            odom_sigma_r=cfg.odom_sigma_rad,
+            loop_sigma_t=cfg.loop_sigma_m,
+            loop_sigma_r=cfg.loop_sigma_rad,
+            robust=cfg.robust,
+            robust_k=cfg.robust_k,
+            max_iterations=cfg.max_iterations,
+        )
 
     # -- building ---------------------------------------------------------------------------
     def add_agent(self, agent: str, poses: np.ndarray, odometry: bool = True) -> list[int]:
         """Keyframe poses ``T_origin_kf`` (N, 4, 4) of a new agent; adds odometry edges."""
         poses = np.asarray(poses, dtype=np.float64)
         if poses.ndim != 3 or poses.shape[1:] != (4, 4) or len(poses) == 0:
-            raise InputError(f"agent {agent!r}: poses must be (N, 4, 4), got {poses.shape}",
-                             field="poses")
+            raise InputError(
+                f"agent {agent!r}: poses must be (N, 4, 4), got {poses.shape}", field="poses"
+            )
         if agent in self.agents:
             raise InputError(f"agent {agent!r} is already in the graph", field="agent")
         self.agents[agent] = poses
@@ -117,8 +136,10 @@ class MultiAgentPoseGraph:
         if not odometry:
             return []
         rel = inv(poses[:-1]) @ poses[1:]
-        return [self.add_edge(PoseEdge((agent, k), (agent, k + 1), rel[k], EdgeKind.ODOMETRY))
-                for k in range(len(rel))]
+        return [
+            self.add_edge(PoseEdge((agent, k), (agent, k + 1), rel[k], EdgeKind.ODOMETRY))
+            for k in range(len(rel))
+        ]
 
     def add_edge(self, edge: PoseEdge) -> int:
         """Adds an edge (its nodes must exist) and returns its id."""
@@ -144,23 +165,40 @@ class MultiAgentPoseGraph:
         return {
             "format_version": self.FORMAT_VERSION,
             "agents": {a: p.tolist() for a, p in self.agents.items()},
-            "edges": [{"id": e.id, "a": list(e.a), "b": list(e.b), "T_a_b": e.T_a_b.tolist(),
-                       "kind": e.kind.value, "sigma_t": e.sigma_t, "sigma_r": e.sigma_r}
-                      for e in self.edges.values()],
+            "edges": [
+                {
+                    "id": e.id,
+                    "a": list(e.a),
+                    "b": list(e.b),
+                    "T_a_b": e.T_a_b.tolist(),
+                    "kind": e.kind.value,
+                    "sigma_t": e.sigma_t,
+                    "sigma_r": e.sigma_r,
+                }
+                for e in self.edges.values()
+            ],
         }
 
     def load_dict(self, data: dict) -> None:
         """Adds the agents and edges of :meth:`to_dict` output (edge ids are kept)."""
         if data.get("format_version") != self.FORMAT_VERSION:
-            raise InputError(f"pose graph format version {data.get('format_version')!r}, "
-                             f"expected {self.FORMAT_VERSION}", field="format_version")
+            raise InputError(
+                f"pose graph format version {data.get('format_version')!r}, "
+                f"expected {self.FORMAT_VERSION}",
+                field="format_version",
+            )
         try:
             for agent, poses in data["agents"].items():
                 self.add_agent(agent, np.asarray(poses, dtype=np.float64), odometry=False)
             for e in data["edges"]:
-                edge = PoseEdge((e["a"][0], int(e["a"][1])), (e["b"][0], int(e["b"][1])),
-                                np.asarray(e["T_a_b"]), EdgeKind(e["kind"]), e.get("sigma_t"),
-                                e.get("sigma_r"))
+                edge = PoseEdge(
+                    (e["a"][0], int(e["a"][1])),
+                    (e["b"][0], int(e["b"][1])),
+                    np.asarray(e["T_a_b"]),
+                    EdgeKind(e["kind"]),
+                    e.get("sigma_t"),
+                    e.get("sigma_r"),
+                )
                 self.add_edge(edge)
                 del self.edges[edge.id]
                 edge.id = int(e["id"])
@@ -184,10 +222,14 @@ class MultiAgentPoseGraph:
         self._estimate, self._frame_of = poses, frame_of
         T_go = {a: poses[(a, 0)] @ inv(p[0]) for a, p in self.agents.items()}
         return PoseGraphResult(
-            poses=poses, T_global_origin=T_go, components=components,
+            poses=poses,
+            T_global_origin=T_go,
+            components=components,
             unanchored=[a for c in components[1:] for a in c],
             outlier_edges=self._outliers([e for e in used if e.id in robust_ids], poses),
-            unused_edges=unused, error=float(graph.error(result_values)))
+            unused_edges=unused,
+            error=float(graph.error(result_values)),
+        )
 
     def _nodes(self):
         return [(a, k) for a, p in self.agents.items() for k in range(len(p))]
@@ -265,7 +307,8 @@ class MultiAgentPoseGraph:
             if robust and self.robust not in ("none", "gnc"):
                 est = gtsam.noiseModel.mEstimator
                 kernel = (est.Cauchy if self.robust == "cauchy" else est.Huber).Create(
-                    self.robust_k)
+                    self.robust_k
+                )
                 model = gtsam.noiseModel.Robust.Create(kernel, model)
             self._noise_cache[key] = model
         return self._noise_cache[key], robust
@@ -290,8 +333,11 @@ class MultiAgentPoseGraph:
                 robust_ids.add(e.id)
             else:
                 known_inliers.append(graph.size())
-            graph.add(gtsam.BetweenFactorPose3(self._key(e.a), self._key(e.b),
-                                               gtsam.Pose3(e.T_a_b), noise))
+            graph.add(
+                gtsam.BetweenFactorPose3(
+                    self._key(e.a), self._key(e.b), gtsam.Pose3(e.T_a_b), noise
+                )
+            )
         return graph, robust_ids, known_inliers
 
     def _solve(self, graph, values, known_inliers):

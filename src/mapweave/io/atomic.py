@@ -64,8 +64,7 @@ def atomic_dir(path: str | Path, *, overwrite: bool = False) -> Iterator[Path]:
 
     path = Path(path)
     if path.exists() and not overwrite:
-        raise InputError("output folder already exists (use --overwrite to replace it)",
-                         path=path)
+        raise InputError("output folder already exists (use --overwrite to replace it)", path=path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp"))
     os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700; give what mkdir would

@@ -62,16 +62,25 @@ def read_kitti_calib(path: str | Path) -> dict[str, np.ndarray]:
     return calib
 
 
-def calib_matrix(calib: dict[str, np.ndarray], key: str, shape: tuple[int, int],
-                 path: str | Path, homogeneous: bool = True) -> np.ndarray:
+def calib_matrix(
+    calib: dict[str, np.ndarray],
+    key: str,
+    shape: tuple[int, int],
+    path: str | Path,
+    homogeneous: bool = True,
+) -> np.ndarray:
     """Entry ``key`` reshaped to ``shape``; 3x4 / 3x3 become 4x4 when ``homogeneous``."""
     if key not in calib:
-        raise CalibrationError(f"missing {key} (found: {', '.join(calib) or 'nothing'})",
-                               path=path, field=key)
+        raise CalibrationError(
+            f"missing {key} (found: {', '.join(calib) or 'nothing'})", path=path, field=key
+        )
     values = calib[key]
     if values.size != shape[0] * shape[1] or not np.all(np.isfinite(values)):
-        raise CalibrationError(f"expected {shape[0] * shape[1]} finite numbers, got "
-                               f"{values.size}", path=path, field=key)
+        raise CalibrationError(
+            f"expected {shape[0] * shape[1]} finite numbers, got {values.size}",
+            path=path,
+            field=key,
+        )
     M = values.reshape(shape)
     if not homogeneous:
         return M
@@ -97,9 +106,12 @@ def read_velodyne_bin(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """(points (N, 3) float32, remission (N,) float32) of a .bin, with its size checked."""
     size = path.stat().st_size
     if size % _POINT_BYTES:
-        raise InputError(f"size {size} bytes is not a multiple of {_POINT_BYTES} "
-                         "(float32 x, y, z, remission); the file is truncated or not a "
-                         "KITTI scan", path=path)
+        raise InputError(
+            f"size {size} bytes is not a multiple of {_POINT_BYTES} "
+            "(float32 x, y, z, remission); the file is truncated or not a "
+            "KITTI scan",
+            path=path,
+        )
     data = np.fromfile(path, dtype="<f4").reshape(-1, 4)
     if len(data) == 0:
         log.warning("%s: empty scan (0 points)", path)
@@ -110,8 +122,7 @@ def read_label_file(path: Path, n_points: int) -> tuple[np.ndarray, np.ndarray]:
     """(semantic class, instance id) int32 arrays of a SemanticKITTI .label file."""
     size = path.stat().st_size
     if size % 4 or size // 4 != n_points:
-        raise InputError(f"holds {size / 4:g} labels but the scan has {n_points} points",
-                         path=path)
+        raise InputError(f"holds {size / 4:g} labels but the scan has {n_points} points", path=path)
     raw = np.fromfile(path, dtype="<u4")
     return (raw & 0xFFFF).astype(np.int32), (raw >> 16).astype(np.int32)
 
@@ -120,8 +131,9 @@ def drop_non_finite(scan: Scan, path: Path) -> Scan:
     """Drop points with NaN/inf coordinates, counting them in a warning."""
     bad = ~np.isfinite(scan.points).all(axis=1)
     if bad.any():
-        log.warning("%s: dropped %d of %d points with NaN/inf coordinates", path,
-                    int(bad.sum()), len(bad))
+        log.warning(
+            "%s: dropped %d of %d points with NaN/inf coordinates", path, int(bad.sum()), len(bad)
+        )
         return scan.select(~bad)
     return scan
 
@@ -135,13 +147,17 @@ def read_times(path: Path) -> np.ndarray:
         try:
             t = float(line.split()[0])
         except ValueError as e:
-            raise InputError(f"not a timestamp: {line.strip()!r}", path=path,
-                             field=f"line {n}") from e
+            raise InputError(
+                f"not a timestamp: {line.strip()!r}", path=path, field=f"line {n}"
+            ) from e
         if stamps and t <= stamps[-1]:
             what = "duplicates" if t == stamps[-1] else "is earlier than"
-            raise InputError(f"timestamp {t!r} {what} the one on line {lines[-1]} "
-                             f"({stamps[-1]!r}); stamps must increase", path=path,
-                             field=f"line {n}")
+            raise InputError(
+                f"timestamp {t!r} {what} the one on line {lines[-1]} "
+                f"({stamps[-1]!r}); stamps must increase",
+                path=path,
+                field=f"line {n}",
+            )
         stamps.append(t)
         lines.append(n)
     return np.array(stamps, dtype=np.float64)
@@ -167,8 +183,9 @@ class KittiSequenceReader(Reader):
         if times.is_file():
             self.stamps = read_times(times)
             if len(self.stamps) < len(self.files):
-                raise InputError(f"{len(self.stamps)} stamps for {len(self.files)} scans",
-                                 path=times)
+                raise InputError(
+                    f"{len(self.stamps)} stamps for {len(self.files)} scans", path=times
+                )
         else:
             self.stamps = np.arange(len(self.files)) * DEFAULT_SPACING
             self.notes.append(f"no times.txt: scans assumed {DEFAULT_SPACING} s apart")
@@ -189,8 +206,14 @@ class KittiSequenceReader(Reader):
             labels, instances = read_label_file(self.label_path(i), len(points))
         elif self.label_path(i).parent.is_dir():
             log.warning("%s: no label file for this scan", self.label_path(i))
-        scan = Scan(float(self.stamps[i]), points, intensity=remission, labels=labels,
-                    instances=instances, index=i)
+        scan = Scan(
+            float(self.stamps[i]),
+            points,
+            intensity=remission,
+            labels=labels,
+            instances=instances,
+            index=i,
+        )
         return drop_non_finite(scan, self.files[i])
 
     def messages(self) -> Iterator[Scan]:
@@ -212,21 +235,37 @@ class KittiSequenceReader(Reader):
             return None
         P = read_kitti_poses(path)
         Tr = self.T_cam_lidar()
-        stamps = self.stamps if len(self.stamps) >= len(P) else np.arange(len(P)) * (
-            DEFAULT_SPACING)
-        return Trajectory(stamps[: len(P)], inv(Tr) @ P @ Tr, frame_id="world",
-                          child_frame_id="lidar")
+        stamps = (
+            self.stamps if len(self.stamps) >= len(P) else np.arange(len(P)) * (DEFAULT_SPACING)
+        )
+        return Trajectory(
+            stamps[: len(P)], inv(Tr) @ P @ Tr, frame_id="world", child_frame_id="lidar"
+        )
 
     def info(self) -> InputInfo:
         n = len(self)
-        lidar = StreamInfo("velodyne", "lidar", "kitti .bin", n,
-                           float(self.stamps[0]), float(self.stamps[n - 1]), "lidar",
-                           ["x", "y", "z", "intensity"])
+        lidar = StreamInfo(
+            "velodyne",
+            "lidar",
+            "kitti .bin",
+            n,
+            float(self.stamps[0]),
+            float(self.stamps[n - 1]),
+            "lidar",
+            ["x", "y", "z", "intensity"],
+        )
         streams = [lidar]
         labels = sorted((self.path / "labels").glob("*.label"))
         if labels:
-            streams.append(StreamInfo("labels", "labels", "semantickitti .label",
-                                      len(labels), fields=["class", "instance"]))
+            streams.append(
+                StreamInfo(
+                    "labels",
+                    "labels",
+                    "semantickitti .label",
+                    len(labels),
+                    fields=["class", "instance"],
+                )
+            )
         notes = list(self.notes)
         calib, calib_file = [], self.path / "calib.txt"
         if calib_file.is_file():
@@ -236,9 +275,18 @@ class KittiSequenceReader(Reader):
         if (self.path / "poses.txt").is_file():
             try:
                 gt = self.ground_truth()
-                streams.append(StreamInfo("poses.txt", "poses", "kitti 3x4", len(gt),
-                                          float(gt.stamps[0]), float(gt.stamps[-1]), "world",
-                                          note="camera 0 poses in the LiDAR frame"))
+                streams.append(
+                    StreamInfo(
+                        "poses.txt",
+                        "poses",
+                        "kitti 3x4",
+                        len(gt),
+                        float(gt.stamps[0]),
+                        float(gt.stamps[-1]),
+                        "world",
+                        note="camera 0 poses in the LiDAR frame",
+                    )
+                )
                 if len(gt) != n:
                     notes.append(f"poses.txt holds {len(gt)} poses for {n} scans")
             except InputError as e:
@@ -265,8 +313,16 @@ def read_image_rgb(path: Path) -> np.ndarray:
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
-_OBJECT_FIELDS = ("type", "truncated", "occluded", "alpha", "bbox", "dimensions", "location",
-                  "rotation_y")
+_OBJECT_FIELDS = (
+    "type",
+    "truncated",
+    "occluded",
+    "alpha",
+    "bbox",
+    "dimensions",
+    "location",
+    "rotation_y",
+)
 
 
 def read_object_labels(path: Path) -> list[dict]:
@@ -281,8 +337,7 @@ def read_object_labels(path: Path) -> list[dict]:
         except ValueError as e:
             raise InputError(f"malformed object line: {e}", path=path, field=f"line {n}") from e
         if len(v) != 14:
-            raise InputError(f"expected 15 values, got {len(tok)}", path=path,
-                             field=f"line {n}")
+            raise InputError(f"expected 15 values, got {len(tok)}", path=path, field=f"line {n}")
         values = [tok[0], v[0], int(v[1]), v[2], v[3:7], v[7:10], v[10:13], v[13]]
         objects.append(dict(zip(_OBJECT_FIELDS, values, strict=True)))
     return objects
@@ -320,8 +375,9 @@ class KittiObjectReader(Reader):
             raise IndexError(f"frame {i} out of range (0..{len(self) - 1})")
         i %= len(self)
         points, remission = read_velodyne_bin(self.files[i])
-        return drop_non_finite(Scan(self.stamp(i), points, intensity=remission, index=i),
-                               self.files[i])
+        return drop_non_finite(
+            Scan(self.stamp(i), points, intensity=remission, index=i), self.files[i]
+        )
 
     def calib(self, i: int) -> tuple[dict[str, np.ndarray], Path]:
         path = self.path / "calib" / (self.files[i].stem + ".txt")
@@ -351,8 +407,9 @@ class KittiObjectReader(Reader):
             size = read_image_rgb(image).shape[1::-1]
         if size is None:
             size = (int(round(2 * K[0, 2])), int(round(2 * K[1, 2])))
-        return CameraModel(size[0], size[1], K, T_cam_lidar=self.T_cam_lidar(i),
-                           frame_id="camera_2")
+        return CameraModel(
+            size[0], size[1], K, T_cam_lidar=self.T_cam_lidar(i), frame_id="camera_2"
+        )
 
     def objects(self, i: int) -> list[dict]:
         """The label_2 boxes of frame ``i`` (empty when the frame has none)."""
@@ -363,8 +420,9 @@ class KittiObjectReader(Reader):
         image = self._frame_file("image_2", i, (".png", ".jpg"))
         if image is None:
             return None
-        return CameraFrame(self.stamp(i), read_image_rgb(image), self.camera_model(i),
-                           frame_id="camera_2", index=i)
+        return CameraFrame(
+            self.stamp(i), read_image_rgb(image), self.camera_model(i), frame_id="camera_2", index=i
+        )
 
     def messages(self) -> Iterator[Scan | CameraFrame]:
         for i in range(len(self)):
@@ -376,22 +434,46 @@ class KittiObjectReader(Reader):
     def info(self) -> InputInfo:
         n = len(self)
         end = self.stamp(n - 1)
-        streams = [StreamInfo("velodyne", "lidar", "kitti .bin", n,
-                              0.0, end, "lidar", ["x", "y", "z", "intensity"])]
-        for folder, kind, msgtype in (("image_2", "camera", "png"),
-                                      ("label_2", "labels", "kitti boxes"),
-                                      ("calib", "camera_info", "kitti calib")):
-            count = sum(1 for i in range(n) if self._frame_file(folder, i, (".png", ".jpg",
-                                                                            ".txt")))
+        streams = [
+            StreamInfo(
+                "velodyne",
+                "lidar",
+                "kitti .bin",
+                n,
+                0.0,
+                end,
+                "lidar",
+                ["x", "y", "z", "intensity"],
+            )
+        ]
+        for folder, kind, msgtype in (
+            ("image_2", "camera", "png"),
+            ("label_2", "labels", "kitti boxes"),
+            ("calib", "camera_info", "kitti calib"),
+        ):
+            count = sum(
+                1 for i in range(n) if self._frame_file(folder, i, (".png", ".jpg", ".txt"))
+            )
             if count:
-                streams.append(StreamInfo(folder, kind, msgtype, count, 0.0, end,
-                                          "camera_2" if kind != "labels" else ""))
+                streams.append(
+                    StreamInfo(
+                        folder,
+                        kind,
+                        msgtype,
+                        count,
+                        0.0,
+                        end,
+                        "camera_2" if kind != "labels" else "",
+                    )
+                )
         calib, notes = [], [f"independent frames; stamps are index * {DEFAULT_SPACING} s"]
         try:
             cam = self.camera_model(0)
-            calib.append(f"camera_2: {cam.width}x{cam.height}, fx={cam.K[0, 0]:.1f} "
-                         f"cx={cam.K[0, 2]:.1f} cy={cam.K[1, 2]:.1f}; T_cam_lidar from P2, "
-                         "R0_rect, Tr_velo_to_cam")
+            calib.append(
+                f"camera_2: {cam.width}x{cam.height}, fx={cam.K[0, 0]:.1f} "
+                f"cx={cam.K[0, 2]:.1f} cy={cam.K[1, 2]:.1f}; T_cam_lidar from P2, "
+                "R0_rect, Tr_velo_to_cam"
+            )
         except InputError as e:
             notes.append(f"calibration unusable: {e}")
         return InputInfo(self.path, self.kind, streams, calib, notes)

@@ -21,9 +21,19 @@ log = logging.getLogger(__name__)
 
 FORMAT_VERSION = 1
 ENCODINGS = ("ascii", "binary", "binary_compressed")
-_TYPES = {("F", 2): "f2", ("F", 4): "f4", ("F", 8): "f8", ("U", 1): "u1", ("U", 2): "u2",
-          ("U", 4): "u4", ("U", 8): "u8", ("I", 1): "i1", ("I", 2): "i2", ("I", 4): "i4",
-          ("I", 8): "i8"}
+_TYPES = {
+    ("F", 2): "f2",
+    ("F", 4): "f4",
+    ("F", 8): "f8",
+    ("U", 1): "u1",
+    ("U", 2): "u2",
+    ("U", 4): "u4",
+    ("U", 8): "u8",
+    ("I", 1): "i1",
+    ("I", 2): "i2",
+    ("I", 4): "i4",
+    ("I", 8): "i8",
+}
 _REQUIRED = ("FIELDS", "SIZE", "TYPE", "WIDTH", "HEIGHT", "POINTS", "DATA")
 _MAX_HEADER_LINES = 64
 
@@ -44,8 +54,9 @@ class PcdHeader:
     def dtype(self) -> np.dtype:
         """Little-endian structured dtype of one point; padding fields get unique names."""
         names, formats = [], []
-        for i, (name, size, typ, count) in enumerate(zip(self.fields, self.sizes, self.types,
-                                                         self.counts, strict=True)):
+        for i, (name, size, typ, count) in enumerate(
+            zip(self.fields, self.sizes, self.types, self.counts, strict=True)
+        ):
             names.append(f"_pad{i}" if name == "_" else name)
             base = "<" + _TYPES[(typ, size)]
             formats.append((base, (count,)) if count > 1 else base)
@@ -92,10 +103,12 @@ def parse_header(raw: bytes, path: Path) -> PcdHeader:
             raise _header_error(path, f"{len(vals)} {key} entries for {n} FIELDS", key)
     for name, size, typ in zip(names, sizes, types, strict=True):
         if (typ, size) not in _TYPES:
-            raise _header_error(path, f"field {name!r} has unsupported TYPE {typ} SIZE {size}",
-                                "TYPE")
-    (width,), (height,), (points,) = (_ints(path, k, entries[k][:1] or ["x"])
-                                     for k in ("WIDTH", "HEIGHT", "POINTS"))
+            raise _header_error(
+                path, f"field {name!r} has unsupported TYPE {typ} SIZE {size}", "TYPE"
+            )
+    (width,), (height,), (points,) = (
+        _ints(path, k, entries[k][:1] or ["x"]) for k in ("WIDTH", "HEIGHT", "POINTS")
+    )
     if width * height != points:
         raise _header_error(path, f"POINTS {points} != WIDTH*HEIGHT {width * height}", "POINTS")
     data = (entries["DATA"] or [""])[0].lower()
@@ -116,15 +129,19 @@ def _decode_ascii(body: bytes, hdr: PcdHeader, dt: np.dtype, path: Path) -> np.n
     tokens = np.array(body.split())
     width = sum(hdr.counts)
     if tokens.size != hdr.points * width:
-        raise InputError(f"ascii data holds {tokens.size} values, header promises "
-                         f"{hdr.points} points x {width} values", path=path, field="DATA")
+        raise InputError(
+            f"ascii data holds {tokens.size} values, header promises "
+            f"{hdr.points} points x {width} values",
+            path=path,
+            field="DATA",
+        )
     table = tokens.reshape(hdr.points, width)
     out = np.empty(hdr.points, dtype=dt)
     col = 0
     for name, count in zip(dt.names, hdr.counts, strict=True):
         kind = dt[name].base
         try:
-            vals = table[:, col:col + count].astype(np.float64 if kind.kind == "f" else kind)
+            vals = table[:, col : col + count].astype(np.float64 if kind.kind == "f" else kind)
         except ValueError as e:
             raise InputError(f"bad value in field {name!r}: {e}", path=path, field=name) from e
         out[name] = vals if count > 1 else vals[:, 0]
@@ -137,11 +154,17 @@ def _decode_compressed(body: bytes, hdr: PcdHeader, dt: np.dtype, path: Path) ->
         raise InputError("binary_compressed data is truncated (no size words)", path=path)
     csize, usize = np.frombuffer(body[:8], dtype="<u4")
     if len(body) < 8 + csize:
-        raise InputError(f"binary_compressed data truncated: {len(body) - 8} of {csize} bytes",
-                         path=path, field="DATA")
+        raise InputError(
+            f"binary_compressed data truncated: {len(body) - 8} of {csize} bytes",
+            path=path,
+            field="DATA",
+        )
     if usize != hdr.points * dt.itemsize:
-        raise InputError(f"uncompressed size {usize} != {hdr.points} points x {dt.itemsize} "
-                         "bytes", path=path, field="DATA")
+        raise InputError(
+            f"uncompressed size {usize} != {hdr.points} points x {dt.itemsize} bytes",
+            path=path,
+            field="DATA",
+        )
     raw = lzf_decompress(np.frombuffer(body, np.uint8, int(csize), 8), int(usize))
     if raw is None:
         raise InputError("LZF data is corrupt", path=path, field="DATA")
@@ -149,7 +172,7 @@ def _decode_compressed(body: bytes, hdr: PcdHeader, dt: np.dtype, path: Path) ->
     start = 0
     for name in dt.names:
         nbytes = dt[name].itemsize * hdr.points
-        out[name] = raw[start:start + nbytes].view(dt[name].base).reshape(out[name].shape)
+        out[name] = raw[start : start + nbytes].view(dt[name].base).reshape(out[name].shape)
         start += nbytes
     return out
 
@@ -160,14 +183,18 @@ def read_pcd(path: str | Path) -> dict[str, np.ndarray]:
     raw = path.read_bytes()
     hdr = parse_header(raw, path)
     dt = hdr.dtype()
-    body = raw[hdr.data_offset:]
+    body = raw[hdr.data_offset :]
     if hdr.data == "ascii":
         table = _decode_ascii(body, hdr, dt, path)
     elif hdr.data == "binary":
         need = hdr.points * dt.itemsize
         if len(body) < need:
-            raise InputError(f"binary data truncated: {len(body)} of {need} bytes "
-                             f"({hdr.points} points x {dt.itemsize})", path=path, field="DATA")
+            raise InputError(
+                f"binary data truncated: {len(body)} of {need} bytes "
+                f"({hdr.points} points x {dt.itemsize})",
+                path=path,
+                field="DATA",
+            )
         table = np.frombuffer(body, dtype=dt, count=hdr.points)
     else:
         table = _decode_compressed(body, hdr, dt, path)
@@ -181,8 +208,12 @@ def _field_spec(name: str, arr: np.ndarray) -> tuple[str, int, str, int]:
     return name, arr.dtype.itemsize, kind, 1 if arr.ndim == 1 else arr.shape[1]
 
 
-def write_pcd(path: str | Path, fields: dict[str, np.ndarray], encoding: str = "binary",
-              viewpoint=(0, 0, 0, 1, 0, 0, 0)) -> None:
+def write_pcd(
+    path: str | Path,
+    fields: dict[str, np.ndarray],
+    encoding: str = "binary",
+    viewpoint=(0, 0, 0, 1, 0, 0, 0),
+) -> None:
     """Write equal-length arrays (N,) or (N, COUNT) as an unorganised PCD (HEIGHT 1)."""
     if encoding not in ENCODINGS:
         raise InputError(f"unknown PCD encoding {encoding!r} (expected {ENCODINGS})", path=path)
@@ -190,16 +221,23 @@ def write_pcd(path: str | Path, fields: dict[str, np.ndarray], encoding: str = "
     arrays = {k: v.astype(np.uint8) if v.dtype == bool else v for k, v in arrays.items()}
     n = {len(v) for v in arrays.values()}
     if len(n) != 1 or any(v.ndim not in (1, 2) for v in arrays.values()):
-        raise InputError("PCD fields must be (N,) or (N, COUNT) arrays of one length N",
-                         path=path)
+        raise InputError("PCD fields must be (N,) or (N, COUNT) arrays of one length N", path=path)
     n = n.pop()
     specs = [_field_spec(k, v) for k, v in arrays.items()]
-    head = ["# .PCD v0.7 - Point Cloud Data file format",
-            f"# written by mapweave (format {FORMAT_VERSION})", "VERSION 0.7",
-            "FIELDS " + " ".join(s[0] for s in specs), "SIZE " + " ".join(str(s[1]) for s in specs),
-            "TYPE " + " ".join(s[2] for s in specs), "COUNT " + " ".join(str(s[3]) for s in specs),
-            f"WIDTH {n}", "HEIGHT 1", "VIEWPOINT " + " ".join(f"{v:g}" for v in viewpoint),
-            f"POINTS {n}", f"DATA {encoding}"]
+    head = [
+        "# .PCD v0.7 - Point Cloud Data file format",
+        f"# written by mapweave (format {FORMAT_VERSION})",
+        "VERSION 0.7",
+        "FIELDS " + " ".join(s[0] for s in specs),
+        "SIZE " + " ".join(str(s[1]) for s in specs),
+        "TYPE " + " ".join(s[2] for s in specs),
+        "COUNT " + " ".join(str(s[3]) for s in specs),
+        f"WIDTH {n}",
+        "HEIGHT 1",
+        "VIEWPOINT " + " ".join(f"{v:g}" for v in viewpoint),
+        f"POINTS {n}",
+        f"DATA {encoding}",
+    ]
     header = ("\n".join(head) + "\n").encode("ascii")
     with atomic_open(path, "wb") as f:
         f.write(header)
@@ -251,7 +289,7 @@ def _lzf_decompress_loop(src, out):  # pragma: no cover - runs compiled
             length = ctrl + 1
             if ip + length > n or op + length > m:
                 return -1
-            out[op:op + length] = src[ip:ip + length]
+            out[op : op + length] = src[ip : ip + length]
             ip += length
             op += length
         else:
@@ -285,13 +323,18 @@ def _lzf_compress_loop(src, out):  # pragma: no cover - runs compiled
     while ip < n:
         ref, off = -1, 0
         if ip + 2 < n:
-            h = ((np.int64(src[ip]) << 16) | (np.int64(src[ip + 1]) << 8) | src[ip + 2])
+            h = (np.int64(src[ip]) << 16) | (np.int64(src[ip + 1]) << 8) | src[ip + 2]
             h = ((h * 2654435761) >> 18) & 0x3FFF
             ref = htab[h]
             htab[h] = ip
             off = ip - ref - 1
-        if ref >= 0 and off < 8192 and src[ref] == src[ip] and src[ref + 1] == src[ip + 1] \
-                and src[ref + 2] == src[ip + 2]:
+        if (
+            ref >= 0
+            and off < 8192
+            and src[ref] == src[ip]
+            and src[ref + 1] == src[ip + 1]
+            and src[ref + 2] == src[ip + 2]
+        ):
             maxlen = min(264, n - ip)
             length = 3
             while length < maxlen and src[ref + length] == src[ip + length]:

@@ -17,12 +17,34 @@ from mapweave.io.atomic import atomic_open
 
 FORMAT_VERSION = 1
 ENCODINGS = ("ascii", "binary_little_endian", "binary_big_endian")
-_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2",
-          "int16": "i2", "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4",
-          "uint": "u4", "uint32": "u4", "float": "f4", "float32": "f4", "double": "f8",
-          "float64": "f8"}
-_NAMES = {"i1": "char", "u1": "uchar", "i2": "short", "u2": "ushort", "i4": "int", "u4": "uint",
-          "f4": "float", "f8": "double"}
+_TYPES = {
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
+}
+_NAMES = {
+    "i1": "char",
+    "u1": "uchar",
+    "i2": "short",
+    "u2": "ushort",
+    "i4": "int",
+    "u4": "uint",
+    "f4": "float",
+    "f8": "double",
+}
 
 
 @dataclass
@@ -65,7 +87,7 @@ def parse_header(raw: bytes, path: Path) -> PlyHeader:
         if not tok or tok[0] in ("obj_info",):
             continue
         if tok[0] == "comment":
-            comments.append(line[len("comment"):].strip())
+            comments.append(line[len("comment") :].strip())
         elif tok[0] == "format":
             if len(tok) < 2 or tok[1] not in ENCODINGS:
                 raise _err(path, f"unknown format {line!r}", n)
@@ -105,8 +127,11 @@ def _skip_bytes(hdr: PlyHeader, upto: int, path: Path) -> int:
     skipped = 0
     for e in hdr.elements[:upto]:
         if e.has_list:
-            raise InputError(f"element {e.name!r} with list properties before 'vertex' is not "
-                             "supported", path=path, field="element")
+            raise InputError(
+                f"element {e.name!r} with list properties before 'vertex' is not supported",
+                path=path,
+                field="element",
+            )
         skipped += e.count * _dtype(e, "<").itemsize
     return skipped
 
@@ -118,20 +143,28 @@ def read_ply(path: str | Path) -> dict[str, np.ndarray]:
     hdr = parse_header(raw, path)
     vert, pos = hdr.vertex(path)
     if vert.has_list:
-        raise InputError("list properties in the vertex element are not supported",
-                         path=path, field="vertex")
-    body = raw[hdr.data_offset:]
+        raise InputError(
+            "list properties in the vertex element are not supported", path=path, field="vertex"
+        )
+    body = raw[hdr.data_offset :]
     if hdr.encoding == "ascii":
         lines = body.split(b"\n")
         first = sum(e.count for e in hdr.elements[:pos])
-        rows = lines[first:first + vert.count]
+        rows = lines[first : first + vert.count]
         if len(rows) < vert.count or (rows and not rows[-1].strip()):
-            raise InputError(f"ascii data truncated: fewer than {vert.count} vertex lines",
-                             path=path, field="vertex")
+            raise InputError(
+                f"ascii data truncated: fewer than {vert.count} vertex lines",
+                path=path,
+                field="vertex",
+            )
         tokens = b" ".join(rows).split()
         if len(tokens) != vert.count * len(vert.properties):
-            raise InputError(f"ascii vertex data holds {len(tokens)} values, expected "
-                             f"{vert.count} x {len(vert.properties)}", path=path, field="vertex")
+            raise InputError(
+                f"ascii vertex data holds {len(tokens)} values, expected "
+                f"{vert.count} x {len(vert.properties)}",
+                path=path,
+                field="vertex",
+            )
         table = np.array(tokens, dtype=bytes).reshape(vert.count, len(vert.properties))
         out = {}
         for k, (name, code) in enumerate(vert.properties):
@@ -145,14 +178,19 @@ def read_ply(path: str | Path) -> dict[str, np.ndarray]:
     start = _skip_bytes(hdr, pos, path)
     need = start + vert.count * dt.itemsize
     if len(body) < need:
-        raise InputError(f"binary data truncated: {len(body)} of {need} bytes", path=path,
-                         field="vertex")
+        raise InputError(
+            f"binary data truncated: {len(body)} of {need} bytes", path=path, field="vertex"
+        )
     table = np.frombuffer(body, dtype=dt, count=vert.count, offset=start)
     return {name: table[name].astype(code) for name, code in vert.properties}
 
 
-def write_ply(path: str | Path, fields: dict[str, np.ndarray],
-              encoding: str = "binary_little_endian", comments: tuple[str, ...] = ()) -> None:
+def write_ply(
+    path: str | Path,
+    fields: dict[str, np.ndarray],
+    encoding: str = "binary_little_endian",
+    comments: tuple[str, ...] = (),
+) -> None:
     """Write equal-length (N,) arrays as the vertex element of a PLY file."""
     if encoding not in ENCODINGS:
         raise InputError(f"unknown PLY encoding {encoding!r} (expected {ENCODINGS})", path=path)

@@ -98,8 +98,9 @@ def fields_to_scan(fields: dict[str, np.ndarray], stamp: float, index: int, path
     """A Scan from named point fields (NaN/inf points dropped with a warning)."""
     missing = [c for c in "xyz" if c not in fields or fields[c].ndim != 1]
     if missing:
-        raise InputError(f"no {'/'.join(missing)} field (has: {', '.join(fields)})", path=path,
-                         field="FIELDS")
+        raise InputError(
+            f"no {'/'.join(missing)} field (has: {', '.join(fields)})", path=path, field="FIELDS"
+        )
     points = np.stack([fields[c] for c in "xyz"], axis=1).astype(np.float32)
     if len(points) == 0:
         log.warning("%s: empty scan (0 points)", path)
@@ -128,9 +129,13 @@ def scan_fields(scan: Scan) -> dict[str, np.ndarray]:
     (seconds), uint16 ring, int32 label and instance.
     """
     out = {c: scan.points[:, k] for k, c in enumerate("xyz")}
-    for name, key, dtype in (("intensity", "intensity", np.float32),
-                             ("time_offsets", "t", np.float64), ("ring", "ring", np.uint16),
-                             ("labels", "label", np.int32), ("instances", "instance", np.int32)):
+    for name, key, dtype in (
+        ("intensity", "intensity", np.float32),
+        ("time_offsets", "t", np.float64),
+        ("ring", "ring", np.uint16),
+        ("labels", "label", np.int32),
+        ("instances", "instance", np.int32),
+    ):
         if getattr(scan, name) is not None:
             out[key] = np.asarray(getattr(scan, name)).astype(dtype)
     return out
@@ -160,30 +165,43 @@ class PointFileReader(Reader):
 
     kind = "point-files"
 
-    def __init__(self, path: str | Path, poses: str | Path | None = None,
-                 times: str | Path | None = None):
+    def __init__(
+        self, path: str | Path, poses: str | Path | None = None, times: str | Path | None = None
+    ):
         super().__init__(path)
         if self.path.is_file():
             self.files, folder = [self.path], self.path.parent
         else:
-            self.files, folder = sorted((f for f in self.path.iterdir() if f.suffix.lower()
-                                         in SUFFIXES), key=natural_key), self.path
+            self.files, folder = (
+                sorted(
+                    (f for f in self.path.iterdir() if f.suffix.lower() in SUFFIXES),
+                    key=natural_key,
+                ),
+                self.path,
+            )
         if not self.files:
             raise InputError(f"no point files ({'/'.join(SUFFIXES)})", path=self.path)
         self.stamps, self.stamp_source = self._stamps(times, folder)
-        self.poses_path = Path(poses) if poses is not None else next(
-            (folder / n for n in POSES_NAMES if (folder / n).is_file()), None)
+        self.poses_path = (
+            Path(poses)
+            if poses is not None
+            else next((folder / n for n in POSES_NAMES if (folder / n).is_file()), None)
+        )
         if self.poses_path is not None and not self.poses_path.is_file():
             raise InputError("poses file not found", path=self.poses_path)
 
     def _stamps(self, times, folder: Path) -> tuple[np.ndarray, str]:
-        times = Path(times) if times is not None else (
-            folder / "times.txt" if self.path.is_dir() else None)
+        times = (
+            Path(times)
+            if times is not None
+            else (folder / "times.txt" if self.path.is_dir() else None)
+        )
         if times is not None and times.is_file():
             stamps = read_times(times)
             if len(stamps) < len(self.files):
-                raise InputError(f"{len(stamps)} stamps for {len(self.files)} point files",
-                                 path=times)
+                raise InputError(
+                    f"{len(stamps)} stamps for {len(self.files)} point files", path=times
+                )
             return stamps[: len(self.files)], f"stamps from {times.name}"
         named = [name_stamp(f) for f in self.files]
         if all(s is not None for s in named):
@@ -193,12 +211,12 @@ class PointFileReader(Reader):
             dup = np.flatnonzero(np.diff(stamps) <= 0)
             if dup.size:
                 a, b = self.files[dup[0]], self.files[dup[0] + 1]
-                raise InputError(f"{a.name} and {b.name} carry the same timestamp",
-                                 path=self.path)
+                raise InputError(f"{a.name} and {b.name} carry the same timestamp", path=self.path)
             return stamps, "stamps from the file names"
         spacing = np.arange(len(self.files)) * DEFAULT_SPACING
-        return spacing, (f"no times file or timestamped names: stamps are index * "
-                         f"{DEFAULT_SPACING} s")
+        return spacing, (
+            f"no times file or timestamped names: stamps are index * {DEFAULT_SPACING} s"
+        )
 
     def __len__(self) -> int:
         return len(self.files)
@@ -207,8 +225,9 @@ class PointFileReader(Reader):
         if not -len(self) <= i < len(self):
             raise IndexError(f"scan {i} out of range (0..{len(self) - 1})")
         i %= len(self)
-        return fields_to_scan(read_point_file(self.files[i]), float(self.stamps[i]), i,
-                              self.files[i])
+        return fields_to_scan(
+            read_point_file(self.files[i]), float(self.stamps[i]), i, self.files[i]
+        )
 
     def messages(self) -> Iterator[Scan]:
         for i in range(len(self)):
@@ -226,8 +245,13 @@ class PointFileReader(Reader):
         poses = read_kitti_poses(self.poses_path)
         stamps = self.stamps[: len(poses)]
         if len(poses) > len(self.stamps):
-            log.warning("%s: %d poses for %d scans; pose stamps are index * %g s",
-                        self.poses_path, len(poses), len(self.stamps), DEFAULT_SPACING)
+            log.warning(
+                "%s: %d poses for %d scans; pose stamps are index * %g s",
+                self.poses_path,
+                len(poses),
+                len(self.stamps),
+                DEFAULT_SPACING,
+            )
             stamps = np.arange(len(poses)) * DEFAULT_SPACING
         return Trajectory(stamps, poses)
 
@@ -249,20 +273,39 @@ class PointFileReader(Reader):
         first = read_point_file(self.files[0])
         if (hit := _pick(first, TIME_FIELDS)) is not None:
             _, unit, start = normalise_point_times(hit[1])
-            notes.append(f"per-point time field {hit[0]!r} ({hit[1].dtype}) read as {unit}"
-                         + (" (absolute; offsets from each scan's first point)" if start
-                            else ""))
+            notes.append(
+                f"per-point time field {hit[0]!r} ({hit[1].dtype}) read as {unit}"
+                + (" (absolute; offsets from each scan's first point)" if start else "")
+            )
         name = self.path.name if self.path.is_file() else f"{self.path.name}/*"
-        streams = [StreamInfo(name, "lidar", msgtype, len(self), float(self.stamps[0]),
-                              float(self.stamps[-1]), "lidar", fields)]
+        streams = [
+            StreamInfo(
+                name,
+                "lidar",
+                msgtype,
+                len(self),
+                float(self.stamps[0]),
+                float(self.stamps[-1]),
+                "lidar",
+                fields,
+            )
+        ]
         if self.poses_path is not None:
             try:
                 gt = self.ground_truth()
                 from mapweave.io.trajectory import detect_format
 
-                streams.append(StreamInfo(self.poses_path.name, "poses",
-                                          detect_format(self.poses_path), len(gt),
-                                          float(gt.stamps[0]), float(gt.stamps[-1]), "world"))
+                streams.append(
+                    StreamInfo(
+                        self.poses_path.name,
+                        "poses",
+                        detect_format(self.poses_path),
+                        len(gt),
+                        float(gt.stamps[0]),
+                        float(gt.stamps[-1]),
+                        "world",
+                    )
+                )
             except InputError as e:
                 notes.append(f"ground truth unusable: {e}")
         return InputInfo(self.path, self.kind, streams, [], notes)

@@ -21,9 +21,12 @@ def _has_bins(folder: Path) -> bool:
 
 def is_kitti_object(p: Path) -> bool:
     """A KITTI object/raw frame folder: velodyne/, image_2/ and calib/ side by side."""
-    return p.is_dir() and _has_bins(p / "velodyne") and (p / "calib").is_dir() and (
-        p / "image_2"
-    ).is_dir()
+    return (
+        p.is_dir()
+        and _has_bins(p / "velodyne")
+        and (p / "calib").is_dir()
+        and (p / "image_2").is_dir()
+    )
 
 
 def is_kitti_sequence(p: Path) -> bool:
@@ -76,16 +79,35 @@ class ReaderEntry:
 
 
 READERS: tuple[ReaderEntry, ...] = (
-    ReaderEntry("ros1-bag", is_ros1_bag, "mapweave.io.rosbag", "RosbagReader",
-                "ROS 1 bag (.bag)"),
-    ReaderEntry("ros2-bag", is_ros2_bag, "mapweave.io.rosbag", "RosbagReader",
-                "ROS 2 bag folder (sqlite3 or mcap storage) or a .mcap file"),
-    ReaderEntry("kitti-object", is_kitti_object, "mapweave.io.kitti", "KittiObjectReader",
-                "KITTI object/raw frames: velodyne/, image_2/, calib/ (label_2/)"),
-    ReaderEntry("kitti-sequence", is_kitti_sequence, "mapweave.io.kitti", "KittiSequenceReader",
-                "KITTI odometry / SemanticKITTI sequence: velodyne/, labels/, poses.txt, calib.txt"),
-    ReaderEntry("point-files", is_point_files, "mapweave.io.pointfiles", "PointFileReader",
-                "a PCD/PLY file or a folder of them (optional poses file)"),
+    ReaderEntry("ros1-bag", is_ros1_bag, "mapweave.io.rosbag", "RosbagReader", "ROS 1 bag (.bag)"),
+    ReaderEntry(
+        "ros2-bag",
+        is_ros2_bag,
+        "mapweave.io.rosbag",
+        "RosbagReader",
+        "ROS 2 bag folder (sqlite3 or mcap storage) or a .mcap file",
+    ),
+    ReaderEntry(
+        "kitti-object",
+        is_kitti_object,
+        "mapweave.io.kitti",
+        "KittiObjectReader",
+        "KITTI object/raw frames: velodyne/, image_2/, calib/ (label_2/)",
+    ),
+    ReaderEntry(
+        "kitti-sequence",
+        is_kitti_sequence,
+        "mapweave.io.kitti",
+        "KittiSequenceReader",
+        "KITTI odometry / SemanticKITTI sequence: velodyne/, labels/, poses.txt, calib.txt",
+    ),
+    ReaderEntry(
+        "point-files",
+        is_point_files,
+        "mapweave.io.pointfiles",
+        "PointFileReader",
+        "a PCD/PLY file or a folder of them (optional poses file)",
+    ),
 )
 
 

@@ -42,8 +42,11 @@ class Ros2BagWriter:
 
     def __init__(self, path: str | Path, storage: str = "mcap", *, overwrite: bool = False):
         if storage not in STORAGES:
-            raise InputError(f"unknown storage {storage!r}; expected one of {STORAGES}",
-                             path=path, field="storage")
+            raise InputError(
+                f"unknown storage {storage!r}; expected one of {STORAGES}",
+                path=path,
+                field="storage",
+            )
         self.path = Path(path)
         self.storage = storage
         self.overwrite = overwrite
@@ -94,8 +97,9 @@ class Ros2BagWriter:
         :func:`mapweave.io.ros_cloud.cloud_msg`); the header stamp is ``scan.stamp``.
         """
         ns = rm.seconds_to_ns(scan.stamp)
-        self._write(topic, "sensor_msgs/msg/PointCloud2", ns,
-                    cloud_msg(ns, scan, frame_id or scan.frame_id))
+        self._write(
+            topic, "sensor_msgs/msg/PointCloud2", ns, cloud_msg(ns, scan, frame_id or scan.frame_id)
+        )
 
     def add_imu(self, topic: str, imu: ImuBatch) -> None:
         """One sensor_msgs/Imu per sample (orientation marked unknown)."""
@@ -109,25 +113,33 @@ class Ros2BagWriter:
         ns = rm.seconds_to_ns(frame.stamp)
         h, w = img.shape[:2]
         msg = rm.typestore().types["sensor_msgs/msg/Image"](
-            header=rm.header_msg(ns, frame.frame_id), height=h, width=w, encoding=encoding,
-            is_bigendian=0, step=img.strides[0] if img.size else 0,
-            data=np.ascontiguousarray(img).view(np.uint8).reshape(-1))
+            header=rm.header_msg(ns, frame.frame_id),
+            height=h,
+            width=w,
+            encoding=encoding,
+            is_bigendian=0,
+            step=img.strides[0] if img.size else 0,
+            data=np.ascontiguousarray(img).view(np.uint8).reshape(-1),
+        )
         self._write(topic, "sensor_msgs/msg/Image", ns, msg)
 
     def add_compressed_image(self, topic: str, frame: CameraFrame, fmt: str = "png") -> None:
         """sensor_msgs/CompressedImage (png or jpeg) of an RGB or mono ``frame.image``."""
         if fmt not in ("png", "jpeg"):
-            raise InputError(f"unknown compressed format {fmt!r}; expected png or jpeg",
-                             field=topic)
+            raise InputError(
+                f"unknown compressed format {fmt!r}; expected png or jpeg", field=topic
+            )
         img = np.asarray(frame.image)
         bgr = cv2.cvtColor(img, cv2.COLOR_RGB2BGR) if img.ndim == 3 else img
         ok, buf = cv2.imencode("." + ("jpg" if fmt == "jpeg" else "png"), bgr)
         if not ok:
-            raise InputError(f"cv2 could not encode a {img.shape} {img.dtype} image as {fmt}",
-                             field=topic)
+            raise InputError(
+                f"cv2 could not encode a {img.shape} {img.dtype} image as {fmt}", field=topic
+            )
         ns = rm.seconds_to_ns(frame.stamp)
         msg = rm.typestore().types["sensor_msgs/msg/CompressedImage"](
-            header=rm.header_msg(ns, frame.frame_id), format=fmt, data=buf.reshape(-1))
+            header=rm.header_msg(ns, frame.frame_id), format=fmt, data=buf.reshape(-1)
+        )
         self._write(topic, "sensor_msgs/msg/CompressedImage", ns, msg)
 
     def add_camera_info(self, topic: str, stamp: float, camera: CameraModel) -> None:
@@ -135,13 +147,13 @@ class Ros2BagWriter:
         ns = rm.seconds_to_ns(stamp)
         self._write(topic, "sensor_msgs/msg/CameraInfo", ns, rm.camera_info_msg(ns, camera))
 
-    def add_tf_static(self, transforms: list[tuple[str, str, np.ndarray]],
-                      stamp: float) -> None:
+    def add_tf_static(self, transforms: list[tuple[str, str, np.ndarray]], stamp: float) -> None:
         """One tf2_msgs/TFMessage on /tf_static; each entry is (parent, child, T_parent_child)."""
         self.add_tf(transforms, stamp, topic="/tf_static")
 
-    def add_tf(self, transforms: list[tuple[str, str, np.ndarray]], stamp: float,
-               topic: str = "/tf") -> None:
+    def add_tf(
+        self, transforms: list[tuple[str, str, np.ndarray]], stamp: float, topic: str = "/tf"
+    ) -> None:
         """One tf2_msgs/TFMessage (default /tf); each entry is (parent, child, T_parent_child)."""
         ns = rm.seconds_to_ns(stamp)
         msgs = [rm.transform_msg(ns, p, c, T) for p, c, T in transforms]
@@ -164,15 +176,17 @@ class Ros2BagWriter:
 def _encode_raw(img: np.ndarray, encoding: str, topic: str) -> np.ndarray:
     """The pixel array stored for ``encoding`` (RGB input converted to BGR order if asked)."""
     if encoding not in ENCODINGS:
-        raise InputError(f"unsupported encoding {encoding!r}; expected one of {ENCODINGS}",
-                         field=topic)
+        raise InputError(
+            f"unsupported encoding {encoding!r}; expected one of {ENCODINGS}", field=topic
+        )
     mono = encoding.startswith("mono")
     want = np.uint16 if encoding == "mono16" else np.uint8
     channels = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4}.get(encoding)
     shape_ok = img.ndim == 2 if mono else (img.ndim == 3 and img.shape[2] == channels)
     if not shape_ok or img.dtype != want:
-        raise InputError(f"image {img.shape} {img.dtype} does not fit encoding {encoding}",
-                         field=topic)
+        raise InputError(
+            f"image {img.shape} {img.dtype} does not fit encoding {encoding}", field=topic
+        )
     if encoding.startswith("bgr"):
         img = img[..., [2, 1, 0] + ([3] if channels == 4 else [])]
     return np.ascontiguousarray(img)

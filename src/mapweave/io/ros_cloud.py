@@ -55,8 +55,10 @@ def cloud_msg(ns: int, scan: Scan, frame_id: str):
     time offsets are stored as float32 (~0.1 us resolution over a 1 s sweep).
     """
     cols: list[tuple[str, str, np.ndarray]] = [
-        ("x", "f4", scan.points[:, 0]), ("y", "f4", scan.points[:, 1]),
-        ("z", "f4", scan.points[:, 2])]
+        ("x", "f4", scan.points[:, 0]),
+        ("y", "f4", scan.points[:, 1]),
+        ("z", "f4", scan.points[:, 2]),
+    ]
     if scan.intensity is not None:
         cols.append(("intensity", "f4", scan.intensity))
     if scan.time_offsets is not None:
@@ -65,27 +67,42 @@ def cloud_msg(ns: int, scan: Scan, frame_id: str):
         if arr is not None:
             arr = np.asarray(arr)
             if len(arr) and (arr.min() < 0 or arr.max() > 65535):
-                raise InputError("values must fit uint16 to be written to PointCloud2",
-                                 field=f"Scan.{name}")
+                raise InputError(
+                    "values must fit uint16 to be written to PointCloud2", field=f"Scan.{name}"
+                )
             cols.append((name, "u2", arr))
     offsets, off = [], 0
     for _, typ, _ in cols:
         offsets.append(off)
         off += np.dtype(typ).itemsize
     step = (off + 3) // 4 * 4  # pad to 4-byte alignment
-    dtype = np.dtype({"names": [c[0] for c in cols], "formats": ["<" + c[1] for c in cols],
-                      "offsets": offsets, "itemsize": step})
+    dtype = np.dtype(
+        {
+            "names": [c[0] for c in cols],
+            "formats": ["<" + c[1] for c in cols],
+            "offsets": offsets,
+            "itemsize": step,
+        }
+    )
     rec = np.zeros(len(scan), dtype=dtype)
     for name, _, arr in cols:
         rec[name] = arr
     t = typestore().types
-    fields = [t["sensor_msgs/msg/PointField"](name=n, offset=o, datatype=POINTFIELD_CODES[ty],
-                                              count=1)
-              for (n, ty, _), o in zip(cols, offsets, strict=True)]
+    fields = [
+        t["sensor_msgs/msg/PointField"](name=n, offset=o, datatype=POINTFIELD_CODES[ty], count=1)
+        for (n, ty, _), o in zip(cols, offsets, strict=True)
+    ]
     return t["sensor_msgs/msg/PointCloud2"](
-        header=header_msg(ns, frame_id), height=1, width=len(scan), fields=fields,
-        is_bigendian=False, point_step=step, row_step=step * len(scan),
-        data=rec.view(np.uint8).reshape(-1), is_dense=bool(np.isfinite(scan.points).all()))
+        header=header_msg(ns, frame_id),
+        height=1,
+        width=len(scan),
+        fields=fields,
+        is_bigendian=False,
+        point_step=step,
+        row_step=step * len(scan),
+        data=rec.view(np.uint8).reshape(-1),
+        is_dense=bool(np.isfinite(scan.points).all()),
+    )
 
 
 # -- decoding (reader) ----------------------------------------------------------------------
@@ -96,18 +113,22 @@ def cloud_dtype(msg, where: str) -> np.dtype:
     for f in msg.fields:
         base = POINTFIELD_DTYPES.get(int(f.datatype))
         if base is None:
-            raise InputError(f"field {f.name!r} has unknown PointField datatype {f.datatype}",
-                             field=where)
+            raise InputError(
+                f"field {f.name!r} has unknown PointField datatype {f.datatype}", field=where
+            )
         if f.name in names or not f.name:
             continue
         if f.offset + np.dtype(base).itemsize * max(f.count, 1) > msg.point_step:
-            raise InputError(f"field {f.name!r} (offset {f.offset}) does not fit in point_step "
-                             f"{msg.point_step}", field=where)
+            raise InputError(
+                f"field {f.name!r} (offset {f.offset}) does not fit in point_step {msg.point_step}",
+                field=where,
+            )
         names.append(f.name)
         formats.append(order + base)
         offsets.append(int(f.offset))
-    return np.dtype({"names": names, "formats": formats, "offsets": offsets,
-                     "itemsize": int(msg.point_step)})
+    return np.dtype(
+        {"names": names, "formats": formats, "offsets": offsets, "itemsize": int(msg.point_step)}
+    )
 
 
 def cloud_records(msg, where: str) -> np.ndarray:
@@ -120,8 +141,11 @@ def cloud_records(msg, where: str) -> np.ndarray:
         return np.zeros(0, dtype=dtype)
     need = (h - 1) * row + w * step
     if data.size < need:
-        raise InputError(f"data holds {data.size} bytes, the layout {h}x{w} with point_step "
-                         f"{step}, row_step {row} needs {need}", field=where)
+        raise InputError(
+            f"data holds {data.size} bytes, the layout {h}x{w} with point_step "
+            f"{step}, row_step {row} needs {need}",
+            field=where,
+        )
     if row == w * step:
         return np.frombuffer(data[: h * w * step].tobytes(), dtype=dtype)
     rows = np.lib.stride_tricks.as_strided(data, shape=(h, w * step), strides=(row, 1))
@@ -141,8 +165,9 @@ def _seconds(value, scale: int, is_int: bool) -> float:
     return sec + rem / scale
 
 
-def normalise_times(values: np.ndarray, header_ns: int, *,
-                    max_sweep: float = 1.0) -> tuple[float, np.ndarray]:
+def normalise_times(
+    values: np.ndarray, header_ns: int, *, max_sweep: float = 1.0
+) -> tuple[float, np.ndarray]:
     """(stamp s, offsets s from it) from raw per-point times; the rule is in the module doc."""
     v = np.asarray(values)
     header_s = ns_to_seconds(header_ns)
@@ -172,25 +197,33 @@ def scan_from_cloud(msg, topic: str, index: int = -1, max_sweep: float = 1.0) ->
     rec = cloud_records(msg, topic)
     names = rec.dtype.names or ()
     if not all(c in names for c in ("x", "y", "z")):
-        raise InputError(f"PointCloud2 has no x/y/z fields (fields: {', '.join(names)})",
-                         field=topic)
+        raise InputError(
+            f"PointCloud2 has no x/y/z fields (fields: {', '.join(names)})", field=topic
+        )
     pts = np.stack([rec["x"], rec["y"], rec["z"]], axis=1).astype(np.float32)
     finite = np.isfinite(rec["x"]) & np.isfinite(rec["y"]) & np.isfinite(rec["z"])
     header_ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
     if not finite.all():
-        log.warning("%s: dropped %d of %d points with NaN/inf coordinates (stamp %.9f)",
-                    topic, int((~finite).sum()), len(rec), ns_to_seconds(header_ns))
+        log.warning(
+            "%s: dropped %d of %d points with NaN/inf coordinates (stamp %.9f)",
+            topic,
+            int((~finite).sum()),
+            len(rec),
+            ns_to_seconds(header_ns),
+        )
         rec, pts = rec[finite], pts[finite]
     tname = _pick(names, TIME_FIELDS)
     stamp, offsets = ns_to_seconds(header_ns), None
     if tname is not None:
         stamp, offsets = normalise_times(rec[tname], header_ns, max_sweep=max_sweep)
-    iname, rname, lname = (_pick(names, c) for c in (INTENSITY_FIELDS, RING_FIELDS,
-                                                     LABEL_FIELDS))
+    iname, rname, lname = (_pick(names, c) for c in (INTENSITY_FIELDS, RING_FIELDS, LABEL_FIELDS))
     return Scan(
-        stamp=stamp, points=pts,
+        stamp=stamp,
+        points=pts,
         intensity=None if iname is None else rec[iname].astype(np.float32),
         time_offsets=offsets,
         ring=None if rname is None else rec[rname].astype(np.int32),
         labels=None if lname is None else rec[lname].astype(np.int32),
-        frame_id=msg.header.frame_id or "lidar", index=index)
+        frame_id=msg.header.frame_id or "lidar",
+        index=index,
+    )

@@ -25,10 +25,17 @@ VENDOR_NOTES = {
     "livox_ros_driver2/msg/CustomMsg": "Livox custom point format",
     "hesai_ros_driver/msg/UdpFrame": "raw Hesai packets",
 }
-TYPE_NAMES = {"i1": "i8", "u1": "u8", "i2": "i16", "u2": "u16", "i4": "i32", "u4": "u32",
-              "f4": "f32", "f8": "f64"}
-READ_TYPES = ("sensor_msgs PointCloud2, Imu, Image, CompressedImage, CameraInfo; "
-              "tf2_msgs TFMessage")
+TYPE_NAMES = {
+    "i1": "i8",
+    "u1": "u8",
+    "i2": "i16",
+    "u2": "u16",
+    "i4": "i32",
+    "u4": "u32",
+    "f4": "f32",
+    "f8": "f64",
+}
+READ_TYPES = "sensor_msgs PointCloud2, Imu, Image, CompressedImage, CameraInfo; tf2_msgs TFMessage"
 
 
 def _size(path: Path) -> int:
@@ -62,7 +69,8 @@ def _describe(stream: StreamInfo, msg) -> None:
         order = ">" if msg.is_bigendian else ""
         stream.fields = [
             f"{f.name}:{order}{TYPE_NAMES.get(POINTFIELD_DTYPES.get(f.datatype, ''), '?')}"
-            for f in msg.fields]
+            for f in msg.fields
+        ]
         stream.note = f"{msg.height}x{msg.width} points"
     elif stream.kind == "camera":
         fmt = getattr(msg, "encoding", None) or getattr(msg, "format", "")
@@ -71,8 +79,9 @@ def _describe(stream: StreamInfo, msg) -> None:
     elif stream.kind == "camera_info":
         stream.note = f"{msg.width}x{msg.height} {msg.distortion_model or 'no distortion'}"
     elif stream.kind == "tf":
-        stream.frame_id = ", ".join(sorted({f"{t.header.frame_id}->{t.child_frame_id}"
-                                            for t in msg.transforms}))
+        stream.frame_id = ", ".join(
+            sorted({f"{t.header.frame_id}->{t.child_frame_id}" for t in msg.transforms})
+        )
 
 
 def _clock_note(stream: StreamInfo, msg, span) -> None:
@@ -96,9 +105,14 @@ def _streams(reader, times, firsts, approximate: bool) -> list[StreamInfo]:
         span = times.get(topic)
         if approximate and count:
             span = [bag.start_time, bag.end_time]
-        s = StreamInfo(name=topic, kind=kind, msgtype=typ, count=count,
-                       start=rm.ns_to_seconds(span[0]) if span else None,
-                       end=rm.ns_to_seconds(span[1]) if span else None)
+        s = StreamInfo(
+            name=topic,
+            kind=kind,
+            msgtype=typ,
+            count=count,
+            start=rm.ns_to_seconds(span[0]) if span else None,
+            end=rm.ns_to_seconds(span[1]) if span else None,
+        )
         if kind == "other":
             s.usable = False
             s.note = VENDOR_NOTES.get(typ, "type not read by mapweave")
@@ -123,9 +137,11 @@ def _calibration(reader, firsts) -> list[str]:
             out.append(f"CameraInfo {topic}: unusable ({err.bare_message})")
             continue
         K = cam.K
-        out.append(f"CameraInfo {topic}: {cam.width}x{cam.height} fx={K[0, 0]:.2f} "
-                   f"fy={K[1, 1]:.2f} cx={K[0, 2]:.2f} cy={K[1, 2]:.2f} "
-                   f"{msg.distortion_model or 'no distortion'} frame {cam.frame_id}")
+        out.append(
+            f"CameraInfo {topic}: {cam.width}x{cam.height} fx={K[0, 0]:.2f} "
+            f"fy={K[1, 1]:.2f} cx={K[0, 2]:.2f} cy={K[1, 2]:.2f} "
+            f"{msg.distortion_model or 'no distortion'} frame {cam.frame_id}"
+        )
     out += [f"tf_static: {d}" for d in reader.transform_tree().describe()]
     cam = reader.camera_model()
     if cam is not None and cam.T_cam_lidar is not None:
@@ -144,8 +160,10 @@ def _notes(reader) -> list[str]:
         if topic:
             notes.append(f"{kind} topic: {topic}")
         elif kind == "lidar":
-            notes.append("no usable LiDAR topic (sensor_msgs/PointCloud2): mapweave cannot run "
-                         "odometry or mapping on this bag")
+            notes.append(
+                "no usable LiDAR topic (sensor_msgs/PointCloud2): mapweave cannot run "
+                "odometry or mapping on this bag"
+            )
     return notes
 
 
@@ -156,13 +174,20 @@ def bag_info(reader) -> InputInfo:
     approximate = _size(reader.path) > FULL_SCAN_BYTES
     if approximate:
         times = {}
-        firsts = {t: first_message(reader._bag, reader._raw, t)
-                  for t, (typ, _) in reader.topics.items() if typ in KIND_OF_TYPE}
+        firsts = {
+            t: first_message(reader._bag, reader._raw, t)
+            for t, (typ, _) in reader.topics.items()
+            if typ in KIND_OF_TYPE
+        }
     else:
         times, firsts = _scan_times(reader)
-    info = InputInfo(path=reader.path, kind=reader.kind,
-                     streams=_streams(reader, times, firsts, approximate),
-                     calibration=_calibration(reader, firsts), notes=_notes(reader))
+    info = InputInfo(
+        path=reader.path,
+        kind=reader.kind,
+        streams=_streams(reader, times, firsts, approximate),
+        calibration=_calibration(reader, firsts),
+        notes=_notes(reader),
+    )
     if any(not s.usable for s in info.streams):
         info.notes.append(f"unusable topics: mapweave reads {READ_TYPES}")
     if approximate:

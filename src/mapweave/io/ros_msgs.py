@@ -122,9 +122,11 @@ def transform_msg(ns: int, parent: str, child: str, T: np.ndarray):
         child_frame_id=child,
         transform=t["geometry_msgs/msg/Transform"](
             translation=t["geometry_msgs/msg/Vector3"](
-                x=float(T[0, 3]), y=float(T[1, 3]), z=float(T[2, 3])),
+                x=float(T[0, 3]), y=float(T[1, 3]), z=float(T[2, 3])
+            ),
             rotation=t["geometry_msgs/msg/Quaternion"](
-                x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
+                x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])
+            ),
         ),
     )
 
@@ -146,18 +148,26 @@ def camera_info_msg(ns: int, camera: CameraModel):
     dist = np.asarray(camera.dist, dtype=np.float64)
     model = {0: "", 5: "plumb_bob", 8: "rational_polynomial"}.get(len(dist))
     if model is None:
-        raise InputError(f"{len(dist)} distortion coefficients; expected 0, 5 or 8",
-                         field="CameraModel.dist")
+        raise InputError(
+            f"{len(dist)} distortion coefficients; expected 0, 5 or 8", field="CameraModel.dist"
+        )
     P = np.zeros((3, 4))
     P[:, :3] = camera.K
     t = typestore().types
     return t["sensor_msgs/msg/CameraInfo"](
-        header=header_msg(ns, camera.frame_id), height=int(camera.height),
-        width=int(camera.width), distortion_model=model, d=dist,
-        k=np.asarray(camera.K, dtype=np.float64).reshape(9), r=np.eye(3).reshape(9),
-        p=P.reshape(12), binning_x=0, binning_y=0,
+        header=header_msg(ns, camera.frame_id),
+        height=int(camera.height),
+        width=int(camera.width),
+        distortion_model=model,
+        d=dist,
+        k=np.asarray(camera.K, dtype=np.float64).reshape(9),
+        r=np.eye(3).reshape(9),
+        p=P.reshape(12),
+        binning_x=0,
+        binning_y=0,
         roi=t["sensor_msgs/msg/RegionOfInterest"](
-            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
+            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+        ),
     )
 
 
@@ -169,10 +179,17 @@ def camera_model_from_info(msg, topic: str = "") -> CameraModel:
         raise InputError("CameraInfo has no intrinsic matrix K", field=topic or "CameraInfo")
     model = msg.distortion_model
     if len(D) and model not in ("plumb_bob", "rational_polynomial"):
-        raise InputError(f"unsupported distortion model {model!r} (expected plumb_bob or "
-                         "rational_polynomial)", field=topic or "CameraInfo")
-    return CameraModel(width=int(msg.width), height=int(msg.height), K=K.reshape(3, 3), dist=D,
-                       frame_id=msg.header.frame_id or "camera")
+        raise InputError(
+            f"unsupported distortion model {model!r} (expected plumb_bob or rational_polynomial)",
+            field=topic or "CameraInfo",
+        )
+    return CameraModel(
+        width=int(msg.width),
+        height=int(msg.height),
+        K=K.reshape(3, 3),
+        dist=D,
+        frame_id=msg.header.frame_id or "camera",
+    )
 
 
 def _first_attr(msg, *names):
@@ -184,9 +201,15 @@ def _first_attr(msg, *names):
 
 # -- images ---------------------------------------------------------------------------------
 _RAW_LAYOUT = {  # encoding → (numpy type, channels, channel order to RGB or None)
-    "rgb8": ("u1", 3, None), "bgr8": ("u1", 3, [2, 1, 0]), "rgba8": ("u1", 4, [0, 1, 2]),
-    "bgra8": ("u1", 4, [2, 1, 0]), "mono8": ("u1", 1, None), "8UC1": ("u1", 1, None),
-    "mono16": ("u2", 1, None), "16UC1": ("u2", 1, None), "8UC3": ("u1", 3, None),
+    "rgb8": ("u1", 3, None),
+    "bgr8": ("u1", 3, [2, 1, 0]),
+    "rgba8": ("u1", 4, [0, 1, 2]),
+    "bgra8": ("u1", 4, [2, 1, 0]),
+    "mono8": ("u1", 1, None),
+    "8UC1": ("u1", 1, None),
+    "mono16": ("u2", 1, None),
+    "16UC1": ("u2", 1, None),
+    "8UC3": ("u1", 3, None),
 }
 
 
@@ -194,16 +217,21 @@ def image_from_msg(msg, topic: str) -> np.ndarray:
     """HxWx3 uint8 RGB (alpha dropped) or HxW mono (uint8/uint16) from a sensor_msgs/Image."""
     layout = _RAW_LAYOUT.get(msg.encoding)
     if layout is None:
-        raise InputError(f"unsupported image encoding {msg.encoding!r} (supported: "
-                         f"{', '.join(_RAW_LAYOUT)})", field=topic)
+        raise InputError(
+            f"unsupported image encoding {msg.encoding!r} (supported: {', '.join(_RAW_LAYOUT)})",
+            field=topic,
+        )
     typ, ch, order = layout
     dt = np.dtype(("<" if not msg.is_bigendian else ">") + typ)
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     data = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
     row = w * ch * dt.itemsize
     if step < row or data.size < step * h:
-        raise InputError(f"image data of {data.size} bytes does not hold {h} rows of step "
-                         f"{step} ({w}x{ch} {msg.encoding})", field=topic)
+        raise InputError(
+            f"image data of {data.size} bytes does not hold {h} rows of step "
+            f"{step} ({w}x{ch} {msg.encoding})",
+            field=topic,
+        )
     rows = data[: step * h].reshape(h, step)[:, :row]
     img = np.ascontiguousarray(rows).view(dt).astype(dt.newbyteorder("="))
     img = img.reshape(h, w, ch) if ch > 1 else img.reshape(h, w)

@@ -43,8 +43,9 @@ def open_bag(path: Path):
     from mapweave.io.ros_msgs import typestore
 
     if is_ros1_bag(path) and path.suffix != ".bag":
-        raise InputError("this ROS 1 bag needs the .bag suffix to be read by rosbags; "
-                         "rename it", path=path)
+        raise InputError(
+            "this ROS 1 bag needs the .bag suffix to be read by rosbags; rename it", path=path
+        )
     try:
         reader = AnyReader([path], default_typestore=typestore())
         reader.open()
@@ -56,12 +57,15 @@ def open_bag(path: Path):
     if len(mcaps) == 1 and "end magic" in reason:
         return RecoveredMcap(mcaps[0])
     if path.suffix == ".bag" or (path.is_file() and not path.suffix):
-        raise InputError(f"ROS 1 bag cannot be read by rosbags ({reason}); if it was cut off "
-                         "while recording its index is missing: run `rosbag reindex` on it",
-                         path=path)
+        raise InputError(
+            f"ROS 1 bag cannot be read by rosbags ({reason}); if it was cut off "
+            "while recording its index is missing: run `rosbag reindex` on it",
+            path=path,
+        )
     if any(f.suffix == ".db3" for f in files) and "malformed" in reason:
-        raise InputError(f"sqlite3 storage is damaged or cut off; rosbags cannot read it "
-                         f"({reason})", path=path)
+        raise InputError(
+            f"sqlite3 storage is damaged or cut off; rosbags cannot read it ({reason})", path=path
+        )
     raise InputError(f"bag cannot be read by rosbags ({reason})", path=path)
 
 
@@ -111,13 +115,16 @@ class RecoveredMcap:
             raise InputError(f"cut-off MCAP file could not be scanned ({err})", path=path) from None
         stats = self._mcap.statistics
         counts = stats.channel_message_counts
-        self.connections = [c._replace(msgcount=counts.get(c.id, 0))
-                            for c in self._mcap.connections]
+        self.connections = [
+            c._replace(msgcount=counts.get(c.id, 0)) for c in self._mcap.connections
+        ]
         self.start_time = stats.start_time if stats.message_count else 0
         self.end_time = stats.end_time + 1 if stats.message_count else 0
         self.message_count = stats.message_count
-        self.note = (f"file is cut off (no MCAP footer): read {stats.message_count} messages in "
-                     f"the first {self._mcap.data_end} of {size} bytes; the rest is lost")
+        self.note = (
+            f"file is cut off (no MCAP footer): read {stats.message_count} messages in "
+            f"the first {self._mcap.data_end} of {size} bytes; the rest is lost"
+        )
         log.warning("%s: %s", path, self.note)
 
     @property

@@ -69,5 +69,7 @@ class TransformTree:
         return None
 
     def describe(self) -> list[str]:
-        return [f"{p} -> {c} (t = {np.round(T[:3, 3], 3).tolist()})"
-                for (p, c), T in sorted(self.edges.items())]
+        return [
+            f"{p} -> {c} (t = {np.round(T[:3, 3], 3).tolist()})"
+            for (p, c), T in sorted(self.edges.items())
+        ]

@@ -47,11 +47,18 @@ KIND_OF_TYPE = {
     "tf2_msgs/msg/TFMessage": "tf",
     "tf/msg/tfMessage": "tf",
 }
-OPTION = {"lidar": "lidar_topic (--lidar-topic)", "imu": "imu_topic (--imu-topic)",
-          "camera": "camera_topic (--camera-topic)",
-          "camera_info": "camera_info_topic (--camera-info-topic)"}
-WANTED = {"lidar": "sensor_msgs/PointCloud2", "imu": "sensor_msgs/Imu",
-          "camera": "sensor_msgs/Image or CompressedImage", "camera_info": "sensor_msgs/CameraInfo"}
+OPTION = {
+    "lidar": "lidar_topic (--lidar-topic)",
+    "imu": "imu_topic (--imu-topic)",
+    "camera": "camera_topic (--camera-topic)",
+    "camera_info": "camera_info_topic (--camera-info-topic)",
+}
+WANTED = {
+    "lidar": "sensor_msgs/PointCloud2",
+    "imu": "sensor_msgs/Imu",
+    "camera": "sensor_msgs/Image or CompressedImage",
+    "camera_info": "sensor_msgs/CameraInfo",
+}
 
 
 class RosbagReader(Reader):
@@ -65,10 +72,17 @@ class RosbagReader(Reader):
 
     kind = "ros2-bag"
 
-    def __init__(self, path: str | Path, lidar_topic: str | None = None,
-                 imu_topic: str | None = None, camera_topic: str | None = None,
-                 camera_info_topic: str | None = None, *, reorder_window: float = 1.0,
-                 max_imu_batch: int = 2000):
+    def __init__(
+        self,
+        path: str | Path,
+        lidar_topic: str | None = None,
+        imu_topic: str | None = None,
+        camera_topic: str | None = None,
+        camera_info_topic: str | None = None,
+        *,
+        reorder_window: float = 1.0,
+        max_imu_batch: int = 2000,
+    ):
         super().__init__(path)
         self.kind = "ros1-bag" if self.path.suffix == ".bag" else "ros2-bag"
         self.reorder_window = reorder_window
@@ -78,8 +92,12 @@ class RosbagReader(Reader):
         for c in self._bag.connections:
             typ, n = self.topics.get(c.topic, (c.msgtype, 0))
             self.topics[c.topic] = (typ, n + c.msgcount)
-        self._requested = {"lidar": lidar_topic, "imu": imu_topic, "camera": camera_topic,
-                           "camera_info": camera_info_topic}
+        self._requested = {
+            "lidar": lidar_topic,
+            "imu": imu_topic,
+            "camera": camera_topic,
+            "camera_info": camera_info_topic,
+        }
         for kind, topic in self._requested.items():
             if topic is not None:
                 self._check_requested(kind, topic)
@@ -96,9 +114,12 @@ class RosbagReader(Reader):
     def _check_requested(self, kind: str, topic: str) -> None:
         if topic not in self.topics_of(kind):
             have = self.topics_of(kind) or ["none"]
-            raise InputError(f"topic {topic!r} is not a {WANTED[kind]} topic of this bag "
-                             f"(candidates: {', '.join(have)}; topics: {self._listing()})",
-                             path=self.path, field=OPTION[kind].split(" ")[0])
+            raise InputError(
+                f"topic {topic!r} is not a {WANTED[kind]} topic of this bag "
+                f"(candidates: {', '.join(have)}; topics: {self._listing()})",
+                path=self.path,
+                field=OPTION[kind].split(" ")[0],
+            )
 
     def topic(self, kind: str) -> str | None:
         """The topic used for ``kind``: the requested one, the only candidate, or None."""
@@ -106,11 +127,17 @@ class RosbagReader(Reader):
             return self._requested[kind]
         cands = self.topics_of(kind)
         # X/compressed beside X is the same image stream: the raw one is used
-        cands = [c for c in cands if c.removesuffix("/compressed") == c
-                 or c.removesuffix("/compressed") not in cands]
+        cands = [
+            c
+            for c in cands
+            if c.removesuffix("/compressed") == c or c.removesuffix("/compressed") not in cands
+        ]
         if len(cands) > 1:
-            raise InputError(f"several {WANTED[kind]} topics ({', '.join(cands)}); choose one "
-                             f"with {OPTION[kind]}", path=self.path)
+            raise InputError(
+                f"several {WANTED[kind]} topics ({', '.join(cands)}); choose one "
+                f"with {OPTION[kind]}",
+                path=self.path,
+            )
         return cands[0] if cands else None
 
     def _topic_or_none(self, kind: str) -> str | None:
@@ -124,8 +151,11 @@ class RosbagReader(Reader):
         """The LiDAR topic, or an InputError listing the bag's topics when there is none."""
         topic = self.topic("lidar")
         if topic is None:
-            raise InputError("no usable LiDAR topic (sensor_msgs/PointCloud2); topics: "
-                             f"{self._listing() or 'none'}", path=self.path)
+            raise InputError(
+                "no usable LiDAR topic (sensor_msgs/PointCloud2); topics: "
+                f"{self._listing() or 'none'}",
+                path=self.path,
+            )
         return topic
 
     # -- streaming ------------------------------------------------------------------------
@@ -160,8 +190,13 @@ class RosbagReader(Reader):
             except StopIteration:
                 return
             except Exception as err:  # rosbags raises several types on damaged data
-                log.warning("%s: reading stopped after %d messages: %s (the bag is damaged or "
-                            "cut off; the rest is not read)", self.path, n, err)
+                log.warning(
+                    "%s: reading stopped after %d messages: %s (the bag is damaged or "
+                    "cut off; the rest is not read)",
+                    self.path,
+                    n,
+                    err,
+                )
                 return
             n += 1
             yield item
@@ -176,8 +211,13 @@ class RosbagReader(Reader):
             try:
                 msg = self._bag.deserialize(raw, conn.msgtype)
             except Exception as err:  # a corrupt message: skip it, keep the stream
-                log.warning("%s: %s: message at %.9f cannot be decoded (%s); skipped",
-                            self.path, conn.topic, bag_s, err)
+                log.warning(
+                    "%s: %s: message at %.9f cannot be decoded (%s); skipped",
+                    self.path,
+                    conn.topic,
+                    bag_s,
+                    err,
+                )
                 continue
             if kind == "lidar":
                 scan = scan_from_cloud(msg, conn.topic, max_sweep=max_sweep)
@@ -188,8 +228,13 @@ class RosbagReader(Reader):
                 yield scan.stamp, bag_s, kind, conn.topic, scan
             elif kind == "imu":
                 ns, w, a = rm.imu_sample(msg)
-                yield (rm.ns_to_seconds(ns) or bag_s, bag_s, kind, conn.topic,
-                       (w, a, msg.header.frame_id or "imu"))
+                yield (
+                    rm.ns_to_seconds(ns) or bag_s,
+                    bag_s,
+                    kind,
+                    conn.topic,
+                    (w, a, msg.header.frame_id or "imu"),
+                )
             else:
                 frame = self._frame(msg, conn.msgtype, conn.topic, bag_s)
                 if frame is not None:
@@ -207,14 +252,23 @@ class RosbagReader(Reader):
         if msgtype.endswith("CompressedImage"):
             img = rm.image_from_compressed(msg, topic)
             if img is None:
-                log.warning("%s: %s: undecodable %s image at %.9f skipped", self.path, topic,
-                            msg.format, bag_s)
+                log.warning(
+                    "%s: %s: undecodable %s image at %.9f skipped",
+                    self.path,
+                    topic,
+                    msg.format,
+                    bag_s,
+                )
                 return None
         else:
             img = rm.image_from_msg(msg, topic)
         stamp = rm.ns_to_seconds(rm.stamp_ns(msg.header)) or bag_s
-        return CameraFrame(stamp=stamp, image=img, camera=self.camera_model(),
-                           frame_id=msg.header.frame_id or "camera")
+        return CameraFrame(
+            stamp=stamp,
+            image=img,
+            camera=self.camera_model(),
+            frame_id=msg.header.frame_id or "camera",
+        )
 
     def _ordered(self, items):
         """Re-sort by stamp within the window; drop stamps not after the topic's last one."""
@@ -227,16 +281,23 @@ class RosbagReader(Reader):
         while heap:
             yield from self._keep(heapq.heappop(heap), last, dropped)
         for topic, n in dropped.items():
-            log.warning("%s: dropped %d messages on %s whose stamps were duplicated or out of "
-                        "order by more than %.2f s", self.path, n, topic, self.reorder_window)
+            log.warning(
+                "%s: dropped %d messages on %s whose stamps were duplicated or out of "
+                "order by more than %.2f s",
+                self.path,
+                n,
+                topic,
+                self.reorder_window,
+            )
 
     @staticmethod
     def _keep(item, last, dropped):
         stamp, _, kind, topic, payload = item
         if topic in last and stamp <= last[topic]:
             if not dropped[topic]:
-                log.warning("%s: stamp %.9f is not after the previous one (%.9f)", topic, stamp,
-                            last[topic])
+                log.warning(
+                    "%s: stamp %.9f is not after the previous one (%.9f)", topic, stamp, last[topic]
+                )
             dropped[topic] += 1
             return
         last[topic] = stamp
@@ -277,8 +338,12 @@ class RosbagReader(Reader):
         tf_topics = set(self.topics_of("tf"))
         for conn, _, raw in self._raw(tf_topics):
             for tf in self._bag.deserialize(raw, conn.msgtype).transforms:
-                yield (rm.ns_to_seconds(rm.stamp_ns(tf.header)), tf.header.frame_id,
-                       tf.child_frame_id, rm.transform_matrix(tf.transform))
+                yield (
+                    rm.ns_to_seconds(rm.stamp_ns(tf.header)),
+                    tf.header.frame_id,
+                    tf.child_frame_id,
+                    rm.transform_matrix(tf.transform),
+                )
 
     def camera_info_topic(self) -> str | None:
         """The CameraInfo beside the camera topic (same namespace), else the only one."""

@@ -44,8 +44,11 @@ def _data_lines(path: Path) -> Iterator[tuple[int, list[str]]]:
 
 def _parse_numbers(path: Path, n: int, tokens: list[str], expected: int, fmt: str) -> np.ndarray:
     if len(tokens) != expected:
-        raise InputError(f"expected {expected} numbers ({fmt} format), got {len(tokens)}",
-                         path=path, field=f"line {n}")
+        raise InputError(
+            f"expected {expected} numbers ({fmt} format), got {len(tokens)}",
+            path=path,
+            field=f"line {n}",
+        )
     try:
         values = np.array([float(t) for t in tokens])
     except ValueError as e:
@@ -62,8 +65,12 @@ def detect_format(path: str | Path) -> str:
         for fmt, count in _NUMBERS.items():
             if len(tokens) == count:
                 return fmt
-        raise InputError(f"{len(tokens)} values; expected 8 (TUM: t x y z qx qy qz qw) or 12 "
-                         "(KITTI: 3x4 row-major)", path=path, field=f"line {n}")
+        raise InputError(
+            f"{len(tokens)} values; expected 8 (TUM: t x y z qx qy qz qw) or 12 "
+            "(KITTI: 3x4 row-major)",
+            path=path,
+            field=f"line {n}",
+        )
     raise InputError("trajectory file holds no poses", path=path)
 
 
@@ -78,8 +85,12 @@ def read_tum(path: str | Path) -> Trajectory:
         if np.linalg.norm(row[4:]) < 1e-9:
             raise InputError("quaternion is zero", path=path, field=f"line {n}")
         if rows and row[0] <= rows[-1][0]:
-            raise InputError(f"timestamp {row[0]!r} does not increase (previous line "
-                             f"{lines[-1]}: {rows[-1][0]!r})", path=path, field=f"line {n}")
+            raise InputError(
+                f"timestamp {row[0]!r} does not increase (previous line "
+                f"{lines[-1]}: {rows[-1][0]!r})",
+                path=path,
+                field=f"line {n}",
+            )
         rows.append(row)
         lines.append(n)
     if not rows:
@@ -97,8 +108,7 @@ def read_kitti_poses(path: str | Path) -> np.ndarray:
         T[:3, :4] = _parse_numbers(path, n, tokens, 12, "KITTI: 3x4 row-major").reshape(3, 4)
         R = T[:3, :3]
         if np.abs(R.T @ R - np.eye(3)).max() > _ROTATION_TOL or np.linalg.det(R) < 0:
-            raise InputError("the 3x3 part is not a rotation matrix", path=path,
-                             field=f"line {n}")
+            raise InputError("the 3x3 part is not a rotation matrix", path=path, field=f"line {n}")
         poses.append(T)
     if not poses:
         raise InputError("trajectory file holds no poses", path=path)
@@ -116,16 +126,16 @@ def read_kitti(path: str | Path, stamps: np.ndarray | None = None) -> Trajectory
     return Trajectory(stamps[: len(poses)], poses)
 
 
-def read_trajectory(path: str | Path, fmt: str | None = None,
-                    stamps: np.ndarray | None = None) -> Trajectory:
+def read_trajectory(
+    path: str | Path, fmt: str | None = None, stamps: np.ndarray | None = None
+) -> Trajectory:
     """A TUM or KITTI trajectory; ``fmt`` is detected from the first line when omitted."""
     fmt = fmt or detect_format(path)
     if fmt == "tum":
         return read_tum(path)
     if fmt == "kitti":
         return read_kitti(path, stamps)
-    raise InputError(f"unknown trajectory format {fmt!r} (expected one of {FORMATS})",
-                     path=path)
+    raise InputError(f"unknown trajectory format {fmt!r} (expected one of {FORMATS})", path=path)
 
 
 def _line(values) -> str:
@@ -146,8 +156,9 @@ def write_tum(path: str | Path, traj: Trajectory) -> None:
 def write_kitti(path: str | Path, traj: Trajectory) -> None:
     """Write the 3x4 row-major pose matrices (stamps are not stored by this format)."""
     with atomic_open(path, "w") as f:
-        f.write(f"# mapweave trajectory format {FORMAT_VERSION}: kitti (3x4 row-major, "
-                "no stamps)\n")
+        f.write(
+            f"# mapweave trajectory format {FORMAT_VERSION}: kitti (3x4 row-major, no stamps)\n"
+        )
         for T in traj.poses:
             f.write(_line(T[:3, :4].reshape(-1)))
 
@@ -159,5 +170,6 @@ def write_trajectory(path: str | Path, traj: Trajectory, fmt: str = "tum") -> No
     elif fmt == "kitti":
         write_kitti(path, traj)
     else:
-        raise InputError(f"unknown trajectory format {fmt!r} (expected one of {FORMATS})",
-                         path=path)
+        raise InputError(
+            f"unknown trajectory format {fmt!r} (expected one of {FORMATS})", path=path
+        )

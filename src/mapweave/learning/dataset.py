@@ -50,16 +50,20 @@ def find_sequences(roots: Sequence[str | Path]) -> list[SequenceRef]:
         seq_dir = root / "sequences"
         if not seq_dir.is_dir():
             raise InputError("not a SemanticKITTI-layout root (no sequences/ folder)", path=root)
-        found = [SequenceRef(root, p.name) for p in sorted(seq_dir.iterdir())
-                 if (p / "velodyne").is_dir() and (p / "labels").is_dir()]
+        found = [
+            SequenceRef(root, p.name)
+            for p in sorted(seq_dir.iterdir())
+            if (p / "velodyne").is_dir() and (p / "labels").is_dir()
+        ]
         if not found:
             raise InputError("no sequences with velodyne/ and labels/", path=seq_dir)
         out.extend(found)
     return out
 
 
-def split_sequences(seqs: Sequence[SequenceRef], val: Sequence[str] | None = None
-                    ) -> tuple[list[SequenceRef], list[SequenceRef]]:
+def split_sequences(
+    seqs: Sequence[SequenceRef], val: Sequence[str] | None = None
+) -> tuple[list[SequenceRef], list[SequenceRef]]:
     """(train, val) by whole sequences. ``val`` names sequences as ``NN`` (in every root) or
     ``root/NN``; by default the last sequence of each root is held out."""
     if val:
@@ -68,8 +72,10 @@ def split_sequences(seqs: Sequence[SequenceRef], val: Sequence[str] | None = Non
         known = {s.name for s in seqs} | {s.key for s in seqs}
         missing = sorted(wanted - known)
         if missing:
-            raise InputError(f"validation sequences {missing} not found (have "
-                             f"{sorted(s.key for s in seqs)})", field="val")
+            raise InputError(
+                f"validation sequences {missing} not found (have {sorted(s.key for s in seqs)})",
+                field="val",
+            )
     else:
         last = {}
         for s in seqs:
@@ -78,8 +84,11 @@ def split_sequences(seqs: Sequence[SequenceRef], val: Sequence[str] | None = Non
     train = [s for s, v in zip(seqs, is_val, strict=True) if not v]
     valid = [s for s, v in zip(seqs, is_val, strict=True) if v]
     if not train or not valid:
-        raise InputError(f"need at least one training and one validation sequence (train "
-                         f"{len(train)}, val {len(valid)})", field="val")
+        raise InputError(
+            f"need at least one training and one validation sequence (train "
+            f"{len(train)}, val {len(valid)})",
+            field="val",
+        )
     return train, valid
 
 
@@ -115,9 +124,14 @@ class Frames:
     points: list[dict] = field(default_factory=list)  # per frame: proj + point labels
 
 
-def load_frames(seqs: Sequence[SequenceRef], labelset: LabelSet, spec: ProjectionSpec, *,
-                keep_points: bool = False, progress: Callable[[int], None] | None = None
-                ) -> Frames:
+def load_frames(
+    seqs: Sequence[SequenceRef],
+    labelset: LabelSet,
+    spec: ProjectionSpec,
+    *,
+    keep_points: bool = False,
+    progress: Callable[[int], None] | None = None,
+) -> Frames:
     """Every labelled scan of ``seqs`` projected; ``keep_points`` keeps what evaluation on the
     original points needs (the projection and the per-point training labels)."""
     inputs, targets, keys, pts = [], [], [], []

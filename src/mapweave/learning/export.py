@@ -44,9 +44,16 @@ def onnx_bytes(model: RangeSegNet, spec: ProjectionSpec) -> bytes:
     dummy = torch.zeros(1, model.in_channels, spec.rows, spec.cols)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
-        torch.onnx.export(_WithSoftmax(model).eval(), (dummy,), buf, input_names=["input"],
-                          output_names=["probs"], opset_version=OPSET, dynamo=False,
-                          dynamic_axes={"input": {0: "batch"}, "probs": {0: "batch"}})
+        torch.onnx.export(
+            _WithSoftmax(model).eval(),
+            (dummy,),
+            buf,
+            input_names=["input"],
+            output_names=["probs"],
+            opset_version=OPSET,
+            dynamo=False,
+            dynamic_axes={"input": {0: "batch"}, "probs": {0: "batch"}},
+        )
     return buf.getvalue()
 
 
@@ -54,20 +61,34 @@ def metadata_path(model_path: str | Path) -> Path:
     return Path(model_path).with_suffix(".json")
 
 
-def export_model(model: RangeSegNet, out: str | Path, spec: ProjectionSpec, *, labelset: str,
-                 class_ids: list[int], class_names: list[str], training: dict) -> Path:
+def export_model(
+    model: RangeSegNet,
+    out: str | Path,
+    spec: ProjectionSpec,
+    *,
+    labelset: str,
+    class_ids: list[int],
+    class_names: list[str],
+    training: dict,
+) -> Path:
     """Write ``out`` (.onnx) and its metadata; returns the metadata path."""
     out = Path(out)
     data = onnx_bytes(model, spec)
-    meta = dict(format=FORMAT, format_version=FORMAT_VERSION, model=out.name,
-                architecture=f"RangeSegNet(width={model.width})",
-                parameters=int(sum(p.numel() for p in model.parameters())),
-                labelset=labelset, class_ids=list(map(int, class_ids)),
-                class_names=list(class_names),
-                input=dict(name="input", layout="NCHW", channels=list(CHANNELS),
-                           projection=spec.to_dict()),
-                output=dict(name="probs", layout="NCHW", softmax=True),
-                opset=OPSET, torch=torch.__version__, training=training)
+    meta = dict(
+        format=FORMAT,
+        format_version=FORMAT_VERSION,
+        model=out.name,
+        architecture=f"RangeSegNet(width={model.width})",
+        parameters=int(sum(p.numel() for p in model.parameters())),
+        labelset=labelset,
+        class_ids=list(map(int, class_ids)),
+        class_names=list(class_names),
+        input=dict(name="input", layout="NCHW", channels=list(CHANNELS), projection=spec.to_dict()),
+        output=dict(name="probs", layout="NCHW", softmax=True),
+        opset=OPSET,
+        torch=torch.__version__,
+        training=training,
+    )
     atomic_write_bytes(out, data)
     meta_path = metadata_path(out)
     atomic_write_text(meta_path, json.dumps(meta, indent=1) + "\n")

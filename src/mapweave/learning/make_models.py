@@ -34,10 +34,18 @@ def main(argv: list[str] | None = None) -> None:
     for name in args.only or sorted(SCENARIOS):
         data = args.work / name
         if not (data / "mapweave_simdata.json").is_file():
-            write_dataset(data, SCENARIOS[name], SEEDS, agents=3, duration=20.0, stride=4,
-                          overwrite=True)
-        cmd = ["train-seg", str(data), "--out", str(args.out / f"{name}_rangenet.onnx"),
-               "--epochs", str(args.epochs or EPOCHS[name]), *sum((["--val", v] for v in VAL), [])]
+            write_dataset(
+                data, SCENARIOS[name], SEEDS, agents=3, duration=20.0, stride=4, overwrite=True
+            )
+        cmd = [
+            "train-seg",
+            str(data),
+            "--out",
+            str(args.out / f"{name}_rangenet.onnx"),
+            "--epochs",
+            str(args.epochs or EPOCHS[name]),
+            *sum((["--val", v] for v in VAL), []),
+        ]
         app(cmd, standalone_mode=False)
 
 

@@ -16,8 +16,11 @@ from torch import nn
 
 
 def _conv(cin: int, cout: int, k: int = 3, stride=(1, 1)) -> nn.Sequential:
-    return nn.Sequential(nn.Conv2d(cin, cout, k, stride=stride, padding=k // 2, bias=False),
-                         nn.BatchNorm2d(cout), nn.LeakyReLU(0.1, inplace=True))
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, k, stride=stride, padding=k // 2, bias=False),
+        nn.BatchNorm2d(cout),
+        nn.LeakyReLU(0.1, inplace=True),
+    )
 
 
 class ResBlock(nn.Module):

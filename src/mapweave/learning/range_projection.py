@@ -54,14 +54,16 @@ class Projection:
     winner: np.ndarray
 
 
-def project(points: np.ndarray, intensity: np.ndarray | None, spec: ProjectionSpec
-            ) -> Projection:
+def project(points: np.ndarray, intensity: np.ndarray | None, spec: ProjectionSpec) -> Projection:
     """The network input of one scan (sensor-frame points (N, 3))."""
     pts = np.asarray(points, dtype=np.float32)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise InputError(f"expected (N, 3) points, got shape {pts.shape}", field="points")
-    inten = np.zeros(len(pts), np.float32) if intensity is None else \
-        np.asarray(intensity, np.float32).reshape(-1)
+    inten = (
+        np.zeros(len(pts), np.float32)
+        if intensity is None
+        else np.asarray(intensity, np.float32).reshape(-1)
+    )
     if len(inten) != len(pts):
         raise InputError(f"{len(inten)} intensities for {len(pts)} points", field="intensity")
     row, col, r = spec.range_spec().pixel_of(pts)
@@ -86,8 +88,13 @@ def pixel_labels(proj: Projection, labels: np.ndarray, ignore_index: int = -1) -
     return out
 
 
-def backproject(probs: np.ndarray, proj: Projection, *, window: tuple[int, int] = (3, 5),
-                range_sigma: float = 0.3) -> np.ndarray:
+def backproject(
+    probs: np.ndarray,
+    proj: Projection,
+    *,
+    window: tuple[int, int] = (3, 5),
+    range_sigma: float = 0.3,
+) -> np.ndarray:
     """Per-point class probabilities (N, C) from pixel probabilities (C, rows, cols).
 
     A point whose range is within ``2 * range_sigma`` of its pixel's (the pixel's own point
@@ -107,13 +114,22 @@ def backproject(probs: np.ndarray, proj: Projection, *, window: tuple[int, int] 
     out = flat[own].astype(np.float32)
     far = np.flatnonzero(np.abs(proj.range - pix_range[own]) > 2 * range_sigma)
     if len(far) and window != (1, 1):
-        out[far] = _vote(flat, pix_range, proj.image[5].reshape(-1) > 0, row[far], col[far],
-                         proj.range[far], (H, W), window, range_sigma, out[far])
+        out[far] = _vote(
+            flat,
+            pix_range,
+            proj.image[5].reshape(-1) > 0,
+            row[far],
+            col[far],
+            proj.range[far],
+            (H, W),
+            window,
+            range_sigma,
+            out[far],
+        )
     return out
 
 
-def _vote(flat, pix_range, occupied, row, col, rng, shape, window, sigma, fallback
-          ) -> np.ndarray:
+def _vote(flat, pix_range, occupied, row, col, rng, shape, window, sigma, fallback) -> np.ndarray:
     H, W = shape
     acc = np.zeros_like(fallback)
     wsum = np.zeros(len(row), dtype=np.float32)

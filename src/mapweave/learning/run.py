@@ -50,26 +50,37 @@ def guess_labelset(seqs) -> str | None:
                 raise InputError(f"unreadable ({e})", path=meta) from e
     names.discard(None)
     if len(names) > 1:
-        raise InputError(f"sequences carry different label sets {sorted(names)}; pass "
-                         "--labelset", field="labelset")
+        raise InputError(
+            f"sequences carry different label sets {sorted(names)}; pass --labelset",
+            field="labelset",
+        )
     return names.pop() if names else None
 
 
-def plan(datasets: Sequence[str | Path], val: Sequence[str] | None, labelset: str | None
-         ) -> Plan:
+def plan(datasets: Sequence[str | Path], val: Sequence[str] | None, labelset: str | None) -> Plan:
     seqs = find_sequences(datasets)
     train, valid = split_sequences(seqs, val)
     name = labelset or guess_labelset(seqs)
     if name is None:
-        raise InputError("no label set given and none recorded in the sequences; pass "
-                         "--labelset (garage8, cityscapes19, semantickitti or a YAML file)",
-                         field="labelset")
+        raise InputError(
+            "no label set given and none recorded in the sequences; pass "
+            "--labelset (garage8, cityscapes19, semantickitti or a YAML file)",
+            field="labelset",
+        )
     return Plan(train, valid, load_labelset(name), count_frames(train), count_frames(valid))
 
 
-def train_segmentation(p: Plan, out: str | Path, opts, spec: ProjectionSpec, *, command: str,
-                       on_load: Callable[[int], None] | None = None,
-                       on_step=None, on_epoch=None) -> dict:
+def train_segmentation(
+    p: Plan,
+    out: str | Path,
+    opts,
+    spec: ProjectionSpec,
+    *,
+    command: str,
+    on_load: Callable[[int], None] | None = None,
+    on_step=None,
+    on_epoch=None,
+) -> dict:
     """Train on ``p`` and export to ``out``; returns the metadata's training record."""
     from mapweave.learning.export import export_model
     from mapweave.learning.train import train
@@ -82,13 +93,24 @@ def train_segmentation(p: Plan, out: str | Path, opts, spec: ProjectionSpec, *, 
     va = load_frames(p.val, ls, spec, keep_points=True, progress=on_load)
     res = train(tr, va, len(ids), names, opts, on_step=on_step, on_epoch=on_epoch)
     best = res.best
-    record = dict(train_sequences=[s.key for s in p.train], val_sequences=[s.key for s in p.val],
-                  train_frames=len(tr.inputs), val_frames=len(va.inputs),
-                  datasets=sorted({str(s.root) for s in p.train + p.val}),
-                  epochs=opts.epochs, batch_size=opts.batch_size, lr=opts.lr, seed=opts.seed,
-                  threads=opts.threads, history=res.history, val_miou=best.miou,
-                  val_iou={k: v for k, v in best.to_dict()["iou"].items() if k != "ignored"},
-                  seconds=round(time.perf_counter() - t0, 1), command=command)
-    export_model(res.model, out, spec, labelset=ls.name, class_ids=ids, class_names=names,
-                 training=record)
+    record = dict(
+        train_sequences=[s.key for s in p.train],
+        val_sequences=[s.key for s in p.val],
+        train_frames=len(tr.inputs),
+        val_frames=len(va.inputs),
+        datasets=sorted({str(s.root) for s in p.train + p.val}),
+        epochs=opts.epochs,
+        batch_size=opts.batch_size,
+        lr=opts.lr,
+        seed=opts.seed,
+        threads=opts.threads,
+        history=res.history,
+        val_miou=best.miou,
+        val_iou={k: v for k, v in best.to_dict()["iou"].items() if k != "ignored"},
+        seconds=round(time.perf_counter() - t0, 1),
+        command=command,
+    )
+    export_model(
+        res.model, out, spec, labelset=ls.name, class_ids=ids, class_names=names, training=record
+    )
     return record

@@ -55,8 +55,9 @@ def class_weights(targets: np.ndarray, num_classes: int) -> torch.Tensor:
     return torch.tensor(w / w[w > 0].mean(), dtype=torch.float32)
 
 
-def augment(x: torch.Tensor, y: torch.Tensor, rng: np.random.Generator
-            ) -> tuple[torch.Tensor, torch.Tensor]:
+def augment(
+    x: torch.Tensor, y: torch.Tensor, rng: np.random.Generator
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Random yaw + mirror of a batch (B, 6, H, W) / (B, H, W)."""
     W = x.shape[-1]
     k = int(rng.integers(W))
@@ -77,7 +78,7 @@ def predict_pixels(model: RangeSegNet, inputs: np.ndarray, batch: int = 8) -> np
     out = []
     with torch.no_grad():
         for i in range(0, len(inputs), batch):
-            out.append(F.softmax(model(torch.from_numpy(inputs[i:i + batch])), 1).numpy())
+            out.append(F.softmax(model(torch.from_numpy(inputs[i : i + batch])), 1).numpy())
     return np.concatenate(out)
 
 
@@ -89,13 +90,25 @@ def validate(model: RangeSegNet, frames: Frames, class_names: list[str]) -> Segm
     for p, fp in zip(probs, frames.points, strict=True):
         preds.append(backproject(p, fp["proj"]).argmax(1))
         gts.append(np.where(fp["labels"] == IGNORE, C, fp["labels"]))
-    return evaluate(np.concatenate(gts), np.concatenate(preds), C + 1, ignore=[C],
-                    class_names=[*class_names, "ignored"])
+    return evaluate(
+        np.concatenate(gts),
+        np.concatenate(preds),
+        C + 1,
+        ignore=[C],
+        class_names=[*class_names, "ignored"],
+    )
 
 
-def train(train_frames: Frames, val_frames: Frames, num_classes: int, class_names: list[str],
-          opts: TrainOptions, *, on_step: Callable[[int, int, float], None] | None = None,
-          on_epoch: Callable[[dict], None] | None = None) -> TrainResult:
+def train(
+    train_frames: Frames,
+    val_frames: Frames,
+    num_classes: int,
+    class_names: list[str],
+    opts: TrainOptions,
+    *,
+    on_step: Callable[[int, int, float], None] | None = None,
+    on_epoch: Callable[[dict], None] | None = None,
+) -> TrainResult:
     """Train, validate each epoch, return the epoch with the best validation mIoU."""
     torch.set_num_threads(opts.threads)
     torch.manual_seed(opts.seed)
@@ -105,14 +118,15 @@ def train(train_frames: Frames, val_frames: Frames, num_classes: int, class_name
     n = len(train_frames.inputs)
     steps = math.ceil(n / opts.batch_size)
     optim = torch.optim.AdamW(model.parameters(), lr=opts.lr, weight_decay=opts.weight_decay)
-    sched = torch.optim.lr_scheduler.OneCycleLR(optim, opts.lr, total_steps=steps * opts.epochs,
-                                                pct_start=0.15)
+    sched = torch.optim.lr_scheduler.OneCycleLR(
+        optim, opts.lr, total_steps=steps * opts.epochs, pct_start=0.15
+    )
     result, best_state, t_start = TrainResult(model), None, time.perf_counter()
     for epoch in range(opts.epochs):
         model.train()
         t0, losses, order = time.perf_counter(), [], rng.permutation(n)
         for b, start in enumerate(range(0, n, opts.batch_size)):
-            idx = order[start:start + opts.batch_size]
+            idx = order[start : start + opts.batch_size]
             x = torch.from_numpy(train_frames.inputs[idx])
             y = torch.from_numpy(train_frames.targets[idx])
             x, y = augment(x, y, rng)
@@ -125,8 +139,12 @@ def train(train_frames: Frames, val_frames: Frames, num_classes: int, class_name
             if on_step:
                 on_step(epoch, b + 1, losses[-1])
         score = validate(model, val_frames, class_names)
-        rec = dict(epoch=epoch + 1, loss=float(np.mean(losses)), miou=score.miou,
-                   seconds=time.perf_counter() - t0)
+        rec = dict(
+            epoch=epoch + 1,
+            loss=float(np.mean(losses)),
+            miou=score.miou,
+            seconds=time.perf_counter() - t0,
+        )
         result.history.append(rec)
         if result.best is None or score.miou > result.best.miou:
             result.best = score
@@ -138,4 +156,3 @@ def train(train_frames: Frames, val_frames: Frames, num_classes: int, class_name
     model.eval()
     result.seconds = time.perf_counter() - t_start
     return result
-

@@ -66,9 +66,14 @@ def wrap(a: np.ndarray | float) -> np.ndarray:
 def compose(pose: np.ndarray, delta: np.ndarray) -> np.ndarray:
     """pose (..., 3) followed by the robot-frame increment delta (..., 3)."""
     c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
-    return np.stack([pose[..., 0] + c * delta[..., 0] - s * delta[..., 1],
-                     pose[..., 1] + s * delta[..., 0] + c * delta[..., 1],
-                     wrap(pose[..., 2] + delta[..., 2])], axis=-1)
+    return np.stack(
+        [
+            pose[..., 0] + c * delta[..., 0] - s * delta[..., 1],
+            pose[..., 1] + s * delta[..., 0] + c * delta[..., 1],
+            wrap(pose[..., 2] + delta[..., 2]),
+        ],
+        axis=-1,
+    )
 
 
 def relative(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -98,20 +103,40 @@ def kld_count(bins: int, epsilon: float, z: float = 2.326) -> int:
 class MonteCarloLocalizer:
     """Particle filter over (x, y, yaw); see the module docstring for the steps."""
 
-    def __init__(self, grid: MapGrid, spec: RangeImageSpec, *, z_sensor: float,
-                 mode: str = "semantic", n_particles: int = 10000, min_particles: int = 1000,
-                 columns: int = 32, row_step: int = 2, coarse_columns: int = 16,
-                 coarse_row_step: int = 2, coarse_above: int = 2000, max_range: float = 30.0,
-                 range_clip: float = 1.0, range_weight: float = 1.0, label_scale: float = 0.0,
-                 ignore_labels: tuple[int, ...] = (), sigma: float = 0.05,
-                 motion_noise: tuple[float, float, float, float] = (0.05, 0.05, 0.02, 0.005),
-                 ess_threshold: float = 0.5, min_ess: float = 500.0,
-                 kld_epsilon: float = 0.05, roughen: float = 0.2,
-                 converge_xy: float = 0.2, converge_yaw_deg: float = 1.5,
-                 converge_updates: int = 3, seed: int = 0):
+    def __init__(
+        self,
+        grid: MapGrid,
+        spec: RangeImageSpec,
+        *,
+        z_sensor: float,
+        mode: str = "semantic",
+        n_particles: int = 10000,
+        min_particles: int = 1000,
+        columns: int = 32,
+        row_step: int = 2,
+        coarse_columns: int = 16,
+        coarse_row_step: int = 2,
+        coarse_above: int = 2000,
+        max_range: float = 30.0,
+        range_clip: float = 1.0,
+        range_weight: float = 1.0,
+        label_scale: float = 0.0,
+        ignore_labels: tuple[int, ...] = (),
+        sigma: float = 0.05,
+        motion_noise: tuple[float, float, float, float] = (0.05, 0.05, 0.02, 0.005),
+        ess_threshold: float = 0.5,
+        min_ess: float = 500.0,
+        kld_epsilon: float = 0.05,
+        roughen: float = 0.2,
+        converge_xy: float = 0.2,
+        converge_yaw_deg: float = 1.5,
+        converge_updates: int = 3,
+        seed: int = 0,
+    ):
         if mode not in MODES:
-            raise InputError(f"unknown mode {mode!r} (expected one of {', '.join(MODES)})",
-                             field="mode")
+            raise InputError(
+                f"unknown mode {mode!r} (expected one of {', '.join(MODES)})", field="mode"
+            )
         self.grid, self.spec, self.z = grid, spec, float(z_sensor)
         self.mode, self.n_max, self.n_min = mode, int(n_particles), int(min_particles)
         self.fine = (int(columns), np.arange(0, spec.rows, max(int(row_step), 1)))
@@ -136,25 +161,46 @@ class MonteCarloLocalizer:
         self._elevations = spec.row_elevations()
 
     @classmethod
-    def from_config(cls, grid: MapGrid, cfg, *, mode: str | None = None,
-                    n_particles: int | None = None, seed: int | None = None
-                    ) -> MonteCarloLocalizer:
+    def from_config(
+        cls,
+        grid: MapGrid,
+        cfg,
+        *,
+        mode: str | None = None,
+        n_particles: int | None = None,
+        seed: int | None = None,
+    ) -> MonteCarloLocalizer:
         """From a ``LocalizationConfig`` (or a whole ``MapweaveConfig``)."""
         c = getattr(cfg, "localization", cfg)
         spec = RangeImageSpec(c.rows, c.cols, c.fov_up_deg, c.fov_down_deg)
-        return cls(grid, spec, z_sensor=c.sensor_height, mode=mode or c.mode,
-                   n_particles=n_particles or c.particles, min_particles=c.min_particles,
-                   columns=c.sample_columns, row_step=c.row_step,
-                   coarse_columns=c.coarse_columns, coarse_row_step=c.coarse_row_step,
-                   coarse_above=c.coarse_above, max_range=c.max_range,
-                   range_clip=c.range_clip, range_weight=c.range_weight,
-                   label_scale=c.label_scale, ignore_labels=tuple(c.ignore_labels),
-                   sigma=c.sigma, motion_noise=tuple(c.motion_noise),
-                   ess_threshold=c.ess_threshold, min_ess=c.min_ess,
-                   kld_epsilon=c.kld_epsilon, roughen=c.roughen,
-                   converge_xy=c.converge_xy, converge_yaw_deg=c.converge_yaw_deg,
-                   converge_updates=c.converge_updates,
-                   seed=c.seed if seed is None else seed)
+        return cls(
+            grid,
+            spec,
+            z_sensor=c.sensor_height,
+            mode=mode or c.mode,
+            n_particles=n_particles or c.particles,
+            min_particles=c.min_particles,
+            columns=c.sample_columns,
+            row_step=c.row_step,
+            coarse_columns=c.coarse_columns,
+            coarse_row_step=c.coarse_row_step,
+            coarse_above=c.coarse_above,
+            max_range=c.max_range,
+            range_clip=c.range_clip,
+            range_weight=c.range_weight,
+            label_scale=c.label_scale,
+            ignore_labels=tuple(c.ignore_labels),
+            sigma=c.sigma,
+            motion_noise=tuple(c.motion_noise),
+            ess_threshold=c.ess_threshold,
+            min_ess=c.min_ess,
+            kld_epsilon=c.kld_epsilon,
+            roughen=c.roughen,
+            converge_xy=c.converge_xy,
+            converge_yaw_deg=c.converge_yaw_deg,
+            converge_updates=c.converge_updates,
+            seed=c.seed if seed is None else seed,
+        )
 
     # ------------------------------------------------------------------ initialisation
     def init_global(self, free_xy: np.ndarray | None = None) -> None:
@@ -163,15 +209,19 @@ class MonteCarloLocalizer:
         if free_xy is None:
             free_xy = self.grid.free_cells(self.z)
         if len(free_xy) == 0:
-            raise InputError("the prior map has no free space at the sensor height "
-                             f"({self.z} m above the map frame)", field="sensor_height")
+            raise InputError(
+                "the prior map has no free space at the sensor height "
+                f"({self.z} m above the map frame)",
+                field="sensor_height",
+            )
         pick = self.rng.integers(len(free_xy), size=self.n_max)
         xy = free_xy[pick] + self.rng.uniform(-0.5, 0.5, (self.n_max, 2)) * self.grid.cell
         yaw = self.rng.uniform(-np.pi, np.pi, self.n_max)
         self._set(np.column_stack([xy, yaw]))
 
-    def init_pose(self, pose: np.ndarray, std: tuple[float, float, float],
-                  n: int | None = None) -> None:
+    def init_pose(
+        self, pose: np.ndarray, std: tuple[float, float, float], n: int | None = None
+    ) -> None:
         """Particles around a known pose (tracking / relocalization)."""
         n = n or self.n_max
         p = np.asarray(pose, float) + self.rng.normal(0, 1, (n, 3)) * np.asarray(std)
@@ -195,8 +245,9 @@ class MonteCarloLocalizer:
         noisy = d + self.rng.normal(0, 1, (n, 3)) * [s_t, s_t, s_r]
         self.particles = compose(self.particles, noisy)
 
-    def observation(self, image: RangeImage, coarse: bool = False
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def observation(
+        self, image: RangeImage, coarse: bool = False
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Sampled pixels: (azimuths, elevations, observed ranges (A, R), labels (A, R))."""
         ncols, rows = self.coarse if coarse else self.fine
         step = self.spec.cols / ncols
@@ -210,9 +261,19 @@ class MonteCarloLocalizer:
         than ``coarse_above`` particles only the coarse pixel sample is compared."""
         p = self.particles if particles is None else particles
         az, el, obs_r, obs_l = self.observation(image, coarse=len(p) > self.coarse_above)
-        d_range, d_label = score(self.grid, p, self.z, az, el, self.max_range, obs_r, obs_l,
-                                 clip=self.clip, label_scale=self.label_scale,
-                                 ignore=self.ignore)
+        d_range, d_label = score(
+            self.grid,
+            p,
+            self.z,
+            az,
+            el,
+            self.max_range,
+            obs_r,
+            obs_l,
+            clip=self.clip,
+            label_scale=self.label_scale,
+            ignore=self.ignore,
+        )
         if self.mode == "range":
             return d_range
         return d_label + self.range_weight * d_range
@@ -220,8 +281,10 @@ class MonteCarloLocalizer:
     def update(self, image: RangeImage) -> PoseEstimate:
         """Weight the particles by the scan, resample when needed; the new estimate."""
         if image.range.shape != (self.spec.rows, self.spec.cols):
-            raise InputError(f"range image is {image.range.shape}, expected "
-                             f"{(self.spec.rows, self.spec.cols)}", field="image")
+            raise InputError(
+                f"range image is {image.range.shape}, expected {(self.spec.rows, self.spec.cols)}",
+                field="image",
+            )
         d = self.distances(image)
         beta = self._temper(d)
         self.logw = self.logw - beta * d / self.sigma
@@ -229,8 +292,9 @@ class MonteCarloLocalizer:
         w = self._weights()
         ess = 1.0 / float(np.sum(w * w))
         est = self.estimate(ess)
-        compact = beta >= 0.5 and est.spread_xy < self.converge_xy and \
-            est.spread_yaw < self.converge_yaw
+        compact = (
+            beta >= 0.5 and est.spread_xy < self.converge_xy and est.spread_yaw < self.converge_yaw
+        )
         self._compact = self._compact + 1 if compact else 0
         est.converged = self._compact >= self.converge_updates
         if ess < self.ess_threshold * len(w):
@@ -244,6 +308,7 @@ class MonteCarloLocalizer:
 
     def _temper(self, d: np.ndarray) -> float:
         """Exponent beta in (0, 1] on the likelihood so the ESS stays >= ``min_ess``."""
+
         def ess(beta: float) -> float:
             lw = self.logw - beta * d / self.sigma
             w = np.exp(lw - lw.max())
@@ -306,5 +371,6 @@ class MonteCarloLocalizer:
         spread_yaw = float(np.sqrt(max(-2.0 * np.log(max(r, 1e-12)), 0.0)))
         ess = 1.0 / float(np.sum(w * w)) if ess is None else ess
         ok = self._compact >= self.converge_updates
-        return PoseEstimate(np.array([xy[0], xy[1], yaw]), cov, spread_xy, spread_yaw, ok,
-                            len(p), ess)
+        return PoseEstimate(
+            np.array([xy[0], xy[1], yaw]), cov, spread_xy, spread_yaw, ok, len(p), ess
+        )

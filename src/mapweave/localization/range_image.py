@@ -41,11 +41,14 @@ class RangeImageSpec:
 
     def __post_init__(self) -> None:
         if self.rows < 1 or self.cols < 1:
-            raise InputError(f"image size must be positive, got {self.rows}x{self.cols}",
-                             field="rows/cols")
+            raise InputError(
+                f"image size must be positive, got {self.rows}x{self.cols}", field="rows/cols"
+            )
         if self.fov_up_deg <= self.fov_down_deg:
-            raise InputError(f"fov_up ({self.fov_up_deg}) must exceed fov_down "
-                             f"({self.fov_down_deg})", field="fov")
+            raise InputError(
+                f"fov_up ({self.fov_up_deg}) must exceed fov_down ({self.fov_down_deg})",
+                field="fov",
+            )
 
     @property
     def fov(self) -> float:
@@ -76,8 +79,13 @@ class RangeImageSpec:
             frac = 1.0 - (el - np.radians(self.fov_down_deg)) / self.fov
         row = np.rint(frac * (self.rows - 1)).astype(np.int64)
         half = 0.5 / max(self.rows - 1, 1)
-        outside = (frac < -half) | (frac > 1.0 + half) | (r < self.min_range) | \
-            (r > self.max_range) | ~np.isfinite(r)
+        outside = (
+            (frac < -half)
+            | (frac > 1.0 + half)
+            | (r < self.min_range)
+            | (r > self.max_range)
+            | ~np.isfinite(r)
+        )
         row[outside] = -1
         return row, col, r
 
@@ -94,8 +102,7 @@ class RangeImage:
         return self.range > 0
 
 
-def project_scan(points: np.ndarray, labels: np.ndarray | None, spec: RangeImageSpec
-                 ) -> RangeImage:
+def project_scan(points: np.ndarray, labels: np.ndarray | None, spec: RangeImageSpec) -> RangeImage:
     """The semantic range image of a scan (eq. 1), nearest point per pixel.
 
     ``labels`` (N,) are class ids (None gives an all-empty label channel where points exist

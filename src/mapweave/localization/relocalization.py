@@ -69,14 +69,23 @@ class RelocalizationResult:
 class PeriodicRelocalizer:
     """Back-end relocalization every ``period`` seconds; see the module docstring."""
 
-    def __init__(self, make_localizer: Callable[[], MonteCarloLocalizer], *,
-                 period: float = 10.0, scans_per_fix: int = 3,
-                 init_std: tuple[float, float, float] = (0.5, 0.5, np.radians(5.0)),
-                 tracking_particles: int = 1000, accept_xy: float = 0.3,
-                 accept_yaw_deg: float = 2.0, global_scans: int = 30):
+    def __init__(
+        self,
+        make_localizer: Callable[[], MonteCarloLocalizer],
+        *,
+        period: float = 10.0,
+        scans_per_fix: int = 3,
+        init_std: tuple[float, float, float] = (0.5, 0.5, np.radians(5.0)),
+        tracking_particles: int = 1000,
+        accept_xy: float = 0.3,
+        accept_yaw_deg: float = 2.0,
+        global_scans: int = 30,
+    ):
         if period <= 0 or scans_per_fix < 1:
-            raise InputError(f"period must be > 0 and scans_per_fix >= 1 (got {period}, "
-                             f"{scans_per_fix})", field="relocalization")
+            raise InputError(
+                f"period must be > 0 and scans_per_fix >= 1 (got {period}, {scans_per_fix})",
+                field="relocalization",
+            )
         self.make_localizer = make_localizer
         self.period, self.scans_per_fix = float(period), int(scans_per_fix)
         self.init_std = tuple(float(v) for v in init_std)
@@ -95,11 +104,19 @@ class PeriodicRelocalizer:
         def make() -> MonteCarloLocalizer:
             return MonteCarloLocalizer.from_config(grid, c, seed=next(seeds))
 
-        return cls(make, period=c.relocalize_period, scans_per_fix=c.scans_per_fix,
-                   tracking_particles=c.tracking_particles)
+        return cls(
+            make,
+            period=c.relocalize_period,
+            scans_per_fix=c.scans_per_fix,
+            tracking_particles=c.tracking_particles,
+        )
 
-    def run(self, odometry: Trajectory, images: Sequence[RangeImage] | Callable[[int], RangeImage],
-            initial_pose: np.ndarray | None = None) -> RelocalizationResult:
+    def run(
+        self,
+        odometry: Trajectory,
+        images: Sequence[RangeImage] | Callable[[int], RangeImage],
+        initial_pose: np.ndarray | None = None,
+    ) -> RelocalizationResult:
         """Corrected trajectory for odometry poses and the range image of each scan."""
         n = len(odometry)
         get = images if callable(images) else images.__getitem__
@@ -140,10 +157,22 @@ class PeriodicRelocalizer:
             est = mcl.step(relative(odom[j - 1], odom[j]), get(j))
         ok = est.spread_xy < self.accept_xy and est.spread_yaw < self.accept_yaw
         new = compose(est.pose, inverse(odom[last]))
-        log.debug("relocalization at scan %d: spread %.2f m %.2f deg, %s", last,
-                  est.spread_xy, np.degrees(est.spread_yaw), "accepted" if ok else "rejected")
-        return Fix(last, float(stamps[last]), est.pose, new if ok else corr, ok, est.spread_xy,
-                   est.spread_yaw)
+        log.debug(
+            "relocalization at scan %d: spread %.2f m %.2f deg, %s",
+            last,
+            est.spread_xy,
+            np.degrees(est.spread_yaw),
+            "accepted" if ok else "rejected",
+        )
+        return Fix(
+            last,
+            float(stamps[last]),
+            est.pose,
+            new if ok else corr,
+            ok,
+            est.spread_xy,
+            est.spread_yaw,
+        )
 
     def _global(self, odom: np.ndarray, get) -> tuple[int, np.ndarray]:
         mcl = self.make_localizer()
@@ -152,5 +181,7 @@ class PeriodicRelocalizer:
             est = mcl.step(relative(odom[k - 1], odom[k]) if k else None, get(k))
             if est.converged:
                 return k, est.pose
-        raise ProcessingError(f"global localization did not converge in {self.global_scans} "
-                              "scans; give an initial pose")
+        raise ProcessingError(
+            f"global localization did not converge in {self.global_scans} "
+            "scans; give an initial pose"
+        )

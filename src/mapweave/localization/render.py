@@ -46,19 +46,26 @@ class MapGrid:
     _blocks: np.ndarray | None = field(default=None, repr=False)
 
     @staticmethod
-    def from_points(points: np.ndarray, labels: np.ndarray, *, cell: float = 0.25,
-                    dz: float = 0.1, margin: float = 1.0) -> MapGrid:
+    def from_points(
+        points: np.ndarray,
+        labels: np.ndarray,
+        *,
+        cell: float = 0.25,
+        dz: float = 0.1,
+        margin: float = 1.0,
+    ) -> MapGrid:
         pts = np.asarray(points, dtype=np.float64)
         if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
-            raise InputError(f"expected a non-empty (M, 3) map cloud, got shape {pts.shape}",
-                             field="map points")
+            raise InputError(
+                f"expected a non-empty (M, 3) map cloud, got shape {pts.shape}", field="map points"
+            )
         lab = np.asarray(labels).reshape(-1).astype(np.int64)
         if len(lab) != len(pts):
             raise InputError(f"{len(lab)} labels for {len(pts)} map points", field="map labels")
         ok = np.isfinite(pts).all(axis=1)
         pts, lab = pts[ok], lab[ok]
         origin = pts[:, :2].min(axis=0) - margin
-        nx, ny = (np.ceil((pts[:, :2].max(axis=0) + margin - origin) / cell).astype(int) + 1)
+        nx, ny = np.ceil((pts[:, :2].max(axis=0) + margin - origin) / cell).astype(int) + 1
         zbase = float(pts[:, 2].min()) - 1e-6
         ix = ((pts[:, 0] - origin[0]) / cell).astype(np.int64)
         iy = ((pts[:, 1] - origin[1]) / cell).astype(np.int64)
@@ -71,8 +78,16 @@ class MapGrid:
         labels = np.full(nx * ny * LEVELS, -1, dtype=np.int16)
         vox_u, lab_u = _majority(vox, lab)
         labels[vox_u] = lab_u
-        return MapGrid(origin.astype(np.float64), float(cell), zbase, float(dz), int(nx),
-                       int(ny), masks, labels)
+        return MapGrid(
+            origin.astype(np.float64),
+            float(cell),
+            zbase,
+            float(dz),
+            int(nx),
+            int(ny),
+            masks,
+            labels,
+        )
 
     @property
     def extent(self) -> tuple[float, float, float, float]:
@@ -92,8 +107,10 @@ class MapGrid:
         ok = ((self.masks & band) == 0) & ((self.masks & below) != 0)
         k = np.flatnonzero(ok)
         ix, iy = k // self.ny, k % self.ny
-        return np.stack([self.origin[0] + (ix + 0.5) * self.cell,
-                         self.origin[1] + (iy + 0.5) * self.cell], axis=1)
+        return np.stack(
+            [self.origin[0] + (ix + 0.5) * self.cell, self.origin[1] + (iy + 0.5) * self.cell],
+            axis=1,
+        )
 
     def block_masks(self) -> np.ndarray:
         """OR of the masks over blocks of BLOCK x BLOCK cells (a ray whose height span misses
@@ -108,8 +125,18 @@ class MapGrid:
         return self._blocks
 
     def args(self) -> tuple:
-        return (self.masks, self.block_masks(), self.labels, self.origin[0], self.origin[1],
-                self.cell, self.nx, self.ny, self.zbase, self.dz)
+        return (
+            self.masks,
+            self.block_masks(),
+            self.labels,
+            self.origin[0],
+            self.origin[1],
+            self.cell,
+            self.nx,
+            self.ny,
+            self.zbase,
+            self.dz,
+        )
 
 
 def _majority(vox: np.ndarray, lab: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -127,15 +154,38 @@ def _majority(vox: np.ndarray, lab: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 @nb.njit(cache=True, inline="always")
 def _span_mask(a, b):  # pragma: no cover - compiled
     """Bits a..b (inclusive) of a uint64, 0 <= a <= b < 64."""
-    hi = np.uint64(0xFFFFFFFFFFFFFFFF) if b >= 63 else (np.uint64(1) << np.uint64(b + 1)) - \
-        np.uint64(1)
+    hi = (
+        np.uint64(0xFFFFFFFFFFFFFFFF)
+        if b >= 63
+        else (np.uint64(1) << np.uint64(b + 1)) - np.uint64(1)
+    )
     lo = (np.uint64(1) << np.uint64(a)) - np.uint64(1)
     return hi & ~lo
 
 
 @nb.njit(cache=True, fastmath=True)
-def _cast_column(px, py, theta, z_s, tans, cosines, max_range, masks, blocks, labels, x0, y0,
-                 cell, nx, ny, zbase, dz, out_r, out_l, done):  # pragma: no cover - compiled
+def _cast_column(
+    px,
+    py,
+    theta,
+    z_s,
+    tans,
+    cosines,
+    max_range,
+    masks,
+    blocks,
+    labels,
+    x0,
+    y0,
+    cell,
+    nx,
+    ny,
+    zbase,
+    dz,
+    out_r,
+    out_l,
+    done,
+):  # pragma: no cover - compiled
     """Cast every row of one azimuth (``tans`` ascending); ranges (0 = no return) and labels
     into out_r/out_l (``done``: a work buffer). A 2D DDA over the cells; when the height span
     of the unresolved rows until the ray leaves the current block misses the block's mask,
@@ -173,10 +223,16 @@ def _cast_column(px, py, theta, z_s, tans, cosines, max_range, masks, blocks, la
             break
         # block skipping: span of the unresolved rows from here to the block's exit
         bx, by = ix // BLOCK, iy // BLOCK
-        ex = ((x0 + (bx + 1) * bsize - px) / dx) if dx > 1e-12 else (
-            ((x0 + bx * bsize - px) / dx) if dx < -1e-12 else 1e30)
-        ey = ((y0 + (by + 1) * bsize - py) / dy) if dy > 1e-12 else (
-            ((y0 + by * bsize - py) / dy) if dy < -1e-12 else 1e30)
+        ex = (
+            ((x0 + (bx + 1) * bsize - px) / dx)
+            if dx > 1e-12
+            else (((x0 + bx * bsize - px) / dx) if dx < -1e-12 else 1e30)
+        )
+        ey = (
+            ((y0 + (by + 1) * bsize - py) / dy)
+            if dy > 1e-12
+            else (((y0 + by * bsize - py) / dy) if dy < -1e-12 else 1e30)
+        )
         d_exit = min(ex, ey, max_range)
         if d_exit > d0 + cell:
             bm = blocks[bx * nby + by]
@@ -191,8 +247,9 @@ def _cast_column(px, py, theta, z_s, tans, cosines, max_range, masks, blocks, la
         c = ix * ny + iy
         m = masks[c]
         if m != 0 and (m & _span(z_s, d0, d1, tans[lo], tans[hi], zbase, dz)) != 0:
-            _hit_rows(m, c, lo, hi, d0, d1, z_s, tans, cosines, labels, zbase, dz, out_r, out_l,
-                      done)
+            _hit_rows(
+                m, c, lo, hi, d0, d1, z_s, tans, cosines, labels, zbase, dz, out_r, out_l, done
+            )
         if tx < ty:
             ix += sx
             d0 = tx
@@ -214,8 +271,9 @@ def _span(z_s, d0, d1, t_lo, t_hi, zbase, dz):  # pragma: no cover - compiled
 
 
 @nb.njit(cache=True, fastmath=True)
-def _hit_rows(m, c, lo, hi, d0, d1, z_s, tans, cosines, labels, zbase, dz, out_r, out_l,
-              done):  # pragma: no cover - compiled
+def _hit_rows(
+    m, c, lo, hi, d0, d1, z_s, tans, cosines, labels, zbase, dz, out_r, out_l, done
+):  # pragma: no cover - compiled
     """Test rows lo..hi against the occupied levels ``m`` of cell ``c`` between d0 and d1."""
     for r in range(lo, hi + 1):
         if done[r]:
@@ -243,8 +301,9 @@ def _hit_rows(m, c, lo, hi, d0, d1, z_s, tans, cosines, labels, zbase, dz, out_r
 
 
 @nb.njit(parallel=True, cache=True)
-def _render_kernel(poses, z_s, az, tans, cosines, max_range, masks, blocks, labels, x0, y0, cell,
-                   nx, ny, zbase, dz):  # pragma: no cover - compiled
+def _render_kernel(
+    poses, z_s, az, tans, cosines, max_range, masks, blocks, labels, x0, y0, cell, nx, ny, zbase, dz
+):  # pragma: no cover - compiled
     P, A, R = len(poses), len(az), len(tans)
     out_r = np.zeros((P, A, R), dtype=np.float32)
     out_l = np.full((P, A, R), -1, dtype=np.int16)
@@ -253,9 +312,28 @@ def _render_kernel(poses, z_s, az, tans, cosines, max_range, masks, blocks, labe
         ll = np.zeros(R, dtype=np.int16)
         done = np.zeros(R, dtype=np.bool_)
         for a in range(A):
-            _cast_column(poses[p, 0], poses[p, 1], poses[p, 2] + az[a], z_s, tans, cosines,
-                         max_range, masks, blocks, labels, x0, y0, cell, nx, ny, zbase, dz,
-                         rr, ll, done)
+            _cast_column(
+                poses[p, 0],
+                poses[p, 1],
+                poses[p, 2] + az[a],
+                z_s,
+                tans,
+                cosines,
+                max_range,
+                masks,
+                blocks,
+                labels,
+                x0,
+                y0,
+                cell,
+                nx,
+                ny,
+                zbase,
+                dz,
+                rr,
+                ll,
+                done,
+            )
             for r in range(R):
                 out_r[p, a, r] = rr[r]
                 out_l[p, a, r] = ll[r]
@@ -263,8 +341,29 @@ def _render_kernel(poses, z_s, az, tans, cosines, max_range, masks, blocks, labe
 
 
 @nb.njit(parallel=True, cache=True, fastmath=True)
-def _score_kernel(poses, z_s, az, tans, cosines, max_range, masks, blocks, labels, x0, y0, cell,
-                  nx, ny, zbase, dz, obs_r, obs_l, clip, label_scale, ignore):
+def _score_kernel(
+    poses,
+    z_s,
+    az,
+    tans,
+    cosines,
+    max_range,
+    masks,
+    blocks,
+    labels,
+    x0,
+    y0,
+    cell,
+    nx,
+    ny,
+    zbase,
+    dz,
+    obs_r,
+    obs_l,
+    clip,
+    label_scale,
+    ignore,
+):
     # pragma: no cover - compiled
     P, A, R = len(poses), len(az), len(tans)
     d_range = np.zeros(P)
@@ -284,9 +383,28 @@ def _score_kernel(poses, z_s, az, tans, cosines, max_range, masks, blocks, label
         sr = 0.0
         sl = 0.0
         for a in range(A):
-            _cast_column(poses[p, 0], poses[p, 1], poses[p, 2] + az[a], z_s, tans, cosines,
-                         max_range, masks, blocks, labels, x0, y0, cell, nx, ny, zbase, dz,
-                         rr, ll, done)
+            _cast_column(
+                poses[p, 0],
+                poses[p, 1],
+                poses[p, 2] + az[a],
+                z_s,
+                tans,
+                cosines,
+                max_range,
+                masks,
+                blocks,
+                labels,
+                x0,
+                y0,
+                cell,
+                nx,
+                ny,
+                zbase,
+                dz,
+                rr,
+                ll,
+                done,
+            )
             for r in range(R):
                 o = obs_r[a, r]
                 if o <= 0:
@@ -318,21 +436,44 @@ def _poses(poses: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.asarray(poses, dtype=np.float64).reshape(-1, 3))
 
 
-def render(grid: MapGrid, poses: np.ndarray, z_sensor: float, azimuths: np.ndarray,
-           elevations: np.ndarray, max_range: float) -> tuple[np.ndarray, np.ndarray]:
+def render(
+    grid: MapGrid,
+    poses: np.ndarray,
+    z_sensor: float,
+    azimuths: np.ndarray,
+    elevations: np.ndarray,
+    max_range: float,
+) -> tuple[np.ndarray, np.ndarray]:
     """Expected (range, label) at pixels (azimuth a, elevation r) for poses (P, 3) x,y,yaw:
     two (P, A, R) arrays, range 0 / label -1 where the ray returns nothing."""
     tans, cosines, order = _rays(elevations)
-    rng, lab = _render_kernel(_poses(poses), float(z_sensor), np.asarray(azimuths, np.float64),
-                              tans, cosines, float(max_range), *grid.args())
+    rng, lab = _render_kernel(
+        _poses(poses),
+        float(z_sensor),
+        np.asarray(azimuths, np.float64),
+        tans,
+        cosines,
+        float(max_range),
+        *grid.args(),
+    )
     back = np.argsort(order)
     return rng[:, :, back], lab[:, :, back]
 
 
-def score(grid: MapGrid, poses: np.ndarray, z_sensor: float, azimuths: np.ndarray,
-          elevations: np.ndarray, max_range: float, obs_range: np.ndarray,
-          obs_labels: np.ndarray, *, clip: float = 2.0, label_scale: float = 0.0,
-          ignore: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def score(
+    grid: MapGrid,
+    poses: np.ndarray,
+    z_sensor: float,
+    azimuths: np.ndarray,
+    elevations: np.ndarray,
+    max_range: float,
+    obs_range: np.ndarray,
+    obs_labels: np.ndarray,
+    *,
+    clip: float = 2.0,
+    label_scale: float = 0.0,
+    ignore: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Per-pose mean pixel differences (d_range, d_label) against observed (A, R) pixels.
 
     d_range: mean of min(|r_obs - r_exp|, clip) / clip over observed returns (no expected
@@ -350,7 +491,17 @@ def score(grid: MapGrid, poses: np.ndarray, z_sensor: float, azimuths: np.ndarra
     n_lab = max(int(obs_l.max(initial=0)) + 1, len(ignore))
     ign = np.zeros(n_lab, dtype=np.bool_)
     ign[: len(ignore)] = ignore
-    return _score_kernel(_poses(poses), float(z_sensor), np.asarray(azimuths, np.float64),
-                         tans, cosines, float(max_range), *grid.args(),
-                         np.ascontiguousarray(obs_range, dtype=np.float32),
-                         np.ascontiguousarray(obs_l), float(clip), float(label_scale), ign)
+    return _score_kernel(
+        _poses(poses),
+        float(z_sensor),
+        np.asarray(azimuths, np.float64),
+        tans,
+        cosines,
+        float(max_range),
+        *grid.args(),
+        np.ascontiguousarray(obs_range, dtype=np.float32),
+        np.ascontiguousarray(obs_l),
+        float(clip),
+        float(label_scale),
+        ign,
+    )

@@ -33,14 +33,20 @@ class LocalizationRun:
         """Poses from convergence on (empty before)."""
         k0 = len(self.stamps) if self.converged_at is None else self.converged_at
         poses = [planar_matrix(e.pose, z) for e in self.estimates[k0:]]
-        return Trajectory(np.array(self.stamps[k0:]),
-                          np.array(poses) if poses else np.zeros((0, 4, 4)), "map", "lidar")
+        return Trajectory(
+            np.array(self.stamps[k0:]),
+            np.array(poses) if poses else np.zeros((0, 4, 4)),
+            "map",
+            "lidar",
+        )
 
 
-def localize_sequence(localizer: MonteCarloLocalizer,
-                      frames: Iterable[tuple[float, np.ndarray | None, RangeImage]],
-                      *, on_frame: Callable[[int, PoseEstimate], None] | None = None
-                      ) -> LocalizationRun:
+def localize_sequence(
+    localizer: MonteCarloLocalizer,
+    frames: Iterable[tuple[float, np.ndarray | None, RangeImage]],
+    *,
+    on_frame: Callable[[int, PoseEstimate], None] | None = None,
+) -> LocalizationRun:
     """Run global localization then tracking.
 
     ``frames`` yields (stamp, odometry pose T_odom_lidar (4x4) or None, range image); without
@@ -51,8 +57,11 @@ def localize_sequence(localizer: MonteCarloLocalizer,
     prev = None
     for k, (stamp, T_odom, image) in enumerate(frames):
         odo = None if T_odom is None else planar(np.asarray(T_odom))
-        delta = relative(prev, odo) if prev is not None and odo is not None else \
-            (np.zeros(3) if k else None)
+        delta = (
+            relative(prev, odo)
+            if prev is not None and odo is not None
+            else (np.zeros(3) if k else None)
+        )
         prev = odo
         t0 = time.perf_counter()
         est = localizer.step(delta, image)

@@ -25,8 +25,9 @@ class BoxScene:
     free_area: tuple[float, float, float, float]  # xmin, ymin, xmax, ymax of the interior
     height: float
 
-    def cast(self, origin: np.ndarray, dirs: np.ndarray, max_range: float
-             ) -> tuple[np.ndarray, np.ndarray]:
+    def cast(
+        self, origin: np.ndarray, dirs: np.ndarray, max_range: float
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Range (inf on a miss) and box label of unit rays from one origin."""
         best = np.full(len(dirs), np.inf)
         lab = np.full(len(dirs), -1, dtype=np.int64)
@@ -47,15 +48,18 @@ class BoxScene:
         """True where a disc of ``margin`` at height ``z`` touches a box (or leaves the room)."""
         xy = np.atleast_2d(xy)
         x0, y0, x1, y1 = self.free_area
-        out = (xy[:, 0] < x0 + margin) | (xy[:, 0] > x1 - margin) | \
-            (xy[:, 1] < y0 + margin) | (xy[:, 1] > y1 - margin)
+        out = (
+            (xy[:, 0] < x0 + margin)
+            | (xy[:, 0] > x1 - margin)
+            | (xy[:, 1] < y0 + margin)
+            | (xy[:, 1] > y1 - margin)
+        )
         tall = (self.lo[:, 2] <= z) & (self.hi[:, 2] >= z)
         lo, hi = self.lo[tall, :2] - margin, self.hi[tall, :2] + margin
         inside = np.all((xy[:, None, :] >= lo[None]) & (xy[:, None, :] <= hi[None]), axis=2)
         return out | inside.any(axis=1)
 
-    def surface_points(self, spacing: float = 0.15, seed: int = 0
-                       ) -> tuple[np.ndarray, np.ndarray]:
+    def surface_points(self, spacing: float = 0.15, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """Points on every box face (inside the room), about ``spacing`` apart, with labels."""
         rng = np.random.default_rng(seed)
         pts, labs = [], []
@@ -68,8 +72,11 @@ class BoxScene:
                     a, b = [i for i in range(3) if i != axis]
                     na = max(int((hi[a] - lo[a]) / spacing), 1)
                     nb_ = max(int((hi[b] - lo[b]) / spacing), 1)
-                    ga, gb = np.meshgrid(np.linspace(lo[a], hi[a], na + 1),
-                                         np.linspace(lo[b], hi[b], nb_ + 1), indexing="ij")
+                    ga, gb = np.meshgrid(
+                        np.linspace(lo[a], hi[a], na + 1),
+                        np.linspace(lo[b], hi[b], nb_ + 1),
+                        indexing="ij",
+                    )
                     p = np.empty((ga.size, 3))
                     p[:, axis], p[:, a], p[:, b] = val, ga.ravel(), gb.ravel()
                     pts.append(p)
@@ -78,15 +85,20 @@ class BoxScene:
         return p.astype(np.float32), np.concatenate(labs).astype(np.int32)
 
 
-def garage(seed: int = 0, size: tuple[float, float] = (48.0, 30.0), height: float = 3.0
-           ) -> BoxScene:
+def garage(
+    seed: int = 0, size: tuple[float, float] = (48.0, 30.0), height: float = 3.0
+) -> BoxScene:
     """A garage of ``size`` metres: columns every 8 m in rows 7.5 m apart, random parking."""
     rng = np.random.default_rng(seed)
     L, W = size
-    boxes = [((-1, -1, -0.3), (L + 1, W + 1, 0.0), ROAD),
-             ((-1, -1, height), (L + 1, W + 1, height + 0.3), CEILING),
-             ((-1, -1, 0), (0, W + 1, height), WALL), ((L, -1, 0), (L + 1, W + 1, height), WALL),
-             ((0, -1, 0), (L, 0, height), WALL), ((0, W, 0), (L, W + 1, height), WALL)]
+    boxes = [
+        ((-1, -1, -0.3), (L + 1, W + 1, 0.0), ROAD),
+        ((-1, -1, height), (L + 1, W + 1, height + 0.3), CEILING),
+        ((-1, -1, 0), (0, W + 1, height), WALL),
+        ((L, -1, 0), (L + 1, W + 1, height), WALL),
+        ((0, -1, 0), (L, 0, height), WALL),
+        ((0, W, 0), (L, W + 1, height), WALL),
+    ]
     rows_y = np.arange(7.5, W - 3.0, 7.5)
     cols_x = np.arange(6.0, L - 2.0, 8.0)
     for cy in rows_y:
@@ -99,13 +111,12 @@ def garage(seed: int = 0, size: tuple[float, float] = (48.0, 30.0), height: floa
                     r = rng.random()
                     x, y = cx + 4.0 + off, cy + slot * 0.55
                     if r < 0.55:
-                        boxes.append(((x - 0.9, y - 2.15, 0.15), (x + 0.9, y + 2.15, 1.0),
-                                      VEHICLE))
-                        boxes.append(((x - 0.8, y - 1.1, 1.0), (x + 0.8, y + 1.1, 1.5),
-                                      VEHICLE))
+                        boxes.append(((x - 0.9, y - 2.15, 0.15), (x + 0.9, y + 2.15, 1.0), VEHICLE))
+                        boxes.append(((x - 0.8, y - 1.1, 1.0), (x + 0.8, y + 1.1, 1.5), VEHICLE))
                     elif r < 0.65:
-                        boxes.append(((x - 0.35, y - 1.0, 0.1), (x + 0.35, y + 1.0, 1.1),
-                                      MOTORCYCLE))
+                        boxes.append(
+                            ((x - 0.35, y - 1.0, 0.1), (x + 0.35, y + 1.0, 1.1), MOTORCYCLE)
+                        )
     for _ in range(6):
         x, y = rng.uniform(2, L - 2), rng.choice(rows_y) + rng.choice([-3.7, 3.7])
         boxes.append(((x - 0.25, y - 0.2, 0), (x + 0.25, y + 0.2, 1.7), PEDESTRIAN))
@@ -117,10 +128,18 @@ def garage(seed: int = 0, size: tuple[float, float] = (48.0, 30.0), height: floa
 VLP16_ELEVATIONS = np.radians(np.linspace(-15.0, 15.0, 16))
 
 
-def simulate_scan(scene: BoxScene, pose: np.ndarray, z_sensor: float, rng: np.random.Generator,
-                  *, columns: int = 1800, elevations: np.ndarray = VLP16_ELEVATIONS,
-                  max_range: float = 100.0, range_noise: float = 0.02, dropout: float = 0.02
-                  ) -> tuple[np.ndarray, np.ndarray]:
+def simulate_scan(
+    scene: BoxScene,
+    pose: np.ndarray,
+    z_sensor: float,
+    rng: np.random.Generator,
+    *,
+    columns: int = 1800,
+    elevations: np.ndarray = VLP16_ELEVATIONS,
+    max_range: float = 100.0,
+    range_noise: float = 0.02,
+    dropout: float = 0.02,
+) -> tuple[np.ndarray, np.ndarray]:
     """Points (N, 3) float32 in the sensor frame and their labels (N,) from pose (x, y, yaw)."""
     az = -np.pi + (np.arange(columns) + rng.uniform(0, 1)) * (2 * np.pi / columns)
     A, E = np.meshgrid(az, elevations, indexing="ij")
@@ -134,8 +153,9 @@ def simulate_scan(scene: BoxScene, pose: np.ndarray, z_sensor: float, rng: np.ra
     return (meas[:, None] * d_s[keep]).astype(np.float32), lab[keep].astype(np.int32)
 
 
-def random_free_pose(scene: BoxScene, rng: np.random.Generator, z_sensor: float,
-                     margin: float = 0.8) -> np.ndarray:
+def random_free_pose(
+    scene: BoxScene, rng: np.random.Generator, z_sensor: float, margin: float = 0.8
+) -> np.ndarray:
     """A pose (x, y, yaw) uniformly in the free floor space, yaw uniform."""
     x0, y0, x1, y1 = scene.free_area
     while True:
@@ -144,8 +164,15 @@ def random_free_pose(scene: BoxScene, rng: np.random.Generator, z_sensor: float,
             return np.array([xy[0], xy[1], rng.uniform(-np.pi, np.pi)])
 
 
-def random_walk(scene: BoxScene, start: np.ndarray, steps: int, rng: np.random.Generator,
-                z_sensor: float, step: float = 0.4, margin: float = 0.6) -> np.ndarray:
+def random_walk(
+    scene: BoxScene,
+    start: np.ndarray,
+    steps: int,
+    rng: np.random.Generator,
+    z_sensor: float,
+    step: float = 0.4,
+    margin: float = 0.6,
+) -> np.ndarray:
     """(steps + 1, 3) poses: forward ``step`` m per step with small turns, turning away from
     obstacles (ground truth for motion)."""
     poses = [np.asarray(start, float)]

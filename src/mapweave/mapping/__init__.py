@@ -7,6 +7,18 @@ from mapweave.mapping.storage import load_map, load_submaps, save_map, save_subm
 from mapweave.mapping.submaps import RenderedMap, SubmapCollection, merge_maps
 from mapweave.mapping.voxel_map import SemanticVoxelMap, VoxelQuery
 
-__all__ = ["RenderedMap", "SemanticVoxelMap", "SubmapCollection", "VoxelQuery", "load_map",
-           "load_submaps", "map_kwargs", "merge_maps", "save_map", "save_submaps",
-           "submaps_from_config", "traverse", "voxel_map_from_config"]
+__all__ = [
+    "RenderedMap",
+    "SemanticVoxelMap",
+    "SubmapCollection",
+    "VoxelQuery",
+    "load_map",
+    "load_submaps",
+    "map_kwargs",
+    "merge_maps",
+    "save_map",
+    "save_submaps",
+    "submaps_from_config",
+    "traverse",
+    "voxel_map_from_config",
+]

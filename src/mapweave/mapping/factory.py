@@ -5,9 +5,22 @@ from __future__ import annotations
 from mapweave.mapping.submaps import SubmapCollection
 from mapweave.mapping.voxel_map import SemanticVoxelMap
 
-_MAP_FIELDS = ("voxel_size", "num_classes", "p_hit", "p_miss", "p_min", "p_max", "max_range",
-               "min_range", "discretize", "max_ray_collisions", "semantic_model",
-               "point_fusion", "semantic_floor", "likelihood_eps")
+_MAP_FIELDS = (
+    "voxel_size",
+    "num_classes",
+    "p_hit",
+    "p_miss",
+    "p_min",
+    "p_max",
+    "max_range",
+    "min_range",
+    "discretize",
+    "max_ray_collisions",
+    "semantic_model",
+    "point_fusion",
+    "semantic_floor",
+    "likelihood_eps",
+)
 
 
 def map_kwargs(cfg) -> dict:

@@ -28,9 +28,11 @@ def pack_keys(ijk: np.ndarray) -> np.ndarray:
     """Keys (N,) int64 of integer voxel coordinates (N, 3)."""
     ijk = np.asarray(ijk, dtype=np.int64)
     if ijk.size and np.abs(ijk).max() >= GRID_LIMIT:
-        raise InputError(f"voxel index beyond the grid's +-{GRID_LIMIT} range "
-                         "(points too far from the map origin for this voxel size)",
-                         field="points")
+        raise InputError(
+            f"voxel index beyond the grid's +-{GRID_LIMIT} range "
+            "(points too far from the map origin for this voxel size)",
+            field="points",
+        )
     o = ijk + KEY_OFFSET
     return (o[:, 0] << (2 * KEY_BITS)) | (o[:, 1] << KEY_BITS) | o[:, 2]
 

@@ -29,19 +29,29 @@ def _check_inputs(m, points, T, probabilities, mask):
         raise InputError(f"expected an (N, 3) array, got shape {pts.shape}", field="points")
     T = np.eye(4) if T is None else np.asarray(T, dtype=np.float64)
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise InputError(f"sensor pose must be a finite 4x4 matrix, got shape {T.shape}",
-                         field="T_map_sensor")
+        raise InputError(
+            f"sensor pose must be a finite 4x4 matrix, got shape {T.shape}", field="T_map_sensor"
+        )
     if probabilities is not None:
         probabilities = np.asarray(probabilities)
-        mask = (np.ones(len(pts), dtype=bool) if mask is None
-                else np.asarray(mask, dtype=bool).reshape(-1))
+        mask = (
+            np.ones(len(pts), dtype=bool)
+            if mask is None
+            else np.asarray(mask, dtype=bool).reshape(-1)
+        )
         if len(mask) != len(pts):
             raise InputError(f"mask has {len(mask)} entries for {len(pts)} points", field="mask")
         rows = (len(pts), int(mask.sum()))
-        if probabilities.ndim != 2 or probabilities.shape[1] != m.num_classes or \
-                probabilities.shape[0] not in rows:
-            raise InputError(f"expected ({len(pts)} or {rows[1]} masked, {m.num_classes}) class "
-                             f"probabilities, got {probabilities.shape}", field="probabilities")
+        if (
+            probabilities.ndim != 2
+            or probabilities.shape[1] != m.num_classes
+            or probabilities.shape[0] not in rows
+        ):
+            raise InputError(
+                f"expected ({len(pts)} or {rows[1]} masked, {m.num_classes}) class "
+                f"probabilities, got {probabilities.shape}",
+                field="probabilities",
+            )
         if probabilities.shape[0] == len(pts) and rows[1] < len(pts):
             probabilities = probabilities[mask]  # keep the masked rows only (compact form)
     return pts, T, probabilities, mask
@@ -87,32 +97,58 @@ def _cast(m, ends, skip_end, origin_v, hit_stamp, miss_stamp, bits, box):
     start = 0
     while start < len(ends):
         max_entries = min(len(m._logodds), int(len(m._tkey) * hashgrid.MAX_LOAD))
-        start = raycast.cast_rays(m._tkey, m._tslot, m._logodds, m._stamp, m._sem_idx, m._n,
-                                  max_entries, ends, origin_v, skip_end, start, hit_stamp,
-                                  miss_stamp, np.float32(m.l_miss), np.float32(m.l_min),
-                                  m.max_ray_collisions, bits, box)
+        start = raycast.cast_rays(
+            m._tkey,
+            m._tslot,
+            m._logodds,
+            m._stamp,
+            m._sem_idx,
+            m._n,
+            max_entries,
+            ends,
+            origin_v,
+            skip_end,
+            start,
+            hit_stamp,
+            miss_stamp,
+            np.float32(m.l_miss),
+            np.float32(m.l_min),
+            m.max_ray_collisions,
+            bits,
+            box,
+        )
         if start < len(ends):
             m._reserve(max(len(m), 1 << 16))
 
 
 def _semantic_update(m, keys, probs):
     model = semantics.MODELS[m.semantic_model]
-    vkeys, deltas = semantics.scan_deltas(keys, probs, model=model,
-                                          point_fusion=m.point_fusion, eps=m.likelihood_eps)
+    vkeys, deltas = semantics.scan_deltas(
+        keys, probs, model=model, point_fusion=m.point_fusion, eps=m.likelihood_eps
+    )
     m._reserve_sem(len(vkeys))
-    semantics.apply_deltas(m._tkey, m._tslot, m._sem_idx, m._sem, m._n_sem, vkeys,
-                           deltas.astype(np.float64), model, m.semantic_floor)
+    semantics.apply_deltas(
+        m._tkey,
+        m._tslot,
+        m._sem_idx,
+        m._sem,
+        m._n_sem,
+        vkeys,
+        deltas.astype(np.float64),
+        model,
+        m.semantic_floor,
+    )
 
 
 def integrate_scan(m, points, T_map_sensor=None, probabilities=None, mask=None) -> None:
     """Integrate sensor-frame ``points`` observed from pose ``T_map_sensor`` into map ``m``."""
     pts, T, probabilities, mask = _check_inputs(m, points, T_map_sensor, probabilities, mask)
     ends, skip_end, hit, hit_ijk, lo, hi = raycast.prepare_rays(
-        pts, T[:3, :3].copy(), T[:3, 3].copy(), 1.0 / m.voxel_size, m.min_range, m.max_range)
+        pts, T[:3, :3].copy(), T[:3, 3].copy(), 1.0 / m.voxel_size, m.min_range, m.max_range
+    )
     hashgrid.pack_keys(np.vstack([lo, hi]))  # raises if the scan leaves the grid
     if len(ends) < len(pts):
-        log.debug("dropped %d points (not finite or nearer than min_range)",
-                  len(pts) - len(ends))
+        log.debug("dropped %d points (not finite or nearer than min_range)", len(pts) - len(ends))
     if m.discretize and len(ends):
         ends, skip_end = _discretize(ends, skip_end)
     origin_v = T[:3, 3] / m.voxel_size
@@ -121,8 +157,9 @@ def integrate_scan(m, points, T_map_sensor=None, probabilities=None, mask=None) 
     bits, box = _scan_bitset(lo, hi)
     hit_stamp, miss_stamp = 2 * m.scans + 1, 2 * m.scans + 2
     m._reserve(len(hit_ijk))
-    slots = raycast.mark_hits(m._tkey, m._tslot, m._logodds, m._stamp, m._sem_idx, m._n,
-                              hit_ijk, hit_stamp, bits, box)
+    slots = raycast.mark_hits(
+        m._tkey, m._tslot, m._logodds, m._stamp, m._sem_idx, m._n, hit_ijk, hit_stamp, bits, box
+    )
     _cast(m, ends, skip_end, origin_v, hit_stamp, miss_stamp, bits, box)
     m._logodds[slots] = np.minimum(m._logodds[slots] + np.float32(m.l_hit), np.float32(m.l_max))
     if probabilities is not None:

@@ -95,8 +95,26 @@ def _axis_setup(e, c, o):
 
 
 @numba.njit(cache=True)
-def cast_rays(tkey, tslot, logodds, stamp, sem_idx, n, max_entries, ends, origin, skip_end,
-              start, hit_stamp, miss_stamp, l_miss, l_min, max_collisions, bits, box):
+def cast_rays(
+    tkey,
+    tslot,
+    logodds,
+    stamp,
+    sem_idx,
+    n,
+    max_entries,
+    ends,
+    origin,
+    skip_end,
+    start,
+    hit_stamp,
+    miss_stamp,
+    l_miss,
+    l_min,
+    max_collisions,
+    bits,
+    box,
+):
     """Free-space update along rays ``ends[r] -> origin`` (voxel units), from ray ``start``.
 
     Returns the index of the first ray not processed: ``len(ends)`` when all are done, less when

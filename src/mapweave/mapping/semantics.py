@@ -33,14 +33,21 @@ CATEGORICAL, BINARY = 0, 1
 MODELS = {"categorical": CATEGORICAL, "binary": BINARY}
 
 
-def scan_deltas(keys: np.ndarray, probs: np.ndarray, *, model: int, point_fusion: str,
-                eps: float) -> tuple[np.ndarray, np.ndarray]:
+def scan_deltas(
+    keys: np.ndarray, probs: np.ndarray, *, model: int, point_fusion: str, eps: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Distinct voxel keys (U,) of labelled points and their log-space increments (U, C)."""
     order = np.argsort(keys, kind="stable")
     k = keys[order]
     starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
-    deltas = _group_deltas(order, starts, np.ascontiguousarray(probs, dtype=np.float32), model,
-                           point_fusion == "mean", eps)
+    deltas = _group_deltas(
+        order,
+        starts,
+        np.ascontiguousarray(probs, dtype=np.float32),
+        model,
+        point_fusion == "mean",
+        eps,
+    )
     return k[starts], deltas
 
 

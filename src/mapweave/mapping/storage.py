@@ -26,31 +26,47 @@ _STATE = ("keys", "log_odds", "sem_index", "sem_rows")
 
 
 def _meta(m: SemanticVoxelMap) -> str:
-    return json.dumps({"voxel_size": m.voxel_size, "num_classes": m.num_classes,
-                       "params": m.params})
+    return json.dumps(
+        {"voxel_size": m.voxel_size, "num_classes": m.num_classes, "params": m.params}
+    )
 
 
 def save_map(path: str | Path, m: SemanticVoxelMap) -> None:
     """Write one map to ``path`` (.npz)."""
     with atomic_open(path, "wb") as f:
-        np.savez_compressed(f, format=FORMAT_MAP, format_version=FORMAT_VERSION,
-                            meta=_meta(m), scans=m.scans, **m.state())
+        np.savez_compressed(
+            f,
+            format=FORMAT_MAP,
+            format_version=FORMAT_VERSION,
+            meta=_meta(m),
+            scans=m.scans,
+            **m.state(),
+        )
 
 
 def save_submaps(path: str | Path, sc: SubmapCollection) -> None:
     """Write a submap collection to ``path`` (.npz)."""
     kfs = sorted(sc.submaps)
     states = [sc.submaps[k].state() for k in kfs]
-    cat = {name: np.concatenate([s[name] for s in states]) if states else
-           np.zeros((0, sc.num_classes) if name == "sem_rows" else 0) for name in _STATE}
+    cat = {
+        name: np.concatenate([s[name] for s in states])
+        if states
+        else np.zeros((0, sc.num_classes) if name == "sem_rows" else 0)
+        for name in _STATE
+    }
     with atomic_open(path, "wb") as f:
         np.savez_compressed(
-            f, format=FORMAT_SUBMAPS, format_version=FORMAT_VERSION, meta=_meta(sc._template),
+            f,
+            format=FORMAT_SUBMAPS,
+            format_version=FORMAT_VERSION,
+            meta=_meta(sc._template),
             keyframe_ids=np.array(kfs, dtype=np.int64),
             anchors=np.array([sc.anchors[k] for k in kfs]).reshape(-1, 4, 4),
             counts=np.array([len(s["keys"]) for s in states], dtype=np.int64),
             sem_counts=np.array([len(s["sem_rows"]) for s in states], dtype=np.int64),
-            scans=np.array([sc.submaps[k].scans for k in kfs], dtype=np.int64), **cat)
+            scans=np.array([sc.submaps[k].scans for k in kfs], dtype=np.int64),
+            **cat,
+        )
 
 
 def _open(path: Path, expected: str) -> dict:
@@ -63,12 +79,18 @@ def _open(path: Path, expected: str) -> dict:
         raise InputError(f"not a readable .npz file ({e})", path=path) from None
     fmt = str(data.get("format", ""))
     if fmt != expected:
-        raise InputError(f"expected a {expected!r} file, found {fmt or 'no format tag'!r}",
-                         path=path, field="format")
+        raise InputError(
+            f"expected a {expected!r} file, found {fmt or 'no format tag'!r}",
+            path=path,
+            field="format",
+        )
     version = int(data.get("format_version", -1))
     if version != FORMAT_VERSION:
-        raise InputError(f"unsupported format_version {version} (this build reads "
-                         f"{FORMAT_VERSION})", path=path, field="format_version")
+        raise InputError(
+            f"unsupported format_version {version} (this build reads {FORMAT_VERSION})",
+            path=path,
+            field="format_version",
+        )
     missing = [k for k in ("meta", *_STATE) if k not in data]
     if missing:
         raise InputError(f"missing arrays {missing}", path=path)
@@ -84,8 +106,12 @@ def _new_map(meta: dict, path: Path) -> SemanticVoxelMap:
 
 def _fill(m: SemanticVoxelMap, data: dict, path: Path, k0=0, k1=None, s0=0, s1=None) -> None:
     try:
-        m.load_state(data["keys"][k0:k1], data["log_odds"][k0:k1], data["sem_index"][k0:k1],
-                     data["sem_rows"][s0:s1])
+        m.load_state(
+            data["keys"][k0:k1],
+            data["log_odds"][k0:k1],
+            data["sem_index"][k0:k1],
+            data["sem_rows"][s0:s1],
+        )
     except InputError as e:
         raise InputError(e.bare_message, path=path, field=e.field) from None
 
@@ -105,12 +131,12 @@ def load_submaps(path: str | Path) -> SubmapCollection:
     path = Path(path)
     data = _open(path, FORMAT_SUBMAPS)
     meta = json.loads(str(data["meta"]))
-    sc = SubmapCollection(voxel_size=meta["voxel_size"], num_classes=meta["num_classes"],
-                          **meta["params"])
+    sc = SubmapCollection(
+        voxel_size=meta["voxel_size"], num_classes=meta["num_classes"], **meta["params"]
+    )
     counts, sem_counts = data["counts"], data["sem_counts"]
     if len(counts) != len(data["keyframe_ids"]) or counts.sum() != len(data["keys"]):
-        raise InputError("submap counts do not match the voxel arrays", path=path,
-                         field="counts")
+        raise InputError("submap counts do not match the voxel arrays", path=path, field="counts")
     k0 = s0 = 0
     for i, kf in enumerate(data["keyframe_ids"]):
         m = sc.add(int(kf), data["anchors"][i])

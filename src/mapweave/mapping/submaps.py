@@ -80,13 +80,18 @@ class SubmapCollection:
         self.submaps[kf] = SemanticVoxelMap(**self.map_kwargs)
         return self.submaps[kf]
 
-    def integrate(self, keyframe_id: int, points: np.ndarray, T_world_sensor: np.ndarray,
-                  probabilities: np.ndarray | None = None, mask: np.ndarray | None = None) -> None:
+    def integrate(
+        self,
+        keyframe_id: int,
+        points: np.ndarray,
+        T_world_sensor: np.ndarray,
+        probabilities: np.ndarray | None = None,
+        mask: np.ndarray | None = None,
+    ) -> None:
         """Integrate a scan with world pose ``T_world_sensor`` into a keyframe's submap."""
         kf = int(keyframe_id)
         if kf not in self.submaps:
-            raise InputError(f"no submap for keyframe {kf} (call add first)",
-                             field="keyframe_id")
+            raise InputError(f"no submap for keyframe {kf} (call add first)", field="keyframe_id")
         T_kf_sensor = inv(self.anchors[kf]) @ np.asarray(T_world_sensor, dtype=np.float64)
         self.submaps[kf].integrate(points, T_kf_sensor, probabilities, mask)
 
@@ -98,22 +103,36 @@ class SubmapCollection:
                 out[int(kf)] = np.asarray(T, dtype=np.float64).reshape(4, 4)
         return out
 
-    def render(self, poses: dict[int, np.ndarray] | None = None,
-               min_occupancy: float = 0.5) -> RenderedMap:
+    def render(
+        self, poses: dict[int, np.ndarray] | None = None, min_occupancy: float = 0.5
+    ) -> RenderedMap:
         """Occupied voxels of every submap under the keyframe poses ``poses``."""
         parts = []
         for kf, T in self._poses(poses).items():
             q = self.submaps[kf].occupied(min_occupancy)
-            parts.append((transform_points(T, q.centers), q.labels, q.probabilities,
-                          q.occupancy, np.full(len(q), kf, dtype=np.int64)))
+            parts.append(
+                (
+                    transform_points(T, q.centers),
+                    q.labels,
+                    q.probabilities,
+                    q.occupancy,
+                    np.full(len(q), kf, dtype=np.int64),
+                )
+            )
         if not parts:
             C = self.num_classes
-            return RenderedMap(np.zeros((0, 3)), np.zeros(0, np.int32),
-                               np.zeros((0, C), np.float32), np.zeros(0), np.zeros(0, np.int64))
+            return RenderedMap(
+                np.zeros((0, 3)),
+                np.zeros(0, np.int32),
+                np.zeros((0, C), np.float32),
+                np.zeros(0),
+                np.zeros(0, np.int64),
+            )
         return RenderedMap(*(np.concatenate(cols) for cols in zip(*parts, strict=True)))
 
-    def merge(self, poses: dict[int, np.ndarray] | None = None,
-              voxel_size: float | None = None) -> SemanticVoxelMap:
+    def merge(
+        self, poses: dict[int, np.ndarray] | None = None, voxel_size: float | None = None
+    ) -> SemanticVoxelMap:
         """All submaps fused into one world-frame map (see :func:`merge_maps`)."""
         T = self._poses(poses)
         kfs = list(self.submaps)
@@ -128,8 +147,9 @@ def _group_starts(*sorted_keys: np.ndarray) -> np.ndarray:
     return np.flatnonzero(change)
 
 
-def merge_maps(maps: list[SemanticVoxelMap], poses: list[np.ndarray],
-               voxel_size: float | None = None) -> SemanticVoxelMap:
+def merge_maps(
+    maps: list[SemanticVoxelMap], poses: list[np.ndarray], voxel_size: float | None = None
+) -> SemanticVoxelMap:
     """Fuse maps given their poses ``T_world_map`` into one world-frame map.
 
     Every voxel centre is moved into the world and falls into one world voxel (nearest-centre

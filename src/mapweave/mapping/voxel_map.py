@@ -56,15 +56,36 @@ class SemanticVoxelMap:
     already freed in the scan (see :mod:`.raycast`).
     """
 
-    def __init__(self, voxel_size: float = 0.2, num_classes: int = 19, *,
-                 p_hit: float = 0.7, p_miss: float = 0.4, p_min: float = 0.12,
-                 p_max: float = 0.97, max_range: float = 0.0, min_range: float = 0.0,
-                 discretize: bool = False, max_ray_collisions: int = 0,
-                 semantic_model: str = "categorical", point_fusion: str = "mean",
-                 semantic_floor: float = 20.0, likelihood_eps: float = 1e-3,
-                 initial_capacity: int = 4096):
-        self._check_params(voxel_size, num_classes, p_hit, p_miss, p_min, p_max,
-                           semantic_model, point_fusion, semantic_floor)
+    def __init__(
+        self,
+        voxel_size: float = 0.2,
+        num_classes: int = 19,
+        *,
+        p_hit: float = 0.7,
+        p_miss: float = 0.4,
+        p_min: float = 0.12,
+        p_max: float = 0.97,
+        max_range: float = 0.0,
+        min_range: float = 0.0,
+        discretize: bool = False,
+        max_ray_collisions: int = 0,
+        semantic_model: str = "categorical",
+        point_fusion: str = "mean",
+        semantic_floor: float = 20.0,
+        likelihood_eps: float = 1e-3,
+        initial_capacity: int = 4096,
+    ):
+        self._check_params(
+            voxel_size,
+            num_classes,
+            p_hit,
+            p_miss,
+            p_min,
+            p_max,
+            semantic_model,
+            point_fusion,
+            semantic_floor,
+        )
         self.voxel_size = float(voxel_size)
         self.num_classes = int(num_classes)
         self.l_hit, self.l_miss = logit(p_hit), logit(p_miss)
@@ -76,30 +97,46 @@ class SemanticVoxelMap:
         self.point_fusion = point_fusion
         self.semantic_floor = float(semantic_floor)
         self.likelihood_eps = float(likelihood_eps)
-        self.params = dict(p_hit=p_hit, p_miss=p_miss, p_min=p_min, p_max=p_max,
-                           max_range=max_range, min_range=min_range,
-                           discretize=discretize, max_ray_collisions=max_ray_collisions,
-                           semantic_model=semantic_model,
-                           point_fusion=point_fusion, semantic_floor=semantic_floor,
-                           likelihood_eps=likelihood_eps)
+        self.params = dict(
+            p_hit=p_hit,
+            p_miss=p_miss,
+            p_min=p_min,
+            p_max=p_max,
+            max_range=max_range,
+            min_range=min_range,
+            discretize=discretize,
+            max_ray_collisions=max_ray_collisions,
+            semantic_model=semantic_model,
+            point_fusion=point_fusion,
+            semantic_floor=semantic_floor,
+            likelihood_eps=likelihood_eps,
+        )
         self.scans = 0
         self._alloc(int(initial_capacity), 0)
 
     @staticmethod
     def _check_params(vs, C, p_hit, p_miss, p_min, p_max, model, fusion, floor) -> None:
         if not vs > 0 or C < 1:
-            raise InputError(f"voxel_size must be > 0 and num_classes >= 1 (got {vs}, {C})",
-                             field="mapping")
+            raise InputError(
+                f"voxel_size must be > 0 and num_classes >= 1 (got {vs}, {C})", field="mapping"
+            )
         if not (0 < p_min < p_miss < 0.5 < p_hit < p_max < 1):
-            raise InputError("need 0 < p_min < p_miss < 0.5 < p_hit < p_max < 1 "
-                             f"(got {p_min}, {p_miss}, {p_hit}, {p_max})", field="mapping")
+            raise InputError(
+                "need 0 < p_min < p_miss < 0.5 < p_hit < p_max < 1 "
+                f"(got {p_min}, {p_miss}, {p_hit}, {p_max})",
+                field="mapping",
+            )
         if model not in semantics.MODELS or fusion not in ("mean", "product"):
-            raise InputError(f"semantic_model must be one of {sorted(semantics.MODELS)} and "
-                             f"point_fusion 'mean' or 'product' (got {model!r}, {fusion!r})",
-                             field="mapping")
+            raise InputError(
+                f"semantic_model must be one of {sorted(semantics.MODELS)} and "
+                f"point_fusion 'mean' or 'product' (got {model!r}, {fusion!r})",
+                field="mapping",
+            )
         if not 0 < floor <= 31:
-            raise InputError(f"semantic_floor must be in (0, 31] nats, got {floor}",
-                             field="mapping.semantic_floor")
+            raise InputError(
+                f"semantic_floor must be in (0, 31] nats, got {floor}",
+                field="mapping.semantic_floor",
+            )
 
     @classmethod
     def from_config(cls, cfg) -> SemanticVoxelMap:
@@ -131,8 +168,9 @@ class SemanticVoxelMap:
                 new[:n] = old[:n]
                 setattr(self, name, new)
         if need > len(self._tkey) * hashgrid.MAX_LOAD:
-            self._tkey, self._tslot = hashgrid.grown_table(self._tkey, self._tslot,
-                                                           hashgrid.table_size_for(need))
+            self._tkey, self._tslot = hashgrid.grown_table(
+                self._tkey, self._tslot, hashgrid.table_size_for(need)
+            )
 
     def _reserve_sem(self, extra: int) -> None:
         need = self.num_semantic + extra
@@ -151,13 +189,19 @@ class SemanticVoxelMap:
 
     def memory_bytes(self) -> int:
         """Bytes allocated for voxel storage (dense arrays, class rows and hash table)."""
-        return sum(a.nbytes for a in (self._logodds, self._stamp, self._sem_idx, self._sem,
-                                      self._tkey, self._tslot))
+        return sum(
+            a.nbytes
+            for a in (self._logodds, self._stamp, self._sem_idx, self._sem, self._tkey, self._tslot)
+        )
 
     def compact(self) -> None:
         """Shrink the arrays to their contents (after mapping, before saving or fusing)."""
-        self._set_contents(self.keys(), self._logodds[: len(self)].copy(),
-                           self._sem_idx[: len(self)].copy(), self._sem[: self.num_semantic])
+        self._set_contents(
+            self.keys(),
+            self._logodds[: len(self)].copy(),
+            self._sem_idx[: len(self)].copy(),
+            self._sem[: self.num_semantic],
+        )
 
     def _set_contents(self, keys, logodds, sem_idx, sem) -> None:
         """Replace the contents: per-voxel keys, log-odds, class-row index (-1) and rows."""
@@ -174,8 +218,13 @@ class SemanticVoxelMap:
         return hashgrid.keys_by_slot(self._tkey, self._tslot, len(self))
 
     # ---------------------------------------------------------------- update
-    def integrate(self, points: np.ndarray, T_map_sensor: np.ndarray | None = None,
-                  probabilities: np.ndarray | None = None, mask: np.ndarray | None = None) -> None:
+    def integrate(
+        self,
+        points: np.ndarray,
+        T_map_sensor: np.ndarray | None = None,
+        probabilities: np.ndarray | None = None,
+        mask: np.ndarray | None = None,
+    ) -> None:
         """Integrate one scan: sensor-frame points (N, 3), the sensor pose in the map frame,
         optional class probabilities (N, C) and a mask of the points that carry them."""
         from mapweave.mapping.integrate import integrate_scan
@@ -223,8 +272,12 @@ class SemanticVoxelMap:
         keys (n,), log_odds (n,), sem_index (n,) (-1 = no class row), sem_rows (m, C) int16
         (log-probabilities or per-class log-odds, ``semantics.SEM_SCALE`` steps per nat)."""
         n, k = len(self), self.num_semantic
-        return {"keys": self.keys(), "log_odds": self._logodds[:n].copy(),
-                "sem_index": self._sem_idx[:n].copy(), "sem_rows": self._sem[:k].copy()}
+        return {
+            "keys": self.keys(),
+            "log_odds": self._logodds[:n].copy(),
+            "sem_index": self._sem_idx[:n].copy(),
+            "sem_rows": self._sem[:k].copy(),
+        }
 
     def load_state(self, keys, log_odds, sem_index, sem_rows) -> None:
         """Replace the contents by arrays of the :meth:`state` layout (validated)."""
@@ -232,10 +285,14 @@ class SemanticVoxelMap:
         n = len(keys)
         sem_rows = np.asarray(sem_rows, dtype=np.int16).reshape(-1, self.num_classes)
         sem_index = np.asarray(sem_index, dtype=np.int32)
-        if len(log_odds) != n or len(sem_index) != n or (
-                n and (sem_index.max() >= len(sem_rows) or sem_index.min() < -1)):
-            raise InputError("inconsistent voxel arrays (keys, log_odds, sem_index, sem_rows)",
-                             field="voxels")
+        if (
+            len(log_odds) != n
+            or len(sem_index) != n
+            or (n and (sem_index.max() >= len(sem_rows) or sem_index.min() < -1))
+        ):
+            raise InputError(
+                "inconsistent voxel arrays (keys, log_odds, sem_index, sem_rows)", field="voxels"
+            )
         if len(np.unique(keys)) != n:
             raise InputError("duplicate voxel keys", field="voxels.keys")
         self._set_contents(keys, np.asarray(log_odds, dtype=np.float32), sem_index, sem_rows)

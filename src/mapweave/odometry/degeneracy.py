@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 
-def degeneracy(H: np.ndarray, world_R: np.ndarray, ratio: float
-               ) -> tuple[bool, float, float, np.ndarray]:
+def degeneracy(
+    H: np.ndarray, world_R: np.ndarray, ratio: float
+) -> tuple[bool, float, float, np.ndarray]:
     """(degenerate, translation ratio, rotation ratio, weakest translation axis in world).
 
     Eigenvalue ratios min/max of the rotation and translation blocks of the registration

@@ -13,8 +13,9 @@ from __future__ import annotations
 import numpy as np
 
 
-def deskew(points: np.ndarray, offsets: np.ndarray, knot_times: np.ndarray,
-           T_ref_knots: np.ndarray) -> np.ndarray:
+def deskew(
+    points: np.ndarray, offsets: np.ndarray, knot_times: np.ndarray, T_ref_knots: np.ndarray
+) -> np.ndarray:
     """Points (N, 3) moved to the reference frame; ``offsets`` (N,) in the knots' time base.
 
     ``knot_times`` (K,) increasing and ``T_ref_knots`` (K, 4, 4) poses of the sensor at those
@@ -35,7 +36,7 @@ def deskew(points: np.ndarray, offsets: np.ndarray, knot_times: np.ndarray,
     order = np.argsort(seg, kind="stable")
     bounds = np.searchsorted(seg[order], np.arange(len(knot_times)))
     for k in range(len(knot_times) - 1):
-        idx = order[bounds[k]:bounds[k + 1]]
+        idx = order[bounds[k] : bounds[k + 1]]
         if len(idx) == 0:
             continue
         t0, t1 = knot_times[k], knot_times[k + 1]

@@ -52,8 +52,9 @@ def pose_jacobian(R_world_imu: np.ndarray, T_imu_lidar: np.ndarray, n: int) -> n
 
 def boxminus(x: NavState, x0: NavState, n: int) -> np.ndarray:
     """Error-state coordinates of ``x`` relative to ``x0`` (first ``n`` of 18)."""
-    e = np.concatenate([so3_log(x0.R.T @ x.R), x.p - x0.p, x.v - x0.v, x.bg - x0.bg,
-                        x.ba - x0.ba, x.g - x0.g])
+    e = np.concatenate(
+        [so3_log(x0.R.T @ x.R), x.p - x0.p, x.v - x0.v, x.bg - x0.bg, x.ba - x0.ba, x.g - x0.g]
+    )
     return e[:n]
 
 

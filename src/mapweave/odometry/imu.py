@@ -29,8 +29,14 @@ from mapweave.types import ImuBatch
 log = logging.getLogger(__name__)
 
 N_ERR = 18
-TH, P_, V_, BG, BA, G_ = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15),
-                          slice(15, 18))
+TH, P_, V_, BG, BA, G_ = (
+    slice(0, 3),
+    slice(3, 6),
+    slice(6, 9),
+    slice(9, 12),
+    slice(12, 15),
+    slice(15, 18),
+)
 
 
 @dataclass
@@ -46,8 +52,15 @@ class NavState:
     g: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, -9.81]))
 
     def copy(self) -> NavState:
-        return NavState(self.t, self.R.copy(), self.p.copy(), self.v.copy(), self.bg.copy(),
-                        self.ba.copy(), self.g.copy())
+        return NavState(
+            self.t,
+            self.R.copy(),
+            self.p.copy(),
+            self.v.copy(),
+            self.bg.copy(),
+            self.ba.copy(),
+            self.g.copy(),
+        )
 
     @property
     def T_world_imu(self) -> np.ndarray:
@@ -75,8 +88,15 @@ def exp_so3(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + (np.sin(th) / th) * K + ((1 - np.cos(th)) / th**2) * (K @ K)
 
 
-def _step(x: NavState, P: np.ndarray | None, w: np.ndarray, a: np.ndarray, dt: float,
-          noise: ImuNoise, blind: bool = False) -> None:
+def _step(
+    x: NavState,
+    P: np.ndarray | None,
+    w: np.ndarray,
+    a: np.ndarray,
+    dt: float,
+    noise: ImuNoise,
+    blind: bool = False,
+) -> None:
     """Advance ``x`` (and ``P``) in place by ``dt`` with bias-corrected rate ``w``/force ``a``."""
     if dt <= 0:
         return
@@ -107,9 +127,15 @@ def _step(x: NavState, P: np.ndarray | None, w: np.ndarray, a: np.ndarray, dt: f
     x.t += dt
 
 
-def propagate(x: NavState, P: np.ndarray | None, imu: ImuBatch, t_end: float,
-              noise: ImuNoise, max_gap: float = 0.05,
-              knots: list[tuple[float, np.ndarray]] | None = None) -> bool:
+def propagate(
+    x: NavState,
+    P: np.ndarray | None,
+    imu: ImuBatch,
+    t_end: float,
+    noise: ImuNoise,
+    max_gap: float = 0.05,
+    knots: list[tuple[float, np.ndarray]] | None = None,
+) -> bool:
     """Integrate ``x`` (and ``P`` when given) in place from ``x.t`` to ``t_end``.
 
     Uses the samples of ``imu`` (sorted) after ``x.t``; the sample at or after ``t_end`` is used
@@ -142,9 +168,13 @@ def propagate(x: NavState, P: np.ndarray | None, imu: ImuBatch, t_end: float,
     return bridged
 
 
-def gravity_align(imu: ImuBatch, g: float, static_accel_std: float = 0.3,
-                  static_gyro_std: float = 0.05, max_bias: float = 0.05
-                  ) -> tuple[np.ndarray, np.ndarray, bool]:
+def gravity_align(
+    imu: ImuBatch,
+    g: float,
+    static_accel_std: float = 0.3,
+    static_gyro_std: float = 0.05,
+    max_bias: float = 0.05,
+) -> tuple[np.ndarray, np.ndarray, bool]:
     """(R_world_imu, gyro bias, static) from the first IMU samples.
 
     The mean specific force points up; the smallest rotation taking it to +z gives roll and
@@ -156,10 +186,12 @@ def gravity_align(imu: ImuBatch, g: float, static_accel_std: float = 0.3,
     if len(imu) == 0:
         return np.eye(3), np.zeros(3), False
     a_mean = imu.accel.mean(axis=0)
-    static = bool(imu.accel.std(axis=0).max() < static_accel_std
-                  and imu.gyro.std(axis=0).max() < static_gyro_std
-                  and abs(np.linalg.norm(a_mean) - g) < 0.5
-                  and np.linalg.norm(imu.gyro.mean(axis=0)) < max_bias)
+    static = bool(
+        imu.accel.std(axis=0).max() < static_accel_std
+        and imu.gyro.std(axis=0).max() < static_gyro_std
+        and abs(np.linalg.norm(a_mean) - g) < 0.5
+        and np.linalg.norm(imu.gyro.mean(axis=0)) < max_bias
+    )
     R = rotation_between(a_mean, np.array([0.0, 0.0, 1.0]))
     bg = imu.gyro.mean(axis=0) if static else np.zeros(3)
     return R, bg, static

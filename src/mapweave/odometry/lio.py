@@ -54,15 +54,30 @@ class LidarInertialOdometry:
     or no IMU arrives. Call :meth:`process` (a SyncedScan) or :meth:`register_frame` per scan,
     or :meth:`run` on an iterable of SyncedScan."""
 
-    def __init__(self, *, use_imu: bool = True, min_range: float = 1.0,
-                 max_range: float = 100.0, downsample: float = 0.5, map_voxel: float = 0.5,
-                 coarse_factor: float = 3.0, map_horizon: int = 30, max_iterations: int = 5,
-                 max_correspondence: float = 1.0, lidar_info_scale: float = 1.0,
-                 degeneracy_ratio: float = 0.01, noise: ImuNoise | None = None,
-                 gravity: float = 9.81, cv_trans_sigma: float = 1.0, cv_rot_sigma: float = 0.5,
-                 max_frame_gap: float = 1.0, max_imu_gap: float = 0.05,
-                 T_imu_lidar: np.ndarray | None = None, threads: int = 1,
-                 min_inliers: int = 50) -> None:
+    def __init__(
+        self,
+        *,
+        use_imu: bool = True,
+        min_range: float = 1.0,
+        max_range: float = 100.0,
+        downsample: float = 0.5,
+        map_voxel: float = 0.5,
+        coarse_factor: float = 3.0,
+        map_horizon: int = 30,
+        max_iterations: int = 5,
+        max_correspondence: float = 1.0,
+        lidar_info_scale: float = 1.0,
+        degeneracy_ratio: float = 0.01,
+        noise: ImuNoise | None = None,
+        gravity: float = 9.81,
+        cv_trans_sigma: float = 1.0,
+        cv_rot_sigma: float = 0.5,
+        max_frame_gap: float = 1.0,
+        max_imu_gap: float = 0.05,
+        T_imu_lidar: np.ndarray | None = None,
+        threads: int = 1,
+        min_inliers: int = 50,
+    ) -> None:
         self.use_imu = use_imu
         self.min_range, self.max_range = min_range, max_range
         self.downsample = downsample
@@ -98,17 +113,27 @@ class LidarInertialOdometry:
         sync = getattr(cfg, "sync", None)
         if T_imu_lidar is None and o.T_imu_lidar is not None:
             T_imu_lidar = np.asarray(o.T_imu_lidar, dtype=np.float64).reshape(4, 4)
-        return cls(use_imu=o.use_imu, min_range=o.min_range, max_range=o.max_range,
-                   downsample=o.downsample, map_voxel=o.map_voxel,
-                   coarse_factor=o.coarse_factor, map_horizon=o.map_horizon,
-                   max_iterations=o.max_iterations, max_correspondence=o.max_correspondence,
-                   lidar_info_scale=o.lidar_info_scale, degeneracy_ratio=o.degeneracy_ratio,
-                   noise=ImuNoise(o.gyro_noise, o.accel_noise, o.gyro_bias_walk,
-                                  o.accel_bias_walk),
-                   gravity=o.gravity, cv_trans_sigma=o.cv_trans_sigma,
-                   cv_rot_sigma=o.cv_rot_sigma, max_frame_gap=o.max_frame_gap,
-                   max_imu_gap=sync.max_imu_gap if sync is not None else 0.05,
-                   T_imu_lidar=T_imu_lidar, threads=o.threads)
+        return cls(
+            use_imu=o.use_imu,
+            min_range=o.min_range,
+            max_range=o.max_range,
+            downsample=o.downsample,
+            map_voxel=o.map_voxel,
+            coarse_factor=o.coarse_factor,
+            map_horizon=o.map_horizon,
+            max_iterations=o.max_iterations,
+            max_correspondence=o.max_correspondence,
+            lidar_info_scale=o.lidar_info_scale,
+            degeneracy_ratio=o.degeneracy_ratio,
+            noise=ImuNoise(o.gyro_noise, o.accel_noise, o.gyro_bias_walk, o.accel_bias_walk),
+            gravity=o.gravity,
+            cv_trans_sigma=o.cv_trans_sigma,
+            cv_rot_sigma=o.cv_rot_sigma,
+            max_frame_gap=o.max_frame_gap,
+            max_imu_gap=sync.max_imu_gap if sync is not None else 0.05,
+            T_imu_lidar=T_imu_lidar,
+            threads=o.threads,
+        )
 
     # ----------------------------------------------------------------- public API
     def run(self, synced: Iterable) -> OdometryResult:
@@ -122,8 +147,11 @@ class LidarInertialOdometry:
         return self.register_frame(synced.scan, synced.imu)
 
     def result(self) -> OdometryResult:
-        traj = Trajectory(np.array(self._stamps), np.array(self._poses) if self._poses else
-                          np.zeros((0, 4, 4)), child_frame_id="lidar")
+        traj = Trajectory(
+            np.array(self._stamps),
+            np.array(self._poses) if self._poses else np.zeros((0, 4, 4)),
+            child_frame_id="lidar",
+        )
         return OdometryResult(traj, list(self.diagnostics), self.T_level_world)
 
     @property
@@ -140,8 +168,9 @@ class LidarInertialOdometry:
     def register_frame(self, scan: Scan, imu: ImuBatch | None = None) -> FrameResult:
         """Estimate the pose of one scan; the steps of the algorithm in order."""
         t0 = time.perf_counter()
-        diag = FrameDiagnostics(index=len(self._stamps), stamp=scan.stamp, mode="lidar",
-                                n_points=len(scan))
+        diag = FrameDiagnostics(
+            index=len(self._stamps), stamp=scan.stamp, mode="lidar", n_points=len(scan)
+        )
         # 1. Range filter (drops far outliers and non-finite points, with a warning)
         scan = raw = self._range_filter(scan, diag)
         # 2. Buffer the IMU; start-up alignment on the first frame
@@ -178,8 +207,10 @@ class LidarInertialOdometry:
         diag.n_far = int((~finite).sum() + (r[finite] > self.max_range).sum())
         wild = int((~finite).sum() + (r[finite] > 2 * self.max_range).sum())
         if wild:
-            msg = (f"dropped {wild} points beyond {2 * self.max_range:.0f} m or not finite "
-                   f"(max range {np.nanmax(np.where(finite, r, np.nan), initial=0):.0f} m)")
+            msg = (
+                f"dropped {wild} points beyond {2 * self.max_range:.0f} m or not finite "
+                f"(max range {np.nanmax(np.where(finite, r, np.nan), initial=0):.0f} m)"
+            )
             log.warning("odometry: scan %d: %s", diag.index, msg)
             diag.notes.append(msg)
         return scan.select(keep)
@@ -215,8 +246,18 @@ class LidarInertialOdometry:
             # moving start: the tilt from the mean force is uncertain (accelerations bias it);
             # the world frame is fixed by the map, so the gravity estimate takes the tilt
             g_h = self.g[2] * (0.01 if static else 0.05)
-            self.P = np.diag(np.r_[[1e-6] * 3, [1e-6] * 3, [4.0] * 3, [1e-4] * 3,
-                                   [0.05**2] * 3, g_h**2, g_h**2, 1e-6])
+            self.P = np.diag(
+                np.r_[
+                    [1e-6] * 3,
+                    [1e-6] * 3,
+                    [4.0] * 3,
+                    [1e-4] * 3,
+                    [0.05**2] * 3,
+                    g_h**2,
+                    g_h**2,
+                    1e-6,
+                ]
+            )
             self._drop_imu_before(scan.stamp)
         else:
             self.P = np.diag([1e-6] * 6)
@@ -227,8 +268,15 @@ class LidarInertialOdometry:
         if self._imu_mode:  # rotation-only deskew of the first sweep (velocity unknown yet)
             sweep = self.state.copy()
             knots = [(sweep.t, sweep.T_world_imu)]
-            propagate(sweep, None, self._imu, scan.stamp + scan.duration, self.noise,
-                      self.max_imu_gap, knots)
+            propagate(
+                sweep,
+                None,
+                self._imu,
+                scan.stamp + scan.duration,
+                self.noise,
+                self.max_imu_gap,
+                knots,
+            )
             scan = self._deskew(scan, self._knots_to_ref(knots, scan.stamp))
         else:
             self._last_ref, self._ref_t = self._T_world_lidar(), scan.stamp + scan.duration / 2
@@ -245,13 +293,19 @@ class LidarInertialOdometry:
         first, self._first = self._first, None
         T0 = self._poses[0]
         twist = se3_log(inv(self._last_ref if not self._imu_mode else T0) @ T) / max(
-            scan.stamp - self._stamps[0], 1e-6)
+            scan.stamp - self._stamps[0], 1e-6
+        )
         knots = start_knots if self._imu_mode else mid_knots
         # LIO registers at sweep starts, LiDAR-only at mid-sweep (see _to_stamp)
         half = 0.0 if self._imu_mode else 0.5
         T0_ref = T0 @ se3_exp(twist * first.duration * half)
-        self.map = LocalMap(self.map.voxel, self._coarse_factor, self._horizon,
-                            self.map.max_correspondence, self.threads)
+        self.map = LocalMap(
+            self.map.voxel,
+            self._coarse_factor,
+            self._horizon,
+            self.map.max_correspondence,
+            self.threads,
+        )
         self.map.insert(self._preprocess(self._deskew(first, knots(twist, first))), T0_ref)
         scan = self._deskew(scan, knots(twist, scan))
         cloud = self._preprocess(scan)
@@ -278,7 +332,8 @@ class LidarInertialOdometry:
             out = scan.select(np.arange(len(scan)))
             Ti = inv(shift)
             out.points = (scan.points.astype(np.float64) @ Ti[:3, :3].T + Ti[:3, 3]).astype(
-                np.float32)
+                np.float32
+            )
             scan = out
         return T_ref @ shift, scan
 
@@ -292,16 +347,22 @@ class LidarInertialOdometry:
         if self._imu_mode:
             diag.mode = "lio"
             x, P = self.state.copy(), self.P.copy()
-            diag.imu_gap = propagate(x, P, self._imu, scan.stamp, self.noise,
-                                     self.max_imu_gap)
+            diag.imu_gap = propagate(x, P, self._imu, scan.stamp, self.noise, self.max_imu_gap)
             if diag.imu_gap:
                 msg = "IMU missing over part of the interval: bridged at constant velocity"
                 log.warning("odometry: scan %d: %s", diag.index, msg)
                 diag.notes.append(msg)
             sweep = x.copy()
             knots = [(x.t, x.T_world_imu)]
-            propagate(sweep, None, self._imu, scan.stamp + scan.duration, self.noise,
-                      self.max_imu_gap, knots)
+            propagate(
+                sweep,
+                None,
+                self._imu,
+                scan.stamp + scan.duration,
+                self.noise,
+                self.max_imu_gap,
+                knots,
+            )
             self._drop_imu_before(scan.stamp)
             return x, P, self._knots_to_ref(knots, scan.stamp)
         return self._predict_constant_velocity(scan, dt)
@@ -328,13 +389,17 @@ class LidarInertialOdometry:
         return out
 
     def _preprocess(self, scan: Scan) -> small_gicp.PointCloud:
-        cloud, _ = small_gicp.preprocess_points(scan.points.astype(np.float64),
-                                                downsampling_resolution=self.downsample,
-                                                num_neighbors=10, num_threads=self.threads)
+        cloud, _ = small_gicp.preprocess_points(
+            scan.points.astype(np.float64),
+            downsampling_resolution=self.downsample,
+            num_neighbors=10,
+            num_threads=self.threads,
+        )
         return cloud
 
-    def _update(self, cloud, prior: NavState, P: np.ndarray,
-                diag: FrameDiagnostics) -> Linearization | None:
+    def _update(
+        self, cloud, prior: NavState, P: np.ndarray, diag: FrameDiagnostics
+    ) -> Linearization | None:
         T_pred = prior.T_world_imu @ self.T_il
         pos_sigma = float(np.sqrt(np.linalg.eigvalsh(P[3:6, 3:6])[-1]))
         coarse = pos_sigma > 0.3 * self.map.voxel or len(self._poses) < 2
@@ -359,8 +424,14 @@ class LidarInertialOdometry:
         T_wi = reg.T_target_source @ inv(self.T_il)
         start.R, start.p = T_wi[:3, :3], T_wi[:3, 3]
         x, P_post, lin, it = iterated_update(
-            prior, P, lambda T: self.map.linearize(cloud, T), self.T_il, start=start,
-            info_scale=self.info_scale, max_iterations=self.max_iterations)
+            prior,
+            P,
+            lambda T: self.map.linearize(cloud, T),
+            self.T_il,
+            start=start,
+            info_scale=self.info_scale,
+            max_iterations=self.max_iterations,
+        )
         diag.iterations = it
         diag.inliers = lin.inliers
         self.state, self.P = x, P_post
@@ -371,16 +442,18 @@ class LidarInertialOdometry:
             return
         R_wl = self._T_world_lidar()[:3, :3]
         diag.degenerate, diag.trans_ratio, diag.rot_ratio, diag.weak_direction = degeneracy(
-            lin.H, R_wl, self.degeneracy_ratio)
+            lin.H, R_wl, self.degeneracy_ratio
+        )
         if diag.degenerate:
-            msg = (f"degenerate registration (eigenvalue ratio translation "
-                   f"{diag.trans_ratio:.2g}, rotation {diag.rot_ratio:.2g}); weak axis "
-                   f"{np.round(diag.weak_direction, 2).tolist()} follows the prediction")
+            msg = (
+                f"degenerate registration (eigenvalue ratio translation "
+                f"{diag.trans_ratio:.2g}, rotation {diag.rot_ratio:.2g}); weak axis "
+                f"{np.round(diag.weak_direction, 2).tolist()} follows the prediction"
+            )
             log.warning("odometry: scan %d: %s", diag.index, msg)
             diag.notes.append(msg)
 
-    def _finish(self, scan: Scan, T: np.ndarray, diag: FrameDiagnostics, t0: float
-                ) -> FrameResult:
+    def _finish(self, scan: Scan, T: np.ndarray, diag: FrameDiagnostics, t0: float) -> FrameResult:
         self._stamps.append(scan.stamp)
         self._poses.append(T)
         diag.time_s = time.perf_counter() - t0
@@ -401,5 +474,4 @@ class LidarInertialOdometry:
         """Keep the last sample at or before ``t`` (the next interval starts from it)."""
         st = self._imu.stamps
         i = max(int(np.searchsorted(st, t, side="right")) - 1, 0)
-        self._imu = ImuBatch(st[i:], self._imu.gyro[i:], self._imu.accel[i:],
-                             self._imu.frame_id)
+        self._imu = ImuBatch(st[i:], self._imu.gyro[i:], self._imu.accel[i:], self._imu.frame_id)

@@ -17,8 +17,14 @@ from mapweave.odometry.eskf import Linearization
 class LocalMap:
     """Fine + coarse VGICP voxel maps with registration helpers."""
 
-    def __init__(self, voxel: float = 1.0, coarse_factor: float = 3.0, horizon: int = 100,
-                 max_correspondence: float = 1.0, threads: int = 1) -> None:
+    def __init__(
+        self,
+        voxel: float = 1.0,
+        coarse_factor: float = 3.0,
+        horizon: int = 100,
+        max_correspondence: float = 1.0,
+        threads: int = 1,
+    ) -> None:
         self.voxel = voxel
         self.max_correspondence = max_correspondence
         self.threads = threads
@@ -41,24 +47,45 @@ class LocalMap:
         self.coarse.insert(cloud, T_world_lidar)
         self.insertions += 1
 
-    def register(self, cloud: small_gicp.PointCloud, T_init: np.ndarray, *,
-                 coarse: bool = False, max_iterations: int = 20) -> small_gicp.RegistrationResult:
+    def register(
+        self,
+        cloud: small_gicp.PointCloud,
+        T_init: np.ndarray,
+        *,
+        coarse: bool = False,
+        max_iterations: int = 20,
+    ) -> small_gicp.RegistrationResult:
         """Full VGICP registration of a scan to the map from ``T_init`` (coarse-to-fine)."""
         T = np.asarray(T_init, dtype=np.float64)
         if coarse:
-            r = small_gicp.align(self.coarse, cloud, T, max_correspondence_distance=3 *
-                                 self.max_correspondence, num_threads=self.threads,
-                                 max_iterations=max_iterations)
+            r = small_gicp.align(
+                self.coarse,
+                cloud,
+                T,
+                max_correspondence_distance=3 * self.max_correspondence,
+                num_threads=self.threads,
+                max_iterations=max_iterations,
+            )
             T = r.T_target_source
-        return small_gicp.align(self.fine, cloud, T,
-                                max_correspondence_distance=self.max_correspondence,
-                                num_threads=self.threads, max_iterations=max_iterations)
+        return small_gicp.align(
+            self.fine,
+            cloud,
+            T,
+            max_correspondence_distance=self.max_correspondence,
+            num_threads=self.threads,
+            max_iterations=max_iterations,
+        )
 
     def linearize(self, cloud: small_gicp.PointCloud, T: np.ndarray) -> Linearization:
         """The VGICP cost's Hessian and gradient at ``T`` (one small_gicp iteration)."""
-        r = small_gicp.align(self.fine, cloud, np.asarray(T, dtype=np.float64),
-                             max_correspondence_distance=self.max_correspondence,
-                             num_threads=self.threads, max_iterations=1)
+        r = small_gicp.align(
+            self.fine,
+            cloud,
+            np.asarray(T, dtype=np.float64),
+            max_correspondence_distance=self.max_correspondence,
+            num_threads=self.threads,
+            max_iterations=1,
+        )
         return Linearization(np.array(r.H), np.array(r.b), float(r.error), int(r.num_inliers))
 
     def points(self) -> np.ndarray:

@@ -50,8 +50,13 @@ class BoxWorld:
 def room_world(seed: int = 0) -> BoxWorld:
     """A 40 x 24 x 6 m hall with a few pillars and crates (well-constrained)."""
     rng = np.random.default_rng(seed)
-    solids = [[[-3, -2, 0], [-2, -1, 6]], [[5, 3, 0], [6, 4, 6]], [[-12, 5, 0], [-10, 8, 2.5]],
-              [[10, -9, 0], [13, -7, 1.5]], [[-15, -9, 0], [-14, -8, 4]]]
+    solids = [
+        [[-3, -2, 0], [-2, -1, 6]],
+        [[5, 3, 0], [6, 4, 6]],
+        [[-12, 5, 0], [-10, 8, 2.5]],
+        [[10, -9, 0], [13, -7, 1.5]],
+        [[-15, -9, 0], [-14, -8, 4]],
+    ]
     for _ in range(6):
         c = rng.uniform([-18, -10, 0], [18, 10, 0])
         s = rng.uniform([0.5, 0.5, 0.5], [2.0, 2.0, 3.0])
@@ -78,14 +83,20 @@ def _rot(axis: int, angle: float) -> np.ndarray:
     return R
 
 
-def loop_motion(radius=(8.0, 4.0), period: float = 25.0, height: float = 1.5,
-                yaw_wiggle: float = 0.4, tilt: float = 0.08) -> Motion:
+def loop_motion(
+    radius=(8.0, 4.0),
+    period: float = 25.0,
+    height: float = 1.5,
+    yaw_wiggle: float = 0.4,
+    tilt: float = 0.08,
+) -> Motion:
     """An elliptic loop with the heading along the path plus wiggles and roll/pitch sway."""
     w = 2 * np.pi / period
 
     def T(t: float) -> np.ndarray:
-        p = np.array([radius[0] * np.cos(w * t), radius[1] * np.sin(w * t),
-                      height + 0.2 * np.sin(2 * w * t)])
+        p = np.array(
+            [radius[0] * np.cos(w * t), radius[1] * np.sin(w * t), height + 0.2 * np.sin(2 * w * t)]
+        )
         yaw = np.arctan2(radius[1] * np.cos(w * t), -radius[0] * np.sin(w * t))
         yaw += yaw_wiggle * np.sin(3.1 * w * t)
         R = _rot(2, yaw) @ _rot(1, tilt * np.sin(4 * w * t)) @ _rot(0, tilt * np.cos(5 * w * t))
@@ -96,16 +107,26 @@ def loop_motion(radius=(8.0, 4.0), period: float = 25.0, height: float = 1.5,
 
 def straight_motion(speed: float = 2.0, height: float = 1.5, yaw_rate: float = 0.0) -> Motion:
     """Constant speed along x (with an optional constant turn rate about z)."""
+
     def T(t: float) -> np.ndarray:
         return make_pose(_rot(2, yaw_rate * t), [speed * t, 0.0, height])
 
     return T
 
 
-def sweep(world: BoxWorld, motion: Motion, stamp: float, *, period: float = 0.1,
-          rings: int = 16, fov=(-15.0, 15.0), az_step_deg: float = 0.5,
-          range_noise: float = 0.01, max_range: float = 80.0,
-          rng: np.random.Generator | None = None) -> Scan:
+def sweep(
+    world: BoxWorld,
+    motion: Motion,
+    stamp: float,
+    *,
+    period: float = 0.1,
+    rings: int = 16,
+    fov=(-15.0, 15.0),
+    az_step_deg: float = 0.5,
+    range_noise: float = 0.01,
+    max_range: float = 80.0,
+    rng: np.random.Generator | None = None,
+) -> Scan:
     """One spinning-LiDAR sweep starting at ``stamp``; points in the sensor frame at their time."""
     rng = rng or np.random.default_rng(0)
     n_az = int(round(360.0 / az_step_deg))
@@ -124,14 +145,28 @@ def sweep(world: BoxWorld, motion: Motion, stamp: float, *, period: float = 0.1,
     r = r + rng.normal(0, range_noise, len(r))
     pts = dirs * np.where(hit, r, 0.0)[:, None]
     ring = np.tile(np.arange(rings), n_az)
-    return Scan(stamp=stamp, points=pts[hit].astype(np.float32), time_offsets=offs[hit],
-                ring=ring[hit].astype(np.uint16))
+    return Scan(
+        stamp=stamp,
+        points=pts[hit].astype(np.float32),
+        time_offsets=offs[hit],
+        ring=ring[hit].astype(np.uint16),
+    )
 
 
-def imu_samples(motion: Motion, t0: float, t1: float, *, rate: float = 200.0,
-                T_imu_lidar: np.ndarray | None = None, gyro_noise: float = 1e-3,
-                accel_noise: float = 1e-2, gyro_bias=(0.0, 0.0, 0.0), accel_bias=(0.0, 0.0, 0.0),
-                gravity: float = 9.81, rng: np.random.Generator | None = None) -> ImuBatch:
+def imu_samples(
+    motion: Motion,
+    t0: float,
+    t1: float,
+    *,
+    rate: float = 200.0,
+    T_imu_lidar: np.ndarray | None = None,
+    gyro_noise: float = 1e-3,
+    accel_noise: float = 1e-2,
+    gyro_bias=(0.0, 0.0, 0.0),
+    accel_bias=(0.0, 0.0, 0.0),
+    gravity: float = 9.81,
+    rng: np.random.Generator | None = None,
+) -> ImuBatch:
     """IMU samples in [t0, t1] from the analytic motion (noise densities per sqrt(Hz))."""
     rng = rng or np.random.default_rng(1)
     T_il = np.eye(4) if T_imu_lidar is None else T_imu_lidar
@@ -151,15 +186,27 @@ def imu_samples(motion: Motion, t0: float, t1: float, *, rate: float = 200.0,
     return ImuBatch(stamps, gyro, acc)
 
 
-def sequence(world: BoxWorld, motion: Motion, n_scans: int, *, period: float = 0.1,
-             imu: bool = True, t0: float = 0.0, seed: int = 0, **imu_kw):
+def sequence(
+    world: BoxWorld,
+    motion: Motion,
+    n_scans: int,
+    *,
+    period: float = 0.1,
+    imu: bool = True,
+    t0: float = 0.0,
+    seed: int = 0,
+    **imu_kw,
+):
     """Time-ordered messages (Scan, ImuBatch chunks between scans) and the ground truth
     trajectory of T_world_lidar at the scan stamps."""
     rng = np.random.default_rng(seed)
     msgs: list = []
     stamps = t0 + period * np.arange(n_scans)
-    full = imu_samples(motion, t0 - 0.5, stamps[-1] + period + 0.05, rng=rng, **imu_kw) \
-        if imu else None
+    full = (
+        imu_samples(motion, t0 - 0.5, stamps[-1] + period + 0.05, rng=rng, **imu_kw)
+        if imu
+        else None
+    )
     for t in stamps:
         msgs.append(sweep(world, motion, float(t), period=period, rng=rng))
         if full is not None:
@@ -170,8 +217,14 @@ def sequence(world: BoxWorld, motion: Motion, n_scans: int, *, period: float = 0
     return msgs, gt
 
 
-def simulated_run(scenario: str = "urban-canyon", *, agent: int = 0, duration: float = 5.0,
-                  seed: int = 0, lidar: str | None = None):
+def simulated_run(
+    scenario: str = "urban-canyon",
+    *,
+    agent: int = 0,
+    duration: float = 5.0,
+    seed: int = 0,
+    lidar: str | None = None,
+):
     """A short in-memory run of one agent of the mission simulator (:mod:`mapweave.sim`):
     time-ordered Scan/ImuBatch messages (as a bag reader yields them, no camera), the ground
     truth ``T_world_lidar`` at the sweep stamps, and ``T_imu_lidar`` (IMU = base_link)."""
@@ -183,21 +236,29 @@ def simulated_run(scenario: str = "urban-canyon", *, agent: int = 0, duration: f
     from mapweave.sim.scenarios import build_scene
     from mapweave.sim.trajectory import SplineTrajectory
 
-    spec = MissionSpec(scenario=scenario, agents=agent + 1, seed=seed, duration=duration,
-                       lidar=lidar)
+    spec = MissionSpec(
+        scenario=scenario, agents=agent + 1, seed=seed, duration=duration, lidar=lidar
+    )
     scene = build_scene(scenario, seed)
     plan = agent_plans(scene, spec.agents)[agent]
     traj = SplineTrajectory.from_route(plan.waypoints, plan.speed, duration, tilt=plan.tilt)
-    rec = AgentRecorder(scene.world, traj, sensors_for(scene, spec), seed=seed, index=agent,
-                        t0=0.0)
+    rec = AgentRecorder(scene.world, traj, sensors_for(scene, spec), seed=seed, index=agent, t0=0.0)
     per = 1.0 / rec.s.lidar.rate
     imu = simulate_imu(traj, rec.s.imu, duration, rec.rng(0))
     msgs, stamps = [], []
     for k in range(rec.n):
         tk = k * per
         sw = simulate_sweep(scene.world, rec.s.lidar, rec.lidar_poses, tk, k, rec.rng(1, k))
-        msgs.append(Scan(stamp=tk, points=sw["points"], intensity=sw["intensity"],
-                         time_offsets=sw["time_offsets"], ring=sw["ring"], index=k))
+        msgs.append(
+            Scan(
+                stamp=tk,
+                points=sw["points"],
+                intensity=sw["intensity"],
+                time_offsets=sw["time_offsets"],
+                ring=sw["ring"],
+                index=k,
+            )
+        )
         m = (imu["stamps"] >= tk - 1e-9) & (imu["stamps"] < tk + per - 1e-9)
         msgs.append(ImuBatch(imu["stamps"][m], imu["gyro"][m], imu["accel"][m]))
         stamps.append(tk)

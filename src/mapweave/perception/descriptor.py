@@ -35,10 +35,21 @@ import numpy as np
 
 from mapweave.errors import InputError
 
-OCR_FOLD = str.maketrans({
-    "0": "o", "q": "o", "1": "l", "i": "l", "|": "l", "!": "l", "j": "l",
-    "5": "s", "8": "b", "2": "z", "6": "g",
-})
+OCR_FOLD = str.maketrans(
+    {
+        "0": "o",
+        "q": "o",
+        "1": "l",
+        "i": "l",
+        "|": "l",
+        "!": "l",
+        "j": "l",
+        "5": "s",
+        "8": "b",
+        "2": "z",
+        "6": "g",
+    }
+)
 
 
 def normalize_text(text: str) -> str:
@@ -57,8 +68,9 @@ def cosine_similarity(a: np.ndarray, b: np.ndarray) -> float:
     a = np.asarray(a, dtype=np.float64).ravel()
     b = np.asarray(b, dtype=np.float64).ravel()
     if a.shape != b.shape:
-        raise InputError(f"descriptor sizes differ: {a.shape[0]} vs {b.shape[0]}",
-                         field="descriptor")
+        raise InputError(
+            f"descriptor sizes differ: {a.shape[0]} vs {b.shape[0]}", field="descriptor"
+        )
     na, nb = np.linalg.norm(a), np.linalg.norm(b)
     return 0.0 if na == 0 or nb == 0 else float(a @ b / (na * nb))
 
@@ -66,11 +78,20 @@ def cosine_similarity(a: np.ndarray, b: np.ndarray) -> float:
 class DescriptorEncoder:
     """Builds descriptors of ``text_dim + class_dim`` float32 values (see the module doc)."""
 
-    def __init__(self, *, text_dim: int = 256, class_dim: int = 64, n_min: int = 1,
-                 n_max: int = 3, class_weight: float = 0.2):
+    def __init__(
+        self,
+        *,
+        text_dim: int = 256,
+        class_dim: int = 64,
+        n_min: int = 1,
+        n_max: int = 3,
+        class_weight: float = 0.2,
+    ):
         if text_dim < 1 or class_dim < 1 or not 1 <= n_min <= n_max or not 0 < class_weight < 1:
-            raise InputError("text_dim, class_dim >= 1, 1 <= n_min <= n_max, "
-                             "0 < class_weight < 1 expected", field="descriptor")
+            raise InputError(
+                "text_dim, class_dim >= 1, 1 <= n_min <= n_max, 0 < class_weight < 1 expected",
+                field="descriptor",
+            )
         self.text_dim, self.class_dim = int(text_dim), int(class_dim)
         self.n_min, self.n_max = int(n_min), int(n_max)
         self.class_weight = float(class_weight)
@@ -86,9 +107,15 @@ class DescriptorEncoder:
 
     def params(self) -> dict:
         """What a stored descriptor depends on (written next to descriptors on disk)."""
-        return {"text_dim": self.text_dim, "class_dim": self.class_dim, "n_min": self.n_min,
-                "n_max": self.n_max, "class_weight": self.class_weight, "hash": "crc32-signed",
-                "fold": "ocr-v1"}
+        return {
+            "text_dim": self.text_dim,
+            "class_dim": self.class_dim,
+            "n_min": self.n_min,
+            "n_max": self.n_max,
+            "class_weight": self.class_weight,
+            "hash": "crc32-signed",
+            "fold": "ocr-v1",
+        }
 
     def encode(self, class_name: str, text: str = "") -> np.ndarray:
         """The unit-norm descriptor of an object of ``class_name`` carrying ``text``."""
@@ -111,7 +138,7 @@ class DescriptorEncoder:
         for n in range(self.n_min, self.n_max + 1):
             src = s if n == 1 else padded
             for i in range(len(src) - n + 1):
-                h = _hash(src[i:i + n], "t")
+                h = _hash(src[i : i + n], "t")
                 v[h % self.text_dim] += n * (1.0 if (h >> 16) & 1 else -1.0)
         nrm = np.linalg.norm(v)
         return v / nrm if nrm > 0 else v

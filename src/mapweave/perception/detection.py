@@ -46,8 +46,12 @@ class Detection:
     polygon: np.ndarray | None = None
 
     def to_dict(self) -> dict:
-        d = {"class": self.class_name, "class_id": self.class_id,
-             "score": round(float(self.score), 4), "box": [round(float(v), 1) for v in self.box]}
+        d = {
+            "class": self.class_name,
+            "class_id": self.class_id,
+            "score": round(float(self.score), 4),
+            "box": [round(float(v), 1) for v in self.box],
+        }
         if self.polygon is not None:
             d["polygon"] = np.round(self.polygon, 1).tolist()
         return d
@@ -88,12 +92,14 @@ def _names_from_yaml(raw: str, path: Path) -> list[str]:
         try:
             return [str(data[k]) for k in sorted(data, key=int)]
         except (TypeError, ValueError):
-            raise InputError("names mapping keys must be class indices", path=path,
-                             field="names") from None
+            raise InputError(
+                "names mapping keys must be class indices", path=path, field="names"
+            ) from None
     if isinstance(data, list):
         return [str(n) for n in data]
-    raise InputError("expected a list of names or a 'names:' list/mapping", path=path,
-                     field="names")
+    raise InputError(
+        "expected a list of names or a 'names:' list/mapping", path=path, field="names"
+    )
 
 
 def letterbox(image: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, float, float, float]:
@@ -111,22 +117,25 @@ def letterbox(image: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, flo
     pad_x, pad_y = (tw - nw) / 2.0, (th - nh) / 2.0
     top, left = int(round(pad_y - 0.1)), int(round(pad_x - 0.1))
     out = np.full((th, tw, 3), 114, dtype=np.uint8)
-    out[top:top + nh, left:left + nw] = resized
+    out[top : top + nh, left : left + nw] = resized
     return out, scale, float(left), float(top)
 
 
-def decode_yolo(output: np.ndarray, num_classes: int, layout: str = "auto"
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def decode_yolo(
+    output: np.ndarray, num_classes: int, layout: str = "auto"
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(boxes (M, 4) xyxy in model pixels, scores (M,), class ids (M,)) of every candidate."""
     out = np.asarray(output, dtype=np.float32)
     if out.ndim == 3:
         if out.shape[0] != 1:
-            raise InputError(f"expected batch size 1, got output shape {out.shape}",
-                             field="model output")
+            raise InputError(
+                f"expected batch size 1, got output shape {out.shape}", field="model output"
+            )
         out = out[0]
     if out.ndim != 2:
-        raise InputError(f"expected a (1, C, N) or (1, N, C) output, got {output.shape}",
-                         field="model output")
+        raise InputError(
+            f"expected a (1, C, N) or (1, N, C) output, got {output.shape}", field="model output"
+        )
     rows, objectness = _rows_and_layout(out, num_classes, layout)
     cls_scores = rows[:, 5:] if objectness else rows[:, 4:]
     class_ids = np.argmax(cls_scores, axis=1)
@@ -143,14 +152,16 @@ def _rows_and_layout(out: np.ndarray, nc: int, layout: str) -> tuple[np.ndarray,
     if layout == "v8":
         rows = out.T if out.shape[0] == 4 + nc else out
         if rows.shape[1] != 4 + nc:
-            raise InputError(f"YOLOv8 layout needs 4 + {nc} channels, got {out.shape}",
-                             field="model output")
+            raise InputError(
+                f"YOLOv8 layout needs 4 + {nc} channels, got {out.shape}", field="model output"
+            )
         return rows, False
     if layout == "v5":
         rows = out if out.shape[1] == 5 + nc else out.T
         if rows.shape[1] != 5 + nc:
-            raise InputError(f"YOLOv5 layout needs 5 + {nc} columns, got {out.shape}",
-                             field="model output")
+            raise InputError(
+                f"YOLOv5 layout needs 5 + {nc} columns, got {out.shape}", field="model output"
+            )
         return rows, True
     if layout != "auto":
         raise InputError(f"unknown layout {layout!r}; expected auto, v5 or v8", field="layout")
@@ -160,9 +171,12 @@ def _rows_and_layout(out: np.ndarray, nc: int, layout: str) -> tuple[np.ndarray,
     rows = out.T if axis == 0 else out
     if out.shape[axis] in (4 + nc, 5 + nc):
         return rows, out.shape[axis] == 5 + nc
-    raise InputError(f"output shape {out.shape} fits neither YOLOv8 (4 + {nc}) nor YOLOv5 "
-                     f"(5 + {nc}) for {nc} classes; check the class names file (or set the "
-                     "layout explicitly)", field="model output")
+    raise InputError(
+        f"output shape {out.shape} fits neither YOLOv8 (4 + {nc}) nor YOLOv5 "
+        f"(5 + {nc}) for {nc} classes; check the class names file (or set the "
+        "layout explicitly)",
+        field="model output",
+    )
 
 
 def nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndarray:
@@ -185,9 +199,12 @@ def nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndarr
 
 def nms_per_class(boxes, scores, class_ids, iou_threshold: float) -> np.ndarray:
     """Class-wise NMS: boxes of different classes never suppress each other."""
-    keep = [np.flatnonzero(class_ids == c)[nms(boxes[class_ids == c], scores[class_ids == c],
-                                                iou_threshold)]
-            for c in np.unique(class_ids)]
+    keep = [
+        np.flatnonzero(class_ids == c)[
+            nms(boxes[class_ids == c], scores[class_ids == c], iou_threshold)
+        ]
+        for c in np.unique(class_ids)
+    ]
     if not keep:
         return np.zeros(0, dtype=np.int64)
     idx = np.concatenate(keep)
@@ -197,9 +214,17 @@ def nms_per_class(boxes, scores, class_ids, iou_threshold: float) -> np.ndarray:
 class OnnxYoloDetector(Detector):
     """A YOLO-style ONNX model (see the module doc); ``class_names`` index the model's classes."""
 
-    def __init__(self, model_path: str | Path, class_names: list[str], *, min_score: float = 0.5,
-                 nms_iou: float = 0.45, layout: str = "auto", input_size: int = 640,
-                 threads: int = 2):
+    def __init__(
+        self,
+        model_path: str | Path,
+        class_names: list[str],
+        *,
+        min_score: float = 0.5,
+        nms_iou: float = 0.45,
+        layout: str = "auto",
+        input_size: int = 640,
+        threads: int = 2,
+    ):
         import onnxruntime as ort
 
         self.model_path = Path(model_path)
@@ -213,11 +238,13 @@ class OnnxYoloDetector(Detector):
         opts.intra_op_num_threads, opts.inter_op_num_threads = int(threads), 1
         opts.log_severity_level = 3
         try:
-            self._session = ort.InferenceSession(str(self.model_path), sess_options=opts,
-                                                 providers=["CPUExecutionProvider"])
+            self._session = ort.InferenceSession(
+                str(self.model_path), sess_options=opts, providers=["CPUExecutionProvider"]
+            )
         except Exception as e:  # onnxruntime raises its own exception types
-            raise InputError(f"onnxruntime cannot load the model ({e})",
-                             path=self.model_path) from None
+            raise InputError(
+                f"onnxruntime cannot load the model ({e})", path=self.model_path
+            ) from None
         inp = self._session.get_inputs()[0]
         self._input_name = inp.name
         self.input_hw = self._input_hw(inp.shape, int(input_size))
@@ -234,9 +261,15 @@ class OnnxYoloDetector(Detector):
         """From a :class:`mapweave.config.DetectorConfig` with ``model`` and ``classes`` set."""
         if not cfg.model or not cfg.classes:
             raise MapweaveError("an ONNX detector needs both a model and a class names file")
-        return cls(cfg.model, load_class_names(cfg.classes), min_score=cfg.min_score,
-                   nms_iou=cfg.nms_iou, layout=cfg.layout, input_size=cfg.input_size,
-                   threads=cfg.threads)
+        return cls(
+            cfg.model,
+            load_class_names(cfg.classes),
+            min_score=cfg.min_score,
+            nms_iou=cfg.nms_iou,
+            layout=cfg.layout,
+            input_size=cfg.input_size,
+            threads=cfg.threads,
+        )
 
     def detect(self, image: np.ndarray) -> list[Detection]:
         img = check_image(image)
@@ -252,8 +285,10 @@ class OnnxYoloDetector(Detector):
         h, w = img.shape[:2]
         boxes = (boxes[keep] - [pad_x, pad_y, pad_x, pad_y]) / scale
         boxes = np.clip(boxes, 0, [w, h, w, h])
-        return [Detection(self.class_names[c], float(s), tuple(float(v) for v in b), int(c))
-                for b, s, c in zip(boxes, scores[keep], class_ids[keep], strict=True)]
+        return [
+            Detection(self.class_names[c], float(s), tuple(float(v) for v in b), int(c))
+            for b, s, c in zip(boxes, scores[keep], class_ids[keep], strict=True)
+        ]
 
 
 def _builtin_detector(name: str, **kwargs) -> Detector:
@@ -263,12 +298,15 @@ def _builtin_detector(name: str, **kwargs) -> Detector:
         raise MapweaveError(
             f"the built-in detector {name!r} is not shipped in this build of mapweave (expected "
             f"{model.name} and {names.name} in {MODELS_DIR}); pass your own model with "
-            "--detector MODEL.onnx --classes NAMES.txt")
+            "--detector MODEL.onnx --classes NAMES.txt"
+        )
     return OnnxYoloDetector(model, load_class_names(names), **kwargs)
 
 
-DETECTORS: dict[str, Callable[..., Detector]] = {"onnx": OnnxYoloDetector,
-                                                 "builtin": _builtin_detector}
+DETECTORS: dict[str, Callable[..., Detector]] = {
+    "onnx": OnnxYoloDetector,
+    "builtin": _builtin_detector,
+}
 
 
 def make_detector(spec: str, classes: str | Path | None = None, **kwargs) -> Detector:

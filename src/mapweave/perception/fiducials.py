@@ -33,8 +33,10 @@ def get_dictionary(name: str):
     known = {k.upper(): k for k in dir(cv2.aruco) if k.startswith("DICT_")}
     attr = known.get(key.upper())
     if attr is None:
-        raise MapweaveError(f"unknown marker dictionary {name!r}; expected one of "
-                            f"{', '.join(sorted(known.values()))}")
+        raise MapweaveError(
+            f"unknown marker dictionary {name!r}; expected one of "
+            f"{', '.join(sorted(known.values()))}"
+        )
     return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, attr)), attr
 
 
@@ -65,8 +67,12 @@ class FiducialDetector(Detector):
         out = []
         for c, i in zip(corners, ids.ravel(), strict=True):
             poly = np.asarray(c, dtype=np.float32).reshape(4, 2)
-            box = (float(poly[:, 0].min()), float(poly[:, 1].min()),
-                   float(poly[:, 0].max()), float(poly[:, 1].max()))
+            box = (
+                float(poly[:, 0].min()),
+                float(poly[:, 1].min()),
+                float(poly[:, 0].max()),
+                float(poly[:, 1].max()),
+            )
             out.append(Detection(f"{self.family}:{int(i)}", 1.0, box, int(i), poly))
         log.debug("%d %s markers", len(out), self.family)
         return out

@@ -81,21 +81,30 @@ def _check_inputs(points: np.ndarray, uv: np.ndarray, valid: np.ndarray):
     if points.ndim != 2 or points.shape[1] != 3:
         raise InputError(f"expected (N, 3) points, got {points.shape}", field="points_lidar")
     if uv.shape != (len(points), 2) or len(valid) != len(points):
-        raise InputError(f"uv {uv.shape} and valid ({len(valid)},) must match "
-                         f"{len(points)} points", field="uv")
+        raise InputError(
+            f"uv {uv.shape} and valid ({len(valid)},) must match {len(points)} points", field="uv"
+        )
     return points, uv, valid
 
 
-def locate_box(points: np.ndarray, uv: np.ndarray, valid: np.ndarray, box, *,
-               depth_gap: float = 0.6, min_points: int = 3, box_shrink: float = 0.1
-               ) -> tuple[np.ndarray, int] | None:
+def locate_box(
+    points: np.ndarray,
+    uv: np.ndarray,
+    valid: np.ndarray,
+    box,
+    *,
+    depth_gap: float = 0.6,
+    min_points: int = 3,
+    box_shrink: float = 0.1,
+) -> tuple[np.ndarray, int] | None:
     """(position in the points' frame, cluster size) for an image box, or None (see module doc)."""
     points, uv, valid = _check_inputs(points, uv, valid)
     idx = points_in_box(uv, valid, box, box_shrink)
     if len(idx) == 0:
         return None
-    members = nearest_depth_cluster(np.linalg.norm(points[idx], axis=1), gap=depth_gap,
-                                    min_points=min_points)
+    members = nearest_depth_cluster(
+        np.linalg.norm(points[idx], axis=1), gap=depth_gap, min_points=min_points
+    )
     if members is None:
         return None
     return np.median(points[idx[members]], axis=0), len(members)
@@ -104,20 +113,41 @@ def locate_box(points: np.ndarray, uv: np.ndarray, valid: np.ndarray, box, *,
 class LandmarkBuilder:
     """Turns one image's text records and detections into :class:`Landmark` objects."""
 
-    def __init__(self, encoder: DescriptorEncoder | None = None, *, depth_gap: float = 0.6,
-                 min_points: int = 3, box_shrink: float = 0.1):
+    def __init__(
+        self,
+        encoder: DescriptorEncoder | None = None,
+        *,
+        depth_gap: float = 0.6,
+        min_points: int = 3,
+        box_shrink: float = 0.1,
+    ):
         self.encoder = encoder or DescriptorEncoder()
         self.depth_gap, self.min_points, self.box_shrink = depth_gap, min_points, box_shrink
 
     @classmethod
     def from_config(cls, cfg) -> LandmarkBuilder:
         """From a :class:`mapweave.config.LandmarksConfig`."""
-        return cls(DescriptorEncoder.from_config(cfg), depth_gap=cfg.depth_gap,
-                   min_points=cfg.min_points, box_shrink=cfg.box_shrink)
+        return cls(
+            DescriptorEncoder.from_config(cfg),
+            depth_gap=cfg.depth_gap,
+            min_points=cfg.min_points,
+            box_shrink=cfg.box_shrink,
+        )
 
-    def build(self, points_lidar: np.ndarray, uv: np.ndarray, valid: np.ndarray, *,
-              texts=(), detections=(), fiducials=(), stamp: float = 0.0, keyframe: int = -1,
-              T_world_lidar: np.ndarray | None = None, frame_id: str = "map") -> list[Landmark]:
+    def build(
+        self,
+        points_lidar: np.ndarray,
+        uv: np.ndarray,
+        valid: np.ndarray,
+        *,
+        texts=(),
+        detections=(),
+        fiducials=(),
+        stamp: float = 0.0,
+        keyframe: int = -1,
+        T_world_lidar: np.ndarray | None = None,
+        frame_id: str = "map",
+    ) -> list[Landmark]:
         """Landmarks for the items that have LiDAR support; in the world frame when a pose is
         given (``frame_id`` names it), else in the LiDAR frame (``frame_id`` "lidar")."""
         points, uv, valid = _check_inputs(points_lidar, uv, valid)
@@ -126,8 +156,15 @@ class LandmarkBuilder:
         items += [("fiducial", d.class_name, "", d.score, d.box) for d in fiducials]
         out = []
         for kind, cls_name, text, conf, box in items:
-            found = locate_box(points, uv, valid, box, depth_gap=self.depth_gap,
-                               min_points=self.min_points, box_shrink=self.box_shrink)
+            found = locate_box(
+                points,
+                uv,
+                valid,
+                box,
+                depth_gap=self.depth_gap,
+                min_points=self.min_points,
+                box_shrink=self.box_shrink,
+            )
             if found is None:
                 log.debug("no LiDAR support for %s %r", kind, text or cls_name)
                 continue
@@ -135,12 +172,20 @@ class LandmarkBuilder:
             if T_world_lidar is not None:
                 T = np.asarray(T_world_lidar, dtype=np.float64)
                 p = T[:3, :3] @ p + T[:3, 3]
-            out.append(Landmark(
-                kind=kind, label=text or cls_name, position=p.astype(np.float64),
-                descriptor=self.encoder.encode(cls_name, text), confidence=float(conf),
-                stamp=float(stamp), keyframe=int(keyframe),
-                frame_id=frame_id if T_world_lidar is not None else "lidar", text=text,
-                box=tuple(float(v) for v in box)))
+            out.append(
+                Landmark(
+                    kind=kind,
+                    label=text or cls_name,
+                    position=p.astype(np.float64),
+                    descriptor=self.encoder.encode(cls_name, text),
+                    confidence=float(conf),
+                    stamp=float(stamp),
+                    keyframe=int(keyframe),
+                    frame_id=frame_id if T_world_lidar is not None else "lidar",
+                    text=text,
+                    box=tuple(float(v) for v in box),
+                )
+            )
         return out
 
 
@@ -205,27 +250,48 @@ class LandmarkMerger:
 
 
 def _copy(lm: Landmark) -> Landmark:
-    return Landmark(kind=lm.kind, label=lm.label, position=np.array(lm.position, np.float64),
-                    descriptor=np.array(lm.descriptor, np.float32), confidence=lm.confidence,
-                    stamp=lm.stamp, keyframe=lm.keyframe, frame_id=lm.frame_id,
-                    observations=lm.observations, text=lm.text, box=lm.box)
+    return Landmark(
+        kind=lm.kind,
+        label=lm.label,
+        position=np.array(lm.position, np.float64),
+        descriptor=np.array(lm.descriptor, np.float32),
+        confidence=lm.confidence,
+        stamp=lm.stamp,
+        keyframe=lm.keyframe,
+        frame_id=lm.frame_id,
+        observations=lm.observations,
+        text=lm.text,
+        box=lm.box,
+    )
 
 
 def landmark_to_dict(lm: Landmark, i: int) -> dict:
-    return {"id": i, "kind": lm.kind, "label": lm.label, "text": lm.text,
-            "position": [float(v) for v in lm.position], "frame_id": lm.frame_id,
-            "descriptor": [round(float(v), 7) for v in lm.descriptor],
-            "confidence": float(lm.confidence), "observations": int(lm.observations),
-            "stamp": float(lm.stamp), "keyframe": int(lm.keyframe),
-            "box": None if lm.box is None else [float(v) for v in lm.box]}
+    return {
+        "id": i,
+        "kind": lm.kind,
+        "label": lm.label,
+        "text": lm.text,
+        "position": [float(v) for v in lm.position],
+        "frame_id": lm.frame_id,
+        "descriptor": [round(float(v), 7) for v in lm.descriptor],
+        "confidence": float(lm.confidence),
+        "observations": int(lm.observations),
+        "stamp": float(lm.stamp),
+        "keyframe": int(lm.keyframe),
+        "box": None if lm.box is None else [float(v) for v in lm.box],
+    }
 
 
 def save_landmarks(path: str | Path, landmarks, *, descriptor_params: dict | None = None) -> None:
     """Write ``landmarks.json`` atomically (see the module doc for the format)."""
     from mapweave.io.atomic import atomic_write_text
 
-    doc = {"format": FORMAT, "format_version": FORMAT_VERSION, "descriptor": descriptor_params,
-           "landmarks": [landmark_to_dict(lm, i) for i, lm in enumerate(landmarks)]}
+    doc = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "descriptor": descriptor_params,
+        "landmarks": [landmark_to_dict(lm, i) for i, lm in enumerate(landmarks)],
+    }
     atomic_write_text(path, json.dumps(doc, indent=1) + "\n")
 
 
@@ -250,12 +316,16 @@ def load_landmarks(path: str | Path) -> LandmarkFile:
 def parse_landmarks(doc, path: Path) -> LandmarkFile:
     """Validate a decoded landmarks document (see the module doc)."""
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
-        raise InputError(f"not a mapweave landmarks file (expected format {FORMAT!r})",
-                         path=path, field="format")
+        raise InputError(
+            f"not a mapweave landmarks file (expected format {FORMAT!r})", path=path, field="format"
+        )
     if doc.get("format_version") != FORMAT_VERSION:
-        raise InputError(f"unsupported format_version {doc.get('format_version')!r}; this "
-                         f"mapweave reads version {FORMAT_VERSION}", path=path,
-                         field="format_version")
+        raise InputError(
+            f"unsupported format_version {doc.get('format_version')!r}; this "
+            f"mapweave reads version {FORMAT_VERSION}",
+            path=path,
+            field="format_version",
+        )
     params, items = doc.get("descriptor"), doc.get("landmarks")
     if params is not None and not isinstance(params, dict):
         raise InputError("expected an object or null", path=path, field="descriptor")
@@ -264,8 +334,11 @@ def parse_landmarks(doc, path: Path) -> LandmarkFile:
     out = [_parse_one(item, path, f"landmarks[{i}]") for i, item in enumerate(items)]
     dims = {len(lm.descriptor) for lm in out}
     if len(dims) > 1:
-        raise InputError(f"descriptors of different lengths {sorted(dims)}", path=path,
-                         field="landmarks[].descriptor")
+        raise InputError(
+            f"descriptors of different lengths {sorted(dims)}",
+            path=path,
+            field="landmarks[].descriptor",
+        )
     return LandmarkFile(out, params)
 
 
@@ -274,8 +347,11 @@ def _field(item: dict, key: str, kinds, path: Path, where: str):
         raise InputError("missing", path=path, field=f"{where}.{key}")
     v = item[key]
     if not isinstance(v, kinds) or isinstance(v, bool):  # JSON true/false is never a number
-        raise InputError(f"expected {getattr(kinds, '__name__', kinds)}, got {v!r:.40}",
-                         path=path, field=f"{where}.{key}")
+        raise InputError(
+            f"expected {getattr(kinds, '__name__', kinds)}, got {v!r:.40}",
+            path=path,
+            field=f"{where}.{key}",
+        )
     return v
 
 
@@ -294,12 +370,12 @@ def _parse_one(item, path: Path, where: str) -> Landmark:
         raise InputError("expected an object", path=path, field=where)
     kind = _field(item, "kind", str, path, where)
     if kind not in KINDS:
-        raise InputError(f"expected one of {KINDS}, got {kind!r}", path=path,
-                         field=f"{where}.kind")
+        raise InputError(f"expected one of {KINDS}, got {kind!r}", path=path, field=f"{where}.kind")
     conf = float(_field(item, "confidence", int | float, path, where))
     if not 0.0 <= conf <= 1.0:
-        raise InputError(f"expected a value in [0, 1], got {conf}", path=path,
-                         field=f"{where}.confidence")
+        raise InputError(
+            f"expected a value in [0, 1], got {conf}", path=path, field=f"{where}.confidence"
+        )
     obs = _field(item, "observations", int, path, where)
     if obs < 1:
         raise InputError(f"expected >= 1, got {obs}", path=path, field=f"{where}.observations")
@@ -307,10 +383,15 @@ def _parse_one(item, path: Path, where: str) -> Landmark:
     if box is not None:
         box = tuple(_vector(item, "box", 4, path, where))
     return Landmark(
-        kind=kind, label=_field(item, "label", str, path, where),
+        kind=kind,
+        label=_field(item, "label", str, path, where),
         position=_vector(item, "position", 3, path, where),
         descriptor=_vector(item, "descriptor", None, path, where).astype(np.float32),
-        confidence=conf, stamp=float(_field(item, "stamp", int | float, path, where)),
+        confidence=conf,
+        stamp=float(_field(item, "stamp", int | float, path, where)),
         keyframe=_field(item, "keyframe", int, path, where),
-        frame_id=str(item.get("frame_id", "map")), observations=obs,
-        text=str(item.get("text", "")), box=box)
+        frame_id=str(item.get("frame_id", "map")),
+        observations=obs,
+        text=str(item.get("text", "")),
+        box=box,
+    )

@@ -53,10 +53,14 @@ class TextRecord:
     box: tuple[float, float, float, float]
 
     def to_dict(self) -> dict:
-        return {"text": self.text, "confidence": round(float(self.confidence), 4),
-                "stamp": self.stamp, "t_rel": self.t_rel,
-                "polygon": np.round(self.polygon, 1).tolist(),
-                "box": [round(float(v), 1) for v in self.box]}
+        return {
+            "text": self.text,
+            "confidence": round(float(self.confidence), 4),
+            "stamp": self.stamp,
+            "t_rel": self.t_rel,
+            "polygon": np.round(self.polygon, 1).tolist(),
+            "box": [round(float(v), 1) for v in self.box],
+        }
 
 
 def polygon_box(polygon: np.ndarray) -> tuple[float, float, float, float]:
@@ -75,8 +79,9 @@ class TextRecognizer(ABC):
         self.min_confidence = float(min_confidence)
         self.recording_start: float | None = None
 
-    def read(self, image: np.ndarray, *, stamp: float = 0.0,
-             start: float | None = None) -> list[TextRecord]:
+    def read(
+        self, image: np.ndarray, *, stamp: float = 0.0, start: float | None = None
+    ) -> list[TextRecord]:
         """Text lines read in ``image`` (RGB or grey) above the confidence threshold."""
         img = check_image(image)
         if start is None:
@@ -89,8 +94,11 @@ class TextRecognizer(ABC):
             if not text or conf < self.min_confidence:
                 continue
             poly = np.asarray(poly, dtype=np.float32).reshape(4, 2)
-            out.append(TextRecord(text, float(conf), float(stamp), float(stamp - start), poly,
-                                  polygon_box(poly)))
+            out.append(
+                TextRecord(
+                    text, float(conf), float(stamp), float(stamp - start), poly, polygon_box(poly)
+                )
+            )
         log.debug("%s read %d lines", self.name, len(out))
         return out
 
@@ -109,26 +117,41 @@ class RapidOcrRecognizer(TextRecognizer):
 
     name = "rapidocr"
 
-    def __init__(self, *, min_confidence: float = 0.6, box_threshold: float = 0.5,
-                 threads: int = 2, use_angle_cls: bool = True, det_min_side: int = 736):
+    def __init__(
+        self,
+        *,
+        min_confidence: float = 0.6,
+        box_threshold: float = 0.5,
+        threads: int = 2,
+        use_angle_cls: bool = True,
+        det_min_side: int = 736,
+    ):
         super().__init__(min_confidence=min_confidence)
         try:
             import rapidocr
         except ImportError as e:
-            raise MapweaveError("the rapidocr engine needs the rapidocr package "
-                                "(pip install rapidocr)") from e
+            raise MapweaveError(
+                "the rapidocr engine needs the rapidocr package (pip install rapidocr)"
+            ) from e
         model_dir = Path(rapidocr.__file__).parent / "models"
-        params = {"Global.log_level": "error", "Global.text_score": 0.0,
-                  "Global.use_cls": bool(use_angle_cls), "Global.model_root_dir": str(model_dir),
-                  "Det.box_thresh": float(box_threshold),
-                  "Det.limit_type": "min", "Det.limit_side_len": int(det_min_side),
-                  "EngineConfig.onnxruntime.intra_op_num_threads": int(threads),
-                  "EngineConfig.onnxruntime.inter_op_num_threads": 1}
+        params = {
+            "Global.log_level": "error",
+            "Global.text_score": 0.0,
+            "Global.use_cls": bool(use_angle_cls),
+            "Global.model_root_dir": str(model_dir),
+            "Det.box_thresh": float(box_threshold),
+            "Det.limit_type": "min",
+            "Det.limit_side_len": int(det_min_side),
+            "EngineConfig.onnxruntime.intra_op_num_threads": int(threads),
+            "EngineConfig.onnxruntime.inter_op_num_threads": 1,
+        }
         for stage, fname in RAPIDOCR_MODELS.items():
             path = model_dir / fname
             if not path.is_file():
-                raise MapweaveError(f"{path}: rapidocr's bundled {stage} model is missing; this "
-                                    "rapidocr build does not ship it (mapweave never downloads)")
+                raise MapweaveError(
+                    f"{path}: rapidocr's bundled {stage} model is missing; this "
+                    "rapidocr build does not ship it (mapweave never downloads)"
+                )
             params[f"{stage}.model_path"] = str(path)
         self._engine = rapidocr.RapidOCR(params=params)
         # rapidocr loads its models on first use; load them now so the first read is not slower
@@ -143,8 +166,10 @@ class RapidOcrRecognizer(TextRecognizer):
         res = self._engine(bgr)
         if getattr(res, "txts", None) is None or getattr(res, "boxes", None) is None:
             return []
-        return [(t, float(s), np.asarray(b)) for t, s, b in zip(res.txts, res.scores, res.boxes,
-                                                                 strict=True)]
+        return [
+            (t, float(s), np.asarray(b))
+            for t, s, b in zip(res.txts, res.scores, res.boxes, strict=True)
+        ]
 
 
 class TesseractRecognizer(TextRecognizer):
@@ -157,21 +182,25 @@ class TesseractRecognizer(TextRecognizer):
         try:
             import pytesseract
         except ImportError as e:
-            raise MapweaveError("the tesseract engine needs pytesseract and the tesseract "
-                                "binary (pip install pytesseract; apt install tesseract-ocr)"
-                                ) from e
+            raise MapweaveError(
+                "the tesseract engine needs pytesseract and the tesseract "
+                "binary (pip install pytesseract; apt install tesseract-ocr)"
+            ) from e
         try:
             pytesseract.get_tesseract_version()
         except pytesseract.TesseractNotFoundError as e:
-            raise MapweaveError("the tesseract engine needs the tesseract binary on PATH "
-                                "(apt install tesseract-ocr)") from e
+            raise MapweaveError(
+                "the tesseract engine needs the tesseract binary on PATH "
+                "(apt install tesseract-ocr)"
+            ) from e
         self._tess = pytesseract
         self.lang = lang
         self.config = f"--psm {int(psm)}"
 
     def _read_lines(self, image):
-        d = self._tess.image_to_data(image, lang=self.lang, config=self.config,
-                                     output_type=self._tess.Output.DICT)
+        d = self._tess.image_to_data(
+            image, lang=self.lang, config=self.config, output_type=self._tess.Output.DICT
+        )
         lines: dict[tuple, list[int]] = {}
         for i, word in enumerate(d["text"]):
             if word.strip() and float(d["conf"][i]) >= 0:
@@ -203,5 +232,9 @@ def recognizer_from_config(cfg) -> TextRecognizer:
     """From a :class:`mapweave.config.OcrConfig`."""
     if cfg.engine == "tesseract":
         return TesseractRecognizer(min_confidence=cfg.min_confidence, lang=cfg.tesseract_lang)
-    return RapidOcrRecognizer(min_confidence=cfg.min_confidence, box_threshold=cfg.box_threshold,
-                              threads=cfg.threads, det_min_side=cfg.det_min_side)
+    return RapidOcrRecognizer(
+        min_confidence=cfg.min_confidence,
+        box_threshold=cfg.box_threshold,
+        threads=cfg.threads,
+        det_min_side=cfg.det_min_side,
+    )

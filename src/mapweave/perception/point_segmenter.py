@@ -44,8 +44,9 @@ SHIPPED = {"garage": "garage_rangenet.onnx", "urban": "urban_rangenet.onnx"}
 def shipped_model(name: str) -> Path:
     """Path of a model shipped in ``mapweave/models`` (``garage`` or ``urban``)."""
     if name not in SHIPPED:
-        raise InputError(f"unknown shipped model {name!r} (known: {', '.join(SHIPPED)})",
-                         field="model")
+        raise InputError(
+            f"unknown shipped model {name!r} (known: {', '.join(SHIPPED)})", field="model"
+        )
     return Path(str(resources.files("mapweave") / "models" / SHIPPED[name]))
 
 
@@ -53,8 +54,11 @@ def read_metadata(model: Path) -> dict:
     """The ``<model>.json`` beside an ONNX model, checked."""
     path = model.with_suffix(".json")
     if not path.is_file():
-        raise InputError(f"no metadata file {path.name} beside the model (label set, input "
-                         "layout; written by mapweave train-seg)", path=path)
+        raise InputError(
+            f"no metadata file {path.name} beside the model (label set, input "
+            "layout; written by mapweave train-seg)",
+            path=path,
+        )
     try:
         meta = json.loads(path.read_text())
     except (OSError, ValueError) as e:
@@ -75,9 +79,15 @@ class PointSegmenter:
     onnxruntime's intra-op thread count.
     """
 
-    def __init__(self, model: str | Path = "garage", *, labelset: str | Path | LabelSet | None
-                 = None, threads: int = 2, window: tuple[int, int] = (3, 5),
-                 range_sigma: float = 0.3):
+    def __init__(
+        self,
+        model: str | Path = "garage",
+        *,
+        labelset: str | Path | LabelSet | None = None,
+        threads: int = 2,
+        window: tuple[int, int] = (3, 5),
+        range_sigma: float = 0.3,
+    ):
         path = shipped_model(str(model)) if str(model) in SHIPPED else Path(model)
         if not path.is_file():
             raise InputError("model file not found", path=path)
@@ -101,10 +111,13 @@ class PointSegmenter:
         missing = [i for i in self.class_ids if i not in theirs.ids]
         got = [theirs.name_of(i) for i in self.class_ids if i not in missing]
         if missing or got != want:
-            raise InputError(f"label map {theirs.name!r} does not match the model's "
-                             f"{mine.name!r}: output classes {want}, the label map has "
-                             f"{[theirs.name_of(i) for i in theirs.ids]}",
-                             path=self.path.with_suffix(".json"), field="class_ids")
+            raise InputError(
+                f"label map {theirs.name!r} does not match the model's "
+                f"{mine.name!r}: output classes {want}, the label map has "
+                f"{[theirs.name_of(i) for i in theirs.ids]}",
+                path=self.path.with_suffix(".json"),
+                field="class_ids",
+            )
         return theirs
 
     def _open(self, threads: int):
@@ -116,24 +129,31 @@ class PointSegmenter:
         try:
             sess = ort.InferenceSession(str(self.path), opts, providers=["CPUExecutionProvider"])
         except Exception as e:  # onnxruntime raises its own untyped errors on bad files
-            raise InputError(f"not a loadable ONNX model ({type(e).__name__}: "
-                             f"{str(e).splitlines()[0][:200]})", path=self.path) from e
+            raise InputError(
+                f"not a loadable ONNX model ({type(e).__name__}: {str(e).splitlines()[0][:200]})",
+                path=self.path,
+            ) from e
         inp, out = sess.get_inputs()[0], sess.get_outputs()[0]
         shape = [d if isinstance(d, int) else None for d in inp.shape]
         want = [None, 6, self.spec.rows, self.spec.cols]
         if len(shape) != 4 or shape[1:] != want[1:]:
-            raise InputError(f"model input {inp.name} has shape {inp.shape}, the metadata "
-                             f"says (B, 6, {self.spec.rows}, {self.spec.cols})", path=self.path,
-                             field="input")
+            raise InputError(
+                f"model input {inp.name} has shape {inp.shape}, the metadata "
+                f"says (B, 6, {self.spec.rows}, {self.spec.cols})",
+                path=self.path,
+                field="input",
+            )
         ch = out.shape[1] if len(out.shape) == 4 else None
         if isinstance(ch, int) and ch != self.num_classes:
-            raise InputError(f"model outputs {ch} classes, the metadata names "
-                             f"{self.num_classes}", path=self.path, field="class_ids")
+            raise InputError(
+                f"model outputs {ch} classes, the metadata names {self.num_classes}",
+                path=self.path,
+                field="class_ids",
+            )
         self._in, self._out = inp.name, out.name
         return sess
 
-    def probabilities(self, points: np.ndarray, intensity: np.ndarray | None = None
-                      ) -> np.ndarray:
+    def probabilities(self, points: np.ndarray, intensity: np.ndarray | None = None) -> np.ndarray:
         """(N, C) float32 per-point class probabilities (rows sum to one); column ``k`` is
         label-set id ``class_ids[k]``."""
         proj = project(points, intensity, self.spec)
@@ -141,8 +161,11 @@ class PointSegmenter:
             return np.zeros((0, self.num_classes), np.float32)
         probs = self.session.run([self._out], {self._in: proj.image[None]})[0][0]
         if probs.shape[0] != self.num_classes:
-            raise InputError(f"model returned {probs.shape[0]} classes, expected "
-                             f"{self.num_classes}", path=self.path, field="probs")
+            raise InputError(
+                f"model returned {probs.shape[0]} classes, expected {self.num_classes}",
+                path=self.path,
+                field="probs",
+            )
         return backproject(probs, proj, window=self.window, range_sigma=self.range_sigma)
 
     def predict(self, points: np.ndarray, intensity: np.ndarray | None = None) -> np.ndarray:
@@ -180,12 +203,21 @@ class LabelPointSource(PointSegmentationSource):
     shared; a fraction ``error_rate`` of points (independent, seeded by (seed, scan index))
     reports a uniformly drawn other class; unknown ids give uniform rows."""
 
-    def __init__(self, class_ids: list[int], *, error_rate: float = 0.0,
-                 confidence: float = 0.7, seed: int = 0):
+    def __init__(
+        self,
+        class_ids: list[int],
+        *,
+        error_rate: float = 0.0,
+        confidence: float = 0.7,
+        seed: int = 0,
+    ):
         C = len(class_ids)
         if C < 2 or not 0 <= error_rate <= 1 or not 1.0 / C <= confidence <= 1:
-            raise InputError(f"need >= 2 classes, error_rate in [0, 1], confidence in [1/C, 1] "
-                             f"(got {C}, {error_rate}, {confidence})", field="point_segmentation")
+            raise InputError(
+                f"need >= 2 classes, error_rate in [0, 1], confidence in [1/C, 1] "
+                f"(got {C}, {error_rate}, {confidence})",
+                field="point_segmentation",
+            )
         self.class_ids, self.error_rate, self.seed = list(class_ids), error_rate, seed
         self._lut = np.full(max(class_ids) + 1, C, dtype=np.int64)
         self._lut[self.class_ids] = np.arange(C)
@@ -202,29 +234,33 @@ class LabelPointSource(PointSegmentationSource):
         if self.error_rate > 0:
             rng = np.random.default_rng([self.seed & 0xFFFFFFFF, max(scan.index, 0)])
             flip = (k < self.num_classes) & (rng.random(len(k)) < self.error_rate)
-            k[flip] = (k[flip] + rng.integers(1, self.num_classes, int(flip.sum()))) % \
-                self.num_classes
+            k[flip] = (
+                k[flip] + rng.integers(1, self.num_classes, int(flip.sum()))
+            ) % self.num_classes
         return self._table[k]
 
 
 POINT_SOURCES: dict[str, Callable[..., PointSegmentationSource | None]] = {}
 
 
-def register_point_source(name: str, builder: Callable[..., PointSegmentationSource | None]
-                          ) -> None:
+def register_point_source(
+    name: str, builder: Callable[..., PointSegmentationSource | None]
+) -> None:
     """Make a source available to :func:`point_source_from_config` (``builder(section)``)."""
     POINT_SOURCES[name] = builder
 
 
 def _onnx(section) -> PointSegmentationSource:
-    return OnnxPointSource(PointSegmenter(section.model, labelset=section.label_map,
-                                          threads=section.threads))
+    return OnnxPointSource(
+        PointSegmenter(section.model, labelset=section.label_map, threads=section.threads)
+    )
 
 
 def _labels(section) -> PointSegmentationSource:
     ids = sorted(load_labelset(section.label_map or "garage8").valid_ids)
-    return LabelPointSource(ids, error_rate=section.error_rate, confidence=section.confidence,
-                            seed=section.seed)
+    return LabelPointSource(
+        ids, error_rate=section.error_rate, confidence=section.confidence, seed=section.seed
+    )
 
 
 register_point_source("onnx", _onnx)
@@ -239,6 +275,8 @@ def point_source_from_config(cfg) -> PointSegmentationSource | None:
     try:
         builder = POINT_SOURCES[section.source]
     except KeyError:
-        raise ConfigError(f"point_segmentation.source: unknown source {section.source!r} "
-                          f"(known: {', '.join(sorted(POINT_SOURCES))})") from None
+        raise ConfigError(
+            f"point_segmentation.source: unknown source {section.source!r} "
+            f"(known: {', '.join(sorted(POINT_SOURCES))})"
+        ) from None
     return builder(section)

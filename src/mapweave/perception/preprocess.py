@@ -81,8 +81,9 @@ class Preprocessor:
     ):
         self.equalize = Equalize(equalize)
         if clahe_clip <= 0 or clahe_tiles < 1 or blur_sigma < 0:
-            raise InputError("clahe_clip > 0, clahe_tiles >= 1 and blur_sigma >= 0 expected",
-                             field="preprocess")
+            raise InputError(
+                "clahe_clip > 0, clahe_tiles >= 1 and blur_sigma >= 0 expected", field="preprocess"
+            )
         self.clahe_clip = float(clahe_clip)
         self.clahe_tiles = int(clahe_tiles)
         self.blur_sigma = float(blur_sigma)
@@ -91,8 +92,12 @@ class Preprocessor:
     @classmethod
     def from_config(cls, cfg) -> Preprocessor:
         """From a :class:`mapweave.config.PreprocessConfig`."""
-        return cls(equalize=cfg.equalize, clahe_clip=cfg.clahe_clip,
-                   clahe_tiles=cfg.clahe_tiles, blur_sigma=cfg.blur_sigma)
+        return cls(
+            equalize=cfg.equalize,
+            clahe_clip=cfg.clahe_clip,
+            clahe_tiles=cfg.clahe_tiles,
+            blur_sigma=cfg.blur_sigma,
+        )
 
     @property
     def is_identity(self) -> bool:
@@ -128,6 +133,7 @@ class Preprocessor:
         if self.equalize is Equalize.GLOBAL:
             return cv2.equalizeHist(channel)
         if self._clahe is None:
-            self._clahe = cv2.createCLAHE(clipLimit=self.clahe_clip,
-                                          tileGridSize=(self.clahe_tiles, self.clahe_tiles))
+            self._clahe = cv2.createCLAHE(
+                clipLimit=self.clahe_clip, tileGridSize=(self.clahe_tiles, self.clahe_tiles)
+            )
         return self._clahe.apply(channel)

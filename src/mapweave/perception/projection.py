@@ -117,8 +117,9 @@ def _project_kernel(pts, R, t, K, dist, lo, hi, width, height, min_depth):
     return uv, depth, ok
 
 
-def project_to_image(points: np.ndarray, camera: CameraModel,
-                     min_depth: float = 0.1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def project_to_image(
+    points: np.ndarray, camera: CameraModel, min_depth: float = 0.1
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Pixels (N, 2), depth (N,) and in-view mask (N,) of LiDAR-frame points (N, 3).
 
     The OpenCV plumb_bob model (k1, k2, p1, p2, k3), as :func:`mapweave.geometry.project_points`,
@@ -134,8 +135,18 @@ def project_to_image(points: np.ndarray, camera: CameraModel,
     dist = np.zeros(5)
     dist[: min(5, len(camera.dist))] = camera.dist[:5]
     lo, hi = _in_view_bounds(camera)
-    return _project_kernel(np.ascontiguousarray(pts), T[:3, :3].copy(), T[:3, 3].copy(),
-                           camera.K, dist, lo, hi, camera.width, camera.height, min_depth)
+    return _project_kernel(
+        np.ascontiguousarray(pts),
+        T[:3, :3].copy(),
+        T[:3, 3].copy(),
+        camera.K,
+        dist,
+        lo,
+        hi,
+        camera.width,
+        camera.height,
+        min_depth,
+    )
 
 
 @numba.njit(cache=True)
@@ -158,9 +169,17 @@ def _visible_kernel(uv, depth, idx, gh, gw, cell, nb, rel_tol, abs_tol):
     return vis
 
 
-def visible_mask(uv: np.ndarray, depth: np.ndarray, candidates: np.ndarray, shape: tuple[int, int],
-                 *, cell: int = 4, neighbourhood: int = 1, rel_tol: float = 0.05,
-                 abs_tol: float = 0.2) -> np.ndarray:
+def visible_mask(
+    uv: np.ndarray,
+    depth: np.ndarray,
+    candidates: np.ndarray,
+    shape: tuple[int, int],
+    *,
+    cell: int = 4,
+    neighbourhood: int = 1,
+    rel_tol: float = 0.05,
+    abs_tol: float = 0.2,
+) -> np.ndarray:
     """Points of ``candidates`` not occluded by a nearer point (the z-buffer rule above)."""
     idx = np.flatnonzero(candidates)
     out = np.zeros(len(depth), dtype=bool)
@@ -174,12 +193,20 @@ def visible_mask(uv: np.ndarray, depth: np.ndarray, candidates: np.ndarray, shap
 class SemanticProjector:
     """Labels LiDAR points from a segmentation probability map (eq. (4), occlusion-aware)."""
 
-    def __init__(self, *, zbuffer_cell: int = 4, zbuffer_neighbourhood: int = 1,
-                 depth_tolerance: float = 0.05, depth_tolerance_abs: float = 0.2,
-                 min_depth: float = 0.1):
+    def __init__(
+        self,
+        *,
+        zbuffer_cell: int = 4,
+        zbuffer_neighbourhood: int = 1,
+        depth_tolerance: float = 0.05,
+        depth_tolerance_abs: float = 0.2,
+        min_depth: float = 0.1,
+    ):
         if zbuffer_cell < 1 or zbuffer_neighbourhood < 0 or min_depth <= 0:
-            raise InputError("zbuffer_cell >= 1, zbuffer_neighbourhood >= 0 and min_depth > 0 "
-                             "required", field="projection")
+            raise InputError(
+                "zbuffer_cell >= 1, zbuffer_neighbourhood >= 0 and min_depth > 0 required",
+                field="projection",
+            )
         self.cell, self.neighbourhood = int(zbuffer_cell), int(zbuffer_neighbourhood)
         self.rel_tol, self.abs_tol = float(depth_tolerance), float(depth_tolerance_abs)
         self.min_depth = float(min_depth)
@@ -194,23 +221,32 @@ class SemanticProjector:
         """The semantic point cloud of LiDAR points (N, 3) given an (H, W, C) probability map."""
         pm = np.asarray(prob_map)
         if pm.ndim != 3 or pm.shape[2] < 1:
-            raise InputError(f"expected an (H, W, C) probability map, got shape {pm.shape}",
-                             field="prob_map")
+            raise InputError(
+                f"expected an (H, W, C) probability map, got shape {pm.shape}", field="prob_map"
+            )
         uv, depth, in_view = project_to_image(points, camera, self.min_depth)
-        vis = visible_mask(uv, depth, in_view, (camera.height, camera.width), cell=self.cell,
-                           neighbourhood=self.neighbourhood, rel_tol=self.rel_tol,
-                           abs_tol=self.abs_tol)
+        vis = visible_mask(
+            uv,
+            depth,
+            in_view,
+            (camera.height, camera.width),
+            cell=self.cell,
+            neighbourhood=self.neighbourhood,
+            rel_tol=self.rel_tol,
+            abs_tol=self.abs_tol,
+        )
         H, W, C = pm.shape
         idx = np.flatnonzero(vis)
         col = np.clip(np.floor((uv[idx, 0] + 0.5) * (W / camera.width)).astype(np.int64), 0, W - 1)
-        row = np.clip(np.floor((uv[idx, 1] + 0.5) * (H / camera.height)).astype(np.int64), 0,
-                      H - 1)
+        row = np.clip(np.floor((uv[idx, 1] + 0.5) * (H / camera.height)).astype(np.int64), 0, H - 1)
         p = pm[row, col].astype(np.float32)
         s = p.sum(axis=1, keepdims=True)
         good = np.isfinite(s[:, 0]) & (s[:, 0] > 0) & np.all(p >= 0, axis=1)
         if not good.all():
-            log.warning("%d projected points fell on pixels with invalid probabilities; left "
-                        "unlabelled", int((~good).sum()))
+            log.warning(
+                "%d projected points fell on pixels with invalid probabilities; left unlabelled",
+                int((~good).sum()),
+            )
         mask = np.zeros(len(depth), dtype=bool)
         mask[idx[good]] = True
         return SemanticCloud((p[good] / s[good]).astype(np.float32), mask, uv, depth)

@@ -43,13 +43,17 @@ class LabelImageSource(SegmentationSource):
     ``(seed, i)`` (a running counter for frames without an index).
     """
 
-    def __init__(self, num_classes: int, *, error_rate: float = 0.0, confidence: float = 0.7,
-                 seed: int = 0):
+    def __init__(
+        self, num_classes: int, *, error_rate: float = 0.0, confidence: float = 0.7, seed: int = 0
+    ):
         if num_classes < 2:
             raise InputError(f"need at least 2 classes, got {num_classes}", field="num_classes")
         if not 0 <= error_rate <= 1 or not 1.0 / num_classes <= confidence <= 1:
-            raise InputError(f"error_rate must be in [0, 1] and confidence in [1/C, 1] (got "
-                             f"{error_rate}, {confidence})", field="segmentation")
+            raise InputError(
+                f"error_rate must be in [0, 1] and confidence in [1/C, 1] (got "
+                f"{error_rate}, {confidence})",
+                field="segmentation",
+            )
         self.num_classes = int(num_classes)
         self.error_rate, self.confidence, self.seed = float(error_rate), float(confidence), seed
         self._counter = 0
@@ -77,8 +81,9 @@ class LabelImageSource(SegmentationSource):
             raise InputError("camera frame has no label image", field="labels")
         labels = np.asarray(frame.labels)
         if labels.ndim != 2:
-            raise InputError(f"label image must be (H, W), got shape {labels.shape}",
-                             field="labels")
+            raise InputError(
+                f"label image must be (H, W), got shape {labels.shape}", field="labels"
+            )
         index = frame.index if frame.index >= 0 else self._counter
         self._counter += 1
         return self._table[self.reported_labels(labels, index)]
@@ -93,8 +98,9 @@ def register_source(name: str, builder: Callable[..., SegmentationSource]) -> No
 
 
 def _label_source(section, num_classes: int) -> SegmentationSource:
-    return LabelImageSource(num_classes, error_rate=section.error_rate,
-                            confidence=section.confidence, seed=section.seed)
+    return LabelImageSource(
+        num_classes, error_rate=section.error_rate, confidence=section.confidence, seed=section.seed
+    )
 
 
 register_source("labels", _label_source)
@@ -107,6 +113,8 @@ def source_from_config(cfg) -> SegmentationSource:
     try:
         builder = SOURCES[section.source]
     except KeyError:
-        raise ConfigError(f"mapping.segmentation.source: unknown source {section.source!r} "
-                          f"(known: {', '.join(sorted(SOURCES))})") from None
+        raise ConfigError(
+            f"mapping.segmentation.source: unknown source {section.source!r} "
+            f"(known: {', '.join(sorted(SOURCES))})"
+        ) from None
     return builder(section, mapping.num_classes)

@@ -38,8 +38,12 @@ from mapweave.sim.world import World
 from mapweave.types import CameraFrame, CameraModel, ImuBatch, Scan, Trajectory
 
 FORMAT_VERSION = 1
-TOPICS = dict(lidar="/lidar/points", imu="/imu/data", image="/camera/image_raw",
-              camera_info="/camera/camera_info")
+TOPICS = dict(
+    lidar="/lidar/points",
+    imu="/imu/data",
+    image="/camera/image_raw",
+    camera_info="/camera/camera_info",
+)
 T_BASE_LIDAR = make_pose(t=(0.05, 0.0, 0.08))
 
 
@@ -61,8 +65,16 @@ def sweep_count(duration: float, rate: float) -> int:
 class AgentRecorder:
     """Simulates one agent and streams its messages to a bag writer, keeping ground truth."""
 
-    def __init__(self, world: World, traj: SplineTrajectory, sensors: Sensors, *, seed: int,
-                 index: int, t0: float):
+    def __init__(
+        self,
+        world: World,
+        traj: SplineTrajectory,
+        sensors: Sensors,
+        *,
+        seed: int,
+        index: int,
+        t0: float,
+    ):
         self.world, self.traj, self.s = world, traj, sensors
         self.seed, self.index, self.t0 = seed, index, t0
         self.n = sweep_count(traj.duration, sensors.lidar.rate)
@@ -75,8 +87,11 @@ class AgentRecorder:
 
     def tf_static(self) -> list[tuple[str, str, np.ndarray]]:
         T_lidar_cam = inv(self.s.camera.T_cam_lidar)
-        return [("base_link", "imu", np.eye(4)), ("base_link", "lidar", self.s.T_base_lidar),
-                ("lidar", "camera", T_lidar_cam)]
+        return [
+            ("base_link", "imu", np.eye(4)),
+            ("base_link", "lidar", self.s.T_base_lidar),
+            ("lidar", "camera", T_lidar_cam),
+        ]
 
     def record(self, bag, progress: Callable[[int, int], None] | None = None) -> dict:
         """Write every message to ``bag``; returns the ground truth collected on the way."""
@@ -87,14 +102,23 @@ class AgentRecorder:
         T_cam_world_fix = inv(s.camera.T_cam_lidar)
         exposure = AutoExposure()
         bag.add_tf_static(self.tf_static(), stamp=self.t0)
-        gt = dict(scan_stamps=[], counts=[], labels=[], instances=[], image_stamps=[],
-                  label_images=[])
+        gt = dict(
+            scan_stamps=[], counts=[], labels=[], instances=[], image_stamps=[], label_images=[]
+        )
         for k in range(self.n):
             tk = k * per
             sw = simulate_sweep(self.world, s.lidar, self.lidar_poses, tk, k, self.rng(1, k))
-            scan = Scan(stamp=self.t0 + tk, points=sw["points"], intensity=sw["intensity"],
-                        time_offsets=sw["time_offsets"], ring=sw["ring"], labels=sw["labels"],
-                        instances=sw["instances"], frame_id="lidar", index=k)
+            scan = Scan(
+                stamp=self.t0 + tk,
+                points=sw["points"],
+                intensity=sw["intensity"],
+                time_offsets=sw["time_offsets"],
+                ring=sw["ring"],
+                labels=sw["labels"],
+                instances=sw["instances"],
+                frame_id="lidar",
+                index=k,
+            )
             bag.add_scan(TOPICS["lidar"], scan, frame_id="lidar")
             tc = tk + s.camera_offset
             last = k == self.n - 1
@@ -121,13 +145,22 @@ class AgentRecorder:
         T_world_cam = self.lidar_poses(np.array([tc]))[0] @ T_lidar_cam
         r = render(self.world, self.s.camera, T_world_cam, rays)
         img = exposure.expose(r["radiance"], rng)
-        return CameraFrame(stamp=self.t0 + tc, image=img, camera=self.s.camera,
-                           labels=r["labels"], frame_id="camera")
+        return CameraFrame(
+            stamp=self.t0 + tc,
+            image=img,
+            camera=self.s.camera,
+            labels=r["labels"],
+            frame_id="camera",
+        )
 
     def _write_imu(self, bag, imu: dict, mask: np.ndarray) -> None:
         if mask.any():
-            bag.add_imu(TOPICS["imu"], ImuBatch(self.t0 + imu["stamps"][mask],
-                                                imu["gyro"][mask], imu["accel"][mask], "imu"))
+            bag.add_imu(
+                TOPICS["imu"],
+                ImuBatch(
+                    self.t0 + imu["stamps"][mask], imu["gyro"][mask], imu["accel"][mask], "imu"
+                ),
+            )
 
     # -- ground truth files ------------------------------------------------------------------
     def write_ground_truth(self, folder: Path, gt: dict) -> dict:
@@ -139,28 +172,58 @@ class AgentRecorder:
         T_wl = self.lidar_poses(stamps - self.t0)
         T_world_origin = T_wl[0]
         write_tum(folder / "gt_lidar.tum", Trajectory(stamps, T_wl, "world", "lidar"))
-        write_tum(folder / "gt_lidar_origin.tum",
-                  Trajectory(stamps, inv(T_world_origin) @ T_wl, "origin", "lidar"))
+        write_tum(
+            folder / "gt_lidar_origin.tum",
+            Trajectory(stamps, inv(T_world_origin) @ T_wl, "origin", "lidar"),
+        )
         ti = gt["imu"]["stamps"]
-        _save_npz(folder / "gt_state.npz", stamps=self.t0 + ti, T_world_base=self.traj.poses(ti),
-                  velocity=self.traj.velocity(ti), angular_velocity=self.traj.angular_velocity(ti),
-                  gyro_bias=gt["imu"]["gyro_bias"], accel_bias=gt["imu"]["accel_bias"])
-        origin = dict(format_version=FORMAT_VERSION, frame="world", child_frame="origin",
-                      T_world_origin=T_world_origin.tolist(),
-                      definition="T_world_lidar at the first sweep stamp", stamp=float(stamps[0]))
+        _save_npz(
+            folder / "gt_state.npz",
+            stamps=self.t0 + ti,
+            T_world_base=self.traj.poses(ti),
+            velocity=self.traj.velocity(ti),
+            angular_velocity=self.traj.angular_velocity(ti),
+            gyro_bias=gt["imu"]["gyro_bias"],
+            accel_bias=gt["imu"]["accel_bias"],
+        )
+        origin = dict(
+            format_version=FORMAT_VERSION,
+            frame="world",
+            child_frame="origin",
+            T_world_origin=T_world_origin.tolist(),
+            definition="T_world_lidar at the first sweep stamp",
+            stamp=float(stamps[0]),
+        )
         atomic_write_text(folder / "origin.json", json.dumps(origin, indent=2))
-        _save_npz(folder / "labels.npz", stamps=stamps, counts=np.asarray(gt["counts"], np.int64),
-                  labels=_cat(gt["labels"], np.uint16), instances=_cat(gt["instances"], np.int32),
-                  labelset=np.array(self.world.labelset))
-        _save_npz(folder / "label_images.npz", stamps=np.asarray(gt["image_stamps"]),
-                  labels=np.asarray(gt["label_images"], np.uint8).reshape(
-                      -1, self.s.camera.height, self.s.camera.width),
-                  labelset=np.array(self.world.labelset))
-        return dict(gt_lidar="gt_lidar.tum", gt_lidar_origin="gt_lidar_origin.tum",
-                    gt_state="gt_state.npz", origin="origin.json", labels="labels.npz",
-                    label_images="label_images.npz", T_world_origin=T_world_origin.tolist(),
-                    scans=int(len(stamps)), images=int(len(gt["image_stamps"])),
-                    start=float(stamps[0]), end=float(self.t0 + self.traj.duration))
+        _save_npz(
+            folder / "labels.npz",
+            stamps=stamps,
+            counts=np.asarray(gt["counts"], np.int64),
+            labels=_cat(gt["labels"], np.uint16),
+            instances=_cat(gt["instances"], np.int32),
+            labelset=np.array(self.world.labelset),
+        )
+        _save_npz(
+            folder / "label_images.npz",
+            stamps=np.asarray(gt["image_stamps"]),
+            labels=np.asarray(gt["label_images"], np.uint8).reshape(
+                -1, self.s.camera.height, self.s.camera.width
+            ),
+            labelset=np.array(self.world.labelset),
+        )
+        return dict(
+            gt_lidar="gt_lidar.tum",
+            gt_lidar_origin="gt_lidar_origin.tum",
+            gt_state="gt_state.npz",
+            origin="origin.json",
+            labels="labels.npz",
+            label_images="label_images.npz",
+            T_world_origin=T_world_origin.tolist(),
+            scans=int(len(stamps)),
+            images=int(len(gt["image_stamps"])),
+            start=float(stamps[0]),
+            end=float(self.t0 + self.traj.duration),
+        )
 
 
 def _cat(parts: list[np.ndarray], dtype) -> np.ndarray:

@@ -30,8 +30,7 @@ _GAMMA_LUT = (255.0 * np.linspace(0, 1, 4096) ** (1 / 2.2)).astype(np.float32)
 SUN = np.array([0.45, 0.25, 0.86]) / np.linalg.norm([0.45, 0.25, 0.86])
 
 
-def default_T_cam_lidar(pitch_down_deg: float = 10.0,
-                        t_lidar_cam=(0.08, 0.0, -0.06)) -> np.ndarray:
+def default_T_cam_lidar(pitch_down_deg: float = 10.0, t_lidar_cam=(0.08, 0.0, -0.06)) -> np.ndarray:
     """Camera 8 cm ahead of and 6 cm below the LiDAR, looking forward, pitched down."""
     p = np.radians(pitch_down_deg)
     z = np.array([np.cos(p), 0.0, -np.sin(p)])  # optical axis in the lidar frame
@@ -53,13 +52,20 @@ def pixel_rays(cam: CameraModel) -> np.ndarray:
     """(H*W, 3) unit rays in the optical frame, row-major."""
     cols, rows = np.meshgrid(np.arange(cam.width), np.arange(cam.height))
     K = cam.K
-    d = np.stack([(cols - K[0, 2]) / K[0, 0], (rows - K[1, 2]) / K[1, 1],
-                  np.ones_like(cols, dtype=float)], axis=-1).reshape(-1, 3)
+    d = np.stack(
+        [(cols - K[0, 2]) / K[0, 0], (rows - K[1, 2]) / K[1, 1], np.ones_like(cols, dtype=float)],
+        axis=-1,
+    ).reshape(-1, 3)
     return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
-def render(world: World, cam: CameraModel, T_world_cam: np.ndarray, rays: np.ndarray | None = None,
-           max_range: float = 300.0) -> dict:
+def render(
+    world: World,
+    cam: CameraModel,
+    T_world_cam: np.ndarray,
+    rays: np.ndarray | None = None,
+    max_range: float = 300.0,
+) -> dict:
     """Linear radiance (H, W, 3), labels (H, W) uint8, range (H, W) float32 (inf = sky)."""
     rays = pixel_rays(cam) if rays is None else rays
     dw = np.einsum("ij,kj->ik", rays, T_world_cam[:3, :3])  # not BLAS: slow for 3 columns
@@ -70,18 +76,66 @@ def render(world: World, cam: CameraModel, T_world_cam: np.ndarray, rays: np.nda
     rad = np.empty((n, 3))
     labels = np.empty(n, dtype=np.uint8)
     indoor = np.asarray(world.indoor_boxes, dtype=np.float64).reshape(-1, 6)
-    (mats, texids, params, alb, refl, drop, pcode, tex, tex_off, tex_w,
-     tex_h) = surface_tables(world)
-    _shade(o, dw, t, ids, a["kinds"], params, a["classes"], world.no_hit_class, indoor, SUN,
-           mats, texids, alb, refl, drop, pcode, tex, tex_off, tex_w, tex_h, rad, labels)
+    (mats, texids, params, alb, refl, drop, pcode, tex, tex_off, tex_w, tex_h) = surface_tables(
+        world
+    )
+    _shade(
+        o,
+        dw,
+        t,
+        ids,
+        a["kinds"],
+        params,
+        a["classes"],
+        world.no_hit_class,
+        indoor,
+        SUN,
+        mats,
+        texids,
+        alb,
+        refl,
+        drop,
+        pcode,
+        tex,
+        tex_off,
+        tex_w,
+        tex_h,
+        rad,
+        labels,
+    )
     shape = (cam.height, cam.width)
-    return dict(radiance=rad.reshape(*shape, 3), labels=labels.reshape(shape),
-                range=t.astype(np.float32).reshape(shape))
+    return dict(
+        radiance=rad.reshape(*shape, 3),
+        labels=labels.reshape(shape),
+        range=t.astype(np.float32).reshape(shape),
+    )
 
 
 @njit(cache=True)
-def _shade(o, dw, t, ids, kinds, params, classes, no_hit, indoor, sun, mats, texids, alb, refl,
-           drop, pcode, tex, tex_off, tex_w, tex_h, rad, labels):
+def _shade(
+    o,
+    dw,
+    t,
+    ids,
+    kinds,
+    params,
+    classes,
+    no_hit,
+    indoor,
+    sun,
+    mats,
+    texids,
+    alb,
+    refl,
+    drop,
+    pcode,
+    tex,
+    tex_off,
+    tex_w,
+    tex_h,
+    rad,
+    labels,
+):
     for r in range(ids.shape[0]):
         i = ids[r]
         dx, dy, dz = dw[r, 0], dw[r, 1], dw[r, 2]
@@ -94,13 +148,33 @@ def _shade(o, dw, t, ids, kinds, params, classes, no_hit, indoor, sun, mats, tex
             continue
         x, y, z = o[0] + t[r] * dx, o[1] + t[r] * dy, o[2] + t[r] * dz
         nx, ny, nz = normal_one(kinds[i], params[i], x, y, z, dx, dy, dz)
-        c0, c1, c2, _, _ = surface_one(i, x, y, z, nx, ny, nz, mats, texids, params, alb, refl,
-                                       drop, pcode, tex, tex_off, tex_w, tex_h)
+        c0, c1, c2, _, _ = surface_one(
+            i,
+            x,
+            y,
+            z,
+            nx,
+            ny,
+            nz,
+            mats,
+            texids,
+            params,
+            alb,
+            refl,
+            drop,
+            pcode,
+            tex,
+            tex_off,
+            tex_w,
+            tex_h,
+        )
         inside = False
         for b in range(indoor.shape[0]):
-            if (indoor[b, 0] - 0.05 <= x <= indoor[b, 3] + 0.05
-                    and indoor[b, 1] - 0.05 <= y <= indoor[b, 4] + 0.05
-                    and indoor[b, 2] - 0.05 <= z <= indoor[b, 5] + 0.05):
+            if (
+                indoor[b, 0] - 0.05 <= x <= indoor[b, 3] + 0.05
+                and indoor[b, 1] - 0.05 <= y <= indoor[b, 4] + 0.05
+                and indoor[b, 2] - 0.05 <= z <= indoor[b, 5] + 0.05
+            ):
                 inside = True
         if inside:
             light = 0.08 + 0.05 * abs(nz)

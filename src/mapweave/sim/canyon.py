@@ -30,8 +30,18 @@ PARK = (1, 0)  # (x index, y index) of the park block
 HALL_BLOCK = (2, 1)
 HALL = (84.0, 9.0, 126.0, 40.0)  # outer footprint; walls 1 m thick
 HALL_INDOOR = (85.0, 10.0, 0.0, 125.0, 39.0, 8.0)
-SHOPS = ["BAKERY", "COFFEE", "PHARMACY", "CAFE LUNA", "COFFEE", "BOOKS", "HOTEL ASTORIA",
-         "COFFEE", "FLOWERS", "BANK"]
+SHOPS = [
+    "BAKERY",
+    "COFFEE",
+    "PHARMACY",
+    "CAFE LUNA",
+    "COFFEE",
+    "BOOKS",
+    "HOTEL ASTORIA",
+    "COFFEE",
+    "FLOWERS",
+    "BANK",
+]
 
 
 def build(seed: int) -> Scene:
@@ -53,14 +63,60 @@ def build(seed: int) -> Scene:
     _facade_details(b)
     _street_furniture(b)
     plans = [
-        FlightPlan("uav0", np.array([(-20, 0, 0.2), (-5, 0, 8), (70, 0, 9), (70, 70, 10),
-                                     (140, 70, 10), (140, 0, 9), (-20, 0, 8)], float), 4.0),
-        FlightPlan("uav1", np.array([(134, -2, 0.2), (122, -2, 6), (106, -2, 4), (106, 16, 3.5),
-                                     (112, 25, 3.5), (106, 33, 3.5), (100, 25, 3.5),
-                                     (104, 16, 3.5), (104, -2, 5), (90, -2, 8), (0, -2, 8),
-                                     (0, 70, 9), (70, 70, 9)], float), 3.5),
-        FlightPlan("uav2", np.array([(70, 112, 0.2), (70, 97, 9), (70, 70, 10), (0, 70, 10),
-                                     (0, 0, 8), (60, 0, 8), (70, -40, 9)], float), 4.0),
+        FlightPlan(
+            "uav0",
+            np.array(
+                [
+                    (-20, 0, 0.2),
+                    (-5, 0, 8),
+                    (70, 0, 9),
+                    (70, 70, 10),
+                    (140, 70, 10),
+                    (140, 0, 9),
+                    (-20, 0, 8),
+                ],
+                float,
+            ),
+            4.0,
+        ),
+        FlightPlan(
+            "uav1",
+            np.array(
+                [
+                    (134, -2, 0.2),
+                    (122, -2, 6),
+                    (106, -2, 4),
+                    (106, 16, 3.5),
+                    (112, 25, 3.5),
+                    (106, 33, 3.5),
+                    (100, 25, 3.5),
+                    (104, 16, 3.5),
+                    (104, -2, 5),
+                    (90, -2, 8),
+                    (0, -2, 8),
+                    (0, 70, 9),
+                    (70, 70, 9),
+                ],
+                float,
+            ),
+            3.5,
+        ),
+        FlightPlan(
+            "uav2",
+            np.array(
+                [
+                    (70, 112, 0.2),
+                    (70, 97, 9),
+                    (70, 70, 10),
+                    (0, 70, 10),
+                    (0, 0, 8),
+                    (60, 0, 8),
+                    (70, -40, 9),
+                ],
+                float,
+            ),
+            4.0,
+        ),
     ]
     return Scene("urban-canyon", w, plans, lidar="mid360")
 
@@ -95,9 +151,14 @@ def _park(b: Builder, x0, x1, y0, y1) -> None:
 def _hall(b: Builder) -> None:
     x0, y0, x1, y1 = HALL
     h = 8.0
-    walls = [((x0, y0, 0), (99, y0 + 1, h)), ((111, y0, 0), (x1, y0 + 1, h)),
-             ((99, y0, 6), (111, y0 + 1, h)), ((x0, y1 - 1, 0), (x1, y1, h)),
-             ((x0, y0, 0), (x0 + 1, y1, h)), ((x1 - 1, y0, 0), (x1, y1, h))]
+    walls = [
+        ((x0, y0, 0), (99, y0 + 1, h)),
+        ((111, y0, 0), (x1, y0 + 1, h)),
+        ((99, y0, 6), (111, y0 + 1, h)),
+        ((x0, y1 - 1, 0), (x1, y1, h)),
+        ((x0, y0, 0), (x0 + 1, y1, h)),
+        ((x1 - 1, y0, 0), (x1, y1, h)),
+    ]
     for lo, hi in walls:
         b.box(lo, hi, "building", "concrete")
     b.box((x0, y0, h), (x1, y1, 26.0), "building", "facade_b", b.instance())
@@ -108,10 +169,13 @@ def _hall(b: Builder) -> None:
     b.person(95.0, 35.0)
     b.person(115.0, 14.0)
     b.sign("HALL A", "notice", (105.0, y1 - 1.03, 4.0), (0, -1, 0), (2.0, 0.6), host="wall")
-    b.sign("CENTRAL HALL", "shop", (105.0, y0 - 0.03, 7.0), (0, -1, 0), (5.0, 0.9),
-           host="facade")
-    for c, n in (((86.0 - 0.99, 25.0, 2.5), (1, 0, 0)), ((125.0 - 0.01, 22.0, 3.0), (-1, 0, 0)),
-                 ((98.0, 39.0 - 0.01, 1.8), (0, -1, 0)), ((112.0, 10.01, 2.2), (0, 1, 0))):
+    b.sign("CENTRAL HALL", "shop", (105.0, y0 - 0.03, 7.0), (0, -1, 0), (5.0, 0.9), host="facade")
+    for c, n in (
+        ((86.0 - 0.99, 25.0, 2.5), (1, 0, 0)),
+        ((125.0 - 0.01, 22.0, 3.0), (-1, 0, 0)),
+        ((98.0, 39.0 - 0.01, 1.8), (0, -1, 0)),
+        ((112.0, 10.01, 2.2), (0, 1, 0)),
+    ):
         b.marker(c, n, "building")
 
 
@@ -140,9 +204,16 @@ def _facade_details(b: Builder) -> None:
                 if min(abs(y - ys) for ys in EW.values()) < 14:
                     continue
                 _house_number(b, (x, y + 0.5, 2.6), (side, 0, 0), 2 * k + (side > 0))
-    for x, y, z, d in ((20, 0, 3.0, 1), (120, 0, 6.0, -1), (100, 0, 2.5, -1), (150, 0, 4.0, 1),
-                       (70, 35, 3.5, -1), (70, 52, 2.2, 1), (100, 70, 5.0, -1),
-                       (0, 40, 3.0, 1)):
+    for x, y, z, d in (
+        (20, 0, 3.0, 1),
+        (120, 0, 6.0, -1),
+        (100, 0, 2.5, -1),
+        (150, 0, 4.0, 1),
+        (70, 35, 3.5, -1),
+        (70, 52, 2.2, 1),
+        (100, 70, 5.0, -1),
+        (0, 40, 3.0, 1),
+    ):
         dirn = (0, d, 0) if y in EW.values() else (d, 0, 0)
         if (p := _facade_hit(b, (x, y, z), dirn)) is not None:
             b.marker(p - 0.01 * np.asarray(dirn, float), -np.asarray(dirn, float), "building")
@@ -164,14 +235,18 @@ def _shop(b: Builder, text: str, origin, dirn) -> bool:
 
 def _street_furniture(b: Builder) -> None:
     rng = b.rng
-    for horizontal, streets, other, span in ((True, EW, NS, (-48, 188)),
-                                             (False, NS, EW, (-48, 118))):
+    for horizontal, streets, other, span in (
+        (True, EW, NS, (-48, 188)),
+        (False, NS, EW, (-48, 118)),
+    ):
         for _, c in streets.items():
             for s in np.arange(span[0], span[1], 1.0):
                 near = min(abs(s - o) for o in other.values()) < 12
                 for side in (-1, 1):
+
                     def at(off, s=s, side=side, c=c, h=horizontal):
                         return (s, c + side * off) if h else (c + side * off, s)
+
                     if near:
                         continue
                     if s % 25 == 0:

@@ -31,20 +31,30 @@ class ImuModel:
     accel_bias_init: float = 2.0e-2  # m/s^2 (1 sigma)
 
     def noise_free(self) -> ImuModel:
-        return ImuModel(rate=self.rate, gyro_noise=0, accel_noise=0, gyro_bias_walk=0,
-                        accel_bias_walk=0, gyro_bias_init=0, accel_bias_init=0)
+        return ImuModel(
+            rate=self.rate,
+            gyro_noise=0,
+            accel_noise=0,
+            gyro_bias_walk=0,
+            accel_bias_walk=0,
+            gyro_bias_init=0,
+            accel_bias_init=0,
+        )
 
 
-def simulate_imu(traj: SplineTrajectory, model: ImuModel, duration: float,
-                 rng: np.random.Generator) -> dict:
+def simulate_imu(
+    traj: SplineTrajectory, model: ImuModel, duration: float, rng: np.random.Generator
+) -> dict:
     """All samples over [0, duration]: stamps (s from start), gyro, accel, and the true biases."""
     dt = 1.0 / model.rate
     t = np.arange(int(np.floor(duration * model.rate + 1e-9)) + 1) * dt
     n = len(t)
     bg = model.gyro_bias_init * rng.standard_normal(3) + np.cumsum(
-        model.gyro_bias_walk * np.sqrt(dt) * rng.standard_normal((n, 3)), axis=0)
+        model.gyro_bias_walk * np.sqrt(dt) * rng.standard_normal((n, 3)), axis=0
+    )
     ba = model.accel_bias_init * rng.standard_normal(3) + np.cumsum(
-        model.accel_bias_walk * np.sqrt(dt) * rng.standard_normal((n, 3)), axis=0)
+        model.accel_bias_walk * np.sqrt(dt) * rng.standard_normal((n, 3)), axis=0
+    )
     sd = np.sqrt(model.rate)
     gyro = traj.angular_velocity(t) + bg + model.gyro_noise * sd * rng.standard_normal((n, 3))
     accel = traj.specific_force(t) + ba + model.accel_noise * sd * rng.standard_normal((n, 3))

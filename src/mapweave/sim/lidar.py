@@ -97,29 +97,49 @@ def _linear(lo: float, hi: float, n: int) -> tuple[float, ...]:
 
 
 PRESETS: dict[str, LidarModel] = {
-    "vlp16": LidarModel("vlp16", "spinning", _linear(-15, 15, 16), columns=1800,
-                        max_range=100.0, range_noise=0.03),
-    "hdl64": LidarModel("hdl64", "spinning", _linear(-24.9, 2.0, 64), columns=2000,
-                        max_range=120.0, range_noise=0.02),
-    "os1-64": LidarModel("os1-64", "spinning", _linear(-16.6, 16.6, 64), columns=1024,
-                         max_range=120.0, range_noise=0.03),
-    "mid360": LidarModel("mid360", "livox", points_per_sweep=20000, fov_deg=(-7.0, 52.0),
-                         max_range=70.0, min_range=0.1, range_noise=0.02),
+    "vlp16": LidarModel(
+        "vlp16", "spinning", _linear(-15, 15, 16), columns=1800, max_range=100.0, range_noise=0.03
+    ),
+    "hdl64": LidarModel(
+        "hdl64",
+        "spinning",
+        _linear(-24.9, 2.0, 64),
+        columns=2000,
+        max_range=120.0,
+        range_noise=0.02,
+    ),
+    "os1-64": LidarModel(
+        "os1-64",
+        "spinning",
+        _linear(-16.6, 16.6, 64),
+        columns=1024,
+        max_range=120.0,
+        range_noise=0.03,
+    ),
+    "mid360": LidarModel(
+        "mid360",
+        "livox",
+        points_per_sweep=20000,
+        fov_deg=(-7.0, 52.0),
+        max_range=70.0,
+        min_range=0.1,
+        range_noise=0.02,
+    ),
 }
 
 
 def lidar_model(name: str, **overrides) -> LidarModel:
     """A preset by name (vlp16, hdl64, os1-64, mid360), optionally with fields replaced."""
     if name not in PRESETS:
-        raise InputError(f"unknown LiDAR {name!r} (presets: {', '.join(PRESETS)})",
-                         field="lidar")
+        raise InputError(f"unknown LiDAR {name!r} (presets: {', '.join(PRESETS)})", field="lidar")
     from dataclasses import replace
 
     return replace(PRESETS[name], **overrides)
 
 
-def simulate_sweep(world: World, model: LidarModel, poses_fn, t0: float, sweep: int,
-                   rng: np.random.Generator) -> dict:
+def simulate_sweep(
+    world: World, model: LidarModel, poses_fn, t0: float, sweep: int, rng: np.random.Generator
+) -> dict:
     """One sweep starting at trajectory time ``t0``.
 
     ``poses_fn(times) -> (N, 4, 4)`` gives ``T_world_lidar`` at each time. Returns a dict of
@@ -143,8 +163,12 @@ def simulate_sweep(world: World, model: LidarModel, poses_fn, t0: float, sweep: 
     meas = np.maximum(r + rng.normal(0, model.range_noise, len(r)), model.min_range)
     inten = 255.0 * refl * (0.2 + 0.8 * cos) * (1 + rng.normal(0, 0.02, len(r)))
     a = world.finalize()
-    return dict(points=(meas[:, None] * dirs[hit]).astype(np.float32),
-                intensity=np.clip(inten, 0, 255).astype(np.float32),
-                time_offsets=toff[hit], ring=ring[hit],
-                labels=a["classes"][pid].astype(np.uint16),
-                instances=a["instances"][pid], world_points=pw)
+    return dict(
+        points=(meas[:, None] * dirs[hit]).astype(np.float32),
+        intensity=np.clip(inten, 0, 255).astype(np.float32),
+        time_offsets=toff[hit],
+        ring=ring[hit],
+        labels=a["classes"][pid].astype(np.uint16),
+        instances=a["instances"][pid],
+        world_points=pw,
+    )

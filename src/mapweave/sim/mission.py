@@ -69,8 +69,9 @@ class MissionSpec:
         if self.agents < 1:
             raise InputError(f"need at least one agent, got {self.agents}", field="agents")
         if self.duration < 0.2:
-            raise InputError(f"duration must be at least 0.2 s, got {self.duration}",
-                             field="duration")
+            raise InputError(
+                f"duration must be at least 0.2 s, got {self.duration}", field="duration"
+            )
 
 
 def agent_plans(scene: Scene, n: int) -> list[FlightPlan]:
@@ -86,15 +87,19 @@ def agent_plans(scene: Scene, n: int) -> list[FlightPlan]:
 
 
 def trajectories(scene: Scene, spec: MissionSpec) -> list[SplineTrajectory]:
-    return [SplineTrajectory.from_route(p.waypoints, p.speed, spec.duration, tilt=p.tilt)
-            for p in agent_plans(scene, spec.agents)]
+    return [
+        SplineTrajectory.from_route(p.waypoints, p.speed, spec.duration, tilt=p.tilt)
+        for p in agent_plans(scene, spec.agents)
+    ]
 
 
 def sensors_for(scene: Scene, spec: MissionSpec) -> Sensors:
-    cam = pinhole(spec.camera_width, spec.camera_height, spec.camera_hfov_deg,
-                  default_T_cam_lidar())
-    return Sensors(lidar_model(spec.lidar or scene.lidar), spec.imu, cam, spec.camera_rate,
-                   spec.camera_offset)
+    cam = pinhole(
+        spec.camera_width, spec.camera_height, spec.camera_hfov_deg, default_T_cam_lidar()
+    )
+    return Sensors(
+        lidar_model(spec.lidar or scene.lidar), spec.imu, cam, spec.camera_rate, spec.camera_offset
+    )
 
 
 _COUNTERS = None  # a worker's shared progress array (set by the pool initializer)
@@ -112,8 +117,9 @@ def _run_agent(spec: MissionSpec, index: int, folder: str, counters) -> dict:
     scene = build_scene(spec.scenario, spec.seed)
     plan = agent_plans(scene, spec.agents)[index]
     traj = SplineTrajectory.from_route(plan.waypoints, plan.speed, spec.duration, tilt=plan.tilt)
-    rec = AgentRecorder(scene.world, traj, sensors_for(scene, spec), seed=spec.seed,
-                        index=index, t0=T0)
+    rec = AgentRecorder(
+        scene.world, traj, sensors_for(scene, spec), seed=spec.seed, index=index, t0=T0
+    )
     out = Path(folder) / plan.name
 
     def progress(done: int, total: int) -> None:
@@ -123,12 +129,22 @@ def _run_agent(spec: MissionSpec, index: int, folder: str, counters) -> dict:
     with Ros2BagWriter(out / "bag", storage="mcap") as bag:
         gt = rec.record(bag, progress)
     files = rec.write_ground_truth(out, gt)
-    return dict(name=plan.name, index=index, bag=f"{plan.name}/bag", **files,
-                files={k: f"{plan.name}/{v}" for k, v in files.items() if isinstance(v, str)})
+    return dict(
+        name=plan.name,
+        index=index,
+        bag=f"{plan.name}/bag",
+        **files,
+        files={k: f"{plan.name}/{v}" for k, v in files.items() if isinstance(v, str)},
+    )
 
 
-def simulate_mission(spec: MissionSpec, out: str | Path, *, overwrite: bool = False,
-                     progress: Callable[[list[int], int], None] | None = None) -> dict:
+def simulate_mission(
+    spec: MissionSpec,
+    out: str | Path,
+    *,
+    overwrite: bool = False,
+    progress: Callable[[list[int], int], None] | None = None,
+) -> dict:
     """Simulate every agent and write the mission folder ``out``; returns the manifest.
 
     ``progress(done_per_agent, sweeps_per_agent)`` is called about five times a second.
@@ -176,40 +192,81 @@ def _run_all(spec: MissionSpec, tmp: Path, per_agent: int, progress) -> list[dic
     return results
 
 
-def _manifest(spec: MissionSpec, scene: Scene, sensors: Sensors, agents: list[dict],
-              wall: float) -> dict:
+def _manifest(
+    spec: MissionSpec, scene: Scene, sensors: Sensors, agents: list[dict], wall: float
+) -> dict:
     cam = sensors.camera
     return dict(
-        format_version=FORMAT_VERSION, kind="mapweave-sim-mission", scenario=spec.scenario,
-        seed=spec.seed, duration=spec.duration, time_base=T0, labelset=scene.world.labelset,
-        agents=agents, topics=TOPICS, markers="markers.json", signs="signs.json",
-        world="world.npz", wall_time_s=round(wall, 2),
-        frames=dict(world="scenario frame, z up", origin="per agent: T_world_origin",
-                    base_link="body = imu", lidar="T_base_lidar", camera="optical, T_cam_lidar"),
+        format_version=FORMAT_VERSION,
+        kind="mapweave-sim-mission",
+        scenario=spec.scenario,
+        seed=spec.seed,
+        duration=spec.duration,
+        time_base=T0,
+        labelset=scene.world.labelset,
+        agents=agents,
+        topics=TOPICS,
+        markers="markers.json",
+        signs="signs.json",
+        world="world.npz",
+        wall_time_s=round(wall, 2),
+        frames=dict(
+            world="scenario frame, z up",
+            origin="per agent: T_world_origin",
+            base_link="body = imu",
+            lidar="T_base_lidar",
+            camera="optical, T_cam_lidar",
+        ),
         sensors=dict(
-            lidar=asdict(sensors.lidar), imu=asdict(sensors.imu),
-            camera=dict(width=cam.width, height=cam.height, K=cam.K.tolist(),
-                        dist=cam.dist.tolist(), T_cam_lidar=cam.T_cam_lidar.tolist(),
-                        rate=sensors.camera_rate, time_offset=sensors.camera_offset),
-            T_base_lidar=sensors.T_base_lidar.tolist(), T_base_imu=np.eye(4).tolist()),
-        spec=dict(agents=spec.agents, lidar=sensors.lidar.name, workers=spec.workers))
+            lidar=asdict(sensors.lidar),
+            imu=asdict(sensors.imu),
+            camera=dict(
+                width=cam.width,
+                height=cam.height,
+                K=cam.K.tolist(),
+                dist=cam.dist.tolist(),
+                T_cam_lidar=cam.T_cam_lidar.tolist(),
+                rate=sensors.camera_rate,
+                time_offset=sensors.camera_offset,
+            ),
+            T_base_lidar=sensors.T_base_lidar.tolist(),
+            T_base_imu=np.eye(4).tolist(),
+        ),
+        spec=dict(agents=spec.agents, lidar=sensors.lidar.name, workers=spec.workers),
+    )
 
 
 def _write_world_files(folder: Path, scene: Scene) -> None:
     w = scene.world
     markers = [dict(name=f"M{m['id'] + 1}", **m) for m in w.markers]
     pairs = marker_pairs(w.markers)
-    doc = dict(format_version=FORMAT_VERSION, frame="world", markers=markers,
-               pairs=[[f"M{p['a'] + 1}", f"M{p['b'] + 1}"] for p in pairs],
-               pair_distances=[dict(a=f"M{p['a'] + 1}", b=f"M{p['b'] + 1}",
-                                    distance=p["distance"]) for p in pairs])
+    doc = dict(
+        format_version=FORMAT_VERSION,
+        frame="world",
+        markers=markers,
+        pairs=[[f"M{p['a'] + 1}", f"M{p['b'] + 1}"] for p in pairs],
+        pair_distances=[
+            dict(a=f"M{p['a'] + 1}", b=f"M{p['b'] + 1}", distance=p["distance"]) for p in pairs
+        ],
+    )
     atomic_write_text(Path(folder) / "markers.json", json.dumps(doc, indent=2))
-    atomic_write_text(Path(folder) / "signs.json", json.dumps(
-        dict(format_version=FORMAT_VERSION, frame="world", labelset=w.labelset,
-             signs=w.signs), indent=2))
+    atomic_write_text(
+        Path(folder) / "signs.json",
+        json.dumps(
+            dict(format_version=FORMAT_VERSION, frame="world", labelset=w.labelset, signs=w.signs),
+            indent=2,
+        ),
+    )
     a = w.finalize()
     with atomic_open(Path(folder) / "world.npz", "wb") as f:
-        np.savez_compressed(f, format_version=np.array(FORMAT_VERSION), kinds=a["kinds"],
-                            params=a["params"], classes=a["classes"], instances=a["instances"],
-                            materials=a["materials"], labelset=np.array(w.labelset),
-                            indoor_boxes=np.asarray(w.indoor_boxes, float).reshape(-1, 6))
+        np.savez_compressed(
+            f,
+            format_version=np.array(FORMAT_VERSION),
+            kinds=a["kinds"],
+            params=a["params"],
+            classes=a["classes"],
+            instances=a["instances"],
+            materials=a["materials"],
+            labelset=np.array(w.labelset),
+            indoor_boxes=np.asarray(w.indoor_boxes, float).reshape(-1, 6),
+        )

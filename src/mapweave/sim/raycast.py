@@ -102,8 +102,9 @@ def _hit(kind, p, ox, oy, oz, dx, dy, dz):
 
 
 @njit(cache=True)
-def _cast(orig, dirs, tmax, kinds, params, global_ids, lo, cell, nx, ny, start, items, zmax,
-          out_t, out_id):
+def _cast(
+    orig, dirs, tmax, kinds, params, global_ids, lo, cell, nx, ny, start, items, zmax, out_t, out_id
+):
     ztop = zmax.max()
     for r in range(orig.shape[0]):
         ox, oy, oz = orig[r, 0], orig[r, 1], orig[r, 2]
@@ -214,12 +215,20 @@ def _normals(ids, pts, dirs, kinds, params, out):
         i = ids[r]
         if i >= 0:
             out[r, 0], out[r, 1], out[r, 2] = normal_one(
-                kinds[i], params[i], pts[r, 0], pts[r, 1], pts[r, 2], dirs[r, 0], dirs[r, 1],
-                dirs[r, 2])
+                kinds[i],
+                params[i],
+                pts[r, 0],
+                pts[r, 1],
+                pts[r, 2],
+                dirs[r, 0],
+                dirs[r, 1],
+                dirs[r, 2],
+            )
 
 
-def cast_rays(world: World, origins: np.ndarray, dirs: np.ndarray,
-              max_range: float | np.ndarray = np.inf) -> tuple[np.ndarray, np.ndarray]:
+def cast_rays(
+    world: World, origins: np.ndarray, dirs: np.ndarray, max_range: float | np.ndarray = np.inf
+) -> tuple[np.ndarray, np.ndarray]:
     """Nearest hit of each ray: distance ``t`` (inf for none) and primitive id (-1 for none).
 
     ``dirs`` must be unit vectors (the distance is then in metres); ``origins`` is (M, 3) or (3,).
@@ -231,20 +240,40 @@ def cast_rays(world: World, origins: np.ndarray, dirs: np.ndarray,
     tmax = np.ascontiguousarray(np.broadcast_to(np.asarray(max_range, np.float64), (m,)))
     out_t = np.empty(m)
     out_id = np.empty(m, dtype=np.int64)
-    _cast(orig, dirs, tmax, a["kinds"], a["params"], a["global_ids"], a["grid_lo"], a["cell"],
-          a["nx"], a["ny"], a["cell_start"], a["cell_items"], a["cell_zmax"], out_t, out_id)
+    _cast(
+        orig,
+        dirs,
+        tmax,
+        a["kinds"],
+        a["params"],
+        a["global_ids"],
+        a["grid_lo"],
+        a["cell"],
+        a["nx"],
+        a["ny"],
+        a["cell_start"],
+        a["cell_items"],
+        a["cell_zmax"],
+        out_t,
+        out_id,
+    )
     return out_t, out_id
 
 
-def surface_normals(world: World, ids: np.ndarray, points: np.ndarray,
-                    dirs: np.ndarray) -> np.ndarray:
+def surface_normals(
+    world: World, ids: np.ndarray, points: np.ndarray, dirs: np.ndarray
+) -> np.ndarray:
     """Unit normals at hit points (facing the ray for quads; outward for solids); 0 for misses."""
     a = world.finalize()
     out = np.zeros((len(ids), 3))
-    _normals(np.ascontiguousarray(ids, dtype=np.int64),
-             np.ascontiguousarray(points, dtype=np.float64),
-             np.ascontiguousarray(dirs, dtype=np.float64).reshape(-1, 3), a["kinds"],
-             a["params"], out)
+    _normals(
+        np.ascontiguousarray(ids, dtype=np.int64),
+        np.ascontiguousarray(points, dtype=np.float64),
+        np.ascontiguousarray(dirs, dtype=np.float64).reshape(-1, 3),
+        a["kinds"],
+        a["params"],
+        out,
+    )
     return out
 
 
@@ -255,11 +284,11 @@ def distance_to_surfaces(world: World, points: np.ndarray, chunk: int = 2048) ->
     pts = np.asarray(points, np.float64).reshape(-1, 3)
     best = np.full(len(pts), np.inf)
     for s in range(0, len(pts), chunk):
-        p = pts[s:s + chunk, None, :]
+        p = pts[s : s + chunk, None, :]
         for kind, fn in ((0, _dist_box), (1, _dist_cylinder), (2, _dist_sphere), (3, _dist_quad)):
             sel = params[kinds == kind]
             if len(sel):
-                best[s:s + chunk] = np.minimum(best[s:s + chunk], fn(p, sel[None]).min(axis=1))
+                best[s : s + chunk] = np.minimum(best[s : s + chunk], fn(p, sel[None]).min(axis=1))
     return best
 
 

@@ -58,8 +58,9 @@ class Builder:
         return self.next_instance - 1
 
     def box(self, lo, hi, cls: str, material: str, instance: int = 0) -> int:
-        return self.w.add_box(np.asarray(lo, float), np.asarray(hi, float), self.cls(cls),
-                              material, instance)
+        return self.w.add_box(
+            np.asarray(lo, float), np.asarray(hi, float), self.cls(cls), material, instance
+        )
 
     def tree(self, x: float, y: float, z0: float = 0.0, cls: str = "vegetation") -> None:
         i = self.instance()
@@ -82,15 +83,29 @@ class Builder:
         self.w.add_box((x - hx, y - hy, 0.3), (x + hx, y + hy, 1.05), self.cls(cls), mat, i)
         cx, cy = (hx * 0.5, hy * 0.9) if along_x else (hx * 0.9, hy * 0.5)
         self.w.add_box((x - cx, y - cy, 1.05), (x + cx, y + cy, 1.5), self.cls(cls), mat, i)
-        self.w.add_box((x - hx * 0.9, y - hy * 0.9, 0.0), (x + hx * 0.9, y + hy * 0.9, 0.3),
-                       self.cls(cls), "metal", i)
+        self.w.add_box(
+            (x - hx * 0.9, y - hy * 0.9, 0.0),
+            (x + hx * 0.9, y + hy * 0.9, 0.3),
+            self.cls(cls),
+            "metal",
+            i,
+        )
 
-    def pole(self, x: float, y: float, h: float, z0: float = 0.15, r: float = 0.1,
-             cls: str = "pole") -> int:
+    def pole(
+        self, x: float, y: float, h: float, z0: float = 0.15, r: float = 0.1, cls: str = "pole"
+    ) -> int:
         return self.w.add_cylinder(x, y, r, z0, z0 + h, self.cls(cls), "metal", self.instance())
 
-    def sign(self, text: str, kind: str, center, normal, size, cls: str = "traffic sign",
-             host: str = "pole") -> None:
+    def sign(
+        self,
+        text: str,
+        kind: str,
+        center,
+        normal,
+        size,
+        cls: str = "traffic sign",
+        host: str = "pole",
+    ) -> None:
         """A text sign: a textured quad facing ``normal`` (horizontal), recorded in world.signs."""
         n = np.asarray(normal, float)
         n /= np.linalg.norm(n)
@@ -99,9 +114,20 @@ class Builder:
         tex = text_texture(text, kind, wdt, hgt)
         inst = self.instance()
         self.w.add_quad(center, n, u, wdt / 2, hgt / 2, self.cls(cls), "sign", inst, tex)
-        self.w.signs.append(dict(id=len(self.w.signs), text=text, kind=kind, cls=cls,
-                                 class_id=self.cls(cls), position=list(map(float, center)),
-                                 facing=n.tolist(), size=[wdt, hgt], host=host, instance=inst))
+        self.w.signs.append(
+            dict(
+                id=len(self.w.signs),
+                text=text,
+                kind=kind,
+                cls=cls,
+                class_id=self.cls(cls),
+                position=list(map(float, center)),
+                facing=n.tolist(),
+                size=[wdt, hgt],
+                host=host,
+                instance=inst,
+            )
+        )
 
     def marker(self, center, normal, cls: str, size: float = 0.3) -> None:
         """A square of reflective tape (high LiDAR intensity) on a surface facing ``normal``."""
@@ -111,8 +137,15 @@ class Builder:
         u = np.cross(up, n)
         c = np.asarray(center, float)
         self.w.add_quad(c, n, u, size / 2, size / 2, self.cls(cls), "tape", self.instance())
-        self.w.markers.append(dict(id=len(self.w.markers), position=c.tolist(),
-                                   normal=n.tolist(), size=size, class_id=self.cls(cls)))
+        self.w.markers.append(
+            dict(
+                id=len(self.w.markers),
+                position=c.tolist(),
+                normal=n.tolist(),
+                size=size,
+                class_id=self.cls(cls),
+            )
+        )
 
 
 def marker_pairs(markers: list[dict]) -> list[dict]:
@@ -128,8 +161,11 @@ def marker_pairs(markers: list[dict]) -> list[dict]:
 def _registry() -> dict[str, Callable[[int], Scene]]:
     from mapweave.sim import canyon, garage
 
-    return {"urban-canyon": canyon.build, "sparse": garage.build_sparse,
-            "garage": garage.build_garage}
+    return {
+        "urban-canyon": canyon.build,
+        "sparse": garage.build_sparse,
+        "garage": garage.build_garage,
+    }
 
 
 SCENARIOS = ("urban-canyon", "sparse", "garage")
@@ -139,8 +175,9 @@ def build_scene(name: str, seed: int = 0) -> Scene:
     """The scene of scenario ``name`` for ``seed``."""
     reg = _registry()
     if name not in reg:
-        raise InputError(f"unknown scenario {name!r} (known: {', '.join(SCENARIOS)})",
-                         field="scenario")
+        raise InputError(
+            f"unknown scenario {name!r} (known: {', '.join(SCENARIOS)})", field="scenario"
+        )
     scene = reg[name](int(seed))
     scene.world.finalize()
     return scene

@@ -23,46 +23,82 @@ _ALBEDO = np.array([m.color for m in MATERIALS])
 _REFL = np.array([m.reflectivity for m in MATERIALS])
 _DROP = np.array([m.dropout for m in MATERIALS])
 GLASS_C, GLASS_R, GLASS_D = np.array([0.12, 0.16, 0.22]), 0.05, 0.5
-_PCODE = np.array([("plain", "noise", "asphalt", "facade", "tape").index(m.pattern)
-                   for m in MATERIALS], dtype=np.int64)
+_PCODE = np.array(
+    [("plain", "noise", "asphalt", "facade", "tape").index(m.pattern) for m in MATERIALS],
+    dtype=np.int64,
+)
 DOOR = np.array([0.30, 0.18, 0.10])
 
 
-def surface(world: World, ids: np.ndarray, points: np.ndarray,
-            normals: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def surface(
+    world: World, ids: np.ndarray, points: np.ndarray, normals: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Albedo (M, 3) in [0, 1], LiDAR reflectivity (M,) and dropout probability (M,) per hit.
 
     ``ids`` must all be valid primitive ids (no misses).
     """
     m = len(ids)
     albedo, refl, drop = np.empty((m, 3)), np.empty(m), np.empty(m)
-    _surface_kernel(np.ascontiguousarray(ids, np.int64),
-                    np.ascontiguousarray(points, np.float64),
-                    np.ascontiguousarray(normals, np.float64), *surface_tables(world),
-                    albedo, refl, drop)
+    _surface_kernel(
+        np.ascontiguousarray(ids, np.int64),
+        np.ascontiguousarray(points, np.float64),
+        np.ascontiguousarray(normals, np.float64),
+        *surface_tables(world),
+        albedo,
+        refl,
+        drop,
+    )
     return albedo, refl, drop
 
 
 def _pack_textures(textures: list[np.ndarray]) -> dict:
     sizes = [t.shape[0] * t.shape[1] for t in textures]
     off = np.r_[0, np.cumsum(sizes)].astype(np.int64)
-    data = (np.concatenate([t.reshape(-1, 3) for t in textures]) if textures
-            else np.zeros((1, 3), np.uint8))
-    return dict(tex_data=np.ascontiguousarray(data, np.uint8), tex_off=off,
-                tex_w=np.array([t.shape[1] for t in textures] or [1], np.int64),
-                tex_h=np.array([t.shape[0] for t in textures] or [1], np.int64))
+    data = (
+        np.concatenate([t.reshape(-1, 3) for t in textures])
+        if textures
+        else np.zeros((1, 3), np.uint8)
+    )
+    return dict(
+        tex_data=np.ascontiguousarray(data, np.uint8),
+        tex_off=off,
+        tex_w=np.array([t.shape[1] for t in textures] or [1], np.int64),
+        tex_h=np.array([t.shape[0] for t in textures] or [1], np.int64),
+    )
 
 
 @njit(cache=True)
 def _hash(x, y, z):
-    h = np.sin(np.floor(x * 5.0) * 12.9898 + np.floor(y * 5.0) * 78.233
-               + np.floor(z * 5.0) * 37.719) * 43758.5453
+    h = (
+        np.sin(
+            np.floor(x * 5.0) * 12.9898 + np.floor(y * 5.0) * 78.233 + np.floor(z * 5.0) * 37.719
+        )
+        * 43758.5453
+    )
     return h - np.floor(h)
 
 
 @njit(cache=True)
-def surface_one(i, x, y, z, nx, ny, nz, mats, texids, params, alb_t, refl_t, drop_t, pcode,
-                tex, tex_off, tex_w, tex_h):
+def surface_one(
+    i,
+    x,
+    y,
+    z,
+    nx,
+    ny,
+    nz,
+    mats,
+    texids,
+    params,
+    alb_t,
+    refl_t,
+    drop_t,
+    pcode,
+    tex,
+    tex_off,
+    tex_w,
+    tex_h,
+):
     """(r, g, b, reflectivity, dropout) of primitive ``i`` at (x, y, z) with normal n."""
     m = mats[i]
     c0, c1, c2 = alb_t[m, 0], alb_t[m, 1], alb_t[m, 2]
@@ -100,12 +136,46 @@ def surface_one(i, x, y, z, nx, ny, nz, mats, texids, params, alb_t, refl_t, dro
 
 
 @njit(cache=True)
-def _surface_kernel(ids, pts, nrm, mats, texids, params, alb_t, refl_t, drop_t, pcode, tex,
-                    tex_off, tex_w, tex_h, albedo, refl, drop):
+def _surface_kernel(
+    ids,
+    pts,
+    nrm,
+    mats,
+    texids,
+    params,
+    alb_t,
+    refl_t,
+    drop_t,
+    pcode,
+    tex,
+    tex_off,
+    tex_w,
+    tex_h,
+    albedo,
+    refl,
+    drop,
+):
     for r in range(ids.shape[0]):
-        c0, c1, c2, rf, dp = surface_one(ids[r], pts[r, 0], pts[r, 1], pts[r, 2], nrm[r, 0],
-                                         nrm[r, 1], nrm[r, 2], mats, texids, params, alb_t,
-                                         refl_t, drop_t, pcode, tex, tex_off, tex_w, tex_h)
+        c0, c1, c2, rf, dp = surface_one(
+            ids[r],
+            pts[r, 0],
+            pts[r, 1],
+            pts[r, 2],
+            nrm[r, 0],
+            nrm[r, 1],
+            nrm[r, 2],
+            mats,
+            texids,
+            params,
+            alb_t,
+            refl_t,
+            drop_t,
+            pcode,
+            tex,
+            tex_off,
+            tex_w,
+            tex_h,
+        )
         albedo[r, 0], albedo[r, 1], albedo[r, 2], refl[r], drop[r] = c0, c1, c2, rf, dp
 
 
@@ -114,5 +184,16 @@ def surface_tables(world: World) -> tuple:
     a = world.finalize()
     if "tex_data" not in a:
         a.update(_pack_textures(world.textures))
-    return (a["materials"], a["texture_ids"], a["params"], _ALBEDO, _REFL, _DROP, _PCODE,
-            a["tex_data"], a["tex_off"], a["tex_w"], a["tex_h"])
+    return (
+        a["materials"],
+        a["texture_ids"],
+        a["params"],
+        _ALBEDO,
+        _REFL,
+        _DROP,
+        _PCODE,
+        a["tex_data"],
+        a["tex_off"],
+        a["tex_w"],
+        a["tex_h"],
+    )

@@ -57,14 +57,20 @@ def smooth_path(path: np.ndarray, sigma: float, step: float = 0.25) -> np.ndarra
         if half < 1:
             continue
         kern = np.exp(-0.5 * (np.arange(-half, half + 1) * step / sg) ** 2)
-        out[i] = kern @ pts[i - half:i + half + 1] / kern.sum()
+        out[i] = kern @ pts[i - half : i + half + 1] / kern.sum()
     return out
 
 
 def euler_to_matrix(yaw: np.ndarray, pitch: np.ndarray, roll: np.ndarray) -> np.ndarray:
     """(N, 3, 3) rotations Rz(yaw) Ry(pitch) Rx(roll)."""
-    cy, sy, cp, sp, cr, sr = (np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch),
-                              np.cos(roll), np.sin(roll))
+    cy, sy, cp, sp, cr, sr = (
+        np.cos(yaw),
+        np.sin(yaw),
+        np.cos(pitch),
+        np.sin(pitch),
+        np.cos(roll),
+        np.sin(roll),
+    )
     R = np.empty(np.shape(yaw) + (3, 3))
     R[..., 0, 0], R[..., 1, 0], R[..., 2, 0] = cy * cp, sy * cp, -sp
     R[..., 0, 1] = cy * sp * sr - sy * cr
@@ -80,16 +86,24 @@ class SplineTrajectory:
     """Pose, velocity, acceleration and body rates of ``base_link`` in the world, t in seconds
     from the mission start (0 .. duration)."""
 
-    def __init__(self, pos: BSpline, yaw: BSpline, pitch: BSpline, roll: BSpline,
-                 duration: float):
+    def __init__(self, pos: BSpline, yaw: BSpline, pitch: BSpline, roll: BSpline, duration: float):
         self.pos, self.yaw, self.pitch, self.roll = pos, yaw, pitch, roll
         self._d = [(s.derivative(1), s.derivative(2)) for s in (pos, yaw, pitch, roll)]
         self.duration = float(duration)
 
     @staticmethod
-    def from_route(waypoints: np.ndarray, speed: float, duration: float, *, tilt: bool = True,
-                   hold: float = 1.0, ramp: float = 4.0, knot_dt: float = 1.0, dt: float = 0.02,
-                   corner: float = 3.0) -> SplineTrajectory:
+    def from_route(
+        waypoints: np.ndarray,
+        speed: float,
+        duration: float,
+        *,
+        tilt: bool = True,
+        hold: float = 1.0,
+        ramp: float = 4.0,
+        knot_dt: float = 1.0,
+        dt: float = 0.02,
+        corner: float = 3.0,
+    ) -> SplineTrajectory:
         """Rest ``hold`` s, then walk ``waypoints`` at ``speed`` (smooth start over ``ramp`` s).
 
         Corners are first rounded by a Gaussian of ``corner`` metres along the path.

@@ -102,8 +102,18 @@ class World:
     def add_sphere(self, c, r, cls: int, material: str, instance: int = 0) -> int:
         return self._add(SPHERE, [*c, r], cls, material, instance, -1)
 
-    def add_quad(self, c, n, u, hu, hv, cls: int, material: str, instance: int = 0,
-                 texture: np.ndarray | None = None) -> int:
+    def add_quad(
+        self,
+        c,
+        n,
+        u,
+        hu,
+        hv,
+        cls: int,
+        material: str,
+        instance: int = 0,
+        texture: np.ndarray | None = None,
+    ) -> int:
         n = np.asarray(n, float) / np.linalg.norm(n)
         u = np.asarray(u, float)
         u = u - n * (u @ n)
@@ -145,14 +155,21 @@ class World:
         items = np.asarray([i for cl in cells for i in cl], dtype=np.int64)
         zmax = np.array([aabb[cl, 5].max() if cl else -1e9 for cl in cells])
         self.arrays = dict(
-            kinds=kinds, params=params, aabb=aabb,
+            kinds=kinds,
+            params=params,
+            aabb=aabb,
             classes=np.asarray(self.classes, dtype=np.int32),
             instances=np.asarray(self.instances, dtype=np.int32),
             materials=np.asarray(self.materials, dtype=np.int32),
             texture_ids=np.asarray(self.texture_ids, dtype=np.int32),
             global_ids=np.flatnonzero(is_global).astype(np.int64),
-            grid_lo=lo.astype(np.float64), cell=float(c), nx=int(nx), ny=int(ny),
-            cell_start=start, cell_items=items, cell_zmax=zmax,
+            grid_lo=lo.astype(np.float64),
+            cell=float(c),
+            nx=int(nx),
+            ny=int(ny),
+            cell_start=start,
+            cell_items=items,
+            cell_zmax=zmax,
         )
         return self.arrays
 

@@ -20,15 +20,27 @@ from mapweave.ui.selection import CameraView
 
 log = logging.getLogger(__name__)
 
-EDGE_COLORS = {"odometry": (90, 90, 90), "loop": (30, 200, 60), "inter_agent": (40, 120, 255),
-               "manual": (255, 40, 200)}
+EDGE_COLORS = {
+    "odometry": (90, 90, 90),
+    "loop": (30, 200, 60),
+    "inter_agent": (40, 120, 255),
+    "manual": (255, 40, 200),
+}
 
 
 class MapweaveApp:
     """Builds the GUI on a :class:`viser.ViserServer` for one controller."""
 
-    def __init__(self, server, ctl: AppController, *, save_dir: Path, export_dir: Path,
-                 class_names: list[str], class_ids: list[int]) -> None:
+    def __init__(
+        self,
+        server,
+        ctl: AppController,
+        *,
+        save_dir: Path,
+        export_dir: Path,
+        class_names: list[str],
+        class_ids: list[int],
+    ) -> None:
         self.server, self.ctl = server, ctl
         self.save_dir, self.export_dir = Path(save_dir), Path(export_dir)
         self.class_names, self.class_ids = class_names, class_ids
@@ -52,18 +64,17 @@ class MapweaveApp:
             g.add_button("Reject").on_click(lambda _: self._run(self.ctl.reject))
             self.edge_id = g.add_number("Edge id", 0, min=0, step=1)
             g.add_button("Remove edge").on_click(
-                lambda _: self._run(lambda: self.ctl.model.remove_edge(int(self.edge_id.value))))
+                lambda _: self._run(lambda: self.ctl.model.remove_edge(int(self.edge_id.value)))
+            )
             g.add_button("Undo").on_click(lambda _: self._run(self.ctl.model.undo))
             g.add_button("Redo").on_click(lambda _: self._run(self.ctl.model.redo))
             self.pose_fmt = g.add_dropdown("Pose format", ["tum", "kitti"], initial_value="tum")
             g.add_button("Save session").on_click(lambda _: self._run(self._save))
             g.add_button("Export poses").on_click(lambda _: self._run(self._export_poses))
         with g.add_folder("Labels"):
-            self.mode = g.add_dropdown("Select", [m.value for m in SelectMode],
-                                       initial_value="off")
+            self.mode = g.add_dropdown("Select", [m.value for m in SelectMode], initial_value="off")
             self.mode.on_update(lambda _: self._run(self._set_mode))
-            self.cls = g.add_dropdown("Class", self.class_names,
-                                      initial_value=self.class_names[0])
+            self.cls = g.add_dropdown("Class", self.class_names, initial_value=self.class_names[0])
             self.cls.on_update(lambda _: self._run(self._set_class))
             self.radius = g.add_slider("Brush radius", 0.01, 0.3, 0.01, 0.05)
             g.add_button("Close lasso").on_click(lambda _: self._run(self._close_lasso))
@@ -96,9 +107,11 @@ class MapweaveApp:
 
     def _propose(self) -> None:
         p = self.ctl.propose(int(self.kf_a.value), int(self.kf_b.value))
-        self.message = (f"proposal {p.a}-{p.b}: fitness {p.fitness:.2f}, rmse "
-                        f"{p.inlier_rmse:.3f} m, moves {p.correction_m:.2f} m / "
-                        f"{np.rad2deg(p.correction_rad):.1f} deg")
+        self.message = (
+            f"proposal {p.a}-{p.b}: fitness {p.fitness:.2f}, rmse "
+            f"{p.inlier_rmse:.3f} m, moves {p.correction_m:.2f} m / "
+            f"{np.rad2deg(p.correction_rad):.1f} deg"
+        )
 
     def _save(self) -> None:
         from mapweave.ui.export import save_edits
@@ -170,22 +183,28 @@ class MapweaveApp:
     def redraw(self) -> None:
         d = self.ctl.display()
         scene = self.server.scene
-        scene.add_point_cloud("/map", d.points, d.colors, point_size=0.06,
-                              point_shading="flat")
+        scene.add_point_cloud("/map", d.points, d.colors, point_size=0.06, point_shading="flat")
         P = self.ctl.model.poses[:, :3, 3]
-        scene.add_point_cloud("/keyframes", P.astype(np.float32), (255, 200, 0),
-                              point_size=0.35, point_shape="circle")
+        scene.add_point_cloud(
+            "/keyframes", P.astype(np.float32), (255, 200, 0), point_size=0.35, point_shape="circle"
+        )
         for kind, color in EDGE_COLORS.items():
             f = self.ctl.model.frames
-            segs = [(P[f.frame_of_node(e.a)], P[f.frame_of_node(e.b)])
-                    for e in self.ctl.model.edges() if e.kind == kind]
+            segs = [
+                (P[f.frame_of_node(e.a)], P[f.frame_of_node(e.b)])
+                for e in self.ctl.model.edges()
+                if e.kind == kind
+            ]
             old = self._edges.pop(kind, None)
             if old is not None:
                 old.remove()
             if segs:
                 self._edges[kind] = scene.add_line_segments(
-                    f"/edges/{kind}", np.array(segs, np.float32), color,
-                    thickness=0.08 if kind != "odometry" else 0.04)
+                    f"/edges/{kind}",
+                    np.array(segs, np.float32),
+                    color,
+                    thickness=0.08 if kind != "odometry" else 0.04,
+                )
         self.status.content = self._status_text(len(d.points))
 
     def _status_text(self, shown: int) -> str:
@@ -196,10 +215,12 @@ class MapweaveApp:
         ate = "n/a" if s.ate_rmse is None else f"{s.ate_rmse:.3f} m"
         p = self.ctl.view.proposal
         prop = "none" if p is None else f"{p.a}-{p.b} (fitness {p.fitness:.2f})"
-        return (f"**{s.frames} frames**, {s.points} points ({shown} shown)  \n"
-                f"edges: {edges}  \nATE RMSE: {ate}  \n"
-                f"proposal: {prop}  \nlabelled: {s.labelled}  \n"
-                f"undo {s.undo} / redo {s.redo}  \n{self.message}")
+        return (
+            f"**{s.frames} frames**, {s.points} points ({shown} shown)  \n"
+            f"edges: {edges}  \nATE RMSE: {ate}  \n"
+            f"proposal: {prop}  \nlabelled: {s.labelled}  \n"
+            f"undo {s.undo} / redo {s.redo}  \n{self.message}"
+        )
 
 
 def camera_of(client) -> CameraView:
@@ -207,9 +228,14 @@ def camera_of(client) -> CameraView:
     return CameraView.from_wxyz(cam.wxyz, cam.position, cam.fov, cam.aspect)
 
 
-def build_controller(path: str | Path | list, *, poses: str | Path | None = None,
-                     labelset: str | None = None, every: int = 1,
-                     edits: str | Path | None = None):
+def build_controller(
+    path: str | Path | list,
+    *,
+    poses: str | Path | None = None,
+    labelset: str | None = None,
+    every: int = 1,
+    edits: str | Path | None = None,
+):
     """Frames of ``path`` (one or several agents' inputs) + saved edits (when present).
 
     Returns (controller, label set, save dir). Edits are kept in the session folder of a
@@ -224,9 +250,15 @@ def build_controller(path: str | Path | list, *, poses: str | Path | None = None
     paths = [Path(p) for p in (path if isinstance(path, list | tuple) else [path])]
     frames = merge_frame_sets([load_frames(p, poses=poses, every=every) for p in paths])
     first = paths[0]
-    save_dir = Path(edits) if edits else (
-        first if len(paths) == 1 and is_session(first)
-        else first.with_name(first.name + ".mapweave-edits"))
+    save_dir = (
+        Path(edits)
+        if edits
+        else (
+            first
+            if len(paths) == 1 and is_session(first)
+            else first.with_name(first.name + ".mapweave-edits")
+        )
+    )
     doc, labels = load_edits(save_dir) if save_dir.is_dir() else (None, None)
     model = EditModel.restore(frames, doc, labels)
     ls = load_labelset(labelset or frames.labelset or "semantickitti")
@@ -234,15 +266,23 @@ def build_controller(path: str | Path | list, *, poses: str | Path | None = None
     return ctl, ls, save_dir
 
 
-def serve(path: str | Path | list, *, host: str = "127.0.0.1", port: int = 8080,
-          poses: str | Path | None = None, labelset: str | None = None,
-          export_dir: str | Path | None = None, every: int = 1,
-          edits: str | Path | None = None):
+def serve(
+    path: str | Path | list,
+    *,
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    poses: str | Path | None = None,
+    labelset: str | None = None,
+    export_dir: str | Path | None = None,
+    every: int = 1,
+    edits: str | Path | None = None,
+):
     """Starts the viser server with the app on it; returns (server, app)."""
     import viser
 
-    ctl, ls, save_dir = build_controller(path, poses=poses, labelset=labelset, every=every,
-                                         edits=edits)
+    ctl, ls, save_dir = build_controller(
+        path, poses=poses, labelset=labelset, every=every, edits=edits
+    )
     server = viser.ViserServer(host=host, port=port, verbose=False)
     server.gui.configure_theme(control_width="large")
     if len(ctl.model.frames):
@@ -251,6 +291,12 @@ def serve(path: str | Path | list, *, host: str = "127.0.0.1", port: int = 8080,
         server.initial_camera.position = tuple(c + np.array([0.0, -25.0, 30.0]))
     save_dir.mkdir(parents=True, exist_ok=True)
     export_dir = Path(export_dir) if export_dir else save_dir / "semantickitti"
-    app = MapweaveApp(server, ctl, save_dir=save_dir, export_dir=export_dir,
-                      class_names=list(ls.names), class_ids=list(ls.ids))
+    app = MapweaveApp(
+        server,
+        ctl,
+        save_dir=save_dir,
+        export_dir=export_dir,
+        class_names=list(ls.names),
+        class_ids=list(ls.ids),
+    )
     return server, app

@@ -25,8 +25,10 @@ log = logging.getLogger(__name__)
 UNLABELLED_RGB = (196, 160, 110)  # tan: distinct from the built-in sets' greys
 
 
-AGENT_RGB = np.array([[230, 120, 30], [40, 120, 230], [60, 180, 75], [200, 50, 160],
-                      [120, 90, 40], [0, 170, 170]], np.uint8)
+AGENT_RGB = np.array(
+    [[230, 120, 30], [40, 120, 230], [60, 180, 75], [200, 50, 160], [120, 90, 40], [0, 170, 170]],
+    np.uint8,
+)
 
 
 class ColorBy(StrEnum):
@@ -98,12 +100,10 @@ class AppController:
         labelling redraw without re-voxelising.
         """
         xyz = self.xyz()
-        key = (id(xyz), repr(self.view.filters), self.view.display_voxel,
-               self.view.display_budget)
+        key = (id(xyz), repr(self.view.filters), self.view.display_voxel, self.view.display_budget)
         if self._display_key != key:
             vis = np.flatnonzero(self.visible())
-            sub = voxel_representatives(xyz[vis], self.view.display_voxel,
-                                        self.view.display_budget)
+            sub = voxel_representatives(xyz[vis], self.view.display_voxel, self.view.display_budget)
             self._display_idx, self._display_key = vis[sub], key
         keep = self._display_idx
         return Display(xyz[keep], self.colors(keep), keep)
@@ -199,10 +199,17 @@ def export_dataset(model: EditModel, out: str | Path, *, overwrite: bool = False
     from mapweave.ui.export import export_semantickitti
 
     f = model.frames
-    return export_semantickitti(out, f.points, f.intensity, model.poses,
-                                [model.labels.frame(i) for i in range(len(f))], f.stamps,
-                                labelset=f.labelset, overwrite=overwrite,
-                                instances=f.instances)
+    return export_semantickitti(
+        out,
+        f.points,
+        f.intensity,
+        model.poses,
+        [model.labels.frame(i) for i in range(len(f))],
+        f.stamps,
+        labelset=f.labelset,
+        overwrite=overwrite,
+        instances=f.instances,
+    )
 
 
 def _ramp(v: np.ndarray) -> np.ndarray:
@@ -211,8 +218,9 @@ def _ramp(v: np.ndarray) -> np.ndarray:
         return np.zeros((0, 3), np.uint8)
     lo, hi = np.percentile(v, [2, 98])
     t = np.clip((v - lo) / max(hi - lo, 1e-9), 0, 1)
-    rgb = np.column_stack([np.clip(2 * t - 1, 0, 1), 1 - np.abs(2 * t - 1),
-                           np.clip(1 - 2 * t, 0, 1)])
+    rgb = np.column_stack(
+        [np.clip(2 * t - 1, 0, 1), 1 - np.abs(2 * t - 1), np.clip(1 - 2 * t, 0, 1)]
+    )
     return (rgb * 255).astype(np.uint8)
 
 

@@ -64,8 +64,13 @@ class RegistrationParams:
 class EditModel:
     """Frames + pose graph + labels, with undo/redo."""
 
-    def __init__(self, frames: FrameSet, *, graph: MultiAgentPoseGraph | None = None,
-                 registration: RegistrationParams | None = None) -> None:
+    def __init__(
+        self,
+        frames: FrameSet,
+        *,
+        graph: MultiAgentPoseGraph | None = None,
+        registration: RegistrationParams | None = None,
+    ) -> None:
         self.frames = frames
         self.reg = registration or RegistrationParams()
         # min_support=1: one accepted inter-agent edge is enough to attach an agent
@@ -74,8 +79,11 @@ class EditModel:
             if agent not in self.graph.agents:
                 self.graph.add_agent(agent, frames.poses[frames.frames_of(agent)])
         if set(self.graph.agents) != set(frames.agents):
-            raise InputError(f"saved pose graph has agents {sorted(self.graph.agents)}, the "
-                             f"input {sorted(frames.agents)}", field="graph.agents")
+            raise InputError(
+                f"saved pose graph has agents {sorted(self.graph.agents)}, the "
+                f"input {sorted(frames.agents)}",
+                field="graph.agents",
+            )
         self.poses = frames.poses.copy()
         self.labels = LabelStore(frames.sizes, frames.labels)
         self.undo_stack: list[Edit] = []
@@ -84,8 +92,9 @@ class EditModel:
         self.last_optimize_s = 0.0
 
     @classmethod
-    def restore(cls, frames: FrameSet, doc: dict | None, labels: list[np.ndarray] | None,
-                **kwargs) -> EditModel:
+    def restore(
+        cls, frames: FrameSet, doc: dict | None, labels: list[np.ndarray] | None, **kwargs
+    ) -> EditModel:
         """A model resumed from :func:`mapweave.ui.export.load_edits` output."""
         graph = None
         if doc is not None:
@@ -129,9 +138,14 @@ class EditModel:
             from mapweave.fusion.global_registration import GlobalRegistration
 
             T0 = GlobalRegistration().register(src, tgt).T_tgt_src
-        T, ok = gicp_refine(tgt, src, T0, downsample=self.reg.downsample,
-                            max_correspondence=self.reg.max_correspondence,
-                            max_iterations=self.reg.max_iterations)
+        T, ok = gicp_refine(
+            tgt,
+            src,
+            T0,
+            downsample=self.reg.downsample,
+            max_correspondence=self.reg.max_correspondence,
+            max_iterations=self.reg.max_iterations,
+        )
         fit = alignment_fitness(tgt, src, T, threshold=max(2 * self.reg.downsample, 0.2))
         dt, dr = pose_distance(T0, T)
         return LoopProposal(a, b, T, T0, fit.fitness, fit.inlier_rmse, ok, dt, dr)
@@ -151,8 +165,14 @@ class EditModel:
     def remove_edge(self, edge_id: int) -> None:
         if edge_id not in self.graph.edges:
             raise InputError(f"no edge with id {edge_id}", field="edge")
-        self.apply(Edit("remove_edge", edge=self.graph.edges[edge_id], edge_id=edge_id,
-                        description=f"remove edge {edge_id}"))
+        self.apply(
+            Edit(
+                "remove_edge",
+                edge=self.graph.edges[edge_id],
+                edge_id=edge_id,
+                description=f"remove edge {edge_id}",
+            )
+        )
 
     def optimize(self) -> None:
         """Re-solves the graph and updates :attr:`poses` (frames of ``frames.agent``)."""
@@ -254,5 +274,12 @@ def summarize(m: EditModel) -> Summary:
     kinds: dict[str, int] = {}
     for e in m.graph.edges.values():
         kinds[e.kind.value] = kinds.get(e.kind.value, 0) + 1
-    return Summary(len(m.frames), len(m.labels), kinds, int((m.labels.flat >= 0).sum()),
-                   m.ate_rmse(), len(m.undo_stack), len(m.redo_stack))
+    return Summary(
+        len(m.frames),
+        len(m.labels),
+        kinds,
+        int((m.labels.flat >= 0).sum()),
+        m.ate_rmse(),
+        len(m.undo_stack),
+        len(m.redo_stack),
+    )

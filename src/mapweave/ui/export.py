@@ -38,16 +38,26 @@ def _rows(mats: np.ndarray) -> str:
     return "".join(" ".join(f"{v:.9e}" for v in M[:3, :4].reshape(-1)) + "\n" for M in mats)
 
 
-def export_semantickitti(out: str | Path, points: list[np.ndarray], intensity: list[np.ndarray],
-                         poses: np.ndarray, labels: list[np.ndarray], stamps: np.ndarray, *,
-                         T_cam_lidar: np.ndarray | None = None, unlabelled_id: int = 0,
-                         labelset: str | None = None, overwrite: bool = False,
-                         instances: list[np.ndarray] | None = None) -> Path:
+def export_semantickitti(
+    out: str | Path,
+    points: list[np.ndarray],
+    intensity: list[np.ndarray],
+    poses: np.ndarray,
+    labels: list[np.ndarray],
+    stamps: np.ndarray,
+    *,
+    T_cam_lidar: np.ndarray | None = None,
+    unlabelled_id: int = 0,
+    labelset: str | None = None,
+    overwrite: bool = False,
+    instances: list[np.ndarray] | None = None,
+) -> Path:
     """Writes the dataset folder atomically; returns its path (``instances``: upper 16 bits)."""
     n = len(points)
     if not (len(intensity) == len(poses) == len(labels) == len(stamps) == n):
-        raise InputError("export: points, intensity, poses, labels and stamps differ in length",
-                         field="frames")
+        raise InputError(
+            "export: points, intensity, poses, labels and stamps differ in length", field="frames"
+        )
     Tr = np.eye(4) if T_cam_lidar is None else np.asarray(T_cam_lidar, float)
     rel = inv(poses[0]) @ np.asarray(poses, float)
     P_cam = Tr @ rel @ inv(Tr)
@@ -59,9 +69,15 @@ def export_semantickitti(out: str | Path, points: list[np.ndarray], intensity: l
         atomic_write_text(tmp / "calib.txt", _calib_text(Tr))
         t = np.asarray(stamps, float) - float(stamps[0])
         atomic_write_text(tmp / "times.txt", "".join(f"{v:.6e}\n" for v in t))
-        meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "frames": n,
-                "labelset": labelset, "unlabelled_id": unlabelled_id,
-                "stamp0": float(stamps[0]), "T_world_first_lidar": np.asarray(poses[0]).tolist()}
+        meta = {
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "frames": n,
+            "labelset": labelset,
+            "unlabelled_id": unlabelled_id,
+            "stamp0": float(stamps[0]),
+            "T_world_first_lidar": np.asarray(poses[0]).tolist(),
+        }
         atomic_write_text(tmp / "mapweave_export.json", json.dumps(meta, indent=1))
     return Path(out)
 
@@ -97,9 +113,14 @@ def save_edits(folder: str | Path, model) -> Path:
     stamps) and ``folder/ui_labels.npz`` (one int32 array ``frame_{i:06d}`` per frame, -1 = none).
     """
     folder = Path(folder)
-    doc = {"format": EDITS_FORMAT, "format_version": FORMAT_VERSION,
-           "agent": model.frames.agent, "stamps": model.frames.stamps.tolist(),
-           "poses": model.poses.tolist(), "graph": model.graph.to_dict()}
+    doc = {
+        "format": EDITS_FORMAT,
+        "format_version": FORMAT_VERSION,
+        "agent": model.frames.agent,
+        "stamps": model.frames.stamps.tolist(),
+        "poses": model.poses.tolist(),
+        "graph": model.graph.to_dict(),
+    }
     atomic_write_text(folder / "ui_edits.json", json.dumps(doc))
     arrays = {f"frame_{i:06d}": model.labels.frame(i) for i in range(len(model.frames))}
     with atomic_open(folder / "ui_labels.npz", "wb") as f:
@@ -118,8 +139,9 @@ def load_edits(folder: str | Path) -> tuple[dict | None, list[np.ndarray] | None
         except (OSError, json.JSONDecodeError) as e:
             raise InputError(f"corrupt edits file ({e})", path=f) from None
         if doc.get("format") != EDITS_FORMAT or doc.get("format_version") != FORMAT_VERSION:
-            raise InputError(f"not a {EDITS_FORMAT} v{FORMAT_VERSION} file", path=f,
-                             field="format_version")
+            raise InputError(
+                f"not a {EDITS_FORMAT} v{FORMAT_VERSION} file", path=f, field="format_version"
+            )
     g = folder / "ui_labels.npz"
     if g.is_file():
         with np.load(g, allow_pickle=False) as z:

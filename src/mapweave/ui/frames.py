@@ -44,8 +44,11 @@ class FrameSet:
         self.poses = np.asarray(self.poses, dtype=np.float64).reshape(-1, 4, 4)
         n = len(self.stamps)
         if len(self.poses) != n or len(self.points) != n or len(self.intensity) != n:
-            raise InputError(f"frame set: {n} stamps, {len(self.poses)} poses, "
-                             f"{len(self.points)} clouds (must be equal)", field="frames")
+            raise InputError(
+                f"frame set: {n} stamps, {len(self.poses)} poses, "
+                f"{len(self.points)} clouds (must be equal)",
+                field="frames",
+            )
         if n == 0:
             raise InputError("frame set has no frames", field="frames")
         if self.frame_agent is None:
@@ -88,16 +91,28 @@ def merge_frame_sets(sets: list[FrameSet]) -> FrameSet:
     labels = None
     if all(s.labels is not None for s in sets):
         labels = [lab for s in sets for lab in s.labels]
-    return FrameSet(sets[0].agent, np.concatenate([s.stamps for s in sets]),
-                    np.concatenate([s.poses for s in sets]),
-                    [p for s in sets for p in s.points], [i for s in sets for i in s.intensity],
-                    labels=labels, labelset=sets[0].labelset, source=sets[0].source,
-                    kind=sets[0].kind, frame_agent=[a for s in sets for a in s.frame_agent],
-                    ground_truths=gts)
+    return FrameSet(
+        sets[0].agent,
+        np.concatenate([s.stamps for s in sets]),
+        np.concatenate([s.poses for s in sets]),
+        [p for s in sets for p in s.points],
+        [i for s in sets for i in s.intensity],
+        labels=labels,
+        labelset=sets[0].labelset,
+        source=sets[0].source,
+        kind=sets[0].kind,
+        frame_agent=[a for s in sets for a in s.frame_agent],
+        ground_truths=gts,
+    )
 
 
-def load_frames(path: str | Path, *, poses: str | Path | None = None,
-                every: int = 1, max_frames: int | None = None) -> FrameSet:
+def load_frames(
+    path: str | Path,
+    *,
+    poses: str | Path | None = None,
+    every: int = 1,
+    max_frames: int | None = None,
+) -> FrameSet:
     """A session folder, or any reader input with poses (``poses`` file or the reader's own)."""
     from mapweave.session import is_session
 
@@ -120,8 +135,16 @@ def from_session(path: str | Path) -> FrameSet:
         stamps.append(float(kf["stamp"]))
         poses.append(np.asarray(kf["anchor"], float))
     gt = _session_gt(Path(path), s.agent)
-    return FrameSet(s.agent, np.array(stamps), np.array(poses), pts, inten,
-                    labelset=s.manifest.get("labelset"), ground_truth=gt, source=Path(path))
+    return FrameSet(
+        s.agent,
+        np.array(stamps),
+        np.array(poses),
+        pts,
+        inten,
+        labelset=s.manifest.get("labelset"),
+        ground_truth=gt,
+        source=Path(path),
+    )
 
 
 def _session_gt(path: Path, agent: str) -> Trajectory | None:
@@ -131,8 +154,13 @@ def _session_gt(path: Path, agent: str) -> Trajectory | None:
     return read_tum(f) if f.is_file() and f.stat().st_size else None
 
 
-def from_reader(path: str | Path, *, poses: str | Path | None = None, every: int = 1,
-                max_frames: int | None = None) -> FrameSet:
+def from_reader(
+    path: str | Path,
+    *,
+    poses: str | Path | None = None,
+    every: int = 1,
+    max_frames: int | None = None,
+) -> FrameSet:
     """Scans of a reader input; poses from ``poses`` (TUM/KITTI) or the reader's ground truth.
 
     A KITTI poses file has one pose per scan (matched by index); a TUM file is matched by
@@ -154,13 +182,19 @@ def from_reader(path: str | Path, *, poses: str | Path | None = None, every: int
         labels = [np.asarray(s.labels, np.int32) for s in scans]
     if all(s.instances is not None for s in scans):
         instances = [np.asarray(s.instances, np.int32) for s in scans]
-    return FrameSet(Path(path).name, np.array([s.stamp for s in scans]), T,
-                    [np.asarray(s.points, np.float32) for s in scans],
-                    [s.intensity if s.intensity is not None else np.zeros(len(s), np.float32)
-                     for s in scans],
-                    labels=labels, labelset="semantickitti" if labels else None,
-                    ground_truth=None, source=Path(path), kind=reader.kind,
-                    instances=instances)
+    return FrameSet(
+        Path(path).name,
+        np.array([s.stamp for s in scans]),
+        T,
+        [np.asarray(s.points, np.float32) for s in scans],
+        [s.intensity if s.intensity is not None else np.zeros(len(s), np.float32) for s in scans],
+        labels=labels,
+        labelset="semantickitti" if labels else None,
+        ground_truth=None,
+        source=Path(path),
+        kind=reader.kind,
+        instances=instances,
+    )
 
 
 def _poses_for(reader, poses, path) -> Trajectory:
@@ -175,8 +209,12 @@ def _poses_for(reader, poses, path) -> Trajectory:
 
 
 def _match_poses(scans, traj: Trajectory, path: Path) -> np.ndarray:
-    if traj.child_frame_id == "lidar" and len(traj) >= max(s.index for s in scans) + 1 and \
-            all(s.index >= 0 for s in scans) and not _is_tum(path):
+    if (
+        traj.child_frame_id == "lidar"
+        and len(traj) >= max(s.index for s in scans) + 1
+        and all(s.index >= 0 for s in scans)
+        and not _is_tum(path)
+    ):
         return traj.poses[[s.index for s in scans]]
     out = []
     for s in scans:

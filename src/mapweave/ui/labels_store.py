@@ -37,8 +37,9 @@ class LabelStore:
         self.flat = np.full(int(self.offsets[-1]), UNLABELLED, dtype=np.int32)
         if labels is not None:
             if len(labels) != len(self.sizes):
-                raise InputError(f"{len(labels)} label arrays for {len(self.sizes)} frames",
-                                 field="labels")
+                raise InputError(
+                    f"{len(labels)} label arrays for {len(self.sizes)} frames", field="labels"
+                )
             for i, lab in enumerate(labels):
                 self.set_frame(i, lab)
 
@@ -47,13 +48,14 @@ class LabelStore:
 
     def frame(self, i: int) -> np.ndarray:
         """Labels of frame ``i`` (a view)."""
-        return self.flat[self.offsets[i]:self.offsets[i + 1]]
+        return self.flat[self.offsets[i] : self.offsets[i + 1]]
 
     def set_frame(self, i: int, labels: np.ndarray) -> None:
         lab = np.asarray(labels).reshape(-1)
         if len(lab) != self.sizes[i]:
-            raise InputError(f"frame {i}: {len(lab)} labels for {self.sizes[i]} points",
-                             field="labels")
+            raise InputError(
+                f"frame {i}: {len(lab)} labels for {self.sizes[i]} points", field="labels"
+            )
         self.frame(i)[:] = lab
 
     def frame_of(self, indices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -92,7 +94,9 @@ def world_points(points: list[np.ndarray], poses: np.ndarray) -> np.ndarray:
         R, t = T[:3, :3].astype(np.float32), T[:3, 3].astype(np.float32)
         q = np.asarray(p, np.float32)
         for j in range(3):
-            out[k:k + len(q), j] = q[:, 0] * R[j, 0] + q[:, 1] * R[j, 1] + q[:, 2] * R[j, 2] + t[j]
+            out[k : k + len(q), j] = (
+                q[:, 0] * R[j, 0] + q[:, 1] * R[j, 1] + q[:, 2] * R[j, 2] + t[j]
+            )
         k += len(q)
     return out
 

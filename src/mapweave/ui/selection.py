@@ -30,8 +30,12 @@ class CameraView:
     @classmethod
     def from_wxyz(cls, wxyz, position, fov: float, aspect: float) -> CameraView:
         w, x, y, z = (float(v) for v in wxyz)
-        return cls(quat_to_matrix(np.array([x, y, z, w])), np.asarray(position, float),
-                   float(fov), float(aspect))
+        return cls(
+            quat_to_matrix(np.array([x, y, z, w])),
+            np.asarray(position, float),
+            float(fov),
+            float(aspect),
+        )
 
     def project(self, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Normalised image coordinates (N, 2) and an in-front mask (N,)."""
@@ -72,8 +76,9 @@ def lasso_mask(uv: np.ndarray, front: np.ndarray, polygon) -> np.ndarray:
     return inside & front
 
 
-def brush_mask(uv: np.ndarray, front: np.ndarray, center, radius: float,
-               aspect: float = 1.0) -> np.ndarray:
+def brush_mask(
+    uv: np.ndarray, front: np.ndarray, center, radius: float, aspect: float = 1.0
+) -> np.ndarray:
     """Points within ``radius`` (fraction of the image height) of ``center`` on screen."""
     d = uv - np.asarray(center, float)
     d[:, 0] *= aspect  # u is a fraction of the width: scale to height units
@@ -96,8 +101,9 @@ class Filters:
     tile_size: float | None = None
     tile: tuple[int, int] | None = None
 
-    def mask(self, xyz: np.ndarray, ground_z: float | None = None,
-             ceiling_z: float | None = None) -> np.ndarray:
+    def mask(
+        self, xyz: np.ndarray, ground_z: float | None = None, ceiling_z: float | None = None
+    ) -> np.ndarray:
         z = xyz[:, 2]
         keep = np.ones(len(xyz), dtype=bool)
         if self.z_min is not None:
