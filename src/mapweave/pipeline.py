@@ -7,10 +7,18 @@ keyframe's submap, and landmarks (OCR / detections) on keyframe images. A larger
 (several agents + fusion) extends it by overriding or adding steps, not by copying it.
 
 The pipeline never reads per-point ground-truth labels: ``Scan.labels`` is dropped at the input.
-Classes come only from camera images through the configured segmentation source
+Classes come from camera images through the configured segmentation source
 (:mod:`mapweave.perception.segmentation_source`); for simulator input the ``labels`` source
 reads the simulator's per-frame label *images* (``label_images.npz`` beside the bag) through
 its confusion model. Without a camera or calibration the map is built without classes.
+
+When ``point_segmentation.source`` is not ``none``, every integrated scan also gets per-point
+probabilities from the LiDAR segmenter (:mod:`mapweave.perception.point_segmenter`), so points
+outside the camera's view are labelled too. Where the camera labels a point as well, the two
+distributions are multiplied and renormalised (naive Bayes: the two sensors' errors treated as
+independent given the class, an approximation); the other points keep the LiDAR distribution.
+The only exception to "no ground truth" is the point source ``labels`` (a confusion model of
+the scan's own labels, for tests and the simulator), which is handed the labels explicitly.
 """
 
 from __future__ import annotations
@@ -134,7 +142,8 @@ class AgentPipeline:
                 frame = self._odometry(synced)
                 is_kf = self._keyframe(frame, synced)
                 if self.mapping and (is_kf or self.every_frame):
-                    self._integrate(frame, synced, self._semantics(frame, synced))
+                    semantics = self._point_semantics(frame, self._semantics(frame, synced))
+                    self._integrate(frame, synced, semantics)
                 if is_kf and self._perceive:
                     self._landmarks(frame, synced)
                 if progress:
@@ -204,6 +213,8 @@ class AgentPipeline:
         self.label_images = None
         self.submaps = self._build_mapping() if self.mapping else None
         self.segmentation = self._build_segmentation() if self.mapping else None
+        self.point_source = self._build_point_source() if self.mapping else None
+        self._scan_labels: dict[int, np.ndarray] = {}  # 'labels' point source only
         self._perceive = self._build_perception()
 
     def _build_mapping(self):
@@ -230,6 +241,32 @@ class AgentPipeline:
                 return None
             self.labelset = self.label_images.labelset
         return source, SemanticProjector.from_config(self.cfg)
+
+    def _build_point_source(self):
+        """The LiDAR segmentation source, or None; its classes checked against the map's."""
+        from mapweave.perception.point_segmenter import point_source_from_config
+
+        source = point_source_from_config(self.cfg)
+        if source is None:
+            return None
+        ids, C = np.asarray(source.class_ids), self.cfg.mapping.num_classes
+        name = _point_labelset(source, self.cfg.point_segmentation)
+        cam = getattr(self, "labelset", None)
+        if cam is not None and name is not None and cam != name:
+            raise InputError(
+                f"the point segmenter's label set {name!r} is not the camera labels' {cam!r} "
+                "(pick a point_segmentation.model trained on the input's classes)",
+                field="point_segmentation.model",
+            )
+        if ids.min() < 0 or ids.max() >= C:
+            raise InputError(
+                f"mapping.num_classes is {C}, the point segmenter's label set {name!r} has "
+                f"class ids up to {int(ids.max())} (expected num_classes >= {int(ids.max()) + 1})",
+                field="mapping.num_classes",
+            )
+        self.labelset = cam or name
+        self._point_columns = ids
+        return source
 
     def _build_perception(self) -> bool:
         if self.perception is False or not self._has_camera_stream():
@@ -263,10 +300,38 @@ class AgentPipeline:
         )  # a bag reads only the topics needed
         for msg in stream:
             if isinstance(msg, Scan):
+                if self._wants_scan_labels() and msg.labels is not None:
+                    self._scan_labels[msg.index] = msg.labels
                 msg.labels = msg.instances = None  # never let ground truth into the pipeline
             elif isinstance(msg, CameraFrame):
                 msg.labels = self.label_images.at(msg.stamp) if self.label_images else None
             yield msg
+
+    def _wants_scan_labels(self) -> bool:
+        from mapweave.perception.point_segmenter import LabelPointSource
+
+        return isinstance(getattr(self, "point_source", None), LabelPointSource)
+
+    def _point_semantics(self, frame, semantics):
+        """Camera ``(probs (M, C), mask)`` fused with the LiDAR source's (N, C), or unchanged
+        when no point source is configured."""
+        if self.point_source is None:
+            return semantics
+        t0 = time.perf_counter()
+        scan = frame.scan
+        labels = self._scan_labels.pop(scan.index, None)
+        for k in [k for k in self._scan_labels if k < scan.index]:  # scans not integrated
+            del self._scan_labels[k]
+        if labels is not None:  # the 'labels' source only (simulator, tests)
+            scan = scan.select(np.arange(len(scan)))
+            scan.labels = labels
+        lidar = np.zeros((len(scan), self.cfg.mapping.num_classes), np.float32)
+        lidar[:, self._point_columns] = self.point_source.probabilities(scan)
+        probs, mask = semantics
+        if mask is not None and mask.any():
+            lidar[mask] = _fuse(probs, lidar[mask])
+        self.timer.add("point_semantics", t0)
+        return lidar, np.ones(len(lidar), bool)
 
     def _odometry(self, synced):
         t0 = time.perf_counter()
@@ -417,6 +482,25 @@ def _sim_ground_truth(path: Path) -> Trajectory | None:
         if p.is_file():
             return read_tum(p)
     return None
+
+
+def _point_labelset(source, section) -> str | None:
+    """Name of the point source's label set (onnx: the model's; labels: the configured)."""
+    seg = getattr(source, "segmenter", None)
+    if seg is not None:
+        return seg.labelset.name
+    return section.label_map or ("garage8" if section.source == "labels" else None)
+
+
+def _fuse(camera: np.ndarray, lidar: np.ndarray) -> np.ndarray:
+    """Row-wise product of two (M, C) distributions, renormalised; rows whose product is
+    (numerically) zero — the sensors fully disagree — keep the camera's row."""
+    prod = camera.astype(np.float64) * lidar
+    s = prod.sum(axis=1, keepdims=True)
+    ok = s[:, 0] > 1e-12
+    out = camera.astype(np.float32).copy()
+    out[ok] = (prod[ok] / s[ok]).astype(np.float32)
+    return out
 
 
 def _points_at_camera(points: np.ndarray, T_lidarcam_lidar: np.ndarray) -> np.ndarray:

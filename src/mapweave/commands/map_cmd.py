@@ -44,6 +44,22 @@ def map_command(
     ] = None,
     no_imu: NoImu = False,
     max_frames: MaxFrames = None,
+    point_seg: Annotated[
+        str | None,
+        typer.Option(
+            "--point-seg",
+            help="LiDAR point segmentation: none | onnx | labels (default: the config's "
+            "point_segmentation.source); labels every scan point, also outside the camera.",
+        ),
+    ] = None,
+    segmenter: Annotated[
+        str | None,
+        typer.Option(
+            "--segmenter",
+            help="Point segmentation model: garage | urban | MODEL.onnx (implies --point-seg "
+            "onnx; default: the config's point_segmentation.model).",
+        ),
+    ] = None,
 ) -> None:
     """Odometry, keyframes, Bayesian semantic voxel submaps and landmarks -> SESSION folder."""
     from mapweave.commands.odometry import pipeline_config, print_summary, run_with_progress
@@ -52,7 +68,7 @@ def map_command(
 
     if out.exists() and not overwrite:  # fail before any work
         raise InputError("output folder already exists (use --overwrite to replace it)", path=out)
-    cfg = pipeline_config(no_imu)
+    cfg = pipeline_config(no_imu, _point_seg_overrides(point_seg, segmenter))
     flags = {"perception": False} if no_perception else {}  # else cfg.pipeline decides
     if every_frame:
         flags["every_frame"] = True
@@ -77,3 +93,24 @@ def map_command(
         ("landmarks", str(len(result.landmarks))),
     ]
     print_summary(result, out, extra)
+
+
+def _point_seg_overrides(point_seg: str | None, segmenter: str | None) -> dict:
+    """Config overrides of the ``point_segmentation`` section from the two options."""
+    from mapweave.errors import InputError
+
+    section: dict = {}
+    if segmenter is not None:
+        if point_seg not in (None, "onnx"):
+            raise InputError(
+                f"--segmenter needs --point-seg onnx (got {point_seg!r})", field="--point-seg"
+            )
+        section = {"source": "onnx", "model": segmenter}
+    elif point_seg is not None:
+        if point_seg not in ("none", "onnx", "labels"):
+            raise InputError(
+                f"--point-seg must be none, onnx or labels (got {point_seg!r})",
+                field="--point-seg",
+            )
+        section = {"source": point_seg}
+    return {"point_segmentation": section} if section else {}
