@@ -11,13 +11,15 @@ from __future__ import annotations
 
 import logging
 
+import numba
 import numpy as np
 
 from mapweave.errors import InputError
-from mapweave.mapping import hashgrid, raycast, semantics
+from mapweave.mapping import freespace, hashgrid, raycast, semantics
 
 log = logging.getLogger(__name__)
 
+THREADED_EXACT = True  # exact mode through mapweave.mapping.freespace (False: the serial cast)
 MAX_BITSET_BITS = 1 << 29  # 64 MiB: per-scan "voxel handled" bitset, else stamps only
 
 
@@ -93,6 +95,36 @@ def _scan_bitset(lo, hi):
     return np.zeros(nwords, dtype=np.uint64), box
 
 
+def _cast_exact(m, ends, skip_end, origin_v, miss_stamp, bits, box):
+    """Exact free-space update in two phases (:mod:`mapweave.mapping.freespace`), threaded."""
+    steps = freespace.ray_steps(ends, origin_v)
+    cum = np.concatenate([[0], np.cumsum(steps)])
+    nc = max(1, min(numba.get_num_threads(), len(ends) // 1024))
+    bounds = np.searchsorted(cum, np.linspace(0, cum[-1], nc + 1), side="left")
+    bounds[0], bounds[-1] = 0, len(ends)
+    keys = freespace.collect_free(ends, skip_end, origin_v, bounds, cum[bounds], bits, box)
+    l_miss, l_min = np.float32(m.l_miss), np.float32(m.l_min)
+    pos, new = freespace.update_known(
+        m._tkey, m._tslot, m._logodds, m._stamp, keys, miss_stamp, l_miss, l_min
+    )
+    table = m._tkey
+    m._reserve(new)
+    freespace.insert_new(
+        m._tkey,
+        m._tslot,
+        m._logodds,
+        m._stamp,
+        m._sem_idx,
+        m._n,
+        keys,
+        pos,
+        m._tkey is table,
+        miss_stamp,
+        l_miss,
+        l_min,
+    )
+
+
 def _cast(m, ends, skip_end, origin_v, hit_stamp, miss_stamp, bits, box):
     start = 0
     while start < len(ends):
@@ -160,7 +192,10 @@ def integrate_scan(m, points, T_map_sensor=None, probabilities=None, mask=None) 
     slots = raycast.mark_hits(
         m._tkey, m._tslot, m._logodds, m._stamp, m._sem_idx, m._n, hit_ijk, hit_stamp, bits, box
     )
-    _cast(m, ends, skip_end, origin_v, hit_stamp, miss_stamp, bits, box)
+    if THREADED_EXACT and m.max_ray_collisions == 0 and box[6] != 0 and len(ends):
+        _cast_exact(m, ends, skip_end, origin_v, miss_stamp, bits, box)
+    else:
+        _cast(m, ends, skip_end, origin_v, hit_stamp, miss_stamp, bits, box)
     m._logodds[slots] = np.minimum(m._logodds[slots] + np.float32(m.l_hit), np.float32(m.l_max))
     if probabilities is not None:
         sel = mask[hit]

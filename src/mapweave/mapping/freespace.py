@@ -1,0 +1,160 @@
+"""Exact free-space update of one scan, multi-threaded: collect the free voxels, then update.
+
+The same result as :func:`mapweave.mapping.raycast.cast_rays` in exact mode with a scan bitset
+(every ray walked from its end to the sensor's voxel, each voxel freed at most once per scan,
+hits never freed), bit for bit and in the same slot order, split in two phases:
+
+1. **walk** (``numba.prange`` over contiguous chunks of the coherently ordered rays): each chunk
+   walks its rays with the same DDA over its own copy of the scan bitset (hits pre-set) and
+   lists the voxels it reaches first, in order. No hashing happens here, only bit tests.
+2. **merge and update**: the chunk lists are concatenated in chunk order, a voxel of a later
+   chunk dropped if an earlier chunk already listed it (tested in the first chunk's bitset).
+   This is exactly the serial first-visit order, since a serial walk reaches chunk ``c``'s
+   rays after all of chunk ``c - 1``'s. The distinct voxels are then looked up in the hash
+   table in parallel (read-only); voxels already in the map get ``l_miss`` in parallel (they
+   are distinct, so no two threads touch one slot), and the new ones are inserted serially,
+   in list order, resuming each probe where the parallel lookup stopped.
+
+With one thread this is one chunk: the walk phase is then a plain serial bitset walk, and the
+hashing still runs once per distinct voxel, not once per ray step.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from mapweave.mapping.hashgrid import KEY_BITS, KEY_MASK, KEY_OFFSET, find, hash_slot
+from mapweave.mapping.raycast import _axis_setup, _bit_of, _pack
+
+
+@numba.njit(cache=True)
+def ray_steps(ends, origin):
+    """Voxels (M,) int64 each ray ``ends[r] -> origin`` passes (its DDA step count + 1)."""
+    g0, g1, g2 = int(np.floor(origin[0])), int(np.floor(origin[1])), int(np.floor(origin[2]))
+    out = np.empty(len(ends), dtype=np.int64)
+    for r in range(len(ends)):
+        out[r] = (
+            abs(g0 - int(np.floor(ends[r, 0])))
+            + abs(g1 - int(np.floor(ends[r, 1])))
+            + abs(g2 - int(np.floor(ends[r, 2])))
+            + 1
+        )
+    return out
+
+
+@numba.njit(cache=True)
+def _walk(ends, skip_end, origin, r0, r1, bits, box, out, o):
+    """Walk rays r0..r1-1, listing each voxel whose bit was clear into ``out[o:]``; returns the
+    end of the list. The DDA is the one of ``raycast.cast_rays`` (same tie rules)."""
+    g0, g1, g2 = int(np.floor(origin[0])), int(np.floor(origin[1])), int(np.floor(origin[2]))
+    for r in range(r0, r1):
+        c0, c1, c2 = int(np.floor(ends[r, 0])), int(np.floor(ends[r, 1])), int(np.floor(ends[r, 2]))
+        n0, n1, n2 = abs(g0 - c0), abs(g1 - c1), abs(g2 - c2)
+        s0, tm0, td0 = _axis_setup(ends[r, 0], c0, origin[0])
+        s1, tm1, td1 = _axis_setup(ends[r, 1], c1, origin[1])
+        s2, tm2, td2 = _axis_setup(ends[r, 2], c2, origin[2])
+        for k in range(n0 + n1 + n2 + 1):
+            if k > 0:
+                if n0 > 0 and (n1 == 0 or tm0 <= tm1) and (n2 == 0 or tm0 <= tm2):
+                    c0 += s0
+                    tm0 += td0
+                    n0 -= 1
+                elif n1 > 0 and (n2 == 0 or tm1 <= tm2):
+                    c1 += s1
+                    tm1 += td1
+                    n1 -= 1
+                else:
+                    c2 += s2
+                    tm2 += td2
+                    n2 -= 1
+            elif skip_end[r]:
+                continue
+            w, m = _bit_of(box, c0, c1, c2)
+            old = bits[w]
+            if old & m:
+                continue
+            bits[w] = old | m
+            out[o] = _pack(c0, c1, c2)
+            o += 1
+    return o
+
+
+@numba.njit(cache=True, parallel=True)
+def collect_free(ends, skip_end, origin, bounds, offsets, bits, box):
+    """Distinct free voxel keys of the scan, in serial first-visit order.
+
+    Chunk ``c`` walks rays ``bounds[c]:bounds[c+1]`` into ``buf[offsets[c]:]`` (``offsets``:
+    cumulative voxel counts, an upper bound of each chunk's list). ``bits`` (hits set) is
+    chunk 0's bitset and holds all listed voxels afterwards.
+    """
+    nc = len(bounds) - 1
+    buf = np.empty(offsets[nc], dtype=np.int64)
+    counts = np.zeros(nc, dtype=np.int64)
+    copies = np.empty((max(nc - 1, 0), len(bits)), dtype=np.uint64)
+    for c in numba.prange(nc):
+        if c == 0:
+            b = bits
+        else:
+            b = copies[c - 1]
+            b[:] = bits
+        counts[c] = _walk(ends, skip_end, origin, bounds[c], bounds[c + 1], b, box, buf, offsets[c])
+    n = counts[0] - offsets[0]
+    for c in range(1, nc):
+        for p in range(offsets[c], counts[c]):
+            key = buf[p]
+            i = ((key >> (2 * KEY_BITS)) & KEY_MASK) - KEY_OFFSET
+            j = ((key >> KEY_BITS) & KEY_MASK) - KEY_OFFSET
+            k = (key & KEY_MASK) - KEY_OFFSET
+            w, m = _bit_of(box, i, j, k)
+            old = bits[w]
+            if old & m:
+                continue
+            bits[w] = old | m
+            buf[n] = key
+            n += 1
+    return buf[:n]
+
+
+@numba.njit(cache=True, parallel=True)
+def update_known(tkey, tslot, logodds, stamp, keys, miss_stamp, l_miss, l_min):
+    """Free the voxels of ``keys`` already in the map (in parallel); returns each key's table
+    position (where it is, or the empty entry its probe stopped at) and the count of new keys."""
+    pos = np.empty(len(keys), dtype=np.int64)
+    new = 0
+    for p in numba.prange(len(keys)):
+        h = find(tkey, keys[p])
+        pos[p] = h
+        if tkey[h] >= 0:
+            s = tslot[h]
+            stamp[s] = miss_stamp
+            v = logodds[s] + l_miss
+            logodds[s] = v if v > l_min else l_min
+        else:
+            new += 1
+    return pos, new
+
+
+@numba.njit(cache=True)
+def insert_new(
+    tkey, tslot, logodds, stamp, sem_idx, n, keys, pos, resume, miss_stamp, l_miss, l_min
+):
+    """Insert the keys not yet in the table, in list order, as freed voxels. ``resume``: probe
+    on from ``pos`` (the table has not been rebuilt since :func:`update_known`)."""
+    mask = np.int64(len(tkey) - 1)
+    v = np.float32(0.0) + l_miss
+    v = v if v > l_min else l_min
+    for p in range(len(keys)):
+        key = keys[p]
+        h = pos[p] if resume else hash_slot(key, mask)
+        while tkey[h] >= 0 and tkey[h] != key:  # probe on past keys inserted since the lookup
+            h = (h + 1) & mask
+        if tkey[h] == key:
+            continue  # already in the map: updated by update_known
+        s = n[0]
+        tkey[h] = key
+        tslot[h] = s
+        logodds[s] = v
+        stamp[s] = miss_stamp
+        sem_idx[s] = -1
+        n[0] = s + 1
