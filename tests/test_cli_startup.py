@@ -73,3 +73,9 @@ def test_missing_input_is_one_line_error_and_exit_2(tmp_path, capsys):
     assert main(["info", str(tmp_path / "nope.bag")]) == 2
     err = capsys.readouterr().err
     assert "nope.bag" in err and "no such file" in err and "Traceback" not in err
+
+
+def test_unknown_option_is_usage_error_not_traceback(capsys):
+    assert main(["info", "--bogus"]) == 2
+    err = capsys.readouterr().err
+    assert "No such option" in err and "Traceback" not in err
