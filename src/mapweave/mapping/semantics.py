@@ -52,29 +52,36 @@ def scan_deltas(
 
 
 @numba.njit(cache=True)
+def _group_delta(g, order, starts, probs, model, mean, eps, prior, acc, out):
+    N, C = probs.shape
+    a = starts[g]
+    b = starts[g + 1] if g + 1 < len(starts) else N
+    acc[:] = 0.0
+    for i in range(a, b):
+        for c in range(C):
+            p = min(max(np.float64(probs[order[i], c]), eps), 1.0 - eps)
+            if mean:
+                acc[c] += p
+            elif model == 0:
+                out[g, c] += np.log(p)
+            else:
+                out[g, c] += np.log(p) - np.log(1.0 - p) - prior
+    if mean:
+        for c in range(C):
+            z = acc[c] / (b - a)
+            out[g, c] = np.log(z) if model == 0 else np.log(z) - np.log(1.0 - z) - prior
+
+
+@numba.njit(cache=True, parallel=True)
 def _group_deltas(order, starts, probs, model, mean, eps):
     N, C = probs.shape
     U = len(starts)
     out = np.zeros((U, C))
-    acc = np.empty(C)
     prior = np.log(1.0 / C) - np.log(1.0 - 1.0 / C)
-    for g in range(U):
-        a = starts[g]
-        b = starts[g + 1] if g + 1 < U else N
-        acc[:] = 0.0
-        for i in range(a, b):
-            for c in range(C):
-                p = min(max(np.float64(probs[order[i], c]), eps), 1.0 - eps)
-                if mean:
-                    acc[c] += p
-                elif model == 0:
-                    out[g, c] += np.log(p)
-                else:
-                    out[g, c] += np.log(p) - np.log(1.0 - p) - prior
-        if mean:
-            for c in range(C):
-                z = acc[c] / (b - a)
-                out[g, c] = np.log(z) if model == 0 else np.log(z) - np.log(1.0 - z) - prior
+    for blk in numba.prange((U + 255) // 256):  # independent groups: threaded, same result
+        acc = np.empty(C)
+        for g in range(blk * 256, min(U, blk * 256 + 256)):
+            _group_delta(g, order, starts, probs, model, mean, eps, prior, acc, out)
     return out
 
 
