@@ -181,3 +181,92 @@ def test_mismatched_inputs_rejected():
     # a map off the lattice is snapped by to_lattice: centres become cell centres
     snapped = EMVoxelFusion().to_lattice(off, np.eye(4))
     assert np.allclose(snapped.centers, [[0.1, 0.1, 0.1], [1.1, 1.1, 1.1], [2.1, 2.1, 2.1]])
+
+
+# ------------------------------------------------------- the mission's failure mode, synthetic
+def _surface_world():
+    """Dense points (0.05 m) of a street: road z=0 (class 0), a facade y=3 (class 1), a car box
+    (class 2); the truth of a voxel is the class of the nearest surface point."""
+    s = 0.05
+    x, y = np.meshgrid(np.arange(0, 12, s), np.arange(-3, 3, s), indexing="ij")
+    road = np.column_stack([x.ravel(), y.ravel(), np.zeros(x.size)])
+    x, z = np.meshgrid(np.arange(0, 12, s), np.arange(0, 3, s), indexing="ij")
+    wall = np.column_stack([x.ravel(), np.full(x.size, 3.0), z.ravel()])
+    g = np.stack(np.meshgrid(*[np.arange(0, e, s) for e in (2.0, 1.6, 1.4)], indexing="ij"), -1)
+    box = g.reshape(-1, 3) + [5.0, -1.0, 0.0]
+    on_face = (np.isclose(box, [5.0, -1.0, 0.0], atol=1e-9) | (box > [6.94, 0.54, 1.34])).any(1)
+    box = box[on_face]
+    pts = np.concatenate([road, wall, box])
+    cls = np.concatenate([np.zeros(len(road)), np.ones(len(wall)), np.full(len(box), 2)])
+    return pts, cls.astype(int)
+
+
+def _agent_map(pts, cls, T_world_agent, seen, labelled, rng, classes=19):
+    """Occupied voxels on the agent's own lattice (rotated against the global one); only the
+    ``labelled`` region carries class evidence (0-4 observations of 0.7 on the observed class,
+    each wrong with probability 0.2), the rest is uniform, as the mission's maps where the
+    camera saw a part of the LiDAR's voxels."""
+    local = transform_points(inv(T_world_agent), pts[seen])
+    keys = np.floor(local / VOXEL).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    centers = (keys[first] + 0.5) * VOXEL
+    truth, lab_mask = cls[seen][first], labelled[seen][first]
+    logq = np.zeros((len(centers), classes))
+    rows = np.flatnonzero(lab_mask)
+    for _ in range(4):  # categorical Bayes updates, as the local map does (eq. 9)
+        obs = np.where(
+            rng.random(len(rows)) < 0.2, rng.integers(0, classes, len(rows)), truth[rows]
+        )
+        z = np.full((len(rows), classes), 0.3 / (classes - 1))
+        z[np.arange(len(rows)), obs] = 0.7
+        more = rng.random(len(rows)) < 0.6  # up to 4 observations per voxel
+        logq[rows[more]] += np.log(z[more])
+    q = np.exp(logq - logq.max(axis=1, keepdims=True))
+    q = (q / q.sum(axis=1, keepdims=True)).astype(np.float32)
+    return VoxelMapArrays(centers, np.full(len(q), 0.7), q)
+
+
+def test_fused_overlap_accuracy_beats_each_local_map_mission_like():
+    """Issue 6: rotated lattices, mostly unlabelled voxels, quantised messages, a registration
+    error the EM absorbs; accuracy measured cell by cell on the overlap as the demo does."""
+    from scipy.spatial import cKDTree
+
+    from mapweave.fusion.lattice import cell_index, encode
+    from mapweave.fusion.messages import MapMessage, encode_message
+    from mapweave.global_map import GlobalMap
+
+    rng = np.random.default_rng(3)
+    pts, cls = _surface_world()
+    poses = {
+        "a": make_pose(so3_exp([0, 0, 0.35]), [0.0, 0.0, 0.0]),
+        "b": make_pose(so3_exp([0, 0, 2.9]), [12.0, -1.0, 0.1]),
+    }
+    seen = {"a": pts[:, 0] < 8, "b": pts[:, 0] > 3}
+    labelled = {"a": (pts[:, 0] > 2) & (pts[:, 0] < 7), "b": (pts[:, 0] > 4) & (pts[:, 0] < 9)}
+    local = {k: _agent_map(pts, cls, poses[k], seen[k], labelled[k], rng) for k in poses}
+    T_err = make_pose(so3_exp([0, 0, np.deg2rad(0.2)]), [0.03, -0.02, 0.01])
+    est = {"a": poses["a"], "b": T_err @ poses["b"]}  # global = world here
+    gm = GlobalMap(EMVoxelFusion.from_config(FusionConfig(), voxel=VOXEL))
+    for k in ("a", "b"):
+        gm.receive(encode_message(MapMessage(k, 0, VOXEL, local[k])), est[k])
+    g = gm.voxels
+    fus = gm.fusion
+    gkeys = encode(cell_index(g.centers, VOXEL))
+    d, nn = cKDTree(pts).query(g.centers)
+    per, seen_n = {}, np.zeros(len(g), int)
+    for k in ("a", "b"):
+        lat = fus.to_lattice(local[k], gm.placed(k))
+        _, ig, il = np.intersect1d(
+            gkeys, encode(cell_index(lat.centers, VOXEL)), return_indices=True
+        )
+        seen_n[ig] += 1
+        has = lat.class_probs[il].max(axis=1) > 1 / 19 + 1e-3
+        per[k] = (ig[has], lat.class_probs[il[has]].argmax(axis=1))
+    valid = (seen_n >= 2) & (d < VOXEL)
+    for k, (ig, lab) in per.items():
+        ok = valid[ig]
+        truth = cls[nn[ig[ok]]]
+        acc_local = np.mean(lab[ok] == truth)
+        acc_fused = np.mean(g.labels[ig[ok]] == truth)
+        assert ok.sum() > 200
+        assert acc_fused > acc_local, (k, acc_local, acc_fused)

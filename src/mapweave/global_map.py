@@ -51,6 +51,8 @@ class Contribution:
     added: int
     label_changed: int
     bytes: int
+    # the EM alignment correction (4x4, global frame) fusion applied on top of T_global_agent
+    T_correction: list = field(default_factory=lambda: np.eye(4).tolist())
 
 
 @dataclass
@@ -125,10 +127,11 @@ class GlobalMap:
         if self.voxels is None or len(self.voxels) == 0:
             self.voxels = self.fusion.to_lattice(msg.voxels, T_total)
             matched = added = changed = 0
-            added = len(self.voxels)
+            added, T_corr = len(self.voxels), np.eye(4)
         else:
             self.voxels, s = self.fusion.fuse(self.voxels, msg.voxels, T_total)
             matched, added, changed = s.matched, s.added, s.label_changed
+            T_corr = s.T_correction
         if msg.landmarks is not None and len(msg.landmarks):
             if (
                 len(self.landmarks)
@@ -164,8 +167,20 @@ class GlobalMap:
                 int(added),
                 int(changed),
                 int(nbytes),
+                np.asarray(T_corr, dtype=np.float64).tolist(),
             )
         )
+
+    def placed(self, agent: str) -> np.ndarray:
+        """The transform that placed ``agent``'s map voxels in the fused map: the EM alignment
+        correction of its last fusion step times ``T_global_agent`` (times the message's
+        ``T_agent_map``, identity for the mission's maps). Evaluations that compare a local map
+        with the fused map cell by cell must snap the local map with this, not with
+        ``T_global_agent`` alone: a correction of a centimetre moves voxels near a cell border
+        into the neighbouring cell."""
+        steps = [c for c in self.history if c.agent == agent]
+        T_corr = np.asarray(steps[-1].T_correction, float) if steps else np.eye(4)
+        return T_corr @ self.transforms[agent]
 
     # ------------------------------------------------------------------ files
     def save(self, folder: str | Path) -> None:

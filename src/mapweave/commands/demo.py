@@ -172,7 +172,7 @@ def _label_accuracy(res, world, T_wg, n_max: int) -> dict:
     C = g.class_probs.shape[1]
     per, seen = {}, np.zeros(len(g), int)
     for a in res.global_map.order:
-        lat = fus.to_lattice(res.local_maps[a], res.T_global_origin[a])
+        lat = fus.to_lattice(res.local_maps[a], res.global_map.placed(a))
         keys = encode(cell_index(lat.centers, fus.voxel))
         _, ig, il = np.intersect1d(gkeys, keys, return_indices=True)
         lab = lat.class_probs[il].max(axis=1) > 1.0 / C + 1e-3

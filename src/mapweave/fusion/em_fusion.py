@@ -14,7 +14,8 @@ global octomap at a fixed resolution): one voxel per cell, centres at (k + 0.5) 
    ``radius``; the 5D descriptor cost is
    D_ij = |c_i - c_j|^2 / s_x^2 + (v_i - v_j)^2 / s_v^2 + label_penalty * [o_i != o_j]
    (the label term of eq. 14 compares integer labels, whose difference means nothing, so a
-   mismatch indicator is used instead). Soft responsibilities are exp(-D/2), normalised
+   mismatch indicator is used instead; it counts only when both voxels carry class evidence,
+   see "Unlabelled voxels" below). Soft responsibilities are exp(-D/2), normalised
    together with an outlier term exp(-D_out/2), D_out = (radius / s_x)^2 (no match).
 3. M-step, alignment: a weighted Umeyama step moves each incoming voxel towards its most
    responsible candidate, weighted by that responsibility (classification/hard EM; the soft
@@ -22,13 +23,30 @@ global octomap at a fixed resolution): one voxel per cell, centres at (k + 0.5) 
    voxel), repeated ``iterations`` times on a random subsample of at most ``sample`` voxels.
    This absorbs registration errors below about half a voxel; larger ones alias to the wrong
    cell, so the registration must be that good.
-4. M-step, probability update: each incoming voxel takes its lowest-cost candidate (the
-   paper's nearest neighbour) when that beats D_out; one incoming voxel per global voxel (the
-   cheapest; further ones are dropped as duplicates). Occupancy by eq. (18), class
+4. M-step, probability update: each incoming voxel is fused with the global voxel of the
+   lattice cell its (aligned) centre falls in, when there is one (``associate_neighbours=False``,
+   the default); otherwise it is new. The paper's nearest neighbour within ``radius`` (the
+   lowest-cost candidate, kept with ``associate_neighbours=True``) reaches into the 26
+   neighbouring cells: on the mission's maps, whose lattices are rotated against each other, it
+   merged distinct surface voxels one cell apart (the evidence of the incoming one landed on a
+   neighbour, its own cell was later filled by an unlabelled voxel) and broke more labels than
+   it corrected. Registration errors are absorbed by the alignment step 3, not by the gate.
+   One incoming voxel per global voxel: a labelled one before an unlabelled one, then the
+   cheapest; further ones are dropped as duplicates. Occupancy by eq. (18), class
    probabilities by eq. (19) and the label by eq. (20). Eq. (19) is applied per class as a
    binary Bayes filter with prior 1/C; the C results are renormalised to a distribution, which
    the paper leaves implicit. Unmatched incoming voxels are snapped to their lattice cell and
    appended (dropped as duplicates when that cell is already taken).
+
+Unlabelled voxels (a refinement of the paper, issue 6): most occupied voxels of a mission map
+were never seen by the camera; their class distribution is uniform, or nearly so after the top-k
+quantisation of the map messages (the quantised top-3 fall just below 1/C, so the argmax is the
+4th class, a label nobody observed). :func:`informative` tells them apart (max - min class
+probability above ``UNLABELLED_MARGIN``); they take no part in the label term of the E-step,
+they are the prior in eq. (19) (the other side is kept as it is; two of them give the exact
+uniform), and :meth:`EMVoxelFusion.to_lattice` keeps, of equally occupied voxels sharing a
+cell, the most confident one. Measured on ``mapweave demo --quick``'s maps, this and the cell
+gate turn fused overlap accuracy from below each local map's to at or above it.
 
 Cost: sorting keys and ``searchsorted`` lookups, O(N log N); see bench/bench_fusion.py.
 """
@@ -112,6 +130,9 @@ class FusionStats:
     label_changed: int = 0
 
 
+UNLABELLED_MARGIN = 0.01  # max - min class probability below which a voxel has no label
+
+
 def _odds(p: np.ndarray, eps: float) -> np.ndarray:
     """p / (1 - p) in float32 with p clipped to [eps, 1 - eps]."""
     p = np.maximum(np.asarray(p, dtype=np.float32), np.float32(eps))
@@ -127,14 +148,31 @@ def fuse_occupancy(
     return (o / (1.0 + o)).astype(np.float32)
 
 
+def informative(q: np.ndarray, margin: float = UNLABELLED_MARGIN) -> np.ndarray:
+    """(N,) bool: the voxel carries class evidence (its distribution is not flat within
+    ``margin``). Voxels that were never labelled are uniform, or nearly so after the top-k
+    quantisation of :mod:`mapweave.fusion.messages`, and their argmax is an artefact."""
+    q = np.asarray(q)
+    return (q.max(axis=1) - q.min(axis=1)) > margin
+
+
 def fuse_class_probs(q_a: np.ndarray, q_b: np.ndarray, eps: float = 1e-3) -> np.ndarray:
-    """Eq. (19) per class with prior 1/C, then renormalised over the classes."""
+    """Eq. (19) per class with prior 1/C, then renormalised over the classes.
+
+    A side without class evidence (:func:`informative` false) is the prior: the other side is
+    kept unchanged, and two such sides give the exact uniform distribution (eq. (19) would give
+    nearly the same, but the quantisation residue of the messages would pick a spurious label).
+    """
     C = q_a.shape[1]
     o = _odds(q_a, eps)
     o *= _odds(q_b, eps)
     o *= np.float32(C - 1)  # divide by odds(1/C) = 1 / (C - 1)
     o /= 1.0 + o
     o /= o.sum(axis=1, keepdims=True)
+    ia, ib = informative(q_a), informative(q_b)
+    o[ia & ~ib] = q_a[ia & ~ib]
+    o[~ia & ib] = q_b[~ia & ib]
+    o[~ia & ~ib] = np.float32(1.0 / C)
     return o
 
 
@@ -155,11 +193,13 @@ class EMVoxelFusion:
         iterations: int = 3,
         sample: int = 50_000,
         seed: int = 0,
+        associate_neighbours: bool = False,
     ) -> None:
         self.voxel, self.radius = voxel, radius
         self.sigma_pos, self.sigma_occ = sigma_pos, sigma_occ
         self.label_penalty, self.iterations = label_penalty, iterations
         self.sample, self.seed = sample, seed
+        self.associate_neighbours = associate_neighbours
         self.d_out = (radius / sigma_pos) ** 2
 
     @classmethod
@@ -176,10 +216,11 @@ class EMVoxelFusion:
         )
 
     def to_lattice(self, m: VoxelMapArrays, T: np.ndarray) -> VoxelMapArrays:
-        """Φ(m) snapped to the global lattice; of voxels sharing a cell the most occupied stays."""
+        """Φ(m) snapped to the global lattice; of voxels sharing a cell the most occupied stays,
+        and of equally occupied ones the most confident (a labelled voxel over an unlabelled)."""
         ijk = cell_index(transform_points(np.asarray(T, dtype=np.float64), m.centers), self.voxel)
         keys = encode(ijk)
-        order = np.lexsort((-m.occupancy, keys))
+        order = np.lexsort((-m.class_probs.max(axis=1), -m.occupancy, keys))
         _, first = np.unique(keys[order], return_index=True)
         keep = order[first]
         return VoxelMapArrays(
@@ -214,9 +255,9 @@ class EMVoxelFusion:
         ctx = (
             table,
             global_map.occupancy[table.order] / np.float32(self.sigma_occ),
-            global_map.labels[table.order],
+            _evidence_labels(global_map.class_probs)[table.order],
         )
-        in_labels = incoming.labels
+        in_labels = _evidence_labels(incoming.class_probs)
         T = np.asarray(T_global_incoming, dtype=np.float64)
         T_corr = self._refine_alignment(ctx, global_map, incoming, in_labels, T)
         centers = transform_points(T_corr @ T, incoming.centers)
@@ -249,7 +290,8 @@ class EMVoxelFusion:
             col = (
                 d2 * scale
                 + (g_occ[h] - occ_s) ** 2
-                + np.float32(self.label_penalty) * (g_labels[h] != lab_s)
+                + np.float32(self.label_penalty)
+                * ((g_labels[h] != lab_s) & (g_labels[h] >= 0) & (lab_s >= 0))
             )
             col[(pos < 0) | (d2 > r2)] = np.inf
             total += np.exp(np.float32(-0.5) * col)
@@ -291,8 +333,16 @@ class EMVoxelFusion:
 
     def _m_step(self, table, gmap, inc, centers, best_cost, best_idx, T_corr):
         """Hard association from the E-step, eq. (18)-(20) on the pairs, append the rest."""
+        if not self.associate_neighbours:  # fuse only with the global voxel of its own cell
+            own = table.find(encode(cell_index(centers, self.voxel)))
+            best_cost = np.where((own >= 0) & (own == best_idx), best_cost, np.inf)
+            take = (own >= 0) & (own != best_idx)
+            best_cost[take] = 0.0  # associated by position alone; ranked below by evidence
+            best_idx = np.where(own >= 0, own, best_idx)
         cand = np.flatnonzero(best_cost < self.d_out)
-        order = cand[np.argsort(best_cost[cand], kind="stable")]
+        # per global voxel, labelled incoming voxels first, then the cheapest
+        unlab = ~informative(inc.class_probs[cand])
+        order = cand[np.lexsort((best_cost[cand], unlab))]
         _, first = np.unique(best_idx[order], return_index=True)  # cheapest per global voxel
         j = order[first]
         i = best_idx[j]
@@ -323,6 +373,11 @@ class EMVoxelFusion:
             label_changed=changed,
         )
         return fused, stats
+
+
+def _evidence_labels(q: np.ndarray) -> np.ndarray:
+    """Eq. (20) labels for association, -1 where the voxel has no class evidence."""
+    return np.where(informative(q), q.argmax(axis=1), -1)
 
 
 def label_effects(
