@@ -359,9 +359,11 @@ class MissionPipeline(AgentPipeline):
     # ----------------------------------------------------------------- maps
     def _render(self, agents, sol) -> dict:
         """Each agent's occupied submap voxels under its optimised poses, in its own origin
-        frame, snapped to its lattice (of voxels sharing a cell the most occupied one stays:
-        overlapping submaps are not evidence-summed as ``SubmapCollection.merge`` would, which
-        costs seconds per million free voxels)."""
+        frame, snapped to its lattice. Of voxels sharing a cell the most occupied one's
+        occupancy stays, and their class probabilities are multiplied (each submap is its own
+        observations, so keeping one submap's voxel threw the others' class evidence away and
+        left every label at one submap's confidence); free voxels are not evidence-summed as
+        ``SubmapCollection.merge`` would, which costs seconds per million free voxels."""
         from mapweave.fusion.em_fusion import EMVoxelFusion, VoxelMapArrays
 
         t0 = time.perf_counter()
@@ -372,7 +374,7 @@ class MissionPipeline(AgentPipeline):
             r = a.submaps().render(poses)
             snap = EMVoxelFusion(voxel=a.submaps().voxel_size)
             out[a.agent] = snap.to_lattice(
-                VoxelMapArrays(r.points, r.occupancy, r.probabilities), np.eye(4)
+                VoxelMapArrays(r.points, r.occupancy, r.probabilities), np.eye(4), combine=True
             )
         self.mtimer["render"] = time.perf_counter() - t0
         return out

@@ -215,17 +215,24 @@ class EMVoxelFusion:
             seed=cfg.seed,
         )
 
-    def to_lattice(self, m: VoxelMapArrays, T: np.ndarray) -> VoxelMapArrays:
+    def to_lattice(self, m: VoxelMapArrays, T: np.ndarray, combine: bool = False) -> VoxelMapArrays:
         """Φ(m) snapped to the global lattice; of voxels sharing a cell the most occupied stays,
-        and of equally occupied ones the most confident (a labelled voxel over an unlabelled)."""
+        and of equally occupied ones the most confident (a labelled voxel over an unlabelled).
+
+        ``combine``: the class probabilities of the voxels sharing a cell are multiplied and
+        renormalised instead (the categorical Bayes update of eq. (9), one factor per voxel),
+        for voxels that are independent observations of one cell, e.g. the submaps of one agent
+        (:meth:`mapweave.mission.MissionPipeline._render`); unlabelled ones contribute nothing.
+        """
         ijk = cell_index(transform_points(np.asarray(T, dtype=np.float64), m.centers), self.voxel)
         keys = encode(ijk)
         order = np.lexsort((-m.class_probs.max(axis=1), -m.occupancy, keys))
         _, first = np.unique(keys[order], return_index=True)
         keep = order[first]
-        return VoxelMapArrays(
-            centers_of(ijk[keep], self.voxel), m.occupancy[keep], m.class_probs[keep]
-        )
+        probs = m.class_probs[keep]
+        if combine:
+            probs = _combine_in_cells(m.class_probs[order], first)
+        return VoxelMapArrays(centers_of(ijk[keep], self.voxel), m.occupancy[keep], probs)
 
     def fuse_sequence(
         self, maps: list[tuple[VoxelMapArrays, np.ndarray]]
@@ -373,6 +380,15 @@ class EMVoxelFusion:
             label_changed=changed,
         )
         return fused, stats
+
+
+def _combine_in_cells(q_sorted: np.ndarray, starts: np.ndarray, eps: float = 1e-3) -> np.ndarray:
+    """Per group of rows (``starts`` of each group in ``q_sorted``): the normalised product."""
+    logq = np.log(np.clip(q_sorted, eps, 1.0)).astype(np.float32)
+    s = np.add.reduceat(logq, starts, axis=0)
+    s -= s.max(axis=1, keepdims=True)
+    p = np.exp(s)
+    return (p / p.sum(axis=1, keepdims=True)).astype(np.float32)
 
 
 def _evidence_labels(q: np.ndarray) -> np.ndarray:
