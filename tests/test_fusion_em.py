@@ -270,3 +270,31 @@ def test_fused_overlap_accuracy_beats_each_local_map_mission_like():
         acc_fused = np.mean(g.labels[ig[ok]] == truth)
         assert ok.sum() > 200
         assert acc_fused > acc_local, (k, acc_local, acc_fused)
+
+
+def test_unlabelled_side_is_the_prior_and_cells_combine_evidence():
+    from mapweave.fusion.em_fusion import informative
+
+    # a top-3 quantised uniform row (messages) is not a label: the other side is kept
+    flat = np.full((1, 19), (1 - 3 * 13 / 255) / 16, np.float32)
+    flat[0, :3] = 13 / 255
+    lab = np.full((1, 19), 0.3 / 18, np.float32)
+    lab[0, 7] = 0.7
+    assert not informative(flat)[0] and informative(lab)[0]
+    assert np.allclose(fuse_class_probs(flat, lab), lab)
+    assert np.allclose(fuse_class_probs(flat, flat), 1 / 19)
+    # two voxels in one cell, 0.6 and 0.8 on class 1 of 2: product 0.48 : 0.08 -> 6/7
+    m = VoxelMapArrays(
+        [[0.05, 0.05, 0.05], [0.15, 0.15, 0.15], [0.5, 0.5, 0.5]],
+        [0.7, 0.7, 0.7],
+        [[0.4, 0.6], [0.2, 0.8], [0.5, 0.5]],
+    )
+    out = EMVoxelFusion(voxel=0.2).to_lattice(m, np.eye(4), combine=True)
+    assert len(out) == 2
+    row = np.flatnonzero(np.isclose(out.centers[:, 0], 0.1))[0]
+    assert out.class_probs[row, 1] == pytest.approx(6 / 7, rel=1e-4)
+    # without combining, the most confident of the equally occupied voxels stays
+    kept = EMVoxelFusion(voxel=0.2).to_lattice(m, np.eye(4))
+    assert kept.class_probs[np.flatnonzero(np.isclose(kept.centers[:, 0], 0.1))[0], 1] == (
+        pytest.approx(0.8)
+    )
