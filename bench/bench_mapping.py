@@ -7,6 +7,11 @@ only). Each run integrates the whole sequence into one fresh map (poses applied)
 give points per second over the sequence (best of the repeats, wall clock), both exact and
 with OctoMap's ``discretize`` approximation (one ray per end voxel) on both sides.
 
+octomap-python's insertPointCloud is single-threaded; mapweave's exact mode is timed twice, with
+one numba thread (like for like) and with all numba threads (2 on the shared machine and CI;
+rows say ``N threads``). The 1-minute load average at the start of each row is recorded: the
+machine is shared, so the ratio of one run is the figure, absolute times vary with the load.
+
 Scans: the 3 real SemanticKITTI scans of sequence 00 (skipped when absent), with LiDAR poses
 from its ground truth, and synthetic 64-ring scans of an analytic street (ground and boxes),
 the sensor moving 1 m per scan. Class probabilities are random (seeded): speed does not depend
@@ -16,6 +21,7 @@ next to OctoMap's bytes per leaf node (pruned octree, occupancy only).
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -106,29 +112,43 @@ def _speed_rows(label: str, scans, repeat: int) -> list[dict]:
     n_pts = sum(len(p) for p, _ in scans)
     _ours(scans[:1], probs[:1], False)  # compile / load the numba kernels outside the timing
     rows, maps = [], {}
-    for disc in (False, True):
-        t_ours, m = best_time(lambda d=disc: _ours(scans, probs, d), repeat)
-        t_octo, tree = best_time(lambda d=disc: _octomap(scans, d), repeat)
-        maps[disc] = (m, tree)
-        mode = "discretize" if disc else "exact"
-        rows.append(
-            result(
-                f"voxel integration {label} ({mode}, {VOXEL} m, {MAX_RANGE:.0f} m, "
-                f"{CLASSES} classes)",
-                n_pts / t_ours,
-                "points/s",
-                f"octomap insertPointCloud ({mode})",
-                n_pts / t_octo,
-                seconds=t_ours,
-                reference_seconds=t_octo,
-                points=n_pts,
-                scans=len(scans),
-                voxels=len(m),
-                occupied=len(m.occupied()),
-                octomap_leaves=tree.getNumLeafNodes(),
+    import numba
+
+    all_threads = numba.get_num_threads()
+    modes = [(False, 1), (True, all_threads)]
+    if all_threads > 1:
+        modes.insert(1, (False, all_threads))
+    try:
+        for disc, threads in modes:
+            numba.set_num_threads(threads)
+            load = os.getloadavg()[0]
+            t_ours, m = best_time(lambda d=disc: _ours(scans, probs, d), repeat)
+            if disc not in maps:  # one OctoMap timing per mode, shared by the thread counts
+                maps[disc] = (m, *best_time(lambda d=disc: _octomap(scans, d), repeat)[::-1])
+            _, tree, t_octo = maps[disc]
+            mode = "discretize" if disc else "exact"
+            rows.append(
+                result(
+                    f"voxel integration {label} ({mode}, {VOXEL} m, {MAX_RANGE:.0f} m, "
+                    f"{CLASSES} classes, {threads} thread{'s' if threads > 1 else ''})",
+                    n_pts / t_ours,
+                    "points/s",
+                    f"octomap insertPointCloud ({mode}, 1 thread)",
+                    n_pts / t_octo,
+                    seconds=t_ours,
+                    reference_seconds=t_octo,
+                    points=n_pts,
+                    scans=len(scans),
+                    voxels=len(m),
+                    occupied=len(m.occupied()),
+                    octomap_leaves=tree.getNumLeafNodes(),
+                    numba_threads=threads,
+                    load_average_1min=load,
+                )
             )
-        )
-    m, tree = maps[False]
+    finally:
+        numba.set_num_threads(all_threads)
+    m, tree, _ = maps[False]
     allocated = m.memory_bytes() / len(m)
     m.compact()
     rows.append(

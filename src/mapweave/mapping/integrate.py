@@ -5,6 +5,11 @@ Order within a scan (OctoMap's rule, each voxel updated at most once per scan):
 2. rays from every point (truncated at ``max_range``) back to the sensor free the voxels they
    pass, except stamped hits and voxels already freed in this scan;
 3. hit voxels get ``l_hit`` (clamped), and voxels with labelled points the eq. (9) update.
+
+Step 2 in exact mode with a scan bitset (the default) runs through
+:mod:`mapweave.mapping.freespace` (bitset walk in numba threads, then one hash lookup per
+distinct voxel); the fast mode (``max_ray_collisions > 0``) and scans too large for a bitset
+use the serial :func:`mapweave.mapping.raycast.cast_rays`. Both give the same map bit for bit.
 """
 
 from __future__ import annotations
