@@ -15,6 +15,9 @@ hits never freed), bit for bit and in the same slot order, split in two phases:
    are distinct, so no two threads touch one slot), and the new ones are inserted serially,
    in list order, resuming each probe where the parallel lookup stopped.
 
+Free voxels are not stamped: the scan bitset alone deduplicates them, and a voxel's stamp is
+only ever compared with the current scan's hit stamp (0 = never hit, as for a new voxel).
+
 With one thread this is one chunk: the walk phase is then a plain serial bitset walk, and the
 hashing still runs once per distinct voxel, not once per ray step.
 """
@@ -117,7 +120,7 @@ def collect_free(ends, skip_end, origin, bounds, offsets, bits, box):
 
 
 @numba.njit(cache=True, parallel=True)
-def update_known(tkey, tslot, logodds, stamp, keys, miss_stamp, l_miss, l_min):
+def update_known(tkey, tslot, logodds, keys, l_miss, l_min):
     """Free the voxels of ``keys`` already in the map (in parallel); returns each key's table
     position (where it is, or the empty entry its probe stopped at) and the count of new keys."""
     pos = np.empty(len(keys), dtype=np.int64)
@@ -127,7 +130,6 @@ def update_known(tkey, tslot, logodds, stamp, keys, miss_stamp, l_miss, l_min):
         pos[p] = h
         if tkey[h] >= 0:
             s = tslot[h]
-            stamp[s] = miss_stamp
             v = logodds[s] + l_miss
             logodds[s] = v if v > l_min else l_min
         else:
@@ -136,9 +138,7 @@ def update_known(tkey, tslot, logodds, stamp, keys, miss_stamp, l_miss, l_min):
 
 
 @numba.njit(cache=True)
-def insert_new(
-    tkey, tslot, logodds, stamp, sem_idx, n, keys, pos, resume, miss_stamp, l_miss, l_min
-):
+def insert_new(tkey, tslot, logodds, stamp, sem_idx, n, keys, pos, resume, l_miss, l_min):
     """Insert the keys not yet in the table, in list order, as freed voxels. ``resume``: probe
     on from ``pos`` (the table has not been rebuilt since :func:`update_known`)."""
     mask = np.int64(len(tkey) - 1)
@@ -155,6 +155,6 @@ def insert_new(
         tkey[h] = key
         tslot[h] = s
         logodds[s] = v
-        stamp[s] = miss_stamp
+        stamp[s] = 0
         sem_idx[s] = -1
         n[0] = s + 1

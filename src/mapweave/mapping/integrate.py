@@ -100,7 +100,7 @@ def _scan_bitset(lo, hi):
     return np.zeros(nwords, dtype=np.uint64), box
 
 
-def _cast_exact(m, ends, skip_end, origin_v, miss_stamp, bits, box):
+def _cast_exact(m, ends, skip_end, origin_v, bits, box):
     """Exact free-space update in two phases (:mod:`mapweave.mapping.freespace`), threaded."""
     steps = freespace.ray_steps(ends, origin_v)
     cum = np.concatenate([[0], np.cumsum(steps)])
@@ -109,9 +109,7 @@ def _cast_exact(m, ends, skip_end, origin_v, miss_stamp, bits, box):
     bounds[0], bounds[-1] = 0, len(ends)
     keys = freespace.collect_free(ends, skip_end, origin_v, bounds, cum[bounds], bits, box)
     l_miss, l_min = np.float32(m.l_miss), np.float32(m.l_min)
-    pos, new = freespace.update_known(
-        m._tkey, m._tslot, m._logodds, m._stamp, keys, miss_stamp, l_miss, l_min
-    )
+    pos, new = freespace.update_known(m._tkey, m._tslot, m._logodds, keys, l_miss, l_min)
     table = m._tkey
     m._reserve(new)
     freespace.insert_new(
@@ -124,7 +122,6 @@ def _cast_exact(m, ends, skip_end, origin_v, miss_stamp, bits, box):
         keys,
         pos,
         m._tkey is table,
-        miss_stamp,
         l_miss,
         l_min,
     )
@@ -198,7 +195,7 @@ def integrate_scan(m, points, T_map_sensor=None, probabilities=None, mask=None) 
         m._tkey, m._tslot, m._logodds, m._stamp, m._sem_idx, m._n, hit_ijk, hit_stamp, bits, box
     )
     if THREADED_EXACT and m.max_ray_collisions == 0 and box[6] != 0 and len(ends):
-        _cast_exact(m, ends, skip_end, origin_v, miss_stamp, bits, box)
+        _cast_exact(m, ends, skip_end, origin_v, bits, box)
     else:
         _cast(m, ends, skip_end, origin_v, hit_stamp, miss_stamp, bits, box)
     m._logodds[slots] = np.minimum(m._logodds[slots] + np.float32(m.l_hit), np.float32(m.l_max))
