@@ -321,3 +321,20 @@ def test_demo_quick_end_to_end(tmp_path):
     assert len(rows) == 2 and all(
         r["global_ate_m"] <= 1.5 * max(r["odometry_ate_m"], 0.01) for r in rows
     )
+
+
+@pytest.mark.slow
+def test_fused_overlap_label_accuracy_not_below_local_maps(fused, mission):
+    """Issue 6: on the overlap (truth: class of the nearest world surface), fusion breaks no
+    more labels than it corrects and is at least as accurate as every local map (it was 3-5
+    points below before). Strictly higher needs voxels both cameras labelled: here the drones
+    fly towards each other, their cameras face opposite ways and under 1 % of the evaluated
+    voxels are labelled by both, so equality is the honest bound; the strict gain is asserted
+    on the synthetic case in tests/test_fusion_em.py and shown by the 3-UAV quick demo."""
+    from mapweave.commands.demo import ground_truth_maps
+
+    rows = {r["agent"]: r for r in ground_truth_maps(fused, mission)["labels"]["per_agent"]}
+    assert set(rows) == set(ROUTES)
+    for r in rows.values():
+        assert r["voxels"] > 200 and r["accuracy_after"] >= r["accuracy_before"], str(r)
+        assert r["corrected"] >= r["broken"], str(r)
