@@ -182,6 +182,16 @@ def test_flat_field_is_reported_degenerate(caplog):
     assert "degenerate registration" in caplog.text
 
 
+def test_a_degenerate_stretch_warns_once_but_flags_every_frame(caplog):
+    msgs, _ = sy.sequence(sy.corridor_world(), sy.straight_motion(speed=2.0), 20)
+    with caplog.at_level(logging.WARNING, logger="mapweave.odometry.lio"):
+        res = _run(msgs, use_imu=True)
+    flagged = res.degenerate_frames
+    stretches = 1 + sum(1 for a, b in zip(flagged, flagged[1:], strict=False) if b != a + 1)
+    warnings = caplog.text.count("degenerate registration")
+    assert len(flagged) >= 15 and warnings == stretches
+
+
 # ------------------------------------------------------------------ bad input
 def test_far_outliers_are_dropped_with_a_warning(room_seq, caplog):
     msgs, gt = room_seq

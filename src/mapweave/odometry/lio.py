@@ -102,6 +102,7 @@ class LidarInertialOdometry:
         self._twist = np.zeros(6)  # LiDAR-only body twist (rho, omega) per second
         self._last_ref, self._ref_t = np.eye(4), 0.0  # LiDAR-only: last mid-sweep pose, time
         self._stamps: list[float] = []
+        self._degenerate_since: int | None = None  # first scan of the current degenerate run
         self._poses: list[np.ndarray] = []
         self.diagnostics: list[FrameDiagnostics] = []
 
@@ -450,8 +451,21 @@ class LidarInertialOdometry:
                 f"{diag.trans_ratio:.2g}, rotation {diag.rot_ratio:.2g}); weak axis "
                 f"{np.round(diag.weak_direction, 2).tolist()} follows the prediction"
             )
-            log.warning("odometry: scan %d: %s", diag.index, msg)
             diag.notes.append(msg)
+            # One warning per degenerate stretch (every frame is flagged in the diagnostics).
+            if self._degenerate_since is None:
+                self._degenerate_since = diag.index
+                log.warning("odometry: scan %d: %s", diag.index, msg)
+            else:
+                log.debug("odometry: scan %d: %s", diag.index, msg)
+        elif self._degenerate_since is not None:
+            log.info(
+                "odometry: scans %d-%d were degenerate; well constrained again at scan %d",
+                self._degenerate_since,
+                diag.index - 1,
+                diag.index,
+            )
+            self._degenerate_since = None
 
     def _finish(self, scan: Scan, T: np.ndarray, diag: FrameDiagnostics, t0: float) -> FrameResult:
         self._stamps.append(scan.stamp)
