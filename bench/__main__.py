@@ -42,6 +42,11 @@ def run_module(mod: str, quick: bool) -> list[dict]:
     return rows
 
 
+def _num(value, spec: str) -> str:
+    """A number for the table; a missing value (None) prints as '-'."""
+    return "-" if value is None else format(value, spec)
+
+
 def print_table(rows: list[dict]) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -52,11 +57,11 @@ def print_table(rows: list[dict]) -> None:
     for r in rows:
         t.add_row(
             str(r["name"]),
-            f"{r['value']:.4g}",
+            _num(r.get("value"), ".4g"),
             str(r.get("unit", "")),
             str(r.get("reference", "")),
-            f"{r['reference_value']:.4g}",
-            f"{r['ratio']:.3g}",
+            _num(r.get("reference_value"), ".4g"),
+            _num(r.get("ratio"), ".3g"),
         )
     Console().print(t)
 

@@ -55,3 +55,22 @@ def test_unknown_name_exits_2():
     )
     assert proc.returncode == 2
     assert "no benchmark matches" in proc.stderr
+
+
+def test_table_prints_rows_without_a_reference_value(capsys):
+    from bench.__main__ import print_table
+
+    print_table(
+        [
+            {
+                "name": "n",
+                "value": 2.0,
+                "unit": "x",
+                "reference": "target",
+                "reference_value": None,
+                "ratio": None,
+            }
+        ]
+    )
+    out = capsys.readouterr().out
+    assert "n" in out and "-" in out
