@@ -7,6 +7,23 @@ import sys
 
 from mapweave.cli import main
 
+#: Every top-level command (the groups ``eval`` and ``config`` are checked separately).
+COMMANDS = (
+    "demo",
+    "simulate",
+    "info",
+    "odometry",
+    "map",
+    "landmarks",
+    "fuse",
+    "register",
+    "localize",
+    "ui",
+    "train-seg",
+    "report",
+    "perceive",
+)
+
 HEAVY = (
     "numpy",
     "scipy",
@@ -31,40 +48,12 @@ def test_help_imports_no_heavy_module():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip().splitlines()[-1] == "[]"
-    for command in (
-        "demo",
-        "simulate",
-        "info",
-        "odometry",
-        "map",
-        "fuse",
-        "register",
-        "localize",
-        "ui",
-        "train-seg",
-        "eval",
-        "report",
-        "perceive",
-        "config",
-    ):
+    for command in COMMANDS + ("eval", "config"):
         assert command in out.stdout
 
 
 def test_every_command_has_help(capsys):
-    for command in (
-        "demo",
-        "simulate",
-        "info",
-        "odometry",
-        "map",
-        "fuse",
-        "register",
-        "localize",
-        "ui",
-        "train-seg",
-        "report",
-        "perceive",
-    ):
+    for command in COMMANDS:
         assert main([command, "--help"]) == 0
         assert "Usage" in capsys.readouterr().out
 
