@@ -28,7 +28,7 @@ import numba
 import numpy as np
 
 from mapweave.mapping.hashgrid import KEY_BITS, KEY_MASK, KEY_OFFSET, find, hash_slot
-from mapweave.mapping.raycast import _axis_setup, _bit_of, _pack
+from mapweave.mapping.raycast import _axis_setup, _bit_of, _dda_step, _pack
 
 
 @numba.njit(cache=True)
@@ -59,18 +59,9 @@ def _walk(ends, skip_end, origin, r0, r1, bits, box, out, o):
         s2, tm2, td2 = _axis_setup(ends[r, 2], c2, origin[2])
         for k in range(n0 + n1 + n2 + 1):
             if k > 0:
-                if n0 > 0 and (n1 == 0 or tm0 <= tm1) and (n2 == 0 or tm0 <= tm2):
-                    c0 += s0
-                    tm0 += td0
-                    n0 -= 1
-                elif n1 > 0 and (n2 == 0 or tm1 <= tm2):
-                    c1 += s1
-                    tm1 += td1
-                    n1 -= 1
-                else:
-                    c2 += s2
-                    tm2 += td2
-                    n2 -= 1
+                c0, c1, c2, tm0, tm1, tm2, n0, n1, n2 = _dda_step(
+                    c0, c1, c2, tm0, tm1, tm2, n0, n1, n2, s0, s1, s2, td0, td1, td2
+                )
             elif skip_end[r]:
                 continue
             w, m = _bit_of(box, c0, c1, c2)

@@ -94,6 +94,17 @@ def _axis_setup(e, c, o):
     return 0, np.inf, np.inf
 
 
+@numba.njit(cache=True, inline="always")
+def _dda_step(c0, c1, c2, tm0, tm1, tm2, n0, n1, n2, s0, s1, s2, td0, td1, td2):
+    """One Amanatides-Woo step: along the axis whose boundary comes first, never past the
+    target (ties go to x, then y). Shared by every walker so all traverse the same voxels."""
+    if n0 > 0 and (n1 == 0 or tm0 <= tm1) and (n2 == 0 or tm0 <= tm2):
+        return c0 + s0, c1, c2, tm0 + td0, tm1, tm2, n0 - 1, n1, n2
+    if n1 > 0 and (n2 == 0 or tm1 <= tm2):
+        return c0, c1 + s1, c2, tm0, tm1 + td1, tm2, n0, n1 - 1, n2
+    return c0, c1, c2 + s2, tm0, tm1, tm2 + td2, n0, n1, n2 - 1
+
+
 @numba.njit(cache=True)
 def cast_rays(
     tkey,
@@ -137,19 +148,9 @@ def cast_rays(
         collisions = 0
         for k in range(nsteps + 1):
             if k > 0:
-                # step along the axis whose boundary comes first, never past the target
-                if n0 > 0 and (n1 == 0 or tm0 <= tm1) and (n2 == 0 or tm0 <= tm2):
-                    c0 += s0
-                    tm0 += td0
-                    n0 -= 1
-                elif n1 > 0 and (n2 == 0 or tm1 <= tm2):
-                    c1 += s1
-                    tm1 += td1
-                    n1 -= 1
-                else:
-                    c2 += s2
-                    tm2 += td2
-                    n2 -= 1
+                c0, c1, c2, tm0, tm1, tm2, n0, n1, n2 = _dda_step(
+                    c0, c1, c2, tm0, tm1, tm2, n0, n1, n2, s0, s1, s2, td0, td1, td2
+                )
             elif skip_end[r]:
                 continue
             if use_bits:
