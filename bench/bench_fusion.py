@@ -15,10 +15,11 @@
 
 from __future__ import annotations
 
-import platform
 import time
 
 import numpy as np
+
+from bench.common import result
 
 
 def _random_map(n: int, rng, C: int = 19, v: float = 0.2):
@@ -113,7 +114,6 @@ def _message_size(n: int, rng) -> float:
 
 def run(quick: bool) -> list[dict]:
     rng = np.random.default_rng(0)
-    machine = f"{platform.machine()} {platform.processor() or ''}".strip()
     full = 200_000 if quick else 1_000_000
     sizes = [full // 8, full // 4, full // 2, full]
     times = {n: _time_fusion(n, rng) for n in sizes}
@@ -123,59 +123,47 @@ def run(quick: bool) -> list[dict]:
     bpv = _message_size(full // 8, rng)
     tag = f"2x{full // 1000}k"
     return [
-        dict(
-            name=f"fusion_{tag}_wall",
-            value=wall,
-            unit="s",
-            reference="cKDTree 1-NN only",
-            reference_value=kd,
-            ratio=wall / kd,
-            machine=machine,
+        result(
+            f"fusion_{tag}_wall",
+            wall,
+            "s",
+            "cKDTree 1-NN only",
+            kd,
         ),
-        dict(
-            name=f"fusion_{tag}_cpu",
-            value=cpu,
-            unit="s",
-            reference="target (issue 6)",
-            reference_value=5.0 * full / 1_000_000,
-            ratio=cpu / (5.0 * full / 1_000_000),
-            machine=machine,
+        result(
+            f"fusion_{tag}_cpu",
+            cpu,
+            "s",
+            "target (issue 6)",
+            5.0 * full / 1_000_000,
         ),
-        dict(
-            name="fusion_scaling_exponent",
-            value=slope,
-            unit="",
-            reference="linear",
-            reference_value=1.0,
-            ratio=slope,
-            machine=machine,
+        result(
+            "fusion_scaling_exponent",
+            slope,
+            "",
+            "linear",
+            1.0,
         ),
-        dict(
-            name="pose_graph_1000_loop",
-            value=ours,
-            unit="s",
-            reference="gtsam ISAM2 update",
-            reference_value=isam,
-            ratio=ours / isam,
-            machine=machine,
+        result(
+            "pose_graph_1000_loop",
+            ours,
+            "s",
+            "gtsam ISAM2 update",
+            isam,
         ),
-        dict(
-            name="pose_graph_1000_loop_cpu",
-            value=ours_cpu,
-            unit="s",
-            reference="design notes (40 ms)",
-            reference_value=0.040,
-            ratio=ours_cpu / 0.040,
-            machine=machine,
+        result(
+            "pose_graph_1000_loop_cpu",
+            ours_cpu,
+            "s",
+            "design notes (40 ms)",
+            0.040,
         ),
-        dict(
-            name="map_message_bytes_per_voxel",
-            value=bpv,
-            unit="B",
-            reference="float32 arrays",
-            reference_value=92.0,
-            ratio=bpv / 92.0,
-            machine=machine,
+        result(
+            "map_message_bytes_per_voxel",
+            bpv,
+            "B",
+            "float32 arrays",
+            92.0,
         ),
     ]
 

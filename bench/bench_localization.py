@@ -19,10 +19,12 @@ corrects it. Location/yaw RMSE of the corrected trajectory vs odometry alone.
 
 from __future__ import annotations
 
-import platform
 import time
 
 import numpy as np
+
+from bench.common import machine as common_machine
+from bench.common import result
 
 Z = 0.45
 
@@ -223,19 +225,19 @@ def relocalization(world, steps: int, seed: int = 5) -> dict[str, float]:
 
 def _row(name, value, unit, reference, ref_value, machine):
     ratio = value / ref_value if ref_value else float("nan")
-    return dict(
-        name=name,
-        value=round(value, 4),
-        unit=unit,
-        reference=reference,
-        reference_value=round(ref_value, 4),
-        ratio=round(ratio, 4),
+    return result(
+        name,
+        round(value, 4),
+        unit,
+        reference,
+        round(ref_value, 4),
+        round(ratio, 4),
         machine=machine,
     )
 
 
 def run(quick: bool) -> list[dict]:
-    machine = f"{platform.machine()} {platform.processor() or ''}".strip()
+    machine = common_machine()
     world = _world(0)
     g = global_localization(world, 5 if quick else 30)
     r = relocalization(world, 60 if quick else 150)

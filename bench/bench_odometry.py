@@ -14,10 +14,11 @@ vs KISS-ICP 0.151 m (0.21x), 0.48x its per-frame time; LiDAR-only 0.062 m (0.41x
 
 from __future__ import annotations
 
-import platform
 import time
 
 import numpy as np
+
+from bench.common import result
 
 
 def _kiss(scans, voxel: float):
@@ -105,7 +106,6 @@ def _sim_mid_gt(gt, scans):
 def run(quick: bool) -> list[dict]:
     from mapweave.types import Scan, Trajectory
 
-    machine = f"{platform.machine()} {platform.processor() or ''}".strip()
     acc: dict[str, dict[str, list]] = {}
     for label, msgs, gt, gt_mid, T_il in _runs(quick):
         scans = [m for m in msgs if isinstance(m, Scan)]
@@ -129,25 +129,21 @@ def run(quick: bool) -> list[dict]:
             a = float(np.sqrt(np.mean(np.concatenate(d[f"{key}_e"]) ** 2)))
             t = float(np.mean(d[f"{key}_t"]))
             out.append(
-                dict(
-                    name=f"odometry_{label}_{name}_ate",
-                    value=a,
-                    unit="m",
-                    reference="kiss-icp",
-                    reference_value=k_ate,
-                    ratio=a / k_ate,
-                    machine=machine,
+                result(
+                    f"odometry_{label}_{name}_ate",
+                    a,
+                    "m",
+                    "kiss-icp",
+                    k_ate,
                 )
             )
             out.append(
-                dict(
-                    name=f"odometry_{label}_{name}_frame_time",
-                    value=t,
-                    unit="s",
-                    reference="kiss-icp",
-                    reference_value=k_t,
-                    ratio=t / k_t,
-                    machine=machine,
+                result(
+                    f"odometry_{label}_{name}_frame_time",
+                    t,
+                    "s",
+                    "kiss-icp",
+                    k_t,
                 )
             )
     return out

@@ -22,11 +22,13 @@ default 0.5 text score, no mapweave preprocessing), on the same images in the sa
 from __future__ import annotations
 
 import json
-import platform
 import time
 from pathlib import Path
 
 import numpy as np
+
+from bench.common import machine as common_machine
+from bench.common import result
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "text_photos"
 SIGN_WORDS = {
@@ -210,17 +212,7 @@ def _sign_share(rec, pre) -> tuple[float, float]:
 
 
 def _row(name, value, unit, reference, ref_value, machine):
-    value, ref_value = float(value), float(ref_value)
-    ratio = value / ref_value if ref_value else float("nan")
-    return dict(
-        name=name,
-        value=value,
-        unit=unit,
-        reference=reference,
-        reference_value=ref_value,
-        ratio=ratio,
-        machine=machine,
-    )
+    return result(name, value, unit, reference, ref_value, machine=machine)
 
 
 def run(quick: bool) -> list[dict]:
@@ -230,7 +222,7 @@ def run(quick: bool) -> list[dict]:
 
     if not (DATA / "icdar2015" / "textdet_test.json").is_file():
         return []  # the real photos live only in the development checkout
-    machine = f"{platform.machine()} {platform.processor() or ''} 2 threads".strip()
+    machine = f"{common_machine()}, 2 threads"
     pre, rec = Preprocessor(), RapidOcrRecognizer(threads=2)
     fid, ref = FiducialDetector(), _reference_engine()
     counts, times = _icdar_rows((pre, rec, fid), ref, limit=5 if quick else 10)
