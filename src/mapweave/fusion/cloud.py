@@ -97,6 +97,37 @@ def gicp_refine(
     return np.array(res.T_target_source, dtype=np.float64), bool(res.converged)
 
 
+@dataclass(frozen=True)
+class CloudRefiner:
+    """The last step of every registration: small_gicp refinement from an initial guess, then
+    the nearest-neighbour fitness on the downsampled clouds (same measure for every method,
+    bounded cost for dense scans) and the accept test on fitness and inlier RMSE."""
+
+    downsample: float = 0.25
+    max_correspondence: float = 1.0
+    fitness_distance: float = 0.5
+    min_fitness: float = 0.3
+    max_rmse: float = 0.3
+
+    def refine(
+        self, tgt: np.ndarray, src: np.ndarray, T0: np.ndarray
+    ) -> tuple[np.ndarray, Fitness, bool]:
+        """(refined T_tgt_src, its fitness, whether GICP converged)."""
+        T, converged = gicp_refine(
+            tgt, src, T0, downsample=self.downsample, max_correspondence=self.max_correspondence
+        )
+        fit = alignment_fitness(
+            voxel_downsample(tgt, self.downsample),
+            voxel_downsample(src, self.downsample),
+            T,
+            self.fitness_distance,
+        )
+        return T, fit, converged
+
+    def accepts(self, fit: Fitness) -> bool:
+        return fit.fitness >= self.min_fitness and fit.inlier_rmse <= self.max_rmse
+
+
 def batch_kabsch(P: np.ndarray, Q: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
     """Rigid transforms (K, 4, 4) with ``Q[k] ~ R P[k] + t`` for K sample sets (K, m, 3).
 

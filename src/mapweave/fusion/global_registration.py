@@ -17,7 +17,11 @@ import logging
 
 import numpy as np
 
-from mapweave.fusion.cloud import alignment_fitness, as_cloud, gicp_refine, voxel_downsample
+from mapweave.fusion.cloud import (
+    CloudRefiner,
+    as_cloud,
+    voxel_downsample,
+)
 from mapweave.fusion.fpfh import compute_fpfh
 from mapweave.fusion.registration import RegistrationResult
 from mapweave.fusion.robust import consistent_subset, ransac_rigid
@@ -72,11 +76,9 @@ class GlobalRegistration:
     ) -> None:
         self.voxel = voxel
         self.ransac_iterations = ransac_iterations
-        self.gicp_downsample = gicp_downsample
-        self.gicp_max_correspondence = gicp_max_correspondence
-        self.fitness_distance = fitness_distance
-        self.min_fitness = min_fitness
-        self.max_rmse = max_rmse
+        self.refiner = CloudRefiner(
+            gicp_downsample, gicp_max_correspondence, fitness_distance, min_fitness, max_rmse
+        )
         self.min_feature_inliers = min_feature_inliers
         self.seed = seed
         self.max_correspondences = max_correspondences
@@ -125,27 +127,10 @@ class GlobalRegistration:
         if T0 is None:
             log.debug("global registration found no consistent correspondences: %s", info)
             return RegistrationResult(np.eye(4), 0.0, float("inf"), 0, False, "fpfh", info)
-        T, converged = gicp_refine(
-            tgt,
-            src,
-            T0,
-            downsample=self.gicp_downsample,
-            max_correspondence=self.gicp_max_correspondence,
-        )
-        info["gicp_converged"] = converged
-        fit = alignment_fitness(
-            voxel_downsample(tgt, self.gicp_downsample),
-            voxel_downsample(src, self.gicp_downsample),
-            T,
-            self.fitness_distance,
-        )
+        T, fit, info["gicp_converged"] = self.refiner.refine(tgt, src, T0)
         # a corridor or a flat ground fits well after GICP even when the places differ, so
         # the feature consensus must also be large
-        ok = (
-            fit.fitness >= self.min_fitness
-            and fit.inlier_rmse <= self.max_rmse
-            and info["ransac_inliers"] >= self.min_feature_inliers
-        )
+        ok = self.refiner.accepts(fit) and info["ransac_inliers"] >= self.min_feature_inliers
         return RegistrationResult(
             T, fit.fitness, fit.inlier_rmse, fit.num_inliers, ok, "fpfh+gicp", info
         )

@@ -21,7 +21,10 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from mapweave.errors import InputError
-from mapweave.fusion.cloud import alignment_fitness, as_cloud, gicp_refine, voxel_downsample
+from mapweave.fusion.cloud import (
+    CloudRefiner,
+    as_cloud,
+)
 from mapweave.fusion.robust import ransac_rigid
 from mapweave.geometry import make_pose, so3_exp, so3_log, transform_points
 
@@ -137,11 +140,9 @@ class SemanticRegistration:
         self.inlier_threshold = inlier_threshold
         self.ransac_iterations = ransac_iterations
         self.min_inliers = max(3, min_inliers)
-        self.gicp_downsample = gicp_downsample
-        self.gicp_max_correspondence = gicp_max_correspondence
-        self.fitness_distance = fitness_distance
-        self.min_fitness = min_fitness
-        self.max_rmse = max_rmse
+        self.refiner = CloudRefiner(
+            gicp_downsample, gicp_max_correspondence, fitness_distance, min_fitness, max_rmse
+        )
         self.seed = seed
 
     @classmethod
@@ -197,26 +198,8 @@ class SemanticRegistration:
         return T, inl
 
     def _refine_on_clouds(self, T0, src_cloud, tgt_cloud, n_lm, info) -> RegistrationResult:
-        T, converged = gicp_refine(
-            tgt_cloud,
-            src_cloud,
-            T0,
-            downsample=self.gicp_downsample,
-            max_correspondence=self.gicp_max_correspondence,
-        )
-        # fitness on downsampled clouds: same measure, bounded cost for dense scans
-        fit = alignment_fitness(
-            voxel_downsample(tgt_cloud, self.gicp_downsample),
-            voxel_downsample(src_cloud, self.gicp_downsample),
-            T,
-            self.fitness_distance,
-        )
-        info["gicp_converged"] = converged
-        ok = (
-            n_lm >= self.min_inliers
-            and fit.fitness >= self.min_fitness
-            and fit.inlier_rmse <= self.max_rmse
-        )
+        T, fit, info["gicp_converged"] = self.refiner.refine(tgt_cloud, src_cloud, T0)
+        ok = n_lm >= self.min_inliers and self.refiner.accepts(fit)
         return RegistrationResult(
             T, fit.fitness, fit.inlier_rmse, fit.num_inliers, ok, "landmarks+gicp", info
         )
