@@ -97,18 +97,22 @@ def test_row_and_column_centres_invert_eq1():
 
 
 # ---------------------------------------------------------------- rendering
-def test_render_single_wall_hand_values():
-    # a wall at x = 10 (label 5) and a floor at z = 0 (label 3)
+def _wall_and_floor() -> MapGrid:
+    """A wall at x = 10 (label 5) and a floor at z = 0 for |x| < 10 (label 3)."""
     y, z = np.meshgrid(np.arange(-20, 20, 0.05), np.arange(0, 3, 0.05))
     wall = np.column_stack([np.full(y.size, 10.0), y.ravel(), z.ravel()])
     fx, fy = np.meshgrid(np.arange(-10, 10, 0.1), np.arange(-20, 20, 0.1))
     floor = np.column_stack([fx.ravel(), fy.ravel(), np.zeros(fx.size)])
-    grid = MapGrid.from_points(
+    return MapGrid.from_points(
         np.vstack([wall, floor]),
         np.r_[np.full(len(wall), 5), np.full(len(floor), 3)],
         cell=0.1,
         dz=0.05,
     )
+
+
+def test_render_single_wall_hand_values():
+    grid = _wall_and_floor()
     el = np.radians([0.0, -15.0])
     r, lab = render(grid, np.array([[0.0, 0.0, 0.0]]), 1.0, np.array([0.0]), el, 50.0)
     assert lab[0, 0].tolist() == [5, 3]
@@ -120,17 +124,7 @@ def test_render_single_wall_hand_values():
 
 
 def test_score_eq2_hand_values():
-    # a wall at x = 10 (label 5) and a floor at z = 0 (label 3)
-    y, z = np.meshgrid(np.arange(-20, 20, 0.05), np.arange(0, 3, 0.05))
-    wall = np.column_stack([np.full(y.size, 10.0), y.ravel(), z.ravel()])
-    fx, fy = np.meshgrid(np.arange(-10, 10, 0.1), np.arange(-20, 20, 0.1))
-    floor = np.column_stack([fx.ravel(), fy.ravel(), np.zeros(fx.size)])
-    grid = MapGrid.from_points(
-        np.vstack([wall, floor]),
-        np.r_[np.full(len(wall), 5), np.full(len(floor), 3)],
-        cell=0.1,
-        dz=0.05,
-    )
+    grid = _wall_and_floor()
     pose = np.array([[0.0, 0.0, 0.0]])
     az, el = np.array([0.0]), np.array([0.0])
     obs_r, obs_l = np.array([[10.5]]), np.array([[2]])
