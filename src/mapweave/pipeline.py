@@ -550,13 +550,14 @@ class _LandmarkStage:
 
     def __init__(self, cfg) -> None:
         from mapweave.perception.descriptor import DescriptorEncoder
+        from mapweave.perception.detection import detectors_from_config
         from mapweave.perception.landmarks import LandmarkBuilder, LandmarkMerger
         from mapweave.perception.ocr import recognizer_from_config
         from mapweave.perception.preprocess import Preprocessor
 
         self.pre = Preprocessor.from_config(cfg.preprocess)
         self.ocr = recognizer_from_config(cfg.ocr)
-        self.detectors = _detectors(cfg.detector)
+        self.detectors = [det for _, det in detectors_from_config(cfg.detector)]
         self.encoder = DescriptorEncoder.from_config(cfg)
         self.builder = LandmarkBuilder.from_config(cfg)
         self.merger = LandmarkMerger.from_config(cfg)
@@ -597,25 +598,3 @@ class _LandmarkStage:
 
     def merged(self) -> list[Landmark]:
         return list(self.merger.landmarks)
-
-
-def _detectors(d) -> list:
-    from mapweave.perception.detection import make_detector
-    from mapweave.perception.fiducials import FiducialDetector
-
-    out = []
-    if d.model:
-        out.append(
-            make_detector(
-                d.model,
-                d.classes,
-                min_score=d.min_score,
-                nms_iou=d.nms_iou,
-                layout=d.layout,
-                input_size=d.input_size,
-                threads=d.threads,
-            )
-        )
-    if d.fiducials:
-        out.append(FiducialDetector.from_config(d))
-    return out

@@ -74,32 +74,13 @@ def read_rgb(path: Path):
 
 def build_stages(cfg, *, preprocess: bool = True, ocr: bool = True):
     """(preprocessor or None, recognizer or None, [(name, detector)]) from a LandmarksConfig."""
-    from mapweave.perception.detection import make_detector
-    from mapweave.perception.fiducials import FiducialDetector
+    from mapweave.perception.detection import detectors_from_config
     from mapweave.perception.ocr import recognizer_from_config
     from mapweave.perception.preprocess import Preprocessor
 
     pre = Preprocessor.from_config(cfg.preprocess) if preprocess else None
     rec = recognizer_from_config(cfg.ocr) if ocr else None
-    dets = []
-    d = cfg.detector
-    if d.model:
-        dets.append(
-            (
-                "detector",
-                make_detector(
-                    d.model,
-                    d.classes,
-                    min_score=d.min_score,
-                    nms_iou=d.nms_iou,
-                    layout=d.layout,
-                    input_size=d.input_size,
-                    threads=d.threads,
-                ),
-            )
-        )
-    if d.fiducials:
-        dets.append(("fiducials", FiducialDetector.from_config(d)))
+    dets = detectors_from_config(cfg.detector)
     return pre, rec, dets
 
 
