@@ -11,6 +11,20 @@ REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = Path(os.environ.get("MAPWEAVE_SHARED_DATA", REPO.parent / "shared" / "data"))
 
 
+#: Flags for headless Chromium on a machine with no network: no sandbox (root), no GPU, and
+#: none of the background connections a closed network would refuse.
+CHROMIUM_FLAGS = (
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+)
+
+
 def shared_path(*parts: str) -> Path:
     """Path under ../shared/data, skipping the test (with the reason) when it is absent."""
     p = SHARED_DATA.joinpath(*parts)

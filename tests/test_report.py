@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from conftest import CHROMIUM_FLAGS
 from mapweave.errors import InputError
 from mapweave.geometry import make_pose
 from mapweave.io.ply import write_ply
@@ -118,14 +119,7 @@ def test_report_opens_in_headless_chromium_without_errors(run_dir, tmp_path):
     report = write_report(run_dir)
     args = [
         exe,
-        "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-quic",
-        "--no-first-run",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
+        *CHROMIUM_FLAGS,
         f"--user-data-dir={tmp_path / 'profile'}",
         "--enable-logging=stderr",
         "--v=0",

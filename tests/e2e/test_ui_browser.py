@@ -19,6 +19,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import ui_world  # noqa: E402
+from conftest import CHROMIUM_FLAGS  # noqa: E402
 
 CHROMIUM, DRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
 HEIGHT = 15.0  # top-down camera height for the labelling step (m)
@@ -59,14 +60,7 @@ def browser(tmp_path):
     opts = webdriver.ChromeOptions()
     opts.binary_location = CHROMIUM
     for a in (
-        "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-quic",
-        "--no-first-run",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
+        *CHROMIUM_FLAGS,
         "--window-size=1400,900",
         f"--user-data-dir={tmp_path / 'chrome'}",
         "--enable-unsafe-swiftshader",
