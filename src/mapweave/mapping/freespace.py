@@ -38,7 +38,7 @@ from mapweave.mapping.hashgrid import (
     hash_slot,
     prefetch,
 )
-from mapweave.mapping.raycast import _axis_setup, _bit_of, _dda_step, _pack
+from mapweave.mapping.raycast import _axis_setup, _bit_of, _pack
 
 
 @numba.njit(cache=True)
@@ -59,22 +59,46 @@ def ray_steps(ends, origin):
 @numba.njit(cache=True)
 def _walk(ends, skip_end, origin, r0, r1, bits, box, out, o):
     """Walk rays r0..r1-1, listing each voxel whose bit was clear into ``out[o:]``; returns the
-    end of the list. The DDA is the one of ``raycast.cast_rays`` (same tie rules)."""
+    end of the list.
+
+    The voxels, and their order, are those of ``raycast._dda_step`` (same boundary parameters,
+    same additions, same tie rules), in a cheaper form: an axis whose steps are used up gets the
+    boundary parameter ``inf``, which replaces the step counts in the comparisons (an axis with
+    steps left always has a finite one), and the voxel's bit index in the x-major bitset moves
+    by the axis' stride, so a step costs two comparisons and a few additions. test_freespace
+    checks the lists against the serial walk and against a brute-force traversal.
+    """
     g0, g1, g2 = int(np.floor(origin[0])), int(np.floor(origin[1])), int(np.floor(origin[2]))
+    ny, nz = box[4], box[5]
+    inf = np.inf
     for r in range(r0, r1):
         c0, c1, c2 = int(np.floor(ends[r, 0])), int(np.floor(ends[r, 1])), int(np.floor(ends[r, 2]))
         n0, n1, n2 = abs(g0 - c0), abs(g1 - c1), abs(g2 - c2)
         s0, tm0, td0 = _axis_setup(ends[r, 0], c0, origin[0])
         s1, tm1, td1 = _axis_setup(ends[r, 1], c1, origin[1])
         s2, tm2, td2 = _axis_setup(ends[r, 2], c2, origin[2])
-        for k in range(n0 + n1 + n2 + 1):
-            if k > 0:
-                c0, c1, c2, tm0, tm1, tm2, n0, n1, n2 = _dda_step(
-                    c0, c1, c2, tm0, tm1, tm2, n0, n1, n2, s0, s1, s2, td0, td1, td2
-                )
-            elif skip_end[r]:
-                continue
-            w, m = _bit_of(box, c0, c1, c2)
+        tm0 = tm0 if n0 > 0 else inf
+        tm1 = tm1 if n1 > 0 else inf
+        tm2 = tm2 if n2 > 0 else inf
+        i0, i1 = s0 * ny * nz, s1 * nz
+        b = ((c0 - box[0]) * ny + (c1 - box[1])) * nz + (c2 - box[2])
+        if not skip_end[r]:  # (skip_end: the end voxel is a hit)
+            w, m = b >> 6, np.uint64(1) << np.uint64(b & 63)
+            if not bits[w] & m:
+                bits[w] |= m
+                out[o] = _pack(c0, c1, c2)
+                o += 1
+        for _ in range(n0 + n1 + n2):
+            if tm0 <= tm1 and tm0 <= tm2:
+                c0, b, n0 = c0 + s0, b + i0, n0 - 1
+                tm0 = tm0 + td0 if n0 > 0 else inf
+            elif tm1 <= tm2:
+                c1, b, n1 = c1 + s1, b + i1, n1 - 1
+                tm1 = tm1 + td1 if n1 > 0 else inf
+            else:
+                c2, b, n2 = c2 + s2, b + s2, n2 - 1
+                tm2 = tm2 + td2 if n2 > 0 else inf
+            w, m = b >> 6, np.uint64(1) << np.uint64(b & 63)
             old = bits[w]
             if old & m:
                 continue

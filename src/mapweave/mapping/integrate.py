@@ -91,13 +91,13 @@ def _coherent_order(ends, origin_v):
 def _scan_bitset(lo, hi):
     """A zeroed bitset over the voxel box [lo, hi] of the scan, and its box descriptor."""
     box = np.zeros(7, dtype=np.int64)
-    blocks = (hi - lo) // 8 + 1
-    nwords = int(np.prod(blocks.astype(np.float64))) * 8
-    if nwords * 64 > MAX_BITSET_BITS:
-        log.debug("scan spans %s voxel blocks: deduplicating by stamps only", blocks.tolist())
+    dims = hi - lo + 1
+    nbits = float(np.prod(dims.astype(np.float64)))
+    if nbits > MAX_BITSET_BITS:
+        log.debug("scan spans %s voxels: deduplicating by stamps only", dims.tolist())
         return np.zeros(1, dtype=np.uint64), box
-    box[:3], box[3:6], box[6] = lo, blocks, 1
-    return np.zeros(nwords, dtype=np.uint64), box
+    box[:3], box[3:6], box[6] = lo, dims, 1
+    return np.zeros(int(nbits) // 64 + 1, dtype=np.uint64), box
 
 
 def _cast_exact(m, ends, skip_end, origin_v, bits, box):

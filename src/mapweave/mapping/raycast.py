@@ -48,12 +48,13 @@ def _get_or_insert(tkey, tslot, logodds, stamp, sem_idx, n, key):
 def _bit_of(box, i, j, k):
     """Word and mask of voxel (i, j, k) in the scan bitset.
 
-    The bitset is tiled in 8x8x8-voxel blocks of 8 words (one cache line), so that a ray's
-    consecutive voxels mostly share a cache line whatever its direction.
+    The bitset is the box ``box[0:3] .. box[0:3] + box[3:6] - 1`` in x-major order (bit
+    ``((i - x0) * ny + (j - y0)) * nz + (k - z0)``): a step along one axis moves the bit by a
+    fixed stride, so a walk can follow its bit with one addition per step
+    (:func:`mapweave.mapping.freespace._walk`).
     """
-    a, b, c = i - box[0], j - box[1], k - box[2]
-    block = ((a >> 3) * box[4] + (b >> 3)) * box[5] + (c >> 3)
-    return block * 8 + (a & 7), np.uint64(1) << np.uint64(((b & 7) << 3) | (c & 7))
+    b = ((i - box[0]) * box[4] + (j - box[1])) * box[5] + (k - box[2])
+    return b >> 6, np.uint64(1) << np.uint64(b & 63)
 
 
 @numba.njit(cache=True)
@@ -167,8 +168,8 @@ def cast_rays(
     Returns the index of the first ray not processed: ``len(ends)`` when all are done, less when
     the next ray could push the voxel count past ``max_entries`` (grow the storage and resume).
     ``bits``/``box`` is the scan's bitset of handled voxels over the box starting at voxel
-    ``box[0:3]``, ``box[3:6]`` blocks of 8^3 voxels (``box[6] = 0``: no bitset, stamps alone
-    deduplicate).
+    ``box[0:3]`` of ``box[3:6]`` voxels (see :func:`_bit_of`; ``box[6] = 0``: no bitset, stamps
+    alone deduplicate).
     """
     use_bits = box[6] != 0
     g0, g1, g2 = int(np.floor(origin[0])), int(np.floor(origin[1])), int(np.floor(origin[2]))
