@@ -105,45 +105,65 @@ def _group_rows(hit, mask, hit_voxel, n_voxels):
 
 
 @numba.njit(cache=True)
-def _group_delta(g, rows, starts, probs, model, mean, eps, prior, acc, out):
-    """Increments of group ``g``: likelihoods clamped to [eps, 1 - eps], averaged over the
-    group's points (``mean``) or multiplied, in log space (``model`` 0) or log-odds minus the
-    prior's (1). Sums run over the points in order, class by class."""
+def _group_mean(g, rows, starts, probs, eps, out):
+    """Mean likelihoods of group ``g`` into ``out[g]``: each clamped to [eps, 1 - eps], summed
+    over the group's points in order (branch-free inner loop: vectorised), divided by their
+    number."""
     C = probs.shape[1]
     a, b = starts[g], starts[g + 1]
-    if mean:
-        r = rows[a]
+    r = rows[a]
+    for c in range(C):
+        out[g, c] = min(max(np.float64(probs[r, c]), eps), 1.0 - eps)
+    for i in range(a + 1, b):
+        r = rows[i]
         for c in range(C):
-            acc[c] = min(max(np.float64(probs[r, c]), eps), 1.0 - eps)
-        for i in range(a + 1, b):
-            r = rows[i]
-            for c in range(C):  # branch-free inner loop: vectorised
-                acc[c] += min(max(np.float64(probs[r, c]), eps), 1.0 - eps)
+            out[g, c] += min(max(np.float64(probs[r, c]), eps), 1.0 - eps)
+    for c in range(C):
+        out[g, c] = out[g, c] / (b - a)
+
+
+@numba.njit(cache=True)
+def _group_sum(g, rows, starts, terms, out):
+    """Sum of the per-point terms (rows of ``terms``) of group ``g`` into ``out[g]``, in order."""
+    C = terms.shape[1]
+    for i in range(starts[g], starts[g + 1]):
         for c in range(C):
-            z = acc[c] / (b - a)
-            out[g, c] = np.log(z) if model == 0 else np.log(z) - np.log(1.0 - z) - prior
-        return
-    for i in range(a, b):
-        for c in range(C):
-            p = min(max(np.float64(probs[rows[i], c]), eps), 1.0 - eps)
-            if model == 0:
-                out[g, c] += np.log(p)
-            else:
-                out[g, c] += np.log(p) - np.log(1.0 - p) - prior
+            out[g, c] += terms[rows[i], c]
 
 
 @numba.njit(cache=True, parallel=True)
-def _group_deltas(rows, starts, probs, model, mean, eps):
-    """Log-space increments (G, C) of the groups ``rows[starts[g]:starts[g + 1]]``."""
-    C = probs.shape[1]
+def _group_reduce(rows, starts, values, mean, eps):
+    """Per group ``rows[starts[g]:starts[g + 1]]`` (G, C): the mean clamped likelihood
+    (``mean``) or the sum of the per-point log terms ``values``."""
     U = len(starts) - 1
-    out = np.zeros((U, C))
-    prior = np.log(1.0 / C) - np.log(1.0 - 1.0 / C)
+    out = np.zeros((U, values.shape[1]))
     for blk in numba.prange((U + 255) // 256):  # independent groups: threaded, same result
-        acc = np.empty(C)
         for g in range(blk * 256, min(U, blk * 256 + 256)):
-            _group_delta(g, rows, starts, probs, model, mean, eps, prior, acc, out)
+            if mean:
+                _group_mean(g, rows, starts, values, eps, out)
+            else:
+                _group_sum(g, rows, starts, values, out)
     return out
+
+
+def _log_terms(z: np.ndarray, model: int, prior: float) -> np.ndarray:
+    """The log-space increment of likelihoods ``z``: ``log z`` (categorical) or
+    ``logit z - logit(1 / C)`` (binary); numpy's vectorised log."""
+    if model == CATEGORICAL:
+        return np.log(z)
+    return np.log(z) - np.log(1.0 - z) - prior
+
+
+def _group_deltas(rows, starts, probs, model, mean, eps):
+    """Log-space increments (G, C) of the groups ``rows[starts[g]:starts[g + 1]]``:
+    likelihoods clamped to [eps, 1 - eps], averaged over the group's points (``mean``) or
+    multiplied, in log space (``model`` 0) or log-odds minus the prior's (1)."""
+    C = probs.shape[1]
+    prior = np.log(1.0 / C) - np.log(1.0 - 1.0 / C)
+    if mean:
+        return _log_terms(_group_reduce(rows, starts, probs, True, eps), model, prior)
+    p = np.clip(probs.astype(np.float64), eps, 1.0 - eps)
+    return _group_reduce(rows, starts, _log_terms(p, model, prior), False, eps)
 
 
 @numba.njit(cache=True)
