@@ -21,7 +21,14 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from mapweave.mapping.hashgrid import KEY_BITS, KEY_OFFSET, find, hash_slot
+from mapweave.mapping.hashgrid import (
+    KEY_BITS,
+    KEY_OFFSET,
+    PREFETCH_AHEAD,
+    find,
+    hash_slot,
+    prefetch,
+)
 
 
 @numba.njit(cache=True)
@@ -73,7 +80,8 @@ def mark_hits(tkey, tslot, logodds, stamp, sem_idx, n, hit_ijk, hit_stamp, bits,
     Returns the distinct hit voxels in first-hit order, as slots (U,) and keys (U,), and the
     index of each hit's voxel among them (H,). A hit in the voxel of the hit before it (most
     duplicates: neighbours along a scan line) is recognised at once, other duplicates in a
-    scan-local table (key -> index), so every hit knows its voxel without a map lookup.
+    scan-local table (key -> index), so every hit knows its voxel without a map lookup; the
+    distinct voxels are then looked up in (or added to) the map, in first-hit order.
     """
     H = len(hit_ijk)
     hkey = np.empty(H, dtype=np.int64)
@@ -113,10 +121,17 @@ def mark_hits(tkey, tslot, logodds, stamp, sem_idx, n, hit_ijk, hit_stamp, bits,
             while lkey[h] >= 0:
                 h = (h + 1) & mask
         lkey[h], lidx[h], voxel[r] = key, u, u
-        s = _get_or_insert(tkey, tslot, logodds, stamp, sem_idx, n, key)
-        stamp[s] = hit_stamp
-        slots[u], keys[u] = s, key
+        keys[u] = key
         u += 1
+    tmask = np.int64(len(tkey) - 1)
+    for q in range(u):  # map lookups apart, prefetching: their cache misses overlap
+        if q + PREFETCH_AHEAD < u:
+            p = hash_slot(keys[q + PREFETCH_AHEAD], tmask)
+            prefetch(tkey, p)
+            prefetch(tslot, p)
+        s = _get_or_insert(tkey, tslot, logodds, stamp, sem_idx, n, keys[q])
+        stamp[s] = hit_stamp
+        slots[q] = s
     return slots[:u], keys[:u], voxel
 
 
