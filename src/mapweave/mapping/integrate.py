@@ -15,6 +15,7 @@ use the serial :func:`mapweave.mapping.raycast.cast_rays`. Both give the same ma
 from __future__ import annotations
 
 import logging
+import os
 
 import numba
 import numpy as np
@@ -25,6 +26,7 @@ from mapweave.mapping import freespace, hashgrid, raycast, semantics
 log = logging.getLogger(__name__)
 
 THREADED_EXACT = True  # exact mode through mapweave.mapping.freespace (False: the serial cast)
+ADAPTIVE_THREADS = True  # fewer numba threads while other processes occupy the cores
 MAX_BITSET_BITS = 1 << 29  # 64 MiB: per-scan "voxel handled" bitset, else stamps only
 
 
@@ -179,9 +181,50 @@ def _semantic_update(m, hit, mask, probs, hits):
     )
 
 
+def scan_threads(available: int) -> int:
+    """Numba threads for one scan: ``available`` (numba's setting), fewer while other work
+    keeps cores busy (``ADAPTIVE_THREADS``).
+
+    Reads the number of runnable threads now (``/proc/loadavg``, Linux; elsewhere the setting
+    is kept) and leaves out the cores those of other processes occupy, never going below 1: a
+    parallel region only ends when its slowest thread does, and a thread that shares a core
+    with a busy process makes the whole scan wait (on the shared 2-core machine at load 4,
+    KITTI took 456 ms with 2 threads and 278 ms with 1). The map does not depend on the thread
+    count (test_freespace), only the speed does.
+    """
+    if available <= 1 or not ADAPTIVE_THREADS:
+        return available
+    try:
+        with open("/proc/loadavg") as f:
+            running = int(f.read().split()[3].split("/")[0])
+        cores = len(os.sched_getaffinity(0))
+    except (OSError, ValueError, IndexError, AttributeError):
+        return available
+    return threads_for(available, running, cores)
+
+
+def threads_for(available: int, running: int, cores: int) -> int:
+    """Threads to use of ``available`` when ``running`` threads are runnable on ``cores``
+    cores, this (calling) thread among them: the cores the others leave free, at least 1."""
+    return max(1, min(available, cores - (running - 1)))
+
+
 def integrate_scan(m, points, T_map_sensor=None, probabilities=None, mask=None) -> None:
     """Integrate sensor-frame ``points`` observed from pose ``T_map_sensor`` into map ``m``."""
     pts, T, probabilities, mask = _check_inputs(m, points, T_map_sensor, probabilities, mask)
+    available = numba.get_num_threads()
+    threads = scan_threads(available)
+    if threads != available:
+        log.debug("other work keeps cores busy: %d of %d numba threads", threads, available)
+        numba.set_num_threads(threads)
+    try:
+        _integrate(m, pts, T, probabilities, mask)
+    finally:
+        if threads != available:
+            numba.set_num_threads(available)
+
+
+def _integrate(m, pts, T, probabilities, mask) -> None:
     ends, skip_end, hit, hit_ijk, lo, hi = raycast.prepare_rays(
         pts, T[:3, :3].copy(), T[:3, 3].copy(), 1.0 / m.voxel_size, m.min_range, m.max_range
     )
