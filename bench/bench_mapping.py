@@ -8,10 +8,15 @@ give points per second over the sequence (best of the repeats, wall clock), both
 with OctoMap's ``discretize`` approximation (one ray per end voxel) on both sides.
 
 octomap-python's insertPointCloud is single-threaded; mapweave is timed with one numba thread
-(like for like) and with all numba threads (2 on the shared machine and CI; rows say
-``N threads``), exact against exact and discretize against discretize. The 1-minute load
-average at the start of each row is recorded: the machine is shared, so the ratio of one run is
-the figure, absolute times vary with the load. Rows also carry the best CPU times of both sides
+(like for like) and with all numba threads (2 on the shared machine and CI) under the default
+adaptive rule, which gives a scan fewer threads while other processes occupy the cores
+(``integrate.ADAPTIVE_THREADS``; rows carry the mean threads per scan of the last run); exact
+mode also with all threads fixed. Exact is compared with exact, discretize with discretize.
+The repetitions are interleaved (each mapweave setting, then OctoMap, then again, 5 times)
+and each side's best is kept, so a burst of other people's load costs each side a repetition
+rather than one side all of its runs. The 1-minute load average at the
+start and end of each mode is recorded: the machine is shared, so the ratio of one run is the
+figure, absolute times vary with the load. Rows also carry the best CPU times of both sides
 (``seconds_cpu``, ``reference_seconds_cpu``, ``ratio_cpu``; CPU time of all threads): for the
 1-thread rows the CPU ratio is the comparison least distorted by other people's load.
 
@@ -99,54 +104,104 @@ def _ours(scans, probs, discretize: bool):
     return m
 
 
-def _octomap(scans, discretize: bool):
+def _world_clouds(scans) -> list[tuple[np.ndarray, np.ndarray]]:
+    """OctoMap's inputs: the scans in the map frame (float64) and the sensor origins, made
+    before the timing so that OctoMap's time is insertPointCloud alone (mapweave's includes its
+    transform)."""
+    return [(pts.astype(np.float64) @ T[:3, :3].T + T[:3, 3], T[:3, 3].copy()) for pts, T in scans]
+
+
+def _octomap(clouds, discretize: bool):
     import octomap
 
     tree = octomap.OcTree(VOXEL)
-    for pts, T in scans:
-        world = pts.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
-        tree.insertPointCloud(world, T[:3, 3].copy(), maxrange=MAX_RANGE, discretize=discretize)
+    for world, origin in clouds:
+        tree.insertPointCloud(world, origin, maxrange=MAX_RANGE, discretize=discretize)
     return tree
 
 
-def _best_times(fn, repeat: int):
-    """Smallest wall time and smallest CPU time (process_time, all threads) of ``repeat`` calls,
-    and the last result: on the shared machine the CPU time of a 1-thread run is the figure
-    least inflated by other people's load."""
-    wall, cpu, out = float("inf"), float("inf"), None
+def _interleaved_best(fns: dict, repeat: int) -> dict:
+    """Best wall time, best CPU time (process_time, all threads) and the last result of each
+    function, the functions called in turn ``repeat`` times (a, b, c, a, b, c, ...): a burst
+    of other people's load then costs every side a repetition, not one side all of its runs."""
+    best = {k: [float("inf"), float("inf"), None] for k in fns}
     for _ in range(max(repeat, 1)):
-        w0, c0 = time.perf_counter(), time.process_time()
-        out = fn()
-        wall = min(wall, time.perf_counter() - w0)
-        cpu = min(cpu, time.process_time() - c0)
-    return wall, cpu, out
+        for k, fn in fns.items():
+            w0, c0 = time.perf_counter(), time.process_time()
+            out = fn()
+            b = best[k]
+            b[0] = min(b[0], time.perf_counter() - w0)
+            b[1] = min(b[1], time.process_time() - c0)
+            b[2] = out
+    return best
+
+
+def _ours_with(threads: int, adaptive: bool, scans, probs, discretize: bool):
+    """mapweave with ``threads`` numba threads; ``adaptive``: the default per-scan rule that
+    uses fewer while other processes occupy the cores (``integrate.ADAPTIVE_THREADS``).
+    Returns the map and the mean number of threads its scans used."""
+    import numba
+
+    from mapweave.mapping import integrate
+
+    old, old_adaptive = numba.get_num_threads(), integrate.ADAPTIVE_THREADS
+    used, rule = [], integrate.scan_threads
+
+    def counted(available):
+        used.append(rule(available))
+        return used[-1]
+
+    numba.set_num_threads(threads)
+    integrate.ADAPTIVE_THREADS, integrate.scan_threads = adaptive, counted
+    try:
+        return _ours(scans, probs, discretize), float(np.mean(used))
+    finally:
+        numba.set_num_threads(old)
+        integrate.ADAPTIVE_THREADS, integrate.scan_threads = old_adaptive, rule
+
+
+def _variants(all_threads: int, discretize: bool) -> dict:
+    """Timed mapweave settings: (threads, adaptive) by label. 1 thread is like for like with
+    OctoMap; the default is all threads with the adaptive rule; exact mode also with all
+    threads fixed (the scaling on an idle machine)."""
+    out = {"1 thread": (1, False)}
+    if all_threads > 1:
+        out[f"{all_threads} threads (default: adaptive)"] = (all_threads, True)
+        if not discretize:
+            out[f"{all_threads} threads (fixed)"] = (all_threads, False)
+    else:
+        out["1 thread"] = (1, True)
+    return out
 
 
 def _speed_rows(label: str, scans, repeat: int) -> list[dict]:
+    import numba
+
     rng = np.random.default_rng(1)
     probs = [rng.dirichlet(np.ones(CLASSES), len(p)).astype(np.float32) for p, _ in scans]
     n_pts = sum(len(p) for p, _ in scans)
-    _ours(scans[:1], probs[:1], False)  # compile / load the numba kernels outside the timing
-    rows, maps = [], {}
-    import numba
-
-    all_threads = numba.get_num_threads()
-    modes = [(False, 1), (True, 1)]
-    if all_threads > 1:
-        modes += [(False, all_threads), (True, all_threads)]
-    try:
-        for disc, threads in modes:
-            numba.set_num_threads(threads)
-            load = os.getloadavg()[0]
-            t_ours, cpu_ours, m = _best_times(lambda d=disc: _ours(scans, probs, d), repeat)
-            if disc not in maps:  # one OctoMap timing per mode, shared by the thread counts
-                maps[disc] = (m, *_best_times(lambda d=disc: _octomap(scans, d), repeat)[::-1])
-            _, tree, cpu_octo, t_octo = maps[disc]
-            mode = "discretize" if disc else "exact"
+    all_threads = numba.get_num_threads()  # what a user gets by default
+    for threads in sorted({1, all_threads}):  # compile / load the kernels outside the timing
+        _ours_with(threads, False, scans[:1], probs[:1], False)
+    rows, maps, clouds = [], {}, _world_clouds(scans)
+    for disc in (False, True):
+        variants = _variants(all_threads, disc)
+        fns = {
+            k: (lambda t=t, a=a, d=disc: _ours_with(t, a, scans, probs, d))
+            for k, (t, a) in variants.items()
+        } | {"octomap": lambda d=disc: _octomap(clouds, d)}
+        load = os.getloadavg()[0]
+        best = _interleaved_best(fns, repeat)
+        load_end = os.getloadavg()[0]
+        t_octo, cpu_octo, tree = best["octomap"]
+        mode = "discretize" if disc else "exact"
+        for k, (threads, adaptive) in variants.items():
+            t_ours, cpu_ours, (m, used) = best[k]
+            maps[disc] = (m, tree)
             rows.append(
                 result(
                     f"voxel integration {label} ({mode}, {VOXEL} m, {MAX_RANGE:.0f} m, "
-                    f"{CLASSES} classes, {threads} thread{'s' if threads > 1 else ''})",
+                    f"{CLASSES} classes, {k})",
                     n_pts / t_ours,
                     "points/s",
                     f"octomap insertPointCloud ({mode}, 1 thread)",
@@ -156,18 +211,20 @@ def _speed_rows(label: str, scans, repeat: int) -> list[dict]:
                     seconds_cpu=cpu_ours,
                     reference_seconds_cpu=cpu_octo,
                     ratio_cpu=cpu_octo / cpu_ours,
+                    repeats=repeat,
                     points=n_pts,
                     scans=len(scans),
                     voxels=len(m),
                     occupied=len(m.occupied()),
                     octomap_leaves=tree.getNumLeafNodes(),
                     numba_threads=threads,
+                    adaptive_threads=adaptive,
+                    mean_threads_used_last_run=used,
                     load_average_1min=load,
+                    load_average_1min_end=load_end,
                 )
             )
-    finally:
-        numba.set_num_threads(all_threads)
-    m, tree, _, _ = maps[False]
+    m, tree = maps[False]
     allocated = m.memory_bytes() / len(m)
     m.compact()
     rows.append(
@@ -218,7 +275,7 @@ def _projection_row(scans, repeat: int) -> dict:
 
 
 def run(quick: bool) -> list[dict]:
-    repeat = 1 if quick else 3
+    repeat = 1 if quick else 5
     t0 = time.perf_counter()
     rows = []
     kitti = _kitti_scans()
