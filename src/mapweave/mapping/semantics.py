@@ -105,21 +105,21 @@ def _group_rows(hit, mask, hit_voxel, n_voxels):
 
 
 @numba.njit(cache=True)
-def _group_mean(g, rows, starts, probs, eps, out):
+def _group_mean(g, rows, starts, probs, eps, acc, out):
     """Mean likelihoods of group ``g`` into ``out[g]``: each clamped to [eps, 1 - eps], summed
-    over the group's points in order (branch-free inner loop: vectorised), divided by their
-    number."""
+    over the group's points in order (in ``acc``, a branch-free inner loop: vectorised),
+    divided by their number."""
     C = probs.shape[1]
     a, b = starts[g], starts[g + 1]
     r = rows[a]
     for c in range(C):
-        out[g, c] = min(max(np.float64(probs[r, c]), eps), 1.0 - eps)
+        acc[c] = min(max(np.float64(probs[r, c]), eps), 1.0 - eps)
     for i in range(a + 1, b):
         r = rows[i]
         for c in range(C):
-            out[g, c] += min(max(np.float64(probs[r, c]), eps), 1.0 - eps)
+            acc[c] += min(max(np.float64(probs[r, c]), eps), 1.0 - eps)
     for c in range(C):
-        out[g, c] = out[g, c] / (b - a)
+        out[g, c] = acc[c] / (b - a)
 
 
 @numba.njit(cache=True)
@@ -138,9 +138,10 @@ def _group_reduce(rows, starts, values, mean, eps):
     U = len(starts) - 1
     out = np.zeros((U, values.shape[1]))
     for blk in numba.prange((U + 255) // 256):  # independent groups: threaded, same result
+        acc = np.empty(values.shape[1])
         for g in range(blk * 256, min(U, blk * 256 + 256)):
             if mean:
-                _group_mean(g, rows, starts, values, eps, out)
+                _group_mean(g, rows, starts, values, eps, acc, out)
             else:
                 _group_sum(g, rows, starts, values, out)
     return out
