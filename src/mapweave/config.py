@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -86,7 +86,7 @@ class PreprocessConfig(Section):
     )
     clahe_clip: float = Field(2.0, gt=0, description="CLAHE contrast clip limit")
     clahe_tiles: int = Field(8, ge=1, description="CLAHE tiles per image side")
-    blur_sigma: float = Field(0.8, ge=0, description="Gaussian smoothing sigma (px); 0 = off")
+    blur_sigma: float = Field(0.0, ge=0, description="Gaussian smoothing sigma (px); 0 = off")
 
 
 class OcrConfig(Section):
@@ -143,6 +143,18 @@ class LandmarksConfig(Section):
     merge_fragments: bool = Field(
         True, description="a text read partly ('OKS') joins the nearby full reading ('BOOKS')"
     )
+    support_before: float = Field(
+        2.0, ge=0, description="LiDAR scans this long before a keyframe image place its boxes (s)"
+    )
+    support_after: float = Field(
+        6.0, ge=0, description="... and this long after it (placement waits for them) (s)"
+    )
+    support_voxel: float = Field(
+        0.1, ge=0, description="buffered points count once per voxel of this size (m); 0 = all"
+    )
+    occluder_margin: float = Field(
+        1.0, description="drop text with a nearer object within this many box heights; <0 = keep"
+    )
 
 
 class SyncConfig(Section):
@@ -176,6 +188,12 @@ class OdometryConfig(Section):
         gt=0,
         description="min/max Hessian eigenvalue below "
         "this (per translation/rotation block) = degenerate",
+    )
+    registration_cost: Literal["gicp", "plane"] = Field(
+        "gicp",
+        description="the filter update's LiDAR cost: small_gicp's VGICP, or point-to-plane on "
+        "the local map's voxel normals (FAST-LIO2-like; no in-plane terms, see "
+        "mapweave.odometry.plane_cost for when each is better)",
     )
     gyro_noise: float = Field(2e-3, gt=0, description="gyro white noise (rad/s/sqrt(Hz))")
     accel_noise: float = Field(2e-2, gt=0, description="accel white noise (m/s^2/sqrt(Hz))")

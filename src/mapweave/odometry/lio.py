@@ -15,9 +15,12 @@ exactly (it differs from identity when the start was not static).
 
 The LiDAR enters the filter through small_gicp's VGICP Hessian and gradient, re-linearised at
 every iteration of the iterated update (so degenerate directions get no LiDAR information and
-follow the prediction) -- tightly coupled at the level of the registration cost, but with
-GICP distribution-to-distribution residuals rather than FAST-LIO2's per-point point-to-plane
-ones. LiDAR-only mode registers at mid-sweep (see ``_to_stamp``).
+follow the prediction) -- tightly coupled at the level of the registration cost. The update's
+cost (``registration_cost``) is small_gicp's VGICP (GICP distribution-to-distribution
+residuals) by default, or point-to-plane on the local map's voxel normals as in FAST-LIO2
+(``"plane"``, :mod:`mapweave.odometry.plane_cost`, which says when each is better). The
+coarse-to-fine registration that gives the update its starting point is small_gicp's VGICP.
+LiDAR-only mode registers at mid-sweep (see ``_to_stamp``).
 """
 
 from __future__ import annotations
@@ -77,6 +80,7 @@ class LidarInertialOdometry:
         T_imu_lidar: np.ndarray | None = None,
         threads: int = 1,
         min_inliers: int = 50,
+        registration_cost: str = "gicp",
     ) -> None:
         self.use_imu = use_imu
         self.min_range, self.max_range = min_range, max_range
@@ -92,8 +96,9 @@ class LidarInertialOdometry:
         self.T_il = np.eye(4) if T_imu_lidar is None else np.asarray(T_imu_lidar, float)
         self.threads = threads
         self.min_inliers = min_inliers
-        self.map = LocalMap(map_voxel, coarse_factor, map_horizon, max_correspondence, threads)
+        self.cost = registration_cost
         self._coarse_factor, self._horizon = coarse_factor, map_horizon
+        self.map = self._new_map(map_voxel, max_correspondence)
         self._first: Scan | None = None
         self.state: NavState | None = None
         self.P = np.eye(N_ERR)
@@ -134,6 +139,7 @@ class LidarInertialOdometry:
             max_imu_gap=sync.max_imu_gap if sync is not None else 0.05,
             T_imu_lidar=T_imu_lidar,
             threads=o.threads,
+            registration_cost=o.registration_cost,
         )
 
     # ----------------------------------------------------------------- public API
@@ -300,13 +306,7 @@ class LidarInertialOdometry:
         # LIO registers at sweep starts, LiDAR-only at mid-sweep (see _to_stamp)
         half = 0.0 if self._imu_mode else 0.5
         T0_ref = T0 @ se3_exp(twist * first.duration * half)
-        self.map = LocalMap(
-            self.map.voxel,
-            self._coarse_factor,
-            self._horizon,
-            self.map.max_correspondence,
-            self.threads,
-        )
+        self.map = self._new_map(self.map.voxel, self.map.max_correspondence)
         self.map.insert(self._preprocess(self._deskew(first, knots(twist, first))), T0_ref)
         scan = self._deskew(scan, knots(twist, scan))
         cloud = self._preprocess(scan)
@@ -475,6 +475,16 @@ class LidarInertialOdometry:
         return FrameResult(scan.stamp, T, scan, diag)
 
     # ----------------------------------------------------------------- helpers
+    def _new_map(self, voxel: float, max_correspondence: float) -> LocalMap:
+        return LocalMap(
+            voxel,
+            self._coarse_factor,
+            self._horizon,
+            max_correspondence,
+            self.threads,
+            cost=self.cost,
+        )
+
     def _T_world_lidar(self) -> np.ndarray:
         return make_pose(self.state.R, self.state.p) @ self.T_il
 

@@ -4,6 +4,10 @@ A fine map (``voxel`` m) is used for the filter update; a coarse one (``voxel * 
 widens the basin of convergence when the prediction is uncertain (start-up, LiDAR-only after a
 pause). Voxels not seen for ``horizon`` insertions are dropped (small_gicp's LRU), which keeps
 the map local and its size bounded.
+
+The filter's linearisation (:meth:`LocalMap.linearize`) is small_gicp's VGICP cost
+(``cost="gicp"``) or the point-to-plane cost of :mod:`mapweave.odometry.plane_cost` on the same
+fine map (``cost="plane"``; a snapshot of the map is taken once per insertion).
 """
 
 from __future__ import annotations
@@ -11,7 +15,10 @@ from __future__ import annotations
 import numpy as np
 import small_gicp
 
+from mapweave.odometry import plane_cost
 from mapweave.odometry.eskf import Linearization
+
+COSTS = ("gicp", "plane")
 
 
 class LocalMap:
@@ -24,8 +31,15 @@ class LocalMap:
         horizon: int = 100,
         max_correspondence: float = 1.0,
         threads: int = 1,
+        cost: str = "gicp",
+        tangent_variance: float = float("inf"),
     ) -> None:
+        if cost not in COSTS:
+            raise ValueError(f"cost must be one of {COSTS}, not {cost!r}")
         self.voxel = voxel
+        self.cost, self.tangent_variance = cost, tangent_variance
+        self._snap: tuple | None = None  # (insertions, MapSnapshot)
+        self._cloud: tuple | None = None  # (cloud, points)
         self.max_correspondence = max_correspondence
         self.threads = threads
         self.fine = small_gicp.GaussianVoxelMap(voxel)
@@ -77,7 +91,13 @@ class LocalMap:
         )
 
     def linearize(self, cloud: small_gicp.PointCloud, T: np.ndarray) -> Linearization:
-        """The VGICP cost's Hessian and gradient at ``T`` (one small_gicp iteration)."""
+        """The registration cost's Hessian and gradient at ``T``: one small_gicp VGICP
+        iteration, or :func:`mapweave.odometry.plane_cost.linearize` (``cost="plane"``)."""
+        if self.cost == "plane":
+            return self._linearize_plane(cloud, np.asarray(T, dtype=np.float64))
+        return self._linearize_gicp(cloud, T)
+
+    def _linearize_gicp(self, cloud: small_gicp.PointCloud, T: np.ndarray) -> Linearization:
         r = small_gicp.align(
             self.fine,
             cloud,
@@ -87,6 +107,16 @@ class LocalMap:
             max_iterations=1,
         )
         return Linearization(np.array(r.H), np.array(r.b), float(r.error), int(r.num_inliers))
+
+    def _linearize_plane(self, cloud: small_gicp.PointCloud, T: np.ndarray) -> Linearization:
+        if self._snap is None or self._snap[0] != self.insertions:
+            self._snap = (self.insertions, plane_cost.MapSnapshot(self.fine, self.voxel))
+        if self._cloud is None or self._cloud[0] is not cloud:
+            self._cloud = (cloud, plane_cost.cloud_points(cloud))
+        H, b, err, n = plane_cost.linearize(
+            self._snap[1], self._cloud[1], T, self.max_correspondence, self.tangent_variance
+        )
+        return Linearization(H, b, float(err), int(n))
 
     def points(self) -> np.ndarray:
         """Voxel means (M, 3) of the fine map, world frame."""
