@@ -6,7 +6,8 @@ hits never freed), bit for bit and in the same slot order, split in two phases:
 
 1. **walk** (``numba.prange`` over contiguous chunks of the coherently ordered rays): each chunk
    walks its rays with the same DDA over its own copy of the scan bitset (hits pre-set) and
-   lists the voxels it reaches first, in order. No hashing happens here, only bit tests.
+   lists the voxels it reaches first, in order. No hashing happens here, only bit tests
+   (see :func:`_walk` for the cheaper but equivalent form of the DDA step).
 2. **merge and update**: the chunk lists are concatenated in chunk order, a voxel of a later
    chunk dropped if an earlier chunk already listed it (tested in the first chunk's bitset).
    This is exactly the serial first-visit order, since a serial walk reaches chunk ``c``'s
@@ -21,7 +22,9 @@ Free voxels are not stamped: the scan bitset alone deduplicates them, and a voxe
 only ever compared with the current scan's hit stamp (0 = never hit, as for a new voxel).
 
 With one thread this is one chunk: the walk phase is then a plain serial bitset walk, and the
-hashing still runs once per distinct voxel, not once per ray step.
+lookups and inserts are one serial pass (:func:`update_or_insert`, prefetching too), which
+gives the same slots and table as the two loops without probing a new key twice. Either way
+the hashing runs once per distinct voxel, not once per ray step.
 """
 
 from __future__ import annotations
@@ -193,3 +196,38 @@ def insert_new(tkey, tslot, logodds, stamp, sem_idx, n, keys, pos, new, resume, 
         stamp[s] = 0
         sem_idx[s] = -1
         n[0] = s + 1
+
+
+@numba.njit(cache=True)
+def update_or_insert(
+    tkey, tslot, logodds, stamp, sem_idx, n, max_entries, keys, start, l_miss, l_min
+):
+    """One thread's form of :func:`update_known` + :func:`insert_new`: the keys from
+    ``start`` in one pass, each freed where it is or inserted (in list order, so the same slots
+    and table). Returns the index of the first key not processed: ``len(keys)``, or less when
+    the next insert would pass ``max_entries`` (grow the storage and resume)."""
+    mask = np.int64(len(tkey) - 1)
+    v_new = np.float32(0.0) + l_miss
+    v_new = v_new if v_new > l_min else l_min
+    for p in range(start, len(keys)):
+        if p + PREFETCH_AHEAD < len(keys):
+            q = hash_slot(keys[p + PREFETCH_AHEAD], mask)
+            prefetch(tkey, q)
+            prefetch(tslot, q)
+        key = keys[p]
+        h = find(tkey, key)
+        if tkey[h] >= 0:
+            s = tslot[h]
+            v = logodds[s] + l_miss
+            logodds[s] = v if v > l_min else l_min
+            continue
+        s = n[0]
+        if s >= max_entries:
+            return p
+        tkey[h] = key
+        tslot[h] = s
+        logodds[s] = v_new
+        stamp[s] = 0
+        sem_idx[s] = -1
+        n[0] = s + 1
+    return len(keys)

@@ -112,6 +112,26 @@ def _cast_exact(m, ends, skip_end, origin_v, bits, box):
     buf = np.empty(cum[-1], dtype=np.int64)  # numpy: huge pages, fewer page faults
     keys = freespace.collect_free(ends, skip_end, origin_v, bounds, cum[bounds], bits, box, buf)
     l_miss, l_min = np.float32(m.l_miss), np.float32(m.l_min)
+    if nc == 1:  # one pass (a second probe per new key costs more than one thread gains)
+        start = 0
+        while start < len(keys):
+            max_entries = min(len(m._logodds), int(len(m._tkey) * hashgrid.MAX_LOAD))
+            start = freespace.update_or_insert(
+                m._tkey,
+                m._tslot,
+                m._logodds,
+                m._stamp,
+                m._sem_idx,
+                m._n,
+                max_entries,
+                keys,
+                start,
+                l_miss,
+                l_min,
+            )
+            if start < len(keys):
+                m._reserve(len(keys) - start)  # (at most this many are new)
+        return
     pos = np.empty(len(keys), dtype=np.int64)
     new = freespace.update_known(m._tkey, m._tslot, m._logodds, keys, l_miss, l_min, pos)
     table = m._tkey
