@@ -65,7 +65,7 @@ def scan_update(
         eps,
     )
     order = np.argsort(keys[vox])  # distinct keys: any sort gives this order (numpy's: fast)
-    _apply_deltas(sem_idx, sem, n_sem, slots[vox][order], deltas[order], model, floor)
+    _apply_deltas(sem_idx, sem, n_sem, slots[vox], deltas, order, model, floor)
 
 
 @numba.njit(cache=True)
@@ -168,16 +168,16 @@ def _group_deltas(rows, starts, probs, model, mean, eps):
 
 
 @numba.njit(cache=True)
-def _apply_deltas(sem_idx, sem, n_sem, slots, deltas, model, floor):
-    """Add ``deltas`` to the rows of the voxels at ``slots`` (allocating rows in that order),
-    normalise and clamp."""
+def _apply_deltas(sem_idx, sem, n_sem, slots, deltas, order, model, floor):
+    """Add ``deltas[g]`` to the row of the voxel at ``slots[g]``, ``g`` in ``order``
+    (allocating rows in that order), normalise and clamp."""
     C = sem.shape[1]
     init = 0.0
     if model == 1:
         init = np.log(1.0 / C) - np.log(1.0 - 1.0 / C)
     row = np.empty(C)
-    for i in range(len(slots)):
-        s = slots[i]
+    for g in order:
+        s = slots[g]
         r = sem_idx[s]
         if r < 0:
             r = n_sem[0]
@@ -187,7 +187,7 @@ def _apply_deltas(sem_idx, sem, n_sem, slots, deltas, model, floor):
                 sem[r, c] = np.int16(np.round(init * 1024.0))
         hi = -np.inf
         for c in range(C):
-            row[c] = sem[r, c] / 1024.0 + deltas[i, c]
+            row[c] = sem[r, c] / 1024.0 + deltas[g, c]
             hi = max(hi, row[c])
         shift = hi if model == 0 else 0.0
         lo = -floor
