@@ -104,6 +104,14 @@ def _group_rows(hit, mask, hit_voxel, n_voxels):
     return starts[: g + 1], rows, vox[:g]
 
 
+@numba.njit(cache=True, inline="always")
+def _clamp(p, lo, hi):
+    """``min(max(p, lo), hi)`` as two selects (vectorises better; NaN stays NaN likewise)."""
+    x = np.float64(p)
+    x = lo if x < lo else x
+    return hi if x > hi else x
+
+
 @numba.njit(cache=True)
 def _group_mean(g, rows, starts, probs, eps, acc, out):
     """Mean likelihoods of group ``g`` into ``out[g]``: each clamped to [eps, 1 - eps], summed
@@ -111,13 +119,14 @@ def _group_mean(g, rows, starts, probs, eps, acc, out):
     divided by their number."""
     C = probs.shape[1]
     a, b = starts[g], starts[g + 1]
+    hi = 1.0 - eps
     r = rows[a]
     for c in range(C):
-        acc[c] = min(max(np.float64(probs[r, c]), eps), 1.0 - eps)
+        acc[c] = _clamp(probs[r, c], eps, hi)
     for i in range(a + 1, b):
         r = rows[i]
         for c in range(C):
-            acc[c] += min(max(np.float64(probs[r, c]), eps), 1.0 - eps)
+            acc[c] += _clamp(probs[r, c], eps, hi)
     for c in range(C):
         out[g, c] = acc[c] / (b - a)
 
