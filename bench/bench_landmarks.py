@@ -28,7 +28,7 @@ import numpy as np
 
 from bench.common import result
 
-STAGES = ("preprocess", "ocr", "detector", "fiducials", "localize", "merge")
+STAGES = ("preprocess", "ocr", "detector", "fiducials", "support", "localize", "merge")
 TARGETS = {"recall": 0.8, "error": 0.5, "precision": 0.95}
 
 

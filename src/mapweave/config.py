@@ -86,7 +86,7 @@ class PreprocessConfig(Section):
     )
     clahe_clip: float = Field(2.0, gt=0, description="CLAHE contrast clip limit")
     clahe_tiles: int = Field(8, ge=1, description="CLAHE tiles per image side")
-    blur_sigma: float = Field(0.8, ge=0, description="Gaussian smoothing sigma (px); 0 = off")
+    blur_sigma: float = Field(0.0, ge=0, description="Gaussian smoothing sigma (px); 0 = off")
 
 
 class OcrConfig(Section):
@@ -142,6 +142,18 @@ class LandmarksConfig(Section):
     merge_distance: float = Field(1.5, gt=0, description="distance to merge sightings (m)")
     merge_fragments: bool = Field(
         True, description="a text read partly ('OKS') joins the nearby full reading ('BOOKS')"
+    )
+    support_before: float = Field(
+        2.0, ge=0, description="LiDAR scans this long before a keyframe image place its boxes (s)"
+    )
+    support_after: float = Field(
+        6.0, ge=0, description="... and this long after it (placement waits for them) (s)"
+    )
+    support_voxel: float = Field(
+        0.1, ge=0, description="buffered points count once per voxel of this size (m); 0 = all"
+    )
+    occluder_margin: float = Field(
+        1.0, description="drop text with a nearer object within this many box heights; <0 = keep"
     )
 
 

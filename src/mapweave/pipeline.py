@@ -144,6 +144,8 @@ class AgentPipeline:
                 if self.mapping and (is_kf or self.every_frame):
                     semantics = self._point_semantics(frame, self._semantics(frame, synced))
                     self._integrate(frame, synced, semantics)
+                if self._perceive:
+                    self._support(frame)
                 if is_kf and self._perceive:
                     self._landmarks(frame, synced)
                 if progress:
@@ -403,17 +405,25 @@ class AgentPipeline:
         self.labelled += 0 if mask is None else int(mask.sum())
         self.timer.add("mapping", t0)
 
+    def _support(self, frame) -> None:
+        """Every scan feeds the landmark stage's LiDAR buffer (boxes wait for later scans)."""
+        if frame.diagnostics.lost:
+            return
+        t0 = time.perf_counter()
+        self.landmark_stage.add_scan(frame.scan.stamp, frame.scan.points, frame.T_world_lidar)
+        self.timer.add("landmarks", t0)
+
     def _landmarks(self, frame, synced) -> None:
         if synced.image is None:
             return
+        from mapweave.geometry import inv
+
         t0 = time.perf_counter()
         kf = self.keyframes[-1]
         cam = synced.image.camera or self.camera
-        pts = _points_at_camera(frame.scan.points, self._relative_pose(frame, synced.image.stamp))
-        kf.landmarks.extend(
-            self.landmark_stage.detect(
-                frame.scan.points, pts, synced.image, cam, kf.index, frame.T_world_lidar
-            )
+        rel = self._relative_pose(frame, synced.image.stamp)
+        self.landmark_stage.detect(
+            synced.image, cam, kf.index, frame.T_world_lidar @ inv(rel), kf.landmarks
         )
         self.timer.add("landmarks", t0)
 
@@ -555,9 +565,12 @@ class _LandmarkStage:
     Text lines cut by the image border (``landmarks.text_border_px``) or read with less than
     ``landmarks.text_min_confidence`` are dropped: a landmark needs more certainty than the
     ``ocr.min_confidence`` that ``mapweave perceive`` shows (on the simulated mission, 0.6-0.8
-    held mostly misreadings of facade texture, 0.9-1.0 mostly correct reads). Wall and
-    process-CPU seconds are summed per stage (preprocess, ocr, each detector's stage name,
-    localize, merge) in ``stage_wall`` / ``stage_cpu`` over ``images`` keyframe images."""
+    held mostly misreadings of facade texture, 0.9-1.0 mostly correct reads). A keyframe's boxes
+    are placed once the LiDAR scans ``landmarks.support_after`` seconds past its image have
+    arrived, with the scans around it (:mod:`mapweave.perception.support`); :meth:`merged`
+    places what still waits at the end. Wall and process-CPU seconds are summed per stage
+    (preprocess, ocr, each detector's stage name, support: buffering every scan, localize,
+    merge) in ``stage_wall`` / ``stage_cpu``; ``images`` counts the keyframe images."""
 
     def __init__(self, cfg) -> None:
         from mapweave.perception.descriptor import DescriptorEncoder
@@ -565,6 +578,7 @@ class _LandmarkStage:
         from mapweave.perception.landmarks import LandmarkBuilder, LandmarkMerger
         from mapweave.perception.ocr import recognizer_from_config
         from mapweave.perception.preprocess import Preprocessor
+        from mapweave.perception.support import SupportBuffer
 
         self.pre = Preprocessor.from_config(cfg.preprocess)
         self.ocr = recognizer_from_config(cfg.ocr)
@@ -572,6 +586,7 @@ class _LandmarkStage:
         self.encoder = DescriptorEncoder.from_config(cfg)
         self.builder = LandmarkBuilder.from_config(cfg)
         self.merger = LandmarkMerger.from_config(cfg)
+        self.support = SupportBuffer.from_config(cfg)
         self.text_border = cfg.text_border_px
         self.text_min_confidence = cfg.text_min_confidence
         self.sightings = 0
@@ -585,18 +600,21 @@ class _LandmarkStage:
         self.stage_cpu[stage] = self.stage_cpu.get(stage, 0.0) + now[1] - t[1]
         return now
 
+    def add_scan(self, stamp: float, points, T_world_lidar: np.ndarray) -> None:
+        """Buffer a scan; place the keyframe images whose support window it completes."""
+        t = (time.perf_counter(), time.process_time())
+        self.support.add_scan(stamp, points, T_world_lidar)
+        self._lap("support", t)
+        for item in self.support.ready(stamp):
+            self._place(item)
+
     def detect(
-        self,
-        points,
-        points_cam_time,
-        frame: CameraFrame,
-        camera,
-        keyframe: int,
-        T_world_lidar: np.ndarray,
-    ) -> list[Landmark]:
-        """Landmarks of one keyframe image, positioned with the scan (world frame)."""
+        self, frame: CameraFrame, camera, keyframe: int, T_world_lidarcam: np.ndarray, sink: list
+    ) -> None:
+        """Read one keyframe image; its landmarks go to ``sink`` (the keyframe's list) when
+        placed. ``T_world_lidarcam``: the LiDAR frame at the image time in the map."""
         from mapweave.perception.landmarks import complete_texts
-        from mapweave.perception.projection import project_to_image
+        from mapweave.perception.support import PendingImage
 
         self.images += 1
         t = (time.perf_counter(), time.process_time())
@@ -610,25 +628,21 @@ class _LandmarkStage:
         for stage, det in self.detectors:
             dets += det.detect(img)
             t = self._lap(stage, t)
-        if not texts and not dets:
-            return []
-        uv, _, ok = project_to_image(points_cam_time, camera)
-        found = self.builder.build(
-            points,
-            uv,
-            ok,
-            texts=texts,
-            detections=dets,
-            stamp=frame.stamp,
-            keyframe=keyframe,
-            T_world_lidar=T_world_lidar,
-            frame_id="map",
-        )
+        if texts or dets:
+            self.support.defer(
+                PendingImage(frame.stamp, T_world_lidarcam, camera, texts, dets, keyframe, sink)
+            )
+
+    def _place(self, item) -> None:
+        t = (time.perf_counter(), time.process_time())
+        found = self.support.place(item, self.builder)
         t = self._lap("localize", t)
         self.sightings += len(found)
         self.merger.add_all(found)
+        item.sink.extend(found)
         self._lap("merge", t)
-        return found
 
     def merged(self) -> list[Landmark]:
+        for item in self.support.flush():
+            self._place(item)
         return list(self.merger.landmarks)

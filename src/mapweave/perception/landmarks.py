@@ -122,10 +122,17 @@ def locate_box(
     min_points: int = 3,
     box_shrink: float = 0.1,
     min_fraction: float = 0.0,
+    voxel: float = 0.0,
 ) -> tuple[np.ndarray, int] | None:
-    """(position in the points' frame, cluster size) for an image box, or None (see module doc)."""
+    """(position in the points' frame, cluster size) for an image box, or None (see module doc).
+
+    ``voxel`` > 0 keeps one point per cell of that size (m) before clustering, so that points
+    accumulated from many sweeps count by the area they cover, not by how often it was hit."""
     points, uv, valid = _check_inputs(points, uv, valid)
     idx = points_in_box(uv, valid, box, box_shrink)
+    if voxel > 0 and len(idx):
+        keys = np.floor(points[idx] / voxel).astype(np.int64)
+        idx = idx[np.sort(np.unique(keys, axis=0, return_index=True)[1])]
     if len(idx) == 0:
         return None
     need = max(min_points, int(np.ceil(min_fraction * len(idx))))
@@ -148,10 +155,11 @@ class LandmarkBuilder:
         min_points: int = 3,
         box_shrink: float = 0.1,
         min_fraction: float = 0.0,
+        voxel: float = 0.0,
     ):
         self.encoder = encoder or DescriptorEncoder()
         self.depth_gap, self.min_points, self.box_shrink = depth_gap, min_points, box_shrink
-        self.min_fraction = min_fraction
+        self.min_fraction, self.voxel = min_fraction, voxel
 
     @classmethod
     def from_config(cls, cfg) -> LandmarkBuilder:
@@ -162,6 +170,7 @@ class LandmarkBuilder:
             min_points=cfg.min_points,
             box_shrink=cfg.box_shrink,
             min_fraction=cfg.min_fraction,
+            voxel=cfg.support_voxel,
         )
 
     def build(
@@ -195,6 +204,7 @@ class LandmarkBuilder:
                 min_points=self.min_points,
                 box_shrink=self.box_shrink,
                 min_fraction=self.min_fraction,
+                voxel=self.voxel,
             )
             if found is None:
                 log.debug("no LiDAR support for %s %r", kind, text or cls_name)

@@ -11,7 +11,16 @@ sky can leave a dark sign dark). Neither helps a well-exposed, sharp image: ther
 mostly changes nothing and smoothing slightly blurs small text, so the CLI offers
 ``--no-preprocess`` and the bench measures both ways.
 
-Measured (bench/bench_perception.py, rapidocr PP-OCRv6): on the real sign photos the defaults
+**Smoothing is off by default** (``blur_sigma`` 0). On the simulated mission, whose sign
+textures are area-sampled (anti-aliased, as a real lens and sensor do), the 0.8 px blur smeared
+the ~10 px text of signs at 10-15 m: bench/bench_landmarks.py measured text-landmark recall
+1/3 -> 2/3 (quick) and 1/7 -> 2/7 (full mission) and precision 4/6 -> 5/8 when it was turned
+off, with the same keyframes. No bench here showed smoothing raising recall; it can only pay
+where sensor noise is large against the stroke contrast of large text (set ``blur_sigma``
+0.5-1.0 there and measure). CLAHE stays on.
+
+Measured with the earlier default (CLAHE + sigma 0.8; bench/bench_perception.py, rapidocr
+PP-OCRv6): on the real sign photos the defaults
 read 19/19 of the obvious words against 18/19 without; on the ten ICDAR street photos text
 detection recall is unchanged overall (11/21 regions either way: one gained, one lost); on
 simulator-like dim frames (indoor light, capped auto-exposure, read noise) OCR already reads
@@ -77,7 +86,7 @@ class Preprocessor:
         equalize: Equalize | str = Equalize.CLAHE,
         clahe_clip: float = 2.0,
         clahe_tiles: int = 8,
-        blur_sigma: float = 0.8,
+        blur_sigma: float = 0.0,
     ):
         self.equalize = Equalize(equalize)
         if clahe_clip <= 0 or clahe_tiles < 1 or blur_sigma < 0:
