@@ -245,29 +245,31 @@ def prepare_rays(pts, R, t, inv_vs, min_range, max_range):
     hit = np.zeros(N, dtype=np.bool_)
     hit_ijk = np.empty((N, 3), dtype=np.int64)
     lo = np.floor(t * inv_vs).astype(np.int64)
-    hi = lo.copy()
-    e = np.empty(3)
+    lo0, lo1, lo2 = lo[0], lo[1], lo[2]
+    hi0, hi1, hi2 = lo0, lo1, lo2
     m = 0
     h = 0
-    for i in range(N):
+    for i in range(N):  # (scalars, not 3-vectors: the compiler keeps them in registers)
         x, y, z = np.float64(pts[i, 0]), np.float64(pts[i, 1]), np.float64(pts[i, 2])
         r = np.sqrt(x * x + y * y + z * z)
         if not np.isfinite(r) or r <= 0.0 or r < min_range:
             continue
         f = max_range / r if (max_range > 0 and r > max_range) else 1.0
-        for a in range(3):
-            e[a] = (t[a] + f * (R[a, 0] * x + R[a, 1] * y + R[a, 2] * z)) * inv_vs
-            c = int(np.floor(e[a]))
-            ends[m, a] = e[a]
-            lo[a] = min(lo[a], c)
-            hi[a] = max(hi[a], c)
-            if f == 1.0:
-                hit_ijk[h, a] = c
+        e0 = (t[0] + f * (R[0, 0] * x + R[0, 1] * y + R[0, 2] * z)) * inv_vs
+        e1 = (t[1] + f * (R[1, 0] * x + R[1, 1] * y + R[1, 2] * z)) * inv_vs
+        e2 = (t[2] + f * (R[2, 0] * x + R[2, 1] * y + R[2, 2] * z)) * inv_vs
+        c0, c1, c2 = int(np.floor(e0)), int(np.floor(e1)), int(np.floor(e2))
+        ends[m, 0], ends[m, 1], ends[m, 2] = e0, e1, e2
+        lo0, lo1, lo2 = min(lo0, c0), min(lo1, c1), min(lo2, c2)
+        hi0, hi1, hi2 = max(hi0, c0), max(hi1, c1), max(hi2, c2)
         skip[m] = f == 1.0
         if f == 1.0:
+            hit_ijk[h, 0], hit_ijk[h, 1], hit_ijk[h, 2] = c0, c1, c2
             hit[i] = True
             h += 1
         m += 1
+    lo[0], lo[1], lo[2] = lo0, lo1, lo2
+    hi = np.array([hi0, hi1, hi2], dtype=np.int64)
     return ends[:m], skip[:m], hit, hit_ijk[:h], lo, hi
 
 
