@@ -10,6 +10,10 @@ Step 2 in exact mode with a scan bitset (the default) runs through
 :mod:`mapweave.mapping.freespace` (bitset walk in numba threads, then one hash lookup per
 distinct voxel); the fast mode (``max_ray_collisions > 0``) and scans too large for a bitset
 use the serial :func:`mapweave.mapping.raycast.cast_rays`. Both give the same map bit for bit.
+
+Threads: a scan runs with numba's thread count, less the cores other processes keep busy at
+that moment (:func:`scan_threads`; ``ADAPTIVE_THREADS = False`` turns this off). The map is the
+same for any thread count.
 """
 
 from __future__ import annotations
