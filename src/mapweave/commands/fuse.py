@@ -137,7 +137,8 @@ def evaluate(res) -> dict:
         return out
     W = {a.agent: true_world_origin(gts[a.agent], a.session.trajectory) for a in res.agents}
     W0 = W[res.agents[0].agent]
-    bound = global_ates(res, gts, true_edge_solution(res, gts))
+    bound_sol = true_edge_solution(res, gts)
+    bound = global_ates(res, gts, bound_sol)
     rows = []
     for a, glob in global_ates(res, gts).items():
         A = next(x for x in res.agents if x.agent == a)
@@ -146,6 +147,13 @@ def evaluate(res) -> dict:
         dt, dr = pose_distance(est_rel, inv(W0) @ W[a])
         F = [gts[x.agent].poses[0] @ inv(x.session.trajectory.poses[0]) for x in (res.agents[0], A)]
         dt0, dr0 = pose_distance(est_rel, inv(F[0]) @ F[1])
+        true_rel = inv(W0) @ W[a]
+        # the same relative origin from the graph solved with ground-truth inter-agent edges:
+        # the part of the error that the agents' odometry drift leaves (no registration error)
+        Tb = bound_sol.T_global_origin
+        bound_rel = inv(Tb[res.agents[0].agent]) @ Tb.get(a, np.full((4, 4), np.nan))
+        dtb, drb = pose_distance(bound_rel, true_rel)
+        p_meet = meeting_point(res, A)
         rows.append(
             {
                 "agent": a,
@@ -157,6 +165,16 @@ def evaluate(res) -> dict:
                 # the same against the origins at the first scan (gt[0] @ inv(odom[0]))
                 "relative_t_err_first_pose_m": float(dt0),
                 "relative_r_err_first_pose_deg": float(np.rad2deg(dr0)),
+                "relative_t_err_true_edges_m": float(dtb),
+                "relative_r_err_true_edges_deg": float(np.rad2deg(drb)),
+                # translation error of the relative transform at the agent's meeting keyframes
+                # (centroid of its keyframes in accepted inter-agent edges), not at its origin:
+                # there a rotation error does not grow with the take-off's distance
+                "relative_t_err_at_meeting_m": (
+                    float(np.linalg.norm((est_rel - true_rel)[:3] @ np.r_[p_meet, 1.0]))
+                    if p_meet is not None
+                    else None
+                ),
             }
         )
     out["agents"] = rows
@@ -211,6 +229,22 @@ def true_edge_solution(res, gts, false_m: float = 1.0):
         else:
             e.T_a_b = true
     return g.optimize()
+
+
+def meeting_point(res, agent_map):
+    """Centroid (3,) of an agent's keyframes that take part in accepted inter-agent edges, in
+    its origin frame; None when it has none."""
+    import numpy as np
+
+    ks = {
+        k
+        for e in res.edges
+        for (ag, k), (other, _) in ((e["a"], e["b"]), (e["b"], e["a"]))
+        if ag == agent_map.agent and other != ag
+    }
+    if not ks:
+        return None
+    return np.mean([agent_map.poses[k][:3, 3] for k in sorted(ks)], axis=0)
 
 
 def true_world_origin(gt, traj):
@@ -355,6 +389,8 @@ def print_table(res, metrics: dict) -> None:
         "with true edges (m)",
         "rel. t err (m)",
         "rel. r err (deg)",
+        "rel. t at meeting (m)",
+        "rel. t/r, true edges",
         "bytes sent",
         "of raw",
     ):
@@ -373,7 +409,13 @@ def print_table(res, metrics: dict) -> None:
                     "global_ate_true_edges_m",
                     "relative_t_err_m",
                     "relative_r_err_deg",
+                    "relative_t_err_at_meeting_m",
                 )
+            ),
+            (
+                f"{r['relative_t_err_true_edges_m']:.3f} / {r['relative_r_err_true_edges_deg']:.2f}"
+                if r.get("relative_t_err_true_edges_m") is not None
+                else "-"
             ),
             str(res.bytes_sent.get(a.agent, 0)),
             f"{100 * ratio[a.agent]:.2f} %" if a.agent in ratio else "-",
