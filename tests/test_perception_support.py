@@ -95,6 +95,32 @@ def test_text_line_beside_a_nearer_object_is_dropped_as_occluded():
     assert len(buf.place(item, builder)) == 1
 
 
+def test_plate_below_the_lidar_view_is_placed_on_the_wall_around_it():
+    plate = plane(12.0, -0.3, 0.3, -0.2, 0.2, 0.05)  # centre (12, 0, 0): where the text is
+    wall = plane(12.0, -6, 6, 1.5, 5.0, 0.1)  # the LiDAR sees the wall only from 1.5 m up
+    tree = plane(8.0, 2.5, 3.5, -1.0, 3.0, 0.1)  # something nearer, off to the side
+    builder = LandmarkBuilder(min_fraction=0.25, voxel=0.1)
+    found = {}
+    for facade in (True, False):
+        buf = SupportBuffer(before=0.0, after=0.0, facade=facade)
+        buf.add_scan(0.0, np.concatenate([wall, tree]), np.eye(4))
+        item = PendingImage(0.0, np.eye(4), CAM, [record("23", box_px(plate))], [], 0, [])
+        found[facade] = buf.place(item, builder)
+    assert found[False] == [] and len(found[True]) == 1
+    assert found[True][0].text == "23" and found[True][0].kind == "text"
+    np.testing.assert_allclose(found[True][0].position, (12.0, 0.0, 0.0), atol=0.05)
+
+
+def test_no_wall_plane_no_fallback():
+    box = box_px(plane(12.0, -0.3, 0.3, -0.2, 0.2, 0.05))
+    rng = np.random.default_rng(0)
+    bush = rng.uniform((10, -2, 1), (14, 2, 4), (400, 3))  # a volume, not a plane
+    buf = SupportBuffer(before=0.0, after=0.0)
+    buf.add_scan(0.0, bush, np.eye(4))
+    item = PendingImage(0.0, np.eye(4), CAM, [record("23", box)], [], 0, [])
+    assert buf.place(item, LandmarkBuilder(min_fraction=0.25, voxel=0.1)) == []
+
+
 def _look_at(eye, target):
     """T_world_cam (optical: x right, y down, z forward) at ``eye`` looking at ``target``."""
     z = np.asarray(target, float) - eye

@@ -12,6 +12,7 @@ from mapweave.perception.landmarks import (
     complete_texts,
     fragment_of,
     locate_box,
+    meaningful_texts,
 )
 from mapweave.perception.ocr import TextRecognizer, is_latin
 from mapweave.types import Landmark
@@ -130,3 +131,10 @@ def test_thin_occluder_in_front_of_a_sign_is_skipped():
     assert n == 6 and near[0] == pytest.approx(8.2)  # min_points alone takes the edge
     pos, n = locate_box(pts, uv, valid, box, box_shrink=0.0, min_fraction=0.25)
     assert n == 20 and pos[0] == pytest.approx(11.0)
+
+
+def test_meaningful_texts_drop_lone_letters_but_keep_single_digits():
+    lines = [("r", 0.9, (0, 0, 5, 5)), ("7", 0.9, (0, 0, 5, 5)), ("-", 0.9, (0, 0, 5, 5))]
+    lines += [("A.", 0.9, (0, 0, 5, 5)), ("ST", 0.9, (0, 0, 5, 5)), ("B2", 0.9, (0, 0, 5, 5))]
+    recs = _Fixed(lines, min_confidence=0.0).read(np.zeros((8, 8), np.uint8))
+    assert [r.text for r in meaningful_texts(recs)] == ["7", "ST", "B2"]

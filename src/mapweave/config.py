@@ -153,7 +153,10 @@ class LandmarksConfig(Section):
         0.1, ge=0, description="buffered points count once per voxel of this size (m); 0 = all"
     )
     occluder_margin: float = Field(
-        1.0, description="drop text with a nearer object within this many box heights; <0 = keep"
+        0.5, description="drop text with a nearer object within this many box heights; <0 = keep"
+    )
+    facade_fallback: bool = Field(
+        True, description="text without LiDAR returns of its own is placed on the wall around it"
     )
 
 

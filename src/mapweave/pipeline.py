@@ -613,7 +613,7 @@ class _LandmarkStage:
     ) -> None:
         """Read one keyframe image; its landmarks go to ``sink`` (the keyframe's list) when
         placed. ``T_world_lidarcam``: the LiDAR frame at the image time in the map."""
-        from mapweave.perception.landmarks import complete_texts
+        from mapweave.perception.landmarks import complete_texts, meaningful_texts
         from mapweave.perception.support import PendingImage
 
         self.images += 1
@@ -622,7 +622,7 @@ class _LandmarkStage:
         t = self._lap("preprocess", t)
         texts = self.ocr.read(img, stamp=frame.stamp)
         texts = complete_texts(texts, img.shape[1], img.shape[0], self.text_border)
-        texts = [r for r in texts if r.confidence >= self.text_min_confidence]
+        texts = [r for r in meaningful_texts(texts) if r.confidence >= self.text_min_confidence]
         t = self._lap("ocr", t)
         dets = []
         for stage, det in self.detectors:

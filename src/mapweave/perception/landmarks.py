@@ -18,7 +18,8 @@ origin (close to camera depth along a box's narrow viewing cone).
 
 **Cut text.** A text line whose box comes within ``border`` pixels of the image border is
 usually a sign cut by the frame, read as a fragment ('AVE' of '1ST AVE'); :func:`complete_texts`
-drops such lines before they become landmarks (a later keyframe may see the whole sign).
+drops such lines before they become landmarks (a later keyframe may see the whole sign), and
+:func:`meaningful_texts` drops lone letters.
 
 **Merging** (paper 000 eq. (3)-(4) used within one agent): a new sighting joins the existing
 landmark of the same kind whose descriptor cosine similarity is >= ``min_similarity`` and whose
@@ -85,6 +86,17 @@ def complete_texts(texts, width: int, height: int, border: float) -> list:
     return [
         t for t in texts if t.box[0] >= lo and t.box[1] >= lo and t.box[2] <= hx and t.box[3] <= hy
     ]
+
+
+def meaningful_texts(texts) -> list:
+    """The text records with two or more letters/digits, or a single digit (a house number): a
+    lone letter read in the simulated mission was always facade texture or a fragment."""
+    out = []
+    for t in texts:
+        chars = [c for c in t.text if c.isalnum()]
+        if len(chars) >= 2 or (len(chars) == 1 and chars[0].isdigit()):
+            out.append(t)
+    return out
 
 
 def nearest_depth_cluster(depths: np.ndarray, *, gap: float, min_points: int) -> np.ndarray | None:

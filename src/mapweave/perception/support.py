@@ -20,8 +20,17 @@ the object.
 **Occluded text** (``occluder_margin``): OCR reads a sign partly hidden by a pole or a tree as a
 fragment ('CE' + 'RALHALL' of 'CENTRAL HALL' split by a pole, 'EE' of 'COFFEE' beside a tree)
 with full confidence. A text line is dropped when at least ``min_points`` distinct-voxel points
-in its box, widened by ``occluder_margin`` box heights on each side, are nearer than the sign's
+in its box, widened by ``occluder_margin`` (0.5) box heights on each side, are nearer than the sign's
 cluster by more than the depth gap (something in front of the line or just beside it).
+
+**Facade fallback** (``facade``): a sensor that looks up (the Mid-360's field of view starts at
+-7 deg) never returns from a house number 3-4 m below it on a facade, though it sees the wall
+above. A text line whose box has no point cluster is then placed where the camera ray through
+the box centre meets the wall: the largest depth cluster of the points in the column above and
+beside the box (one box width to each side, down to two box heights below), if a plane fits it
+(vertical within ~17 deg, RMS residual under 0.1 m) and the meeting point lies within 1 m of the
+cluster's horizontal extent. Right for plates mounted on a wall (a few cm off it); wrong -- by
+the distance to the wall behind -- for a plate on a pole that no LiDAR return hit.
 """
 
 from __future__ import annotations
@@ -35,6 +44,7 @@ import numpy as np
 from mapweave.geometry import inv, transform_points
 from mapweave.perception.landmarks import nearest_depth_cluster, points_in_box
 from mapweave.perception.projection import project_to_image
+from mapweave.types import Landmark
 
 log = logging.getLogger(__name__)
 
@@ -46,6 +56,40 @@ def unique_voxels(points: np.ndarray, voxel: float) -> np.ndarray:
     keys = np.floor(np.asarray(points, np.float64) / voxel).astype(np.int64)
     _, first = np.unique(keys, axis=0, return_index=True)
     return np.sort(first)
+
+
+def facade_point(points, uv, ok, box, camera, *, voxel=0.1, gap=0.6, min_points=12):
+    """Where the camera ray through ``box``'s centre meets the wall plane around the box, in
+    the points' (LiDAR) frame, or None (see the module doc: *Facade fallback*)."""
+    x0, y0, x1, y1 = (float(v) for v in box)
+    w, h = x1 - x0, y1 - y0
+    idx = points_in_box(uv, ok, (x0 - w, -1e9, x1 + w, y1 + 2 * h), 0.0)
+    idx = idx[unique_voxels(points[idx], voxel)]
+    if len(idx) < min_points:
+        return None
+    rng = np.linalg.norm(points[idx], axis=1)
+    order = np.argsort(rng)
+    groups = np.split(order, np.flatnonzero(np.diff(rng[order]) > gap) + 1)
+    wall = points[idx[max(groups, key=len)]]
+    if len(wall) < min_points:
+        return None
+    centre = wall.mean(axis=0)
+    _, sv, vt = np.linalg.svd(wall - centre, full_matrices=False)
+    normal = vt[2]
+    if abs(normal[2]) > 0.3 or sv[2] / np.sqrt(len(wall)) > 0.1:  # not a vertical plane
+        return None
+    T_lc = inv(camera.T_cam_lidar)
+    ray = T_lc[:3, :3] @ np.linalg.solve(camera.K, [(x0 + x1) / 2, (y0 + y1) / 2, 1.0])
+    o = T_lc[:3, 3]
+    denom = float(normal @ ray)
+    if abs(denom) < 1e-6 * np.linalg.norm(ray):
+        return None
+    t = float(normal @ (centre - o)) / denom
+    p = o + ray * t
+    lo, hi = wall.min(axis=0), wall.max(axis=0)
+    if t <= 0 or not np.all((p[:2] >= lo[:2] - 1.0) & (p[:2] <= hi[:2] + 1.0)):
+        return None
+    return p
 
 
 @dataclass
@@ -68,7 +112,8 @@ class SupportBuffer:
     before: float = 2.0
     after: float = 6.0
     voxel: float = 0.1
-    occluder_margin: float = 1.0
+    occluder_margin: float = 0.5
+    facade: bool = True
     scans: deque = field(default_factory=deque)  # (stamp, (N, 3) float32 map-frame points)
     pending: deque = field(default_factory=deque)
 
@@ -80,6 +125,7 @@ class SupportBuffer:
             after=cfg.support_after,
             voxel=cfg.support_voxel,
             occluder_margin=cfg.occluder_margin,
+            facade=cfg.facade_fallback,
         )
 
     def add_scan(self, stamp: float, points_lidar: np.ndarray, T_world_lidar: np.ndarray) -> None:
@@ -117,10 +163,11 @@ class SupportBuffer:
 
     def place(self, item: PendingImage, builder) -> list:
         """Landmarks (map frame) of ``item``'s boxes placed by ``builder`` (a
-        :class:`~mapweave.perception.landmarks.LandmarkBuilder`) on the buffered points."""
+        :class:`~mapweave.perception.landmarks.LandmarkBuilder`) on the buffered points; with
+        ``facade`` on, text lines without returns of their own are put on the wall around them."""
         pts = self.points_for(item)
         uv, ok, texts = self.supported(item, pts)
-        return builder.build(
+        out = builder.build(
             pts,
             uv,
             ok,
@@ -130,6 +177,30 @@ class SupportBuffer:
             keyframe=item.keyframe,
             T_world_lidar=item.T_world_lidarcam,
             frame_id="map",
+        )
+        if self.facade:
+            placed = {lm.box for lm in out if lm.kind == "text"}
+            for t in texts:
+                if tuple(float(v) for v in t.box) in placed:
+                    continue
+                p = facade_point(pts, uv, ok, t.box, item.camera, voxel=self.voxel)
+                if p is not None:
+                    out.append(self._facade_landmark(t, p, item, builder))
+        return out
+
+    def _facade_landmark(self, t, p_lidar: np.ndarray, item: PendingImage, builder) -> Landmark:
+        T = np.asarray(item.T_world_lidarcam, np.float64)
+        return Landmark(
+            kind="text",
+            label=t.text,
+            position=T[:3, :3] @ p_lidar + T[:3, 3],
+            descriptor=builder.encoder.encode("text", t.text),
+            confidence=float(t.confidence),
+            stamp=float(item.stamp),
+            keyframe=int(item.keyframe),
+            frame_id="map",
+            text=t.text,
+            box=tuple(float(v) for v in t.box),
         )
 
     def supported(self, item: PendingImage, points: np.ndarray):
