@@ -20,8 +20,8 @@ the object.
 **Occluded text** (``occluder_margin``): OCR reads a sign partly hidden by a pole or a tree as a
 fragment ('CE' + 'RALHALL' of 'CENTRAL HALL' split by a pole, 'EE' of 'COFFEE' beside a tree)
 with full confidence. A text line is dropped when at least ``min_points`` distinct-voxel points
-in its box, widened by ``occluder_margin`` (0.5) box heights on each side, are nearer than the sign's
-cluster by more than the depth gap (something in front of the line or just beside it).
+in its box, widened by ``occluder_margin`` (0.5) box heights on each side, are nearer than the
+sign's cluster by more than the depth gap (something in front of the line or just beside it).
 
 **Facade fallback** (``facade``): a sensor that looks up (the Mid-360's field of view starts at
 -7 deg) never returns from a house number 3-4 m below it on a facade, though it sees the wall
