@@ -15,12 +15,13 @@ Flight plans, planned as a collaborative mission with common places: uav0 flies 
 2ND AVE north, HARBOR RD east and 3RD AVE south; uav1 takes off on MAIN ST at 3RD AVE, loops
 through the hall and flies MAIN ST west to 1ST AVE; uav2 comes down 2ND AVE from the north
 (meeting uav0's route, opposite way) and turns east on MAIN ST (towards uav1, opposite way),
-then flies uav0's loop backwards. Within 40 s all three pass 2ND AVE / MAIN ST. uav0 flies at
-6.5-7 m and uav2 at 6-7 m: above about 8.6 m the Mid-360's lowest beam (-7 degrees) meets no
-ground within its 70 m range and the odometry's vertical axis is degenerate (measured on the
-40 s routes: uav2 odometry ATE 0.27 m at 9-10 m against 0.015 m at 6 m; uav0 0.052 m at 8-10 m,
-z 0.34 m off after 40 s, against 0.014 m at 6.5-7 m). Flying lower is a mission-design choice:
-it gives the LiDAR ground to see, it does not make the odometry's z observable without it.
+then flies uav0's loop backwards. Within 40 s all three pass 2ND AVE / MAIN ST. Outdoors all
+fly at 6-7 m: above about 8.6 m the Mid-360's lowest beam (-7 degrees) meets no ground within
+its 70 m range, and near it the ground is sparse, so the odometry's vertical axis is degenerate
+(measured on the 40 s routes: uav2 odometry ATE 0.27 m at 9-10 m against 0.015 m at 6 m; uav0
+0.052 m at 8-10 m, z 0.34 m off after 40 s, against 0.014 m at 6.5-7 m; uav1 0.011 m with its
+last leg at 8 m against 0.006 m at 6 m). Flying lower is a mission-design choice: it gives the
+LiDAR ground to see, it does not make the odometry's z observable without it.
 """
 
 from __future__ import annotations
@@ -103,10 +104,10 @@ def build(seed: int) -> Scene:
                     (100, 25, 3.5),
                     (104, 16, 3.5),
                     (104, -2, 5),
-                    (90, -2, 8),
-                    (0, -2, 8),
-                    (0, 70, 9),
-                    (70, 70, 9),
+                    (90, -2, 6),
+                    (0, -2, 6),
+                    (0, 70, 7),
+                    (70, 70, 7),
                 ],
                 float,
             ),
