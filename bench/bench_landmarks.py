@@ -1,13 +1,21 @@
 """Text landmarks on the simulated mission (issue 5 targets) and perception time per keyframe.
 
 Data: the simulator's urban-canyon mission, simulated here (or read from the folder named by
-``MAPWEAVE_BENCH_MISSION``, which must hold a mission simulated with the same spec). Quick: two
-agents of 25 s simulated, the pipeline run on ``uav1`` only (it flies past the hall's signs);
-full: the default mission (3 agents, 60 s each), every agent. Each agent goes through the real
-``AgentPipeline`` with perception on (OCR on keyframe images only: the keyframe count is a row)
-and its session is scored by :func:`mapweave.eval.landmarks.evaluate_sim_session` (a sign is
-*passed* when seen whole, unoccluded, from its front within 15 m at a keyframe, with the
-ground-truth camera pose). Counts are pooled over agents before the ratios are taken.
+``MAPWEAVE_BENCH_MISSION``, which must hold a mission simulated with the same spec; its camera is
+read from its mission.json). Quick: two agents of 25 s simulated, the pipeline run on ``uav1``
+only (it flies past the hall's signs); full: the default mission (3 agents, 60 s each), every
+agent. **Camera**: 1024 x 768 at the default 80 deg (f = 610 px; a 1 MP camera, as on real
+mapping rigs) instead of MissionSpec's 512 x 384 default: at 512 x 384 a 0.4 m plate at 14 m is
+9 px tall (digits ~6 px) and rapidocr reads none of the passed house numbers nor the 0.4 m
+street-name plates (measured: full recall 1/7 at 512 x 384 against 5/7 at 1024 x 768, same
+code). The 1 MP camera costs simulation time (default mission 566 s wall against 307 s at
+load 2.5-4) and bag size (4.4 GB against 1.2 GB), which is why it is not MissionSpec's default.
+Each agent goes through the real ``AgentPipeline`` with perception on (OCR on keyframe images
+only: the keyframe count is a row; boxes placed with the LiDAR scans 2 s before to 6 s after
+the image, :mod:`mapweave.perception.support`) and its session is scored by
+:func:`mapweave.eval.landmarks.evaluate_sim_session` (a sign is *passed* when seen whole,
+unoccluded, from its front within 15 m at a keyframe, with the ground-truth camera pose).
+Counts are pooled over agents before the ratios are taken.
 
 Reference values: the issue's targets (recall >= 0.8, median position error <= 0.5 m,
 precision >= 0.95). Stage times (mean wall ms per keyframe image; ``perception_cpu`` is process
@@ -19,6 +27,7 @@ average at the end of the run).
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import tempfile
@@ -32,10 +41,15 @@ STAGES = ("preprocess", "ocr", "detector", "fiducials", "support", "localize", "
 TARGETS = {"recall": 0.8, "error": 0.5, "precision": 0.95}
 
 
+CAMERA = {"camera_width": 1024, "camera_height": 768}  # see the module doc
+
+
 def _spec(quick: bool):
     from mapweave.sim.mission import MissionSpec
 
-    return MissionSpec(agents=2, duration=25.0, workers=1) if quick else MissionSpec(workers=2)
+    if quick:
+        return MissionSpec(agents=2, duration=25.0, workers=1, **CAMERA)
+    return MissionSpec(workers=2, **CAMERA)
 
 
 def _mission(quick: bool, tmp: Path) -> Path:
@@ -67,10 +81,11 @@ def run(quick: bool) -> list[dict]:
     with tempfile.TemporaryDirectory(prefix="bench_landmarks_") as tmp:
         mission = _mission(quick, Path(tmp))
         runs = [_run_agent(mission, a, Path(tmp) / "sessions") for a in agents]
-    return _rows(runs, quick)
+        cam = json.loads((mission / "mission.json").read_text())["sensors"]["camera"]
+    return _rows(runs, quick, f"{cam['width']}x{cam['height']}")
 
 
-def _rows(runs, quick: bool) -> list[dict]:
+def _rows(runs, quick: bool, camera: str) -> list[dict]:
     passed = sum(ev.score.passed for _, ev, _ in runs)
     found = sum(ev.score.found for _, ev, _ in runs)
     n_lm = sum(ev.score.landmarks for _, ev, _ in runs)
@@ -80,6 +95,7 @@ def _rows(runs, quick: bool) -> list[dict]:
     keyframes = sum(len(p.keyframes) for p, _, _ in runs)
     sensor_s = sum(s for _, _, s in runs)
     tag = "quick: uav1 25 s" if quick else "default mission, 3 agents x 60 s"
+    tag += f", camera {camera}"
     ref = f"issue 5 target ({tag})"
     rows = [
         result("landmarks_text_recall", found / passed if passed else math.nan, "fraction", ref,

@@ -109,6 +109,10 @@ def test_plate_below_the_lidar_view_is_placed_on_the_wall_around_it():
     assert found[False] == [] and len(found[True]) == 1
     assert found[True][0].text == "23" and found[True][0].kind == "text"
     np.testing.assert_allclose(found[True][0].position, (12.0, 0.0, 0.0), atol=0.05)
+    buf = SupportBuffer(before=0.0, after=0.0)  # letters (often a plate on a pole): no fallback
+    buf.add_scan(0.0, wall, np.eye(4))
+    item = PendingImage(0.0, np.eye(4), CAM, [record("STOP", box_px(plate))], [], 0, [])
+    assert buf.place(item, builder) == []
 
 
 def test_no_wall_plane_no_fallback():

@@ -25,12 +25,15 @@ sign's cluster by more than the depth gap (something in front of the line or jus
 
 **Facade fallback** (``facade``): a sensor that looks up (the Mid-360's field of view starts at
 -7 deg) never returns from a house number 3-4 m below it on a facade, though it sees the wall
-above. A text line whose box has no point cluster is then placed where the camera ray through
-the box centre meets the wall: the largest depth cluster of the points in the column above and
-beside the box (one box width to each side, down to two box heights below), if a plane fits it
+above. A house number (a line of digits only) whose box has no point cluster is then placed
+where the camera ray through the box centre meets the wall: the largest depth cluster of the
+points in the column above and beside the box (one box width to each side, down to two box
+heights below), if a plane fits it
 (vertical within ~17 deg, RMS residual under 0.1 m) and the meeting point lies within 1 m of the
 cluster's horizontal extent. Right for plates mounted on a wall (a few cm off it); wrong -- by
-the distance to the wall behind -- for a plate on a pole that no LiDAR return hit.
+the distance to the wall behind -- for a plate on a pole that no LiDAR return hit, which is why
+it is kept to digits: on the simulated mission a STOP sign on a pole went 7 m onto the facade
+behind it when letters were allowed (a speed-limit '30' on a pole still can).
 """
 
 from __future__ import annotations
@@ -56,6 +59,12 @@ def unique_voxels(points: np.ndarray, voxel: float) -> np.ndarray:
     keys = np.floor(np.asarray(points, np.float64) / voxel).astype(np.int64)
     _, first = np.unique(keys, axis=0, return_index=True)
     return np.sort(first)
+
+
+def _house_number(text: str) -> bool:
+    """Digits (and spaces/dashes) only: the wall-mounted plates the facade fallback is for."""
+    chars = [c for c in text if not c.isspace() and c not in "-/"]
+    return bool(chars) and all(c.isdigit() for c in chars)
 
 
 def facade_point(points, uv, ok, box, camera, *, voxel=0.1, gap=0.6, min_points=12):
@@ -181,7 +190,7 @@ class SupportBuffer:
         if self.facade:
             placed = {lm.box for lm in out if lm.kind == "text"}
             for t in texts:
-                if tuple(float(v) for v in t.box) in placed:
+                if tuple(float(v) for v in t.box) in placed or not _house_number(t.text):
                     continue
                 p = facade_point(pts, uv, ok, t.box, item.camera, voxel=self.voxel)
                 if p is not None:
