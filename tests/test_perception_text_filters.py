@@ -134,7 +134,8 @@ def test_thin_occluder_in_front_of_a_sign_is_skipped():
 
 
 def test_meaningful_texts_drop_lone_letters_but_keep_single_digits():
-    lines = [("r", 0.9, (0, 0, 5, 5)), ("7", 0.9, (0, 0, 5, 5)), ("-", 0.9, (0, 0, 5, 5))]
+    lines = [("r", 0.99, (0, 0, 5, 5)), ("7", 0.97, (0, 0, 5, 5)), ("-", 0.9, (0, 0, 5, 5))]
     lines += [("A.", 0.9, (0, 0, 5, 5)), ("ST", 0.9, (0, 0, 5, 5)), ("B2", 0.9, (0, 0, 5, 5))]
+    lines += [("1", 0.84, (0, 0, 5, 5))]  # a lone digit read with less certainty: a fragment
     recs = _Fixed(lines, min_confidence=0.0).read(np.zeros((8, 8), np.uint8))
     assert [r.text for r in meaningful_texts(recs)] == ["7", "ST", "B2"]

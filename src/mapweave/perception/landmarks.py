@@ -88,13 +88,16 @@ def complete_texts(texts, width: int, height: int, border: float) -> list:
     ]
 
 
-def meaningful_texts(texts) -> list:
-    """The text records with two or more letters/digits, or a single digit (a house number): a
-    lone letter read in the simulated mission was always facade texture or a fragment."""
+def meaningful_texts(texts, single_min_confidence: float = 0.95) -> list:
+    """The text records with two or more letters/digits, or a single digit (a house number)
+    read with at least ``single_min_confidence``: on the simulated mission a lone letter was
+    always facade texture or a fragment, and lone digits at 0.8-0.9 were fragments ('1' of
+    '23')."""
     out = []
     for t in texts:
         chars = [c for c in t.text if c.isalnum()]
-        if len(chars) >= 2 or (len(chars) == 1 and chars[0].isdigit()):
+        single = len(chars) == 1 and chars[0].isdigit()
+        if len(chars) >= 2 or (single and t.confidence >= single_min_confidence):
             out.append(t)
     return out
 
