@@ -109,7 +109,7 @@ def test_plate_below_the_lidar_view_is_placed_on_the_wall_around_it():
     assert found[False] == [] and len(found[True]) == 1
     assert found[True][0].text == "23" and found[True][0].kind == "text"
     np.testing.assert_allclose(found[True][0].position, (12.0, 0.0, 0.0), atol=0.05)
-    buf = SupportBuffer(before=0.0, after=0.0)  # letters (often a plate on a pole): no fallback
+    buf = SupportBuffer(before=0.0, after=0.0, facade=True)  # letters (often on a pole): none
     buf.add_scan(0.0, wall, np.eye(4))
     item = PendingImage(0.0, np.eye(4), CAM, [record("STOP", box_px(plate))], [], 0, [])
     assert buf.place(item, builder) == []
@@ -119,7 +119,7 @@ def test_no_wall_plane_no_fallback():
     box = box_px(plane(12.0, -0.3, 0.3, -0.2, 0.2, 0.05))
     rng = np.random.default_rng(0)
     bush = rng.uniform((10, -2, 1), (14, 2, 4), (400, 3))  # a volume, not a plane
-    buf = SupportBuffer(before=0.0, after=0.0)
+    buf = SupportBuffer(before=0.0, after=0.0, facade=True)
     buf.add_scan(0.0, bush, np.eye(4))
     item = PendingImage(0.0, np.eye(4), CAM, [record("23", box)], [], 0, [])
     assert buf.place(item, LandmarkBuilder(min_fraction=0.25, voxel=0.1)) == []

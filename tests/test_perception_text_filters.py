@@ -10,6 +10,7 @@ from mapweave.perception.descriptor import DescriptorEncoder
 from mapweave.perception.landmarks import (
     LandmarkMerger,
     complete_texts,
+    confirmed,
     fragment_of,
     locate_box,
     meaningful_texts,
@@ -139,3 +140,18 @@ def test_meaningful_texts_drop_lone_letters_but_keep_single_digits():
     lines += [("1", 0.84, (0, 0, 5, 5))]  # a lone digit read with less certainty: a fragment
     recs = _Fixed(lines, min_confidence=0.0).read(np.zeros((8, 8), np.uint8))
     assert [r.text for r in meaningful_texts(recs)] == ["7", "ST", "B2"]
+
+
+def test_confirmed_drops_short_words_seen_once():
+    def lm(text, obs, kind="text"):
+        return Landmark(
+            kind, text, np.zeros(3), np.ones(4, np.float32), 0.9, 0.0, 0, "map", obs, text
+        )
+
+    lms = [lm("EE", 1), lm("EE", 2), lm("30", 1), lm("CAFE", 1), lm("", 1, "object")]
+    assert [(x.text, x.observations) for x in confirmed(lms)] == [
+        ("EE", 2),
+        ("30", 1),
+        ("CAFE", 1),
+        ("", 1),
+    ]

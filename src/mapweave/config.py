@@ -156,7 +156,7 @@ class LandmarksConfig(Section):
         0.5, description="drop text with a nearer object within this many box heights; <0 = keep"
     )
     facade_fallback: bool = Field(
-        True, description="text without LiDAR returns of its own is placed on the wall around it"
+        False, description="house numbers without LiDAR returns are placed on the wall around"
     )
 
 

@@ -643,6 +643,10 @@ class _LandmarkStage:
         self._lap("merge", t)
 
     def merged(self) -> list[Landmark]:
+        """The agent's landmarks (what still waited is placed first; short words seen once are
+        left out: :func:`mapweave.perception.landmarks.confirmed`)."""
+        from mapweave.perception.landmarks import confirmed
+
         for item in self.support.flush():
             self._place(item)
-        return list(self.merger.landmarks)
+        return confirmed(self.merger.landmarks)

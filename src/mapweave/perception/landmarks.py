@@ -19,7 +19,8 @@ origin (close to camera depth along a box's narrow viewing cone).
 **Cut text.** A text line whose box comes within ``border`` pixels of the image border is
 usually a sign cut by the frame, read as a fragment ('AVE' of '1ST AVE'); :func:`complete_texts`
 drops such lines before they become landmarks (a later keyframe may see the whole sign), and
-:func:`meaningful_texts` drops lone letters.
+:func:`meaningful_texts` drops lone letters; :func:`confirmed` drops, at the end, short words
+seen only once.
 
 **Merging** (paper 000 eq. (3)-(4) used within one agent): a new sighting joins the existing
 landmark of the same kind whose descriptor cosine similarity is >= ``min_similarity`` and whose
@@ -99,6 +100,20 @@ def meaningful_texts(texts, single_min_confidence: float = 0.95) -> list:
         single = len(chars) == 1 and chars[0].isdigit()
         if len(chars) >= 2 or (single and t.confidence >= single_min_confidence):
             out.append(t)
+    return out
+
+
+def confirmed(landmarks, max_chars: int = 2) -> list:
+    """The landmarks without unconfirmed short words: a text landmark of at most ``max_chars``
+    letters (no digit) seen once is dropped. On the simulated mission such readings were the
+    visible part of an occluded sign ('EE' of 'COFFEE' beside a tree, read at confidence 1.0);
+    a real two-letter sign seen from two keyframes stays."""
+    out = []
+    for lm in landmarks:
+        chars = [c for c in lm.text if c.isalnum()]
+        short = lm.kind == "text" and len(chars) <= max_chars and not any(map(str.isdigit, chars))
+        if not (short and lm.observations < 2):
+            out.append(lm)
     return out
 
 

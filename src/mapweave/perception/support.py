@@ -33,7 +33,9 @@ heights below), if a plane fits it
 cluster's horizontal extent. Right for plates mounted on a wall (a few cm off it); wrong -- by
 the distance to the wall behind -- for a plate on a pole that no LiDAR return hit, which is why
 it is kept to digits: on the simulated mission a STOP sign on a pole went 7 m onto the facade
-behind it when letters were allowed (a speed-limit '30' on a pole still can).
+behind it when letters were allowed (a speed-limit '30' on a pole still can). Off by default:
+on the 1 MP mission it placed 5 house numbers right but a '16' 8 m off and two '30's 9-11 m off
+and found no passed sign that the LiDAR window had not already found.
 """
 
 from __future__ import annotations
@@ -122,7 +124,7 @@ class SupportBuffer:
     after: float = 6.0
     voxel: float = 0.1
     occluder_margin: float = 0.5
-    facade: bool = True
+    facade: bool = False
     scans: deque = field(default_factory=deque)  # (stamp, (N, 3) float32 map-frame points)
     pending: deque = field(default_factory=deque)
 
