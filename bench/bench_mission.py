@@ -86,6 +86,16 @@ def rows_of(m: dict, wall: float, tag: str, budget: float) -> list[dict]:
                     1.0,
                 )
             )
+            if a.get("relative_t_err_at_meeting_m") is not None:
+                rows.append(
+                    _row(
+                        f"demo {tag} {a['agent']} relative t error at the meeting keyframes",
+                        a["relative_t_err_at_meeting_m"],
+                        "m",
+                        "issue 6 target (same transform, no take-off lever arm)",
+                        0.2,
+                    )
+                )
     for agent, r in m["exchange"].get("per_agent_ratio", {}).items():
         rows.append(_row(f"demo {tag} {agent} bytes / raw", 100 * r, "%", "issue 6 target", 2.0))
     for key, what in (("per_agent", "overlap"), ("per_agent_co_labelled", "co-labelled")):
