@@ -1,18 +1,14 @@
 """Bayesian semantic voxel maps (paper 004, IV-B): occupancy by eq. (8), classes by eq. (9),
 free space by ray casting, submaps anchored at keyframes, versioned .npz files.
 
-Importing this package sets ``OMP_WAIT_POLICY=PASSIVE`` unless it is already set. Numba's
+Importing mapweave sets ``OMP_WAIT_POLICY=PASSIVE`` unless it is already set. Numba's
 OpenMP threading layer (libgomp) otherwise lets an idle worker spin for ~300k ``pause``
 iterations after every parallel region (a few per scan): on a machine whose cores are busy
 with other work the spinning worker takes the core the main thread needs, and 2 threads ran
 slower than 1 (KITTI bench at load 5: 514 ms with spinning, 251-326 ms passive, 245 ms with one
 thread). libgomp reads the variable once, when it is loaded (numba's first parallel call), so
-this only takes effect if no parallel numba code ran before the import.
+the package's ``__init__`` sets it before any stage can run parallel code.
 """
-
-import os
-
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from mapweave.mapping.factory import map_kwargs, submaps_from_config, voxel_map_from_config
 from mapweave.mapping.raycast import traverse
