@@ -33,6 +33,7 @@ import numpy as np
 
 from mapweave.config import MapweaveConfig
 from mapweave.errors import InputError
+from mapweave.perception.stage import LandmarkStage
 from mapweave.types import CameraFrame, Keyframe, Landmark, Scan, Trajectory
 
 log = logging.getLogger(__name__)
@@ -280,7 +281,7 @@ class AgentPipeline:
         if self.camera is None:
             self._note("camera frames without calibration (CameraInfo + T_cam_lidar): no landmarks")
             return False
-        self.landmark_stage = _LandmarkStage(self.cfg.landmarks)
+        self.landmark_stage = LandmarkStage(self.cfg.landmarks)
         return True
 
     def _has_camera_stream(self) -> bool:
@@ -557,96 +558,3 @@ def _label_images(path: Path) -> _LabelImages | None:
             except (OSError, ValueError, KeyError) as e:
                 raise InputError(f"unreadable label images ({e})", path=f) from None
     return None
-
-
-class _LandmarkStage:
-    """Preprocessing, OCR and detectors on keyframe images; 3D landmarks merged per agent.
-
-    Text lines cut by the image border (``landmarks.text_border_px``) or read with less than
-    ``landmarks.text_min_confidence`` are dropped: a landmark needs more certainty than the
-    ``ocr.min_confidence`` that ``mapweave perceive`` shows (on the simulated mission, 0.6-0.8
-    held mostly misreadings of facade texture, 0.9-1.0 mostly correct reads). A keyframe's boxes
-    are placed once the LiDAR scans ``landmarks.support_after`` seconds past its image have
-    arrived, with the scans around it (:mod:`mapweave.perception.support`); :meth:`merged`
-    places what still waits at the end. Wall and process-CPU seconds are summed per stage
-    (preprocess, ocr, each detector's stage name, support: buffering every scan, localize,
-    merge) in ``stage_wall`` / ``stage_cpu``; ``images`` counts the keyframe images."""
-
-    def __init__(self, cfg) -> None:
-        from mapweave.perception.descriptor import DescriptorEncoder
-        from mapweave.perception.detection import detectors_from_config
-        from mapweave.perception.landmarks import LandmarkBuilder, LandmarkMerger
-        from mapweave.perception.ocr import recognizer_from_config
-        from mapweave.perception.preprocess import Preprocessor
-        from mapweave.perception.support import SupportBuffer
-
-        self.pre = Preprocessor.from_config(cfg.preprocess)
-        self.ocr = recognizer_from_config(cfg.ocr)
-        self.detectors = detectors_from_config(cfg.detector)  # (stage name, detector)
-        self.encoder = DescriptorEncoder.from_config(cfg)
-        self.builder = LandmarkBuilder.from_config(cfg)
-        self.merger = LandmarkMerger.from_config(cfg)
-        self.support = SupportBuffer.from_config(cfg)
-        self.text_border = cfg.text_border_px
-        self.text_min_confidence = cfg.text_min_confidence
-        self.sightings = 0
-        self.images = 0
-        self.stage_wall: dict[str, float] = {}  # seconds summed per stage over all images
-        self.stage_cpu: dict[str, float] = {}  # process CPU seconds (all threads) per stage
-
-    def _lap(self, stage: str, t: tuple[float, float]) -> tuple[float, float]:
-        now = (time.perf_counter(), time.process_time())
-        self.stage_wall[stage] = self.stage_wall.get(stage, 0.0) + now[0] - t[0]
-        self.stage_cpu[stage] = self.stage_cpu.get(stage, 0.0) + now[1] - t[1]
-        return now
-
-    def add_scan(self, stamp: float, points, T_world_lidar: np.ndarray) -> None:
-        """Buffer a scan; place the keyframe images whose support window it completes."""
-        t = (time.perf_counter(), time.process_time())
-        self.support.add_scan(stamp, points, T_world_lidar)
-        self._lap("support", t)
-        for item in self.support.ready(stamp):
-            self._place(item)
-
-    def detect(
-        self, frame: CameraFrame, camera, keyframe: int, T_world_lidarcam: np.ndarray, sink: list
-    ) -> None:
-        """Read one keyframe image; its landmarks go to ``sink`` (the keyframe's list) when
-        placed. ``T_world_lidarcam``: the LiDAR frame at the image time in the map."""
-        from mapweave.perception.landmarks import complete_texts, meaningful_texts
-        from mapweave.perception.support import PendingImage
-
-        self.images += 1
-        t = (time.perf_counter(), time.process_time())
-        img = self.pre(frame.image)
-        t = self._lap("preprocess", t)
-        texts = self.ocr.read(img, stamp=frame.stamp)
-        texts = complete_texts(texts, img.shape[1], img.shape[0], self.text_border)
-        texts = [r for r in meaningful_texts(texts) if r.confidence >= self.text_min_confidence]
-        t = self._lap("ocr", t)
-        dets = []
-        for stage, det in self.detectors:
-            dets += det.detect(img)
-            t = self._lap(stage, t)
-        if texts or dets:
-            self.support.defer(
-                PendingImage(frame.stamp, T_world_lidarcam, camera, texts, dets, keyframe, sink)
-            )
-
-    def _place(self, item) -> None:
-        t = (time.perf_counter(), time.process_time())
-        found = self.support.place(item, self.builder)
-        t = self._lap("localize", t)
-        self.sightings += len(found)
-        self.merger.add_all(found)
-        item.sink.extend(found)
-        self._lap("merge", t)
-
-    def merged(self) -> list[Landmark]:
-        """The agent's landmarks (what still waited is placed first; short words seen once are
-        left out: :func:`mapweave.perception.landmarks.confirmed`)."""
-        from mapweave.perception.landmarks import confirmed
-
-        for item in self.support.flush():
-            self._place(item)
-        return confirmed(self.merger.landmarks)

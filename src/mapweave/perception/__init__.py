@@ -3,5 +3,6 @@
 Modules (import them directly; this package imports nothing at load time):
 ``projection`` (semantic point cloud, paper 004 eq. (4)), ``segmentation_source`` (pluggable
 per-pixel class probabilities), ``preprocess``, ``ocr``, ``detection``, ``fiducials``,
-``descriptor`` and ``landmarks`` (semantic landmarks).
+``descriptor`` and ``landmarks`` (semantic landmarks), ``support`` (LiDAR around an image) and
+``stage`` (the pipeline's landmark stage).
 """
