@@ -8,8 +8,10 @@ loop with yaw wiggles and roll/pitch sway). ATE is the SE(3)-aligned translation
 (first frame excluded), both single-threaded. KISS-ICP (the `peers` extra; default config, 1 m
 voxels, deskew on with normalised point times) deskews to mid-sweep, so its poses are
 compared with the ground truth at mid-sweep; ours with the ground truth at the sweep stamps.
-Measured (2 shared cores, full run): simulated canyon, 3 agents x 20 s -- with IMU ATE 0.031 m
-vs KISS-ICP 0.151 m (0.21x), 0.48x its per-frame time; LiDAR-only 0.062 m (0.41x), 0.51x.
+Measured (2 shared cores, full run, 2026-12-13, routes at 6-7 m): simulated canyon, 3 agents x
+20 s -- with IMU ATE 0.0093 m vs KISS-ICP 0.174 m (0.053x), 0.27x its per-frame time; LiDAR-only
+0.0173 m (0.099x), 0.29x; box hall 0.0010 m (0.015x) / 0.0042 m (0.063x), 0.59x / 0.57x. (With
+uav0 at 8-10 m, before, the canyon row was 0.031 m vs 0.151 m, 0.21x.)
 """
 
 from __future__ import annotations
