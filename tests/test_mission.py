@@ -356,9 +356,10 @@ def test_fused_overlap_label_accuracy_not_below_local_maps(fused, mission):
     facing opposite ways and no voxel of the overlap is labelled by both (co-labelled), so the
     label fusion itself changes nothing; what can move a label is the lattice: the EM alignment
     correction of a few millimetres moves a voxel near a cell border into the neighbouring
-    cell (measured: 1 voxel of 922). That aliasing is bounded at 0.2 % of the voxels; on the
-    co-labelled overlap, when there is one, fused accuracy must not drop at all. The strict
-    gain is asserted on the synthetic case in tests/test_fusion_em.py and measured on the
+    cell (measured: 1 voxel of 922 with the fixed odometry sigmas, 2 with the degeneracy-aware
+    odometry noise, whose poses differ by millimetres). That aliasing is bounded at 0.3 % of the
+    voxels; on the co-labelled overlap, when there is one, fused accuracy must not drop at all.
+    The strict gain is asserted on the synthetic case in tests/test_fusion_em.py and measured on the
     default demo's co-labelled overlap (bench/bench_mission.py)."""
     from mapweave.commands.demo import ground_truth_maps
 
@@ -366,9 +367,9 @@ def test_fused_overlap_label_accuracy_not_below_local_maps(fused, mission):
     rows = {r["agent"]: r for r in labels["per_agent"]}
     assert set(rows) == set(ROUTES)
     for r in rows.values():
-        slack = 0.002 * r["voxels"]
+        slack = 0.003 * r["voxels"]
         assert r["voxels"] > 200, str(r)
-        assert r["accuracy_after"] >= r["accuracy_before"] - 0.002, str(r)
+        assert r["accuracy_after"] >= r["accuracy_before"] - 0.003, str(r)
         assert r["broken"] <= r["corrected"] + slack, str(r)
     for r in labels["per_agent_co_labelled"]:
         assert r["accuracy_after"] >= r["accuracy_before"] and r["corrected"] >= r["broken"], r

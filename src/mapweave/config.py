@@ -69,6 +69,22 @@ class GraphConfig(Section):
 
     odom_sigma_m: float = Field(0.05, gt=0, description="odometry translation sigma (m)")
     odom_sigma_rad: float = Field(0.005, gt=0, description="odometry rotation sigma (rad)")
+    odom_noise: str = Field(
+        "diagnostics",
+        pattern="^(fixed|diagnostics)$",
+        description="odometry edge noise: the fixed odom_sigma_* for every edge, or (sessions "
+        "with diagnostics) odom_constrained_sigma_* inflated along the weak axis of the scans "
+        "the odometry flagged degenerate",
+    )
+    odom_constrained_sigma_m: float = Field(
+        0.01, gt=0, description="diagnostics mode: odometry translation sigma per edge (m)"
+    )
+    odom_constrained_sigma_rad: float = Field(
+        0.001, gt=0, description="diagnostics mode: odometry rotation sigma per edge (rad)"
+    )
+    odom_degenerate_sigma_m: float = Field(
+        0.005, gt=0, description="random-walk sigma per degenerate scan along its weak axis (m)"
+    )
     loop_sigma_m: float = Field(0.1, gt=0, description="loop / inter-agent translation sigma (m)")
     loop_sigma_rad: float = Field(0.01, gt=0, description="loop / inter-agent rotation sigma (rad)")
     robust: str = Field("cauchy", pattern="^(none|huber|cauchy|gnc)$", description="robust kernel")

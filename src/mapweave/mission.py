@@ -23,6 +23,7 @@ truth is :func:`mapweave.commands.demo.evaluate` (it reads files; this module do
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 from collections.abc import Callable
@@ -96,6 +97,27 @@ class AgentMap:
                 [transform_points(T_k @ self.poses[j], self.cloud(j)[0]) for j in range(lo, hi)]
             )
         return self._clouds[key]
+
+    def degeneracy(self) -> tuple[np.ndarray, np.ndarray | None, np.ndarray] | None:
+        """Per scan of the session: (degenerate flags (F,), weak axes (F, 3) in the odometry
+        frame, NaN where none was computed, or None for sessions that did not store them,
+        start-up flags (F,): the odometry's ``init`` frames); None without a diagnostics
+        file."""
+        f = self.session.path / "diagnostics.json"
+        if not f.is_file():
+            return None
+        try:
+            frames = json.loads(f.read_text())["frames"]
+            flags = np.array([bool(d["degenerate"]) for d in frames], dtype=bool)
+            init = np.array([d.get("mode") == "init" for d in frames], dtype=bool)
+            if not all("weak_direction" in d for d in frames):
+                return flags, None, init
+            weak = np.array(
+                [d["weak_direction"] or [np.nan] * 3 for d in frames], dtype=np.float64
+            ).reshape(len(frames), 3)
+        except (KeyError, TypeError, ValueError) as err:
+            raise InputError(f"malformed diagnostics ({err})", path=f, field="frames") from None
+        return flags, weak, init
 
     def submaps(self):
         """The session's SubmapCollection (loaded once)."""
@@ -365,6 +387,34 @@ class MissionPipeline(AgentPipeline):
         }
 
     # ----------------------------------------------------------------- pose graph
+    def _odometry_noise(self, a: AgentMap) -> np.ndarray | None:
+        """Per-edge odometry covariances from the session's degeneracy diagnostics
+        (:mod:`mapweave.graph.odometry_noise`), or None (the graph's fixed sigmas).
+
+        Defaults measured on the default simulated mission against ground truth: edges of
+        well-registered scans are off by 1-2 mm per axis and under 0.5 mrad (sigmas 10 mm,
+        1 mrad leave room for what the simulator does not model); along the weak (vertical)
+        axis, 2-5 mm rms per degenerate scan's square root (5 mm). Edges out of the start-up
+        scan keep the fixed ``odom_sigma_*`` (its levelling error, 6-7 mrad, is far beyond
+        1 mrad)."""
+        g = self.cfg.graph
+        deg = a.degeneracy() if g.odom_noise == "diagnostics" else None
+        if deg is None:
+            return None
+        from mapweave.graph.odometry_noise import odometry_covariances
+
+        return odometry_covariances(
+            a.poses,
+            a.frames,
+            deg[0],
+            deg[1],
+            sigma_t=g.odom_constrained_sigma_m,
+            sigma_r=g.odom_constrained_sigma_rad,
+            sigma_weak=g.odom_degenerate_sigma_m,
+            startup=deg[2],
+            startup_sigmas=(g.odom_sigma_m, g.odom_sigma_rad),
+        )
+
     def _optimise(self, agents, edges, previous):
         from mapweave.graph.pose_graph import EdgeKind, MultiAgentPoseGraph, PoseEdge
 
@@ -376,7 +426,7 @@ class MissionPipeline(AgentPipeline):
         )
         for a in agents:
             if a.agent not in graph.agents:
-                graph.add_agent(a.agent, a.poses)
+                graph.add_agent(a.agent, a.poses, covariances=self._odometry_noise(a))
         for e in edges:
             graph.add_edge(
                 PoseEdge(

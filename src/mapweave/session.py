@@ -152,8 +152,15 @@ def _diagnostics(result) -> dict:
         "format": "mapweave.diagnostics",
         "format_version": FORMAT_VERSION,
         "notes": list(result.notes),
-        "frames": [{k: getattr(d, k) for k in keys} for d in result.diagnostics],
+        "frames": [
+            {k: getattr(d, k) for k in keys} | {"weak_direction": _listed(d.weak_direction)}
+            for d in result.diagnostics
+        ],
     }
+
+
+def _listed(v) -> list[float] | None:
+    return None if v is None else [float(x) for x in np.asarray(v).ravel()]
 
 
 def _manifest(result, table: list[dict]) -> dict:

@@ -12,7 +12,9 @@ unanchored; edges between components are not used.
 Loop and inter-agent edges get a robust kernel (Cauchy or Huber) or the whole graph is solved
 with graduated non-convexity (GNC, odometry and priors marked as known inliers); after the
 solve, edges whose whitened residual exceeds ``outlier_chi2`` are reported as outliers.
-Manual edges are trusted (Gaussian). Re-optimising after ``add_agent`` is a batch LM on the
+Manual edges are trusted (Gaussian). Odometry edges carry the fixed odometry sigmas or a
+per-edge covariance (:mod:`mapweave.graph.odometry_noise`: inflated along the axis the
+odometry flagged degenerate). Re-optimising after ``add_agent`` is a batch LM on the
 whole graph warm-started from the previous solution (see bench/bench_fusion.py for timings).
 """
 
@@ -42,7 +44,10 @@ NodeId = tuple[str, int]
 
 @dataclass
 class PoseEdge:
-    """Relative pose measurement ``T_a_b`` (pose of node b in node a's frame)."""
+    """Relative pose measurement ``T_a_b`` (pose of node b in node a's frame).
+
+    ``covariance``: an optional full (6, 6) covariance in gtsam's Pose3 tangent order
+    (rotation, translation) in node b's frame; it replaces ``sigma_t``/``sigma_r``."""
 
     a: NodeId
     b: NodeId
@@ -51,6 +56,7 @@ class PoseEdge:
     sigma_t: float | None = None
     sigma_r: float | None = None
     id: int = -1
+    covariance: np.ndarray | None = None
 
 
 @dataclass
@@ -122,13 +128,28 @@ class MultiAgentPoseGraph:
         )
 
     # -- building ---------------------------------------------------------------------------
-    def add_agent(self, agent: str, poses: np.ndarray, odometry: bool = True) -> list[int]:
-        """Keyframe poses ``T_origin_kf`` (N, 4, 4) of a new agent; adds odometry edges."""
+    def add_agent(
+        self,
+        agent: str,
+        poses: np.ndarray,
+        odometry: bool = True,
+        covariances: np.ndarray | None = None,
+    ) -> list[int]:
+        """Keyframe poses ``T_origin_kf`` (N, 4, 4) of a new agent; adds odometry edges, with
+        per-edge (N-1, 6, 6) ``covariances`` (see :class:`PoseEdge`) or the default sigmas."""
         poses = np.asarray(poses, dtype=np.float64)
         if poses.ndim != 3 or poses.shape[1:] != (4, 4) or len(poses) == 0:
             raise InputError(
                 f"agent {agent!r}: poses must be (N, 4, 4), got {poses.shape}", field="poses"
             )
+        if covariances is not None:
+            covariances = np.asarray(covariances, dtype=np.float64)
+            if covariances.shape != (len(poses) - 1, 6, 6):
+                raise InputError(
+                    f"agent {agent!r}: covariances must be ({len(poses) - 1}, 6, 6), "
+                    f"got {covariances.shape}",
+                    field="covariances",
+                )
         if agent in self.agents:
             raise InputError(f"agent {agent!r} is already in the graph", field="agent")
         self.agents[agent] = poses
@@ -136,8 +157,11 @@ class MultiAgentPoseGraph:
         if not odometry:
             return []
         rel = inv(poses[:-1]) @ poses[1:]
+        cov = [None] * len(rel) if covariances is None else list(covariances)
         return [
-            self.add_edge(PoseEdge((agent, k), (agent, k + 1), rel[k], EdgeKind.ODOMETRY))
+            self.add_edge(
+                PoseEdge((agent, k), (agent, k + 1), rel[k], EdgeKind.ODOMETRY, covariance=cov[k])
+            )
             for k in range(len(rel))
         ]
 
@@ -174,6 +198,7 @@ class MultiAgentPoseGraph:
                     "kind": e.kind.value,
                     "sigma_t": e.sigma_t,
                     "sigma_r": e.sigma_r,
+                    "covariance": None if e.covariance is None else e.covariance.tolist(),
                 }
                 for e in self.edges.values()
             ],
@@ -198,6 +223,7 @@ class MultiAgentPoseGraph:
                     EdgeKind(e["kind"]),
                     e.get("sigma_t"),
                     e.get("sigma_r"),
+                    covariance=_covariance(e.get("covariance")),
                 )
                 self.add_edge(edge)
                 del self.edges[edge.id]
@@ -301,9 +327,13 @@ class MultiAgentPoseGraph:
         st = edge.sigma_t if edge.sigma_t is not None else default[0]
         sr = edge.sigma_r if edge.sigma_r is not None else default[1]
         robust = edge.kind in (EdgeKind.LOOP, EdgeKind.INTER_AGENT)
-        key = (st, sr, robust)
+        cov = edge.covariance
+        key = (st, sr, robust) if cov is None else (cov.tobytes(), robust)
         if key not in self._noise_cache:
-            model = gtsam.noiseModel.Diagonal.Sigmas(np.array([sr, sr, sr, st, st, st]))
+            if cov is None:
+                model = gtsam.noiseModel.Diagonal.Sigmas(np.array([sr, sr, sr, st, st, st]))
+            else:
+                model = gtsam.noiseModel.Gaussian.Covariance(cov)
             if robust and self.robust not in ("none", "gnc"):
                 est = gtsam.noiseModel.mEstimator
                 kernel = (est.Cauchy if self.robust == "cauchy" else est.Huber).Create(
@@ -365,3 +395,13 @@ class MultiAgentPoseGraph:
             if chi2 > self.outlier_chi2:
                 out.append(e.id)
         return out
+
+
+def _covariance(data) -> np.ndarray | None:
+    """A stored edge covariance as a symmetric positive-definite (6, 6) array (or None)."""
+    if data is None:
+        return None
+    C = np.asarray(data, dtype=np.float64)
+    if C.shape != (6, 6) or not np.allclose(C, C.T) or np.linalg.eigvalsh(C)[0] <= 0:
+        raise ValueError(f"edge covariance must be symmetric positive-definite 6x6, got {C}")
+    return C
