@@ -100,14 +100,14 @@ def test_covariance_round_trips_through_plain_data():
 
 def _agent_with_diagnostics(tmp_path, frames_json):
     import json
-    from types import SimpleNamespace
 
     from mapweave.mission import AgentMap
+    from mapweave.session import Session
 
-    (tmp_path / "diagnostics.json").write_text(json.dumps({"frames": frames_json}))
-    return AgentMap(
-        "a", SimpleNamespace(path=tmp_path), straight_line(), np.array([0, 1, 2]), None, None
-    )
+    doc = {"format": "mapweave.diagnostics", "format_version": 1, "frames": frames_json}
+    (tmp_path / "diagnostics.json").write_text(json.dumps(doc))
+    session = Session(tmp_path, {}, None, None)  # only its path is read here
+    return AgentMap("a", session, straight_line(), np.array([0, 1, 2]), None, None)
 
 
 def test_session_diagnostics_read_back(tmp_path):

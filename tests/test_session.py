@@ -134,3 +134,19 @@ def test_report_reads_a_session(tmp_path):
     run = load_run(out)
     assert run.name == "r1" and [a.name for a in run.agents] == ["r1"]
     assert run.agents[0].ground_truth is not None and len(run.map_points) == 2
+
+
+def test_diagnostics_read_back_and_bad_file(tmp_path):
+    out = write_session(tmp_path / "S", _result(tmp_path), MapweaveConfig())
+    frames = Session.load(out).diagnostics()
+    assert [f["degenerate"] for f in frames] == [False, False, False, True]
+    assert all(f["weak_direction"] is None for f in frames)  # none computed in the hand-made run
+    (out / "diagnostics.json").write_text("{not json")
+    with pytest.raises(InputError, match="corrupt diagnostics") as e:
+        Session.load(out).diagnostics()
+    assert "diagnostics.json" in str(e.value)
+    (out / "diagnostics.json").write_text(json.dumps({"format": "other", "frames": []}))
+    with pytest.raises(InputError, match="mapweave.diagnostics"):
+        Session.load(out).diagnostics()
+    (out / "diagnostics.json").unlink()
+    assert Session.load(out).diagnostics() is None

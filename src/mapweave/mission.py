@@ -23,7 +23,6 @@ truth is :func:`mapweave.commands.demo.evaluate` (it reads files; this module do
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from collections.abc import Callable
@@ -103,11 +102,10 @@ class AgentMap:
         frame, NaN where none was computed, or None for sessions that did not store them,
         start-up flags (F,): the odometry's ``init`` frames); None without a diagnostics
         file."""
-        f = self.session.path / "diagnostics.json"
-        if not f.is_file():
+        frames = self.session.diagnostics()
+        if frames is None:
             return None
         try:
-            frames = json.loads(f.read_text())["frames"]
             flags = np.array([bool(d["degenerate"]) for d in frames], dtype=bool)
             init = np.array([d.get("mode") == "init" for d in frames], dtype=bool)
             if not all("weak_direction" in d for d in frames):
@@ -116,7 +114,11 @@ class AgentMap:
                 [d["weak_direction"] or [np.nan] * 3 for d in frames], dtype=np.float64
             ).reshape(len(frames), 3)
         except (KeyError, TypeError, ValueError) as err:
-            raise InputError(f"malformed diagnostics ({err})", path=f, field="frames") from None
+            raise InputError(
+                f"malformed diagnostics ({err})",
+                path=self.session.path / "diagnostics.json",
+                field="frames",
+            ) from None
         return flags, weak, init
 
     def submaps(self):

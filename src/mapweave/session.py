@@ -304,6 +304,24 @@ class Session:
     def config_text(self) -> str:
         return (self.path / "config.yaml").read_text()
 
+    def diagnostics(self) -> list[dict] | None:
+        """The per-frame odometry diagnostics (diagnostics.json ``frames``), None for a session
+        without the file."""
+        f = self.path / "diagnostics.json"
+        if not f.is_file():
+            return None
+        try:
+            doc = json.loads(f.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise InputError(f"corrupt diagnostics ({e})", path=f) from None
+        if not isinstance(doc, dict) or doc.get("format") != "mapweave.diagnostics":
+            raise InputError(
+                "not mapweave diagnostics ('mapweave.diagnostics' expected)", path=f, field="format"
+            )
+        if not isinstance(doc.get("frames"), list):
+            raise InputError("diagnostics lack a 'frames' list", path=f, field="frames")
+        return doc["frames"]
+
 
 def read_manifest(path: Path) -> dict:
     """The manifest of a session folder, checked for format and version."""
