@@ -11,9 +11,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mapweave.perception.landmarks import LandmarkBuilder
+from mapweave.perception.landmarks import LandmarkBuilder, unique_voxels
 from mapweave.perception.ocr import TextRecord
-from mapweave.perception.support import PendingImage, SupportBuffer, unique_voxels
+from mapweave.perception.support import PendingImage, SupportBuffer
 from mapweave.sim.camera import default_T_cam_lidar, pinhole
 from mapweave.types import Landmark
 

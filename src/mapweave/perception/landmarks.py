@@ -117,6 +117,15 @@ def confirmed(landmarks, max_chars: int = 2) -> list:
     return out
 
 
+def unique_voxels(points: np.ndarray, voxel: float) -> np.ndarray:
+    """Indices of one point per ``voxel`` cell (the first in order); all points if voxel <= 0."""
+    if voxel <= 0 or len(points) == 0:
+        return np.arange(len(points))
+    keys = np.floor(np.asarray(points, np.float64) / voxel).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    return np.sort(first)
+
+
 def nearest_depth_cluster(depths: np.ndarray, *, gap: float, min_points: int) -> np.ndarray | None:
     """Positions (into ``depths``) of the nearest gap-separated cluster of >= min_points values."""
     if len(depths) < min_points:
@@ -160,9 +169,7 @@ def locate_box(
     accumulated from many sweeps count by the area they cover, not by how often it was hit."""
     points, uv, valid = _check_inputs(points, uv, valid)
     idx = points_in_box(uv, valid, box, box_shrink)
-    if voxel > 0 and len(idx):
-        keys = np.floor(points[idx] / voxel).astype(np.int64)
-        idx = idx[np.sort(np.unique(keys, axis=0, return_index=True)[1])]
+    idx = idx[unique_voxels(points[idx], voxel)]
     if len(idx) == 0:
         return None
     need = max(min_points, int(np.ceil(min_fraction * len(idx))))
@@ -239,25 +246,35 @@ class LandmarkBuilder:
             if found is None:
                 log.debug("no LiDAR support for %s %r", kind, text or cls_name)
                 continue
-            p = found[0]
-            if T_world_lidar is not None:
-                T = np.asarray(T_world_lidar, dtype=np.float64)
-                p = T[:3, :3] @ p + T[:3, 3]
             out.append(
-                Landmark(
-                    kind=kind,
-                    label=text or cls_name,
-                    position=p.astype(np.float64),
-                    descriptor=self.encoder.encode(cls_name, text),
-                    confidence=float(conf),
-                    stamp=float(stamp),
-                    keyframe=int(keyframe),
-                    frame_id=frame_id if T_world_lidar is not None else "lidar",
-                    text=text,
-                    box=tuple(float(v) for v in box),
+                self.landmark(
+                    kind, cls_name, text, conf, box, found[0], stamp, keyframe, T_world_lidar,
+                    frame_id,
                 )
-            )
+            )  # fmt: skip
         return out
+
+    def landmark(
+        self, kind, cls_name, text, conf, box, p_lidar, stamp, keyframe, T_world_lidar, frame_id
+    ) -> Landmark:
+        """The landmark of one box placed at ``p_lidar`` (LiDAR frame); in the world frame when
+        ``T_world_lidar`` is given (``frame_id`` names it), else in the LiDAR frame."""
+        p = np.asarray(p_lidar, dtype=np.float64)
+        if T_world_lidar is not None:
+            T = np.asarray(T_world_lidar, dtype=np.float64)
+            p = T[:3, :3] @ p + T[:3, 3]
+        return Landmark(
+            kind=kind,
+            label=text or cls_name,
+            position=p,
+            descriptor=self.encoder.encode(cls_name, text),
+            confidence=float(conf),
+            stamp=float(stamp),
+            keyframe=int(keyframe),
+            frame_id=frame_id if T_world_lidar is not None else "lidar",
+            text=text,
+            box=tuple(float(v) for v in box),
+        )
 
 
 @dataclass

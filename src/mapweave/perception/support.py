@@ -47,20 +47,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mapweave.geometry import inv, transform_points
-from mapweave.perception.landmarks import nearest_depth_cluster, points_in_box
+from mapweave.perception.landmarks import nearest_depth_cluster, points_in_box, unique_voxels
 from mapweave.perception.projection import project_to_image
-from mapweave.types import Landmark
 
 log = logging.getLogger(__name__)
-
-
-def unique_voxels(points: np.ndarray, voxel: float) -> np.ndarray:
-    """Indices of one point per ``voxel`` cell (the first in order); all points if voxel <= 0."""
-    if voxel <= 0 or len(points) == 0:
-        return np.arange(len(points))
-    keys = np.floor(np.asarray(points, np.float64) / voxel).astype(np.int64)
-    _, first = np.unique(keys, axis=0, return_index=True)
-    return np.sort(first)
 
 
 def _house_number(text: str) -> bool:
@@ -196,26 +186,16 @@ class SupportBuffer:
                     continue
                 p = facade_point(pts, uv, ok, t.box, item.camera, voxel=self.voxel)
                 if p is not None:
-                    out.append(self._facade_landmark(t, p, item, builder))
+                    out.append(
+                        builder.landmark(
+                            "text", "text", t.text, t.confidence, t.box, p, item.stamp,
+                            item.keyframe, item.T_world_lidarcam, "map",
+                        )
+                    )  # fmt: skip
         return out
 
-    def _facade_landmark(self, t, p_lidar: np.ndarray, item: PendingImage, builder) -> Landmark:
-        T = np.asarray(item.T_world_lidarcam, np.float64)
-        return Landmark(
-            kind="text",
-            label=t.text,
-            position=T[:3, :3] @ p_lidar + T[:3, 3],
-            descriptor=builder.encoder.encode("text", t.text),
-            confidence=float(t.confidence),
-            stamp=float(item.stamp),
-            keyframe=int(item.keyframe),
-            frame_id="map",
-            text=t.text,
-            box=tuple(float(v) for v in t.box),
-        )
-
     def supported(self, item: PendingImage, points: np.ndarray):
-        """(points, uv, in-view mask) for the builder, and the texts not occluded."""
+        """(uv, in-view mask) of ``points`` for the builder, and the texts not occluded."""
         uv, _, ok = project_to_image(points, item.camera)
         texts = [t for t in item.texts if not self.occluded(points, uv, ok, t.box)]
         if len(texts) < len(item.texts):
