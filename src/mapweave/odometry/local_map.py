@@ -32,12 +32,11 @@ class LocalMap:
         max_correspondence: float = 1.0,
         threads: int = 1,
         cost: str = "gicp",
-        tangent_variance: float = float("inf"),
     ) -> None:
         if cost not in COSTS:
             raise ValueError(f"cost must be one of {COSTS}, not {cost!r}")
         self.voxel = voxel
-        self.cost, self.tangent_variance = cost, tangent_variance
+        self.cost = cost
         self._snap: tuple | None = None  # (insertions, MapSnapshot)
         self._cloud: tuple | None = None  # (cloud, points)
         self.max_correspondence = max_correspondence
@@ -114,7 +113,7 @@ class LocalMap:
         if self._cloud is None or self._cloud[0] is not cloud:
             self._cloud = (cloud, plane_cost.cloud_points(cloud))
         H, b, err, n = plane_cost.linearize(
-            self._snap[1], self._cloud[1], T, self.max_correspondence, self.tangent_variance
+            self._snap[1], self._cloud[1], T, self.max_correspondence
         )
         return Linearization(H, b, float(err), int(n))
 
