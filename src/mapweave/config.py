@@ -134,6 +134,25 @@ class DetectorConfig(Section):
     )
 
 
+class TriangulationConfig(Section):
+    """Text lines without LiDAR support placed from the rays of several keyframes."""
+
+    enabled: bool = Field(True, description="triangulate text that no LiDAR return supports")
+    min_parallax_deg: float = Field(3.0, gt=0, description="largest ray angle needed (deg)")
+    max_residual_px: float = Field(3.0, gt=0, description="reprojection residual per view (px)")
+    min_depth: float = Field(1.0, ge=0, description="nearest accepted depth in each camera (m)")
+    max_depth: float = Field(30.0, gt=0, description="farthest accepted depth (m)")
+    max_size_ratio: float = Field(
+        1.5, ge=1, description="text heights implied by box height x depth may differ this much"
+    )
+    attach_distance: float = Field(
+        0.5, ge=0, description="rays this close to a LiDAR landmark of the text join it (m)"
+    )
+    confidence_scale: float = Field(
+        0.5, gt=0, le=1, description="a triangulated landmark's confidence = OCR mean x this"
+    )
+
+
 class LandmarksConfig(Section):
     """Semantic landmarks from images: preprocessing, OCR, detection, 3D position, merging."""
 
@@ -174,6 +193,7 @@ class LandmarksConfig(Section):
     facade_fallback: bool = Field(
         False, description="house numbers without LiDAR returns are placed on the wall around"
     )
+    triangulation: TriangulationConfig = TriangulationConfig()
 
 
 class SyncConfig(Section):

@@ -207,6 +207,9 @@ class Landmark:
 
     ``position`` is in the frame named by ``frame_id`` (a keyframe's sensor frame or the map).
     ``descriptor`` is an L2-normalised float32 vector (class + text n-gram hashing).
+    ``source`` says how the position was found: ``"lidar"`` (LiDAR points in the box),
+    ``"facade"`` (the wall-plane fallback) or ``"triangulated"`` (camera rays of several
+    keyframes, no LiDAR support; :mod:`mapweave.perception.triangulation`).
     """
 
     kind: str  # "text" | "object" | "fiducial"
@@ -220,6 +223,7 @@ class Landmark:
     observations: int = 1
     text: str = ""
     box: tuple[float, float, float, float] | None = None
+    source: str = "lidar"
 
 
 @dataclass

@@ -47,7 +47,13 @@ different signs closer than ``max_distance`` whose texts contain one another are
      "landmarks": [{"id": 0, "kind": "text" | "object" | "fiducial", "label": str, "text": str,
                     "position": [x, y, z], "frame_id": str, "descriptor": [float, ...],
                     "confidence": float in [0, 1], "observations": int >= 1, "stamp": float,
-                    "keyframe": int, "box": [x0, y0, x1, y1] or null}, ...]}
+                    "keyframe": int, "box": [x0, y0, x1, y1] or null,
+                    "source": "lidar" | "facade" | "triangulated"}, ...]}
+
+``source`` says how the position was found (LiDAR points in the box, the facade fallback of
+:mod:`mapweave.perception.support`, or camera rays of several keyframes,
+:mod:`mapweave.perception.triangulation`); files written before it existed have none and load
+as ``"lidar"``.
 """
 
 from __future__ import annotations
@@ -68,6 +74,7 @@ log = logging.getLogger(__name__)
 FORMAT = "mapweave.landmarks"
 FORMAT_VERSION = 1
 KINDS = ("text", "object", "fiducial")
+SOURCES = ("lidar", "facade", "triangulated")
 
 
 def points_in_box(uv: np.ndarray, valid: np.ndarray, box, shrink: float = 0.0) -> np.ndarray:
@@ -397,6 +404,7 @@ def _copy(lm: Landmark) -> Landmark:
         observations=lm.observations,
         text=lm.text,
         box=lm.box,
+        source=lm.source,
     )
 
 
@@ -414,6 +422,7 @@ def landmark_to_dict(lm: Landmark, i: int) -> dict:
         "stamp": float(lm.stamp),
         "keyframe": int(lm.keyframe),
         "box": None if lm.box is None else [float(v) for v in lm.box],
+        "source": lm.source,
     }
 
 
@@ -517,6 +526,11 @@ def _parse_one(item, path: Path, where: str) -> Landmark:
     box = item.get("box")
     if box is not None:
         box = tuple(_vector(item, "box", 4, path, where))
+    source = item.get("source", "lidar")
+    if source not in SOURCES:
+        raise InputError(
+            f"expected one of {SOURCES}, got {source!r:.40}", path=path, field=f"{where}.source"
+        )
     return Landmark(
         kind=kind,
         label=_field(item, "label", str, path, where),
@@ -529,4 +543,5 @@ def _parse_one(item, path: Path, where: str) -> Landmark:
         observations=obs,
         text=str(item.get("text", "")),
         box=box,
+        source=source,
     )

@@ -20,9 +20,13 @@ class LandmarkStage:
     held mostly misreadings of facade texture, 0.9-1.0 mostly correct reads). A keyframe's boxes
     are placed once the LiDAR scans ``landmarks.support_after`` seconds past its image have
     arrived, with the scans around it (:mod:`mapweave.perception.support`); :meth:`merged`
-    places what still waits at the end. Wall and process-CPU seconds are summed per stage
-    (preprocess, ocr, each detector's stage name, support: buffering every scan, localize,
-    merge) in ``stage_wall`` / ``stage_cpu``; ``images`` counts the keyframe images."""
+    places what still waits at the end. Text lines left without LiDAR support are kept as
+    sightings (``unsupported``: text, descriptor, the camera ray of their keyframe) and, with
+    ``landmarks.triangulation.enabled``, :meth:`merged` triangulates those seen from several
+    keyframes (:mod:`mapweave.perception.triangulation`). Wall and process-CPU seconds are
+    summed per stage (preprocess, ocr, each detector's stage name, support: buffering every
+    scan, localize, merge, triangulate) in ``stage_wall`` / ``stage_cpu``; ``images`` counts
+    the keyframe images."""
 
     def __init__(self, cfg) -> None:
         from mapweave.perception.descriptor import DescriptorEncoder
@@ -31,6 +35,7 @@ class LandmarkStage:
         from mapweave.perception.ocr import recognizer_from_config
         from mapweave.perception.preprocess import Preprocessor
         from mapweave.perception.support import SupportBuffer
+        from mapweave.perception.triangulation import TextTriangulator
 
         self.pre = Preprocessor.from_config(cfg.preprocess)
         self.ocr = recognizer_from_config(cfg.ocr)
@@ -39,6 +44,8 @@ class LandmarkStage:
         self.builder = LandmarkBuilder.from_config(cfg)
         self.merger = LandmarkMerger.from_config(cfg)
         self.support = SupportBuffer.from_config(cfg)
+        self.triangulator = TextTriangulator.from_config(cfg) if cfg.triangulation.enabled else None
+        self.unsupported: list = []  # TextSighting of every text line without LiDAR support
         self.text_border = cfg.text_border_px
         self.text_min_confidence = cfg.text_min_confidence
         self.sightings = 0
@@ -86,8 +93,19 @@ class LandmarkStage:
             )
 
     def _place(self, item) -> None:
+        from mapweave.perception.triangulation import sighting_from_box
+
         t = (time.perf_counter(), time.process_time())
-        found = self.support.place(item, self.builder)
+        unplaced: list = []
+        found = self.support.place(item, self.builder, unplaced)
+        for r in unplaced:
+            desc = self.encoder.encode("text", r.text)
+            self.unsupported.append(
+                sighting_from_box(
+                    r, desc, item.keyframe, item.stamp, item.camera, item.T_world_lidarcam,
+                    item.sink,
+                )
+            )  # fmt: skip
         t = self._lap("localize", t)
         self.sightings += len(found)
         self.merger.add_all(found)
@@ -95,10 +113,26 @@ class LandmarkStage:
         self._lap("merge", t)
 
     def merged(self) -> list[Landmark]:
-        """The agent's landmarks (what still waited is placed first; short words seen once are
-        left out: :func:`mapweave.perception.landmarks.confirmed`)."""
+        """The agent's landmarks (what still waited is placed first, then the unsupported text
+        sightings are triangulated; short words seen once are left out:
+        :func:`mapweave.perception.landmarks.confirmed`)."""
         from mapweave.perception.landmarks import confirmed
 
         for item in self.support.flush():
             self._place(item)
+        if self.triangulator is not None and self.unsupported:
+            self._triangulate()
         return confirmed(self.merger.landmarks)
+
+    def _triangulate(self) -> None:
+        """Unsupported sightings: extra observations of LiDAR landmarks, or new landmarks."""
+        t = (time.perf_counter(), time.process_time())
+        attach, new = self.triangulator.resolve(self.unsupported, self.merger.landmarks)
+        for j, n in attach.items():
+            self.merger.landmarks[j].observations += n
+        for lm, views in new:
+            self.merger.add(lm)
+            if views[0].sink is not None:
+                views[0].sink.append(lm)
+        self.unsupported = []
+        self._lap("triangulate", t)

@@ -162,10 +162,12 @@ class SupportBuffer:
         pts = np.concatenate(chunks)
         return transform_points(inv(item.T_world_lidarcam), pts).astype(np.float32)
 
-    def place(self, item: PendingImage, builder) -> list:
+    def place(self, item: PendingImage, builder, unplaced: list | None = None) -> list:
         """Landmarks (map frame) of ``item``'s boxes placed by ``builder`` (a
         :class:`~mapweave.perception.landmarks.LandmarkBuilder`) on the buffered points; with
-        ``facade`` on, text lines without returns of their own are put on the wall around them."""
+        ``facade`` on, text lines without returns of their own are put on the wall around them.
+        The text records left without a position (not occluded, no LiDAR support) are appended
+        to ``unplaced`` when given (the triangulation fallback's sightings)."""
         pts = self.points_for(item)
         uv, ok, texts = self.supported(item, pts)
         out = builder.build(
@@ -179,19 +181,22 @@ class SupportBuffer:
             T_world_lidar=item.T_world_lidarcam,
             frame_id="map",
         )
-        if self.facade:
-            placed = {lm.box for lm in out if lm.kind == "text"}
-            for t in texts:
-                if tuple(float(v) for v in t.box) in placed or not _house_number(t.text):
-                    continue
+        placed = {lm.box for lm in out if lm.kind == "text"}
+        for t in texts:
+            if tuple(float(v) for v in t.box) in placed:
+                continue
+            p = None
+            if self.facade and _house_number(t.text):
                 p = facade_point(pts, uv, ok, t.box, item.camera, voxel=self.voxel)
-                if p is not None:
-                    out.append(
-                        builder.landmark(
-                            "text", "text", t.text, t.confidence, t.box, p, item.stamp,
-                            item.keyframe, item.T_world_lidarcam, "map",
-                        )
-                    )  # fmt: skip
+            if p is not None:
+                lm = builder.landmark(
+                    "text", "text", t.text, t.confidence, t.box, p, item.stamp, item.keyframe,
+                    item.T_world_lidarcam, "map",
+                )  # fmt: skip
+                lm.source = "facade"
+                out.append(lm)
+            elif unplaced is not None:
+                unplaced.append(t)
         return out
 
     def supported(self, item: PendingImage, points: np.ndarray):
