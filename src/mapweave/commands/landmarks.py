@@ -2,8 +2,10 @@
 
 Reads ``SESSION/landmarks.json`` (format ``mapweave.landmarks``, world frame; see
 docs/session_format.md) with :func:`mapweave.perception.landmarks.load_landmarks` and prints a
-rich table (kind, label/text, position, confidence, observations, keyframe) or JSON. The JSON
-holds each landmark as in the file, less its descriptor (a long hash vector, not for reading).
+rich table (kind, label/text, position, confidence, observations, keyframe; a landmark not
+placed by LiDAR points has its ``source`` after its label, e.g. ``16 (triangulated)``) or JSON.
+The JSON holds each landmark as in the file, less its descriptor (a long hash vector, not for
+reading).
 """
 
 from __future__ import annotations
@@ -67,6 +69,8 @@ def _print_table(session: Path, agent: str, landmarks: list) -> None:
         table.add_column(name, justify="right" if right else "left")
     for i, lm in enumerate(landmarks):
         label = f"{lm.label} / {lm.text!r}" if lm.text and lm.text != lm.label else lm.label
+        if lm.source != "lidar":  # placed without LiDAR points in its box
+            label += f" ({lm.source})"
         x, y, z = (float(v) for v in lm.position)
         table.add_row(
             str(i),
