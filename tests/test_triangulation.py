@@ -223,3 +223,66 @@ def test_simulated_sign_without_lidar_is_triangulated_from_two_views():
     attach, new = TextTriangulator().resolve(sightings, [])
     assert attach == {} and len(new) == 1
     assert np.linalg.norm(new[0][0].position - c) < 0.5
+
+
+def test_neighbour_crop_holds_the_point_and_the_keyframe_own_crop_comes_first():
+    from mapweave.perception.neighbours import NeighbourViews
+    from mapweave.types import CameraModel
+
+    cam = CameraModel(640, 480, K, np.zeros(5), np.eye(4))  # camera = LiDAR frame here
+    nv = NeighbourViews(offsets=(0.5, 1.0))
+    blank = np.zeros((480, 640, 3), np.uint8)
+    # flying along +y at 4 m/s: camera 2 m and 4 m before the keyframe at c2 = (0, 3, 0)
+    for t, y in ((9.0, -1.0), (9.5, 1.0), (10.0, 3.0)):
+        nv.add_image(t, blank, cam, pose((0.0, y, 0.0)))
+    kf_box = (410.0, 135.0, 430.0, 145.0)  # P seen from c2 at (420, 140)
+    crops = nv.crops_for(kf_box, 10.0, cam, pose(V2[0]))
+    assert [c.stamp for c in crops] == [10.0, 9.5, 9.0]
+    for c in crops[1:]:
+        # P - (0, y, 0) = (10, 1 - y, 2) -> camera (y - 1, -2, 10) -> u = 50 (y - 1) + 320
+        y = 1.0 if c.stamp == 9.5 else -1.0
+        u, v = 50.0 * (y - 1.0) + 320.0, 140.0
+        h, w = c.image.shape[:2]
+        assert c.x0 <= u < c.x0 + w and c.y0 <= v < c.y0 + h
+        assert w <= nv.max_crop and h <= nv.max_crop
+    own = crops[0]
+    assert own.x0 <= 410 and own.x0 + own.image.shape[1] >= 430
+    assert nv.crops_for(kf_box, 20.0, cam, pose(V2[0])) == []  # nothing buffered that early
+
+
+def test_simulated_sign_read_at_one_keyframe_gets_its_second_view_from_an_earlier_frame():
+    from mapweave.config import MapweaveConfig
+    from mapweave.eval.landmarks import edit_distance, eval_text
+    from mapweave.perception.stage import LandmarkStage
+    from mapweave.sim.camera import AutoExposure, default_T_cam_lidar, pinhole, pixel_rays, render
+    from mapweave.sim.scenarios import build_scene
+    from mapweave.types import CameraFrame
+
+    world = build_scene("urban-canyon", 0).world
+    sign = next(s for s in world.signs if s["text"] == "BOOKS")
+    c, n = np.asarray(sign["position"], float), np.asarray(sign["facing"], float)
+    side = np.cross([0.0, 0.0, 1.0], n)
+    cam = pinhole(512, 384, 80.0, default_T_cam_lidar())
+    cfg = MapweaveConfig().landmarks
+    cfg.triangulation.neighbour_offsets = [0.5]
+    stage = LandmarkStage(cfg)  # no scan is ever added: nothing has LiDAR support
+    sink: list = []
+    for k, (t, offset) in enumerate(((9.5, -2.5), (10.0, 0.0))):
+        T_world_cam = _look_at(c + 9.0 * n + offset * side + (0.0, 0.0, 1.0), c)
+        r = render(world, cam, T_world_cam, pixel_rays(cam))
+        image = AutoExposure().expose(r["radiance"], np.random.default_rng(k))
+        frame = CameraFrame(t, image, cam)
+        stage.add_image(frame, cam, T_world_cam @ cam.T_cam_lidar)
+    stage.detect(frame, cam, 0, T_world_cam @ cam.T_cam_lidar, sink)  # the keyframe: last one
+    found = stage.merged()
+    assert [(lm.text, lm.source) for lm in sink] == [(lm.text, lm.source) for lm in found]
+    lms = [lm for lm in found if edit_distance(eval_text(lm.text), "books") <= 1]
+    assert len(lms) == 1 and lms[0].source == "triangulated" and lms[0].observations == 2
+    assert np.linalg.norm(lms[0].position - c) < 0.5
+    for lm in found:  # anything else triangulated lies on a sign of its text (e.g. a '24')
+        same = [
+            s["position"]
+            for s in world.signs
+            if edit_distance(eval_text(s["text"]), eval_text(lm.text)) <= 1
+        ]
+        assert same and min(np.linalg.norm(np.asarray(same) - lm.position, axis=1)) < 0.5

@@ -151,6 +151,10 @@ class TriangulationConfig(Section):
     confidence_scale: float = Field(
         0.5, gt=0, le=1, description="a triangulated landmark's confidence = OCR mean x this"
     )
+    neighbour_offsets: list[float] = Field(
+        [0.5, 1.0], description="crops of the frames this long before a keyframe are read (s)"
+    )
+    crop_scale: float = Field(2.0, ge=1, description="crops are upsampled this much for OCR")
 
 
 class LandmarksConfig(Section):

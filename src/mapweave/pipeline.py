@@ -116,10 +116,8 @@ class AgentPipeline:
 
     @classmethod
     def from_config(cls, cfg: MapweaveConfig, **kwargs) -> AgentPipeline:
-        """``cfg.pipeline`` gives ``perception`` / ``every_frame`` unless passed here."""
-        kwargs.setdefault("perception", None if cfg.pipeline.perception else False)
-        kwargs.setdefault("every_frame", cfg.pipeline.every_frame)
-        return cls(cfg, **kwargs)
+        """``cfg.pipeline`` gives the options it holds unless passed here."""
+        return cls(cfg, **pipeline_options(cfg, kwargs))
 
     # ----------------------------------------------------------------- the steps
     def run(
@@ -147,6 +145,7 @@ class AgentPipeline:
                     self._integrate(frame, synced, semantics)
                 if self._perceive:
                     self._support(frame)
+                    self._recent_image(frame, synced)
                 if is_kf and self._perceive:
                     self._landmarks(frame, synced)
                 if progress:
@@ -414,6 +413,18 @@ class AgentPipeline:
         self.landmark_stage.add_scan(frame.scan.stamp, frame.scan.points, frame.T_world_lidar)
         self.timer.add("landmarks", t0)
 
+    def _recent_image(self, frame, synced) -> None:
+        """Every synced image is kept a moment for second views of keyframe text lines."""
+        if synced.image is None or frame.diagnostics.lost:
+            return
+        from mapweave.geometry import inv
+
+        t0 = time.perf_counter()
+        cam = synced.image.camera or self.camera
+        rel = self._relative_pose(frame, synced.image.stamp)
+        self.landmark_stage.add_image(synced.image, cam, frame.T_world_lidar @ inv(rel))
+        self.timer.add("landmarks", t0)
+
     def _landmarks(self, frame, synced) -> None:
         if synced.image is None:
             return
@@ -476,6 +487,15 @@ class AgentPipeline:
         t0 = time.perf_counter()
         write_session(out, result, self.cfg, overwrite=overwrite)
         result.timings["write"] = time.perf_counter() - t0
+
+
+def pipeline_options(cfg: MapweaveConfig, kwargs: dict) -> dict:
+    """``kwargs`` completed from ``cfg.pipeline``: ``perception`` (its ``True`` is None here:
+    on when the input has a calibrated camera) and ``every_frame``; given kwargs win."""
+    out = dict(kwargs)
+    out.setdefault("perception", None if cfg.pipeline.perception else False)
+    out.setdefault("every_frame", cfg.pipeline.every_frame)
+    return out
 
 
 def _agent_name(path: Path) -> str:

@@ -32,6 +32,7 @@ class LandmarkStage:
         from mapweave.perception.descriptor import DescriptorEncoder
         from mapweave.perception.detection import detectors_from_config
         from mapweave.perception.landmarks import LandmarkBuilder, LandmarkMerger
+        from mapweave.perception.neighbours import NeighbourViews
         from mapweave.perception.ocr import recognizer_from_config
         from mapweave.perception.preprocess import Preprocessor
         from mapweave.perception.support import SupportBuffer
@@ -46,6 +47,11 @@ class LandmarkStage:
         self.support = SupportBuffer.from_config(cfg)
         self.triangulator = TextTriangulator.from_config(cfg) if cfg.triangulation.enabled else None
         self.unsupported: list = []  # TextSighting of every text line without LiDAR support
+        self.neighbours = NeighbourViews.from_config(cfg)  # earlier frames: second views
+        self._crops: dict = {}  # (keyframe, box) -> crops of the frames before the keyframe
+        self._ocr_cfg = cfg.ocr
+        self._crop_ocr = None  # made on first use: crops are upsampled, not the detector
+        self.text_min_similarity = cfg.merge_similarity
         self.text_border = cfg.text_border_px
         self.text_min_confidence = cfg.text_min_confidence
         self.sightings = 0
@@ -67,6 +73,12 @@ class LandmarkStage:
         for item in self.support.ready(stamp):
             self._place(item)
 
+    def add_image(self, frame: CameraFrame, camera, T_world_lidarcam: np.ndarray) -> None:
+        """Keep a camera frame (any, keyframe or not) for the second views of later keyframes'
+        text lines (:mod:`mapweave.perception.neighbours`)."""
+        if self.neighbours is not None:
+            self.neighbours.add_image(frame.stamp, frame.image, camera, T_world_lidarcam)
+
     def detect(
         self, frame: CameraFrame, camera, keyframe: int, T_world_lidarcam: np.ndarray, sink: list
     ) -> None:
@@ -83,6 +95,13 @@ class LandmarkStage:
         texts = complete_texts(texts, img.shape[1], img.shape[0], self.text_border)
         texts = [r for r in meaningful_texts(texts) if r.confidence >= self.text_min_confidence]
         t = self._lap("ocr", t)
+        if self.neighbours is not None:
+            for r in texts:
+                key = (keyframe, tuple(float(v) for v in r.box))
+                self._crops[key] = self.neighbours.crops_for(
+                    r.box, frame.stamp, camera, T_world_lidarcam
+                )
+            t = self._lap("neighbours", t)
         dets = []
         for stage, det in self.detectors:
             dets += det.detect(img)
@@ -98,19 +117,38 @@ class LandmarkStage:
         t = (time.perf_counter(), time.process_time())
         unplaced: list = []
         found = self.support.place(item, self.builder, unplaced)
+        t = self._lap("localize", t)
         for r in unplaced:
             desc = self.encoder.encode("text", r.text)
-            self.unsupported.append(
-                sighting_from_box(
-                    r, desc, item.keyframe, item.stamp, item.camera, item.T_world_lidarcam,
-                    item.sink,
-                )
-            )  # fmt: skip
-        t = self._lap("localize", t)
+            s = sighting_from_box(
+                r, desc, item.keyframe, item.stamp, item.camera, item.T_world_lidarcam, item.sink
+            )
+            crops = self._crops.pop((item.keyframe, tuple(float(v) for v in r.box)), [])
+            if not crops:
+                self.unsupported.append(s)
+            else:
+                self.unsupported += self.neighbours.read(
+                    crops, s, self._crop_reader(), self.pre, self.encoder,
+                    min_similarity=self.text_min_similarity,
+                    min_confidence=self.text_min_confidence,
+                )  # fmt: skip
+        for key in [k for k in self._crops if k[0] == item.keyframe]:
+            del self._crops[key]
+        t = self._lap("neighbours", t)
         self.sightings += len(found)
         self.merger.add_all(found)
         item.sink.extend(found)
         self._lap("merge", t)
+
+    def _crop_reader(self):
+        """The OCR engine for upsampled crops (its detector does not upsample them again)."""
+        if self._crop_ocr is None:
+            from mapweave.perception.ocr import recognizer_from_config
+
+            self._crop_ocr = recognizer_from_config(
+                self._ocr_cfg.model_copy(update={"det_min_side": 32})
+            )
+        return self._crop_ocr
 
     def merged(self) -> list[Landmark]:
         """The agent's landmarks (what still waited is placed first, then the unsupported text

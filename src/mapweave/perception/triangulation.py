@@ -10,25 +10,29 @@ odometry pose at the image time, the camera intrinsics and extrinsics; distortio
 ``merge_similarity``) are one text group. A group whose rays all pass within
 ``attach_distance`` of a LiDAR-placed landmark of the same text, in front of every camera, is
 that sign seen once more without LiDAR support: it only adds to the landmark's
-``observations``. Otherwise consistent subsets are triangulated: every pair of rays is solved,
-the accepted pair (below) with the most inliers (the other rays whose views reproject its point
-within ``max_residual_px`` at a valid depth) is refitted on them all, and is kept if the refit
-is accepted too; its rays are removed and the search repeats on what is left (two signs with one
-text, e.g. two '30' plates, give two landmarks).
+``observations``. Otherwise consistent subsets are triangulated: every pair of rays from two
+different images is solved; the accepted pair (below) with the most inliers (rays whose views
+reproject its point within ``max_residual_px`` at a valid depth with a consistent apparent
+size, at most one per image) is refitted on them all and kept (the pair alone if the refit is
+rejected); its rays are removed and the search repeats on what is left (two plates of one text,
+e.g. two '30' signs, give two landmarks). The views of a group are keyframe images and the
+crops of the frames just before them (:mod:`mapweave.perception.neighbours`).
 
 **Acceptance** (:func:`triangulate`): the least-squares closest point of the rays
 (:func:`closest_point`) is kept only when the largest angle between two of its rays is at least
 ``min_parallax_deg`` (below it the depth along the rays is unconstrained), its depth in every
-camera is within [``min_depth``, ``max_depth``] (positive: in front of every camera) and it
-reprojects within ``max_residual_px`` of every box centre.
+camera is within [``min_depth``, ``max_depth``] (positive: in front of every camera), it
+reprojects within ``max_residual_px`` of every box centre, and the text heights the views imply
+(box height x depth / focal length) agree within ``max_size_ratio``: two rays of two different
+plates of one text can cross ("ghost" point) at a depth where the plate would look larger in
+one view than in the other.
 
 Approximate: the box centre of a text line stands for one point of the sign (OCR boxes jitter
 by a pixel or two, and a box partly cut or read as a fragment is off-centre); poses are the
-odometry's, so their drift between the keyframes of a group enters the point; two rays of
-different signs of one text can cross by chance, which the residual test bounds but cannot rule
-out when only two rays exist. A triangulated landmark's ``confidence`` is its mean OCR
-confidence times ``confidence_scale`` (the merger weights positions by confidence) and its
-``source`` is ``"triangulated"``.
+odometry's, so their drift between the images of a group enters the point; a ghost crossing of
+two plates of one text at a consistent size cannot be told from a real point with two rays. A
+triangulated landmark's ``confidence`` is its mean OCR confidence times ``confidence_scale``
+(the merger weights positions by confidence) and its ``source`` is ``"triangulated"``.
 """
 
 from __future__ import annotations
@@ -292,8 +296,8 @@ class TextTriangulator:
 
     def _inliers(self, fit: RayFit, pair, views) -> list[int]:
         """Indices of ``views`` consistent with a pair's point: valid depth, residual and
-        apparent size; at most one per keyframe (the smallest residual; one plate is one line
-        of one image)."""
+        apparent size; at most one per image (stamp; the smallest residual: one plate is one
+        line of one image)."""
         h_pair = [
             (s.box[3] - s.box[1]) * z / s.K[1, 1] for s, z in zip(pair, fit.depths, strict=True)
         ]
@@ -307,8 +311,8 @@ class TextTriangulator:
                 continue
             if max(h, h_ref) > self.max_size_ratio * max(min(h, h_ref), 1e-9):
                 continue
-            if s.keyframe not in best or err < best[s.keyframe][0]:
-                best[s.keyframe] = (err, k)
+            if s.stamp not in best or err < best[s.stamp][0]:
+                best[s.stamp] = (err, k)
         return sorted(k for _, k in best.values())
 
     def consistent_subsets(self, group) -> list[tuple[list[TextSighting], RayFit]]:
@@ -317,7 +321,7 @@ class TextTriangulator:
         while len(left) >= 2:
             best = None
             for i, j in combinations(range(len(left)), 2):
-                if left[i].keyframe == left[j].keyframe:
+                if left[i].stamp == left[j].stamp:  # one image reads one plate once
                     continue
                 fit = self._fit([left[i], left[j]])
                 if not fit.ok:
