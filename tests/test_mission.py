@@ -80,6 +80,27 @@ def _true_relative(mission: Path, fused) -> np.ndarray:
 
 
 @pytest.mark.slow
+def test_mission_agents_take_the_pipeline_section(mission, tmp_path):
+    """``cfg.pipeline`` reaches the agents a mission maps from bags (``MissionPipeline`` used
+    to pass only its kwargs, so ``MAPWEAVE__PIPELINE__EVERY_FRAME=true mapweave demo`` mapped
+    keyframes only); the demo's own defaults keep perception off, the environment wins."""
+    from mapweave.commands.demo import demo_overrides
+    from mapweave.config import load_config
+    from mapweave.mission import MissionPipeline
+
+    env = {"MAPWEAVE__PIPELINE__EVERY_FRAME": "true"}
+    cfg = load_config(None, demo_overrides(quick=True), environ=env)
+    pipe = MissionPipeline(cfg, max_frames=6)
+    assert pipe.every_frame is True and pipe.perception is False
+    res = pipe.run_mission([mission / "uav0" / "bag"], tmp_path)
+    manifest = res.agents[0].session.manifest
+    assert len(res.agents[0].poses) == 1 and manifest["counts"]["integrated_frames"] == 6
+    assert MissionPipeline(mission_config()).perception is None  # on where a camera is calibrated
+    assert MissionPipeline(mission_config(), every_frame=True).every_frame is True
+    off = load_config(None, demo_overrides(quick=False))
+    assert MissionPipeline(off).every_frame is False and MissionPipeline(off).perception is False
+
+
 def test_relative_transform_recovered(fused, mission):
     """Issue 6 asks for 0.2 m / 1 degree; the submap-refined edges reach centimetres (the
     rotation is checked to 0.5 degrees: the true origin is the alignment of a 12 m straight

@@ -34,7 +34,7 @@ import numpy as np
 from mapweave.config import MapweaveConfig
 from mapweave.errors import InputError
 from mapweave.geometry import inv, transform_points
-from mapweave.pipeline import AgentPipeline
+from mapweave.pipeline import AgentPipeline, pipeline_options
 from mapweave.session import Session, is_session
 
 log = logging.getLogger(__name__)
@@ -200,17 +200,20 @@ class MissionResult:
 
 class MissionPipeline(AgentPipeline):
     """Maps every agent (an :class:`AgentPipeline` run per bag, or an existing session) and
-    fuses them; the single-agent steps are inherited, the mission steps are added."""
+    fuses them; the single-agent steps are inherited, the mission steps are added.
+
+    The agents' options (``perception``, ``every_frame``) come from ``cfg.pipeline`` unless
+    passed here, as for :meth:`AgentPipeline.from_config`."""
 
     def __init__(
         self,
         cfg: MapweaveConfig | None = None,
         *,
         transport: Transport | None = None,
-        perception: bool | None = False,
         **kwargs,
     ) -> None:
-        super().__init__(cfg, perception=perception, **kwargs)
+        cfg = cfg or MapweaveConfig()
+        super().__init__(cfg, **pipeline_options(cfg, kwargs))
         self.transport = transport or (lambda msgs: msgs)
 
     # ----------------------------------------------------------------- the steps

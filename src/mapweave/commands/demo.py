@@ -53,7 +53,7 @@ def demo_command(
     t0 = time.perf_counter()
     stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
     out = out or Path("runs") / f"demo-{stamp}"
-    cfg = get_config({"sync": {"keyframe_interval": 1.0}} if quick else None)
+    cfg = get_config(demo_overrides(quick))
     work = out.parent / f".{out.name}.work"
     mission = work / "mission"
     with progress_bar() as prog:
@@ -72,6 +72,17 @@ def demo_command(
     html = write_report(out)
     typer.echo(f"report: {html}")
     typer.echo(f"demo took {metrics['wall_s']:.1f} s")
+
+
+def demo_overrides(quick: bool) -> dict:
+    """The demo's config overrides (applied after a ``--config`` file; ``MAPWEAVE__*``
+    variables still override them): perception off (OCR / detection landmarks cost seconds
+    per keyframe on 2 cores), and for ``--quick`` keyframes by time as well (its 4 s flights
+    cover a few metres)."""
+    out: dict = {"pipeline": {"perception": False}}
+    if quick:
+        out["sync"] = {"keyframe_interval": 1.0}
+    return out
 
 
 def simulate(
