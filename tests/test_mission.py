@@ -99,6 +99,35 @@ def test_mission_agents_take_the_pipeline_section(mission, tmp_path):
     assert MissionPipeline(mission_config(), every_frame=True).every_frame is True
     off = load_config(None, demo_overrides(quick=False))
     assert MissionPipeline(off).every_frame is False and MissionPipeline(off).perception is False
+    assert MissionPipeline(off).label_every == 1 == pipe.label_every
+    assert MissionPipeline(mission_config()).label_every == 0
+
+
+def test_label_every_adds_class_evidence_without_occupancy(mission):
+    """``label_every``: the scans between keyframes label the voxels their keyframe's submap
+    already holds; keyframes, integrated scans and every voxel's occupancy stay as they are."""
+    from mapweave.pipeline import AgentPipeline
+
+    bag = mission / "uav0" / "bag"
+    runs = [
+        AgentPipeline(mission_config(), perception=False, max_frames=12, label_every=n).run(bag)
+        for n in (0, 1)
+    ]
+    base, more = runs
+    assert more.keyframe_frames == base.keyframe_frames
+    assert more.integrated_frames == base.integrated_frames == len(base.keyframes)
+    assert more.label_only_frames == 12 - base.integrated_frames > 0 == base.label_only_frames
+    assert more.labelled_points > base.labelled_points
+    for k, sub in base.submaps.submaps.items():
+        other = more.submaps.submaps[k]
+        assert np.array_equal(sub.keys(), other.keys())
+        assert np.array_equal(sub._logodds[: len(sub)], other._logodds[: len(other)])
+        assert other.num_semantic >= sub.num_semantic
+    assert sum(s.num_semantic for s in more.submaps.submaps.values()) > sum(
+        s.num_semantic for s in base.submaps.submaps.values()
+    )
+    with pytest.raises(InputError, match="label_every"):
+        AgentPipeline(mission_config(), label_every=-1)
 
 
 def test_relative_transform_recovered(fused, mission):

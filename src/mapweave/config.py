@@ -441,6 +441,12 @@ class PipelineConfig(Section):
     every_frame: bool = Field(
         False, description="integrate every scan into the submaps (default: keyframe scans only)"
     )
+    label_every: int = Field(
+        0,
+        ge=0,
+        description="N > 0: every N-th scan that is not integrated still adds its class "
+        "evidence to the voxels its keyframe's submap holds (no occupancy update); 0 = off",
+    )
 
 
 class MapweaveConfig(Section):

@@ -60,6 +60,7 @@ class AgentResult:
     labelset: str | None = None
     image_topic: str | None = None
     integrated_frames: int = 0
+    label_only_frames: int = 0  # scans that added class evidence only (label_every)
     labelled_points: int = 0
     wall_s: float = 0.0
     ate: dict | None = None
@@ -93,7 +94,9 @@ class _Timer(dict):
 class AgentPipeline:
     """Single-agent mapping. ``mapping=False`` runs odometry (+ keyframes) only;
     ``perception`` None = on when the input has a calibrated camera; ``every_frame`` integrates
-    every scan into the submaps (default: keyframe scans only)."""
+    every scan into the submaps (default: keyframe scans only); ``label_every`` N > 0 adds the
+    class evidence of every N-th other scan to the voxels its keyframe's submap already holds
+    (no free-space rays, no occupancy update: :meth:`SubmapCollection.label`)."""
 
     def __init__(
         self,
@@ -103,6 +106,7 @@ class AgentPipeline:
         mapping: bool = True,
         perception: bool | None = None,
         every_frame: bool = False,
+        label_every: int = 0,
         max_frames: int | None = None,
         reader_options: dict | None = None,
     ) -> None:
@@ -111,6 +115,9 @@ class AgentPipeline:
         self.mapping = mapping
         self.perception = perception
         self.every_frame = every_frame
+        if int(label_every) < 0:
+            raise InputError(f"label_every must be >= 0, got {label_every}", field="label_every")
+        self.label_every = int(label_every)
         self.max_frames = max_frames
         self.reader_options = dict(reader_options or {})
 
@@ -143,6 +150,8 @@ class AgentPipeline:
                 if self.mapping and (is_kf or self.every_frame):
                     semantics = self._point_semantics(frame, self._semantics(frame, synced))
                     self._integrate(frame, synced, semantics)
+                elif self.mapping and self.label_every and i % self.label_every == 0:
+                    self._label(frame, self._point_semantics(frame, self._semantics(frame, synced)))
                 if self._perceive:
                     self._support(frame)
                     self._recent_image(frame, synced)
@@ -211,7 +220,7 @@ class AgentPipeline:
         self.keyframes: list[Keyframe] = []
         self.keyframe_frames: list[int] = []
         self.camera = self._camera()
-        self.integrated = self.labelled = 0
+        self.integrated = self.labelled = self.label_only = 0
         self.label_images = None
         self.submaps = self._build_mapping() if self.mapping else None
         self.segmentation = self._build_segmentation() if self.mapping else None
@@ -405,6 +414,20 @@ class AgentPipeline:
         self.labelled += 0 if mask is None else int(mask.sum())
         self.timer.add("mapping", t0)
 
+    def _label(self, frame, semantics) -> None:
+        """Class evidence only (``label_every``): the scan's labelled points into the voxels
+        the current keyframe's submap already holds."""
+        probs, mask = semantics
+        if probs is None or frame.diagnostics.lost or not self.keyframes:
+            return
+        t0 = time.perf_counter()
+        self.submaps.label(
+            self.keyframes[-1].index, frame.scan.points, frame.T_world_lidar, probs, mask
+        )
+        self.label_only += 1
+        self.labelled += 0 if mask is None else int(mask.sum())
+        self.timer.add("labels", t0)
+
     def _support(self, frame) -> None:
         """Every scan feeds the landmark stage's LiDAR buffer (boxes wait for later scans)."""
         if frame.diagnostics.lost:
@@ -467,6 +490,7 @@ class AgentPipeline:
             labelset=getattr(self, "labelset", None),
             image_topic=_image_topic(self.reader),
             integrated_frames=self.integrated,
+            label_only_frames=self.label_only,
             labelled_points=self.labelled,
             wall_s=wall_s,
         )
@@ -491,10 +515,12 @@ class AgentPipeline:
 
 def pipeline_options(cfg: MapweaveConfig, kwargs: dict) -> dict:
     """``kwargs`` completed from ``cfg.pipeline``: ``perception`` (its ``True`` is None here:
-    on when the input has a calibrated camera) and ``every_frame``; given kwargs win."""
+    on when the input has a calibrated camera), ``every_frame`` and ``label_every``; given
+    kwargs win."""
     out = dict(kwargs)
     out.setdefault("perception", None if cfg.pipeline.perception else False)
     out.setdefault("every_frame", cfg.pipeline.every_frame)
+    out.setdefault("label_every", cfg.pipeline.label_every)
     return out
 
 

@@ -77,9 +77,12 @@ def demo_command(
 def demo_overrides(quick: bool) -> dict:
     """The demo's config overrides (applied after a ``--config`` file; ``MAPWEAVE__*``
     variables still override them): perception off (OCR / detection landmarks cost seconds
-    per keyframe on 2 cores), and for ``--quick`` keyframes by time as well (its 4 s flights
-    cover a few metres)."""
-    out: dict = {"pipeline": {"perception": False}}
+    per keyframe on 2 cores); every scan between keyframes labels the voxels of its
+    keyframe's submap (``pipeline.label_every: 1``: the simulator's label images cost ~3 ms
+    a scan, and with one labelled view per voxel and agent two agents that disagree tie at
+    the camera's fixed confidence, which fusion cannot resolve); for ``--quick`` keyframes by
+    time as well (its 4 s flights cover a few metres)."""
+    out: dict = {"pipeline": {"perception": False, "label_every": 1}}
     if quick:
         out["sync"] = {"keyframe_interval": 1.0}
     return out

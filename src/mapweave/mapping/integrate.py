@@ -248,6 +248,45 @@ def integrate_scan(m, points, T_map_sensor=None, probabilities=None, mask=None) 
             numba.set_num_threads(available)
 
 
+def label_scan(m, points, T_map_sensor=None, probabilities=None, mask=None) -> None:
+    """Class evidence of one scan without its occupancy: the eq. (9) update of the voxels the
+    map already holds that receive a labelled point in range; no ray is cast, no occupancy
+    changes and no voxel is added (points in voxels the map has not observed are skipped).
+
+    For labelling more views than the scans integrated in full (``pipeline.label_every``):
+    the free-space rays are most of a scan's cost, the class update is a small part of it."""
+    pts, T, probabilities, mask = _check_inputs(m, points, T_map_sensor, probabilities, mask)
+    if probabilities is None or not mask.any():
+        return
+    _, _, hit, hit_ijk, _, _ = raycast.prepare_rays(
+        pts, T[:3, :3].copy(), T[:3, 3].copy(), 1.0 / m.voxel_size, m.min_range, m.max_range
+    )
+    slots = hashgrid.lookup(m._tkey, m._tslot, hashgrid.pack_keys(hit_ijk))
+    known = slots >= 0
+    hit[np.flatnonzero(hit)[~known]] = False  # only hits in observed voxels
+    keys, first, hit_voxel = np.unique(
+        hashgrid.pack_keys(hit_ijk[known]), return_index=True, return_inverse=True
+    )
+    if not len(keys):
+        return
+    m._reserve_sem(len(keys))
+    semantics.scan_update(
+        m._sem_idx,
+        m._sem,
+        m._n_sem,
+        hit,
+        mask,
+        probabilities,
+        hit_voxel.reshape(-1),
+        slots[known][first],
+        keys,
+        model=semantics.MODELS[m.semantic_model],
+        point_fusion=m.point_fusion,
+        eps=m.likelihood_eps,
+        floor=m.semantic_floor,
+    )
+
+
 def _integrate(m, pts, T, probabilities, mask) -> None:
     ends, skip_end, hit, hit_ijk, lo, hi = raycast.prepare_rays(
         pts, T[:3, :3].copy(), T[:3, 3].copy(), 1.0 / m.voxel_size, m.min_range, m.max_range

@@ -95,6 +95,22 @@ class SubmapCollection:
         T_kf_sensor = inv(self.anchors[kf]) @ np.asarray(T_world_sensor, dtype=np.float64)
         self.submaps[kf].integrate(points, T_kf_sensor, probabilities, mask)
 
+    def label(
+        self,
+        keyframe_id: int,
+        points: np.ndarray,
+        T_world_sensor: np.ndarray,
+        probabilities: np.ndarray | None,
+        mask: np.ndarray | None = None,
+    ) -> None:
+        """Class evidence of a scan for the voxels a keyframe's submap already holds
+        (:meth:`SemanticVoxelMap.label`: no occupancy update, no new voxel)."""
+        kf = int(keyframe_id)
+        if kf not in self.submaps:
+            raise InputError(f"no submap for keyframe {kf} (call add first)", field="keyframe_id")
+        T_kf_sensor = inv(self.anchors[kf]) @ np.asarray(T_world_sensor, dtype=np.float64)
+        self.submaps[kf].label(points, T_kf_sensor, probabilities, mask)
+
     def _poses(self, poses: dict[int, np.ndarray] | None) -> dict[int, np.ndarray]:
         """Anchors overridden by ``poses`` (keyframes missing from it keep their anchor)."""
         out = dict(self.anchors)

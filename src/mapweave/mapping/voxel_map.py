@@ -231,6 +231,19 @@ class SemanticVoxelMap:
 
         integrate_scan(self, points, T_map_sensor, probabilities, mask)
 
+    def label(
+        self,
+        points: np.ndarray,
+        T_map_sensor: np.ndarray | None = None,
+        probabilities: np.ndarray | None = None,
+        mask: np.ndarray | None = None,
+    ) -> None:
+        """Class evidence of one scan for the voxels already observed; occupancy unchanged
+        (:func:`mapweave.mapping.integrate.label_scan`). Arguments as for ``integrate``."""
+        from mapweave.mapping.integrate import label_scan
+
+        label_scan(self, points, T_map_sensor, probabilities, mask)
+
     # ---------------------------------------------------------------- queries
     def keys_of(self, points: np.ndarray) -> np.ndarray:
         ijk = np.floor(np.asarray(points, dtype=np.float64) / self.voxel_size)
