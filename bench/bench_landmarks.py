@@ -12,7 +12,10 @@ code). The 1 MP camera costs simulation time (default mission 566 s wall against
 load 2.5-4) and bag size (4.4 GB against 1.2 GB), which is why it is not MissionSpec's default.
 Each agent goes through the real ``AgentPipeline`` with perception on (OCR on keyframe images
 only: the keyframe count is a row; boxes placed with the LiDAR scans 2 s before to 6 s after
-the image, :mod:`mapweave.perception.support`) and its session is scored by
+the image, :mod:`mapweave.perception.support`; lines without LiDAR support triangulated from
+the rays of their keyframe and of 2x crops of the frames 0.5 s and 1 s before it,
+:mod:`mapweave.perception.triangulation`, ``neighbours`` and ``triangulate`` rows) and its
+session is scored by
 :func:`mapweave.eval.landmarks.evaluate_sim_session` (a sign is *passed* when seen whole,
 unoccluded, from its front within 15 m at a keyframe, with the ground-truth camera pose).
 Counts are pooled over agents before the ratios are taken.
@@ -37,7 +40,10 @@ import numpy as np
 
 from bench.common import result
 
-STAGES = ("preprocess", "ocr", "detector", "fiducials", "support", "localize", "merge")
+STAGES = (
+    "preprocess", "ocr", "detector", "fiducials", "support", "localize", "merge", "neighbours",
+    "triangulate",
+)  # fmt: skip
 TARGETS = {"recall": 0.8, "error": 0.5, "precision": 0.95}
 
 

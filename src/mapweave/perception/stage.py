@@ -118,12 +118,18 @@ class LandmarkStage:
         unplaced: list = []
         found = self.support.place(item, self.builder, unplaced)
         t = self._lap("localize", t)
+        self.sightings += len(found)
+        self.merger.add_all(found)
+        item.sink.extend(found)
+        t = self._lap("merge", t)
         for r in unplaced:
             desc = self.encoder.encode("text", r.text)
             s = sighting_from_box(
                 r, desc, item.keyframe, item.stamp, item.camera, item.T_world_lidarcam, item.sink
             )
             crops = self._crops.pop((item.keyframe, tuple(float(v) for v in r.box)), [])
+            if crops and self._known(s):
+                crops = []  # its ray meets a LiDAR landmark of its text: no second view needed
             if not crops:
                 self.unsupported.append(s)
             else:
@@ -134,11 +140,14 @@ class LandmarkStage:
                 )  # fmt: skip
         for key in [k for k in self._crops if k[0] == item.keyframe]:
             del self._crops[key]
-        t = self._lap("neighbours", t)
-        self.sightings += len(found)
-        self.merger.add_all(found)
-        item.sink.extend(found)
-        self._lap("merge", t)
+        self._lap("neighbours", t)
+
+    def _known(self, sighting) -> bool:
+        """True when the sighting's ray passes a placed landmark of its text (it will only add
+        an observation there: :meth:`TextTriangulator.attach_target`)."""
+        if self.triangulator is None:
+            return False
+        return self.triangulator.attach_target([sighting], self.merger.landmarks) is not None
 
     def _crop_reader(self):
         """The OCR engine for upsampled crops (its detector does not upsample them again)."""

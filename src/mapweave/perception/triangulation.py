@@ -7,16 +7,18 @@ its box from the whole flight, so :mod:`mapweave.perception.support` cannot plac
 odometry pose at the image time, the camera intrinsics and extrinsics; distortion removed).
 
 **Grouping.** Sightings whose descriptors have cosine >= ``min_similarity`` (the merger's
-``merge_similarity``) are one text group. A group whose rays all pass within
-``attach_distance`` of a LiDAR-placed landmark of the same text, in front of every camera, is
+``merge_similarity``) are one text group. First, a sighting whose ray passes within
+``attach_distance`` of a LiDAR-placed landmark of the same text, in front of the camera, is
 that sign seen once more without LiDAR support: it only adds to the landmark's
-``observations``. Otherwise consistent subsets are triangulated: every pair of rays from two
-different images is solved; the accepted pair (below) with the most inliers (rays whose views
-reproject its point within ``max_residual_px`` at a valid depth with a consistent apparent
-size, at most one per image) is refitted on them all and kept (the pair alone if the refit is
-rejected); its rays are removed and the search repeats on what is left (two plates of one text,
-e.g. two '30' signs, give two landmarks). The views of a group are keyframe images and the
-crops of the frames just before them (:mod:`mapweave.perception.neighbours`).
+``observations`` (one text is often on several signs, so this is decided per ray, not per
+group). In what is left of each group consistent subsets are triangulated: every pair of rays
+from two different images is solved; the accepted pair (below) with the most inliers (rays
+whose views reproject its point within ``max_residual_px`` at a valid depth with a
+consistent apparent size, at most one per image) is refitted on them all and kept (the pair
+alone if the refit is rejected); its rays are removed and the search repeats on what is left
+(two plates of one text, e.g. two '30' signs, give two landmarks). The views of a group are
+keyframe images and the crops of the frames just before them
+(:mod:`mapweave.perception.neighbours`).
 
 **Acceptance** (:func:`triangulate`): the least-squares closest point of the rays
 (:func:`closest_point`) is kept only when the largest angle between two of its rays is at least
@@ -267,7 +269,8 @@ class TextTriangulator:
 
     def attach_target(self, group, landmarks) -> int | None:
         """Index of the text landmark of similar descriptor that every ray of ``group`` passes
-        within ``attach_distance`` of, in front of the camera (the nearest in the worst ray)."""
+        within ``attach_distance`` of, at least ``min_depth`` in front of the camera (the
+        nearest in the worst ray)."""
         best, best_d = None, np.inf
         for i, lm in enumerate(landmarks):
             if lm.kind != "text" or _cos(lm.descriptor, group[0].descriptor) < self.min_similarity:
@@ -276,7 +279,7 @@ class TextTriangulator:
             for s in group:
                 rel = np.asarray(lm.position, np.float64) - s.origin
                 t = float(rel @ s.direction)
-                if not self.min_depth <= t <= self.max_depth:
+                if t < self.min_depth:  # no max_depth: LiDAR placed it, the ray only confirms
                     worst = np.inf
                     break
                 worst = max(worst, float(np.linalg.norm(rel - t * s.direction)))
@@ -369,12 +372,14 @@ class TextTriangulator:
 
         ``landmarks`` are the LiDAR-placed ones (map frame); they are not modified."""
         attach: dict[int, int] = {}
-        new = []
-        for group in self.groups(sightings):
-            j = self.attach_target(group, landmarks)
-            if j is not None:
-                attach[j] = attach.get(j, 0) + len(group)
-                continue
+        new, rest = [], []
+        for s in sightings:
+            j = self.attach_target([s], landmarks)
+            if j is None:
+                rest.append(s)
+            else:
+                attach[j] = attach.get(j, 0) + 1
+        for group in self.groups(rest):
             for views, fit in self.consistent_subsets(group):
                 lm = self.landmark(views, fit.point)
                 log.debug(
