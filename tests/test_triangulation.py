@@ -286,3 +286,13 @@ def test_simulated_sign_read_at_one_keyframe_gets_its_second_view_from_an_earlie
             if edit_distance(eval_text(s["text"]), eval_text(lm.text)) <= 1
         ]
         assert same and min(np.linalg.norm(np.asarray(same) - lm.position, axis=1)) < 0.5
+
+
+def test_rays_of_a_placed_sign_attach_one_by_one_and_the_other_plate_is_triangulated():
+    Q = np.array([14.0, -6.0, 2.0])  # a second '30' that LiDAR never placed
+    c1, c2 = np.array(V1[0]), np.array(V2[0])
+    lidar = Landmark("text", "30", P.copy(), ENC.encode("text", "30"), 0.9, 0.0)
+    views = [_view(P, c1, kf=0), _view(Q, c1, kf=0), _view(P, c2, kf=1), _view(Q, c2, kf=1)]
+    attach, new = TextTriangulator().resolve(views, [lidar])
+    assert attach == {0: 2}
+    assert len(new) == 1 and np.allclose(new[0][0].position, Q)

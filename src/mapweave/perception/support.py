@@ -35,7 +35,9 @@ the distance to the wall behind -- for a plate on a pole that no LiDAR return hi
 it is kept to digits: on the simulated mission a STOP sign on a pole went 7 m onto the facade
 behind it when letters were allowed (a speed-limit '30' on a pole still can). Off by default:
 on the 1 MP mission it placed 5 house numbers right but a '16' 8 m off and two '30's 9-11 m off
-and found no passed sign that the LiDAR window had not already found.
+and found no passed sign that the LiDAR window had not already found. Text lines left without
+a position are handed back (:meth:`SupportBuffer.place`'s ``unplaced``) to the camera-ray
+triangulation of :mod:`mapweave.perception.triangulation`, which is on by default.
 """
 
 from __future__ import annotations
