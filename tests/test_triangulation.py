@@ -111,6 +111,7 @@ def test_bad_inputs_give_reasons_not_tracebacks():
     nan = sighting("HALL", V2[0], (np.nan, 140.0))
     fit = triangulate([sighting("HALL", *V1), nan])
     assert not fit.ok and "finite" in fit.reason
+    assert TextTriangulator().resolve([nan, sighting("HALL", *V1)], []) == ({}, [])
     same = triangulate([sighting("HALL", *V1), sighting("HALL", *V1)])  # identical rays
     assert not same.ok and "parallel" in same.reason
     with pytest.raises(InputError, match="at least 2"):
@@ -248,6 +249,7 @@ def test_neighbour_crop_holds_the_point_and_the_keyframe_own_crop_comes_first():
     own = crops[0]
     assert own.x0 <= 410 and own.x0 + own.image.shape[1] >= 430
     assert nv.crops_for(kf_box, 20.0, cam, pose(V2[0])) == []  # nothing buffered that early
+    assert nv.crops_for((np.nan, 135.0, 430.0, 145.0), 10.0, cam, pose(V2[0])) == []
 
 
 def test_simulated_sign_read_at_one_keyframe_gets_its_second_view_from_an_earlier_frame():

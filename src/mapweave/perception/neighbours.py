@@ -102,6 +102,8 @@ class NeighbourViews:
         own = [f for f in self.frames if abs(f[0] - stamp) <= 1e-6]
         T_wc = np.asarray(T_world_lidarcam, np.float64) @ inv(camera.T_cam_lidar)
         x0, y0, x1, y1 = (float(v) for v in box)
+        if not np.all(np.isfinite([x0, y0, x1, y1])) or not np.all(np.isfinite(T_wc)):
+            return []
         ray = T_wc[:3, :3] @ pixel_ray(((x0 + x1) / 2, (y0 + y1) / 2), camera.K, camera.dist)
         depths = np.geomspace(self.min_depth, self.max_depth, 24)
         pts = T_wc[:3, 3] + depths[:, None] * ray

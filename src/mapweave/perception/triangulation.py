@@ -219,6 +219,14 @@ def size_ratio(sightings, depths) -> float:
     return float(h.max() / h.min())
 
 
+def _finite_ray(s: TextSighting) -> bool:
+    """True when the sighting's pose, intrinsics and box give a finite ray."""
+    try:
+        return bool(np.all(np.isfinite(s.origin)) and np.all(np.isfinite(s.direction)))
+    except (InputError, np.linalg.LinAlgError, ValueError):
+        return False
+
+
 def _cos(a, b) -> float:
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     return float(a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-12))
@@ -374,6 +382,9 @@ class TextTriangulator:
         attach: dict[int, int] = {}
         new, rest = [], []
         for s in sightings:
+            if not _finite_ray(s):
+                log.debug("sighting %r at %.3f dropped: no finite ray", s.text, s.stamp)
+                continue
             j = self.attach_target([s], landmarks)
             if j is None:
                 rest.append(s)
