@@ -17,12 +17,8 @@ import pytest
 from mapweave.errors import InputError
 from mapweave.perception.descriptor import DescriptorEncoder
 from mapweave.perception.landmarks import load_landmarks, save_landmarks
-from mapweave.perception.triangulation import (
-    TextSighting,
-    TextTriangulator,
-    closest_point,
-    triangulate,
-)
+from mapweave.perception.text_triangulator import TextTriangulator
+from mapweave.perception.triangulation import TextSighting, closest_point, triangulate
 from mapweave.types import Landmark
 
 K = np.array([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])

@@ -23,7 +23,7 @@ class LandmarkStage:
     places what still waits at the end. Text lines left without LiDAR support are kept as
     sightings (``unsupported``: text, descriptor, the camera ray of their keyframe) and, with
     ``landmarks.triangulation.enabled``, :meth:`merged` triangulates those seen from several
-    keyframes (:mod:`mapweave.perception.triangulation`). Wall and process-CPU seconds are
+    keyframes (:mod:`mapweave.perception.text_triangulator`). Wall and process-CPU seconds are
     summed per stage (preprocess, ocr, each detector's stage name, support: buffering every
     scan, localize, merge, triangulate) in ``stage_wall`` / ``stage_cpu``; ``images`` counts
     the keyframe images."""
@@ -36,7 +36,7 @@ class LandmarkStage:
         from mapweave.perception.ocr import recognizer_from_config
         from mapweave.perception.preprocess import Preprocessor
         from mapweave.perception.support import SupportBuffer
-        from mapweave.perception.triangulation import TextTriangulator
+        from mapweave.perception.text_triangulator import TextTriangulator
 
         self.pre = Preprocessor.from_config(cfg.preprocess)
         self.ocr = recognizer_from_config(cfg.ocr)
