@@ -47,3 +47,22 @@ def test_atomic_dir_refuses_existing_and_replaces_with_overwrite(tmp_path):
         (d / "two").write_text("2")
     assert sorted(p.name for p in out.iterdir()) == ["two"]
     assert [p.name for p in tmp_path.iterdir()] == ["run"]
+
+
+def test_npz_round_trip_and_failed_write_keeps_old_file(tmp_path):
+    import numpy as np
+
+    from mapweave.io.atomic import atomic_write_npz
+
+    f = tmp_path / "m.npz"
+    keys = np.arange(5000, dtype=np.int64) * 7919
+    atomic_write_npz(f, format="x", keys=keys, rows=np.eye(3, dtype=np.float32))
+    with np.load(f, allow_pickle=False) as z:  # numpy's own reader
+        assert str(z["format"]) == "x"
+        assert np.array_equal(z["keys"], keys) and z["keys"].dtype == np.int64
+        assert np.array_equal(z["rows"], np.eye(3, dtype=np.float32))
+    before = f.read_bytes()
+    with pytest.raises(ValueError):  # an object array cannot be stored without pickle
+        atomic_write_npz(f, keys=keys, bad=np.array([{"a": 1}], dtype=object))
+    assert f.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["m.npz"]

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from mapweave.errors import InputError
-from mapweave.io.atomic import atomic_dir, atomic_open, atomic_write_text
+from mapweave.io.atomic import atomic_dir, atomic_write_npz, atomic_write_text
 from mapweave.types import Trajectory
 
 FORMAT = "mapweave.session"
@@ -52,8 +52,7 @@ def _version() -> str:
 
 
 def _save_npz(path: Path, **arrays) -> None:
-    with atomic_open(path, "wb") as f:
-        np.savez_compressed(f, format_version=np.array(FORMAT_VERSION), **arrays)
+    atomic_write_npz(path, format_version=np.array(FORMAT_VERSION), **arrays)
 
 
 def write_session(path: str | Path, result, cfg, *, overwrite: bool = False) -> Path:

@@ -53,6 +53,25 @@ def atomic_write_text(path: str | Path, text: str) -> None:
         f.write(text)
 
 
+def atomic_write_npz(path: str | Path, *, compresslevel: int = 1, **arrays) -> None:
+    """``numpy.savez_compressed`` written atomically, deflated at ``compresslevel``.
+
+    An ordinary ``.npz`` (``numpy.load`` reads it). Level 1 rather than numpy's 6: on the default
+    demo's submap files it costs 5.6x less CPU for files 25 % larger (level 6 spent 18 s of each
+    agent's 21 s session write)."""
+    import zipfile
+
+    import numpy as np
+
+    with (
+        atomic_open(path, "wb") as f,
+        zipfile.ZipFile(f, "w", zipfile.ZIP_DEFLATED, compresslevel=compresslevel) as z,
+    ):
+        for name, value in arrays.items():
+            with z.open(f"{name}.npy", "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)
+
+
 @contextlib.contextmanager
 def atomic_dir(path: str | Path, *, overwrite: bool = False) -> Iterator[Path]:
     """Build a folder in a temp sibling and rename it to ``path`` when the block succeeds.

@@ -3,7 +3,7 @@
 One file holds one map or a whole collection: a ``format`` string, a ``format_version``, the
 map parameters (JSON) and the arrays of :meth:`SemanticVoxelMap.state` (for a collection,
 concatenated over submaps with per-submap counts, keyframe ids and anchor poses). Files are
-written atomically (:mod:`mapweave.io.atomic`).
+written atomically and deflated at level 1 (:func:`mapweave.io.atomic.atomic_write_npz`).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from mapweave.errors import InputError
-from mapweave.io.atomic import atomic_open
+from mapweave.io.atomic import atomic_write_npz
 from mapweave.mapping.submaps import SubmapCollection
 from mapweave.mapping.voxel_map import SemanticVoxelMap
 
@@ -33,15 +33,14 @@ def _meta(m: SemanticVoxelMap) -> str:
 
 def save_map(path: str | Path, m: SemanticVoxelMap) -> None:
     """Write one map to ``path`` (.npz)."""
-    with atomic_open(path, "wb") as f:
-        np.savez_compressed(
-            f,
-            format=FORMAT_MAP,
-            format_version=FORMAT_VERSION,
-            meta=_meta(m),
-            scans=m.scans,
-            **m.state(),
-        )
+    atomic_write_npz(
+        path,
+        format=FORMAT_MAP,
+        format_version=FORMAT_VERSION,
+        meta=_meta(m),
+        scans=m.scans,
+        **m.state(),
+    )
 
 
 def save_submaps(path: str | Path, sc: SubmapCollection) -> None:
@@ -54,19 +53,18 @@ def save_submaps(path: str | Path, sc: SubmapCollection) -> None:
         else np.zeros((0, sc.num_classes) if name == "sem_rows" else 0)
         for name in _STATE
     }
-    with atomic_open(path, "wb") as f:
-        np.savez_compressed(
-            f,
-            format=FORMAT_SUBMAPS,
-            format_version=FORMAT_VERSION,
-            meta=_meta(sc._template),
-            keyframe_ids=np.array(kfs, dtype=np.int64),
-            anchors=np.array([sc.anchors[k] for k in kfs]).reshape(-1, 4, 4),
-            counts=np.array([len(s["keys"]) for s in states], dtype=np.int64),
-            sem_counts=np.array([len(s["sem_rows"]) for s in states], dtype=np.int64),
-            scans=np.array([sc.submaps[k].scans for k in kfs], dtype=np.int64),
-            **cat,
-        )
+    atomic_write_npz(
+        path,
+        format=FORMAT_SUBMAPS,
+        format_version=FORMAT_VERSION,
+        meta=_meta(sc._template),
+        keyframe_ids=np.array(kfs, dtype=np.int64),
+        anchors=np.array([sc.anchors[k] for k in kfs]).reshape(-1, 4, 4),
+        counts=np.array([len(s["keys"]) for s in states], dtype=np.int64),
+        sem_counts=np.array([len(s["sem_rows"]) for s in states], dtype=np.int64),
+        scans=np.array([sc.submaps[k].scans for k in kfs], dtype=np.int64),
+        **cat,
+    )
 
 
 def _open(path: Path, expected: str) -> dict:
