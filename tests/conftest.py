@@ -46,3 +46,17 @@ def kitti_object() -> Path:
 @pytest.fixture
 def ouster_bag() -> Path:
     return shared_path("ouster", "512x10_raw.bag")
+
+
+def look_at(eye, target):
+    """T_world_cam (optical: x right, y down, z forward) at ``eye`` looking at ``target``."""
+    import numpy as np
+
+    z = np.asarray(target, float) - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
+    T[:3, 3] = eye
+    return T

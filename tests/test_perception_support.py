@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from conftest import look_at
 from mapweave.perception.landmarks import LandmarkBuilder, unique_voxels
 from mapweave.perception.ocr import TextRecord
 from mapweave.perception.support import PendingImage, SupportBuffer
@@ -125,18 +126,6 @@ def test_no_wall_plane_no_fallback():
     assert buf.place(item, LandmarkBuilder(min_fraction=0.25, voxel=0.1)) == []
 
 
-def _look_at(eye, target):
-    """T_world_cam (optical: x right, y down, z forward) at ``eye`` looking at ``target``."""
-    z = np.asarray(target, float) - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
-    T[:3, 3] = eye
-    return T
-
-
 def _lidar_scan(world, T_world_lidar, az=35.0, el=25.0, step=0.25):
     """Ray-cast returns on a regular fan (a dense scanner), in the LiDAR frame."""
     from mapweave.sim.raycast import cast_rays
@@ -160,7 +149,7 @@ def test_simulated_sign_at_known_distance_is_read_and_placed_within_half_a_metre
     sign = next(s for s in world.signs if s["text"] == text)
     c, n = np.asarray(sign["position"], float), np.asarray(sign["facing"], float)
     cam = pinhole(512, 384, 80.0, default_T_cam_lidar())
-    T_world_cam = _look_at(c + distance * n + (0.0, 0.0, 1.0), c)
+    T_world_cam = look_at(c + distance * n + (0.0, 0.0, 1.0), c)
     r = render(world, cam, T_world_cam, pixel_rays(cam))
     image = AutoExposure().expose(r["radiance"], np.random.default_rng(0))
     texts = [

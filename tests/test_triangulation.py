@@ -14,6 +14,7 @@ import json
 import numpy as np
 import pytest
 
+from conftest import look_at
 from mapweave.errors import InputError
 from mapweave.perception.descriptor import DescriptorEncoder
 from mapweave.perception.landmarks import load_landmarks, save_landmarks
@@ -176,18 +177,6 @@ def test_source_round_trips_and_old_files_load_as_lidar(tmp_path):
         load_landmarks(tmp_path / "bad.json")
 
 
-def _look_at(eye, target):
-    """T_world_cam (optical: x right, y down, z forward) at ``eye`` looking at ``target``."""
-    z = np.asarray(target, float) - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
-    T[:3, 3] = eye
-    return T
-
-
 def test_simulated_sign_without_lidar_is_triangulated_from_two_views():
     from mapweave.eval.landmarks import edit_distance, eval_text
     from mapweave.perception.landmarks import LandmarkBuilder
@@ -206,7 +195,7 @@ def test_simulated_sign_without_lidar_is_triangulated_from_two_views():
     buf = SupportBuffer(before=0.0, after=0.0)  # no scan at all: nothing supports the text
     sightings = []
     for k, offset in enumerate((-2.0, 2.0)):
-        T_world_cam = _look_at(c + 9.0 * n + offset * side + (0.0, 0.0, 1.0), c)
+        T_world_cam = look_at(c + 9.0 * n + offset * side + (0.0, 0.0, 1.0), c)
         r = render(world, cam, T_world_cam, pixel_rays(cam))
         image = AutoExposure().expose(r["radiance"], np.random.default_rng(k))
         texts = [t for t in ocr.read(image) if edit_distance(eval_text(t.text), "books") <= 1]
@@ -266,7 +255,7 @@ def test_simulated_sign_read_at_one_keyframe_gets_its_second_view_from_an_earlie
     stage = LandmarkStage(cfg)  # no scan is ever added: nothing has LiDAR support
     sink: list = []
     for k, (t, offset) in enumerate(((9.5, -2.5), (10.0, 0.0))):
-        T_world_cam = _look_at(c + 9.0 * n + offset * side + (0.0, 0.0, 1.0), c)
+        T_world_cam = look_at(c + 9.0 * n + offset * side + (0.0, 0.0, 1.0), c)
         r = render(world, cam, T_world_cam, pixel_rays(cam))
         image = AutoExposure().expose(r["radiance"], np.random.default_rng(k))
         frame = CameraFrame(t, image, cam)

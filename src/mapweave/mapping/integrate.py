@@ -269,21 +269,8 @@ def label_scan(m, points, T_map_sensor=None, probabilities=None, mask=None) -> N
     )
     if not len(keys):
         return
-    m._reserve_sem(len(keys))
-    semantics.scan_update(
-        m._sem_idx,
-        m._sem,
-        m._n_sem,
-        hit,
-        mask,
-        probabilities,
-        hit_voxel.reshape(-1),
-        slots[known][first],
-        keys,
-        model=semantics.MODELS[m.semantic_model],
-        point_fusion=m.point_fusion,
-        eps=m.likelihood_eps,
-        floor=m.semantic_floor,
+    _semantic_update(
+        m, hit, mask, probabilities, (slots[known][first], keys, hit_voxel.reshape(-1))
     )
 
 
