@@ -130,6 +130,26 @@ def test_label_every_adds_class_evidence_without_occupancy(mission):
         AgentPipeline(mission_config(), label_every=-1)
 
 
+def test_map_command_label_every(mission, tmp_path):
+    """``mapweave map --label-every 1``: the scans between keyframes are counted in the
+    session's manifest as label-only; ``--label-every 0`` (the config default) adds none."""
+    from mapweave.cli import main
+    from mapweave.session import Session
+
+    counts = {}
+    for n in (0, 1):
+        argv = ["map", str(mission / "uav0" / "bag"), "--out", str(tmp_path / f"s{n}")]
+        argv += ["--no-perception", "--max-frames", "6", "--label-every", str(n)]
+        assert main(argv) == 0
+        counts[n] = Session.load(tmp_path / f"s{n}").manifest["counts"]
+    assert counts[0]["label_only_frames"] == 0
+    assert counts[1]["label_only_frames"] == 6 - counts[1]["integrated_frames"] > 0
+    assert counts[1]["labelled_points"] > counts[0]["labelled_points"]
+    assert main(["map", str(mission / "uav0" / "bag"), "--out", str(tmp_path / "bad"),
+                 "--label-every", "-1"]) != 0  # fmt: skip
+    assert not (tmp_path / "bad").exists()
+
+
 def test_relative_transform_recovered(fused, mission):
     """Issue 6 asks for 0.2 m / 1 degree; the submap-refined edges reach centimetres (the
     rotation is checked to 0.5 degrees: the true origin is the alignment of a 12 m straight

@@ -178,6 +178,7 @@ def _manifest(result, table: list[dict]) -> dict:
             "submaps": 0 if result.submaps is None else len(result.submaps),
             "landmarks": len(result.landmarks),
             "integrated_frames": result.integrated_frames,
+            "label_only_frames": result.label_only_frames,
             "labelled_points": result.labelled_points,
             "degenerate_frames": len(result.degenerate_frames),
         },

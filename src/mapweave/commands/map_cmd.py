@@ -26,6 +26,16 @@ def map_command(
             "--every-frame", help="Integrate every scan into the submaps (default: keyframes)."
         ),
     ] = False,
+    label_every: Annotated[
+        int | None,
+        typer.Option(
+            "--label-every",
+            min=0,
+            help="Also add the class evidence of every N-th scan between keyframes to the "
+            "voxels their keyframe's submap holds (no occupancy update; 0 = off; default: the "
+            "config's pipeline.label_every).",
+        ),
+    ] = None,
     no_perception: Annotated[
         bool,
         typer.Option("--no-perception", help="No OCR / detection landmarks on keyframe images."),
@@ -90,6 +100,8 @@ def map_command(
     flags = {"perception": False} if no_perception else {}  # else cfg.pipeline decides
     if every_frame:
         flags["every_frame"] = True
+    if label_every is not None:
+        flags["label_every"] = label_every
     pipe = AgentPipeline.from_config(
         cfg,
         agent=agent,
@@ -107,6 +119,7 @@ def map_command(
     extra = [
         ("submaps", str(0 if result.submaps is None else len(result.submaps))),
         ("integrated scans", str(result.integrated_frames)),
+        ("label-only scans", str(result.label_only_frames)),
         ("labelled points", str(result.labelled_points)),
         ("landmarks", str(len(result.landmarks))),
     ]
