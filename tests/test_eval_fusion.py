@@ -41,6 +41,21 @@ def test_accuracy_and_corrected_strengthened_counts():
     assert s.mean_gain_true == pytest.approx(((0.8 - 0.9) + (0.784 - 0.695) + (0.886 - 0.810)) / 3)
 
 
+def test_changes_within_the_tolerance_are_neither_strengthened_nor_weakened():
+    """Right before and after, moved by -0.002 (rounding), -0.05 and +0.003, +0.2."""
+    gt = np.array([CAR, CAR, CAR, CAR])
+    lab = np.array([CAR, CAR, CAR, CAR])
+    before = np.array([0.900, 0.900, 0.700, 0.700])
+    after = np.array([0.898, 0.850, 0.703, 0.900])
+    plain = fusion_stats(lab, before, lab, after, gt)
+    assert (plain.strengthened, plain.weakened) == (2, 2)
+    s = fusion_stats(lab, before, lab, after, gt, tolerance=1 / 255)
+    assert (s.strengthened, s.weakened) == (1, 1)
+    assert s.mean_gain_true == pytest.approx(plain.mean_gain_true)  # the mean is unchanged
+    with pytest.raises(InputError, match="tolerance"):
+        fusion_stats(lab, before, lab, after, gt, tolerance=-0.1)
+
+
 def test_example_rows_like_tables_1_and_2():
     gt = np.array([CAR, CAR, ROAD, ROAD])
     r1 = (np.array([ROAD, ROAD, ROAD, ROAD]), np.array([0.638, 0.711, 0.695, 0.810]))

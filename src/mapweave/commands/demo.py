@@ -178,6 +178,7 @@ def _label_accuracy(res, world, T_wg, n_max: int) -> dict:
 
     from mapweave.eval.fusion import fusion_stats
     from mapweave.fusion.lattice import cell_index, encode
+    from mapweave.fusion.messages import PROB_STEP
     from mapweave.geometry import transform_points
 
     g = res.global_map.voxels
@@ -213,7 +214,9 @@ def _label_accuracy(res, world, T_wg, n_max: int) -> dict:
             idx, qa = ig[keep], q[keep]
             gt = np.array([truth_of[i] for i in idx])
             qf = g.class_probs[idx]
-            s = fusion_stats(qa.argmax(1), qa.max(1), qf.argmax(1), qf.max(1), gt)
+            s = fusion_stats(
+                qa.argmax(1), qa.max(1), qf.argmax(1), qf.max(1), gt, tolerance=PROB_STEP
+            )
             out.append({"agent": a, **s.to_dict()})
     return {
         "overlap_voxels": int((seen >= 2).sum()),
@@ -311,7 +314,11 @@ def _print_maps(metrics: dict) -> None:
 
     lab = metrics.get("labels", {})
     for key, what in (("per_agent", "overlap"), ("per_agent_co_labelled", "co-labelled overlap")):
-        t = Table(title=f"voxel labels on the {what} ({lab.get('evaluated', 0)} voxels evaluated)")
+        t = Table(
+            title=f"voxel labels on the {what} ({lab.get('evaluated', 0)} voxels evaluated)",
+            caption="strengthened / weakened: right before and after, probability up / down "
+            "by more than the messages' 1/255 quantisation step",
+        )
         for c in ("agent", "voxels", "accuracy local", "accuracy fused", "corrected"):
             t.add_column(c)
         for c in ("strengthened", "broken", "weakened"):

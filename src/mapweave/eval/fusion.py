@@ -44,8 +44,8 @@ class FusionStats:
     accuracy_after: float
     corrected: int  # wrong before, right after (paper 004 Table I)
     broken: int  # right before, wrong after
-    strengthened: int  # right before and after, with a higher probability (Table II)
-    weakened: int  # right before and after, with a lower probability
+    strengthened: int  # right before and after, probability up by more than the tolerance
+    weakened: int  # right before and after, probability down by more than the tolerance
     mean_gain_true: float  # mean probability change of voxels right before and after
 
     def to_dict(self) -> dict:
@@ -59,11 +59,17 @@ def fusion_stats(
     prob_after: np.ndarray,
     gt: np.ndarray,
     ignore: Iterable[int] = (),
+    tolerance: float = 0.0,
 ) -> FusionStats:
     """Compare a local map's voxels (before) with the same voxels of the fused map (after).
 
-    ``prob_*`` is the probability of the voxel's winning label.
+    ``prob_*`` is the probability of the voxel's winning label. A voxel right before and after
+    whose probability moved by at most ``tolerance`` is neither strengthened nor weakened (pass
+    the quantisation step of the maps' transport, e.g.
+    :data:`mapweave.fusion.messages.PROB_STEP`, so that rounding is not counted as an effect).
     """
+    if not tolerance >= 0:
+        raise InputError(f"tolerance must be >= 0, got {tolerance}", field="tolerance")
     arrays = [
         np.asarray(a).reshape(-1)
         for a in (labels_before, prob_before, labels_after, prob_after, gt)
@@ -85,8 +91,8 @@ def fusion_stats(
         accuracy_after=float(right_a.mean()) if len(g) else float("nan"),
         corrected=int(np.count_nonzero(~right_b & right_a)),
         broken=int(np.count_nonzero(right_b & ~right_a)),
-        strengthened=int(np.count_nonzero(gain > 0)),
-        weakened=int(np.count_nonzero(gain < 0)),
+        strengthened=int(np.count_nonzero(gain > tolerance)),
+        weakened=int(np.count_nonzero(gain < -tolerance)),
         mean_gain_true=float(gain.mean()) if gain.size else float("nan"),
     )
 

@@ -138,6 +138,9 @@ def decode_message(data: bytes) -> MapMessage:
     return msg
 
 
+PROB_STEP = 1.0 / 255  # quantisation step of the probabilities a message carries (u8)
+
+
 def _quantise(p: np.ndarray) -> np.ndarray:
     return np.round(np.clip(p, 0, 1) * 255).astype(np.uint8)
 
