@@ -31,8 +31,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from mapweave.geometry import inv, project_points
-from mapweave.perception.triangulation import TextSighting, pixel_ray
+from mapweave.geometry import project_points
+from mapweave.perception.descriptor import cosine_similarity
+from mapweave.perception.triangulation import TextSighting, camera_pose, pixel_ray
 
 log = logging.getLogger(__name__)
 
@@ -81,7 +82,7 @@ class NeighbourViews:
         """Keep one frame (camera with ``T_cam_lidar``; LiDAR frame at the image time)."""
         if camera is None or camera.T_cam_lidar is None or image is None:
             return
-        T_wc = np.asarray(T_world_lidarcam, np.float64) @ inv(camera.T_cam_lidar)
+        T_wc = camera_pose(camera, T_world_lidarcam)
         self.frames.append((float(stamp), image, camera, T_wc))
         while self.frames and self.frames[0][0] < float(stamp) - self.horizon:
             self.frames.popleft()
@@ -100,18 +101,17 @@ class NeighbourViews:
         if camera is None or camera.T_cam_lidar is None:
             return []
         own = [f for f in self.frames if abs(f[0] - stamp) <= 1e-6]
-        T_wc = np.asarray(T_world_lidarcam, np.float64) @ inv(camera.T_cam_lidar)
+        T_wc = camera_pose(camera, T_world_lidarcam)
         x0, y0, x1, y1 = (float(v) for v in box)
         if not np.all(np.isfinite([x0, y0, x1, y1])) or not np.all(np.isfinite(T_wc)):
             return []
-        ray = T_wc[:3, :3] @ pixel_ray(((x0 + x1) / 2, (y0 + y1) / 2), camera.K, camera.dist)
+        centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+        ray = T_wc[:3, :3] @ pixel_ray(centre, camera.K, camera.dist)
         depths = np.geomspace(self.min_depth, self.max_depth, 24)
         pts = T_wc[:3, 3] + depths[:, None] * ray
         out, seen = [], set()
         if own:
-            x0, y0, x1, y1 = (float(v) for v in box)
-            centre = np.array([[(x0 + x1) / 2, (y0 + y1) / 2]])
-            c = self._crop_px(own[0], centre, (x1 - x0, y1 - y0))
+            c = self._crop_px(own[0], centre[None], (x1 - x0, y1 - y0))
             out += [c] if c is not None else []
         for off in self.offsets:
             f = self._frame_near(stamp - off, stamp)
@@ -151,7 +151,17 @@ class NeighbourViews:
             return None
         return Crop(t, T_wc, cam, np.array(image[iy0:iy1, ix0:ix1]), ix0, iy0)
 
-    def read(self, crops, sighting: TextSighting, ocr, pre, encoder, **kw) -> list[TextSighting]:
+    def read(
+        self,
+        crops,
+        sighting: TextSighting,
+        ocr,
+        pre,
+        encoder,
+        *,
+        min_similarity: float = 0.8,
+        min_confidence: float = 0.8,
+    ) -> list[TextSighting]:
         """Sightings of ``sighting``'s text in ``crops`` (module doc), read by ``ocr`` (a
         :class:`~mapweave.perception.ocr.TextRecognizer`) after ``pre`` (preprocessing). The
         keyframe's own crop (same stamp), when read, gives the keyframe sighting again with the
@@ -161,7 +171,6 @@ class NeighbourViews:
 
         from mapweave.perception.landmarks import complete_texts, meaningful_texts
 
-        min_sim, min_conf = kw.get("min_similarity", 0.8), kw.get("min_confidence", 0.8)
         out, own = [], sighting
         for c in crops:
             img = cv2.resize(pre(c.image), None, fx=self.scale, fy=self.scale,
@@ -171,10 +180,8 @@ class NeighbourViews:
             best = None
             for r in texts:
                 desc = encoder.encode("text", r.text)
-                cos = float(desc @ sighting.descriptor) / max(
-                    float(np.linalg.norm(desc) * np.linalg.norm(sighting.descriptor)), 1e-12
-                )
-                if cos >= min_sim and r.confidence >= min_conf:
+                cos = cosine_similarity(desc, sighting.descriptor)
+                if cos >= min_similarity and r.confidence >= min_confidence:
                     if best is None or r.confidence > best[0].confidence:
                         best = (r, desc)
             if best is None:

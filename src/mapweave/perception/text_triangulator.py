@@ -28,7 +28,14 @@ from itertools import combinations
 import numpy as np
 
 from mapweave.errors import InputError
-from mapweave.perception.triangulation import RayFit, TextSighting, reproject, triangulate
+from mapweave.perception.descriptor import cosine_similarity
+from mapweave.perception.triangulation import (
+    RayFit,
+    TextSighting,
+    reproject,
+    text_height,
+    triangulate,
+)
 from mapweave.types import Landmark
 
 log = logging.getLogger(__name__)
@@ -40,11 +47,6 @@ def _finite_ray(s: TextSighting) -> bool:
         return bool(np.all(np.isfinite(s.origin)) and np.all(np.isfinite(s.direction)))
     except (InputError, np.linalg.LinAlgError, ValueError):
         return False
-
-
-def _cos(a, b) -> float:
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    return float(a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-12))
 
 
 @dataclass
@@ -80,7 +82,7 @@ class TextTriangulator:
         out: list[list[TextSighting]] = []
         means: list[np.ndarray] = []
         for s in sightings:
-            sims = [_cos(m, s.descriptor) for m in means]
+            sims = [cosine_similarity(m, s.descriptor) for m in means]
             j = int(np.argmax(sims)) if sims else -1
             if j < 0 or sims[j] < self.min_similarity:
                 out.append([s])
@@ -96,7 +98,10 @@ class TextTriangulator:
         nearest in the worst ray)."""
         best, best_d = None, np.inf
         for i, lm in enumerate(landmarks):
-            if lm.kind != "text" or _cos(lm.descriptor, group[0].descriptor) < self.min_similarity:
+            if (
+                lm.kind != "text"
+                or cosine_similarity(lm.descriptor, group[0].descriptor) < self.min_similarity
+            ):
                 continue
             worst = 0.0
             for s in group:
@@ -124,15 +129,14 @@ class TextTriangulator:
         """Indices of ``views`` consistent with a pair's point: valid depth, residual and
         apparent size; at most one per image (stamp; the smallest residual: one plate is one
         line of one image)."""
-        h_pair = [
-            (s.box[3] - s.box[1]) * z / s.K[1, 1] for s, z in zip(pair, fit.depths, strict=True)
-        ]
-        h_ref = float(np.mean(h_pair))
+        h_ref = float(
+            np.mean([text_height(s.box, s.K, z) for s, z in zip(pair, fit.depths, strict=True)])
+        )
         best: dict[int, tuple[float, int]] = {}
         for k, s in enumerate(views):
             uv, z = reproject(fit.point, s)
             err = float(np.linalg.norm(uv - s.pixel))
-            h = (s.box[3] - s.box[1]) * z / s.K[1, 1]
+            h = text_height(s.box, s.K, z)
             if not (self.min_depth <= z <= self.max_depth and err <= self.max_residual_px):
                 continue
             if max(h, h_ref) > self.max_size_ratio * max(min(h, h_ref), 1e-9):

@@ -82,13 +82,25 @@ def pixel_ray(pixel, K, dist=None) -> np.ndarray:
     return r / np.linalg.norm(r)
 
 
+def camera_pose(camera, T_world_lidarcam) -> np.ndarray:
+    """T_world_cam (4, 4) of ``camera`` (with ``T_cam_lidar``) when the LiDAR frame was at
+    ``T_world_lidarcam`` in the map."""
+    return np.asarray(T_world_lidarcam, np.float64) @ inv(camera.T_cam_lidar)
+
+
+def text_height(box, K, depth):
+    """Height (m) of a text line whose box (x0, y0, x1, y1) is seen at ``depth`` by a camera
+    of intrinsics ``K``: box height x depth / vertical focal length."""
+    return (box[3] - box[1]) * depth / K[1, 1]
+
+
 def sighting_from_box(record, descriptor, keyframe, stamp, camera, T_world_lidarcam, sink=None):
     """The :class:`TextSighting` of OCR ``record`` (text, confidence, box) in a keyframe image
     taken with ``camera`` (a :class:`~mapweave.types.CameraModel` with ``T_cam_lidar``) when
     the LiDAR frame was at ``T_world_lidarcam`` in the map."""
     if camera is None or camera.T_cam_lidar is None:
         raise InputError("a sighting's camera needs intrinsics and T_cam_lidar", field="camera")
-    T_wc = np.asarray(T_world_lidarcam, np.float64) @ inv(camera.T_cam_lidar)
+    T_wc = camera_pose(camera, T_world_lidarcam)
     return TextSighting(
         record.text, np.asarray(descriptor, np.float32), float(record.confidence), int(keyframe),
         float(stamp), tuple(float(v) for v in record.box), T_wc, camera.K, camera.dist, sink,
@@ -194,7 +206,7 @@ def size_ratio(sightings, depths) -> float:
     """Largest / smallest implied text height (box height x depth / focal) over the views: 1
     for one rigid plate seen from anywhere level with it (a vertical box extent is not
     foreshortened by the horizontal viewing angle), larger for rays of two different signs."""
-    h = np.array([(s.box[3] - s.box[1]) / s.K[1, 1] for s in sightings]) * np.asarray(depths)
+    h = np.array([text_height(s.box, s.K, z) for s, z in zip(sightings, depths, strict=True)])
     if np.any(~np.isfinite(h)) or np.any(h <= 0):
         return np.inf
     return float(h.max() / h.min())
