@@ -440,27 +440,25 @@ class AgentPipeline:
         """Every synced image is kept a moment for second views of keyframe text lines."""
         if synced.image is None or frame.diagnostics.lost:
             return
-        from mapweave.geometry import inv
-
         t0 = time.perf_counter()
-        cam = synced.image.camera or self.camera
-        rel = self._relative_pose(frame, synced.image.stamp)
-        self.landmark_stage.add_image(synced.image, cam, frame.T_world_lidar @ inv(rel))
+        self.landmark_stage.add_image(synced.image, *self._image_pose(frame, synced.image))
         self.timer.add("landmarks", t0)
 
     def _landmarks(self, frame, synced) -> None:
         if synced.image is None:
             return
-        from mapweave.geometry import inv
-
         t0 = time.perf_counter()
         kf = self.keyframes[-1]
-        cam = synced.image.camera or self.camera
-        rel = self._relative_pose(frame, synced.image.stamp)
-        self.landmark_stage.detect(
-            synced.image, cam, kf.index, frame.T_world_lidar @ inv(rel), kf.landmarks
-        )
+        cam, T_world_lidarcam = self._image_pose(frame, synced.image)
+        self.landmark_stage.detect(synced.image, cam, kf.index, T_world_lidarcam, kf.landmarks)
         self.timer.add("landmarks", t0)
+
+    def _image_pose(self, frame, image):
+        """(camera model, LiDAR frame in the map at the image's time) of a synced image."""
+        from mapweave.geometry import inv
+
+        rel = self._relative_pose(frame, image.stamp)
+        return image.camera or self.camera, frame.T_world_lidar @ inv(rel)
 
     # ----------------------------------------------------------------- results
     def _note(self, msg: str, once: bool = False) -> None:
