@@ -28,7 +28,7 @@ from mapweave.fusion.landmarks import merge_landmarks
 from mapweave.fusion.messages import MapMessage, MapReceiver, decode_message
 from mapweave.fusion.registration import LandmarkSet
 from mapweave.geometry import pose_distance
-from mapweave.io.atomic import atomic_open, atomic_write_bytes
+from mapweave.io.atomic import atomic_write_bytes, atomic_write_npz
 
 log = logging.getLogger(__name__)
 
@@ -196,20 +196,20 @@ class GlobalMap:
         }
         for agent, data in self.messages.items():
             atomic_write_bytes(folder / "messages" / f"{agent}.mwmp", data)
-        with atomic_open(folder / "global_map.npz", "wb") as f:
-            np.savez_compressed(
-                f,
-                format=FORMAT,
-                format_version=FORMAT_VERSION,
-                meta=json.dumps(meta),
-                centers=v.centers,
-                occupancy=v.occupancy,
-                class_probs=v.class_probs,
-                landmark_positions=self.landmarks.positions,
-                landmark_descriptors=self.landmarks.descriptors,
-                landmark_classes=self.landmarks.classes.astype(str),
-                landmark_obs=self.landmark_obs,
-            )
+        atomic_write_npz(
+            folder / "global_map.npz",
+            compresslevel=6,
+            format=FORMAT,
+            format_version=FORMAT_VERSION,
+            meta=json.dumps(meta),
+            centers=v.centers,
+            occupancy=v.occupancy,
+            class_probs=v.class_probs,
+            landmark_positions=self.landmarks.positions,
+            landmark_descriptors=self.landmarks.descriptors,
+            landmark_classes=self.landmarks.classes.astype(str),
+            landmark_obs=self.landmark_obs,
+        )
 
     @classmethod
     def load(cls, folder: str | Path, fusion: EMVoxelFusion) -> GlobalMap:

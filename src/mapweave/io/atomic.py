@@ -58,7 +58,8 @@ def atomic_write_npz(path: str | Path, *, compresslevel: int = 1, **arrays) -> N
 
     An ordinary ``.npz`` (``numpy.load`` reads it). Level 1 rather than numpy's 6: on the default
     demo's submap files it costs 5.6x less CPU for files 25 % larger (level 6 spent 18 s of each
-    agent's 21 s session write)."""
+    agent's 21 s session write). ``compresslevel=6`` writes what ``numpy.savez_compressed``
+    does, for files written once and kept (global maps, datasets, label exports)."""
     import zipfile
 
     import numpy as np

@@ -23,7 +23,6 @@ as inference) and boxes in model pixels. numpy only (no torch).
 
 from __future__ import annotations
 
-import io
 import json
 import logging
 from collections.abc import Callable, Iterator, Sequence
@@ -33,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from mapweave.errors import InputError
-from mapweave.io.atomic import atomic_write_bytes
+from mapweave.io.atomic import atomic_write_npz
 
 log = logging.getLogger(__name__)
 FORMAT = "mapweave.detdata"
@@ -176,16 +175,15 @@ def write_dataset(
         input_hw=list(input_hw),
         frame_kwargs=frame_kwargs,
     )
-    buf = io.BytesIO()
-    np.savez_compressed(
-        buf,
+    atomic_write_npz(
+        out,
+        compresslevel=6,
         header=np.array(json.dumps(header)),
         images=np.asarray(images, np.uint8),
         boxes=np.concatenate(boxes) if boxes else np.zeros((0, 6), np.float32),
         counts=counts,
         frames=np.asarray(meta, np.float64).reshape(-1, 3),
     )
-    atomic_write_bytes(out, buf.getvalue())
     return header
 
 

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from mapweave.errors import InputError
-from mapweave.io.atomic import atomic_open, atomic_write_text
+from mapweave.io.atomic import atomic_write_npz, atomic_write_text
 
 log = logging.getLogger(__name__)
 FORMAT = "mapweave.imageseg_data"
@@ -109,14 +109,14 @@ def write_dataset(
                 scenario, seed, a, duration=duration, every=every, scale=scale, agents=agents
             )
             name = sequence_name(scenario, seed, a)
-            with atomic_open(root / f"{name}.npz", "wb") as f:
-                np.savez_compressed(
-                    f,
-                    format_version=np.array(FORMAT_VERSION),
-                    images=d["images"],
-                    labels=d["labels"],
-                    stamps=d["stamps"],
-                )
+            atomic_write_npz(
+                root / f"{name}.npz",
+                compresslevel=6,
+                format_version=np.array(FORMAT_VERSION),
+                images=d["images"],
+                labels=d["labels"],
+                stamps=d["stamps"],
+            )
             table.append(
                 dict(
                     name=name,

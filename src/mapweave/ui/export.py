@@ -27,7 +27,7 @@ import numpy as np
 
 from mapweave.errors import InputError
 from mapweave.geometry import inv
-from mapweave.io.atomic import atomic_dir, atomic_open, atomic_write_text
+from mapweave.io.atomic import atomic_dir, atomic_open, atomic_write_npz, atomic_write_text
 
 FORMAT = "mapweave.semantickitti_export"
 EDITS_FORMAT = "mapweave.ui_edits"
@@ -123,8 +123,9 @@ def save_edits(folder: str | Path, model) -> Path:
     }
     atomic_write_text(folder / "ui_edits.json", json.dumps(doc))
     arrays = {f"frame_{i:06d}": model.labels.frame(i) for i in range(len(model.frames))}
-    with atomic_open(folder / "ui_labels.npz", "wb") as f:
-        np.savez_compressed(f, format_version=np.array(FORMAT_VERSION), **arrays)
+    atomic_write_npz(
+        folder / "ui_labels.npz", compresslevel=6, format_version=np.array(FORMAT_VERSION), **arrays
+    )
     return folder
 
 
