@@ -89,11 +89,8 @@ class SubmapCollection:
         mask: np.ndarray | None = None,
     ) -> None:
         """Integrate a scan with world pose ``T_world_sensor`` into a keyframe's submap."""
-        kf = int(keyframe_id)
-        if kf not in self.submaps:
-            raise InputError(f"no submap for keyframe {kf} (call add first)", field="keyframe_id")
-        T_kf_sensor = inv(self.anchors[kf]) @ np.asarray(T_world_sensor, dtype=np.float64)
-        self.submaps[kf].integrate(points, T_kf_sensor, probabilities, mask)
+        sub, T_kf_sensor = self._in_submap(keyframe_id, T_world_sensor)
+        sub.integrate(points, T_kf_sensor, probabilities, mask)
 
     def label(
         self,
@@ -105,11 +102,16 @@ class SubmapCollection:
     ) -> None:
         """Class evidence of a scan for the voxels a keyframe's submap already holds
         (:meth:`SemanticVoxelMap.label`: no occupancy update, no new voxel)."""
+        sub, T_kf_sensor = self._in_submap(keyframe_id, T_world_sensor)
+        sub.label(points, T_kf_sensor, probabilities, mask)
+
+    def _in_submap(self, keyframe_id: int, T_world_sensor: np.ndarray):
+        """(the keyframe's submap, the sensor pose in its anchor frame)."""
         kf = int(keyframe_id)
         if kf not in self.submaps:
             raise InputError(f"no submap for keyframe {kf} (call add first)", field="keyframe_id")
         T_kf_sensor = inv(self.anchors[kf]) @ np.asarray(T_world_sensor, dtype=np.float64)
-        self.submaps[kf].label(points, T_kf_sensor, probabilities, mask)
+        return self.submaps[kf], T_kf_sensor
 
     def _poses(self, poses: dict[int, np.ndarray] | None) -> dict[int, np.ndarray]:
         """Anchors overridden by ``poses`` (keyframes missing from it keep their anchor)."""
