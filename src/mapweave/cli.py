@@ -8,7 +8,9 @@ one-line message and its exit code here, in :func:`main`, and nowhere else.
 from __future__ import annotations
 
 import logging
+import signal
 import sys
+import threading
 from pathlib import Path
 from typing import Annotated
 
@@ -49,7 +51,15 @@ def _root(
         Path | None, typer.Option("--config", "-c", help="YAML configuration file.")
     ] = None,
     verbose: Annotated[
-        int, typer.Option("--verbose", "-v", count=True, help="More log output.")
+        int,
+        typer.Option(
+            "--verbose",
+            "-v",
+            count=True,
+            metavar="",  # a counted flag takes no value: help shows no <int>
+            show_default=False,
+            help="Debug messages too (-v; -vv is the same).",
+        ),
     ] = 0,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Only warnings and errors.")] = False,
     version: Annotated[
@@ -58,7 +68,7 @@ def _root(
 ) -> None:
     state.config_path = config
     state.verbose = verbose
-    level = logging.WARNING if quiet else (logging.DEBUG if verbose > 1 else logging.INFO)
+    level = logging.WARNING if quiet else (logging.DEBUG if verbose else logging.INFO)
     setup_logging(level)
 
 
@@ -85,31 +95,91 @@ for _module in COMMAND_MODULES:
     _module.register(app)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point: run the app, turning mapweave errors into clean messages and exit codes."""
+#: Signals that stop a command cleanly: the message printed and the exit code is 128 + signal.
+STOP_SIGNALS = {signal.SIGINT: "interrupted", signal.SIGTERM: "terminated"}
+
+
+def _install_stop_handlers(received: list[int]) -> dict:
+    """Make SIGINT and SIGTERM raise KeyboardInterrupt and remember which one came first.
+
+    KeyboardInterrupt unwinds the command (``finally`` blocks and atomic writers clean up) for
+    both signals. Signals the parent set to be ignored stay ignored (``nohup``, ``cmd &``).
+    Returns the previous handlers for :func:`_restore_handlers`; a no-op off the main thread.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+
+    def on_signal(signum, _frame):
+        received.append(signum)
+        raise KeyboardInterrupt
+
+    previous = {}
+    for sig in STOP_SIGNALS:
+        old = signal.getsignal(sig)
+        if old is not signal.SIG_IGN:
+            previous[sig] = old
+            signal.signal(sig, on_signal)
+    return previous
+
+
+def _restore_handlers(previous: dict) -> None:
+    for sig, handler in previous.items():
+        signal.signal(sig, handler)
+
+
+def _run(argv: list[str] | None) -> int:
+    """The app's exit code: 0, a ``typer.Exit`` code, a usage error's 2, a MapweaveError's.
+
+    Raises KeyboardInterrupt when interrupted outside a command, and keeps the traceback of
+    anything else (a bug: exit 1).
+    """
     from mapweave.errors import MapweaveError
 
     try:
-        app(args=argv, standalone_mode=False)
+        # standalone_mode=False: typer returns the code of typer.Exit (130 for a
+        # KeyboardInterrupt it caught) instead of calling sys.exit, and raises the rest.
+        rc = app(args=argv, standalone_mode=False)
     except MapweaveError as e:
         typer.secho(f"error: {e}", err=True, fg=typer.colors.RED)
         return e.exit_code
-    except KeyboardInterrupt:
-        typer.secho("interrupted", err=True)
-        return 130
     except typer.Exit as e:
         return e.exit_code
     except typer.Abort:
         typer.secho("aborted", err=True)
-        return 1
+        return 130
     except Exception as e:
-        # Usage errors (unknown option, bad value): click's or typer's vendored click
-        # exception, which can print itself; anything else is a bug and keeps its traceback.
+        # Usage errors (unknown option, bad value): typer's vendored click exception, which
+        # can print itself; anything else is a bug and keeps its traceback.
         if callable(getattr(e, "show", None)) and isinstance(getattr(e, "exit_code", None), int):
             e.show()
             return e.exit_code
         raise
-    return 0
+    # A command returns None; an int here is a typer.Exit code (bool is no exit code).
+    return rc if isinstance(rc, int) and not isinstance(rc, bool) else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: run the app, turning mapweave errors into clean messages and exit codes.
+
+    Exit codes: 0 success, 2 bad input or usage, 3 processing failed, 130 interrupted
+    (SIGINT, Ctrl-C), 143 terminated (SIGTERM), each signal with one line on stderr; 1 only
+    for a crash (a traceback). A command that catches the interrupt to shut down (``ui``)
+    still exits 130.
+    """
+    received: list[int] = []
+    previous = _install_stop_handlers(received)
+    try:
+        rc = _run(argv)
+    except KeyboardInterrupt:
+        rc = 130
+        received.append(received[0] if received else signal.SIGINT)
+    finally:
+        _restore_handlers(previous)
+    if received:
+        sig = signal.Signals(received[0])
+        typer.secho(STOP_SIGNALS.get(sig, sig.name), err=True)
+        return 128 + int(sig)
+    return rc
 
 
 if __name__ == "__main__":

@@ -11,9 +11,16 @@ from pathlib import Path
 
 
 class MapweaveError(Exception):
-    """Base of every error mapweave raises on purpose."""
+    """Base of every error mapweave raises on purpose.
 
-    exit_code = 1
+    Exit codes (:func:`mapweave.cli.main`): 2 for anything the user can fix (input, options,
+    configuration, a missing optional package: this class and :class:`InputError`,
+    :class:`ConfigError`), 3 when a stage cannot produce a trustworthy result
+    (:class:`ProcessingError`). 1 is left to crashes (an uncaught exception, a traceback) and
+    130 / 143 to SIGINT / SIGTERM.
+    """
+
+    exit_code = 2
 
 
 class InputError(MapweaveError):
