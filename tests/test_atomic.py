@@ -8,6 +8,7 @@ import pytest
 
 from mapweave.errors import InputError
 from mapweave.io.atomic import atomic_dir, atomic_open, atomic_write_text
+from mapweave.io.outputs import MARKER
 
 
 def test_failed_write_keeps_old_content(tmp_path):
@@ -42,10 +43,10 @@ def test_atomic_dir_refuses_existing_and_replaces_with_overwrite(tmp_path):
     with pytest.raises(ValueError), atomic_dir(out, overwrite=True) as d:
         (d / "two").write_text("2")
         raise ValueError("failed run")
-    assert sorted(p.name for p in out.iterdir()) == ["one"]  # old run intact
+    assert sorted(p.name for p in out.iterdir()) == [MARKER, "one"]  # old run intact
     with atomic_dir(out, overwrite=True) as d:
         (d / "two").write_text("2")
-    assert sorted(p.name for p in out.iterdir()) == ["two"]
+    assert sorted(p.name for p in out.iterdir()) == [MARKER, "two"]
     assert [p.name for p in tmp_path.iterdir()] == ["run"]
 
 

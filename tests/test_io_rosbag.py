@@ -457,7 +457,7 @@ def test_writer_is_atomic(tmp_path):
     assert os.listdir(tmp_path) == []
     with Ros2BagWriter(tmp_path / "bag", storage="sqlite3") as bag:
         bag.add_imu("/imu", ImuBatch([1.0], [[0, 0, 0]], [[0, 0, 9.81]]))
-    assert sorted(os.listdir(tmp_path / "bag")) == ["bag.db3", "metadata.yaml"]
+    assert sorted(os.listdir(tmp_path / "bag")) == [".mapweave.json", "bag.db3", "metadata.yaml"]
     assert "mapweave_format_version" in (tmp_path / "bag" / "metadata.yaml").read_text()
     with pytest.raises(InputError, match="already exists"), Ros2BagWriter(tmp_path / "bag"):
         pass

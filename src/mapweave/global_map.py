@@ -29,6 +29,8 @@ from mapweave.fusion.messages import MapMessage, MapReceiver, decode_message
 from mapweave.fusion.registration import LandmarkSet
 from mapweave.geometry import pose_distance
 from mapweave.io.atomic import atomic_write_bytes, atomic_write_npz
+from mapweave.io.npzfile import load_npz, require_arrays
+from mapweave.io.versions import check_format_version
 
 log = logging.getLogger(__name__)
 
@@ -215,25 +217,27 @@ class GlobalMap:
     def load(cls, folder: str | Path, fusion: EMVoxelFusion) -> GlobalMap:
         """Read what :meth:`save` wrote; the snapshots are re-checked (CRC) on the way in."""
         path = Path(folder) / "global_map.npz"
+        d = load_npz(path, what="global map")
+        if str(d.get("format", "")) != FORMAT:
+            raise InputError(f"expected a {FORMAT} file", path=path, field="format")
+        check_format_version(d.get("format_version"), FORMAT_VERSION, path=path, what="global map")
+        arrays = ("meta", "centers", "occupancy", "class_probs", "landmark_positions")
+        arrays += ("landmark_descriptors", "landmark_classes", "landmark_obs")
+        require_arrays(d, arrays, path=path, what="global map")
         try:
-            with np.load(path, allow_pickle=False) as z:
-                d = {k: z[k] for k in z.files}
-        except (OSError, ValueError) as e:
-            raise InputError(f"not a readable global map ({e})", path=path) from None
-        if str(d.get("format", "")) != FORMAT or int(d.get("format_version", -1)) != FORMAT_VERSION:
-            raise InputError(
-                f"expected {FORMAT} version {FORMAT_VERSION}", path=path, field="format"
-            )
-        meta = json.loads(str(d["meta"]))
+            meta = json.loads(str(d["meta"]))
+            order, version = list(meta["order"]), int(meta["version"])
+            transforms = {a: np.asarray(T, float) for a, T in meta["transforms"].items()}
+            history = [Contribution(**c) for c in meta["history"]]
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError) as e:
+            raise InputError(f"corrupt map metadata ({e})", path=path, field="meta") from None
         gm = cls(fusion)
         gm.voxels = VoxelMapArrays(d["centers"], d["occupancy"], d["class_probs"])
         gm.landmarks = LandmarkSet(
             d["landmark_positions"], d["landmark_descriptors"], d["landmark_classes"]
         )
         gm.landmark_obs = d["landmark_obs"]
-        gm.version, gm.order = int(meta["version"]), list(meta["order"])
-        gm.transforms = {a: np.asarray(T, float) for a, T in meta["transforms"].items()}
-        gm.history = [Contribution(**c) for c in meta["history"]]
+        gm.version, gm.order, gm.transforms, gm.history = version, order, transforms, history
         for agent in gm.order:
             f = Path(folder) / "messages" / f"{agent}.mwmp"
             if not f.is_file():

@@ -33,6 +33,7 @@ import numpy as np
 
 from mapweave.config import MapweaveConfig
 from mapweave.errors import InputError
+from mapweave.io.npzfile import load_npz
 from mapweave.perception.stage import LandmarkStage
 from mapweave.types import CameraFrame, Keyframe, Landmark, Scan, Trajectory
 
@@ -595,10 +596,7 @@ def _label_images(path: Path) -> _LabelImages | None:
     for folder in (path, path.parent):
         f = folder / "label_images.npz"
         if f.is_file():
-            try:
-                with np.load(f, allow_pickle=False) as z:
-                    ls = str(z["labelset"]) if "labelset" in z.files else None
-                    return _LabelImages(np.asarray(z["stamps"], float), z["labels"], ls)
-            except (OSError, ValueError, KeyError) as e:
-                raise InputError(f"unreadable label images ({e})", path=f) from None
+            z = load_npz(f, required=("stamps", "labels"), what="label images file")
+            ls = str(z["labelset"]) if "labelset" in z else None
+            return _LabelImages(np.asarray(z["stamps"], float), z["labels"], ls)
     return None

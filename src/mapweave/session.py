@@ -29,6 +29,8 @@ import numpy as np
 
 from mapweave.errors import InputError
 from mapweave.io.atomic import atomic_dir, atomic_write_npz, atomic_write_text
+from mapweave.io.npzfile import load_npz
+from mapweave.io.versions import check_format_version
 from mapweave.types import Trajectory
 
 FORMAT = "mapweave.session"
@@ -266,12 +268,18 @@ class Session:
         return {int(k["id"]): np.asarray(k["anchor"], float) for k in self.keyframes}
 
     def keyframe_cloud(self, i: int) -> dict[str, np.ndarray]:
-        f = self.path / self.keyframes[i]["cloud"]
-        try:
-            with np.load(f, allow_pickle=False) as z:
-                return {k: z[k] for k in z.files}
-        except (OSError, ValueError) as e:
-            raise InputError(f"unreadable keyframe cloud ({e})", path=f) from None
+        f = self.path / self.keyframes[i]["cloud"]  # checked inside the folder by read_manifest
+        return load_npz(f, required=("points",), dtypes={"points": "number"}, what="keyframe cloud")
+
+    def missing_files(self) -> list[str]:
+        """The files the manifest lists (keyframe clouds, submaps) that are not in the folder,
+        as manifest-relative names, in table order."""
+        return [
+            k[key]
+            for k in self.keyframes
+            for key in FILE_FIELDS
+            if key in k and not (self.path / k[key]).is_file()
+        ]
 
     def submaps(self):
         """The SubmapCollection (each submap at its keyframe anchor)."""
@@ -336,13 +344,7 @@ def read_manifest(path: Path) -> dict:
         raise InputError(
             f"not a mapweave session manifest (format {FORMAT!r} expected)", path=f, field="format"
         )
-    if doc.get("format_version") != FORMAT_VERSION:
-        raise InputError(
-            f"session format_version {doc.get('format_version')!r} is not "
-            f"supported (this mapweave reads {FORMAT_VERSION})",
-            path=f,
-            field="format_version",
-        )
+    check_format_version(doc.get("format_version"), FORMAT_VERSION, path=f, what="session")
     for key in ("agent", "keyframes", "counts"):
         if key not in doc:
             raise InputError(f"manifest lacks {key!r}", path=f, field=key)

@@ -83,24 +83,27 @@ def progress_bar():
 
 def load_previous(out: Path, cfg):
     """The state of an earlier ``fuse`` in ``out`` (agents, pose graph, global map)."""
-    import json
     from types import SimpleNamespace
 
     from mapweave.errors import InputError
     from mapweave.fusion.em_fusion import EMVoxelFusion
     from mapweave.global_map import GlobalMap
     from mapweave.graph.pose_graph import MultiAgentPoseGraph
+    from mapweave.io.versions import check_format_version, read_json
     from mapweave.mission import AgentMap
 
     f = out / "mission.json"
     if not f.is_file():
         raise InputError("not a fuse output folder (no mission.json)", path=out)
-    doc = json.loads(f.read_text())
-    if doc.get("format") != FORMAT or doc.get("format_version") != FORMAT_VERSION:
-        raise InputError(f"expected {FORMAT} version {FORMAT_VERSION}", path=f, field="format")
+    doc = read_json(f, what="mission file")
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise InputError(f"expected {FORMAT}", path=f, field="format")
+    check_format_version(doc.get("format_version"), FORMAT_VERSION, path=f, what="mission file")
+    if not isinstance(doc.get("sessions"), list):
+        raise InputError("expected a list of session folders", path=f, field="sessions")
     agents = [AgentMap.load(p) for p in doc["sessions"]]
     graph = MultiAgentPoseGraph.from_config(cfg.graph)
-    graph.load_dict(json.loads((out / "graph.json").read_text()))
+    graph.load_dict(read_json(out / "graph.json", what="pose graph file"))
     vs = agents[0].submaps().voxel_size
     gmap = GlobalMap.load(out, EMVoxelFusion.from_config(cfg.fusion, voxel=vs))
     return SimpleNamespace(agents=agents, graph=graph, global_map=gmap)

@@ -18,12 +18,15 @@ and the field.
 from __future__ import annotations
 
 import csv
-import json
 from pathlib import Path
 
 import numpy as np
 
 from mapweave.errors import InputError
+from mapweave.io.versions import check_format_version, read_json
+
+#: The newest markers-file version this reader knows (the simulator writes it).
+MARKERS_FORMAT_VERSION = 1
 
 
 def read_markers_json(
@@ -31,14 +34,13 @@ def read_markers_json(
 ) -> tuple[dict[str, np.ndarray], list[tuple[str, str]] | None]:
     """Named marker positions and the optional list of pairs."""
     path = Path(path)
-    try:
-        doc = json.loads(path.read_text())
-    except OSError as e:
-        raise InputError(f"cannot read: {e.strerror}", path=path) from None
-    except json.JSONDecodeError as e:
-        raise InputError(f"not valid JSON ({e})", path=path) from None
+    doc = read_json(path, what="markers file")
     if not isinstance(doc, dict) or not isinstance(doc.get("markers"), list):
         raise InputError('expected an object with a "markers" list', path=path, field="markers")
+    if "format_version" in doc:  # a hand-written file may leave it out: read as the current one
+        check_format_version(
+            doc["format_version"], MARKERS_FORMAT_VERSION, path=path, what="markers file"
+        )
     out: dict[str, np.ndarray] = {}
     for k, m in enumerate(doc["markers"]):
         try:
@@ -50,6 +52,12 @@ def read_markers_json(
                 path=path,
                 field=f"markers[{k}]",
             ) from None
+        if not np.isfinite(pos).all():
+            raise InputError(
+                f"marker {name!r} position {pos.tolist()} is not finite",
+                path=path,
+                field=f"markers[{k}].position",
+            )
         if name in out:
             raise InputError(f"marker name {name!r} appears twice", path=path, field="markers")
         out[name] = pos
@@ -145,8 +153,9 @@ def read_cloud(path: str | Path) -> dict[str, np.ndarray]:
 
         fields = read_pcd(path)
     elif suffix == ".npz":
-        with np.load(path, allow_pickle=False) as z:
-            fields = {k: z[k] for k in z.files}
+        from mapweave.io.npzfile import load_npz
+
+        fields = load_npz(path, dtypes={"points": "number"}, what="point-cloud file")
         if "points" in fields:
             pts = np.asarray(fields.pop("points"), dtype=np.float64).reshape(-1, 3)
             fields.update(x=pts[:, 0], y=pts[:, 1], z=pts[:, 2])

@@ -33,6 +33,7 @@ from mapweave.errors import InputError
 from mapweave.fusion.em_fusion import VoxelMapArrays
 from mapweave.fusion.lattice import cell_index, centers_of, check_on_lattice, decode, encode
 from mapweave.fusion.registration import LandmarkSet
+from mapweave.io.versions import check_format_version
 
 log = logging.getLogger(__name__)
 
@@ -117,7 +118,8 @@ def decode_message(data: bytes) -> MapMessage:
     magic, version, kind, agent, seq, length, crc = _HEADER.unpack_from(data)
     if magic != MAGIC:
         raise InputError(f"not a map message (magic {magic!r})", field="magic")
-    if version != VERSION or kind != KIND_LOCAL_MAP:
+    check_format_version(version, VERSION, path=None, field="version", what="map message")
+    if kind != KIND_LOCAL_MAP:
         raise InputError(
             f"unsupported message version {version} kind {kind}; expected "
             f"{VERSION}/{KIND_LOCAL_MAP}",

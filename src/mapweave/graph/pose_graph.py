@@ -206,12 +206,13 @@ class MultiAgentPoseGraph:
 
     def load_dict(self, data: dict) -> None:
         """Adds the agents and edges of :meth:`to_dict` output (edge ids are kept)."""
-        if data.get("format_version") != self.FORMAT_VERSION:
-            raise InputError(
-                f"pose graph format version {data.get('format_version')!r}, "
-                f"expected {self.FORMAT_VERSION}",
-                field="format_version",
-            )
+        from mapweave.io.versions import check_format_version
+
+        if not isinstance(data, dict):
+            raise InputError("a pose graph must be a JSON object", field="format_version")
+        check_format_version(
+            data.get("format_version"), self.FORMAT_VERSION, path=None, what="pose graph"
+        )
         try:
             for agent, poses in data["agents"].items():
                 self.add_agent(agent, np.asarray(poses, dtype=np.float64), odometry=False)

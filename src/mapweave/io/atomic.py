@@ -2,7 +2,9 @@
 
 A reader never sees a half-written file, and an existing file is replaced only once the new
 content is complete. Folders are made atomic by :func:`atomic_dir` (build in a sibling temp
-folder, then rename into place).
+folder, then rename into place); each gets a marker file naming its format
+(:mod:`mapweave.io.outputs`), and temp names carry the writer's PID so that a later run can
+clean what a killed one left.
 """
 
 from __future__ import annotations
@@ -14,6 +16,16 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
+
+from mapweave.io.outputs import (
+    FOLDER,
+    OutputKind,
+    check_replaceable,
+    clean_stale,
+    old_name,
+    temp_prefix,
+    write_marker,
+)
 
 
 def _umask() -> int:
@@ -29,7 +41,7 @@ def atomic_open(path: str | Path, mode: str = "wb") -> Iterator[IO]:
         raise ValueError("atomic_open is for writing")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=temp_prefix(path), suffix=".tmp")
     try:
         os.fchmod(fd, 0o666 & ~_umask())  # mkstemp makes 0600; give what open() would
         with os.fdopen(fd, mode) as f:
@@ -74,24 +86,36 @@ def atomic_write_npz(path: str | Path, *, compresslevel: int = 1, **arrays) -> N
 
 
 @contextlib.contextmanager
-def atomic_dir(path: str | Path, *, overwrite: bool = False) -> Iterator[Path]:
+def atomic_dir(
+    path: str | Path, *, kind: OutputKind = FOLDER, overwrite: bool = False
+) -> Iterator[Path]:
     """Build a folder in a temp sibling and rename it to ``path`` when the block succeeds.
 
-    With ``overwrite`` an existing folder is replaced (after the new one is complete);
-    otherwise an existing folder is an error raised before any work starts.
+    The folder gets the marker file of ``kind`` first (:data:`mapweave.io.outputs.MARKER`:
+    format and version), so mapweave can tell later that it wrote it. With ``overwrite`` an
+    existing folder is replaced (after the new one is complete), but only when it is empty or
+    mapweave wrote it as ``kind`` (:func:`mapweave.io.outputs.check_replaceable`); otherwise
+    an existing folder is an error raised before any work starts. Stale temp siblings of
+    ``path`` left by a killed process are cleaned first (:func:`mapweave.io.outputs.clean_stale`).
     """
     from mapweave.errors import InputError
 
     path = Path(path)
+    clean_stale(path)
     if path.exists() and not overwrite:
         raise InputError("output folder already exists (use --overwrite to replace it)", path=path)
+    if path.exists():
+        if not path.is_dir():
+            raise InputError("exists and is not a folder", path=path)
+        check_replaceable(path, kind)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp"))
+    tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=temp_prefix(path), suffix=".tmp"))
     os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700; give what mkdir would
     try:
+        write_marker(tmp, kind)
         yield tmp
         if path.exists():
-            old = path.with_name(f".{path.name}.old-{os.getpid()}")
+            old = old_name(path)
             os.replace(path, old)
             os.replace(tmp, path)
             shutil.rmtree(old, ignore_errors=True)

@@ -27,6 +27,7 @@ import numpy as np
 from mapweave.errors import InputError
 from mapweave.io import ros_msgs as rm
 from mapweave.io.atomic import atomic_dir
+from mapweave.io.outputs import BAG
 from mapweave.io.ros_cloud import cloud_msg
 from mapweave.types import CameraFrame, CameraModel, ImuBatch, Scan
 
@@ -58,7 +59,7 @@ class Ros2BagWriter:
     def __enter__(self) -> Ros2BagWriter:
         from rosbags.rosbag2 import StoragePlugin, Writer
 
-        self._dir_cm = atomic_dir(self.path, overwrite=self.overwrite)
+        self._dir_cm = atomic_dir(self.path, kind=BAG, overwrite=self.overwrite)
         tmp = self._dir_cm.__enter__()
         os.chmod(tmp, 0o755)  # mkdtemp makes 0700; a bag folder is normally world-readable
         plugin = StoragePlugin.MCAP if self.storage == "mcap" else StoragePlugin.SQLITE3

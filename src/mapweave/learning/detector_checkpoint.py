@@ -16,6 +16,7 @@ from pathlib import Path
 
 from mapweave.errors import InputError
 from mapweave.io.atomic import atomic_write_bytes
+from mapweave.io.versions import check_format_version
 
 log = logging.getLogger(__name__)
 FORMAT, FORMAT_VERSION = "mapweave.detckpt", 1
@@ -57,8 +58,7 @@ def load(path: str | Path, config: dict) -> dict:
         raise InputError(f"cannot read the training checkpoint ({e})", path=path) from None
     if not isinstance(state, dict) or state.get("format") != FORMAT:
         raise InputError(f"not a {FORMAT} checkpoint", path=path, field="format")
-    if state.get("format_version") != FORMAT_VERSION:
-        raise InputError(f"expected format version {FORMAT_VERSION}", path=path, field="format")
+    check_format_version(state.get("format_version"), FORMAT_VERSION, path=path, what="checkpoint")
     for key, want in config.items():
         got = state["config"].get(key)
         if got != want:

@@ -33,6 +33,8 @@ import numpy as np
 
 from mapweave.errors import InputError
 from mapweave.io.atomic import atomic_write_npz
+from mapweave.io.npzfile import load_npz
+from mapweave.io.versions import check_format_version
 
 log = logging.getLogger(__name__)
 FORMAT = "mapweave.detdata"
@@ -187,19 +189,21 @@ def write_dataset(
     return header
 
 
+_ARRAYS = ("header", "images", "boxes", "counts", "frames")
+
+
 def read_dataset(path: str | Path) -> dict:
     """A dataset file as dict(header, images (N, H, W, 3), boxes [list of (K, 6)], frames)."""
     path = Path(path)
+    z = load_npz(path, required=_ARRAYS, what="detector dataset file")
+    images, flat, counts, frames = z["images"], z["boxes"], z["counts"], z["frames"]
     try:
-        with np.load(path, allow_pickle=False) as z:
-            header = json.loads(str(z["header"]))
-            images, flat, counts, frames = z["images"], z["boxes"], z["counts"], z["frames"]
-    except (OSError, ValueError, KeyError) as e:
-        raise InputError(f"not a detector dataset file ({e})", path=path) from None
-    if header.get("format") != FORMAT or header.get("format_version") != FORMAT_VERSION:
-        raise InputError(
-            f"expected format {FORMAT} version {FORMAT_VERSION}", path=path, field="header"
-        )
+        header = json.loads(str(z["header"]))
+    except ValueError as e:
+        raise InputError(f"corrupt dataset header ({e})", path=path, field="header") from None
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        raise InputError(f"expected format {FORMAT}", path=path, field="header")
+    check_format_version(header.get("format_version"), FORMAT_VERSION, path=path)
     if counts.sum() != len(flat) or len(counts) != len(images):
         raise InputError("box counts do not match the boxes/images", path=path, field="counts")
     boxes = np.split(flat, np.cumsum(counts)[:-1]) if len(counts) else []

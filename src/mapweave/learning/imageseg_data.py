@@ -26,6 +26,7 @@ import numpy as np
 
 from mapweave.errors import InputError
 from mapweave.io.atomic import atomic_write_npz, atomic_write_text
+from mapweave.io.npzfile import load_npz
 
 log = logging.getLogger(__name__)
 FORMAT = "mapweave.imageseg_data"
@@ -174,9 +175,9 @@ def load_frames(root: str | Path, seeds: Sequence[int] | None = None) -> ImageFr
         raise InputError(f"sequences of different label sets {sorted(sets)}", path=root)
     images, labels, names = [], [], []
     for r in rows:
-        with np.load(root / f"{r['name']}.npz") as z:
-            images.append(z["images"])
-            labels.append(z["labels"])
+        z = load_npz(root / f"{r['name']}.npz", required=("images", "labels"), what="sequence")
+        images.append(z["images"])
+        labels.append(z["labels"])
         names += [r["name"]] * len(images[-1])
     return ImageFrames(np.concatenate(images), np.concatenate(labels), names, sets.pop())
 

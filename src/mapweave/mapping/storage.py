@@ -9,13 +9,14 @@ written atomically and deflated at level 1 (:func:`mapweave.io.atomic.atomic_wri
 from __future__ import annotations
 
 import json
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from mapweave.errors import InputError
 from mapweave.io.atomic import atomic_write_npz
+from mapweave.io.npzfile import load_npz, require_arrays
+from mapweave.io.versions import check_format_version
 from mapweave.mapping.submaps import SubmapCollection
 from mapweave.mapping.voxel_map import SemanticVoxelMap
 
@@ -23,6 +24,7 @@ FORMAT_MAP = "mapweave.voxel_map"
 FORMAT_SUBMAPS = "mapweave.submaps"
 FORMAT_VERSION = 1
 _STATE = ("keys", "log_odds", "sem_index", "sem_rows")
+_COLLECTION = ("keyframe_ids", "anchors", "counts", "sem_counts", "scans")
 
 
 def _meta(m: SemanticVoxelMap) -> str:
@@ -68,13 +70,9 @@ def save_submaps(path: str | Path, sc: SubmapCollection) -> None:
 
 
 def _open(path: Path, expected: str) -> dict:
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise InputError("file not found", path=path) from None
-    except (OSError, ValueError, zipfile.BadZipFile) as e:
-        raise InputError(f"not a readable .npz file ({e})", path=path) from None
+    """The arrays of a map file, checked for its format tag, version and state arrays."""
+    what = "voxel map" if expected == FORMAT_MAP else "submap file"
+    data = load_npz(path, what=what)
     fmt = str(data.get("format", ""))
     if fmt != expected:
         raise InputError(
@@ -82,23 +80,26 @@ def _open(path: Path, expected: str) -> dict:
             path=path,
             field="format",
         )
-    version = int(data.get("format_version", -1))
-    if version != FORMAT_VERSION:
-        raise InputError(
-            f"unsupported format_version {version} (this build reads {FORMAT_VERSION})",
-            path=path,
-            field="format_version",
-        )
-    missing = [k for k in ("meta", *_STATE) if k not in data]
-    if missing:
-        raise InputError(f"missing arrays {missing}", path=path)
+    check_format_version(data.get("format_version"), FORMAT_VERSION, path=path, what=what)
+    require_arrays(data, ("meta", *_STATE), path=path, what=what)
     return data
+
+
+def _read_meta(data: dict, path: Path) -> dict:
+    """The JSON map parameters of a map file (InputError(field="meta") when corrupt)."""
+    try:
+        meta = json.loads(str(data["meta"]))
+    except json.JSONDecodeError as e:
+        raise InputError(f"corrupt map parameters ({e})", path=path, field="meta") from None
+    if not isinstance(meta, dict):
+        raise InputError("map parameters are not a JSON object", path=path, field="meta")
+    return meta
 
 
 def _new_map(meta: dict, path: Path) -> SemanticVoxelMap:
     try:
         return SemanticVoxelMap(meta["voxel_size"], meta["num_classes"], **meta["params"])
-    except (KeyError, TypeError) as e:
+    except (KeyError, TypeError, ValueError) as e:
         raise InputError(f"bad map parameters ({e})", path=path, field="meta") from None
 
 
@@ -118,7 +119,7 @@ def load_map(path: str | Path) -> SemanticVoxelMap:
     """Read a map written by :func:`save_map`."""
     path = Path(path)
     data = _open(path, FORMAT_MAP)
-    m = _new_map(json.loads(str(data["meta"])), path)
+    m = _new_map(_read_meta(data, path), path)
     _fill(m, data, path)
     m.scans = int(data.get("scans", 0))
     return m
@@ -128,10 +129,14 @@ def load_submaps(path: str | Path) -> SubmapCollection:
     """Read a collection written by :func:`save_submaps`."""
     path = Path(path)
     data = _open(path, FORMAT_SUBMAPS)
-    meta = json.loads(str(data["meta"]))
-    sc = SubmapCollection(
-        voxel_size=meta["voxel_size"], num_classes=meta["num_classes"], **meta["params"]
-    )
+    require_arrays(data, _COLLECTION, path=path, what="submap file")
+    meta = _read_meta(data, path)
+    try:
+        sc = SubmapCollection(
+            voxel_size=meta["voxel_size"], num_classes=meta["num_classes"], **meta["params"]
+        )
+    except (KeyError, TypeError, ValueError) as e:
+        raise InputError(f"bad map parameters ({e})", path=path, field="meta") from None
     counts, sem_counts = data["counts"], data["sem_counts"]
     if len(counts) != len(data["keyframe_ids"]) or counts.sum() != len(data["keys"]):
         raise InputError("submap counts do not match the voxel arrays", path=path, field="counts")

@@ -37,12 +37,14 @@ from pathlib import Path
 import numpy as np
 
 from mapweave.errors import InputError
+from mapweave.io.versions import check_format_version
 from mapweave.labels import LabelSet, load_labelset
 from mapweave.perception.segmentation_source import SegmentationSource
 from mapweave.types import CameraFrame
 
 log = logging.getLogger(__name__)
 FORMAT = "mapweave.imagesegmodel"
+FORMAT_VERSION = 1  # the newest model metadata version this reader knows
 SHIPPED = {"urban": "urban_imageseg.onnx", "garage": "garage_imageseg.onnx"}
 
 
@@ -121,6 +123,9 @@ def read_model_metadata(model: Path) -> ImageModelSpec | None:
         raise InputError(f"not readable JSON ({e})", path=path) from e
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise InputError(f"expected format {FORMAT!r}", path=path, field="format")
+    check_format_version(
+        meta.get("format_version", FORMAT_VERSION), FORMAT_VERSION, path=path, what="model metadata"
+    )
     try:
         ls, inp = load_labelset(meta["labelset"]), meta["input"]
         ids = [int(i) for i in meta["class_ids"]]

@@ -66,6 +66,7 @@ from pathlib import Path
 import numpy as np
 
 from mapweave.errors import InputError
+from mapweave.io.versions import check_format_version
 from mapweave.perception.descriptor import DescriptorEncoder, normalize_text
 from mapweave.types import Landmark
 
@@ -463,13 +464,9 @@ def parse_landmarks(doc, path: Path) -> LandmarkFile:
         raise InputError(
             f"not a mapweave landmarks file (expected format {FORMAT!r})", path=path, field="format"
         )
-    if doc.get("format_version") != FORMAT_VERSION:
-        raise InputError(
-            f"unsupported format_version {doc.get('format_version')!r}; this "
-            f"mapweave reads version {FORMAT_VERSION}",
-            path=path,
-            field="format_version",
-        )
+    check_format_version(
+        doc.get("format_version"), FORMAT_VERSION, path=path, what="landmarks file"
+    )
     params, items = doc.get("descriptor"), doc.get("landmarks")
     if params is not None and not isinstance(params, dict):
         raise InputError("expected an object or null", path=path, field="descriptor")

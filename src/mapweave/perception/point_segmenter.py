@@ -32,12 +32,14 @@ from pathlib import Path
 import numpy as np
 
 from mapweave.errors import ConfigError, InputError
+from mapweave.io.versions import check_format_version
 from mapweave.labels import LabelSet, load_labelset
 from mapweave.learning.range_projection import ProjectionSpec, backproject, project
 from mapweave.types import Scan
 
 log = logging.getLogger(__name__)
 FORMAT = "mapweave.segmodel"
+FORMAT_VERSION = 1  # the newest model metadata version this reader knows
 SHIPPED = {"garage": "garage_rangenet.onnx", "urban": "urban_rangenet.onnx"}
 
 
@@ -65,6 +67,9 @@ def read_metadata(model: Path) -> dict:
         raise InputError(f"not readable JSON ({e})", path=path) from e
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise InputError(f"expected format {FORMAT!r}", path=path, field="format")
+    check_format_version(
+        meta.get("format_version", FORMAT_VERSION), FORMAT_VERSION, path=path, what="model metadata"
+    )
     for key in ("class_ids", "input", "labelset"):
         if key not in meta:
             raise InputError(f"missing {key!r}", path=path, field=key)

@@ -26,6 +26,7 @@ import numpy as np
 
 from mapweave.errors import InputError
 from mapweave.io.atomic import atomic_write_text
+from mapweave.io.versions import check_format_version, read_json
 from mapweave.types import Trajectory
 
 log = logging.getLogger(__name__)
@@ -72,19 +73,10 @@ def read_summary(run: str | Path) -> dict:
     path = Path(run) / SUMMARY
     if not path.is_file():
         raise InputError(f"not a run folder: no {SUMMARY}", path=Path(run))
-    try:
-        doc = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise InputError(f"not valid JSON ({e})", path=path) from None
+    doc = read_json(path, what="run summary")
     if not isinstance(doc, dict):
         raise InputError("expected a JSON object", path=path)
-    version = doc.get("format_version")
-    if version != FORMAT_VERSION:
-        raise InputError(
-            f"format_version {version!r} is not supported (expected {FORMAT_VERSION})",
-            path=path,
-            field="format_version",
-        )
+    check_format_version(doc.get("format_version"), FORMAT_VERSION, path=path, what="run summary")
     for key, kind in (("stages", list), ("metrics", dict)):
         if not isinstance(doc.setdefault(key, kind()), kind):
             raise InputError(f"must be a {kind.__name__}", path=path, field=key)
@@ -135,10 +127,7 @@ def load_run(run: str | Path) -> RunData:
     eval_dir = run / "eval"
     if eval_dir.is_dir():
         for f in sorted(eval_dir.glob("*.json")):
-            try:
-                data.evals[f.stem] = json.loads(f.read_text())
-            except json.JSONDecodeError as e:
-                raise InputError(f"not valid JSON ({e})", path=f) from None
+            data.evals[f.stem] = read_json(f, what="evaluation file")
     return data
 
 

@@ -29,6 +29,7 @@ import numpy as np
 
 from mapweave.errors import InputError
 from mapweave.io.atomic import atomic_dir, atomic_open, atomic_write_text
+from mapweave.io.outputs import SIM_MISSION
 from mapweave.sim.agent import FORMAT_VERSION, TOPICS, AgentRecorder, Sensors
 from mapweave.sim.camera import default_T_cam_lidar, pinhole
 from mapweave.sim.imu import ImuModel
@@ -154,7 +155,7 @@ def simulate_mission(
     sensors = sensors_for(scene, spec)
     per_agent = int(np.floor(spec.duration * sensors.lidar.rate + 1e-9))
     t_start = time.perf_counter()
-    with atomic_dir(out, overwrite=overwrite) as tmp:
+    with atomic_dir(out, kind=SIM_MISSION, overwrite=overwrite) as tmp:
         Path(tmp).chmod(0o755)  # mkdtemp makes 0700; a mission folder is meant to be shared
         agents = _run_all(spec, tmp, per_agent, progress)
         manifest = _manifest(spec, scene, sensors, agents, time.perf_counter() - t_start)

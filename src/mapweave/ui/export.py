@@ -28,6 +28,8 @@ import numpy as np
 from mapweave.errors import InputError
 from mapweave.geometry import inv
 from mapweave.io.atomic import atomic_dir, atomic_open, atomic_write_npz, atomic_write_text
+from mapweave.io.npzfile import load_npz
+from mapweave.io.versions import check_format_version, read_json
 
 FORMAT = "mapweave.semantickitti_export"
 EDITS_FORMAT = "mapweave.ui_edits"
@@ -135,16 +137,12 @@ def load_edits(folder: str | Path) -> tuple[dict | None, list[np.ndarray] | None
     doc = labels = None
     f = folder / "ui_edits.json"
     if f.is_file():
-        try:
-            doc = json.loads(f.read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise InputError(f"corrupt edits file ({e})", path=f) from None
-        if doc.get("format") != EDITS_FORMAT or doc.get("format_version") != FORMAT_VERSION:
-            raise InputError(
-                f"not a {EDITS_FORMAT} v{FORMAT_VERSION} file", path=f, field="format_version"
-            )
+        doc = read_json(f, what="edits file")
+        if not isinstance(doc, dict) or doc.get("format") != EDITS_FORMAT:
+            raise InputError(f"not a {EDITS_FORMAT} file", path=f, field="format")
+        check_format_version(doc.get("format_version"), FORMAT_VERSION, path=f, what="edits file")
     g = folder / "ui_labels.npz"
     if g.is_file():
-        with np.load(g, allow_pickle=False) as z:
-            labels = [z[k] for k in sorted(z.files) if k.startswith("frame_")]
+        z = load_npz(g, what="UI label export")
+        labels = [z[k] for k in sorted(z) if k.startswith("frame_")]
     return doc, labels
