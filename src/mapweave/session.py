@@ -348,4 +348,45 @@ def read_manifest(path: Path) -> dict:
     for key in ("agent", "keyframes", "counts"):
         if key not in doc:
             raise InputError(f"manifest lacks {key!r}", path=f, field=key)
+    _check_keyframe_table(doc["keyframes"], Path(path), f)
     return doc
+
+
+#: The keyframe-table entries that name a file inside the session folder.
+FILE_FIELDS = ("cloud", "submap")
+
+
+def _check_keyframe_table(table, folder: Path, manifest: Path) -> None:
+    """Every keyframe entry is an object with an id and an anchor, and every file it names
+    (:data:`FILE_FIELDS`) is a relative path that stays inside ``folder``; else InputError
+    naming the manifest field (``keyframes[3].cloud``)."""
+    if not isinstance(table, list):
+        raise InputError("expected a list of keyframes", path=manifest, field="keyframes")
+    for i, k in enumerate(table):
+        if not isinstance(k, dict) or "id" not in k or "anchor" not in k or "cloud" not in k:
+            raise InputError(
+                "each keyframe needs 'id', 'anchor' and 'cloud'", path=manifest,
+                field=f"keyframes[{i}]",
+            )  # fmt: skip
+        for key in FILE_FIELDS:
+            if key in k:
+                inside_session(folder, k[key], manifest=manifest, field=f"keyframes[{i}].{key}")
+
+
+def inside_session(folder: Path, rel, *, manifest: Path, field: str) -> Path:
+    """``folder / rel``, guaranteed to be inside the session ``folder`` (symlinks resolved).
+
+    An absolute path, a non-string, or one that climbs out (``../../etc/passwd``) raises
+    InputError naming the manifest and ``field``; the file itself need not exist.
+    """
+    if not isinstance(rel, str) or not rel:
+        raise InputError(f"expected a file name, found {rel!r}", path=manifest, field=field)
+    root = folder.resolve()
+    target = (root / rel).resolve()
+    if Path(rel).is_absolute() or not target.is_relative_to(root):
+        raise InputError(
+            f"path {rel!r} leaves the session folder; only files inside it are read",
+            path=manifest,
+            field=field,
+        )
+    return folder / rel

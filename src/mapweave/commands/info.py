@@ -63,25 +63,57 @@ def _print_info(summary) -> None:
 
 
 def _session_info(path: Path, as_json: bool) -> None:
-    """Summary of a session folder (``mapweave map`` output)."""
-    from rich.console import Console
-    from rich.table import Table
-
+    """Summary of a session folder (``mapweave map`` output); exits 2 (after the summary) when
+    a keyframe cloud or submap the manifest lists is missing."""
     from mapweave.session import Session
 
     s = Session.load(path)
     m = s.manifest
+    missing = s.missing_files()
     if as_json:
-        typer.echo(json.dumps({k: v for k, v in m.items() if k != "keyframes"}, indent=2))
-        return
+        doc = {k: v for k, v in m.items() if k != "keyframes"}
+        typer.echo(json.dumps({**doc, "missing_files": missing}, indent=2))
+    else:
+        _print_session(path, s, missing)
+    _refuse_missing(path, missing)
+
+
+def _refuse_missing(path: Path, missing: list[str]) -> None:
+    """InputError (exit 2) naming the listed files that are not in the session folder."""
+    from mapweave.errors import InputError
+    from mapweave.session import MANIFEST
+
+    if missing:
+        shown = ", ".join(missing[:5]) + (
+            f" and {len(missing) - 5} more" if len(missing) > 5 else ""
+        )
+        raise InputError(
+            f"{len(missing)} file(s) listed in the manifest are missing: {shown}",
+            path=path / MANIFEST,
+            field="keyframes",
+        )
+
+
+def _print_session(path: Path, s, missing: list[str]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    m = s.manifest
     console = Console()
     console.print(
         f"[bold]{path}[/bold]  session of agent {m['agent']} from {m['input']} "
         f"({m['kind']}), created {m['created']}, format {m['format_version']}"
     )
     table = Table(show_header=False)
+    gone = {
+        "keyframes": sum(f.startswith("keyframes/") for f in missing),
+        "submaps": sum(f.startswith("submaps/") for f in missing),
+    }
     rows = [
-        *((k, str(v)) for k, v in m["counts"].items()),
+        *(
+            (k, f"{v} ({gone[k]} missing)" if gone.get(k) else str(v))
+            for k, v in m["counts"].items()
+        ),
         ("duration", f"{m['duration_s']:.2f} s"),
         ("real-time factor", f"{m['realtime_factor']:.2f}"),
         ("path length", f"{s.trajectory.path_length():.1f} m"),

@@ -1,0 +1,227 @@
+"""Bad input files and settings (issue 15): each is refused with exit 2 and one line naming the
+file and the field, never a traceback, and nothing of the user's is changed."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mapweave.cli import main
+from mapweave.errors import InputError
+
+
+def run(argv: list[str], capsys) -> tuple[int, str, str]:
+    """(exit code, stdout, stderr) of ``mapweave ARGV`` run in-process."""
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    assert "Traceback" not in err and "Traceback" not in out
+    return code, out, err
+
+
+def tree(folder: Path) -> dict[str, bytes]:
+    """Every file under ``folder`` with its bytes (to show that nothing was changed)."""
+    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+@pytest.fixture
+def session(tmp_path) -> Path:
+    """A small hand-made session folder (2 keyframes, 2 submaps, map.npz)."""
+    from test_session import _result
+
+    from mapweave.config import MapweaveConfig
+    from mapweave.session import write_session
+
+    return write_session(tmp_path / "s", _result(tmp_path), MapweaveConfig())
+
+
+def truncate(path: Path) -> None:
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+
+
+def corrupt_member(path: Path) -> None:
+    """Flip bytes inside the first member's data: the central directory stays intact."""
+    data = bytearray(path.read_bytes())
+    for i in range(60, 90):
+        data[i] ^= 0xFF
+    path.write_bytes(bytes(data))
+
+
+# -- defect 4: truncated / corrupt .npz ---------------------------------------------------------
+
+
+@pytest.mark.parametrize("damage", [truncate, corrupt_member])
+def test_load_npz_damaged_archive_is_input_error(tmp_path, damage):
+    from mapweave.io.npzfile import load_npz
+
+    f = tmp_path / "a.npz"
+    np.savez_compressed(f, points=np.random.default_rng(0).random((500, 3)))
+    damage(f)
+    with pytest.raises(InputError, match="truncated or corrupt") as e:
+        load_npz(f, what="keyframe cloud")
+    assert e.value.path == f
+
+
+def test_load_npz_missing_array_and_dtype(tmp_path):
+    from mapweave.io.npzfile import load_npz
+
+    f = tmp_path / "a.npz"
+    np.savez(f, points=np.array(["a", "b"]))
+    with pytest.raises(InputError, match="lacks the array") as e:
+        load_npz(f, required=("points", "stamp"))
+    assert e.value.field == "stamp"
+    with pytest.raises(InputError, match="dtype") as e:
+        load_npz(f, dtypes={"points": "number"})
+    assert e.value.field == "points"
+    assert load_npz(f)["points"].tolist() == ["a", "b"]  # the good case
+
+
+@pytest.mark.parametrize(
+    "name, argv",
+    [
+        ("keyframes/000001.npz", ["fuse", "{s}", "--out", "{tmp}/fused"]),
+        ("submaps/000000.npz", ["fuse", "{s}", "--out", "{tmp}/fused"]),
+        ("map.npz", ["report", "{s}"]),
+        ("map.npz", ["eval", "map-quality", "{s}/map.npz"]),
+        ("map.npz", ["register", "{s}/map.npz", "{s}/map.npz"]),
+    ],
+)
+def test_truncated_npz_cli(session, tmp_path, capsys, name, argv):
+    truncate(session / name)
+    before = tree(session)
+    argv = [a.format(s=session, tmp=tmp_path) for a in argv]
+    code, _, err = run(argv, capsys)
+    assert code == 2, err
+    assert f"{session / name}" in err and "truncated or corrupt" in err
+    assert tree(session) == before
+    assert not (tmp_path / "fused").exists()
+
+
+def test_truncated_keyframe_cloud_session_api(session):
+    """What ``ui`` reads (Session.keyframe_cloud) and a good cloud still loads."""
+    from mapweave.session import Session
+
+    s = Session.load(session)
+    assert len(s.keyframe_cloud(0)["points"]) == 3
+    truncate(session / "keyframes" / "000000.npz")
+    with pytest.raises(InputError, match="keyframe cloud"):
+        s.keyframe_cloud(0)
+
+
+def test_global_map_truncated(tmp_path):
+    from mapweave.fusion.em_fusion import EMVoxelFusion
+    from mapweave.global_map import GlobalMap
+
+    (tmp_path / "global_map.npz").write_bytes(b"PK\x03\x04 cut")
+    with pytest.raises(InputError, match="global map") as e:
+        GlobalMap.load(tmp_path, EMVoxelFusion(voxel=0.2))
+    assert e.value.path == tmp_path / "global_map.npz"
+
+
+# -- defect 16: session manifest paths and missing files ----------------------------------------
+
+
+def _edit_manifest(session: Path, edit) -> None:
+    f = session / "manifest.json"
+    doc = json.loads(f.read_text())
+    edit(doc)
+    f.write_text(json.dumps(doc))
+
+
+@pytest.mark.parametrize(
+    "bad", ["../../../../etc/passwd", "/etc/passwd", "keyframes/../../outside.npz", 7]
+)
+def test_manifest_path_outside_session_refused(session, tmp_path, capsys, bad):
+    (tmp_path / "outside.npz").write_bytes(b"")
+    _edit_manifest(session, lambda d: d["keyframes"][0].update(cloud=bad))
+    for argv in (["info", session], ["fuse", session, "--out", tmp_path / "fused"]):
+        code, _, err = run(argv, capsys)
+        assert code == 2, err
+        assert "manifest.json [keyframes[0].cloud]" in err
+        assert ("expected a file name" if bad == 7 else "leaves the session") in err
+    assert not (tmp_path / "fused").exists()
+
+
+def test_manifest_symlink_out_of_session_refused(session, tmp_path, capsys):
+    (tmp_path / "secret.npz").write_bytes(b"x")
+    (session / "keyframes" / "link.npz").symlink_to(tmp_path / "secret.npz")
+    _edit_manifest(session, lambda d: d["keyframes"][1].update(submap="keyframes/link.npz"))
+    code, _, err = run(["info", session], capsys)
+    assert code == 2 and "[keyframes[1].submap]" in err
+
+
+def test_info_names_missing_submap(session, capsys):
+    code, out, err = run(["info", session], capsys)
+    assert code == 0 and "(1 missing)" not in out  # the good case
+    (session / "submaps" / "000001.npz").unlink()
+    before = tree(session)
+    code, out, err = run(["info", session], capsys)
+    assert code == 2
+    assert "submaps/000001.npz" in err and "missing" in err and "manifest.json" in err
+    assert "2 (1 missing)" in out
+    code, out, err = run(["info", session, "--json"], capsys)
+    assert code == 2 and json.loads(out)["missing_files"] == ["submaps/000001.npz"]
+    assert tree(session) == before
+
+
+# -- defect 18: future format versions -------------------------------------------------------
+
+
+def test_check_format_version():
+    from mapweave.io.versions import check_format_version
+
+    assert check_format_version(1, 1, path="f.json") == 1
+    with pytest.raises(InputError, match="99 is newer than this mapweave.*newest supported: 1"):
+        check_format_version(99, 1, path="f.json")
+    for bad in ("x", None, 1.5, [1]):
+        with pytest.raises(InputError, match="no valid format_version"):
+            check_format_version(bad, 1, path="f.json")
+
+
+def test_future_versions_refused_everywhere(session, tmp_path, capsys):
+    _edit_manifest(session, lambda d: d.update(format_version=99))
+    code, _, err = run(["info", session], capsys)
+    assert code == 2 and "manifest.json [format_version]" in err and "99" in err
+
+    doc = json.loads((session / "landmarks.json").read_text())
+    doc["format_version"] = 7
+    (session / "landmarks.json").write_text(json.dumps(doc))
+    from mapweave.perception.landmarks import load_landmarks
+
+    with pytest.raises(InputError, match="newer") as e:
+        load_landmarks(session / "landmarks.json")
+    assert e.value.field == "format_version"
+
+    summary = json.loads((session / "summary.json").read_text())
+    summary["format_version"] = 2
+    (session / "summary.json").write_text(json.dumps(summary))
+    code, _, err = run(["report", session], capsys)
+    assert code == 2 and "summary.json [format_version]" in err and "newest supported: 1" in err
+
+
+def test_future_npz_versions_refused(session):
+    from mapweave.mapping.storage import load_map
+
+    f = session / "submaps" / "000000.npz"
+    data = dict(np.load(f))
+    data["format_version"] = np.array(3)
+    np.savez(f, **data)
+    with pytest.raises(InputError, match="3 is newer") as e:
+        load_map(f)
+    assert e.value.field == "format_version"
+
+
+def test_markers_future_version(tmp_path, capsys):
+    f = tmp_path / "markers.json"
+    f.write_text(json.dumps({"format_version": 99, "markers": []}))
+    from mapweave.eval.files import read_markers_json
+
+    with pytest.raises(InputError, match="99 is newer") as e:
+        read_markers_json(f)
+    assert e.value.field == "format_version"
+    f.write_text(json.dumps({"markers": [{"name": "A", "position": [1, 2, 3]}]}))
+    assert read_markers_json(f)[0]["A"].tolist() == [1, 2, 3]  # no version: read as current
