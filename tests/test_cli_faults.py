@@ -127,3 +127,166 @@ def test_mapweave_errors_are_user_errors():
     from mapweave.errors import MapweaveError
 
     assert MapweaveError("x").exit_code == 2  # 1 is a crash (a traceback), never a user error
+
+
+# -- defects 3, 6, 12: the browser app's address, token and ATE ------------------------------
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _get(url: str) -> tuple[int, bytes]:
+    import urllib.error
+    import urllib.request
+
+    try:
+        with urllib.request.urlopen(url, timeout=10) as r:
+            return r.status, r.read()
+    except urllib.error.HTTPError as e:
+        return e.code, e.read()
+
+
+@pytest.fixture(scope="module")
+def short_session(tmp_path_factory) -> Path:
+    """A session of 2 keyframes with ground truth: too few to SE(3)-align for an ATE."""
+    import ui_world
+
+    folder = tmp_path_factory.mktemp("cli_faults") / "session"
+    ui_world.write_session(folder, n=2)
+    return folder
+
+
+def _listing(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+@pytest.mark.parametrize(
+    ("host", "port", "field", "words"),
+    [
+        ("999.1.1.1", 8801, "--host", "not an IPv4 address"),
+        ("192.0.2.1", 8801, "--host", "not an address of this machine"),
+        ("no-such-host.invalid", 8801, "--host", "cannot resolve"),
+        ("127.0.0.1", 70000, "--port", "0..65535"),
+    ],
+)
+def test_ui_bad_address_fails_fast(short_session, capsys, host, port, field, words):
+    before = _listing(short_session)
+    t0 = time.monotonic()
+    rc = main(["ui", str(short_session), "--host", host, "--port", str(port)])
+    err = capsys.readouterr().err
+    assert rc == 2 and time.monotonic() - t0 < 15
+    assert f"[{field}]" in err and words in err and "Traceback" not in err
+    assert _listing(short_session) == before
+
+
+def test_ui_taken_port_is_an_error_naming_it(short_session, capsys):
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        rc = main(["ui", str(short_session), "--port", str(port)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "[--port]" in err and f"port {port}" in err and "in use" in err
+
+
+def test_ui_opens_with_too_few_keyframes_for_ate(short_session):
+    """Defect 6: 2 keyframes + ground truth: the app opens and shows ATE n/a."""
+    from mapweave.ui.app import serve
+
+    port = _free_port()
+    server, app = serve(short_session, port=port)
+    try:
+        assert app.url == f"http://127.0.0.1:{port}/" and app.gate is None
+        assert app.ctl.model.ate_rmse() is None
+        assert "ATE RMSE: n/a" in app.status.content
+        status, html = _get(app.url)
+        assert status == 200 and b"<html" in html.lower()
+    finally:
+        app.stop()
+
+
+def test_ui_command_serves_short_session_and_ctrl_c_exits_130(short_session):
+    """The installed script: banner with the URL, HTTP answers, SIGINT: 130 'interrupted'."""
+    port = _free_port()
+
+    def answering() -> bool:
+        try:
+            return _get(f"http://127.0.0.1:{port}/")[0] == 200
+        except OSError:
+            return False
+
+    rc, err = _interrupt(["ui", str(short_session), "--port", str(port)], signal.SIGINT, answering)
+    assert rc == 130 and "interrupted" in err and "Traceback" not in err
+    assert "warning" not in err  # loopback: no token, no warning
+
+
+def test_ui_non_loopback_host_needs_the_token(short_session):
+    """Defect 12: off loopback, only the printed URL (with its token) reaches the app."""
+    import asyncio
+
+    import viser
+    import websockets.asyncio.client as ws_client
+    from websockets.exceptions import InvalidStatus
+
+    from mapweave.ui.app import serve
+
+    port = _free_port()
+    server, app = serve(short_session, host="0.0.0.0", port=port)
+    try:
+        assert app.gate is not None
+        token = app.url.rstrip("/").rsplit("/", 1)[1]
+        assert len(token) >= 16 and app.url.endswith(f":{port}/{token}/")
+        base = f"http://127.0.0.1:{port}"
+        assert _get(base + "/")[0] == 403
+        assert _get(base + "/index.html")[0] == 403
+        assert _get(f"{base}/{token[:-1]}x/")[0] == 403
+        status, html = _get(f"{base}/{token}/")
+        assert status == 200 and b"<html" in html.lower()
+
+        protocol = [f"viser-v{viser.__version__}"]
+
+        async def handshake(path: str) -> bytes | str:
+            async with ws_client.connect(
+                f"ws://127.0.0.1:{port}{path}", subprotocols=protocol, max_size=None
+            ) as ws:
+                return await asyncio.wait_for(ws.recv(), 10)
+
+        with pytest.raises(InvalidStatus) as e:
+            asyncio.run(handshake("/"))
+        assert e.value.response.status_code == 403
+        assert asyncio.run(handshake(f"/{token}"))  # viser's first message comes through
+    finally:
+        app.stop()
+    assert _listing(short_session).keys() >= {"manifest.json", "agents/uav0/gt.tum"}
+
+
+def test_ui_command_warns_and_prints_the_token_url(short_session):
+    port = _free_port()
+    proc = subprocess.Popen(
+        _script() + ["ui", str(short_session), "--host", "0.0.0.0", "--port", str(port)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        line = proc.stdout.readline()  # the banner, once serving
+        assert "open http://" in line, proc.stderr.read() if proc.poll() is not None else line
+        url = line.split("open ", 1)[1].split()[0]
+        token = url.rstrip("/").rsplit("/", 1)[1]
+        assert _get(f"http://127.0.0.1:{port}/")[0] == 403
+        assert _get(f"http://127.0.0.1:{port}/{token}/")[0] == 200
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130
+    assert "warning: --host 0.0.0.0" in err and "token" in err and "not encrypted" in err

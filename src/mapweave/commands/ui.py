@@ -3,7 +3,8 @@
 SESSION is a session folder (``mapweave map``; several, one per agent, for a multi-agent
 correction) or any reader input with poses: a KITTI / SemanticKITTI sequence (poses.txt),
 or a PCD/PLY folder with ``--poses FILE`` (TUM/KITTI).
-Serves on 127.0.0.1 unless ``--host`` names another interface. Edits are saved into the
+Serves on 127.0.0.1 unless ``--host`` names another interface; off loopback only the printed
+URL (it carries a random token) gets in. Edits are saved into the
 session folder (``ui_edits.json``, ``ui_labels.npz``) or, for other inputs, beside them in
 ``INPUT.mapweave-edits/``. See docs/ui.md.
 """
@@ -28,9 +29,15 @@ def ui(
             help="Session folder(s) (one per agent), a KITTI sequence or a PCD/PLY folder.",
         ),
     ],
-    port: Annotated[int, typer.Option(help="Port to serve on.")] = 8080,
+    port: Annotated[
+        int, typer.Option(help="Port to serve on (0 = any free port); a taken port is an error.")
+    ] = 8080,
     host: Annotated[
-        str, typer.Option(help="Interface to bind (127.0.0.1 = this machine only).")
+        str,
+        typer.Option(
+            help="Interface to bind (127.0.0.1 = this machine only; any other host needs "
+            "the token in the printed URL)."
+        ),
     ] = "127.0.0.1",
     poses: Annotated[
         Path | None,
@@ -67,13 +74,22 @@ def ui(
         every=every,
         edits=edits,
     )
+    if app.gate is not None:
+        typer.secho(
+            f"warning: --host {host} makes the editing app reachable from other machines"
+            f"{' on every network of this one' if host in ('0.0.0.0', '::') else ''}; only "
+            "the URL below gets in (it carries a random token: share it as a password). "
+            "The connection is plain http, not encrypted: use trusted networks only.",
+            err=True,
+            fg=typer.colors.YELLOW,
+        )
     n = len(app.ctl.model.frames)
     typer.echo(
         f"mapweave ui: {n} frames, {len(app.ctl.model.labels)} points; "
-        f"open http://{host}:{server.get_port()} (Ctrl-C to stop)"
+        f"open {app.url} (Ctrl-C to stop)"
     )
     try:
         while True:
             time.sleep(3600)
-    except KeyboardInterrupt:
-        server.stop()
+    finally:  # Ctrl-C: mapweave.cli.main reports the interrupt (exit 130)
+        app.stop()

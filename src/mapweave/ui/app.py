@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mapweave.errors import MapweaveError
+from mapweave.errors import InputError, MapweaveError
 from mapweave.ui.controller import AppController, ColorBy, SelectMode, export_dataset, export_poses
 from mapweave.ui.selection import CameraView
 
@@ -47,8 +47,16 @@ class MapweaveApp:
         self.lock = threading.Lock()
         self._edges: dict = {}
         self.message = ""
+        self.url = ""  # set by serve(): the URL to open (with the token off loopback)
+        self.gate = None  # set by serve(): the TokenGate in front of viser, off loopback
         self._build_gui()
         self.redraw()
+
+    def stop(self) -> None:
+        """Stop serving: the token gate (when there is one), then viser."""
+        if self.gate is not None:
+            self.gate.stop()
+        self.server.stop()
 
     # -- gui --------------------------------------------------------------------------------
     def _build_gui(self) -> None:
@@ -277,13 +285,21 @@ def serve(
     every: int = 1,
     edits: str | Path | None = None,
 ):
-    """Starts the viser server with the app on it; returns (server, app)."""
-    import viser
+    """Starts the viser server with the app on it; returns (server, app).
 
+    The address is checked before anything is loaded (:func:`~.gate.listen_address`: a bad
+    host or a taken port is an InputError at once). On loopback viser listens on ``host``
+    itself; on any other host viser listens on 127.0.0.1 and a :class:`~.gate.TokenGate` on
+    ``host`` lets in only ``app.url`` (it carries a random token). ``app.url`` is the URL to
+    open; ``app.stop()`` stops the gate and the server.
+    """
+    from mapweave.ui.gate import listen_address
+
+    address = listen_address(host, port)
     ctl, ls, save_dir = build_controller(
         path, poses=poses, labelset=labelset, every=every, edits=edits
     )
-    server = viser.ViserServer(host=host, port=port, verbose=False)
+    server, gate, url = _start_server(address)
     server.gui.configure_theme(control_width="large")
     if len(ctl.model.frames):
         c = ctl.model.poses[:, :3, 3].mean(axis=0)
@@ -299,4 +315,38 @@ def serve(
         class_names=list(ls.names),
         class_ids=list(ls.ids),
     )
+    app.url, app.gate = url, gate
     return server, app
+
+
+def _viser_server(host: str, port: int):
+    """A started viser server, without viser's banner (``mapweave ui`` prints the URL to open:
+    behind a token gate, viser's own address is not it)."""
+    import contextlib
+    import io
+
+    import viser
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        return viser.ViserServer(host=host, port=port, verbose=False)
+
+
+def _start_server(address):
+    """(viser server, token gate or None, URL to open) for a checked listen address."""
+    from mapweave.ui.gate import TokenGate, new_token, url_host
+
+    if address.loopback:
+        server = _viser_server(address.host, address.port)
+        if address.port and server.get_port() != address.port:  # taken since the check
+            server.stop()
+            raise InputError(f"port {address.port} is already in use", field="--port")
+        return server, None, f"http://{url_host(address.host)}:{server.get_port()}/"
+    server = _viser_server("127.0.0.1", 0)
+    token = new_token()
+    try:
+        gate = TokenGate(address, server.get_port(), token)
+        gate.start()
+    except BaseException:
+        server.stop()
+        raise
+    return server, gate, f"http://{url_host(address.host)}:{gate.port}/{token}/"

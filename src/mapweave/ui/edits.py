@@ -244,7 +244,10 @@ class EditModel:
         """ATE RMSE (m) of the current frame poses against ground truth, over all agents.
 
         Each agent is SE(3)-aligned to its own ground truth (evo's convention), so this does
-        not measure how well agents are placed relative to each other.
+        not measure how well agents are placed relative to each other. None (the panel's
+        "n/a") when there is no ground truth or any agent's ATE cannot be computed (fewer
+        than 3 non-collinear matched positions, no matching stamps): a pooled value that left
+        an agent out would read as covering it.
         """
         from mapweave.eval.trajectory import ate
         from mapweave.types import Trajectory
@@ -252,7 +255,12 @@ class EditModel:
         sse = count = 0.0
         for agent, gt in self.frames.ground_truths.items():
             idx = self.frames.frames_of(agent)
-            res = ate(gt, Trajectory(self.frames.stamps[idx], self.poses[idx]), max_diff=0.02)
+            est = Trajectory(self.frames.stamps[idx], self.poses[idx])
+            try:
+                res = ate(gt, est, max_diff=0.02)
+            except InputError as e:
+                log.debug("ATE n/a: agent %s: %s", agent, e)
+                return None
             sse, count = sse + res.stats.sse, count + res.stats.count
         return float(np.sqrt(sse / count)) if count else None
 
