@@ -290,3 +290,34 @@ def test_ui_command_warns_and_prints_the_token_url(short_session):
             proc.wait()
     assert proc.returncode == 130
     assert "warning: --host 0.0.0.0" in err and "token" in err and "not encrypted" in err
+
+
+# -- defect 7: register reads KITTI scans ------------------------------------------------------
+
+
+def test_register_kitti_bin_scans(semantickitti_seq, capsys):
+    import json
+
+    velodyne = semantickitti_seq / "velodyne"
+    a, b = velodyne / "000001.bin", velodyne / "000000.bin"
+    assert main(["register", str(a), str(b), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    T = doc["T_tgt_src"]
+    # ground truth (poses.txt): 0.86 m forward, under 0.2 deg; this checks the loading, not
+    # the registration's accuracy
+    assert doc["accepted"] and 0.4 < T[0][3] < 1.2 and abs(T[1][3]) < 0.2
+    assert abs(T[0][1]) < 0.02
+
+
+def test_register_bad_kitti_bin_names_the_file(tmp_path, capsys):
+    whole = tmp_path / "scan.bin"
+    whole.write_bytes(b"\0" * 16 * 100)
+    cut = tmp_path / "cut.bin"
+    cut.write_bytes(b"\0" * (16 * 100 + 3))
+    assert main(["register", str(cut), str(whole)]) == 2
+    err = capsys.readouterr().err
+    assert str(cut) in err and "not a multiple of 16" in err and "Traceback" not in err
+    missing = tmp_path / "missing.bin"
+    assert main(["register", str(missing), str(whole)]) == 2
+    assert f"{missing}: no such scan file" in capsys.readouterr().err
+    assert cut.stat().st_size == 16 * 100 + 3 and whole.stat().st_size == 1600

@@ -41,15 +41,24 @@ def _load(spec: str):
         return a.cloud(k)[0], lms if len(lms) else None
     path = Path(spec)
     if path.suffix.lower() == ".bin":
-        from mapweave.io.pointfiles import read_point_file
-
-        f = read_point_file(path)
-        import numpy as np
-
-        return np.stack([f[c] for c in "xyz"], axis=1).astype(float), None
+        return _read_kitti_scan(path), None
     from mapweave.eval.files import read_cloud
 
     return read_cloud(path)["points"], None
+
+
+def _read_kitti_scan(path):
+    """Points (N, 3) float64 of a KITTI / SemanticKITTI velodyne ``.bin`` (float32 x, y, z,
+    remission), read and size-checked by the KITTI reader; NaN/inf points dropped with a
+    warning, as the reader does."""
+    from mapweave.errors import InputError
+    from mapweave.io.kitti import drop_non_finite, read_velodyne_bin
+    from mapweave.types import Scan
+
+    if not path.is_file():
+        raise InputError("no such scan file", path=path)
+    points, remission = read_velodyne_bin(path)
+    return drop_non_finite(Scan(0.0, points, remission), path).points.astype(float)
 
 
 def register_command(
