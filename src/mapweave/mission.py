@@ -62,14 +62,16 @@ class AgentMap:
         if not kfs:
             raise InputError("session has no keyframes", path=path, field="keyframes")
         poses = np.array([np.asarray(k["anchor"], float) for k in kfs]).reshape(-1, 4, 4)
-        return cls(
+        a = cls(
             s.agent,
             s,
             poses,
             np.array([int(k["frame"]) for k in kfs]),
             s.manifest.get("labelset"),
-            _size_of(Path(s.manifest.get("input", ""))),
+            None,
         )
+        a.raw_bytes = _size_of(a.input_path)  # the input as found (see input_path)
+        return a
 
     def cloud(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """(points (N, 3) in the keyframe frame, intensity (N,))."""
@@ -129,7 +131,16 @@ class AgentMap:
 
     @property
     def input_path(self) -> Path:
-        return Path(self.session.manifest.get("input", ""))
+        """The session's input: absolute as recorded; a relative path (sessions written
+        before inputs were recorded absolute: relative to the folder ``map`` ran in) is looked
+        up from the current folder, then from each folder above the session; the first that
+        exists, else the path as recorded."""
+        raw = str(self.session.manifest.get("input") or "")
+        p = Path(raw)
+        if p.is_absolute() or not raw:
+            return p
+        bases = [Path.cwd(), *Path(self.session.path).resolve().parents]
+        return next((b / p for b in bases if (b / p).exists()), p)
 
 
 def _size_of(p: Path) -> int | None:
@@ -579,12 +590,29 @@ def keyframe_landmarks(a: AgentMap, radius: float) -> list:
     return out
 
 
+_WARNED_NO_INPUT: set[Path] = set()
+
+
 def world_ground_truth(a: AgentMap):
-    """The simulator's ``gt_lidar.tum`` (world frame) beside the agent's bag, or None."""
+    """The simulator's ``gt_lidar.tum`` (world frame) beside the agent's bag, or None.
+
+    When the session has ground truth (``agents/<agent>/gt.tum``) but its recorded input
+    cannot be found, a warning names the path (once per session): the evaluation is skipped."""
     from mapweave.io.trajectory import read_tum
 
     f = a.input_path.parent / "gt_lidar.tum"
-    return read_tum(f) if f.is_file() else None
+    if f.is_file():
+        return read_tum(f)
+    has_gt = (a.session.path / "agents" / a.agent / "gt.tum").is_file()
+    if has_gt and not a.input_path.exists() and a.session.path not in _WARNED_NO_INPUT:
+        _WARNED_NO_INPUT.add(a.session.path)
+        log.warning(
+            "%s: its input %s (manifest.json 'input') is not found, so its ground truth "
+            "is not either: fusion is not evaluated against ground truth",
+            a.session.path,
+            a.input_path,
+        )
+    return None
 
 
 def _count_overlaps(pm: PairMatching, a: AgentMap, b: AgentMap, radius: float) -> None:

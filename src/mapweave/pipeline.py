@@ -138,10 +138,10 @@ class AgentPipeline:
     ) -> AgentResult:
         """Process ``input_path``; write a session folder to ``out`` when given."""
         t_start = time.perf_counter()
-        if out is not None and Path(out).exists() and not overwrite:  # fail before any work
-            raise InputError(
-                "output folder already exists (use --overwrite to replace it)", path=out
-            )
+        if out is not None:  # fail before any work; never write into or over the input
+            from mapweave.io.outputs import SESSION, check_output
+
+            check_output(out, SESSION, inputs=[input_path], overwrite=overwrite)
         self._open(input_path)
         try:
             self._build_stages()

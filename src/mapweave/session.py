@@ -30,6 +30,7 @@ import numpy as np
 from mapweave.errors import InputError
 from mapweave.io.atomic import atomic_dir, atomic_write_npz, atomic_write_text
 from mapweave.io.npzfile import load_npz
+from mapweave.io.outputs import SESSION
 from mapweave.io.versions import check_format_version
 from mapweave.types import Trajectory
 
@@ -58,12 +59,15 @@ def _save_npz(path: Path, **arrays) -> None:
 
 
 def write_session(path: str | Path, result, cfg, *, overwrite: bool = False) -> Path:
-    """Write an :class:`mapweave.pipeline.AgentResult` as a session folder at ``path``."""
+    """Write an :class:`mapweave.pipeline.AgentResult` as a session folder at ``path``.
+
+    ``overwrite`` replaces only an earlier session (see :func:`mapweave.io.atomic.atomic_dir`).
+    """
     from mapweave.config import dump_config
     from mapweave.io.trajectory import write_tum
 
     path = Path(path)
-    with atomic_dir(path, overwrite=overwrite) as tmp:
+    with atomic_dir(path, kind=SESSION, overwrite=overwrite) as tmp:
         write_tum(tmp / "trajectory.tum", result.trajectory)
         kf_traj = _keyframe_trajectory(result)
         write_tum(tmp / "keyframes.tum", kf_traj)
@@ -100,7 +104,7 @@ def _write_keyframe(folder: Path, result, kf) -> dict:
         image = {
             "topic": result.image_topic,
             "stamp": float(kf.image.stamp),
-            "source": str(result.input_path),
+            "source": _absolute(result.input_path),
         }
     entry = {
         "id": kf.index,
@@ -160,6 +164,14 @@ def _diagnostics(result) -> dict:
     }
 
 
+def _absolute(p) -> str:
+    """The input path as recorded: absolute (symlinks kept, ``..`` folded), so that the
+    session finds its input (and the ground truth beside it) from any working folder."""
+    import os
+
+    return os.path.abspath(p)
+
+
 def _listed(v) -> list[float] | None:
     return None if v is None else [float(x) for x in np.asarray(v).ravel()]
 
@@ -171,7 +183,7 @@ def _manifest(result, table: list[dict]) -> dict:
         "mapweave_version": _version(),
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "agent": result.agent,
-        "input": str(result.input_path),
+        "input": _absolute(result.input_path),
         "kind": result.kind,
         "labelset": result.labelset,
         "counts": {

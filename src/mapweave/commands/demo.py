@@ -44,17 +44,22 @@ def demo_command(
     seed: Annotated[int, typer.Option(help="World and noise seed.")] = 0,
     agents: Annotated[int, typer.Option(help="Number of UAVs.")] = 3,
     duration: Annotated[float, typer.Option(help="Seconds per agent (default mission).")] = 40.0,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Replace an existing run folder of a demo/fuse.")
+    ] = False,
 ) -> None:
     """Simulate, map every agent, fuse, evaluate against ground truth, write the HTML report."""
     from mapweave.cli import get_config
     from mapweave.commands.fuse import evaluate, print_table, progress_bar, write_run
+    from mapweave.io.outputs import RUN, check_output
     from mapweave.mission import MissionPipeline
 
     t0 = time.perf_counter()
     stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
     out = out or Path("runs") / f"demo-{stamp}"
+    check_output(out, RUN, overwrite=overwrite)  # before any work
     cfg = get_config(demo_overrides(quick))
-    work = out.parent / f".{out.name}.work"
+    work = fresh_work_folder(out)
     mission = work / "mission"
     with progress_bar() as prog:
         simulate(mission, quick=quick, seed=seed, agents=agents, duration=duration, progress=prog)
@@ -64,7 +69,7 @@ def demo_command(
     metrics = evaluate(res)
     metrics.update(ground_truth_maps(res, mission))
     metrics["wall_s"] = time.perf_counter() - t0
-    write_run(out, res, metrics, name=out.name, overwrite=True)
+    write_run(out, res, metrics, name=out.name, overwrite=overwrite)
     print_table(res, metrics)
     _print_maps(metrics)
     from mapweave.report.render import write_report
@@ -88,14 +93,37 @@ def demo_overrides(quick: bool) -> dict:
     return out
 
 
+def fresh_work_folder(out: Path) -> Path:
+    """The demo's scratch folder ``.NAME.work`` beside ``out``, new and empty but for its
+    marker: the simulated mission and the agents' sessions go there and stay after the run
+    (the run folder's ``mission.json`` names the sessions, for ``fuse --update``). One left by
+    an earlier demo of the same ``out`` is removed first (with a warning when ``out`` does not
+    exist: that demo was interrupted); a folder of that name the demo did not make is an
+    InputError (:func:`mapweave.io.outputs.check_replaceable`)."""
+    import logging
+    import shutil
+
+    from mapweave.errors import InputError
+    from mapweave.io.outputs import DEMO_WORK, check_replaceable, write_marker
+
+    work = out.parent / f".{out.name}.work"
+    if work.exists():
+        if not work.is_dir():
+            raise InputError("demo work path exists and is not a folder", path=work)
+        check_replaceable(work, DEMO_WORK)
+        if not out.exists():
+            logging.getLogger(__name__).warning("removed %s, left by an interrupted demo", work)
+        shutil.rmtree(work)
+    work.mkdir(parents=True)
+    write_marker(work, DEMO_WORK)
+    return work
+
+
 def simulate(
     folder: Path, *, quick: bool, seed: int, agents: int, duration: float, progress=None
 ) -> None:
-    """The mission folder: the default scenario, or the quick routes (same layout)."""
-    if folder.exists():
-        import shutil
-
-        shutil.rmtree(folder)
+    """The mission folder ``folder`` (new): the default scenario, or the quick routes (same
+    layout)."""
     if not quick:
         from mapweave.sim.mission import MissionSpec, simulate_mission
 
@@ -118,7 +146,8 @@ def simulate_routes(folder: Path, routes, duration: float, seed: int = 0, progre
 
     import numpy as np
 
-    from mapweave.io.atomic import atomic_write_text
+    from mapweave.io.atomic import atomic_dir, atomic_write_text
+    from mapweave.io.outputs import SIM_MISSION
     from mapweave.io.ros2_writer import Ros2BagWriter
     from mapweave.sim.agent import AgentRecorder
     from mapweave.sim.mission import T0, MissionSpec, _write_world_files, sensors_for
@@ -130,27 +159,29 @@ def simulate_routes(folder: Path, routes, duration: float, seed: int = 0, progre
     )
     scene = build_scene("urban-canyon", seed)
     names = [f"uav{i}" for i in range(len(routes))]
-    for i, (name, wp) in enumerate(zip(names, routes, strict=True)):
-        traj = SplineTrajectory.from_route(np.array(wp, float), 3.0, duration)
-        rec = AgentRecorder(scene.world, traj, sensors_for(scene, spec), seed=seed, index=i, t0=T0)
-        with Ros2BagWriter(folder / name / "bag", storage="mcap") as bag:
-            gt = rec.record(bag, None)
-        rec.write_ground_truth(folder / name, gt)
-        if progress:
-            progress("simulate", i + 1, len(routes))
-    _write_world_files(folder, scene)
-    atomic_write_text(
-        folder / "mission.json",
-        json.dumps(
-            {
-                "format_version": 1,
-                "kind": "mapweave-sim-mission",
-                "scenario": "urban-canyon",
-                "seed": seed,
-                "agents": [{"name": n, "bag": f"{n}/bag"} for n in names],
-            }
-        ),
-    )
+    with atomic_dir(folder, kind=SIM_MISSION) as tmp:
+        for i, (name, wp) in enumerate(zip(names, routes, strict=True)):
+            traj = SplineTrajectory.from_route(np.array(wp, float), 3.0, duration)
+            sensors = sensors_for(scene, spec)
+            rec = AgentRecorder(scene.world, traj, sensors, seed=seed, index=i, t0=T0)
+            with Ros2BagWriter(tmp / name / "bag", storage="mcap") as bag:
+                gt = rec.record(bag, None)
+            rec.write_ground_truth(tmp / name, gt)
+            if progress:
+                progress("simulate", i + 1, len(routes))
+        _write_world_files(tmp, scene)
+        atomic_write_text(
+            tmp / "mission.json",
+            json.dumps(
+                {
+                    "format_version": 1,
+                    "kind": "mapweave-sim-mission",
+                    "scenario": "urban-canyon",
+                    "seed": seed,
+                    "agents": [{"name": n, "bag": f"{n}/bag"} for n in names],
+                }
+            ),
+        )
     return folder
 
 

@@ -40,11 +40,10 @@ def fuse_command(
 ) -> None:
     """Match, register, optimise and EM-fuse the sessions' maps into one global map."""
     from mapweave.cli import get_config
-    from mapweave.errors import InputError
+    from mapweave.io.outputs import RUN, check_output
     from mapweave.mission import MissionPipeline
 
-    if out.exists() and not (overwrite or update):
-        raise InputError("output folder already exists (use --overwrite or --update)", path=out)
+    check_output(out, RUN, inputs=sessions, overwrite=overwrite, update=update)
     cfg = get_config()
     previous = load_previous(out, cfg) if update and out.exists() else None
     with progress_bar() as prog:

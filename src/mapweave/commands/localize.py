@@ -88,6 +88,10 @@ def localize(
     from mapweave.localization.prior import prior_grid, read_labelled_cloud
     from mapweave.localization.sequence import localize_sequence
 
+    if out is not None:  # before any work
+        from mapweave.io.outputs import FILE, check_output
+
+        check_output(out, FILE, inputs=[map_path, input_path, *([odometry] if odometry else [])])
     over = {
         k: v
         for k, v in dict(

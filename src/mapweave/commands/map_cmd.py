@@ -89,11 +89,10 @@ def map_command(
 ) -> None:
     """Odometry, keyframes, Bayesian semantic voxel submaps and landmarks -> SESSION folder."""
     from mapweave.commands.odometry import pipeline_config, print_summary, run_with_progress
-    from mapweave.errors import InputError
+    from mapweave.io.outputs import SESSION, check_output
     from mapweave.pipeline import AgentPipeline
 
-    if out.exists() and not overwrite:  # fail before any work
-        raise InputError("output folder already exists (use --overwrite to replace it)", path=out)
+    check_output(out, SESSION, inputs=[input], overwrite=overwrite)  # before any work
     overrides = _point_seg_overrides(point_seg, segmenter)
     overrides.update(_image_seg_overrides(image_seg, image_label_map))
     cfg = pipeline_config(no_imu, overrides)

@@ -41,9 +41,11 @@ def odometry(
     max_frames: MaxFrames = None,
 ) -> None:
     """LiDAR(-inertial) odometry: poses of every scan; a summary (ATE when ground truth known)."""
+    from mapweave.io.outputs import FILE, check_output
     from mapweave.io.trajectory import write_trajectory
     from mapweave.pipeline import AgentPipeline
 
+    check_output(out, FILE, inputs=[input])  # before any work
     cfg = pipeline_config(no_imu)
     pipe = AgentPipeline.from_config(
         cfg,

@@ -24,7 +24,9 @@ def report(
     ] = False,
 ) -> None:
     """HTML report: trajectory errors and plots, map by class, metric tables, stage timings."""
+    from mapweave.io.outputs import FILE, check_output
     from mapweave.report.render import write_report
 
+    check_output(out or run / "report.html", FILE)  # before any work
     path = write_report(run, out, map_quality=map_quality)
     typer.echo(str(path))

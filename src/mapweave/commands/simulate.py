@@ -43,8 +43,10 @@ def simulate(
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from mapweave.cli import get_config
+    from mapweave.io.outputs import SIM_MISSION, check_output
     from mapweave.sim.mission import MissionSpec, simulate_mission
 
+    check_output(out, SIM_MISSION, overwrite=overwrite)  # before any work
     cfg = get_config().sim
     base = {
         **(QUICK if quick else {}),

@@ -56,9 +56,12 @@ def train_seg(
     )
 
     from mapweave.errors import InputError
+    from mapweave.io.outputs import FILE, check_output
     from mapweave.learning.range_projection import ProjectionSpec
     from mapweave.learning.run import plan, train_segmentation
 
+    check_output(out, FILE, inputs=datasets)  # before any work (and the model's .json)
+    check_output(out.with_suffix(".json"), FILE, inputs=datasets)
     if cols % 8 or rows % 2:
         raise InputError(
             f"cols must be a multiple of 8 and rows even (got {rows}x{cols})", field="cols/rows"

@@ -5,7 +5,8 @@ Every command that writes calls :func:`check_output` before it reads its input, 
 anything it did not write:
 
 - an output that is, contains or lies inside one of the inputs is refused (paths resolved,
-  symlinks too), with or without ``--overwrite``;
+  symlinks too), with or without ``--overwrite`` (a file output may be a new file in an
+  input folder: that changes none of the input's files);
 - an existing output needs ``--overwrite`` (or ``fuse --update``), and even then a folder is
   replaced only when it is empty or mapweave wrote it: it carries the marker file
   :data:`MARKER` naming the same format, or it is recognisably one written before the marker
@@ -165,7 +166,7 @@ def check_output(
     (``kind`` :data:`FILE`) may replace an existing file (it is written atomically). Returns
     ``out`` unchanged."""
     out = Path(out)
-    _refuse_inputs(out, inputs)
+    _refuse_inputs(out, inputs, new_file_inside_ok=kind.is_file)
     if kind.is_file:
         if out.is_dir():
             raise InputError("is a folder; expected the path of a file to write", path=out)
@@ -176,8 +177,10 @@ def check_output(
     return out
 
 
-def _refuse_inputs(out: Path, inputs: Iterable[str | Path]) -> None:
-    """An output that is, contains or lies inside an input would destroy it."""
+def _refuse_inputs(out: Path, inputs: Iterable[str | Path], *, new_file_inside_ok: bool) -> None:
+    """An output that is, contains or lies inside an input would destroy it (or, replaced,
+    delete it). A new file inside an input folder (``new_file_inside_ok``) changes nothing
+    of the input's files: allowed; an existing one there is refused."""
     target = Path(os.path.realpath(out))
     for inp in inputs:
         src = Path(os.path.realpath(inp))
@@ -185,7 +188,7 @@ def _refuse_inputs(out: Path, inputs: Iterable[str | Path]) -> None:
             how = "is the input"
         elif target in src.parents:
             how = f"contains the input {inp}"
-        elif src in target.parents:
+        elif src in target.parents and not (new_file_inside_ok and not target.exists()):
             how = f"lies inside the input {inp}"
         else:
             continue

@@ -29,6 +29,7 @@ from mapweave.errors import InputError
 from mapweave.geometry import inv
 from mapweave.io.atomic import atomic_dir, atomic_open, atomic_write_npz, atomic_write_text
 from mapweave.io.npzfile import load_npz
+from mapweave.io.outputs import DATASET
 from mapweave.io.versions import check_format_version, read_json
 
 FORMAT = "mapweave.semantickitti_export"
@@ -63,7 +64,7 @@ def export_semantickitti(
     Tr = np.eye(4) if T_cam_lidar is None else np.asarray(T_cam_lidar, float)
     rel = inv(poses[0]) @ np.asarray(poses, float)
     P_cam = Tr @ rel @ inv(Tr)
-    with atomic_dir(Path(out), overwrite=overwrite) as tmp:
+    with atomic_dir(Path(out), kind=DATASET, overwrite=overwrite) as tmp:
         for i in range(n):
             inst = None if instances is None else instances[i]
             _write_scan(tmp, i, points[i], intensity[i], labels[i], unlabelled_id, inst)
