@@ -225,3 +225,60 @@ def test_markers_future_version(tmp_path, capsys):
     assert e.value.field == "format_version"
     f.write_text(json.dumps({"markers": [{"name": "A", "position": [1, 2, 3]}]}))
     assert read_markers_json(f)[0]["A"].tolist() == [1, 2, 3]  # no version: read as current
+
+
+# -- defect 15: physical settings bounded -----------------------------------------------------
+
+
+@pytest.mark.parametrize("value", ["1e308", "0", "-0.2", "nan", "inf", "abc", "1e-9", ".inf"])
+def test_env_voxel_size_out_of_range(value, tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("MAPWEAVE__MAPPING__VOXEL_SIZE", value)
+    code, out, err = run(["config", "dump"], capsys)
+    assert code == 2 and out == ""
+    assert "mapping.voxel_size" in err and "MAPWEAVE__MAPPING__VOXEL_SIZE" in err
+    assert "allowed [0.01, 10] m" in err
+
+
+def test_yaml_and_overrides_out_of_range(tmp_path, capsys):
+    from mapweave.config import load_config
+    from mapweave.errors import ConfigError
+
+    f = tmp_path / "c.yaml"
+    f.write_text("mapping:\n  voxel_size: 1.0e+308\nodometry:\n  max_range: .nan\n")
+    code, _, err = run(["--config", f, "config", "dump"], capsys)
+    assert code == 2 and f"{f}" in err
+    assert "mapping.voxel_size" in err and "odometry.max_range" in err and "finite" in err
+    with pytest.raises(ConfigError, match=r"localization.particles = 0: .*allowed \[10, "):
+        load_config(overrides={"localization": {"particles": 0}})
+    with pytest.raises(ConfigError, match=r"odometry.gravity .*allowed \(0, 100\] m/s\^2"):
+        load_config(environ={"MAPWEAVE__ODOMETRY__GRAVITY": "-9.81"})
+    with pytest.raises(ConfigError, match="motion_noise"):
+        load_config(overrides={"localization": {"motion_noise": [0.1, 0.1, float("inf"), 0]}})
+
+
+def test_defaults_are_valid_and_every_number_bounded(capsys):
+    """MapweaveConfig() validates, `config dump` works, and every int/float setting has both
+    a lower and an upper bound (so no setting accepts 1e308)."""
+    import annotated_types as at
+
+    from mapweave.config import MapweaveConfig, Section, load_config
+
+    cfg = MapweaveConfig()
+    code, out, _ = run(["config", "dump"], capsys)
+    assert code == 0 and "voxel_size: 0.2" in out
+    assert load_config(environ={}).model_dump() == cfg.model_dump()
+
+    unbounded = []
+
+    def walk(model, prefix=""):
+        for name, f in model.model_fields.items():
+            if isinstance(f.annotation, type) and issubclass(f.annotation, Section):
+                walk(f.annotation, prefix + name + ".")
+            elif f.annotation in (int, float):
+                lo = any(isinstance(m, (at.Gt, at.Ge)) for m in f.metadata)
+                hi = any(isinstance(m, (at.Lt, at.Le)) for m in f.metadata)
+                if not (lo and hi):
+                    unbounded.append(prefix + name)
+
+    walk(MapweaveConfig)
+    assert unbounded == []

@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -23,7 +23,7 @@ ENV_PREFIX = "MAPWEAVE__"
 
 
 class Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
 
 
 class IoConfig(Section):
@@ -32,8 +32,10 @@ class IoConfig(Section):
     lidar_topic: str | None = Field(None, description="PointCloud2 topic; auto when unambiguous")
     imu_topic: str | None = Field(None, description="Imu topic; auto when unambiguous")
     camera_topic: str | None = Field(None, description="Image topic; auto when unambiguous")
-    min_range: float = Field(0.0, ge=0, description="drop points nearer than this (m)")
-    max_range: float = Field(0.0, ge=0, description="drop points farther than this (m); 0 = keep")
+    min_range: float = Field(0.0, ge=0, le=1000, description="drop points nearer than this (m)")
+    max_range: float = Field(
+        0.0, ge=0, le=10_000, description="drop points farther than this (m); 0 = keep"
+    )
 
 
 class FusionConfig(Section):
@@ -43,32 +45,48 @@ class FusionConfig(Section):
     match_min_similarity: float = Field(
         0.8, ge=-1, le=1, description="keyframe matching: landmark similarity"
     )
-    match_min_shared: int = Field(2, ge=1, description="keyframe matching: shared landmarks")
-    match_max_candidates: int = Field(5, ge=1, description="candidate partners per keyframe")
-    landmark_inlier_m: float = Field(1.0, gt=0, description="landmark RANSAC inlier (m)")
-    ransac_iterations: int = Field(500, ge=1, description="RANSAC hypotheses (landmark or FPFH)")
-    min_landmark_inliers: int = Field(3, ge=3, description="landmark inliers needed to accept")
-    gicp_downsample_m: float = Field(0.25, gt=0, description="small_gicp downsampling (m)")
-    gicp_max_corr_m: float = Field(1.0, gt=0, description="small_gicp max correspondence (m)")
-    fitness_distance_m: float = Field(0.5, gt=0, description="NN distance counted as inlier (m)")
+    match_min_shared: int = Field(
+        2, ge=1, le=1000, description="keyframe matching: shared landmarks"
+    )
+    match_max_candidates: int = Field(
+        5, ge=1, le=1000, description="candidate partners per keyframe"
+    )
+    landmark_inlier_m: float = Field(1.0, gt=0, le=100, description="landmark RANSAC inlier (m)")
+    ransac_iterations: int = Field(
+        500, ge=1, le=10_000_000, description="RANSAC hypotheses (landmark or FPFH)"
+    )
+    min_landmark_inliers: int = Field(
+        3, ge=3, le=100_000, description="landmark inliers needed to accept"
+    )
+    gicp_downsample_m: float = Field(0.25, gt=0, le=100, description="small_gicp downsampling (m)")
+    gicp_max_corr_m: float = Field(
+        1.0, gt=0, le=100, description="small_gicp max correspondence (m)"
+    )
+    fitness_distance_m: float = Field(
+        0.5, gt=0, le=100, description="NN distance counted as inlier (m)"
+    )
     min_fitness: float = Field(0.3, ge=0, le=1, description="inlier ratio needed to accept")
-    max_rmse_m: float = Field(0.3, gt=0, description="inlier RMSE allowed to accept (m)")
-    fpfh_voxel_m: float = Field(0.75, gt=0, description="voxel size for FPFH global registration")
-    min_feature_inliers: int = Field(30, ge=3, description="FPFH RANSAC inliers needed to accept")
-    em_radius_m: float = Field(0.3, gt=0, description="EM candidate search radius (m)")
-    em_sigma_m: float = Field(0.1, gt=0, description="EM position sigma (m)")
-    em_sigma_occ: float = Field(0.3, gt=0, description="EM occupancy sigma")
-    em_label_penalty: float = Field(1.0, ge=0, description="EM cost of a label mismatch")
-    em_iterations: int = Field(3, ge=0, description="EM alignment refinement iterations")
-    top_k_classes: int = Field(3, ge=1, description="classes kept per voxel in messages")
-    seed: int = Field(0, description="random seed for RANSAC")
+    max_rmse_m: float = Field(0.3, gt=0, le=100, description="inlier RMSE allowed to accept (m)")
+    fpfh_voxel_m: float = Field(
+        0.75, gt=0, le=100, description="voxel size for FPFH global registration"
+    )
+    min_feature_inliers: int = Field(
+        30, ge=3, le=1_000_000, description="FPFH RANSAC inliers needed to accept"
+    )
+    em_radius_m: float = Field(0.3, gt=0, le=100, description="EM candidate search radius (m)")
+    em_sigma_m: float = Field(0.1, gt=0, le=100, description="EM position sigma (m)")
+    em_sigma_occ: float = Field(0.3, gt=0, le=100, description="EM occupancy sigma")
+    em_label_penalty: float = Field(1.0, ge=0, le=1e6, description="EM cost of a label mismatch")
+    em_iterations: int = Field(3, ge=0, le=1000, description="EM alignment refinement iterations")
+    top_k_classes: int = Field(3, ge=1, le=1000, description="classes kept per voxel in messages")
+    seed: int = Field(0, ge=0, le=2**32 - 1, description="random seed for RANSAC")
 
 
 class GraphConfig(Section):
     """Multi-agent pose graph (gtsam) with robust loop and inter-agent edges."""
 
-    odom_sigma_m: float = Field(0.05, gt=0, description="odometry translation sigma (m)")
-    odom_sigma_rad: float = Field(0.005, gt=0, description="odometry rotation sigma (rad)")
+    odom_sigma_m: float = Field(0.05, gt=0, le=1000, description="odometry translation sigma (m)")
+    odom_sigma_rad: float = Field(0.005, gt=0, le=10, description="odometry rotation sigma (rad)")
     odom_noise: str = Field(
         "diagnostics",
         pattern="^(fixed|diagnostics)$",
@@ -77,19 +95,26 @@ class GraphConfig(Section):
         "the odometry flagged degenerate",
     )
     odom_constrained_sigma_m: float = Field(
-        0.01, gt=0, description="diagnostics mode: odometry translation sigma per edge (m)"
+        0.01, gt=0, le=1000, description="diagnostics mode: odometry translation sigma per edge (m)"
     )
     odom_constrained_sigma_rad: float = Field(
-        0.001, gt=0, description="diagnostics mode: odometry rotation sigma per edge (rad)"
+        0.001, gt=0, le=10, description="diagnostics mode: odometry rotation sigma per edge (rad)"
     )
     odom_degenerate_sigma_m: float = Field(
-        0.005, gt=0, description="random-walk sigma per degenerate scan along its weak axis (m)"
+        0.005,
+        gt=0,
+        le=1000,
+        description="random-walk sigma per degenerate scan along its weak axis (m)",
     )
-    loop_sigma_m: float = Field(0.1, gt=0, description="loop / inter-agent translation sigma (m)")
-    loop_sigma_rad: float = Field(0.01, gt=0, description="loop / inter-agent rotation sigma (rad)")
+    loop_sigma_m: float = Field(
+        0.1, gt=0, le=1000, description="loop / inter-agent translation sigma (m)"
+    )
+    loop_sigma_rad: float = Field(
+        0.01, gt=0, le=10, description="loop / inter-agent rotation sigma (rad)"
+    )
     robust: str = Field("cauchy", pattern="^(none|huber|cauchy|gnc)$", description="robust kernel")
-    robust_k: float = Field(1.0, gt=0, description="robust kernel width (whitened units)")
-    max_iterations: int = Field(100, ge=1, description="Levenberg-Marquardt iterations")
+    robust_k: float = Field(1.0, gt=0, le=1000, description="robust kernel width (whitened units)")
+    max_iterations: int = Field(100, ge=1, le=100_000, description="Levenberg-Marquardt iterations")
 
 
 class PreprocessConfig(Section):
@@ -100,9 +125,11 @@ class PreprocessConfig(Section):
         pattern="^(none|clahe|global)$",
         description="histogram equalisation of the LAB L channel",
     )
-    clahe_clip: float = Field(2.0, gt=0, description="CLAHE contrast clip limit")
-    clahe_tiles: int = Field(8, ge=1, description="CLAHE tiles per image side")
-    blur_sigma: float = Field(0.0, ge=0, description="Gaussian smoothing sigma (px); 0 = off")
+    clahe_clip: float = Field(2.0, gt=0, le=1000, description="CLAHE contrast clip limit")
+    clahe_tiles: int = Field(8, ge=1, le=256, description="CLAHE tiles per image side")
+    blur_sigma: float = Field(
+        0.0, ge=0, le=100, description="Gaussian smoothing sigma (px); 0 = off"
+    )
 
 
 class OcrConfig(Section):
@@ -114,8 +141,10 @@ class OcrConfig(Section):
         "latin", pattern="^(any|latin)$", description="keep lines in this script (latin | any)"
     )
     box_threshold: float = Field(0.5, ge=0, le=1, description="text-detector box score threshold")
-    threads: int = Field(2, ge=1, description="inference threads")
-    det_min_side: int = Field(736, ge=32, description="text detector upsamples to this short side")
+    threads: int = Field(2, ge=1, le=256, description="inference threads")
+    det_min_side: int = Field(
+        736, ge=32, le=16_384, description="text detector upsamples to this short side"
+    )
     tesseract_lang: str = Field("eng", description="Tesseract language(s), e.g. eng+fra")
 
 
@@ -125,10 +154,12 @@ class DetectorConfig(Section):
     model: str | None = Field(None, description="ONNX model file; None = no object detector")
     classes: str | None = Field(None, description="class names file (.txt or .yaml)")
     layout: str = Field("auto", pattern="^(auto|v5|v8)$", description="YOLO output layout")
-    input_size: int = Field(640, ge=32, description="letterbox size when the model is dynamic")
+    input_size: int = Field(
+        640, ge=32, le=16_384, description="letterbox size when the model is dynamic"
+    )
     min_score: float = Field(0.5, ge=0, le=1, description="keep detections above this")
     nms_iou: float = Field(0.45, gt=0, le=1, description="class-wise NMS IoU threshold")
-    threads: int = Field(2, ge=1, description="inference threads")
+    threads: int = Field(2, ge=1, le=256, description="inference threads")
     fiducials: str | None = Field(
         None, description="ArUco/AprilTag dictionary name, e.g. DICT_APRILTAG_36h11; None = off"
     )
@@ -138,23 +169,30 @@ class TriangulationConfig(Section):
     """Text lines without LiDAR support placed from the rays of several keyframes."""
 
     enabled: bool = Field(True, description="triangulate text that no LiDAR return supports")
-    min_parallax_deg: float = Field(3.0, gt=0, description="largest ray angle needed (deg)")
-    max_residual_px: float = Field(3.0, gt=0, description="reprojection residual per view (px)")
-    min_depth: float = Field(1.0, ge=0, description="nearest accepted depth in each camera (m)")
-    max_depth: float = Field(30.0, gt=0, description="farthest accepted depth (m)")
+    min_parallax_deg: float = Field(3.0, gt=0, le=180, description="largest ray angle needed (deg)")
+    max_residual_px: float = Field(
+        3.0, gt=0, le=10_000, description="reprojection residual per view (px)"
+    )
+    min_depth: float = Field(
+        1.0, ge=0, le=1000, description="nearest accepted depth in each camera (m)"
+    )
+    max_depth: float = Field(30.0, gt=0, le=100_000, description="farthest accepted depth (m)")
     max_size_ratio: float = Field(
-        1.5, ge=1, description="text heights implied by box height x depth may differ this much"
+        1.5,
+        ge=1,
+        le=100,
+        description="text heights implied by box height x depth may differ this much",
     )
     attach_distance: float = Field(
-        0.5, ge=0, description="rays this close to a LiDAR landmark of the text join it (m)"
+        0.5, ge=0, le=100, description="rays this close to a LiDAR landmark of the text join it (m)"
     )
     confidence_scale: float = Field(
         0.5, gt=0, le=1, description="a triangulated landmark's confidence = OCR mean x this"
     )
-    neighbour_offsets: list[float] = Field(
+    neighbour_offsets: list[Annotated[float, Field(ge=-60, le=60)]] = Field(
         [0.5, 1.0], description="crops of the frames this long before a keyframe are read (s)"
     )
-    crop_scale: float = Field(2.0, ge=1, description="crops are upsampled this much for OCR")
+    crop_scale: float = Field(2.0, ge=1, le=16, description="crops are upsampled this much for OCR")
 
 
 class LandmarksConfig(Section):
@@ -163,36 +201,52 @@ class LandmarksConfig(Section):
     preprocess: PreprocessConfig = PreprocessConfig()
     ocr: OcrConfig = OcrConfig()
     detector: DetectorConfig = DetectorConfig()
-    text_dim: int = Field(256, ge=16, description="descriptor bins for text n-grams")
-    class_dim: int = Field(64, ge=4, description="descriptor bins for the class")
-    depth_gap: float = Field(0.6, gt=0, description="depth gap separating clusters in a box (m)")
-    min_points: int = Field(3, ge=1, description="LiDAR points a depth cluster needs")
+    text_dim: int = Field(256, ge=16, le=1_048_576, description="descriptor bins for text n-grams")
+    class_dim: int = Field(64, ge=4, le=1_048_576, description="descriptor bins for the class")
+    depth_gap: float = Field(
+        0.6, gt=0, le=100, description="depth gap separating clusters in a box (m)"
+    )
+    min_points: int = Field(
+        3, ge=1, le=10_000_000, description="LiDAR points a depth cluster needs"
+    )
     min_fraction: float = Field(
         0.25, ge=0, le=1, description="... and this share of the box's points (thin occluders)"
     )
     box_shrink: float = Field(0.1, ge=0, lt=0.5, description="box margin ignored on each side")
     text_border_px: float = Field(
-        2.0, description="drop text lines this close to the image border (cut signs); <0 = keep"
+        2.0,
+        ge=-10_000,
+        le=10_000,
+        description="drop text lines this close to the image border (cut signs); <0 = keep",
     )
     text_min_confidence: float = Field(
         0.8, ge=0, le=1, description="OCR confidence a text line needs to become a landmark"
     )
     merge_similarity: float = Field(0.8, ge=-1, le=1, description="descriptor cosine to merge")
-    merge_distance: float = Field(1.5, gt=0, description="distance to merge sightings (m)")
+    merge_distance: float = Field(1.5, gt=0, le=1000, description="distance to merge sightings (m)")
     merge_fragments: bool = Field(
         True, description="a text read partly ('OKS') joins the nearby full reading ('BOOKS')"
     )
     support_before: float = Field(
-        2.0, ge=0, description="LiDAR scans this long before a keyframe image place its boxes (s)"
+        2.0,
+        ge=0,
+        le=3600,
+        description="LiDAR scans this long before a keyframe image place its boxes (s)",
     )
     support_after: float = Field(
-        6.0, ge=0, description="... and this long after it (placement waits for them) (s)"
+        6.0, ge=0, le=3600, description="... and this long after it (placement waits for them) (s)"
     )
     support_voxel: float = Field(
-        0.1, ge=0, description="buffered points count once per voxel of this size (m); 0 = all"
+        0.1,
+        ge=0,
+        le=100,
+        description="buffered points count once per voxel of this size (m); 0 = all",
     )
     occluder_margin: float = Field(
-        0.5, description="drop text with a nearer object within this many box heights; <0 = keep"
+        0.5,
+        ge=-1000,
+        le=1000,
+        description="drop text with a nearer object within this many box heights; <0 = keep",
     )
     facade_fallback: bool = Field(
         False, description="house numbers without LiDAR returns are placed on the wall around"
@@ -203,32 +257,51 @@ class LandmarksConfig(Section):
 class SyncConfig(Section):
     """Temporal alignment of LiDAR/IMU/camera and keyframe selection (mapweave.sync)."""
 
-    camera_tolerance: float = Field(0.05, ge=0, description="max |camera - scan mid-time| (s)")
-    imu_wait: float = Field(0.05, ge=0, description="wait this long past a scan for IMU (s)")
-    max_imu_gap: float = Field(0.05, gt=0, description="IMU hole reported as a gap (s)")
-    max_scan_gap: float = Field(0.5, gt=0, description="pause between scans reported (s)")
+    camera_tolerance: float = Field(
+        0.05, ge=0, le=60, description="max |camera - scan mid-time| (s)"
+    )
+    imu_wait: float = Field(0.05, ge=0, le=60, description="wait this long past a scan for IMU (s)")
+    max_imu_gap: float = Field(0.05, gt=0, le=3600, description="IMU hole reported as a gap (s)")
+    max_scan_gap: float = Field(
+        0.5, gt=0, le=86_400, description="pause between scans reported (s)"
+    )
     expect_imu: bool = Field(True, description="warn when scans come without IMU")
-    keyframe_distance: float = Field(5.0, ge=0, description="new keyframe after this (m); 0 off")
-    keyframe_rotation_deg: float = Field(30.0, ge=0, description="... or this turn (deg); 0 off")
-    keyframe_interval: float = Field(0.0, ge=0, description="... or this time (s); 0 off")
+    keyframe_distance: float = Field(
+        5.0, ge=0, le=100_000, description="new keyframe after this (m); 0 off"
+    )
+    keyframe_rotation_deg: float = Field(
+        30.0, ge=0, le=360, description="... or this turn (deg); 0 off"
+    )
+    keyframe_interval: float = Field(
+        0.0, ge=0, le=86_400, description="... or this time (s); 0 off"
+    )
 
 
 class OdometryConfig(Section):
     """LiDAR(-inertial) odometry (mapweave.odometry): ESKF + small_gicp VGICP local map."""
 
     use_imu: bool = Field(True, description="fuse IMU when present; false = LiDAR-only")
-    min_range: float = Field(1.0, ge=0, description="drop points nearer than this (m)")
-    max_range: float = Field(100.0, gt=0, description="drop points farther than this (m)")
-    downsample: float = Field(0.5, gt=0, description="scan voxel downsampling (m)")
-    map_voxel: float = Field(0.5, gt=0, description="local-map VGICP voxel size (m)")
-    coarse_factor: float = Field(3.0, ge=1, description="coarse-stage voxel = map_voxel * this")
-    map_horizon: int = Field(30, ge=1, description="frames a voxel survives unseen (LRU)")
-    max_iterations: int = Field(5, ge=1, description="iterated-EKF iterations per frame")
-    max_correspondence: float = Field(1.0, gt=0, description="VGICP max correspondence (m)")
-    lidar_info_scale: float = Field(1.0, gt=0, description="scale on the VGICP Hessian")
+    min_range: float = Field(1.0, ge=0, le=1000, description="drop points nearer than this (m)")
+    max_range: float = Field(
+        100.0, gt=0, le=10_000, description="drop points farther than this (m)"
+    )
+    downsample: float = Field(0.5, gt=0, le=100, description="scan voxel downsampling (m)")
+    map_voxel: float = Field(0.5, gt=0, le=100, description="local-map VGICP voxel size (m)")
+    coarse_factor: float = Field(
+        3.0, ge=1, le=100, description="coarse-stage voxel = map_voxel * this"
+    )
+    map_horizon: int = Field(
+        30, ge=1, le=10_000_000, description="frames a voxel survives unseen (LRU)"
+    )
+    max_iterations: int = Field(5, ge=1, le=1000, description="iterated-EKF iterations per frame")
+    max_correspondence: float = Field(
+        1.0, gt=0, le=1000, description="VGICP max correspondence (m)"
+    )
+    lidar_info_scale: float = Field(1.0, gt=0, le=1e6, description="scale on the VGICP Hessian")
     degeneracy_ratio: float = Field(
         0.01,
         gt=0,
+        le=1,
         description="min/max Hessian eigenvalue below "
         "this (per translation/rotation block) = degenerate",
     )
@@ -238,36 +311,52 @@ class OdometryConfig(Section):
         "the local map's voxel normals (FAST-LIO2-like; no in-plane terms, see "
         "mapweave.odometry.plane_cost for when each is better)",
     )
-    gyro_noise: float = Field(2e-3, gt=0, description="gyro white noise (rad/s/sqrt(Hz))")
-    accel_noise: float = Field(2e-2, gt=0, description="accel white noise (m/s^2/sqrt(Hz))")
-    gyro_bias_walk: float = Field(1e-4, gt=0, description="gyro bias random walk")
-    accel_bias_walk: float = Field(1e-3, gt=0, description="accel bias random walk")
-    gravity: float = Field(9.81, gt=0, description="gravity magnitude (m/s^2)")
+    gyro_noise: float = Field(2e-3, gt=0, le=1000, description="gyro white noise (rad/s/sqrt(Hz))")
+    accel_noise: float = Field(
+        2e-2, gt=0, le=1000, description="accel white noise (m/s^2/sqrt(Hz))"
+    )
+    gyro_bias_walk: float = Field(1e-4, gt=0, le=1000, description="gyro bias random walk")
+    accel_bias_walk: float = Field(1e-3, gt=0, le=1000, description="accel bias random walk")
+    gravity: float = Field(9.81, gt=0, le=100, description="gravity magnitude (m/s^2)")
     cv_trans_sigma: float = Field(
-        1.0, gt=0, description="LiDAR-only: motion-model translation sigma per second (m/s)"
+        1.0,
+        gt=0,
+        le=1000,
+        description="LiDAR-only: motion-model translation sigma per second (m/s)",
     )
-    cv_rot_sigma: float = Field(0.5, gt=0, description="LiDAR-only: rotation sigma (rad/s)")
-    max_frame_gap: float = Field(1.0, gt=0, description="longer pauses reset the motion prior")
-    T_imu_lidar: list[float] | None = Field(
-        None, description="16 row-major values; None = identity (or from the input's calibration)"
+    cv_rot_sigma: float = Field(0.5, gt=0, le=100, description="LiDAR-only: rotation sigma (rad/s)")
+    max_frame_gap: float = Field(
+        1.0, gt=0, le=86_400, description="longer pauses reset the motion prior"
     )
-    threads: int = Field(1, ge=1, description="small_gicp threads")
+    T_imu_lidar: list[Annotated[float, Field(ge=-1e4, le=1e4)]] | None = Field(
+        None,
+        min_length=16,
+        max_length=16,
+        description="16 row-major values; None = identity (or from the input's calibration)",
+    )
+    threads: int = Field(1, ge=1, le=256, description="small_gicp threads")
 
 
 class ProjectionConfig(Section):
     """Semantic point cloud (mapweave.perception.projection): points -> image labels."""
 
-    zbuffer_cell: int = Field(4, ge=1, description="z-buffer cell size (pixels)")
+    zbuffer_cell: int = Field(4, ge=1, le=1024, description="z-buffer cell size (pixels)")
     zbuffer_neighbourhood: int = Field(
         1,
         ge=0,
+        le=64,
         description="cells each side a point's depth is compared against (0 = own cell only)",
     )
     depth_tolerance: float = Field(
-        0.05, ge=0, description="visible if depth <= nearest * (1 + this) + depth_tolerance_abs"
+        0.05,
+        ge=0,
+        le=10,
+        description="visible if depth <= nearest * (1 + this) + depth_tolerance_abs",
     )
-    depth_tolerance_abs: float = Field(0.2, ge=0, description="absolute depth slack (m)")
-    min_depth: float = Field(0.1, gt=0, description="ignore points nearer to the camera (m)")
+    depth_tolerance_abs: float = Field(0.2, ge=0, le=1000, description="absolute depth slack (m)")
+    min_depth: float = Field(
+        0.1, gt=0, le=1000, description="ignore points nearer to the camera (m)"
+    )
 
 
 class SegmentationConfig(Section):
@@ -277,12 +366,12 @@ class SegmentationConfig(Section):
     source: str = Field("labels", description="labels | onnx")
     error_rate: float = Field(0.0, ge=0, le=1, description="labels: pixels given a wrong class")
     confidence: float = Field(0.7, gt=0, le=1, description="labels: probability on the class")
-    seed: int = Field(0, description="labels: noise seed")
+    seed: int = Field(0, ge=0, le=2**32 - 1, description="labels: noise seed")
     model: str | None = Field(None, description="onnx: a shipped model (urban) or an .onnx path")
     label_map: str | None = Field(
         None, description="onnx: class name per output channel (text or YAML file)"
     )
-    threads: int = Field(2, ge=1, description="onnx: onnxruntime threads")
+    threads: int = Field(2, ge=1, le=256, description="onnx: onnxruntime threads")
 
 
 class PointSegmentationConfig(Section):
@@ -297,27 +386,30 @@ class PointSegmentationConfig(Section):
         description="label set checked against the model's "
         "(labels: the set whose valid ids are the classes)",
     )
-    threads: int = Field(2, ge=1, description="onnxruntime threads")
+    threads: int = Field(2, ge=1, le=256, description="onnxruntime threads")
     error_rate: float = Field(0.0, ge=0, le=1, description="labels: points given a wrong class")
     confidence: float = Field(0.7, gt=0, le=1, description="labels: probability on the class")
-    seed: int = Field(0, description="labels: noise seed")
+    seed: int = Field(0, ge=0, le=2**32 - 1, description="labels: noise seed")
 
 
 class MappingConfig(Section):
     """Semantic voxel submaps (mapweave.mapping): eq. (8) occupancy, eq. (9) classes."""
 
-    voxel_size: float = Field(0.2, gt=0, description="voxel edge (m)")
-    num_classes: int = Field(19, ge=1, description="classes per voxel")
+    voxel_size: float = Field(0.2, ge=0.01, le=10, description="voxel edge (m)")
+    num_classes: int = Field(19, ge=1, le=1024, description="classes per voxel")
     p_hit: float = Field(0.7, gt=0.5, lt=1, description="occupancy of a hit")
     p_miss: float = Field(0.4, gt=0, lt=0.5, description="occupancy of a pass-through")
     p_min: float = Field(0.12, gt=0, lt=0.5, description="occupancy clamp, low")
     p_max: float = Field(0.97, gt=0.5, lt=1, description="occupancy clamp, high")
-    max_range: float = Field(50.0, ge=0, description="rays truncated here (m); 0 = unlimited")
-    min_range: float = Field(0.0, ge=0, description="points nearer are ignored (m)")
+    max_range: float = Field(
+        50.0, ge=0, le=10_000, description="rays truncated here (m); 0 = unlimited"
+    )
+    min_range: float = Field(0.0, ge=0, le=1000, description="points nearer are ignored (m)")
     discretize: bool = Field(False, description="one ray per end voxel (approximate, faster)")
     max_ray_collisions: int = Field(
         0,
         ge=0,
+        le=10_000_000,
         description="stop a ray after this many voxels "
         "already freed in the scan (approximate); 0 = exact",
     )
@@ -334,47 +426,60 @@ class MappingConfig(Section):
 class MissionConfig(Section):
     """Multi-agent mission: which keyframe pairs to register, ground-truth overlap radius."""
 
-    landmark_range_m: float = Field(25.0, gt=0, description="landmarks seen from a keyframe (m)")
-    place_candidates: int = Field(2, ge=0, description="place-descriptor partners per keyframe")
+    landmark_range_m: float = Field(
+        25.0, gt=0, le=100_000, description="landmarks seen from a keyframe (m)"
+    )
+    place_candidates: int = Field(
+        2, ge=0, le=1000, description="place-descriptor partners per keyframe"
+    )
     place_min_similarity: float = Field(
         0.9, ge=-1, le=1, description="place descriptor cosine to pair"
     )
-    max_registrations: int = Field(24, ge=1, description="registrations per agent pair")
-    overlap_m: float = Field(15.0, gt=0, description="true overlap: keyframes this close (m)")
-    min_feature_inliers: int = Field(8, ge=3, description="inter-agent FPFH inliers to accept")
+    max_registrations: int = Field(
+        24, ge=1, le=10_000_000, description="registrations per agent pair"
+    )
+    overlap_m: float = Field(
+        15.0, gt=0, le=100_000, description="true overlap: keyframes this close (m)"
+    )
+    min_feature_inliers: int = Field(
+        8, ge=3, le=1_000_000, description="inter-agent FPFH inliers to accept"
+    )
     min_fitness: float = Field(0.45, ge=0, le=1, description="inter-agent cloud fitness to accept")
     submap_neighbours: int = Field(
-        1, ge=0, description="keyframes each side merged to refine an edge on (0 = off)"
+        1, ge=0, le=1000, description="keyframes each side merged to refine an edge on (0 = off)"
     )
-    refined_sigma_m: float = Field(0.02, gt=0, description="submap-refined edge sigma (m)")
-    refined_sigma_rad: float = Field(0.002, gt=0, description="submap-refined edge sigma (rad)")
+    refined_sigma_m: float = Field(0.02, gt=0, le=1000, description="submap-refined edge sigma (m)")
+    refined_sigma_rad: float = Field(
+        0.002, gt=0, le=10, description="submap-refined edge sigma (rad)"
+    )
 
 
 class SimConfig(Section):
     """Simulator (mapweave.sim): scenario, agents, sensors, IMU noise (Kalibr units)."""
 
     scenario: str = Field("urban-canyon", description="urban-canyon | sparse | garage")
-    agents: int = Field(3, ge=1, description="number of agents")
-    seed: int = Field(0, description="world and noise seed")
-    duration: float = Field(60.0, ge=0.2, description="seconds per agent")
+    agents: int = Field(3, ge=1, le=64, description="number of agents")
+    seed: int = Field(0, ge=0, le=2**32 - 1, description="world and noise seed")
+    duration: float = Field(60.0, ge=0.2, le=86_400, description="seconds per agent")
     lidar: str | None = Field(
         None, description="vlp16 | hdl64 | os1-64 | mid360; None = the scenario's default"
     )
-    camera_width: int = Field(512, ge=16, description="image width (px)")
-    camera_height: int = Field(384, ge=16, description="image height (px)")
+    camera_width: int = Field(512, ge=16, le=8192, description="image width (px)")
+    camera_height: int = Field(384, ge=16, le=8192, description="image height (px)")
     camera_hfov_deg: float = Field(80.0, gt=10, lt=170, description="horizontal field of view")
-    camera_rate: float = Field(10.0, gt=0, description="frames per second (<= LiDAR rate)")
+    camera_rate: float = Field(10.0, gt=0, le=1000, description="frames per second (<= LiDAR rate)")
     camera_offset: float = Field(0.023, ge=0, lt=0.1, description="camera stamp - sweep stamp")
-    imu_rate: float = Field(200.0, gt=0, description="IMU samples per second")
-    imu_gyro_noise: float = Field(2.0e-4, ge=0, description="rad/s/sqrt(Hz)")
-    imu_accel_noise: float = Field(2.0e-3, ge=0, description="m/s^2/sqrt(Hz)")
-    imu_gyro_bias_walk: float = Field(2.0e-5, ge=0, description="rad/s^2/sqrt(Hz)")
-    imu_accel_bias_walk: float = Field(3.0e-4, ge=0, description="m/s^3/sqrt(Hz)")
-    imu_gyro_bias_init: float = Field(2.0e-3, ge=0, description="initial gyro bias sigma")
-    imu_accel_bias_init: float = Field(2.0e-2, ge=0, description="initial accel bias sigma")
+    imu_rate: float = Field(200.0, gt=0, le=100_000, description="IMU samples per second")
+    imu_gyro_noise: float = Field(2.0e-4, ge=0, le=10, description="rad/s/sqrt(Hz)")
+    imu_accel_noise: float = Field(2.0e-3, ge=0, le=100, description="m/s^2/sqrt(Hz)")
+    imu_gyro_bias_walk: float = Field(2.0e-5, ge=0, le=10, description="rad/s^2/sqrt(Hz)")
+    imu_accel_bias_walk: float = Field(3.0e-4, ge=0, le=100, description="m/s^3/sqrt(Hz)")
+    imu_gyro_bias_init: float = Field(2.0e-3, ge=0, le=10, description="initial gyro bias sigma")
+    imu_accel_bias_init: float = Field(2.0e-2, ge=0, le=100, description="initial accel bias sigma")
     workers: int = Field(
         0,
         ge=0,
+        le=1024,
         description="processes running agents in parallel; 0 = one "
         "per agent, at most 2 per CPU core",
     )
@@ -388,46 +493,82 @@ class LocalizationConfig(Section):
         pattern="^(semantic|range)$",
         description="observation model: semantic (labels + range) or range only",
     )
-    rows: int = Field(16, ge=1, description="range-image rows (beams)")
-    cols: int = Field(1800, ge=8, description="range-image columns")
-    fov_up_deg: float = Field(15.0, description="upper edge of the vertical FOV (deg)")
-    fov_down_deg: float = Field(-15.0, description="lower edge of the vertical FOV (deg)")
-    sensor_height: float = Field(0.45, description="LiDAR height above the map frame (m)")
-    particles: int = Field(10000, ge=10, description="particles for global localization")
-    min_particles: int = Field(1000, ge=10, description="fewest particles KLD sampling keeps")
-    sample_columns: int = Field(32, ge=1, description="image columns compared per scan")
-    row_step: int = Field(2, ge=1, description="compare every n-th row")
-    coarse_columns: int = Field(6, ge=1, description="columns compared while particles are many")
-    coarse_row_step: int = Field(1, ge=1, description="row step while particles are many")
-    coarse_above: int = Field(2000, ge=1, description="coarse pixels above this many particles")
-    coarse_cell: int = Field(
-        2, ge=1, description="map cells merged per side for the coarse pixels (1 = none)"
+    rows: int = Field(16, ge=1, le=4096, description="range-image rows (beams)")
+    cols: int = Field(1800, ge=8, le=1_000_000, description="range-image columns")
+    fov_up_deg: float = Field(
+        15.0, ge=-90, le=90, description="upper edge of the vertical FOV (deg)"
     )
-    max_range: float = Field(30.0, gt=0, description="ranges compared up to this (m)")
-    range_clip: float = Field(1.0, gt=0, description="range difference clipped at this (m)")
-    range_weight: float = Field(1.0, ge=0, description="weight of the range term in semantic mode")
-    label_scale: float = Field(0.0, ge=0, description="0: label mismatch; >0: |index diff| / this")
-    ignore_labels: list[int] = Field([7], description="observed labels not compared (noise)")
-    sigma: float = Field(0.05, gt=0, description="likelihood exp(-d / sigma)")
-    motion_noise: list[float] = Field(
+    fov_down_deg: float = Field(
+        -15.0, ge=-90, le=90, description="lower edge of the vertical FOV (deg)"
+    )
+    sensor_height: float = Field(
+        0.45, ge=-1000, le=1000, description="LiDAR height above the map frame (m)"
+    )
+    particles: int = Field(
+        10000, ge=10, le=100_000_000, description="particles for global localization"
+    )
+    min_particles: int = Field(
+        1000, ge=10, le=100_000_000, description="fewest particles KLD sampling keeps"
+    )
+    sample_columns: int = Field(
+        32, ge=1, le=1_000_000, description="image columns compared per scan"
+    )
+    row_step: int = Field(2, ge=1, le=4096, description="compare every n-th row")
+    coarse_columns: int = Field(
+        6, ge=1, le=1_000_000, description="columns compared while particles are many"
+    )
+    coarse_row_step: int = Field(1, ge=1, le=4096, description="row step while particles are many")
+    coarse_above: int = Field(
+        2000, ge=1, le=100_000_000, description="coarse pixels above this many particles"
+    )
+    coarse_cell: int = Field(
+        2, ge=1, le=1024, description="map cells merged per side for the coarse pixels (1 = none)"
+    )
+    max_range: float = Field(30.0, gt=0, le=10_000, description="ranges compared up to this (m)")
+    range_clip: float = Field(
+        1.0, gt=0, le=1000, description="range difference clipped at this (m)"
+    )
+    range_weight: float = Field(
+        1.0, ge=0, le=1e6, description="weight of the range term in semantic mode"
+    )
+    label_scale: float = Field(
+        0.0, ge=0, le=1e6, description="0: label mismatch; >0: |index diff| / this"
+    )
+    ignore_labels: list[Annotated[int, Field(ge=0, le=2**32 - 1)]] = Field(
+        [7], description="observed labels not compared (noise)"
+    )
+    sigma: float = Field(0.05, gt=0, le=1e6, description="likelihood exp(-d / sigma)")
+    motion_noise: list[Annotated[float, Field(ge=0, le=10)]] = Field(
         [0.05, 0.05, 0.02, 0.005],
         min_length=4,
         max_length=4,
         description="trans/m, rot/rad, trans floor m, rot floor rad",
     )
     ess_threshold: float = Field(0.5, gt=0, le=1, description="resample below this ESS fraction")
-    min_ess: float = Field(250.0, gt=0, description="temper a scan's likelihood below this ESS")
-    kld_epsilon: float = Field(0.05, gt=0, description="KLD sampling error bound")
-    roughen: float = Field(0.2, ge=0, description="roughening jitter after resampling (Gordon)")
-    converge_xy: float = Field(0.2, gt=0, description="converged: position spread below (m)")
-    converge_yaw_deg: float = Field(1.5, gt=0, description="... and yaw spread below (deg)")
-    converge_updates: int = Field(2, ge=1, description="... for this many scans in a row")
-    grid_cell: float = Field(0.25, gt=0, description="prior-map grid cell (m)")
-    grid_dz: float = Field(0.1, gt=0, description="prior-map height level (m)")
-    relocalize_period: float = Field(10.0, gt=0, description="back-end relocalization period (s)")
-    scans_per_fix: int = Field(3, ge=1, description="scans a relocalization uses")
-    tracking_particles: int = Field(1000, ge=10, description="particles of a relocalization")
-    seed: int = Field(0, description="random seed")
+    min_ess: float = Field(
+        250.0, gt=0, le=100_000_000, description="temper a scan's likelihood below this ESS"
+    )
+    kld_epsilon: float = Field(0.05, gt=0, le=1, description="KLD sampling error bound")
+    roughen: float = Field(
+        0.2, ge=0, le=100, description="roughening jitter after resampling (Gordon)"
+    )
+    converge_xy: float = Field(
+        0.2, gt=0, le=10_000, description="converged: position spread below (m)"
+    )
+    converge_yaw_deg: float = Field(1.5, gt=0, le=180, description="... and yaw spread below (deg)")
+    converge_updates: int = Field(
+        2, ge=1, le=1_000_000, description="... for this many scans in a row"
+    )
+    grid_cell: float = Field(0.25, gt=0, le=100, description="prior-map grid cell (m)")
+    grid_dz: float = Field(0.1, gt=0, le=100, description="prior-map height level (m)")
+    relocalize_period: float = Field(
+        10.0, gt=0, le=86_400, description="back-end relocalization period (s)"
+    )
+    scans_per_fix: int = Field(3, ge=1, le=10_000, description="scans a relocalization uses")
+    tracking_particles: int = Field(
+        1000, ge=10, le=100_000_000, description="particles of a relocalization"
+    )
+    seed: int = Field(0, ge=0, le=2**32 - 1, description="random seed")
 
 
 class PipelineConfig(Section):
@@ -444,6 +585,7 @@ class PipelineConfig(Section):
     label_every: int = Field(
         0,
         ge=0,
+        le=1_000_000,
         description="N > 0: every N-th scan that is not integrated still adds its class "
         "evidence to the voxels its keyframe's submap holds (no occupancy update); 0 = off",
     )
@@ -520,15 +662,80 @@ def load_config(
         _deep_update(data, loaded)
     if overrides:
         _deep_update(data, overrides)
-    _deep_update(data, env_overrides(environ))
+    env = env_overrides(environ)
+    _deep_update(data, env)
     try:
         return MapweaveConfig.model_validate(data)
     except ValidationError as e:
         where = f"{path}: " if path else ""
-        msgs = "; ".join(
-            f"{'.'.join(str(p) for p in err['loc'])}: {err['msg']}" for err in e.errors()
-        )
+        msgs = "; ".join(_describe(err, env) for err in e.errors())
         raise ConfigError(f"{where}invalid configuration: {msgs}") from None
+
+
+def _describe(err: dict, env: Mapping) -> str:
+    """One validation error as ``setting = value (from ENV_VAR): what is wrong; allowed RANGE``
+    (the variable named when the environment set the value)."""
+    loc = [str(p) for p in err["loc"]]
+    node: Any = env
+    for p in loc:
+        node = node.get(p, _MISSING) if isinstance(node, Mapping) else _MISSING
+    text = ".".join(loc)
+    if "input" in err and not isinstance(err["input"], Mapping):
+        text += f" = {err['input']!r}"
+    if node is not _MISSING:
+        text += f" (from {ENV_PREFIX}{'__'.join(p.upper() for p in loc)})"
+    text += f": {err['msg']}"
+    allowed = allowed_range(loc)
+    return text + (f"; allowed {allowed}" if allowed else "")
+
+
+_MISSING = object()
+
+
+def allowed_range(loc: list[str]) -> str | None:
+    """The documented range of the setting at ``loc`` (``['mapping', 'voxel_size']``), as
+    ``[0.01, 10]`` / ``(0, 100]``, with its unit when the description gives one; None when the
+    setting is not a bounded number."""
+    import annotated_types as at
+
+    model: type[BaseModel] = MapweaveConfig
+    field = None
+    for p in loc:
+        field = model.model_fields.get(p) if model is not None else None
+        if field is None:
+            return None
+        ann = field.annotation
+        model = ann if isinstance(ann, type) and issubclass(ann, BaseModel) else None
+    lo = hi = None
+    for m in field.metadata:
+        if isinstance(m, at.Gt):
+            lo = f"({_num(m.gt)}"
+        elif isinstance(m, at.Ge):
+            lo = f"[{_num(m.ge)}"
+        elif isinstance(m, at.Lt):
+            hi = f"{_num(m.lt)})"
+        elif isinstance(m, at.Le):
+            hi = f"{_num(m.le)}]"
+    if lo is None and hi is None:
+        return None
+    unit = _unit(field.description or "")
+    return f"{lo or '(-inf'}, {hi or 'inf)'}" + (f" {unit}" if unit else "")
+
+
+def _num(v: float) -> str:
+    """A bound as a plain number: 10, 0.01, 4294967295."""
+    return str(int(v)) if float(v).is_integer() else f"{v:g}"
+
+
+def _unit(description: str) -> str | None:
+    """The unit a field description ends with, e.g. ``(m)`` -> ``m``."""
+    import re
+
+    m = re.search(r"\(([a-zA-Z/^0-9.()]+)\)\s*$", description)
+    return m.group(1) if m and m.group(1) in _UNITS else None
+
+
+_UNITS = {"m", "s", "deg", "rad", "px", "m/s", "rad/s", "m/s^2", "pixels"}
 
 
 def dump_config(cfg: MapweaveConfig) -> str:
