@@ -321,3 +321,64 @@ def test_register_bad_kitti_bin_names_the_file(tmp_path, capsys):
     assert main(["register", str(missing), str(whole)]) == 2
     assert f"{missing}: no such scan file" in capsys.readouterr().err
     assert cut.stat().st_size == 16 * 100 + 3 and whole.stat().st_size == 1600
+
+
+# -- defect 19 and 20: perceive's image size limit, a folder given as an image -----------------
+
+
+def _png_header_only(path: Path, width: int, height: int) -> Path:
+    """A PNG whose header claims width x height but holds no pixel data: decoding it fails,
+    so an error about its size shows the size was checked before decoding."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return (
+            struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+        )
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    body = chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"")) + chunk(b"IEND", b"")
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + body)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("width", "height", "shown"), [(20000, 20000, "400.0"), (8000, 7000, "8000x7000")]
+)
+def test_perceive_refuses_huge_image_before_decoding(tmp_path, capsys, width, height, shown):
+    img = _png_header_only(tmp_path / "huge.png", width, height)
+    t0 = time.monotonic()
+    assert main(["perceive", str(img), "--no-ocr"]) == 2
+    err = capsys.readouterr().err
+    assert time.monotonic() - t0 < 10
+    assert f"{img} [size]" in err and shown in err and "limit of 50 megapixels" in err
+    assert "Traceback" not in err and img.is_file()
+
+
+def test_image_limit_applies_to_every_image_reader(tmp_path):
+    import cv2
+    import numpy as np
+
+    from mapweave.errors import InputError
+    from mapweave.io import images, kitti
+
+    img = _png_header_only(tmp_path / "huge.png", 8000, 8000)
+    for read in (images.read_image_rgb, kitti.read_image_rgb):
+        with pytest.raises(InputError, match="64.0 megapixels"):
+            read(img)
+    small = tmp_path / "small.png"
+    cv2.imwrite(str(small), np.full((30, 40, 3), (10, 20, 30), np.uint8))  # BGR on disk
+    assert images.image_size(small) == (40, 30)
+    rgb = kitti.read_image_rgb(small)
+    assert rgb.shape == (30, 40, 3) and tuple(rgb[0, 0]) == (30, 20, 10)
+    with pytest.raises(InputError, match="40x30 = 0.0 megapixels"):
+        images.read_image_rgb(small, max_pixels=1000)
+
+
+def test_perceive_folder_says_what_it_expects(tmp_path, capsys):
+    assert main(["perceive", str(tmp_path), "--no-ocr"]) == 2
+    err = capsys.readouterr().err
+    assert f"{tmp_path}: is a folder; expected an image file" in err
+    assert main(["perceive", str(tmp_path / "none.png"), "--no-ocr"]) == 2
+    assert "image file not found" in capsys.readouterr().err

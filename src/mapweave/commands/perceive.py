@@ -58,20 +58,6 @@ def perceive_image(
     return res
 
 
-def read_rgb(path: Path):
-    """An image file as HxWx3 uint8 RGB, or an InputError."""
-    import cv2
-
-    from mapweave.errors import InputError
-
-    if not path.is_file():
-        raise InputError("image file not found", path=path)
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise InputError("not an image OpenCV can read", path=path)
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
 def build_stages(cfg, *, preprocess: bool = True, ocr: bool = True):
     """(preprocessor or None, recognizer or None, [(name, detector)]) from a LandmarksConfig."""
     from mapweave.perception.detection import detectors_from_config
@@ -87,12 +73,16 @@ def build_stages(cfg, *, preprocess: bool = True, ocr: bool = True):
 def perceive_files(
     paths: list[Path], cfg, *, preprocess: bool = True, ocr: bool = True, progress=None
 ) -> list[ImagePerception]:
+    """Every image through the stages; each file is read with
+    :func:`mapweave.io.images.read_image_rgb` (size limit checked before decoding)."""
+    from mapweave.io.images import read_image_rgb
+
     pre, rec, dets = build_stages(cfg, preprocess=preprocess, ocr=ocr)
     out = []
     for p in paths:
         out.append(
             perceive_image(
-                read_rgb(p), preprocessor=pre, recognizer=rec, detectors=dets, path=str(p)
+                read_image_rgb(p), preprocessor=pre, recognizer=rec, detectors=dets, path=str(p)
             )
         )
         if progress is not None:
@@ -105,7 +95,10 @@ def register(app: typer.Typer) -> None:
 
 
 def perceive(
-    images: Annotated[list[Path], typer.Argument(help="Image files (jpg, png, ...).")],
+    images: Annotated[
+        list[Path],
+        typer.Argument(help="Image files (jpg, png, ...; at most 50 megapixels each)."),
+    ],
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
     no_preprocess: Annotated[
         bool, typer.Option("--no-preprocess", help="Skip smoothing/equalisation.")

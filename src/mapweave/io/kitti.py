@@ -138,6 +138,20 @@ def drop_non_finite(scan: Scan, path: Path) -> Scan:
     return scan
 
 
+def require_finite(values: np.ndarray, *, path: Path, field: str, what: str = "points") -> None:
+    """InputError(path, field) unless every value (every row of a (N, k) array) is finite:
+    for a map or evaluation cloud, where dropping points silently would change the result."""
+    v = np.asarray(values, dtype=np.float64)
+    bad = ~np.isfinite(v.reshape(len(v), -1)).all(axis=1) if len(v) else np.zeros(0, bool)
+    if bad.any():
+        first = int(np.flatnonzero(bad)[0])
+        raise InputError(
+            f"{int(bad.sum())} of {len(v)} {what} are NaN or infinite (first: point {first})",
+            path=path,
+            field=field,
+        )
+
+
 def read_times(path: Path) -> np.ndarray:
     """Stamps of times.txt; they must increase strictly (the offending line is named)."""
     stamps, lines = [], []
@@ -350,12 +364,10 @@ def _png_size(path: Path) -> tuple[int, int] | None:
 
 
 def read_image_rgb(path: Path) -> np.ndarray:
-    import cv2
+    """RGB of an image file, size-limited before decoding (:mod:`mapweave.io.images`)."""
+    from mapweave.io.images import read_image_rgb as read
 
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise InputError("cannot decode image", path=path)
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    return read(path)
 
 
 _OBJECT_FIELDS = (
