@@ -382,3 +382,27 @@ def test_perceive_folder_says_what_it_expects(tmp_path, capsys):
     assert f"{tmp_path}: is a folder; expected an image file" in err
     assert main(["perceive", str(tmp_path / "none.png"), "--no-ocr"]) == 2
     assert "image file not found" in capsys.readouterr().err
+
+
+# -- defect 20: numbers in messages are plain numbers ------------------------------------------
+
+
+def test_messages_print_plain_numbers(tmp_path, capsys):
+    import numpy as np
+
+    from mapweave.errors import ConfigError, InputError, plain_numbers
+
+    bad = tmp_path / "bad.tum"
+    bad.write_text("1.0 0 0 0 0 0 0 1\n0.5 0 0 0 0 0 0 1\n")
+    good = tmp_path / "good.tum"
+    good.write_text("".join(f"{t}.0 {t} 0 0 0 0 0 1\n" for t in range(5)))
+    assert main(["eval", "ate", str(bad), str(good)]) == 2
+    err = capsys.readouterr().err
+    assert f"{bad} [line 2]: timestamp 0.5 does not increase" in err and "np." not in err
+    # any message formatting numpy scalars with !r, alone or in a tuple, reads as numbers
+    x, n = np.float64(0.25), np.int64(3)
+    assert str(InputError(f"got {x!r} and {(x, n, np.True_)}", path="f")) == (
+        "f: got 0.25 and (0.25, 3, True)"
+    )
+    assert str(ConfigError(f"{np.float32(1.5)!r}")) == "1.5"
+    assert plain_numbers("np.float64(nan) np.uint8(7)") == "nan 7"

@@ -7,6 +7,7 @@ field and what was expected, so a user can fix the input without reading a trace
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 
@@ -21,6 +22,23 @@ class MapweaveError(Exception):
     """
 
     exit_code = 2
+
+    def __str__(self) -> str:
+        return plain_numbers(super().__str__())
+
+
+#: numpy's scalar reprs (numpy >= 2), e.g. ``np.float64(0.5)``, ``np.True_``, ``np.str_('a')``.
+_NUMPY_REPR = re.compile(r"np\.(?:float|int|uint|complex|longdouble|str_|bytes_)\d*\(([^()]*)\)")
+_NUMPY_BOOL = re.compile(r"np\.(True|False)_")
+
+
+def plain_numbers(text: str) -> str:
+    """``text`` with numpy scalar reprs written as plain values: ``np.float64(0.5)`` -> ``0.5``.
+
+    A message that formats a numpy scalar with ``!r`` (or a tuple / list of them) reads as
+    the number, wherever the message is shown (the CLI, the UI's status panel, logs).
+    """
+    return _NUMPY_BOOL.sub(r"\1", _NUMPY_REPR.sub(r"\1", text))
 
 
 class InputError(MapweaveError):
@@ -43,7 +61,7 @@ class InputError(MapweaveError):
         elif field:
             where = f"[{field}]: "
         super().__init__(where + message)
-        self.bare_message = message
+        self.bare_message = plain_numbers(message)
 
 
 class CalibrationError(InputError):

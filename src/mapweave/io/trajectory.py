@@ -86,8 +86,8 @@ def read_tum(path: str | Path) -> Trajectory:
             raise InputError("quaternion is zero", path=path, field=f"line {n}")
         if rows and row[0] <= rows[-1][0]:
             raise InputError(
-                f"timestamp {row[0]!r} does not increase (previous line "
-                f"{lines[-1]}: {rows[-1][0]!r})",
+                f"timestamp {float(row[0])} does not increase (previous line "
+                f"{lines[-1]}: {float(rows[-1][0])})",
                 path=path,
                 field=f"line {n}",
             )
