@@ -4,7 +4,6 @@ file and the field, never a traceback, and nothing of the user's is changed."""
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -30,10 +29,9 @@ def tree(folder: Path) -> dict[str, bytes]:
 @pytest.fixture
 def session(tmp_path) -> Path:
     """A small hand-made session folder (2 keyframes, 2 submaps, map.npz)."""
-    from test_session import _result
-
     from mapweave.config import MapweaveConfig
     from mapweave.session import write_session
+    from test_session import _result
 
     return write_session(tmp_path / "s", _result(tmp_path), MapweaveConfig())
 
@@ -282,3 +280,116 @@ def test_defaults_are_valid_and_every_number_bounded(capsys):
 
     walk(MapweaveConfig)
     assert unbounded == []
+
+
+# -- defect 11: NaN in clouds and markers -------------------------------------------------------
+
+
+def _nan_pcd(path: Path, field: str = "x") -> None:
+    rows = [[x, y, 0.0, 250.0] for x in range(5) for y in range(5)]
+    rows[7][{"x": 0, "intensity": 3}[field]] = float("nan")
+    head = (
+        "VERSION 0.7\nFIELDS x y z intensity\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\n"
+        f"WIDTH {len(rows)}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {len(rows)}\nDATA ascii\n"
+    )
+    path.write_text(head + "".join(" ".join(str(v) for v in r) + "\n" for r in rows))
+
+
+def _markers(path: Path, position=(1.0, 1.0, 0.0)) -> None:
+    doc = {"format_version": 1, "markers": [{"name": "M1", "position": list(position)}]}
+    path.write_text(json.dumps(doc))
+
+
+def test_nan_cloud_map_quality(tmp_path, capsys):
+    _nan_pcd(tmp_path / "n.pcd")
+    code, _, err = run(["eval", "map-quality", tmp_path / "n.pcd"], capsys)
+    assert code == 2 and "n.pcd" in err and "NaN" in err and "point 7" in err
+    assert "9223372036854775" not in err
+    from mapweave.eval.map_quality import map_quality
+
+    with pytest.raises(InputError, match="NaN or infinite"):
+        map_quality(np.array([[0.0, 0, 0], [np.nan, 0, 0]]))
+
+
+@pytest.mark.parametrize("field", ["x", "intensity"])
+def test_nan_cloud_eval_markers(tmp_path, capsys, field):
+    _nan_pcd(tmp_path / "n.pcd", field)
+    _markers(tmp_path / "markers.json")
+    code, _, err = run(
+        ["eval", "markers", tmp_path / "n.pcd", "--markers", tmp_path / "markers.json"], capsys
+    )
+    assert code == 2 and "n.pcd" in err and "NaN" in err
+
+
+def test_nan_marker_position(tmp_path, capsys):
+    from mapweave.io.pcd import write_pcd
+
+    pts = np.random.default_rng(0).random((50, 3)).astype(np.float32)
+    write_pcd(tmp_path / "c.pcd", {"x": pts[:, 0], "y": pts[:, 1], "z": pts[:, 2],
+                                   "intensity": np.full(50, 255, np.float32)})  # fmt: skip
+    _markers(tmp_path / "markers.json", (float("nan"), 1.0, 0.0))
+    argv = ["eval", "markers", tmp_path / "c.pcd", "--markers", tmp_path / "markers.json"]
+    code, _, err = run(argv, capsys)
+    assert code == 2 and "markers.json [markers[0].position]" in err and "not finite" in err
+
+
+def test_nan_prior_map_localize(tmp_path):
+    from mapweave.localization.prior import read_labelled_cloud
+
+    _nan_pcd(tmp_path / "m.pcd")
+    with pytest.raises(InputError, match="NaN") as e:
+        read_labelled_cloud(tmp_path / "m.pcd", need_labels=False)
+    assert e.value.path == tmp_path / "m.pcd"
+
+
+# -- defect 8: localize accepts mapweave's own fused map (unlabelled voxels are -1) -----------
+
+
+def _fused_like_map(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """A map.ply as ``fuse`` writes it: float32 x, y, z and int32 label, -1 = no class."""
+    from mapweave.io.ply import write_ply
+
+    g = np.arange(-5, 5, 0.25)
+    gx, gy = np.meshgrid(g, g)
+    ground = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+    wall = np.column_stack([np.full(gx.size, 5.0), gx.ravel(), (gy.ravel() + 5) / 4])
+    pts = np.concatenate([ground, wall]).astype(np.float32)
+    labels = np.concatenate([np.full(len(ground), 3), np.full(len(wall), -1)]).astype(np.int32)
+    write_ply(path, {"x": pts[:, 0], "y": pts[:, 1], "z": pts[:, 2], "label": labels})
+    return pts, labels
+
+
+def test_fused_map_with_unlabelled_voxels_is_a_prior_map(tmp_path):
+    from mapweave.localization.prior import prior_grid, read_labelled_cloud
+
+    pts0, lab0 = _fused_like_map(tmp_path / "map.ply")
+    for need in (True, False):
+        pts, labels = read_labelled_cloud(tmp_path / "map.ply", need_labels=need)
+        assert len(pts) == len(pts0)
+        assert (labels == (lab0 if need else 0)).all()  # -1 kept (semantic), ignored (range)
+        grid = prior_grid(pts, labels, cell=0.25, dz=0.1)
+        assert int(np.count_nonzero(grid.masks)) > 0
+    from mapweave.io.ply import write_ply
+
+    write_ply(tmp_path / "bad.ply", {"x": pts0[:3, 0], "y": pts0[:3, 1], "z": pts0[:3, 2],
+                                     "label": np.array([1, -2, 0], np.int32)})  # fmt: skip
+    with pytest.raises(InputError, match="-1 \\(unlabelled\\), found -2") as e:
+        read_labelled_cloud(tmp_path / "bad.ply")
+    assert e.value.field == "label"
+
+
+@pytest.mark.parametrize("mode", ["range", "semantic"])
+def test_localize_cli_on_fused_map(tmp_path, capsys, mode):
+    """`localize MAP.ply SCANS --mode range|semantic` runs on a map with -1 labels."""
+    from mapweave.io.ply import write_ply
+
+    pts, labels = _fused_like_map(tmp_path / "map.ply")
+    scans = tmp_path / "scans"
+    scans.mkdir()
+    for k in range(2):
+        shifted = pts - np.array([0.1 * k, 0.0, 0.45], np.float32)
+        fields = dict(zip("xyz", shifted.T, strict=True), label=np.maximum(labels, 0))
+        write_ply(scans / f"{k:06d}.ply", fields)
+    code, _, err = run(["localize", tmp_path / "map.ply", scans, "--mode", mode,
+                        "--particles", "200", "--max-scans", "2"], capsys)  # fmt: skip
+    assert code == 0, err

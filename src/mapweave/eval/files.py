@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from mapweave.errors import InputError
+from mapweave.io.kitti import require_finite
 from mapweave.io.versions import check_format_version, read_json
 
 #: The newest markers-file version this reader knows (the simulator writes it).
@@ -168,6 +169,7 @@ def read_cloud(path: str | Path) -> dict[str, np.ndarray]:
     out = {
         "points": np.stack([np.asarray(fields[k], np.float64).reshape(-1) for k in "xyz"], axis=1)
     }
+    require_finite(out["points"], path=path, field="x, y, z", what="points")
     for k, v in fields.items():
         if k not in ("x", "y", "z"):
             a = np.asarray(v)
@@ -176,4 +178,6 @@ def read_cloud(path: str | Path) -> dict[str, np.ndarray]:
         for n in names:
             if n in out and alias not in out:
                 out[alias] = out[n]
+    if "intensity" in out and out["intensity"].dtype.kind == "f":
+        require_finite(out["intensity"], path=path, field="intensity", what="intensities")
     return out

@@ -284,6 +284,9 @@ def map_quality(
         raise InputError(
             f"expected a non-empty (N, 3) point array, got shape {pts.shape}", field="points"
         )
+    if not np.isfinite(pts).all():
+        bad = int((~np.isfinite(pts).all(axis=1)).sum())
+        raise InputError(f"{bad} of {len(pts)} points are NaN or infinite", field="points")
     if solitary not in ("skip", "reference"):
         raise InputError(f"solitary must be 'skip' or 'reference', got {solitary!r}")
     if radius <= 0:
