@@ -393,3 +393,89 @@ def test_localize_cli_on_fused_map(tmp_path, capsys, mode):
     code, _, err = run(["localize", tmp_path / "map.ply", scans, "--mode", mode,
                         "--particles", "200", "--max-scans", "2"], capsys)  # fmt: skip
     assert code == 0, err
+
+
+# -- defect 14: eval miou label files ---------------------------------------------------------
+
+
+def _labels(path: Path, n: int, extra: bytes = b"") -> None:
+    path.write_bytes(np.arange(n, dtype=np.uint32).__mod__(5).astype("<u4").tobytes() + extra)
+
+
+@pytest.mark.parametrize("bad", ["gt.label", "pred.label"])
+def test_miou_label_size_not_multiple_of_4(tmp_path, capsys, bad):
+    _labels(tmp_path / "gt.label", 100)
+    _labels(tmp_path / "pred.label", 100)
+    code, _, err = run(["eval", "miou", tmp_path / "gt.label", tmp_path / "pred.label"], capsys)
+    assert code == 0, err  # the good case
+    with (tmp_path / bad).open("ab") as f:
+        f.write(b"\0\0")
+    code, _, err = run(["eval", "miou", tmp_path / "gt.label", tmp_path / "pred.label"], capsys)
+    assert code == 2 and f"{tmp_path / bad}" in err and "multiple of 4" in err
+
+
+def test_miou_length_mismatch_names_the_prediction(tmp_path, capsys):
+    for folder, n in (("gt", 100), ("pred", 90)):
+        (tmp_path / folder).mkdir()
+        _labels(tmp_path / folder / "000000.label", 100)
+        _labels(tmp_path / folder / "000001.label", n)
+    code, _, err = run(["eval", "miou", tmp_path / "gt", tmp_path / "pred"], capsys)
+    assert code == 2
+    assert f"{tmp_path / 'pred' / '000001.label'}:" in err
+    assert "90 predicted labels but 100 ground-truth labels" in err
+
+
+# -- defect 21: info on a KITTI sequence with a truncated scan ---------------------------------
+
+
+def _kitti_seq(folder: Path, n: int = 4) -> Path:
+    (folder / "velodyne").mkdir(parents=True)
+    rng = np.random.default_rng(0)
+    for i in range(n):
+        pts = np.column_stack([rng.uniform(-20, 20, (500, 3)), rng.random(500)]).astype("<f4")
+        pts.tofile(folder / "velodyne" / f"{i:06d}.bin")
+    return folder
+
+
+def test_info_names_truncated_scan(tmp_path, capsys):
+    seq = _kitti_seq(tmp_path / "seq")
+    code, out, _ = run(["info", seq, "--json"], capsys)
+    assert code == 0 and "truncated" not in json.dumps(json.loads(out)["notes"])
+    with (seq / "velodyne" / "000003.bin").open("ab") as f:
+        f.write(b"\0\0\0")
+    code, out, err = run(["info", seq], capsys)
+    assert code == 0
+    assert "000003.bin: truncated: 8003 bytes is not a multiple of 16" in " ".join(out.split())
+    code, out, _ = run(["info", seq, "--json"], capsys)
+    doc = json.loads(out)
+    assert "velodyne/000003.bin: truncated: 8003 bytes is not a multiple of 16" in doc["notes"]
+    assert doc["streams"][0]["usable"] is False and "1 truncated" in doc["streams"][0]["note"]
+
+
+# -- defect 17: a poses.txt shorter than the scan list ------------------------------------------
+
+
+def test_short_ground_truth_is_warned_and_the_note_names_the_reference(caplog):
+    from mapweave.eval.trajectory import ate
+    from mapweave.types import Trajectory
+
+    poses = np.tile(np.eye(4), (6, 1, 1))
+    poses[:, 0, 3] = np.arange(6)
+    poses[:, 1, 3] = np.sin(np.arange(6))
+    est = Trajectory(np.arange(6) * 0.1, poses)
+    with pytest.raises(InputError) as e:
+        ate(Trajectory(est.stamps[:1], poses[:1]), est)
+    msg = e.value.bare_message
+    assert "reference (1 poses)" in msg and "estimate (6 poses)" in msg
+    assert "the reference is too short" in msg and ": :" not in str(e.value)
+
+
+def test_short_poses_file_cli(tmp_path, capsys):
+    seq = _kitti_seq(tmp_path / "seq", 6)
+    (seq / "calib.txt").write_text("Tr: 1 0 0 0 0 1 0 0 0 0 1 0\n")
+    (seq / "poses.txt").write_text("1 0 0 0 0 1 0 0 0 0 1 0\n")
+    code, out, err = run(["odometry", seq, "--out", tmp_path / "t.tum"], capsys)
+    text = " ".join((out + err).split())
+    assert code == 0, text
+    assert "poses.txt: 1 poses for 6 scans" in text
+    assert ": :" not in text and "reference (1 poses)" in text

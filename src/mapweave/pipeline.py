@@ -502,7 +502,7 @@ class AgentPipeline:
         try:
             result.ate = ate(result.ground_truth, result.trajectory, max_diff=0.02).to_dict()
         except InputError as e:
-            self._note(f"ATE not computed: {e}")
+            self._note(f"ATE not computed: {e.bare_message}")
 
     def _write(self, result: AgentResult, out, overwrite: bool) -> None:
         from mapweave.session import write_session

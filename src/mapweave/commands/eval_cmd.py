@@ -335,10 +335,14 @@ def _read_label_pairs(gt: Path, pred: Path):
             raise InputError(
                 f"prediction missing for {len(missing)} files (e.g. {missing[0]})", path=pred
             )
-        pairs = [(read_label_file(f), read_label_file(pred / f.name)) for f in files]
+        names = [(f, pred / f.name) for f in files]
     else:
-        pairs = [(read_label_file(gt), read_label_file(pred))]
-    for (g, p), name in zip(pairs, [gt] * len(pairs), strict=True):
+        names = [(gt, pred)]
+    pairs = [(read_label_file(g), read_label_file(p)) for g, p in names]
+    for (g, p), (g_file, p_file) in zip(pairs, names, strict=True):
         if len(g) != len(p):
-            raise InputError(f"{len(g)} ground-truth labels but {len(p)} predictions", path=name)
+            raise InputError(
+                f"{len(p)} predicted labels but {len(g)} ground-truth labels in {g_file}",
+                path=p_file,
+            )
     return np.concatenate([g for g, _ in pairs]), np.concatenate([p for _, p in pairs])

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from mapweave.errors import InputError
-from mapweave.io.kitti import require_finite
+from mapweave.io.kitti import read_label_words, require_finite
 from mapweave.io.versions import check_format_version, read_json
 
 #: The newest markers-file version this reader knows (the simulator writes it).
@@ -117,7 +117,7 @@ def read_label_file(path: str | Path, *, semantic_only: bool = True) -> np.ndarr
     suffix = path.suffix.lower()
     try:
         if suffix == ".label":
-            words = np.fromfile(path, dtype=np.uint32)
+            words = read_label_words(path)
             return (words & 0xFFFF).astype(np.int64) if semantic_only else words.astype(np.int64)
         if suffix == ".npy":
             arr = np.load(path, allow_pickle=False)

@@ -173,6 +173,17 @@ def matched_pair(
     return (Trajectory(ref.stamps[ir], ref.poses[ir]), Trajectory(est.stamps[ie], est.poses[ie]))
 
 
+def too_few_matched(ref: Trajectory, est: Trajectory, matched: int) -> str:
+    """Why fewer than 3 poses matched, naming the side that is short (the reference when it
+    holds fewer poses than the estimate, e.g. a ground-truth file cut short)."""
+    short = "reference" if len(ref) < len(est) else "estimate"
+    return (
+        f"cannot align: only {matched} poses match between the reference ({len(ref)} poses) "
+        f"and the estimate ({len(est)} poses); the {short} is too short (alignment needs at "
+        "least 3 matched poses)"
+    )
+
+
 def alignment_transform(
     ref_poses: np.ndarray, est_poses: np.ndarray, mode: Alignment, n: int = -1
 ) -> tuple[np.ndarray, float]:
@@ -186,7 +197,7 @@ def alignment_transform(
     centred = src - src.mean(axis=0)
     if k < 3 or np.linalg.matrix_rank(centred, tol=1e-9) < 2:
         raise InputError(
-            f"cannot align: the {k} estimated positions are collinear or too few (Umeyama "
+            f"cannot align: the {k} matched positions are collinear or too few (Umeyama "
             "needs at least 3 non-collinear positions); use --align none or origin",
             field="positions",
         )
@@ -224,6 +235,8 @@ def ate(
 ) -> PoseErrorResult:
     """Absolute trajectory (pose) error of ``est`` against ``ref`` after association + alignment."""
     r, e = matched_pair(ref, est, max_diff, offset)
+    if align in (Alignment.se3, Alignment.sim3) and len(r) < 3:
+        raise InputError(too_few_matched(ref, est, len(r)), field="stamps")
     T, s = alignment_transform(r.poses, e.poses, align, n_align)
     P = apply_alignment(e.poses, T, s)
     if relation in (PoseRelation.translation_part, PoseRelation.point_distance):

@@ -118,12 +118,24 @@ def read_velodyne_bin(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return np.ascontiguousarray(data[:, :3]), np.ascontiguousarray(data[:, 3])
 
 
+def read_label_words(path: Path) -> np.ndarray:
+    """The uint32 words (instance << 16 | class) of a SemanticKITTI .label file, its size
+    checked: a file that is not a whole number of 4-byte labels is refused (InputError)."""
+    size = path.stat().st_size
+    if size % 4:
+        raise InputError(
+            f"size {size} bytes is not a multiple of 4 (uint32 labels); the file is "
+            "truncated or not a SemanticKITTI .label file",
+            path=path,
+        )
+    return np.fromfile(path, dtype="<u4")
+
+
 def read_label_file(path: Path, n_points: int) -> tuple[np.ndarray, np.ndarray]:
     """(semantic class, instance id) int32 arrays of a SemanticKITTI .label file."""
-    size = path.stat().st_size
-    if size % 4 or size // 4 != n_points:
-        raise InputError(f"holds {size / 4:g} labels but the scan has {n_points} points", path=path)
-    raw = np.fromfile(path, dtype="<u4")
+    raw = read_label_words(path)
+    if len(raw) != n_points:
+        raise InputError(f"holds {len(raw)} labels but the scan has {n_points} points", path=path)
     return (raw & 0xFFFF).astype(np.int32), (raw >> 16).astype(np.int32)
 
 
@@ -268,6 +280,21 @@ class KittiSequenceReader(Reader):
         for i in range(len(self)):
             yield self[i]
 
+    def truncated_scans(self) -> list[tuple[Path, str]]:
+        """(file, why) for every scan (.bin) or label file whose size cannot be whole: what
+        reading it would refuse, found from the sizes alone (for ``mapweave info``)."""
+        out = []
+        for i, f in enumerate(self.files):
+            size = f.stat().st_size
+            if size % _POINT_BYTES:
+                out.append((f, f"truncated: {size} bytes is not a multiple of {_POINT_BYTES}"))
+                continue
+            lab = self.label_path(i)
+            if lab.is_file() and lab.stat().st_size != 4 * (size // _POINT_BYTES):
+                n = lab.stat().st_size / 4
+                out.append((lab, f"truncated: {n:g} labels for {size // _POINT_BYTES} points"))
+        return out
+
     def T_cam_lidar(self) -> np.ndarray:
         """``Tr`` of calib.txt: velodyne -> camera 0 (4x4)."""
         path = self.path / "calib.txt"
@@ -288,6 +315,11 @@ class KittiSequenceReader(Reader):
         if not path.is_file():
             return None
         P = read_kitti_poses(path)
+        if len(P) < len(self.files):
+            log.warning(
+                "%s: %d poses for %d scans; the scans after pose %d have no ground truth",
+                path, len(P), len(self.files), len(P),
+            )  # fmt: skip
         Tr = self.T_cam_lidar()
         stamps = (
             self.stamps if len(self.stamps) >= len(P) else np.arange(len(P)) * (DEFAULT_SPACING)
@@ -309,6 +341,12 @@ class KittiSequenceReader(Reader):
             ["x", "y", "z", "intensity"],
         )
         streams = [lidar]
+        notes = list(self.notes)
+        bad = self.truncated_scans()
+        if bad:
+            lidar.usable = False
+            lidar.note = f"{len(bad)} truncated scan(s)"
+            notes += [f"{f.relative_to(self.path)}: {why}" for f, why in bad]
         labels = sorted((self.path / "labels").glob("*.label"))
         if labels:
             streams.append(
@@ -320,7 +358,6 @@ class KittiSequenceReader(Reader):
                     fields=["class", "instance"],
                 )
             )
-        notes = list(self.notes)
         calib, calib_file = [], self.path / "calib.txt"
         if calib_file.is_file():
             found = read_kitti_calib(calib_file)
