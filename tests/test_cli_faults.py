@@ -323,6 +323,30 @@ def test_register_bad_kitti_bin_names_the_file(tmp_path, capsys):
     assert cut.stat().st_size == 16 * 100 + 3 and whole.stat().st_size == 1600
 
 
+def test_register_refuses_clouds_too_small_to_register(tmp_path, capsys):
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    good = tmp_path / "good.bin"
+    rng.uniform(-10, 10, (500, 4)).astype("<f4").tofile(good)
+    empty = tmp_path / "empty.bin"
+    empty.write_bytes(b"")
+    few = tmp_path / "few.npz"
+    np.savez(few, points=rng.uniform(-1, 1, (3, 3)))
+    nan = tmp_path / "nan.bin"
+    np.full((500, 4), np.nan, "<f4").tofile(nan)
+    for bad, words in (
+        (empty, "has 0 points"),
+        (few, "has 3 points"),
+        (nan, "has 0 points"),  # the KITTI reader drops NaN points (with a warning)
+    ):
+        assert main(["register", str(bad), str(good)]) == 2
+        err = capsys.readouterr().err
+        assert f"{bad} [points]: {words}; registration needs at least 100" in err, err
+        assert main(["register", str(good), str(bad)]) == 2  # either side
+        assert str(bad) in capsys.readouterr().err
+
+
 # -- defect 19 and 20: perceive's image size limit, a folder given as an image -----------------
 
 
@@ -344,7 +368,8 @@ def _png_header_only(path: Path, width: int, height: int) -> Path:
 
 
 @pytest.mark.parametrize(
-    ("width", "height", "shown"), [(20000, 20000, "400.0"), (8000, 7000, "8000x7000")]
+    ("width", "height", "shown"),
+    [(20000, 20000, "20000x20000 = 400.0 megapixels"), (8000, 7000, "8000x7000")],
 )
 def test_perceive_refuses_huge_image_before_decoding(tmp_path, capsys, width, height, shown):
     img = _png_header_only(tmp_path / "huge.png", width, height)
@@ -374,6 +399,19 @@ def test_image_limit_applies_to_every_image_reader(tmp_path):
     assert rgb.shape == (30, 40, 3) and tuple(rgb[0, 0]) == (30, 20, 10)
     with pytest.raises(InputError, match="40x30 = 0.0 megapixels"):
         images.read_image_rgb(small, max_pixels=1000)
+
+
+def test_perceive_classes_with_a_builtin_detector_is_refused(tmp_path, capsys):
+    import cv2
+    import numpy as np
+
+    img = tmp_path / "img.png"
+    cv2.imwrite(str(img), np.zeros((48, 64, 3), np.uint8))
+    names = tmp_path / "nope.txt"
+    argv = ["perceive", str(img), "--no-ocr", "--detector", "builtin:urban_detector"]
+    assert main([*argv, "--classes", str(names)]) == 2  # was silently ignored
+    err = capsys.readouterr().err
+    assert f"{names} [--classes]: builtin:urban_detector has its own class names" in err
 
 
 def test_perceive_folder_says_what_it_expects(tmp_path, capsys):

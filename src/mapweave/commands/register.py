@@ -11,8 +11,31 @@ def register(app: typer.Typer) -> None:
     app.command("register")(register_command)
 
 
+#: Fewest points a cloud needs to be registered at all.
+MIN_POINTS = 100
+
+
 def _load(spec: str):
-    """(points (N, 3), LandmarkSet or None) of a scan file or ``SESSION:KF_INDEX``."""
+    """(points (N, 3), LandmarkSet or None) of a scan file or ``SESSION:KF_INDEX``.
+
+    Guarantees at least :data:`MIN_POINTS` points, all finite (the readers refuse NaN/inf
+    clouds or, for KITTI scans, drop those points with a warning), or an InputError naming
+    ``spec``.
+    """
+    from mapweave.errors import InputError
+
+    points, landmarks = _read(spec)
+    if len(points) < MIN_POINTS:
+        raise InputError(
+            f"has {len(points)} points; registration needs at least {MIN_POINTS}",
+            path=spec,
+            field="points",
+        )
+    return points, landmarks
+
+
+def _read(spec: str):
+    """(points (N, 3), LandmarkSet or None) as stored in a scan file or ``SESSION:KF_INDEX``."""
     from pathlib import Path
 
     from mapweave.errors import InputError

@@ -8,8 +8,7 @@ reads the size without decoding), then decodes with OpenCV as before.
 
 from __future__ import annotations
 
-import re
-import warnings
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -21,31 +20,28 @@ from mapweave.errors import InputError
 MAX_IMAGE_PIXELS = 50_000_000
 
 
+#: Pillow's decompression-bomb limit is switched off while reading a header only (the size
+#: is what is wanted, and :func:`check_pixels` applies mapweave's own, lower limit).
+_PIL_LIMIT_LOCK = threading.Lock()
+
+
 def image_size(path: str | Path) -> tuple[int, int] | None:
     """(width, height) from the file's header, without decoding the pixels.
 
-    None when Pillow does not know the format (OpenCV may still read it). An image beyond
-    Pillow's decompression-bomb limit (about 179 megapixels, above any limit mapweave uses)
-    is an InputError naming the file.
+    None when Pillow does not know the format or cannot parse the header (OpenCV may still
+    read it).
     """
     from PIL import Image, UnidentifiedImageError
 
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+    with _PIL_LIMIT_LOCK:
+        limit, Image.MAX_IMAGE_PIXELS = Image.MAX_IMAGE_PIXELS, None
+        try:
             with Image.open(path) as im:
                 return int(im.size[0]), int(im.size[1])
-    except Image.DecompressionBombError as e:
-        pixels = re.search(r"\((\d+) pixels\)", str(e))
-        what = f"{int(pixels.group(1)) / 1e6:.1f} megapixels" if pixels else "too many pixels"
-        raise InputError(
-            f"image is {what}, above mapweave's limit of {MAX_IMAGE_PIXELS / 1e6:g} "
-            "megapixels; downscale it first (nothing was decoded)",
-            path=path,
-            field="size",
-        ) from None
-    except (UnidentifiedImageError, OSError, ValueError):
-        return None
+        except (UnidentifiedImageError, OSError, ValueError, SyntaxError):
+            return None
+        finally:
+            Image.MAX_IMAGE_PIXELS = limit
 
 
 def check_pixels(width: int, height: int, path: str | Path, max_pixels: int) -> None:

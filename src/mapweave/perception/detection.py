@@ -304,6 +304,12 @@ DETECTORS: dict[str, Callable[..., Detector]] = {
 def make_detector(spec: str, classes: str | Path | None = None, **kwargs) -> Detector:
     """``spec`` = ``builtin:<name>`` or a path to a YOLO-style ``.onnx`` (with ``classes``)."""
     if spec.startswith("builtin:"):
+        if classes is not None:  # ignoring it would hide a mistaken model or names file
+            raise InputError(
+                f"{spec} has its own class names; --classes is for an ONNX model",
+                path=classes,
+                field="--classes",
+            )
         return DETECTORS["builtin"](spec.split(":", 1)[1], **kwargs)
     if classes is None:
         raise MapweaveError(f"{spec}: an ONNX detector needs a class names file (--classes)")
