@@ -264,12 +264,19 @@ def true_world_origin(gt, traj):
 
 def edge_errors(res, gts, false_m: float = 1.0) -> dict:
     """Accepted inter-agent edges against ground truth: the true ones' translation/rotation
-    errors (median, max) and how many are false (more than ``false_m`` off)."""
+    errors (median, max), how many are false (more than ``false_m`` off) and how many of the
+    false ones the robust pose graph marked as outliers (``false_outliers``: a false edge it
+    did not mark pulls the maps apart)."""
     import numpy as np
 
     from mapweave.geometry import inv, pose_distance
 
     by = {a.agent: a for a in res.agents}
+    outliers = {
+        (tuple(res.graph.edges[i].a), tuple(res.graph.edges[i].b))
+        for i in res.solution.outlier_edges
+        if i in res.graph.edges
+    }
 
     def gt_pose(agent: str, k: int):
         g = gts[agent]
@@ -279,9 +286,14 @@ def edge_errors(res, gts, false_m: float = 1.0) -> dict:
     for e in res.edges:
         (a, i), (b, j) = e["a"], e["b"]
         dt, dr = pose_distance(e["T_a_b"], inv(gt_pose(a, i)) @ gt_pose(b, j))
-        errs.append((dt, np.rad2deg(dr), "submap" in e["method"]))
+        errs.append((dt, np.rad2deg(dr), "submap" in e["method"], (tuple(e["a"]), tuple(e["b"]))))
     ok = [x for x in errs if x[0] <= false_m]
-    out = {"accepted": len(errs), "false": len(errs) - len(ok)}
+    false = [x for x in errs if x[0] > false_m]
+    out = {
+        "accepted": len(errs),
+        "false": len(false),
+        "false_outliers": sum(x[3] in outliers for x in false),
+    }
     if ok:
         t, r = np.array([x[0] for x in ok]), np.array([x[1] for x in ok])
         out.update(
