@@ -479,3 +479,36 @@ def test_short_poses_file_cli(tmp_path, capsys):
     assert code == 0, text
     assert "poses.txt: 1 poses for 6 scans" in text
     assert ": :" not in text and "reference (1 poses)" in text
+
+
+# -- defect 10: --point-seg labels on a SemanticKITTI sequence --------------------------------
+
+
+def test_label_source_maps_raw_semantickitti_ids():
+    from mapweave.labels import load_labelset
+    from mapweave.perception.point_segmenter import LabelPointSource
+    from mapweave.types import Scan
+
+    ls = load_labelset("semantickitti")
+    src = LabelPointSource(sorted(ls.valid_ids), confidence=0.9, raw_map=ls)
+    raw = np.array([10, 40, 70, 0, 1])  # car, road, vegetation, unlabeled, outlier
+    probs = src.probabilities(Scan(0.0, np.zeros((5, 3), np.float32), labels=raw))
+    ids = np.asarray(src.class_ids)[probs.argmax(axis=1)]
+    assert ids[:3].tolist() == [ls.learning_map[10], ls.learning_map[40], ls.learning_map[70]]
+    assert np.allclose(probs[3:], 1 / len(src.class_ids))  # ignored ids: no evidence
+
+
+@pytest.mark.realdata
+def test_map_semantickitti_point_labels(semantickitti_seq, tmp_path, capsys):
+    out = tmp_path / "s"
+    argv = ["map", semantickitti_seq, "--out", out, "--point-seg", "labels", "--max-frames", "1"]
+    code, stdout, err = run(argv, capsys)
+    text = " ".join((stdout + err).split())
+    assert code == 0, text
+    assert "occupancy only" not in text and "no classes" not in text
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["labelset"] == "semantickitti" and man["counts"]["labelled_points"] > 0
+    assert "label_map: semantickitti" in (out / "config.yaml").read_text()
+    labels = np.load(out / "map.npz")["label"]
+    assert set(np.unique(labels).tolist()) <= set(range(1, 20))  # training ids, not raw
+    assert len(np.unique(labels)) > 3

@@ -223,11 +223,34 @@ class AgentPipeline:
         self.camera = self._camera()
         self.integrated = self.labelled = self.label_only = 0
         self.label_images = None
+        if self.mapping:
+            self._adopt_input_labelset()
         self.submaps = self._build_mapping() if self.mapping else None
         self.segmentation = self._build_segmentation() if self.mapping else None
         self.point_source = self._build_point_source() if self.mapping else None
         self._scan_labels: dict[int, np.ndarray] = {}  # 'labels' point source only
         self._perceive = self._build_perception()
+
+    def _adopt_input_labelset(self) -> None:
+        """The ``labels`` point source with no configured label set takes the input's (a
+        SemanticKITTI sequence: raw ids -> ``semantickitti`` through its learning_map), and
+        ``mapping.num_classes`` grows to hold that set's class ids; both are noted and land in
+        the session's config.yaml."""
+        from mapweave.labels import load_labelset
+
+        section = self.cfg.point_segmentation
+        name = self.reader.point_labelset
+        if section.source != "labels" or section.label_map is not None or name is None:
+            return
+        self.cfg = self.cfg.model_copy(deep=True)
+        self.cfg.point_segmentation.label_map = name
+        need = max(load_labelset(name).valid_ids) + 1
+        grown = ""
+        if self.cfg.mapping.num_classes < need:
+            self.cfg.mapping.num_classes = need
+            grown = f"; mapping.num_classes {need}"
+        raw = " (raw ids through its learning_map)" if load_labelset(name).learning_map else ""
+        self._note(f"point labels read with the input's label set {name!r}{raw}{grown}")
 
     def _build_mapping(self):
         from mapweave.mapping.submaps import SubmapCollection
@@ -240,7 +263,10 @@ class AgentPipeline:
         from mapweave.perception.segmentation_source import source_from_config
 
         if not self._has_camera_stream():
-            self._note("no camera stream: the map gets occupancy only, no classes")
+            if self.cfg.point_segmentation.source == "none":
+                self._note("no camera stream: the map gets occupancy only, no classes")
+            else:
+                log.info("pipeline: no camera stream: classes from the LiDAR point labels only")
             return None
         source = source_from_config(self.cfg)
         if self.cfg.mapping.segmentation.source == "labels":

@@ -79,6 +79,9 @@ class Reader:
     """Base class of all readers. Subclasses set ``kind`` and implement ``messages``."""
 
     kind: ClassVar[str] = "abstract"
+    #: The label set of the per-point labels the scans carry (``Scan.labels``), when the
+    #: format fixes it (a SemanticKITTI sequence: raw ``semantickitti`` ids); None = unknown.
+    point_labelset: str | None = None
 
     def __init__(self, path: str | Path):
         self.path = Path(path)

@@ -238,6 +238,8 @@ class KittiSequenceReader(Reader):
         self.files = _bins(self.path / "velodyne")
         if not self.files:
             raise InputError("no velodyne/*.bin scans", path=self.path)
+        if (self.path / "labels").is_dir():
+            self.point_labelset = "semantickitti"  # raw ids (instance << 16 | class)
         self.notes: list[str] = []
         times = self.path / "times.txt"
         if times.is_file():

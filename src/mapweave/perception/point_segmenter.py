@@ -197,7 +197,9 @@ class OnnxPointSource(PointSegmentationSource):
 class LabelPointSource(PointSegmentationSource):
     """The scan's own labels as probabilities: ``confidence`` on the labelled class, the rest
     shared; a fraction ``error_rate`` of points (independent, seeded by (seed, scan index))
-    reports a uniformly drawn other class; unknown ids give uniform rows."""
+    reports a uniformly drawn other class; unknown ids give uniform rows. With ``raw_map``
+    (a label set's ``learning_map``, e.g. SemanticKITTI's) the scan's raw ids are mapped to
+    class ids first."""
 
     def __init__(
         self,
@@ -206,6 +208,7 @@ class LabelPointSource(PointSegmentationSource):
         error_rate: float = 0.0,
         confidence: float = 0.7,
         seed: int = 0,
+        raw_map: LabelSet | None = None,
     ):
         C = len(class_ids)
         if C < 2 or not 0 <= error_rate <= 1 or not 1.0 / C <= confidence <= 1:
@@ -215,6 +218,7 @@ class LabelPointSource(PointSegmentationSource):
                 field="point_segmentation",
             )
         self.class_ids, self.error_rate, self.seed = list(class_ids), error_rate, seed
+        self.raw_map = raw_map if raw_map is not None and raw_map.learning_map else None
         self._lut = np.full(max(class_ids) + 1, C, dtype=np.int64)
         self._lut[self.class_ids] = np.arange(C)
         self._table = np.full((C + 1, C), (1.0 - confidence) / (C - 1), np.float32)
@@ -225,6 +229,8 @@ class LabelPointSource(PointSegmentationSource):
         if scan.labels is None:
             raise InputError("scan has no labels", field="labels")
         lab = np.asarray(scan.labels, np.int64)
+        if self.raw_map is not None:
+            lab = self.raw_map.map_raw(lab).astype(np.int64)
         ok = (lab >= 0) & (lab < len(self._lut))
         k = np.where(ok, self._lut[np.clip(lab, 0, len(self._lut) - 1)], self.num_classes)
         if self.error_rate > 0:
@@ -252,10 +258,18 @@ def _onnx(section) -> PointSegmentationSource:
     )
 
 
+#: The label set of the ``labels`` source when neither the config nor the input names one.
+DEFAULT_LABELS_LABELSET = "garage8"
+
+
 def _labels(section) -> PointSegmentationSource:
-    ids = sorted(load_labelset(section.label_map or "garage8").valid_ids)
+    ls = load_labelset(section.label_map or DEFAULT_LABELS_LABELSET)
     return LabelPointSource(
-        ids, error_rate=section.error_rate, confidence=section.confidence, seed=section.seed
+        sorted(ls.valid_ids),
+        error_rate=section.error_rate,
+        confidence=section.confidence,
+        seed=section.seed,
+        raw_map=ls,
     )
 
 
