@@ -158,7 +158,8 @@ def check_output(
     update: bool | None = None,
 ) -> Path:
     """Refuse (InputError, exit 2) an output that a command must not write; call it before any
-    work. Creates nothing; removes stale temp siblings of ``out`` (see the module docstring).
+    work. Creates nothing (the writability probe is removed at once); removes stale temp
+    siblings of ``out`` (see the module docstring).
 
     ``overwrite``: an existing output of the same kind may be replaced. ``update``: an
     existing folder of the same kind is added to in place (``fuse --update``; None: the
@@ -192,7 +193,7 @@ def _refuse_inputs(out: Path, inputs: Iterable[str | Path], *, new_file_inside_o
             how = f"lies inside the input {inp}"
         else:
             continue
-        raise InputError(f"output {how}; choose a folder outside the inputs", path=out)
+        raise InputError(f"output {how}; choose a path outside the inputs", path=out)
 
 
 def _check_existing_folder(
