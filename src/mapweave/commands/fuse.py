@@ -307,13 +307,19 @@ def edge_errors(res, gts, false_m: float = 1.0) -> dict:
 
 
 def write_run(out: Path, res, metrics: dict, *, name: str, overwrite: bool = False) -> None:
-    """All DIR files (see the module docstring); fresh folders appear complete or not at all."""
+    """All DIR files (see the module docstring); fresh folders appear complete or not at all.
+
+    An existing run folder is updated in place (``--update``: each file replaced atomically)
+    unless ``overwrite``; with it, only a run folder mapweave wrote is replaced."""
     from mapweave.io.atomic import atomic_dir
+    from mapweave.io.outputs import RUN, check_replaceable, write_marker
 
     if out.exists() and (out / "mission.json").is_file() and not overwrite:
-        _write_files(out, res, metrics, name)  # --update: each file replaced atomically
+        check_replaceable(out, RUN)
+        write_marker(out, RUN)  # a run folder written before the marker existed gets it
+        _write_files(out, res, metrics, name)
         return
-    with atomic_dir(out, overwrite=True) as tmp:
+    with atomic_dir(out, kind=RUN, overwrite=overwrite) as tmp:
         _write_files(tmp, res, metrics, name)
 
 
