@@ -512,3 +512,81 @@ def test_map_semantickitti_point_labels(semantickitti_seq, tmp_path, capsys):
     labels = np.load(out / "map.npz")["label"]
     assert set(np.unique(labels).tolist()) <= set(range(1, 20))  # training ids, not raw
     assert len(np.unique(labels)) > 3
+
+
+# -- the sweep's other bad inputs of eval / localize / odometry --------------------------------
+
+
+@pytest.mark.parametrize(
+    "option, value, field",
+    [
+        ("--threshold", "nan", "threshold"),
+        ("--cluster-radius", "0", "cluster_radius"),
+        ("--min-points", "0", "min_points"),
+        ("--max-distance", "-1", "max_distance"),
+    ],
+)
+def test_eval_markers_bad_parameters(tmp_path, capsys, option, value, field):
+    from mapweave.io.pcd import write_pcd
+
+    pts = np.random.default_rng(0).random((50, 3)).astype(np.float32)
+    fields = dict(zip("xyz", pts.T, strict=True), intensity=np.full(50, 255, np.float32))
+    write_pcd(tmp_path / "c.pcd", fields)
+    _markers(tmp_path / "markers.json")
+    argv = ["eval", "markers", tmp_path / "c.pcd", "--markers", tmp_path / "markers.json"]
+    assert run(argv, capsys)[0] == 0  # the good case
+    code, _, err = run([*argv, option, value], capsys)
+    assert code == 2 and f"[{field}]" in err and value in err
+
+
+@pytest.mark.parametrize(
+    "points, argv, expect",
+    [
+        (np.zeros((0, 3)), [], "non-empty"),
+        (np.random.default_rng(0).random((100, 3)) * 1e30, [], "too large"),
+        (np.random.default_rng(0).random((100, 3)), ["--voxels", "nan"], "[voxels]"),
+        (np.random.default_rng(0).random((100, 3)), ["--radius", "0"], "[radius]"),
+    ],
+)
+def test_eval_map_quality_bad_clouds(tmp_path, capsys, points, argv, expect):
+    np.savez(tmp_path / "c.npz", points=points)
+    code, _, err = run(["eval", "map-quality", tmp_path / "c.npz", *argv], capsys)
+    assert code == 2 and f"{tmp_path / 'c.npz'}" in err and expect in err
+
+
+def test_eval_map_quality_npz_without_points(tmp_path, capsys):
+    np.savez(tmp_path / "c.npz", xyz=np.zeros((5, 3)))
+    code, _, err = run(["eval", "map-quality", tmp_path / "c.npz"], capsys)
+    assert code == 2 and "c.npz [points]" in err and "'points'" in err
+
+
+def test_eval_miou_empty_label_files(tmp_path, capsys):
+    (tmp_path / "g.label").write_bytes(b"")
+    _labels(tmp_path / "p.label", 10)
+    code, _, err = run(["eval", "miou", tmp_path / "g.label", tmp_path / "p.label"], capsys)
+    assert code == 2 and f"{tmp_path / 'g.label'}" in err and "empty" in err
+
+
+def test_eval_rpe_delta_nan(tmp_path, capsys):
+    from mapweave.io.trajectory import write_tum
+    from mapweave.types import Trajectory
+
+    poses = np.tile(np.eye(4), (10, 1, 1))
+    poses[:, 0, 3] = np.arange(10)
+    write_tum(tmp_path / "t.tum", Trajectory(np.arange(10.0), poses))
+    code, _, err = run(
+        ["eval", "rpe", tmp_path / "t.tum", tmp_path / "t.tum", "--delta", "nan"], capsys
+    )
+    assert code == 2 and "[delta]" in err
+
+
+def test_times_nan_and_localize_max_scans(tmp_path, capsys):
+    from mapweave.io.kitti import read_times
+
+    (tmp_path / "times.txt").write_text("0\n0.1\nnan\n0.3\n")
+    with pytest.raises(InputError, match="not a timestamp: 'nan'") as e:
+        read_times(tmp_path / "times.txt")
+    assert e.value.field == "line 3"
+    _fused_like_map(tmp_path / "map.ply")
+    code, _, err = run(["localize", tmp_path / "map.ply", tmp_path, "--max-scans", "-1"], capsys)
+    assert code == 2 and "--max-scans" in err

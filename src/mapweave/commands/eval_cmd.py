@@ -6,6 +6,7 @@ modules are imported inside the functions so ``mapweave --help`` stays instant.
 
 from __future__ import annotations
 
+import contextlib
 import json
 from enum import StrEnum
 from pathlib import Path
@@ -81,6 +82,19 @@ def _emit(
         for r in body:
             t.add_row(*r)
         console.print(t)
+
+
+@contextlib.contextmanager
+def _about(path: Path):
+    """Library InputErrors raised inside name ``path`` (the file whose data they are about)."""
+    from mapweave.errors import InputError
+
+    try:
+        yield
+    except InputError as e:
+        if e.path is not None:
+            raise
+        raise InputError(e.bare_message, path=path, field=e.field) from None
 
 
 def _load_pair(ref: Path, est: Path, fmt: str | None):
@@ -203,13 +217,14 @@ def markers_cmd(
     if "intensity" not in fields:
         raise InputError("the cloud has no intensity field", path=cloud, field="intensity")
     known, pairs = read_markers_json(markers)
-    det = mk.detect_markers(
-        fields["points"],
-        fields["intensity"],
-        threshold=threshold,
-        cluster_radius=cluster_radius,
-        min_points=min_points,
-    )
+    with _about(cloud):
+        det = mk.detect_markers(
+            fields["points"],
+            fields["intensity"],
+            threshold=threshold,
+            cluster_radius=cluster_radius,
+            min_points=min_points,
+        )
     match = mk.match_markers(det.centroids, known, max_distance=max_distance, align=align)
     truth = (
         read_pair_distances_csv(distances)
@@ -268,13 +283,18 @@ def map_quality_cmd(
 
     pts = read_cloud(cloud)["points"]
     if voxels.strip().lower() == "none":
-        results = [map_quality(pts, radius=radius or 0.3, solitary=solitary)]
+        sizes = None
     else:
         try:
             sizes = [float(v) for v in voxels.split(",") if v.strip()]
         except ValueError:
             raise InputError(f"--voxels must be numbers, got {voxels!r}", field="voxels") from None
-        results = map_quality_table(pts, sizes, radius=radius, solitary=solitary)
+    with _about(cloud):
+        results = (
+            [map_quality(pts, radius=radius or 0.3, solitary=solitary)]
+            if sizes is None
+            else map_quality_table(pts, sizes, radius=radius, solitary=solitary)
+        )
     body = [
         [
             "raw" if q.voxel is None else f"{q.voxel:g}",

@@ -88,6 +88,10 @@ def localize(
     from mapweave.localization.prior import prior_grid, read_labelled_cloud
     from mapweave.localization.sequence import localize_sequence
 
+    if max_scans is not None and max_scans < 1:
+        from mapweave.errors import InputError
+
+        raise InputError(f"--max-scans must be at least 1, got {max_scans}", field="--max-scans")
     if out is not None:  # before any work
         from mapweave.io.outputs import FILE, check_output
 

@@ -114,18 +114,22 @@ def read_label_file(path: str | Path, *, semantic_only: bool = True) -> np.ndarr
     path = Path(path)
     if not path.is_file():
         raise InputError("no such label file", path=path)
+    if path.stat().st_size == 0:
+        raise InputError("the label file is empty", path=path)
     suffix = path.suffix.lower()
     try:
         if suffix == ".label":
             words = read_label_words(path)
-            return (words & 0xFFFF).astype(np.int64) if semantic_only else words.astype(np.int64)
-        if suffix == ".npy":
+            arr = (words & 0xFFFF) if semantic_only else words
+        elif suffix == ".npy":
             arr = np.load(path, allow_pickle=False)
         else:
             arr = np.loadtxt(path, dtype=np.int64, ndmin=1)
     except (OSError, ValueError) as e:
         raise InputError(f"cannot read labels ({e})", path=path) from None
     arr = np.asarray(arr).reshape(-1)
+    if len(arr) == 0:
+        raise InputError("the label file holds no labels", path=path)
     if not np.issubdtype(arr.dtype, np.integer):
         raise InputError(f"labels must be integers, got {arr.dtype}", path=path)
     return arr.astype(np.int64)
@@ -163,8 +167,9 @@ def read_cloud(path: str | Path) -> dict[str, np.ndarray]:
     else:
         raise InputError("expected a .ply, .pcd or .npz point cloud", path=path)
     if not {"x", "y", "z"} <= set(fields):
+        need = "a 'points' (N, 3) array or x, y, z" if suffix == ".npz" else "x, y, z fields"
         raise InputError(
-            f"needs x, y, z fields, has {', '.join(fields)}", path=path, field="fields"
+            f"needs {need}, has {', '.join(fields) or 'nothing'}", path=path, field="points"
         )
     out = {
         "points": np.stack([np.asarray(fields[k], np.float64).reshape(-1) for k in "xyz"], axis=1)

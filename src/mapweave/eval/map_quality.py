@@ -39,6 +39,7 @@ import numba
 import numpy as np
 
 from mapweave.errors import InputError
+from mapweave.eval import check_number
 
 log = logging.getLogger(__name__)
 
@@ -68,10 +69,9 @@ class MapQuality:
 
 def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     """Centroid of the points in each occupied cubic voxel of edge ``voxel`` (PCL VoxelGrid)."""
-    if voxel <= 0:
-        raise InputError(f"voxel size must be positive, got {voxel}", field="voxel")
+    check_number(voxel, "voxels", gt=0)
     pts = np.asarray(points, dtype=np.float64)
-    keys = np.floor(pts / voxel).astype(np.int64)
+    keys = _cells(pts, voxel)
     _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
     inverse = inverse.reshape(-1)
     out = np.stack([np.bincount(inverse, weights=pts[:, k]) for k in range(3)], axis=1)
@@ -255,9 +255,20 @@ def _kernel():
     return _KERNELS["loop"]
 
 
+def _cells(pts: np.ndarray, cell: float) -> np.ndarray:
+    """(N, 3) int64 indices of the ``cell``-sized cubes of finite points; InputError when the
+    indices would overflow (coordinates of 1e30 m, or a tiny cell over a wide cloud)."""
+    if len(pts) and np.abs(pts).max() / cell > 2.0**52:
+        raise InputError(
+            f"coordinates up to {np.abs(pts).max():g} m are too large for {cell:g} m cells",
+            field="points",
+        )
+    return np.floor(pts / cell).astype(np.int64)
+
+
 def _grid(pts: np.ndarray, cell: float):
     """Points sorted by the linear index of their ``cell``-sized grid cube (stable)."""
-    keys = np.floor(pts / cell).astype(np.int64)
+    keys = _cells(pts, cell)
     keys -= keys.min(axis=0)
     dims = keys.max(axis=0) + 1
     if float(dims[0]) * float(dims[1]) * float(dims[2]) > 2.0**62:
@@ -289,8 +300,7 @@ def map_quality(
         raise InputError(f"{bad} of {len(pts)} points are NaN or infinite", field="points")
     if solitary not in ("skip", "reference"):
         raise InputError(f"solitary must be 'skip' or 'reference', got {solitary!r}")
-    if radius <= 0:
-        raise InputError(f"radius must be positive, got {radius}", field="radius")
+    check_number(radius, "radius", gt=0)
     n = len(pts)
     ids, code, cell_key, dims = _grid(pts, radius)  # cell = radius: neighbours in 27 cells
     sorted_pts = np.ascontiguousarray(pts[ids])

@@ -27,6 +27,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from mapweave.errors import InputError, ProcessingError
+from mapweave.eval import check_number
 from mapweave.geometry import transform_points, umeyama
 
 log = logging.getLogger(__name__)
@@ -56,6 +57,9 @@ def detect_markers(
 
     Clusters with fewer than ``min_points`` points are dropped as speckle.
     """
+    check_number(threshold, "threshold")
+    check_number(cluster_radius, "cluster_radius", gt=0)
+    check_number(min_points, "min_points", ge=1)
     pts = np.asarray(points, dtype=np.float64)
     inten = np.asarray(intensity, dtype=np.float64).reshape(-1)
     if pts.ndim != 2 or pts.shape[1] != 3 or len(inten) != len(pts):
@@ -111,6 +115,7 @@ def match_markers(
     markers), starting from ``T_init`` (identity by default): it converges when the map is
     roughly in the known frame already, as an agent's map is in the simulator's world.
     """
+    check_number(max_distance, "max_distance", gt=0)
     names = list(known)
     K = np.asarray([known[n] for n in names], dtype=np.float64).reshape(-1, 3)
     D = np.asarray(detected, dtype=np.float64).reshape(-1, 3)

@@ -312,6 +312,9 @@ def rpe(
     offset: float = 0.0,
 ) -> PoseErrorResult:
     """Relative pose error over pose pairs ``delta`` apart (pairs chosen on the estimate)."""
+    from mapweave.eval import check_number
+
+    check_number(delta, "delta", gt=0)
     r, e = matched_pair(ref, est, max_diff, offset)
     T, s = alignment_transform(r.poses, e.poses, align)
     P, Q = apply_alignment(e.poses, T, s), r.poses

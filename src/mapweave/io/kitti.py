@@ -172,10 +172,12 @@ def read_times(path: Path) -> np.ndarray:
             continue
         try:
             t = float(line.split()[0])
-        except ValueError as e:
+            if not np.isfinite(t):
+                raise ValueError(t)
+        except ValueError:
             raise InputError(
                 f"not a timestamp: {line.strip()!r}", path=path, field=f"line {n}"
-            ) from e
+            ) from None
         if stamps and t <= stamps[-1]:
             what = "duplicates" if t == stamps[-1] else "is earlier than"
             raise InputError(
