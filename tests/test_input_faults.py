@@ -590,3 +590,11 @@ def test_times_nan_and_localize_max_scans(tmp_path, capsys):
     _fused_like_map(tmp_path / "map.ply")
     code, _, err = run(["localize", tmp_path / "map.ply", tmp_path, "--max-scans", "-1"], capsys)
     assert code == 2 and "--max-scans" in err
+
+
+def test_map_image_seg_missing_model_refused_before_work(tmp_path, capsys):
+    seq = _kitti_seq(tmp_path / "seq", 2)
+    argv = ["map", seq, "--no-perception", "--out", tmp_path / "s"]
+    code, _, err = run([*argv, "--image-seg", tmp_path / "nope.onnx"], capsys)
+    assert code == 2 and f"{tmp_path / 'nope.onnx'} [--image-seg]" in err
+    assert not (tmp_path / "s").exists()

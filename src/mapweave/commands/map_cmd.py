@@ -161,6 +161,14 @@ def _image_seg_overrides(image_seg: str | None, label_map: Path | None) -> dict:
                 field="--image-label-map",
             )
         return {"mapping": {"segmentation": {"source": "labels"}}}
+    from mapweave.perception.image_segmenter import SHIPPED
+
+    if image_seg not in SHIPPED and not Path(image_seg).is_file():  # before any work
+        raise InputError(
+            f"no such image segmentation model (a .onnx file or one of {', '.join(SHIPPED)})",
+            path=image_seg,
+            field="--image-seg",
+        )
     section: dict = {"source": "onnx", "model": image_seg}
     if label_map is not None:
         section["label_map"] = str(label_map)
