@@ -1,0 +1,87 @@
+"""The bad-input and fault sweep of issue 15 as a suite: one test a case of bench/faultcases.py.
+
+Each case builds its inputs in its own tmp_path from fixtures built once per worker, runs the
+command (in-process or, for interrupts, the browser app and long commands, in a subprocess) and
+fails with the reasons it is not clean: exit code, a message that names the file or field, no
+traceback, no user file lost or changed, nothing half-written, no temp folder left.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import pytest
+
+from conftest import REPO
+
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+from bench import faultcases as fc  # noqa: E402
+
+COMMANDS = (
+    "demo",
+    "simulate",
+    "info",
+    "odometry",
+    "map",
+    "landmarks",
+    "fuse",
+    "register",
+    "localize",
+    "ui",
+    "train-seg",
+    "eval",
+    "report",
+    "perceive",
+    "config",
+)
+
+
+@pytest.fixture(scope="session")
+def fixtures(tmp_path_factory) -> fc.Fixtures:
+    return fc.build_fixtures(tmp_path_factory.mktemp("faultfx"))
+
+
+@pytest.mark.parametrize("case", fc.CASES, ids=lambda c: c.name)
+def test_case(case: fc.Case, fixtures: fc.Fixtures, tmp_path):
+    result = fc.run_case(case, fixtures, tmp_path / "ws")
+    assert result.clean, result.describe()
+
+
+def test_catalogue_covers_every_command_and_defect():
+    names = [c.name for c in fc.CASES]
+    assert len(names) >= 225 and len(set(names)) == len(names)
+    words = [[a for a in c.argv if not a.startswith("-") and "{ws}" not in a] for c in fc.CASES]
+    commands = {w[0] for w in words if w}
+    assert set(COMMANDS) <= commands
+    assert {c.defect for c in fc.CASES if c.defect} == set(range(1, 22))
+    assert {130} <= {code for c in fc.CASES for code in c.exits}
+
+
+def _case(**kw) -> fc.Case:
+    return fc.Case("probe", ("config", "dump"), **kw)
+
+
+def test_runner_flags_a_lost_file_and_a_leftover_temp(tmp_path):
+    """The runner itself: a command that deletes a user file and leaves a temp folder is not
+    clean, whatever its exit code (checked on a hand-made before/after pair)."""
+    case = _case(exit=0)
+    before = {"keep.txt": "abc", "out": "/"}
+    after = {"out": "/", ".out.x1.tmp": "/", ".out.x1.tmp/a.npz": "d"}
+    reasons, lost = fc._file_checks(case, before, after, failed=False)
+    assert lost == ["keep.txt"]
+    assert any("temp left: .out.x1.tmp" in r for r in reasons)
+    reasons, _ = fc._file_checks(case, {}, {"half": "/", "half/a": "x"}, failed=True)
+    assert any("wrote half" in r for r in reasons)
+
+
+def test_runner_checks_exit_code_message_and_traceback():
+    case = _case(exit=2, expect=("poses.txt",), forbid=(": :",))
+    assert fc._checks(case, 2, "error: /x/poses.txt:\n  bad") == []
+    wrapped = "error: /x/po\nses.txt: bad"  # rich folding a long path does not hide it
+    assert fc._checks(case, 2, wrapped) == []
+    bad = fc._checks(case, 1, "Traceback (most recent call last):\n np.float64(1.0) : :")
+    assert any("exit 1" in r for r in bad) and "traceback" in bad
+    assert any("np.float64" in r for r in bad) and any("lacks" in r for r in bad)
+    assert fc._checks(case, None, "")[0].startswith("no exit")
