@@ -598,3 +598,24 @@ def test_map_image_seg_missing_model_refused_before_work(tmp_path, capsys):
     code, _, err = run([*argv, "--image-seg", tmp_path / "nope.onnx"], capsys)
     assert code == 2 and f"{tmp_path / 'nope.onnx'} [--image-seg]" in err
     assert not (tmp_path / "s").exists()
+
+
+def test_future_versions_of_npz_members_and_label_sets(session, tmp_path):
+    from mapweave.io.npzfile import load_npz
+    from mapweave.labels import load_labelset
+    from mapweave.session import Session
+
+    f = session / "keyframes" / "000000.npz"
+    data = dict(np.load(f))
+    data["format_version"] = np.array(2)
+    np.savez(f, **data)
+    with pytest.raises(InputError, match="2 is newer") as e:
+        Session.load(session).keyframe_cloud(0)
+    assert e.value.path == f and e.value.field == "format_version"
+    assert "points" in load_npz(f)  # without newest_version: not checked
+
+    (tmp_path / "ls.yaml").write_text("format_version: 5\nclasses:\n  - [0, a, [0, 0, 0]]\n")
+    with pytest.raises(InputError, match="5 is newer"):
+        load_labelset(tmp_path / "ls.yaml")
+    (tmp_path / "ls.yaml").write_text("format_version: 1\nclasses:\n  - [0, a, [0, 0, 0]]\n")
+    assert load_labelset(tmp_path / "ls.yaml").names == ("a",)

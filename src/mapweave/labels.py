@@ -15,6 +15,9 @@ import numpy as np
 
 from mapweave.errors import InputError
 
+#: The newest label-set file version this reader knows (``data/labelsets.yaml`` carries it).
+FORMAT_VERSION = 1
+
 
 @dataclass(frozen=True)
 class LabelSet:
@@ -109,6 +112,10 @@ class LabelSet:
             raise InputError(f"cannot read label set: {e}", path=path) from None
         if not isinstance(doc, dict):
             raise InputError("expected a mapping", path=path)
+        if "format_version" in doc:  # the built-in file has one; a user's may leave it out
+            from mapweave.io.versions import check_format_version
+
+            check_format_version(doc["format_version"], FORMAT_VERSION, path=path, what="labels")
         if "labelsets" in doc:
             sets = doc["labelsets"]
             key = name or next(iter(sets))

@@ -622,7 +622,9 @@ def _label_images(path: Path) -> _LabelImages | None:
     for folder in (path, path.parent):
         f = folder / "label_images.npz"
         if f.is_file():
-            z = load_npz(f, required=("stamps", "labels"), what="label images file")
+            z = load_npz(
+                f, required=("stamps", "labels"), what="label images file", newest_version=1
+            )
             ls = str(z["labelset"]) if "labelset" in z else None
             return _LabelImages(np.asarray(z["stamps"], float), z["labels"], ls)
     return None

@@ -281,7 +281,13 @@ class Session:
 
     def keyframe_cloud(self, i: int) -> dict[str, np.ndarray]:
         f = self.path / self.keyframes[i]["cloud"]  # checked inside the folder by read_manifest
-        return load_npz(f, required=("points",), dtypes={"points": "number"}, what="keyframe cloud")
+        return load_npz(
+            f,
+            required=("points",),
+            dtypes={"points": "number"},
+            what="keyframe cloud",
+            newest_version=FORMAT_VERSION,
+        )
 
     def missing_files(self) -> list[str]:
         """The files the manifest lists (keyframe clouds, submaps) that are not in the folder,

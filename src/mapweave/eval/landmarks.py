@@ -237,22 +237,27 @@ def evaluate_sim_session(session_dir, mission_dir, *, max_distance: float = 15.0
     session's trajectory to the ground-truth one (time-associated positions; as ATE aligns), so
     position errors include the odometry's drift but not an arbitrary frame offset.
     """
-    import json
     from pathlib import Path
 
     from mapweave.eval.trajectory import associate
     from mapweave.geometry import inv, umeyama
     from mapweave.io.trajectory import read_tum
+    from mapweave.io.versions import check_format_version, read_json
     from mapweave.session import Session
+    from mapweave.sim.agent import FORMAT_VERSION as SIM_VERSION
     from mapweave.sim.scenarios import build_scene
 
     mission_dir = Path(mission_dir)
     session = Session.load(session_dir)
+    mission = read_json(mission_dir / "mission.json", what="mission file")
+    if isinstance(mission, dict):
+        check_format_version(
+            mission.get("format_version"), SIM_VERSION, path=mission_dir / "mission.json"
+        )
     try:
-        mission = json.loads((mission_dir / "mission.json").read_text())
         agent = next(a for a in mission["agents"] if a["name"] == session.agent)
         cam_doc = mission["sensors"]["camera"]
-    except (OSError, ValueError, KeyError, StopIteration) as e:
+    except (OSError, ValueError, KeyError, TypeError, StopIteration) as e:
         raise InputError(
             f"not a mission folder with agent {session.agent!r} ({e!r})",
             path=mission_dir / "mission.json",

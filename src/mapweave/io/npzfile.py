@@ -30,13 +30,16 @@ def load_npz(
     required: Iterable[str] = (),
     dtypes: Mapping[str, str] | None = None,
     what: str = ".npz file",
+    newest_version: int | None = None,
 ) -> dict[str, np.ndarray]:
     """All arrays of the ``.npz`` at ``path`` as a dict (no pickles).
 
     Guarantees: the file exists and is a complete archive (else ``InputError(path=path)``);
     every name in ``required`` is present (else ``InputError(field=NAME)``); every array named in
     ``dtypes`` has that kind -- one of :data:`DTYPE_KINDS` (``"float"``, ``"int"``, ``"bool"``,
-    ``"str"``, ``"number"``) -- else ``InputError(field=NAME)``. ``what`` words the messages
+    ``"str"``, ``"number"``) -- else ``InputError(field=NAME)``. With ``newest_version``, a
+    ``format_version`` array newer than it is refused
+    (:func:`mapweave.io.versions.check_format_version`). ``what`` words the messages
     ("keyframe cloud", "global map").
     """
     path = Path(path)
@@ -56,6 +59,10 @@ def load_npz(
             path=path,
             field=field,
         ) from None
+    if newest_version is not None and "format_version" in data:
+        from mapweave.io.versions import check_format_version
+
+        check_format_version(data["format_version"], newest_version, path=path, what=what)
     require_arrays(data, required, path=path, what=what)
     check_dtypes(data, dtypes or {}, path=path)
     return data

@@ -144,6 +144,6 @@ def load_edits(folder: str | Path) -> tuple[dict | None, list[np.ndarray] | None
         check_format_version(doc.get("format_version"), FORMAT_VERSION, path=f, what="edits file")
     g = folder / "ui_labels.npz"
     if g.is_file():
-        z = load_npz(g, what="UI label export")
+        z = load_npz(g, what="UI label export", newest_version=FORMAT_VERSION)
         labels = [z[k] for k in sorted(z) if k.startswith("frame_")]
     return doc, labels
