@@ -680,8 +680,9 @@ def _describe(err: dict, env: Mapping) -> str:
     for p in loc:
         node = node.get(p, _MISSING) if isinstance(node, Mapping) else _MISSING
     text = ".".join(loc)
-    if "input" in err and not isinstance(err["input"], Mapping):
-        text += f" = {err['input']!r}"
+    value = err.get("input", _MISSING)
+    if value is not _MISSING and not isinstance(value, Mapping):
+        text += f" = {value}" if isinstance(value, str) and value.strip() else f" = {value!r}"
     if node is not _MISSING:
         text += f" (from {ENV_PREFIX}{'__'.join(p.upper() for p in loc)})"
     text += f": {err['msg']}"
