@@ -428,7 +428,7 @@ class Result:
         return not self.reasons
 
     def describe(self) -> str:
-        tail = "\n".join(self.output.strip().splitlines()[-12:])
+        tail = "\n".join(line.rstrip() for line in self.output.strip().splitlines()[-12:])
         return f"{self.name}: " + "; ".join(self.reasons) + f"\n--- output (tail) ---\n{tail}"
 
 
@@ -700,6 +700,13 @@ def _json_has(rel: str, *keys: str) -> Callable[[Workspace, str], list[str]]:
         return []
 
     return check
+
+
+def _token_url(ws: Workspace, out: str) -> list[str]:
+    """A check: the printed URL carries a token path (``http://HOST:PORT/TOKEN/``)."""
+    if re.search(r"http://[^/\s]+:\d+/[A-Za-z0-9_-]{16,}", out):
+        return []
+    return ["the printed URL has no token"]
 
 
 def _manifest_edit(fn) -> Step:
@@ -1972,25 +1979,26 @@ def _nan_pcd(rel: str) -> Step:
 
 # -- ui (a subprocess: it serves until Ctrl-C) ----------------------------------------------------
 def _ui_cases() -> list[Case]:
-    opened = dict(interrupt_on="http://", exit=(0, 130), timeout=60, subprocess=True)
+    # served: Ctrl-C (sent once the URL is printed) stops the app, exit 130 like any command
+    opened = dict(interrupt_on="http://", exit=130, timeout=60, subprocess=True)
     sp = dict(timeout=20)  # in-process: checked before the server starts (else: the alarm)
     return [
         C(
             "ui-opens-on-one-keyframe-session",
             "ui {ws}/sess --port 18741",
             SESS,
-            expect="http://",
+            expect=("http://", "interrupted"),
             forbid=("cannot align", "--align"),
             defect=6,
             **opened,
-            note="fewer than 3 keyframes with ground truth: the app opens (ATE n/a); Ctrl-C "
-            "stops it (exit 0 or 130)",
+            note="fewer than 3 keyframes with ground truth: the app opens (ATE n/a)",
         ),
         C(
             "ui-opens-on-sequence",
             "ui {ws}/seq --port 18742",
             SEQ,
             may_change=("seq.mapweave-edits",),
+            expect=("http://", "interrupted"),
             **opened,
         ),
         C(
@@ -2032,11 +2040,11 @@ def _ui_cases() -> list[Case]:
             "ui-any-host-needs-token",
             "ui {ws}/sess --port 18747 --host 0.0.0.0",
             SESS,
-            expect="token",
+            expect=("token", "interrupted"),
+            check=_token_url,
             defect=12,
-            **{**opened, "interrupt_on": None, "interrupt": 25.0},
-            note="a non-loopback host: a warning and a token in the printed URL (or a refusal "
-            "naming the option); interrupted after 25 s if it opened",
+            **opened,
+            note="a non-loopback host: a warning, and the printed URL carries a random token",
         ),
         C(
             "ui-truncated-keyframe",
@@ -3117,8 +3125,10 @@ def _demo_cases() -> list[Case]:
             expect="interrupted",
             interrupt=10.0,
             timeout=150,
+            may_change=(".d.work",),
             defect=2,
-            note="no run folder and no hidden work folder left behind",
+            note="no run folder and no partial data left; the demo's own work folder .RUN.work "
+            "(kept by design for fuse --update, docs/run_folder.md) may stay",
         ),
     ]
 
