@@ -184,6 +184,20 @@ def test_ui_bad_address_fails_fast(short_session, capsys, host, port, field, wor
     assert _listing(short_session) == before
 
 
+def test_ui_bad_every_and_edits_fail_before_serving(short_session, tmp_path, capsys):
+    before = _listing(short_session)
+    assert main(["ui", str(short_session), "--every", "0", "--port", "0"]) == 2
+    assert "[--every]: must be 1 or more" in capsys.readouterr().err
+    afile = tmp_path / "afile"
+    afile.write_text("mine")
+    edits = afile / "edits"
+    assert main(["ui", str(short_session), "--edits", str(edits), "--port", "0"]) == 2
+    err = capsys.readouterr().err
+    assert f"{edits / 'ui_edits.json'} [--edits]: cannot save edits" in err
+    assert f"{afile} is not a folder" in err and "Traceback" not in err
+    assert afile.read_text() == "mine" and _listing(short_session) == before
+
+
 def test_ui_taken_port_is_an_error_naming_it(short_session, capsys):
     import socket
 

@@ -256,7 +256,6 @@ def build_controller(
     from mapweave.ui.frames import load_frames, merge_frame_sets
 
     paths = [Path(p) for p in (path if isinstance(path, list | tuple) else [path])]
-    frames = merge_frame_sets([load_frames(p, poses=poses, every=every) for p in paths])
     first = paths[0]
     save_dir = (
         Path(edits)
@@ -267,11 +266,29 @@ def build_controller(
             else first.with_name(first.name + ".mapweave-edits")
         )
     )
+    check_save_dir(save_dir)
+    frames = merge_frame_sets([load_frames(p, poses=poses, every=every) for p in paths])
     doc, labels = load_edits(save_dir) if save_dir.is_dir() else (None, None)
     model = EditModel.restore(frames, doc, labels)
     ls = load_labelset(labelset or frames.labelset or "semantickitti")
     ctl = AppController(model, lut=ls.color_lut(max(256, max(ls.ids) + 1)))
     return ctl, ls, save_dir
+
+
+def check_save_dir(folder: Path) -> None:
+    """Edits can be saved into ``folder`` (it is, or can be made as, a writable folder);
+    else an InputError naming ``--edits``. Creates nothing: the folder is made on the first
+    save."""
+    from mapweave.io.outputs import FILE, check_output
+
+    try:
+        check_output(folder / "ui_edits.json", FILE)
+    except InputError as e:
+        raise InputError(
+            f"cannot save edits: {e.bare_message} (choose a folder with --edits)",
+            path=e.path,
+            field="--edits",
+        ) from None
 
 
 def serve(
@@ -305,7 +322,6 @@ def serve(
         c = ctl.model.poses[:, :3, 3].mean(axis=0)
         server.initial_camera.look_at = tuple(c)
         server.initial_camera.position = tuple(c + np.array([0.0, -25.0, 30.0]))
-    save_dir.mkdir(parents=True, exist_ok=True)
     export_dir = Path(export_dir) if export_dir else save_dir / "semantickitti"
     app = MapweaveApp(
         server,

@@ -113,9 +113,14 @@ def load_frames(
     every: int = 1,
     max_frames: int | None = None,
 ) -> FrameSet:
-    """A session folder, or any reader input with poses (``poses`` file or the reader's own)."""
+    """A session folder, or any reader input with poses (``poses`` file or the reader's own).
+
+    ``every``: every n-th scan of a reader input (n >= 1, else an InputError naming it).
+    """
     from mapweave.session import is_session
 
+    if every < 1:
+        raise InputError(f"must be 1 or more (every n-th scan), got {every}", field="--every")
     path = Path(path)
     if is_session(path):
         return from_session(path)
