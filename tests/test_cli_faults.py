@@ -115,6 +115,29 @@ def test_exit_codes_pass_through(capsys):
 # -- defect 20: -v is a flag, user errors exit 2 ---------------------------------------------
 
 
+def test_os_error_on_a_file_is_a_user_error(tmp_path, capsys):
+    """The system refusing a file the user named: exit 2 and one line, not a crash (1)."""
+    folder = tmp_path / "a folder"
+    folder.mkdir()
+
+    def reads(path: Path) -> None:
+        path.read_text()  # IsADirectoryError, with the file name
+
+    def crashes() -> None:
+        raise OSError("no file involved")  # no file name: a bug, keeps its traceback
+
+    _with_command("reads", reads)
+    _with_command("crashes", crashes)
+    try:
+        assert main(["reads", str(folder)]) == 2
+        assert capsys.readouterr().err.strip() == f"error: {folder}: Is a directory"
+        with pytest.raises(OSError, match="no file involved"):
+            main(["crashes"])
+    finally:
+        _drop_command("reads")
+        _drop_command("crashes")
+
+
 def test_verbose_is_a_counted_flag(capsys):
     assert main(["--help"]) == 0
     line = next(s for s in capsys.readouterr().out.splitlines() if "--verbose" in s)

@@ -130,8 +130,8 @@ def _restore_handlers(previous: dict) -> None:
 def _run(argv: list[str] | None) -> int:
     """The app's exit code: 0, a ``typer.Exit`` code, a usage error's 2, a MapweaveError's.
 
-    Raises KeyboardInterrupt when interrupted outside a command, and keeps the traceback of
-    anything else (a bug: exit 1).
+    An OSError about a file is a user error (2, one line). Raises KeyboardInterrupt when
+    interrupted outside a command, and keeps the traceback of anything else (a bug: exit 1).
     """
     from mapweave.errors import MapweaveError
 
@@ -147,6 +147,14 @@ def _run(argv: list[str] | None) -> int:
     except typer.Abort:
         typer.secho("aborted", err=True)
         return 130
+    except OSError as e:
+        # The system refused a file (no permission, no space, not a folder...): the user can
+        # fix that; the traceback is kept for -v. Without a file name it may be a bug: raise.
+        if e.filename is None:
+            raise
+        logging.getLogger("mapweave").debug("OSError", exc_info=True)
+        typer.secho(f"error: {e.filename}: {e.strerror}", err=True, fg=typer.colors.RED)
+        return 2
     except Exception as e:
         # Usage errors (unknown option, bad value): typer's vendored click exception, which
         # can print itself; anything else is a bug and keeps its traceback.
