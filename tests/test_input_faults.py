@@ -619,3 +619,23 @@ def test_future_versions_of_npz_members_and_label_sets(session, tmp_path):
         load_labelset(tmp_path / "ls.yaml")
     (tmp_path / "ls.yaml").write_text("format_version: 1\nclasses:\n  - [0, a, [0, 0, 0]]\n")
     assert load_labelset(tmp_path / "ls.yaml").names == ("a",)
+
+
+@pytest.mark.parametrize(
+    "argv, expect",
+    [
+        (["simulate", "--quick", "--agents", "0"], "sim.agents = 0"),
+        (["simulate", "--quick", "--agents", "100000"], "allowed [1, 64]"),
+        (["simulate", "--quick", "--duration", "nan"], "sim.duration = nan"),
+        (["simulate", "--quick", "--duration", "inf"], "sim.duration = inf"),
+        (["simulate", "--quick", "--workers", "0"], "--workers"),
+        (["demo", "--quick", "--duration", "-5"], "sim.duration = -5"),
+        (["demo", "--quick", "--agents", "0"], "sim.agents = 0"),
+    ],
+)
+def test_simulator_options_bounded_before_any_work(tmp_path, capsys, argv, expect):
+    """The simulator's command-line settings get the configuration's bounds (a NaN duration
+    gave a traceback, --agents 100000 or a negative demo duration ran on)."""
+    code, _, err = run([*argv, "--out", tmp_path / "m"], capsys)
+    assert code == 2 and expect in err
+    assert list(tmp_path.iterdir()) == []

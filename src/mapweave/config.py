@@ -672,6 +672,19 @@ def load_config(
         raise ConfigError(f"{where}invalid configuration: {msgs}") from None
 
 
+def check_settings(section: str, **values) -> None:
+    """Command-line values of ``section``'s settings (None = not given) checked against the
+    same bounds as the configuration: ConfigError naming ``section.field``, the value and the
+    allowed range (``simulate --duration nan``)."""
+    model = MapweaveConfig.model_fields[section].annotation
+    try:
+        model.model_validate({k: v for k, v in values.items() if v is not None})
+    except ValidationError as e:
+        errors = [{**err, "loc": (section, *err["loc"])} for err in e.errors()]
+        msgs = "; ".join(_describe(x, {}) for x in errors)
+        raise ConfigError(f"invalid option: {msgs}") from None
+
+
 def _describe(err: dict, env: Mapping) -> str:
     """One validation error as ``setting = value (from ENV_VAR): what is wrong; allowed RANGE``
     (the variable named when the environment set the value)."""

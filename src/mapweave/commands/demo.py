@@ -51,9 +51,11 @@ def demo_command(
     """Simulate, map every agent, fuse, evaluate against ground truth, write the HTML report."""
     from mapweave.cli import get_config
     from mapweave.commands.fuse import evaluate, print_table, progress_bar, write_run
+    from mapweave.config import check_settings
     from mapweave.io.outputs import RUN, check_output
     from mapweave.mission import MissionPipeline
 
+    check_settings("sim", agents=agents, seed=seed, duration=duration)  # before any work
     t0 = time.perf_counter()
     stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
     out = out or Path("runs") / f"demo-{stamp}"

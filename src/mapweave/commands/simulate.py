@@ -43,9 +43,17 @@ def simulate(
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from mapweave.cli import get_config
+    from mapweave.config import check_settings
+    from mapweave.errors import InputError
     from mapweave.io.outputs import SIM_MISSION, check_output
     from mapweave.sim.mission import MissionSpec, simulate_mission
 
+    check_settings("sim", agents=agents, seed=seed, duration=duration, workers=workers)
+    if workers is not None and workers < 1:
+        raise InputError(
+            f"--workers must be at least 1, got {workers} (leave it out for one per agent)",
+            field="--workers",
+        )
     check_output(out, SIM_MISSION, overwrite=overwrite)  # before any work
     cfg = get_config().sim
     base = {
