@@ -249,6 +249,24 @@ def test_ui_opens_with_too_few_keyframes_for_ate(short_session):
         app.stop()
 
 
+def test_ui_save_that_the_system_refuses_is_shown_not_raised(short_session, tmp_path):
+    from mapweave.ui.app import serve
+
+    server, app = serve(short_session, port=0, edits=tmp_path / "edits")
+    try:
+        blocker = tmp_path / "blocker"
+        blocker.write_text("mine")
+        app.save_dir = blocker / "edits"  # the folder became impossible after the start
+        app._run(app._save)
+        assert "**error:**" in app.status.content and "blocker" in app.status.content
+        assert blocker.read_text() == "mine"
+        app.save_dir = tmp_path / "edits"
+        app._run(app._save)
+        assert (tmp_path / "edits" / "ui_edits.json").is_file()
+    finally:
+        app.stop()
+
+
 def test_ui_command_serves_short_session_and_ctrl_c_exits_130(short_session):
     """The installed script: banner with the URL, HTTP answers, SIGINT: 130 'interrupted'."""
     port = _free_port()

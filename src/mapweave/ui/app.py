@@ -96,12 +96,13 @@ class MapweaveApp:
         self.ctl.view.class_id = self.class_ids[0]
 
     def _run(self, action) -> None:
-        """One action under the lock, then redraw; errors go to the status panel."""
+        """One action under the lock, then redraw; errors (mapweave's, or the system refusing
+        a file: a save into a folder that became read-only) go to the status panel."""
         with self.lock:
             try:
                 self.message = ""
                 action()
-            except MapweaveError as e:
+            except (MapweaveError, OSError) as e:
                 self.message = f"**error:** {e}"
                 log.warning("ui action failed: %s", e)
             self.redraw()
