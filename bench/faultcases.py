@@ -44,6 +44,8 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from mapweave.io.outputs import MARKER  # in every folder mapweave writes: the folder is complete
+
 #: Output holding one of these is not clean whatever else it says.
 FORBIDDEN = ("Traceback (most recent call last)", "np.float64(", "np.int64(", "np.float32(")
 #: Wide, so that rich never wraps a file name (matching also ignores whitespace).
@@ -187,8 +189,6 @@ def build_fixtures(root: Path) -> Fixtures:
     (root / "agent" / "gt_lidar.tum").write_text(_tum_from_poses(seq))  # simulator-style GT
     write_sequence(root / "longseq", scans=150, step=0.2, points=2500)
     _run_quietly(["map", str(seq), "--out", str(root / "sess"), "--no-perception"])
-    # the same session made from a relative input path (defect 9), beside its ground truth
-    _run_quietly(["map", "seq", "--out", "../rsess", "--no-perception"], cwd=root / "agent")
     _run_quietly(["fuse", str(root / "sess"), "--out", str(root / "run")])
     shutil.copyfile(root / "run" / "map.ply", root / "cloud.ply")
     _labelled_map(root / "cloud.ply", root / "lmap.ply")
@@ -380,6 +380,7 @@ class Case:
     ``may_change``: workspace globs of files that may change or appear (also after a failure).
     ``interrupt``: send SIGINT this many seconds after start, or as soon as the output holds
     ``interrupt_on`` (whichever comes first). ``check(ws, output)``: further reasons.
+    ``note``: why the expectation is what it is, where that is a choice.
     """
 
     name: str
@@ -398,6 +399,7 @@ class Case:
     subprocess: bool = False
     check: Callable[[Workspace, str], list[str]] | None = None
     note: str = ""
+    slow: bool = False  # over ~10 s (pytest -m "not slow" leaves it out)
 
     @property
     def command(self) -> str:
@@ -617,6 +619,11 @@ def _file_checks(case: Case, before: dict, after: dict, failed: bool) -> tuple[l
         new = [r for r in new if not _is_temp(r)]
         if new:
             reasons.append(f"wrote {new[0]} although it failed")
+    else:  # a folder mapweave wrote is complete: it carries its marker
+        made = [r for r, d in after.items() if d == "/" and "/" not in r and r not in before]
+        unmarked = [r for r in made if not _is_temp(r) and f"{r}/{MARKER}" not in after]
+        if unmarked:
+            reasons.append(f"new folder {unmarked[0]} has no {MARKER}")
     return reasons, lost
 
 
@@ -1656,17 +1663,41 @@ def _fuse_cases() -> list[Case]:
             defect=13,
         ),
         C(
-            "fuse-relative-input-from-root",
-            "fuse {ws}/rsess --out {ws}/r",
-            use("rsess"),
-            use("agent"),
+            "fuse-from-root-finds-ground-truth",
+            "fuse {ws}/sess --out {ws}/r",
+            SESS,
             cwd="/",
             exit=0,
             may_change=("r",),
             check=_json_has("r/summary.json", "metrics", "fusion", "agents"),
             defect=9,
-            note="the session was made from a relative input path; run from / the ground truth "
-            "must still be found (or a warning printed)",
+            note="run from /, the evaluation against the simulator-style ground truth is kept",
+        ),
+        C(
+            "fuse-legacy-relative-input-from-root",
+            "fuse {ws}/sess --out {ws}/r",
+            SESS,
+            use("agent"),
+            _manifest_edit(lambda d: d.update(input="agent/seq")),
+            cwd="/",
+            exit=0,
+            may_change=("r",),
+            check=_json_has("r/summary.json", "metrics", "fusion", "agents"),
+            defect=9,
+            note="an older session recorded its input as typed (relative to where map ran, here "
+            "the folder above the session): run from / the ground truth is still found",
+        ),
+        C(
+            "fuse-legacy-relative-input-lost-warns",
+            "fuse {ws}/sess --out {ws}/r",
+            SESS,
+            _manifest_edit(lambda d: d.update(input="gone/seq")),
+            cwd="/",
+            exit=0,
+            may_change=("r",),
+            expect=("gone/seq", "ground truth"),
+            defect=9,
+            note="the input (and so the ground truth) cannot be found: a warning says so",
         ),
         C(
             "fuse-env-bad-fusion-value",
@@ -3127,6 +3158,7 @@ def _demo_cases() -> list[Case]:
             timeout=150,
             may_change=(".d.work",),
             defect=2,
+            slow=True,
             note="no run folder and no partial data left; the demo's own work folder .RUN.work "
             "(kept by design for fuse --update, docs/run_folder.md) may stay",
         ),

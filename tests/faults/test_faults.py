@@ -43,7 +43,11 @@ def fixtures(tmp_path_factory) -> fc.Fixtures:
     return fc.build_fixtures(tmp_path_factory.mktemp("faultfx"))
 
 
-@pytest.mark.parametrize("case", fc.CASES, ids=lambda c: c.name)
+def _param(case: fc.Case):
+    return pytest.param(case, id=case.name, marks=[pytest.mark.slow] if case.slow else [])
+
+
+@pytest.mark.parametrize("case", [_param(c) for c in fc.CASES])
 def test_case(case: fc.Case, fixtures: fc.Fixtures, tmp_path):
     result = fc.run_case(case, fixtures, tmp_path / "ws")
     assert result.clean, result.describe()
@@ -74,6 +78,10 @@ def test_runner_flags_a_lost_file_and_a_leftover_temp(tmp_path):
     assert any("temp left: .out.x1.tmp" in r for r in reasons)
     reasons, _ = fc._file_checks(case, {}, {"half": "/", "half/a": "x"}, failed=True)
     assert any("wrote half" in r for r in reasons)
+    reasons, _ = fc._file_checks(case, {}, {"half": "/", "half/a": "x"}, failed=False)
+    assert any("half has no .mapweave.json" in r for r in reasons)
+    done = {"s": "/", "s/a": "x", f"s/{fc.MARKER}": "m"}
+    assert fc._file_checks(case, {}, done, failed=False) == ([], [])
 
 
 def test_runner_checks_exit_code_message_and_traceback():
