@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from mapweave.cli import app, main
+from mapweave.errors import InputError
 
 MAPWEAVE = Path(sys.executable).with_name("mapweave")  # the installed entry-point script
 
@@ -219,6 +220,24 @@ def test_ui_bad_every_and_edits_fail_before_serving(short_session, tmp_path, cap
     assert f"{edits / 'ui_edits.json'} [--edits]: cannot save edits" in err
     assert f"{afile} is not a folder" in err and "Traceback" not in err
     assert afile.read_text() == "mine" and _listing(short_session) == before
+
+
+def test_host_resolving_to_an_address_this_machine_lacks(monkeypatch):
+    """localhost -> ::1 on a machine without IPv6: the address it has is used, by number."""
+    import socket
+
+    from mapweave.ui.gate import listen_address
+
+    fake = [
+        (socket.AF_INET, socket.SOCK_STREAM, 6, "", ("192.0.2.1", 0)),  # not this machine's
+        (socket.AF_INET, socket.SOCK_STREAM, 6, "", ("127.0.0.1", 0)),
+    ]
+    monkeypatch.setattr(socket, "getaddrinfo", lambda *a, **k: fake)
+    a = listen_address("myname", 0)
+    assert a.bind_host == "127.0.0.1" and a.loopback and len(a.addresses) == 1
+    monkeypatch.setattr(socket, "getaddrinfo", lambda *a, **k: fake[:1])
+    with pytest.raises(InputError, match="not an address of this machine"):
+        listen_address("myname", 0)
 
 
 def test_ui_taken_port_is_an_error_naming_it(short_session, capsys):
@@ -440,7 +459,6 @@ def test_image_limit_applies_to_every_image_reader(tmp_path):
     import cv2
     import numpy as np
 
-    from mapweave.errors import InputError
     from mapweave.io import images, kitti
 
     img = _png_header_only(tmp_path / "huge.png", 8000, 8000)

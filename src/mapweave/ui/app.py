@@ -353,7 +353,7 @@ def _start_server(address):
     from mapweave.ui.gate import TokenGate, new_token, url_host
 
     if address.loopback:
-        server = _viser_server(address.host, address.port)
+        server = _viser_server(address.bind_host, address.port)
         if address.port and server.get_port() != address.port:  # taken since the check
             server.stop()
             raise InputError(f"port {address.port} is already in use", field="--port")

@@ -38,20 +38,23 @@ MAX_MESSAGE = 50 * 1024 * 1024
 
 @dataclass(frozen=True)
 class ListenAddress:
-    """A checked ``--host``/``--port``: its resolved addresses; ``loopback`` if all are."""
+    """A checked ``--host``/``--port``: its bindable addresses; ``loopback`` if all are."""
 
     host: str
     port: int
-    addresses: tuple[tuple, ...]  # (family, sockaddr) per resolved address
+    addresses: tuple[tuple, ...]  # (family, sockaddr) per bindable address
     loopback: bool
+    #: What to give a server to bind: ``host``, or the first address when ``host`` also
+    #: resolves to an address this machine lacks (``localhost`` -> ::1 without IPv6).
+    bind_host: str = ""
 
 
 def listen_address(host: str, port: int) -> ListenAddress:
     """Resolve ``host`` and check that this machine can listen on ``port`` there.
 
-    Guarantees: returns only if every resolved address could be bound (then released) on
-    ``port``; otherwise raises InputError naming ``--host`` or ``--port`` and the reason.
-    Port 0 means any free port.
+    Guarantees: returns only if the resolved addresses could be bound (then released) on
+    ``port`` (one this machine does not have is left out when another binds); otherwise
+    raises InputError naming ``--host`` or ``--port`` and the reason. Port 0 = any free port.
     """
     if not 0 <= port <= 65535:
         raise InputError(f"port must be in 0..65535, got {port}", field="--port")
@@ -61,11 +64,22 @@ def listen_address(host: str, port: int) -> ListenAddress:
         infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
     except (socket.gaierror, UnicodeError) as e:
         raise InputError(f"cannot resolve host {host!r} ({e})", field="--host") from None
-    addresses = tuple(dict.fromkeys((fam, addr[:2]) for fam, _, _, _, addr in infos))
-    for family, addr in addresses:
-        bind_socket(family, addr, host, port).close()
+    resolved = list(dict.fromkeys((fam, addr) for fam, _, _, _, addr in infos))
+    addresses, missing = [], None
+    for family, addr in resolved:
+        try:
+            bind_socket(family, addr, host, port).close()
+        except InputError as e:
+            if e.field != "--host":  # port in use, no permission: wrong everywhere
+                raise
+            missing = e
+            continue
+        addresses.append((family, addr))
+    if not addresses:
+        raise missing
     loopback = all(ipaddress.ip_address(a[0].split("%")[0]).is_loopback for _, a in addresses)
-    return ListenAddress(host, port, addresses, loopback)
+    bind_host = host if missing is None else addresses[0][1][0]
+    return ListenAddress(host, port, tuple(addresses), loopback, bind_host)
 
 
 def bind_socket(family: int, addr: tuple, host: str, port: int) -> socket.socket:
