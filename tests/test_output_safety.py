@@ -282,6 +282,20 @@ def test_file_outputs_that_are_folders_fail_first(tmp_path, capsys, argv):
     assert str(out) in err and "is a folder" in err
 
 
+@pytest.mark.parametrize("name", ["summary.json", "map.ply", "agents/uav0.tum"])
+def test_report_never_replaces_a_file_of_its_run(tmp_path, capsys, name):
+    """``report RUN --out RUN/summary.json`` wrote the HTML over the summary it read; an
+    earlier report in RUN may be replaced (``report`` run twice)."""
+    run = tmp_path / "run"
+    (run / "agents").mkdir(parents=True)
+    for f in ("summary.json", "map.ply", "agents/uav0.tum", "report.html"):
+        (run / f).write_text(f"the user's {f}")
+    before = snapshot(tmp_path)
+    assert main(["report", str(run), "--out", str(run / name)]) == 2
+    assert "input" in _error(capsys) and snapshot(tmp_path) == before
+    check_output(run / "report.html", FILE, inputs=[run / "summary.json", run / "map.ply"])
+
+
 def test_file_output_may_be_new_in_an_input_folder_but_not_replace_its_files(seq):
     check_output(seq / "trajectory.tum", FILE, inputs=[seq])  # adds a file: allowed
     for out in (seq / "0000.pcd", seq):

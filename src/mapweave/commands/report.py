@@ -27,6 +27,12 @@ def report(
     from mapweave.io.outputs import FILE, check_output
     from mapweave.report.render import write_report
 
-    check_output(out or run / "report.html", FILE)  # before any work
+    # before any work; the report may replace an earlier report in RUN, never a file it reads
+    read = (
+        [p for p in run.iterdir() if p.suffix.lower() not in (".html", ".htm")]
+        if run.is_dir()
+        else []
+    )
+    check_output(out or run / "report.html", FILE, inputs=read)
     path = write_report(run, out, map_quality=map_quality)
     typer.echo(str(path))
