@@ -3011,11 +3011,18 @@ def _config_cases() -> list[Case]:
     return cases
 
 
-# -- simulate (a subprocess: a bug here could start minutes of simulation) ------------------------
+# -- simulate -------------------------------------------------------------------------------------
 def _simulate_cases() -> list[Case]:
-    sp = dict(subprocess=True, timeout=20)  # a subprocess: a miss starts a long simulation
+    sp = dict(timeout=30)  # in-process: refused before any simulation (else: the alarm)
     cases = [
-        C(f"simulate-{n}", f"simulate --quick --out {W}/m {opt}", expect=frag, **sp)
+        C(
+            f"simulate-{n}",
+            f"simulate --quick --out {W}/m {opt}",
+            expect=frag,
+            # 100000 agents missed would queue work the alarm cannot stop: a subprocess
+            subprocess=n == "agents-huge",
+            **sp,
+        )
         for n, opt, frag in (
             ("agents-0", "--agents 0", "agents"),
             ("agents-negative", "--agents -2", "agents"),
@@ -3090,7 +3097,7 @@ def _simulate_cases() -> list[Case]:
 
 # -- demo -----------------------------------------------------------------------------------------
 def _demo_cases() -> list[Case]:
-    sp = dict(subprocess=True, timeout=20)  # a subprocess: a miss starts a long simulation
+    sp = dict(timeout=30)  # in-process: refused before any simulation (else: the alarm)
     return [
         C(
             "demo-out-existing",
