@@ -190,6 +190,8 @@ def build_fixtures(root: Path) -> Fixtures:
     write_sequence(root / "longseq", scans=150, step=0.2, points=2500)
     _run_quietly(["map", str(seq), "--out", str(root / "sess"), "--no-perception"])
     _run_quietly(["fuse", str(root / "sess"), "--out", str(root / "run")])
+    # a ROS 2 bag (mcap) with LiDAR, IMU, camera: one simulated agent, 4 s
+    _run_quietly(["simulate", "--quick", "--agents", "1", "--out", str(root / "mission")])
     shutil.copyfile(root / "run" / "map.ply", root / "cloud.ply")
     _labelled_map(root / "cloud.ply", root / "lmap.ply")
     from mapweave.eval.files import read_cloud
@@ -3185,6 +3187,72 @@ def _cli_cases() -> list[Case]:
     ]
 
 
+# -- ROS 2 bags (the simulator's mcap: LiDAR, IMU, camera) ---------------------------------------
+BAG = use("mission/uav0/bag")
+
+
+def _bag_cases() -> list[Case]:
+    mcap, meta = "bag/bag.mcap", "bag/metadata.yaml"
+    topics = [
+        ("map", "lidar", f"map {W}/bag --out {W}/s --lidar-topic /nope"),
+        ("odometry", "imu", f"odometry {W}/bag --out {W}/t.tum --imu-topic /nope"),
+        ("map", "camera", f"map {W}/bag --out {W}/s --camera-topic /nope"),
+        ("map", "camera_info", f"map {W}/bag --out {W}/s --camera-info-topic /nope"),
+    ]
+    cases = [
+        C(
+            f"{cmd}-bag-unknown-{t.replace('_', '-')}-topic",
+            line,
+            BAG,
+            expect=("/nope", f"{t}_topic"),
+        )
+        for cmd, t, line in topics
+    ]
+    cases += [
+        C("info-good-bag", "info {ws}/bag", BAG, exit=0, expect="/lidar/points"),
+        C(
+            "info-bag-cut-off",
+            "info {ws}/bag",
+            BAG,
+            truncate(mcap),
+            exit=(0, 2),
+            expect="cut off",
+            note="a bag cut short (no MCAP footer) is read up to the cut, said so, or refused",
+        ),
+        C("info-bag-without-mcap", "info {ws}/bag", BAG, delete(mcap), expect="bag"),
+        C(
+            "info-bag-metadata-garbage",
+            "info {ws}/bag",
+            BAG,
+            text(meta, "rosbag2_bagfile_information: [\n"),
+            expect="metadata.yaml",
+        ),
+        C(
+            "map-bag-cut-off",
+            "map {ws}/bag --out {ws}/s --no-perception",
+            BAG,
+            truncate(mcap),
+            exit=(0, 2),
+            may_change=("s",),
+            expect="cut off",
+            note="the scans before the cut are mapped with a warning that the rest is lost",
+        ),
+        C(
+            "map-bag-interrupt",
+            "map {ws}/bag --out {ws}/x",
+            BAG,
+            exit=130,
+            expect="interrupted",
+            interrupt_on="IMU not static",  # the first scan is in (printed then)
+            interrupt=20.0,
+            timeout=120,
+            defect=2,
+            note="the issue's reproduction: Ctrl-C during map of a bag",
+        ),
+    ]
+    return cases
+
+
 def catalogue() -> list[Case]:
     """Every case, in command order (names are unique)."""
     cases = [
@@ -3207,6 +3275,7 @@ def catalogue() -> list[Case]:
         *_simulate_cases(),
         *_demo_cases(),
         *_cli_cases(),
+        *_bag_cases(),
     ]
     names = [c.name for c in cases]
     dup = {n for n in names if names.count(n) > 1}
