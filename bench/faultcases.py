@@ -380,8 +380,9 @@ class Case:
     ``exit``: the exit code (or the codes) that are right. ``expect``: fragments the output
     must hold (compared without case and whitespace); ``forbid``: fragments it must not hold.
     ``may_change``: workspace globs of files that may change or appear (also after a failure).
-    ``interrupt``: send SIGINT this many seconds after start, or as soon as the output holds
-    ``interrupt_on`` (whichever comes first). ``check(ws, output)``: further reasons.
+    ``interrupt``: send SIGINT (``stop_signal``) this many seconds after start, or as soon as
+    the output holds ``interrupt_on`` (whichever comes first). ``check(ws, output)``: further
+    reasons.
     ``note``: why the expectation is what it is, where that is a choice.
     """
 
@@ -402,6 +403,7 @@ class Case:
     check: Callable[[Workspace, str], list[str]] | None = None
     note: str = ""
     slow: bool = False  # over ~10 s (pytest -m "not slow" leaves it out)
+    stop_signal: str = "SIGINT"  # what the interrupt sends (SIGTERM: exit 143, "terminated")
 
     @property
     def command(self) -> str:
@@ -559,7 +561,7 @@ def _subprocess(case: Case, argv: list[str], cwd: Path) -> tuple[int | None, str
         due = case.interrupt is not None and now >= case.interrupt
         seen = case.interrupt_on is not None and _norm(case.interrupt_on) in _norm("".join(chunks))
         if not sent and (due or seen):
-            proc.send_signal(signal.SIGINT)
+            proc.send_signal(getattr(signal, case.stop_signal))
             sent = True
         time.sleep(0.05)
     reader.join(5)
@@ -1019,6 +1021,17 @@ def _odometry_cases() -> list[Case]:
             defect=2,
         ),
         C(
+            "odometry-sigterm",
+            "odometry {ws}/seq --out {ws}/t.tum",
+            use("longseq", "seq"),
+            exit=143,
+            expect="terminated",
+            interrupt_on="LiDAR-only",
+            interrupt=20.0,
+            timeout=120,
+            stop_signal="SIGTERM",
+        ),
+        C(
             "odometry-verbose-flag",
             "-vv odometry {ws}/seq --out {ws}/t.tum",
             SEQ,
@@ -1268,6 +1281,18 @@ def _map_cases() -> list[Case]:
             interrupt=20.0,
             timeout=120,
             defect=2,
+        ),
+        C(
+            "map-sigterm",
+            "map {ws}/seq --no-perception --out {ws}/s",
+            use("longseq", "seq"),
+            exit=143,
+            expect="terminated",
+            interrupt_on="LiDAR-only",
+            interrupt=20.0,
+            timeout=120,
+            stop_signal="SIGTERM",
+            note="SIGTERM (a scheduler, docker stop) unwinds like Ctrl-C: no partial session",
         ),
         C(
             "map-config-missing",
