@@ -179,8 +179,6 @@ def _run_quietly(argv: list[str], cwd: Path | None = None) -> None:
 
 def build_fixtures(root: Path) -> Fixtures:
     """Build every fixture in ``root`` (once: a stamp file marks a complete build). ~15 s."""
-    import numpy as np
-
     root = Path(root)
     if (root / ".complete").is_file():
         return Fixtures(root)
@@ -192,14 +190,33 @@ def build_fixtures(root: Path) -> Fixtures:
     _run_quietly(["fuse", str(root / "sess"), "--out", str(root / "run")])
     # a ROS 2 bag (mcap) with LiDAR, IMU, camera: one simulated agent, 4 s
     _run_quietly(["simulate", "--quick", "--agents", "1", "--out", str(root / "mission")])
-    shutil.copyfile(root / "run" / "map.ply", root / "cloud.ply")
-    _labelled_map(root / "cloud.ply", root / "lmap.ply")
+    _clouds(root)
+    _sequence_files(root, seq)
+    _marker_cloud(root)
+    _image(root / "img.png")
+    _huge_png(root / "huge.png")
+    (root / ".complete").write_text("ok\n")
+    return Fixtures(root)
+
+
+def _clouds(root: Path) -> None:
+    """cloud.ply (the fused map.ply: label -1 = unlabelled), lmap.ply (all labelled), and the
+    same points as cloud.npz and cloud.pcd (x, y, z only)."""
+    import numpy as np
+
     from mapweave.eval.files import read_cloud
     from mapweave.io.pcd import write_pcd
 
+    shutil.copyfile(root / "run" / "map.ply", root / "cloud.ply")
+    _labelled_map(root / "cloud.ply", root / "lmap.ply")
     pts = read_cloud(root / "cloud.ply")["points"].astype(np.float32)
     np.savez(root / "cloud.npz", points=pts)
     write_pcd(root / "cloud.pcd", {"x": pts[:, 0], "y": pts[:, 1], "z": pts[:, 2]})
+
+
+def _sequence_files(root: Path, seq: Path) -> None:
+    """Single files taken from the sequence and its session: two scans, trajectories (TUM,
+    KITTI), label files and folders."""
     for k in (0, 1):
         shutil.copyfile(seq / "velodyne" / f"{k:06d}.bin", root / f"scan{k}.bin")
     shutil.copyfile(root / "sess" / "trajectory.tum", root / "est.tum")
@@ -207,13 +224,8 @@ def build_fixtures(root: Path) -> Fixtures:
     shutil.copyfile(seq / "poses.txt", root / "ref.kitti")
     for d in ("gtl", "predl"):
         shutil.copytree(seq / "labels", root / d)
-    shutil.copyfile(seq / "labels" / "000000.label", root / "gt.label")
-    shutil.copyfile(seq / "labels" / "000000.label", root / "pred.label")
-    _marker_cloud(root)
-    _image(root / "img.png")
-    _huge_png(root / "huge.png")
-    (root / ".complete").write_text("ok\n")
-    return Fixtures(root)
+    for name in ("gt.label", "pred.label"):
+        shutil.copyfile(seq / "labels" / "000000.label", root / name)
 
 
 def _labelled_map(src: Path, dst: Path) -> None:
@@ -248,12 +260,19 @@ class Workspace:
         return self.root / rel
 
 
+def _link_or_copy(src: str, dst: str) -> None:
+    try:
+        os.link(src, dst)
+    except OSError:  # another file system
+        shutil.copy2(src, dst)
+
+
 def _link_tree(src: Path, dst: Path) -> None:
     dst.parent.mkdir(parents=True, exist_ok=True)
     if src.is_dir():
-        shutil.copytree(src, dst, copy_function=os.link)
+        shutil.copytree(src, dst, copy_function=_link_or_copy)
     else:
-        os.link(src, dst)
+        _link_or_copy(src, dst)
 
 
 def _replace(path: Path, data: bytes) -> None:
@@ -407,7 +426,9 @@ class Case:
 
     @property
     def command(self) -> str:
-        return self.argv[0]
+        """The mapweave command (``eval`` for its subcommands), past the global options."""
+        words = [a for a in self.argv if not a.startswith("-") and "{ws}" not in a]
+        return words[0] if words else ""
 
     @property
     def exits(self) -> tuple[int, ...]:

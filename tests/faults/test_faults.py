@@ -56,8 +56,7 @@ def test_case(case: fc.Case, fixtures: fc.Fixtures, tmp_path):
 def test_catalogue_covers_every_command_and_defect():
     names = [c.name for c in fc.CASES]
     assert len(names) >= 225 and len(set(names)) == len(names)
-    words = [[a for a in c.argv if not a.startswith("-") and "{ws}" not in a] for c in fc.CASES]
-    commands = {w[0] for w in words if w}
+    commands = {c.command for c in fc.CASES}
     assert set(COMMANDS) <= commands
     assert {c.defect for c in fc.CASES if c.defect} == set(range(1, 22))
     assert {130} <= {code for c in fc.CASES for code in c.exits}
