@@ -376,6 +376,32 @@ def stale(rel: str) -> Step:
     return step
 
 
+def killed(line: str, when: str, timeout: float = 60.0) -> Step:
+    """Run ``mapweave LINE`` and ``kill -9`` it once the workspace glob ``when`` matches (what
+    a crash or an OOM kill leaves behind)."""
+
+    def step(ws: Workspace) -> None:
+        argv = shlex.split(line.replace("{ws}", str(ws.root)))
+        proc = subprocess.Popen(
+            [*entry_command(), *argv],
+            cwd=ws.root,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        )
+        t0 = time.monotonic()
+        while proc.poll() is None and not any(ws.root.glob(when)):
+            if time.monotonic() - t0 > timeout:
+                break
+            time.sleep(0.05)
+        proc.kill()
+        proc.wait()
+        if not any(ws.root.glob(when)):
+            raise RuntimeError(f"`mapweave {line}` left no {when} to clean up")
+
+    return step
+
+
 def bound_port(port: int) -> Step:
     """Hold ``port`` on 127.0.0.1 while the command runs (a port already in use)."""
 
@@ -400,8 +426,8 @@ class Case:
     must hold (compared without case and whitespace); ``forbid``: fragments it must not hold.
     ``may_change``: workspace globs of files that may change or appear (also after a failure).
     ``interrupt``: send SIGINT (``stop_signal``) this many seconds after start, or as soon as
-    the output holds ``interrupt_on`` (whichever comes first). ``check(ws, output)``: further
-    reasons.
+    the output holds ``interrupt_on`` or a path matches ``interrupt_on_file`` (the first).
+    ``check(ws, output)``: further reasons.
     ``note``: why the expectation is what it is, where that is a choice.
     """
 
@@ -417,6 +443,7 @@ class Case:
     may_change: tuple[str, ...] = ()
     interrupt: float | None = None
     interrupt_on: str | None = None
+    interrupt_on_file: str | None = None  # ... or once this workspace glob matches a path
     timeout: float = 90.0
     subprocess: bool = False
     check: Callable[[Workspace, str], list[str]] | None = None
@@ -436,7 +463,12 @@ class Case:
 
     @property
     def needs_subprocess(self) -> bool:
-        return bool(self.subprocess or self.interrupt or self.interrupt_on or self.cwd)
+        return bool(self.subprocess or self.stops or self.cwd)
+
+    @property
+    def stops(self) -> bool:
+        """The runner sends a signal (an interrupt, a kill)."""
+        return bool(self.interrupt or self.interrupt_on or self.interrupt_on_file)
 
 
 @dataclass
@@ -551,8 +583,9 @@ def entry_command() -> list[str]:
     return [sys.executable, "-c", boot]
 
 
-def _subprocess(case: Case, argv: list[str], cwd: Path) -> tuple[int | None, str]:
-    """Run in a new interpreter; SIGINT as the case asks; (None, output) on a timeout."""
+def _subprocess(case: Case, argv: list[str], cwd: Path, ws: Path) -> tuple[int | None, str]:
+    """Run in a new interpreter in ``cwd``; the case's signal when it asks (``ws``: its
+    workspace, where ``interrupt_on_file`` looks); (None, output) on a timeout."""
     env = {**os.environ, "COLUMNS": COLUMNS, "PYTHONUNBUFFERED": "1", **case.env}
     proc = subprocess.Popen(
         [*entry_command(), *argv],
@@ -581,13 +614,14 @@ def _subprocess(case: Case, argv: list[str], cwd: Path) -> tuple[int | None, str
             return None, "".join(chunks)
         due = case.interrupt is not None and now >= case.interrupt
         seen = case.interrupt_on is not None and _norm(case.interrupt_on) in _norm("".join(chunks))
-        if not sent and (due or seen):
+        made = case.interrupt_on_file is not None and any(ws.glob(case.interrupt_on_file))
+        if not sent and (due or seen or made):
             proc.send_signal(getattr(signal, case.stop_signal))
             sent = True
         time.sleep(0.05)
     reader.join(5)
     out = "".join(chunks)
-    if (case.interrupt is not None or case.interrupt_on) and not sent:
+    if case.stops and not sent:
         out += "\n[faultcases: the command ended before the interrupt was sent]"
     return proc.returncode, out
 
@@ -664,7 +698,7 @@ def run_case(case: Case, fx: Fixtures, workdir: Path) -> Result:
     try:
         if case.needs_subprocess:
             cwd = Path(case.cwd.replace("{ws}", str(ws.root))) if case.cwd else ws.root
-            code, out = _subprocess(case, argv, cwd)
+            code, out = _subprocess(case, argv, cwd, ws.root)
         else:
             code, out = _in_process(argv, case.env, case.timeout)
     finally:
@@ -3131,6 +3165,31 @@ def _simulate_cases() -> list[Case]:
             interrupt=7.0,
             timeout=120,
             defect=2,
+        ),
+        C(
+            "simulate-kill-9",
+            "simulate --agents 1 --duration 60 --out {ws}/m",
+            exit=-9,
+            interrupt_on_file=".m.*.tmp",  # the mission folder is being built
+            interrupt=20.0,
+            timeout=120,
+            stop_signal="SIGKILL",
+            may_change=(".m.*",),
+            defect=13,
+            note="kill -9 while the mission is written: its hidden .m.PID.*.tmp stays (nothing "
+            "can run; the next run removes it, see map-stale-temp-cleaned), but no m appears",
+        ),
+        C(
+            "simulate-after-kill-9",
+            "simulate --quick --agents 1 --out {ws}/m",
+            killed("simulate --agents 1 --duration 60 --out {ws}/m", ".m.*.tmp"),
+            exit=0,
+            may_change=("m",),
+            expect=("removed", ".m."),
+            check=_folder_complete("m", "mission.json"),
+            defect=13,
+            note="the run after a kill -9 of the same output removes the dead run's temp folder "
+            "and names it",
         ),
         C(
             "simulate-env-bad",
