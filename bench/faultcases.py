@@ -3116,6 +3116,7 @@ def _simulate_cases() -> list[Case]:
             ("lidar-unknown", "--lidar hdl9000", "hdl9000"),
             ("workers-0", "--workers 0", "workers"),
             ("seed-text", "--seed abc", "seed"),
+            ("seed-negative", "--seed -1", "seed"),
         )
     ]
     cases += [
@@ -3263,6 +3264,7 @@ def _demo_cases() -> list[Case]:
             **sp,
         ),
         C("demo-duration-nan", "demo --quick --out {ws}/d --duration nan", expect="duration", **sp),
+        C("demo-seed-negative", "demo --quick --out {ws}/d --seed -1", expect="seed", **sp),
         C(
             "demo-interrupt",
             "demo --quick --out {ws}/d",
