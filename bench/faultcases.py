@@ -1350,6 +1350,26 @@ def _map_cases() -> list[Case]:
             note="SIGTERM (a scheduler, docker stop) unwinds like Ctrl-C: no partial session",
         ),
         C(
+            "map-agent-name-escapes",
+            "map {ws}/seq --no-perception --out {ws}/s --agent ../../evil",
+            SEQ,
+            expect="agent",
+            note="the agent name becomes a folder name (agents/<agent>/): '../../evil' wrote "
+            "evil/trajectory.tum beside the session; a name must be one plain path component",
+        ),
+        C(
+            "map-agent-name-with-slash",
+            "map {ws}/seq --no-perception --out {ws}/s --agent a/b",
+            SEQ,
+            expect="agent",
+        ),
+        C(
+            "map-agent-name-empty",
+            "map {ws}/seq --no-perception --out {ws}/s --agent ''",
+            SEQ,
+            expect="agent",
+        ),
+        C(
             "map-config-missing",
             "--config {ws}/nope.yaml map {ws}/seq --no-perception --out {ws}/s",
             SEQ,
@@ -1623,6 +1643,16 @@ def _fuse_cases() -> list[Case]:
             _manifest_edit(lambda d: _kf(d, "submap", "/etc/hostname")),
             expect="/etc/hostname",
             defect=16,
+        ),
+        C(
+            "fuse-manifest-agent-escapes",
+            "fuse {ws}/sess --out {ws}/r",
+            SESS,
+            _manifest_edit(lambda d: d.update(agent="../../evil")),
+            expect=("manifest.json", "agent"),
+            defect=16,
+            note="the agent name is a folder and file name in the run (agents/<agent>/, "
+            "messages/<agent>.mwmp): '../../evil' wrote evil/ and evil.mwmp outside the run",
         ),
         C(
             "fuse-manifest-not-json",
