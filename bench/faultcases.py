@@ -425,6 +425,7 @@ class Case:
     ``exit``: the exit code (or the codes) that are right. ``expect``: fragments the output
     must hold (compared without case and whitespace); ``forbid``: fragments it must not hold.
     ``may_change``: workspace globs of files that may change or appear (also after a failure).
+    ``{ws}`` in ``expect``/``forbid`` is the workspace too.
     ``interrupt``: send SIGINT (``stop_signal``) this many seconds after start, or as soon as
     the output holds ``interrupt_on`` or a path matches ``interrupt_on_file`` (the first).
     ``check(ws, output)``: further reasons.
@@ -626,7 +627,8 @@ def _subprocess(case: Case, argv: list[str], cwd: Path, ws: Path) -> tuple[int |
     return proc.returncode, out
 
 
-def _checks(case: Case, code: int | None, out: str) -> list[str]:
+def _checks(case: Case, code: int | None, out: str, root: Path) -> list[str]:
+    """Exit code, forbidden text, and the fragments (``{ws}`` = ``root``) of one run."""
     reasons = []
     if code is None:
         reasons.append(f"no exit within {case.timeout:g} s (hang)")
@@ -640,10 +642,10 @@ def _checks(case: Case, code: int | None, out: str) -> list[str]:
             reasons.append("traceback" if "Traceback" in bad else f"prints {bad}...)")
     flat = _norm(out)
     for frag in case.expect:
-        if _norm(frag) not in flat:
+        if _norm(frag.replace("{ws}", str(root))) not in flat:
             reasons.append(f"output lacks {frag!r}")
     for frag in case.forbid:
-        if _norm(frag) in flat:
+        if _norm(frag.replace("{ws}", str(root))) in flat:
             reasons.append(f"output has {frag!r}")
     return reasons
 
@@ -705,7 +707,7 @@ def run_case(case: Case, fx: Fixtures, workdir: Path) -> Result:
         for held in ws.keep:
             held.close()
     seconds = time.perf_counter() - t0
-    reasons = _checks(case, code, out)
+    reasons = _checks(case, code, out, ws.root)
     after = _snapshot(ws.root)
     failed = code is None or code != 0
     more, lost = _file_checks(case, before, after, failed)
@@ -1116,7 +1118,7 @@ def _map_cases() -> list[Case]:
             "map {ws}/n/seq --no-perception --out {ws}/n --overwrite",
             use("agent/seq", "n/seq"),
             mkdir("n", ["keep.txt"]),
-            expect="n",
+            expect="{ws}/n",
             defect=1,
         ),
         C(
@@ -1513,7 +1515,7 @@ def _fuse_cases() -> list[Case]:
             "fuse-out-contains-session-overwrite",
             "fuse {ws}/top/sess --out {ws}/top --overwrite",
             use("sess", "top/sess"),
-            expect="top",
+            expect="{ws}/top",
             defect=1,
         ),
         C(
@@ -1529,7 +1531,7 @@ def _fuse_cases() -> list[Case]:
             "fuse {ws}/sess --out {ws}/run",
             SESS,
             RUN,
-            expect=("run", "--overwrite"),
+            expect=("{ws}/run", "--overwrite"),
         ),
         C(
             "fuse-out-existing-run-overwrite",
@@ -1868,7 +1870,7 @@ def _register_cases() -> list[Case]:
             s0,
             expect="nope.bin",
         ),
-        C("register-folder", "register {ws}/d {ws}/scan1.bin", mkdir("d"), s1, expect="d"),
+        C("register-folder", "register {ws}/d {ws}/scan1.bin", mkdir("d"), s1, expect="{ws}/d"),
         C(
             "register-unknown-suffix",
             "register {ws}/scan0.bin {ws}/scan.xyz",
@@ -2087,7 +2089,7 @@ def _localize_cases() -> list[Case]:
             mp,
             SEQ,
             mkdir("od", ["k"]),
-            expect="od",
+            expect="{ws}/od",
             defect=5,
         ),
         C(
@@ -2247,7 +2249,7 @@ def _train_cases() -> list[Case]:
             "train-seg-not-a-dataset",
             "train-seg {ws}/d --out {ws}/m.onnx",
             mkdir("d", ["x"]),
-            expect="d",
+            expect="{ws}/d",
         ),
         C(
             "train-seg-cols-not-multiple-of-8",
@@ -2296,7 +2298,7 @@ def _train_cases() -> list[Case]:
             "train-seg {ws}/ds --out {ws}/od --labelset semantickitti",
             *ds,
             mkdir("od", ["k"]),
-            expect="od",
+            expect="{ws}/od",
             defect=5,
         ),
         C(
@@ -2823,7 +2825,13 @@ def _miou_cases() -> list[Case]:
             text("p.label", ""),
             expect="g.label",
         ),
-        C("eval-miou-pred-is-folder", "eval miou {ws}/gt.label {ws}/d", g, mkdir("d"), expect="d"),
+        C(
+            "eval-miou-pred-is-folder",
+            "eval miou {ws}/gt.label {ws}/d",
+            g,
+            mkdir("d"),
+            expect="{ws}/d",
+        ),
     ]
 
 
@@ -2857,7 +2865,7 @@ def _report_cases() -> list[Case]:
             may_change=("r.html",),
         ),
         C("report-missing-run", "report {ws}/nope", expect="nope"),
-        C("report-not-a-run", "report {ws}/d", mkdir("d", ["x.txt"]), expect="d"),
+        C("report-not-a-run", "report {ws}/d", mkdir("d", ["x.txt"]), expect="{ws}/d"),
         C(
             "report-summary-not-json",
             "report {ws}/run",
@@ -2930,7 +2938,7 @@ def _report_cases() -> list[Case]:
             "report {ws}/run --out {ws}/od",
             RUN,
             mkdir("od", ["k"]),
-            expect="od",
+            expect="{ws}/od",
             defect=5,
         ),
         C(
@@ -3090,7 +3098,7 @@ def _config_cases() -> list[Case]:
         cases.append(C(f"config-file-{n}", line, text("c.yaml", body), expect=frag, defect=defect))
     cases += [
         C("config-file-missing", "--config {ws}/nope.yaml config dump", expect="nope.yaml"),
-        C("config-file-folder", "--config {ws}/cd config dump", mkdir("cd"), expect="cd"),
+        C("config-file-folder", "--config {ws}/cd config dump", mkdir("cd"), expect="{ws}/cd"),
         C(
             "config-file-empty",
             "--config {ws}/c.yaml config dump",
@@ -3154,14 +3162,14 @@ def _simulate_cases() -> list[Case]:
             "simulate-out-existing",
             "simulate --quick --out {ws}/m",
             mkdir("m", ["x"]),
-            expect="m",
+            expect="{ws}/m",
             **sp,
         ),
         C(
             "simulate-out-foreign-overwrite",
             "simulate --quick --out {ws}/m --overwrite",
             mkdir("m", ["notes.txt"]),
-            expect="m",
+            expect="{ws}/m",
             defect=1,
             **sp,
         ),
@@ -3241,7 +3249,7 @@ def _demo_cases() -> list[Case]:
             "demo-out-existing",
             "demo --quick --out {ws}/d",
             mkdir("d", ["mine.txt"]),
-            expect="d",
+            expect="{ws}/d",
             defect=1,
             **sp,
         ),
@@ -3249,7 +3257,7 @@ def _demo_cases() -> list[Case]:
             "demo-out-existing-empty",
             "demo --quick --out {ws}/d",
             mkdir("d"),
-            expect=("d", "--overwrite"),
+            expect=("{ws}/d", "--overwrite"),
             defect=1,
             **sp,
             note="any existing --out needs --overwrite",
@@ -3258,7 +3266,7 @@ def _demo_cases() -> list[Case]:
             "demo-out-foreign-overwrite",
             "demo --quick --out {ws}/d --overwrite",
             mkdir("d", ["mine.txt"]),
-            expect="d",
+            expect="{ws}/d",
             defect=1,
             **sp,
         ),
@@ -3266,7 +3274,7 @@ def _demo_cases() -> list[Case]:
             "demo-out-existing-run",
             "demo --quick --out {ws}/run",
             RUN,
-            expect=("run", "--overwrite"),
+            expect=("{ws}/run", "--overwrite"),
             defect=1,
             **sp,
         ),

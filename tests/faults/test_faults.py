@@ -9,6 +9,7 @@ traceback, no user file lost or changed, nothing half-written, no temp folder le
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -85,10 +86,12 @@ def test_runner_flags_a_lost_file_and_a_leftover_temp(tmp_path):
 
 def test_runner_checks_exit_code_message_and_traceback():
     case = _case(exit=2, expect=("poses.txt",), forbid=(": :",))
-    assert fc._checks(case, 2, "error: /x/poses.txt:\n  bad") == []
+    assert fc._checks(case, 2, "error: /x/poses.txt:\n  bad", Path("/x")) == []
     wrapped = "error: /x/po\nses.txt: bad"  # rich folding a long path does not hide it
-    assert fc._checks(case, 2, wrapped) == []
-    bad = fc._checks(case, 1, "Traceback (most recent call last):\n np.float64(1.0) : :")
+    assert fc._checks(case, 2, wrapped, Path("/x")) == []
+    bad = fc._checks(
+        case, 1, "Traceback (most recent call last):\n np.float64(1.0) : :", Path("/x")
+    )
     assert any("exit 1" in r for r in bad) and "traceback" in bad
     assert any("np.float64" in r for r in bad) and any("lacks" in r for r in bad)
-    assert fc._checks(case, None, "")[0].startswith("no exit")
+    assert fc._checks(case, None, "", Path("/x"))[0].startswith("no exit")
