@@ -362,6 +362,21 @@ def edit_npz(rel: str, fn: Callable[[dict], dict]) -> Step:
     return step
 
 
+def symlink(rel: str, target: str) -> Step:
+    """``rel`` becomes a symbolic link to ``target`` (``{ws}`` = the workspace)."""
+
+    def step(ws: Workspace) -> None:
+        p = ws.path(rel)
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        elif p.exists() or p.is_symlink():
+            p.unlink()
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.symlink_to(target.replace("{ws}", str(ws.root)))
+
+    return step
+
+
 def stale(rel: str) -> Step:
     """A temp folder as a process killed by ``kill -9`` left it (a day old, a dead PID)."""
 
@@ -854,6 +869,15 @@ def _info_cases() -> list[Case]:
             _manifest_edit(lambda d: _kf(d, "submap", "/etc/passwd")),
             expect="/etc/passwd",
             defect=16,
+        ),
+        C(
+            "info-session-symlink-escapes",
+            "info {ws}/sess",
+            SESS,
+            symlink("sess/submaps/000000.npz", "/etc/hostname"),
+            expect="000000.npz",
+            defect=16,
+            note="a file the manifest names is a link leading out of the session",
         ),
         C(
             "info-session-manifest-not-json",
@@ -1350,6 +1374,42 @@ def _map_cases() -> list[Case]:
             timeout=120,
             stop_signal="SIGTERM",
             note="SIGTERM (a scheduler, docker stop) unwinds like Ctrl-C: no partial session",
+        ),
+        C(
+            "map-out-symlink-to-input-overwrite",
+            "map {ws}/seq --no-perception --out {ws}/link --overwrite",
+            SEQ,
+            symlink("link", "{ws}/seq"),
+            expect="{ws}/link",
+            defect=1,
+            note="an output that is a symbolic link to the input is the input",
+        ),
+        C(
+            "map-out-symlink-to-foreign-overwrite",
+            "map {ws}/seq --no-perception --out {ws}/link --overwrite",
+            SEQ,
+            mkdir("photos", ["a.jpg"]),
+            symlink("link", "{ws}/photos"),
+            expect="{ws}/link",
+            defect=1,
+        ),
+        C(
+            "map-out-dot-overwrite",
+            "map {ws}/seq --no-perception --out . --overwrite",
+            SEQ,
+            mkdir("notes", ["todo.txt"]),
+            cwd="{ws}",
+            expect="{ws}",
+            defect=1,
+            note="'--out .' from the folder that holds the input (and your notes) is refused",
+        ),
+        C(
+            "map-out-with-spaces-and-unicode",
+            "map {ws}/seq --no-perception --out '{ws}/my map ü'",
+            SEQ,
+            exit=0,
+            may_change=("my map ü",),
+            check=_folder_complete("my map ü", "manifest.json"),
         ),
         C(
             "map-agent-name-escapes",
