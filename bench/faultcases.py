@@ -466,6 +466,7 @@ class Case:
     note: str = ""
     slow: bool = False  # over ~10 s (pytest -m "not slow" leaves it out)
     stop_signal: str = "SIGINT"  # what the interrupt sends (SIGTERM: exit 143, "terminated")
+    memory_gb: float | None = None  # address-space cap of the subprocess (RLIMIT_AS)
 
     @property
     def command(self) -> str:
@@ -479,7 +480,7 @@ class Case:
 
     @property
     def needs_subprocess(self) -> bool:
-        return bool(self.subprocess or self.stops or self.cwd)
+        return bool(self.subprocess or self.stops or self.cwd or self.memory_gb)
 
     @property
     def stops(self) -> bool:
@@ -611,6 +612,7 @@ def _subprocess(case: Case, argv: list[str], cwd: Path, ws: Path) -> tuple[int |
         stderr=subprocess.STDOUT,
         stdin=subprocess.DEVNULL,
         start_new_session=True,
+        preexec_fn=None if case.memory_gb is None else _memory_cap(case.memory_gb),
     )
     chunks: list[str] = []
     reader = threading.Thread(
@@ -640,6 +642,18 @@ def _subprocess(case: Case, argv: list[str], cwd: Path, ws: Path) -> tuple[int |
     if case.stops and not sent:
         out += "\n[faultcases: the command ended before the interrupt was sent]"
     return proc.returncode, out
+
+
+def _memory_cap(gb: float) -> Callable[[], None]:
+    """A preexec_fn capping the child's address space: a runaway read fails, not the machine."""
+
+    def cap() -> None:
+        import resource
+
+        limit = int(gb * 1024**3)
+        resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+
+    return cap
 
 
 def _checks(case: Case, code: int | None, out: str, root: Path) -> list[str]:
@@ -2411,6 +2425,15 @@ def _trajectory_cases() -> list[Case]:
         ]
     cases += [
         C(
+            "eval-ate-endless-device",
+            "eval ate /dev/zero {ws}/est.tum",
+            est,
+            expect="/dev/zero",
+            memory_gb=3,
+            timeout=30,
+            note="a trajectory that never ends is refused, not read into memory until it fails",
+        ),
+        C(
             "eval-ate-one-pose-est",
             "eval ate {ws}/ref.tum {ws}/est.tum",
             ref,
@@ -3157,6 +3180,15 @@ def _config_cases() -> list[Case]:
         line = f"--config {W}/c.yaml config dump"
         cases.append(C(f"config-file-{n}", line, text("c.yaml", body), expect=frag, defect=defect))
     cases += [
+        C(
+            "config-file-endless-device",
+            "--config /dev/zero config dump",
+            expect="/dev/zero",
+            memory_gb=3,
+            timeout=30,
+            note="a device that never ends (or a 10 GB file) as --config: refused by size or "
+            "kind, not read into memory until it fails (capped at 3 GB here)",
+        ),
         C("config-file-missing", "--config {ws}/nope.yaml config dump", expect="nope.yaml"),
         C("config-file-folder", "--config {ws}/cd config dump", mkdir("cd"), expect="{ws}/cd"),
         C(
