@@ -1782,6 +1782,14 @@ def _fuse_cases() -> list[Case]:
             expect="seq",
         ),
         C(
+            "fuse-update-same-session-again",
+            "fuse {ws}/sess --out {ws}/run --update",
+            SESS,
+            RUN,
+            expect="seq",
+            note="the run already holds agent seq: adding it again is refused, the run unchanged",
+        ),
+        C(
             "fuse-update-mission-future-version",
             "fuse {ws}/sess --out {ws}/run --update",
             SESS,
