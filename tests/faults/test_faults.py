@@ -58,6 +58,8 @@ def test_catalogue_covers_every_command_and_defect():
     names = [c.name for c in fc.CASES]
     assert len(names) >= 225 and len(set(names)) == len(names)
     commands = {c.command for c in fc.CASES}
+    evals = {c.argv[c.argv.index("eval") + 1] for c in fc.CASES if c.command == "eval"}
+    assert {"ate", "rpe", "markers", "map-quality", "miou"} <= evals
     assert set(COMMANDS) <= commands
     assert {c.defect for c in fc.CASES if c.defect} == set(range(1, 22))
     assert {130} <= {code for c in fc.CASES for code in c.exits}
