@@ -1550,6 +1550,13 @@ def _landmarks_cases() -> list[Case]:
             expect="landmarks.json",
         ),
         C(
+            "landmarks-entry-missing-fields",
+            "landmarks {ws}/sess",
+            SESS,
+            edit_json("sess/landmarks.json", lambda d: d.update(landmarks=[{"kind": "text"}])),
+            expect=("landmarks.json", "landmarks[0]"),
+        ),
+        C(
             "landmarks-manifest-missing",
             "landmarks {ws}/sess",
             SESS,
@@ -1729,6 +1736,13 @@ def _fuse_cases() -> list[Case]:
             defect=16,
             note="the agent name is a folder and file name in the run (agents/<agent>/, "
             "messages/<agent>.mwmp): '../../evil' wrote evil/ and evil.mwmp outside the run",
+        ),
+        C(
+            "fuse-session-without-keyframes",
+            "fuse {ws}/sess --out {ws}/r",
+            SESS,
+            _manifest_edit(lambda d: d.update(keyframes=[])),
+            expect=("sess", "keyframes"),
         ),
         C(
             "fuse-manifest-not-json",
