@@ -604,6 +604,8 @@ def _subprocess(case: Case, argv: list[str], cwd: Path, ws: Path) -> tuple[int |
     """Run in a new interpreter in ``cwd``; the case's signal when it asks (``ws``: its
     workspace, where ``interrupt_on_file`` looks); (None, output) on a timeout."""
     env = {**os.environ, "COLUMNS": COLUMNS, "PYTHONUNBUFFERED": "1", **case.env}
+    if case.memory_gb is not None:  # thread pools reserve address space per core: one thread
+        env.update(OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", NUMBA_NUM_THREADS="1")
     proc = subprocess.Popen(
         [*entry_command(), *argv],
         cwd=cwd,
