@@ -467,6 +467,7 @@ class Case:
     slow: bool = False  # over ~10 s (pytest -m "not slow" leaves it out)
     stop_signal: str = "SIGINT"  # what the interrupt sends (SIGTERM: exit 143, "terminated")
     memory_gb: float | None = None  # address-space cap of the subprocess (RLIMIT_AS)
+    plain_folders: tuple[str, ...] = ()  # new folders that are only parents (no marker)
 
     @property
     def command(self) -> str:
@@ -714,6 +715,7 @@ def _file_checks(case: Case, before: dict, after: dict, failed: bool) -> tuple[l
     else:  # a folder mapweave wrote is complete: it carries its marker
         made = [r for r, d in after.items() if d == "/" and "/" not in r and r not in before]
         unmarked = [r for r in made if not _is_temp(r) and f"{r}/{MARKER}" not in after]
+        unmarked = [r for r in unmarked if r not in case.plain_folders]
         if unmarked:
             reasons.append(f"new folder {unmarked[0]} has no {MARKER}")
     return reasons, lost
@@ -986,6 +988,15 @@ def _odometry_cases() -> list[Case]:
             SEQ,
             exit=0,
             may_change=("t.tum",),
+        ),
+        C(
+            "odometry-out-parents-made",
+            "odometry {ws}/seq --out {ws}/a/b/t.tum --format kitti",
+            SEQ,
+            exit=0,
+            may_change=("a",),
+            plain_folders=("a",),
+            check=lambda ws, out: [] if ws.path("a/b/t.tum").is_file() else ["no a/b/t.tum"],
         ),
         C(
             "odometry-out-existing-dir",
@@ -1418,6 +1429,15 @@ def _map_cases() -> list[Case]:
             expect="{ws}",
             defect=1,
             note="'--out .' from the folder that holds the input (and your notes) is refused",
+        ),
+        C(
+            "map-out-parents-made",
+            "map {ws}/seq --no-perception --out {ws}/x/y/s",
+            SEQ,
+            exit=0,
+            may_change=("x",),
+            plain_folders=("x",),
+            check=_folder_complete("x/y/s", "manifest.json"),
         ),
         C(
             "map-out-with-spaces-and-unicode",
