@@ -2,23 +2,27 @@
 
 One case = a command line, the steps that build its inputs in a fresh workspace (from small
 fixtures built once, :func:`build_fixtures`), the exit code it must end with (2 for bad input,
-130 for an interrupt, 0 for a good input that must keep working) and the fragments its output
-must hold (the file or field it names). :func:`run_case` runs it and checks, beyond the exit
-code and the message:
+130 for Ctrl-C, 143 for SIGTERM, 0 for a good input that must keep working) and the fragments
+its output must hold (the file or field it names). :func:`run_case` runs it and checks, beyond
+the exit code and the message:
 
 * no ``Traceback`` and no numpy repr (``np.float64(...)``) in the output;
 * every file that was in the workspace before is still there, byte for byte (unless the case
   says which may change);
-* after a failure nothing new is left (no half-written output), and never a hidden temp folder
-  (``.NAME.*.tmp`` / ``.NAME.old-*``).
+* after a failure nothing new is left (no half-written output); after a success every new
+  folder carries mapweave's marker (it is complete); never a hidden temp folder
+  (``.NAME.*.tmp`` / ``.NAME.old-*``) left behind.
 
 Commands run in-process through :func:`mapweave.cli.main` (output captured; an alarm bounds a
-hang) where that is equivalent, which is most cases and an order of magnitude faster than a new
-interpreter; interrupts, the browser app, long-running commands, a working directory and the
-simulator run in a subprocess (``python -m mapweave`` or the same entry through ``-c``).
+hang) where that is equivalent: most cases, at about 0.1 s each against 2-3 s for a new
+interpreter. Signals (Ctrl-C, SIGTERM, kill -9), the served browser app, a working directory, a
+memory cap and work an alarm cannot stop run in a subprocess (``python -m mapweave``, or the
+console script's entry ``mapweave.cli:main`` through ``-c`` while the package has no
+``__main__``).
 
 Used by ``tests/faults/`` (one test a case) and ``python -m bench faults`` (counts, a row in
-bench/results.json). ``Case.defect`` names the issue-15 defect a case reproduces.
+bench/results.json). ``Case.defect`` names the issue-15 defect a case reproduces; ``Case.note``
+says why an expectation is what it is where that was a choice.
 """
 
 from __future__ import annotations
