@@ -196,6 +196,7 @@ def build_fixtures(root: Path) -> Fixtures:
     _run_quietly(["simulate", "--quick", "--agents", "1", "--out", str(root / "mission")])
     _clouds(root)
     _sequence_files(root, seq)
+    _point_folder(seq, root / "pcds")
     _marker_cloud(root)
     _image(root / "img.png")
     _huge_png(root / "huge.png")
@@ -216,6 +217,19 @@ def _clouds(root: Path) -> None:
     pts = read_cloud(root / "cloud.ply")["points"].astype(np.float32)
     np.savez(root / "cloud.npz", points=pts)
     write_pcd(root / "cloud.pcd", {"x": pts[:, 0], "y": pts[:, 1], "z": pts[:, 2]})
+
+
+def _point_folder(seq: Path, out: Path, scans: int = 4) -> None:
+    """A PCD folder (one binary .pcd a scan: x, y, z, intensity) of the sequence's scans."""
+    import numpy as np
+
+    from mapweave.io.pcd import write_pcd
+
+    out.mkdir()
+    for i in range(scans):
+        a = np.fromfile(seq / "velodyne" / f"{i:06d}.bin", "<f4").reshape(-1, 4)
+        fields = {"x": a[:, 0], "y": a[:, 1], "z": a[:, 2], "intensity": a[:, 3]}
+        write_pcd(out / f"{i:06d}.pcd", fields)
 
 
 def _sequence_files(root: Path, seq: Path) -> None:
@@ -3500,6 +3514,54 @@ def _cli_cases() -> list[Case]:
     ]
 
 
+# -- PCD folders ---------------------------------------------------------------------------------
+def _pcd_folder_cases() -> list[Case]:
+    pcds = use("pcds")
+    head = "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\n"
+    lying = head + "WIDTH 50\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 50\n"
+    lying += "DATA ascii\n1 2 3\n"
+    return [
+        C("info-good-pcd-folder", "info {ws}/pcds", pcds, exit=0, expect="pcd"),
+        C(
+            "odometry-good-pcd-folder",
+            "odometry {ws}/pcds --out {ws}/t.tum",
+            pcds,
+            exit=0,
+            may_change=("t.tum",),
+        ),
+        C(
+            "odometry-pcd-folder-truncated-scan",
+            "odometry {ws}/pcds --out {ws}/t.tum",
+            pcds,
+            truncate("pcds/000002.pcd"),
+            expect="000002.pcd",
+        ),
+        C(
+            "odometry-pcd-folder-header-lies",
+            "odometry {ws}/pcds --out {ws}/t.tum",
+            pcds,
+            text("pcds/000001.pcd", lying),
+            expect="000001.pcd",
+            note="the header promises 50 points, the body holds 1",
+        ),
+        C(
+            "odometry-pcd-folder-garbage-scan",
+            "odometry {ws}/pcds --out {ws}/t.tum",
+            pcds,
+            data("pcds/000001.pcd", os.urandom(2000)),
+            expect="000001.pcd",
+        ),
+        C(
+            "info-pcd-folder-with-other-files",
+            "info {ws}/pcds",
+            pcds,
+            text("pcds/readme.txt", "scans from the garage\n"),
+            exit=0,
+            note="files that are not scans are left out",
+        ),
+    ]
+
+
 # -- ROS 2 bags (the simulator's mcap: LiDAR, IMU, camera) ---------------------------------------
 BAG = use("mission/uav0/bag")
 
@@ -3589,6 +3651,7 @@ def catalogue() -> list[Case]:
         *_demo_cases(),
         *_cli_cases(),
         *_bag_cases(),
+        *_pcd_folder_cases(),
     ]
     names = [c.name for c in cases]
     dup = {n for n in names if names.count(n) > 1}
