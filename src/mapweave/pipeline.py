@@ -24,6 +24,7 @@ the scan's own labels, for tests and the simulator), which is handed the labels 
 from __future__ import annotations
 
 import logging
+import os
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -111,8 +112,10 @@ class AgentPipeline:
         max_frames: int | None = None,
         reader_options: dict | None = None,
     ) -> None:
+        from mapweave.fusion.messages import check_agent_name
+
         self.cfg = cfg or MapweaveConfig()
-        self.agent = agent
+        self.agent = None if agent is None else check_agent_name(agent)
         self.mapping = mapping
         self.perception = perception
         self.every_frame = every_frame
@@ -550,8 +553,12 @@ def pipeline_options(cfg: MapweaveConfig, kwargs: dict) -> dict:
 
 
 def _agent_name(path: Path) -> str:
-    """The simulator's ``<agent>/bag`` gives the agent's name; else the input's stem."""
-    return path.parent.name if path.name == "bag" else (path.stem or "agent")
+    """The simulator's ``<agent>/bag`` gives the agent's name; else the input's stem (made a
+    valid agent name: :func:`mapweave.fusion.messages.agent_name_like`)."""
+    from mapweave.fusion.messages import agent_name_like
+
+    path = Path(os.path.abspath(path))
+    return agent_name_like(path.parent.name if path.name == "bag" else path.stem)
 
 
 def _image_topic(reader) -> str | None:

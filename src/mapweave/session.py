@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from mapweave.errors import InputError
+from mapweave.fusion.messages import check_agent_name
 from mapweave.io.atomic import atomic_dir, atomic_write_npz, atomic_write_text
 from mapweave.io.npzfile import load_npz
 from mapweave.io.outputs import SESSION
@@ -366,6 +367,7 @@ def read_manifest(path: Path) -> dict:
     for key in ("agent", "keyframes", "counts"):
         if key not in doc:
             raise InputError(f"manifest lacks {key!r}", path=f, field=key)
+    check_agent_name(doc["agent"], path=f, field="agent")  # it names files of runs
     _check_keyframe_table(doc["keyframes"], Path(path), f)
     return doc
 

@@ -23,6 +23,7 @@ without touching its state; an agent that drops out keeps its last good snapshot
 from __future__ import annotations
 
 import logging
+import re
 import struct
 import zlib
 from dataclasses import dataclass, field
@@ -44,6 +45,40 @@ _HEADER = struct.Struct("<4sHH16sIII")
 _META = struct.Struct("<fHBIIH16d")
 
 
+#: Bytes of the header's agent id field: the longest agent name (UTF-8).
+AGENT_ID_BYTES = 16
+_AGENT_NAME = re.compile(r"\w[\w.-]*")
+AGENT_NAME_RULE = (
+    f"1-{AGENT_ID_BYTES} UTF-8 bytes of letters, digits, '_', '-' and '.', "
+    "starting with a letter, digit or '_'"
+)
+
+
+def check_agent_name(name, *, path=None, field: str = "agent") -> str:
+    """``name`` if it is a valid agent name, else InputError naming ``path`` and ``field``.
+
+    An agent name is a file and folder name (``agents/NAME/``, ``messages/NAME.mwmp``) and a
+    message header's id, so it is one plain path component (no '/', not '.' or '..', not
+    hidden) that fits :data:`AGENT_ID_BYTES`."""
+    if (
+        not isinstance(name, str)
+        or _AGENT_NAME.fullmatch(name) is None
+        or len(name.encode("utf-8")) > AGENT_ID_BYTES
+    ):
+        raise InputError(
+            f"agent name must be {AGENT_NAME_RULE}; got {name!r}", path=path, field=field
+        )
+    return name
+
+
+def agent_name_like(text: str, default: str = "agent") -> str:
+    """A valid agent name made from ``text`` (an input's file name): other characters become
+    '_', a leading '.' or '-' is dropped, and it is cut to :data:`AGENT_ID_BYTES` bytes."""
+    name = re.sub(r"[^\w.-]", "_", text).lstrip(".-")
+    name = name.encode("utf-8")[:AGENT_ID_BYTES].decode("utf-8", errors="ignore")
+    return name if _AGENT_NAME.fullmatch(name) else default
+
+
 @dataclass
 class MapMessage:
     """One agent's local map snapshot as sent (centres in the agent's map frame)."""
@@ -60,9 +95,7 @@ class MapMessage:
 
 def encode_message(msg: MapMessage, top_k: int = 3) -> bytes:
     """Serialise ``msg``; its voxel centres must lie on the lattice of ``voxel_size``."""
-    agent = msg.agent.encode("utf-8")
-    if not agent or len(agent) > 16:
-        raise InputError(f"agent id must be 1-16 UTF-8 bytes, got {msg.agent!r}", field="agent")
+    agent = check_agent_name(msg.agent).encode("utf-8")
     v, C = msg.voxels, msg.voxels.class_probs.shape[1]
     if C > 256:
         raise InputError(f"at most 256 classes fit a message, got {C}", field="class_probs")
