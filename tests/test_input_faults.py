@@ -639,3 +639,83 @@ def test_simulator_options_bounded_before_any_work(tmp_path, capsys, argv, expec
     code, _, err = run([*argv, "--out", tmp_path / "m"], capsys)
     assert code == 2 and expect in err
     assert list(tmp_path.iterdir()) == []
+
+
+# ----------------------------------------------------------------------------- agent names
+@pytest.mark.parametrize(
+    "name", ["../../evil", "a/b", "", ".hidden", "..", "-x", "x" * 17, "ü" * 9]
+)
+def test_agent_names_that_are_not_one_plain_file_name_are_refused(name):
+    """An agent name becomes ``agents/NAME/`` and ``messages/NAME.mwmp`` and a 16-byte message
+    id: ``map --agent ../../evil`` wrote trajectory files beside the session."""
+    from mapweave.fusion.messages import check_agent_name
+    from mapweave.pipeline import AgentPipeline
+
+    with pytest.raises(InputError, match="agent name") as e:
+        AgentPipeline(agent=name)
+    assert e.value.field == "agent"
+    assert check_agent_name("uav-0.b_1") == "uav-0.b_1" and check_agent_name("ü" * 8)
+
+
+def test_map_agent_escaping_writes_nothing(tmp_path, capsys):
+    seq = tmp_path / "seq"
+    seq.mkdir()
+    code, _, err = run(["map", seq, "--out", tmp_path / "S", "--agent", "../../evil"], capsys)
+    assert code == 2 and "../../evil" in err and "agent" in err
+    assert [p.name for p in tmp_path.iterdir()] == ["seq"]
+
+
+def test_session_manifest_agent_must_be_a_plain_name(session, capsys):
+    f = session / "manifest.json"
+    doc = json.loads(f.read_text())
+    doc["agent"] = "../../evil"
+    f.write_text(json.dumps(doc))
+    code, _, err = run(["fuse", session, "--out", session.parent / "F"], capsys)
+    assert code == 2 and "manifest.json" in err and "[agent]" in err
+    assert not (session.parent / "F").exists() and not (session.parent.parent / "evil").exists()
+
+
+@pytest.mark.parametrize(
+    ("name", "want"),
+    [("my recording/2024", "2024"), ("a b:c", "a_b_c"), (".x", "x"), ("y" * 40, "y" * 16)],
+)
+def test_agent_name_from_an_input_path_is_made_valid(tmp_path, name, want):
+    from mapweave.pipeline import _agent_name
+
+    assert _agent_name(Path(tmp_path) / name) == want
+    assert _agent_name(Path("/x") / "uav3" / "bag") == "uav3"
+
+
+# ----------------------------------------------------------------------------- endless text
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--config", "/dev/zero", "config", "dump"],
+        ["eval", "ate", "/dev/zero", "/dev/zero"],
+    ],
+)
+def test_endless_text_input_is_refused_not_read_into_memory(argv, capsys, monkeypatch):
+    """``--config /dev/zero`` read until a MemoryError; text files are read up to a limit
+    (here lowered to 1 MiB so the test reads little)."""
+    import mapweave.io.textfile as tf
+
+    monkeypatch.setattr(tf, "TEXT_LIMIT", 2**20)
+    code, _, err = run(argv, capsys)
+    assert code == 2 and "/dev/zero" in err and "larger than" in err
+
+
+def test_read_text_bad_cases(tmp_path):
+    from mapweave.io.textfile import read_text
+
+    (tmp_path / "bin").write_bytes(b"ok\xff\xfe")
+    (tmp_path / "big").write_text("x" * 101)
+    for path, kw, msg in [
+        (tmp_path / "none", {}, "no such"),
+        (tmp_path, {}, "is a folder"),
+        (tmp_path / "bin", {}, "byte 2 is not utf-8"),
+        (tmp_path / "big", {"limit": 100}, "larger than"),
+    ]:
+        with pytest.raises(InputError, match=msg) as e:
+            read_text(path, **kw)
+        assert e.value.path == path
+    assert read_text(tmp_path / "big", limit=101) == "x" * 101

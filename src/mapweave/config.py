@@ -651,10 +651,10 @@ def load_config(
     data: dict[str, Any] = {}
     if path is not None:
         path = Path(path)
+        from mapweave.io.textfile import read_text
+
         try:
-            loaded = yaml.safe_load(path.read_text()) or {}
-        except OSError as e:
-            raise ConfigError(f"{path}: cannot read config file ({e.strerror})") from None
+            loaded = yaml.safe_load(read_text(path, what="configuration file")) or {}
         except yaml.YAMLError as e:
             raise ConfigError(f"{path}: not valid YAML ({e})") from None
         if not isinstance(loaded, dict):

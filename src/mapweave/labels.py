@@ -105,10 +105,12 @@ class LabelSet:
         """Load a label set from a YAML file (either a single set or a ``labelsets:`` mapping)."""
         import yaml
 
+        from mapweave.io.textfile import read_text
+
         path = Path(path)
         try:
-            doc = yaml.safe_load(path.read_text())
-        except (OSError, yaml.YAMLError) as e:
+            doc = yaml.safe_load(read_text(path, what="label set file"))
+        except yaml.YAMLError as e:
             raise InputError(f"cannot read label set: {e}", path=path) from None
         if not isinstance(doc, dict):
             raise InputError("expected a mapping", path=path)

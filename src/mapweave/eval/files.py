@@ -24,6 +24,7 @@ import numpy as np
 
 from mapweave.errors import InputError
 from mapweave.io.kitti import read_label_words, require_finite
+from mapweave.io.textfile import read_text
 from mapweave.io.versions import check_format_version, read_json
 
 #: The newest markers-file version this reader knows (the simulator writes it).
@@ -76,10 +77,7 @@ def read_markers_json(
 def read_pair_distances_csv(path: str | Path) -> dict[tuple[str, str], float]:
     """Measured true distances {(name_a, name_b): metres} from a name_a,name_b,distance_m CSV."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise InputError(f"cannot read: {e.strerror}", path=path) from None
+    text = read_text(path, what="distances CSV file")
     reader = csv.DictReader(line for line in text.splitlines() if line.strip())
     need = {"name_a", "name_b", "distance_m"}
     if reader.fieldnames is None or not need <= {f.strip() for f in reader.fieldnames}:

@@ -23,6 +23,7 @@ import numpy as np
 
 from mapweave.errors import CalibrationError, InputError
 from mapweave.io.base import InputInfo, Reader, StreamInfo
+from mapweave.io.textfile import read_text
 from mapweave.types import CameraFrame, CameraModel, Scan, Trajectory
 
 log = logging.getLogger(__name__)
@@ -45,9 +46,9 @@ def read_kitti_calib(path: str | Path) -> dict[str, np.ndarray]:
     """
     path = Path(path)
     try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as e:
-        raise CalibrationError(f"cannot read calibration file ({e})", path=path) from e
+        text = read_text(path, what="calibration file")
+    except InputError as e:
+        raise CalibrationError(e.bare_message, path=path) from None
     calib: dict[str, np.ndarray] = {}
     for n, line in enumerate(text.splitlines(), start=1):
         if not line.strip():
@@ -167,7 +168,7 @@ def require_finite(values: np.ndarray, *, path: Path, field: str, what: str = "p
 def read_times(path: Path) -> np.ndarray:
     """Stamps of times.txt; they must increase strictly (the offending line is named)."""
     stamps, lines = [], []
-    for n, line in enumerate(path.read_text().splitlines(), start=1):
+    for n, line in enumerate(read_text(path, what="times file").splitlines(), start=1):
         if not line.strip():
             continue
         try:
@@ -426,7 +427,7 @@ _OBJECT_FIELDS = (
 def read_object_labels(path: Path) -> list[dict]:
     """label_2 lines: type, truncated, occluded, alpha, bbox (4), hwl (3), xyz (3), rotation_y."""
     objects = []
-    for n, line in enumerate(path.read_text().splitlines(), start=1):
+    for n, line in enumerate(read_text(path, what="KITTI label file").splitlines(), start=1):
         tok = line.split()
         if not tok:
             continue

@@ -19,6 +19,7 @@ import numpy as np
 
 from mapweave.errors import InputError
 from mapweave.io.atomic import atomic_open
+from mapweave.io.textfile import read_text
 from mapweave.types import Trajectory
 
 FORMAT_VERSION = 1
@@ -30,12 +31,7 @@ _ROTATION_TOL = 1e-3  # max |R^T R - I| accepted in a KITTI line
 
 def _data_lines(path: Path) -> Iterator[tuple[int, list[str]]]:
     """(line number, tokens) of every non-blank, non-comment line."""
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise InputError(f"cannot read trajectory file ({e.strerror})", path=path) from e
-    except UnicodeDecodeError as e:
-        raise InputError("not a text file (expected a TUM or KITTI trajectory)", path=path) from e
+    text = read_text(path, what="trajectory file (TUM or KITTI)")
     for n, line in enumerate(text.splitlines(), start=1):
         line = line.split("#", 1)[0].strip()
         if line:

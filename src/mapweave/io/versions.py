@@ -65,8 +65,11 @@ def read_json(path: str | Path, *, what: str = "JSON file") -> Any:
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{what} not found", path=path)
+    from mapweave.io.textfile import read_text
+
+    text = read_text(path, what=what)
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        return json.loads(text)
     except json.JSONDecodeError as e:
         raise InputError(
             f"corrupt {what}: {e.msg} at line {e.lineno} column {e.colno}", path=path
