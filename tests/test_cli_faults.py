@@ -517,3 +517,29 @@ def test_messages_print_plain_numbers(tmp_path, capsys):
     )
     assert str(ConfigError(f"{np.float32(1.5)!r}")) == "1.5"
     assert plain_numbers("np.float64(nan) np.uint8(7)") == "nan 7"
+
+
+@pytest.mark.parametrize(
+    ("opt", "field"),
+    [
+        (["--batch-size", "0"], "--batch-size"),
+        (["--epochs", "0"], "--epochs"),
+        (["--lr", "nan"], "--lr"),
+        (["--lr", "0"], "--lr"),
+        (["--fov-up", "-20"], "--fov-up"),
+        (["--rows", "1"], "--rows"),
+    ],
+)
+def test_train_seg_options_out_of_range_refused_before_any_work(tmp_path, capsys, opt, field):
+    """``--batch-size 0`` divided by zero once torch was there; NaN passes click's ranges."""
+    code = main(["train-seg", str(tmp_path), "--out", str(tmp_path / "m.onnx"), *opt])
+    err = capsys.readouterr().err
+    assert code == 2 and field in err and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_python_dash_m_mapweave_runs_the_cli():
+    r = subprocess.run(
+        [sys.executable, "-m", "mapweave", "--version"], capture_output=True, text=True, timeout=60
+    )
+    assert r.returncode == 0 and r.stdout.startswith("mapweave ")

@@ -22,7 +22,7 @@ def register(app: typer.Typer) -> None:
 def train_seg(
     datasets: Annotated[list[Path], typer.Argument(help="SemanticKITTI-layout root(s).")],
     out: Annotated[Path, typer.Option("--out", "-o", help="ONNX model to write.")],
-    epochs: Annotated[int, typer.Option(help="Training epochs.")] = 8,
+    epochs: Annotated[int, typer.Option(min=1, max=100_000, help="Training epochs.")] = 8,
     val: Annotated[
         list[str] | None,
         typer.Option(help="Validation sequence (NN or ROOT/NN); repeat for several."),
@@ -34,15 +34,19 @@ def train_seg(
             "sequences record)."
         ),
     ] = None,
-    width: Annotated[int, typer.Option(help="Network width (channels of the first stage).")] = 8,
-    cols: Annotated[int, typer.Option(help="Range-image columns (multiple of 8).")] = 1024,
-    rows: Annotated[int, typer.Option(help="Range-image rows (beams).")] = 16,
+    width: Annotated[
+        int, typer.Option(min=1, max=512, help="Network width (channels of the first stage).")
+    ] = 8,
+    cols: Annotated[
+        int, typer.Option(min=8, max=16_384, help="Range-image columns (multiple of 8).")
+    ] = 1024,
+    rows: Annotated[int, typer.Option(min=2, max=1024, help="Range-image rows (beams).")] = 16,
     fov_up: Annotated[float, typer.Option(help="Upper vertical FOV, degrees.")] = 15.0,
     fov_down: Annotated[float, typer.Option(help="Lower vertical FOV, degrees.")] = -15.0,
-    batch_size: Annotated[int, typer.Option(help="Scans per batch.")] = 8,
+    batch_size: Annotated[int, typer.Option(min=1, max=4096, help="Scans per batch.")] = 8,
     lr: Annotated[float, typer.Option(help="Peak learning rate.")] = 4e-3,
-    seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
-    threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 1,
+    seed: Annotated[int, typer.Option(min=0, max=2**32 - 1, help="Random seed.")] = 0,
+    threads: Annotated[int, typer.Option(min=1, max=256, help="torch CPU threads.")] = 1,
 ) -> None:
     """Train a range-image segmentation network; print per-epoch validation mIoU."""
     from rich.console import Console
@@ -62,6 +66,13 @@ def train_seg(
 
     check_output(out, FILE, inputs=datasets)  # before any work (and the model's .json)
     check_output(out.with_suffix(".json"), FILE, inputs=datasets)
+    if not 0 < lr <= 10:  # also NaN, which click's FloatRange lets through
+        raise InputError(f"must be in (0, 10], got {lr}", field="--lr")
+    if not -90 <= fov_down < fov_up <= 90:
+        raise InputError(
+            f"need -90 <= fov-down < fov-up <= 90 degrees, got {fov_down}, {fov_up}",
+            field="--fov-down/--fov-up",
+        )
     if cols % 8 or rows % 2:
         raise InputError(
             f"cols must be a multiple of 8 and rows even (got {rows}x{cols})", field="cols/rows"
