@@ -1,4 +1,4 @@
-"""The bad-input and fault sweep of issue 15 (bench/faultcases.py): how many cases are clean.
+"""The bad-input and fault sweep of issue 15 (bench/faults/): how many cases are clean.
 
 Builds the small fixtures in a temp folder, runs every case of the catalogue one after another
 (``--quick``: every third case, the browser app and interrupts included), prints the cases that
@@ -16,7 +16,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from bench import faultcases as fc
+from bench import faults as fc
 from bench.common import result
 
 

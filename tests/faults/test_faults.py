@@ -1,4 +1,4 @@
-"""The bad-input and fault sweep of issue 15 as a suite: one test a case of bench/faultcases.py.
+"""The bad-input and fault sweep of issue 15 as a suite: one test a case of bench/faults/.
 
 Each case builds its inputs in its own tmp_path from fixtures built once per worker, runs the
 command (in-process or, for interrupts, the browser app and long commands, in a subprocess) and
@@ -18,7 +18,7 @@ from conftest import REPO
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from bench import faultcases as fc  # noqa: E402
+from bench import faults as fc  # noqa: E402
 
 COMMANDS = (
     "demo",
@@ -75,25 +75,25 @@ def test_runner_flags_a_lost_file_and_a_leftover_temp(tmp_path):
     case = _case(exit=0)
     before = {"keep.txt": "abc", "out": "/"}
     after = {"out": "/", ".out.x1.tmp": "/", ".out.x1.tmp/a.npz": "d"}
-    reasons, lost = fc._file_checks(case, before, after, failed=False)
+    reasons, lost = fc.check_files(case, before, after, failed=False)
     assert lost == ["keep.txt"]
     assert any("temp left: .out.x1.tmp" in r for r in reasons)
-    reasons, _ = fc._file_checks(case, {}, {"half": "/", "half/a": "x"}, failed=True)
+    reasons, _ = fc.check_files(case, {}, {"half": "/", "half/a": "x"}, failed=True)
     assert any("wrote half" in r for r in reasons)
-    reasons, _ = fc._file_checks(case, {}, {"half": "/", "half/a": "x"}, failed=False)
+    reasons, _ = fc.check_files(case, {}, {"half": "/", "half/a": "x"}, failed=False)
     assert any("half has no .mapweave.json" in r for r in reasons)
     done = {"s": "/", "s/a": "x", f"s/{fc.MARKER}": "m"}
-    assert fc._file_checks(case, {}, done, failed=False) == ([], [])
+    assert fc.check_files(case, {}, done, failed=False) == ([], [])
 
 
 def test_runner_checks_exit_code_message_and_traceback():
     case = _case(exit=2, expect=("poses.txt",), forbid=(": :",))
-    assert fc._checks(case, 2, "error: /x/poses.txt:\n  bad", Path("/x")) == []
+    assert fc.check_output(case, 2, "error: /x/poses.txt:\n  bad", Path("/x")) == []
     wrapped = "error: /x/po\nses.txt: bad"  # rich folding a long path does not hide it
-    assert fc._checks(case, 2, wrapped, Path("/x")) == []
-    bad = fc._checks(
+    assert fc.check_output(case, 2, wrapped, Path("/x")) == []
+    bad = fc.check_output(
         case, 1, "Traceback (most recent call last):\n np.float64(1.0) : :", Path("/x")
     )
     assert any("exit 1" in r for r in bad) and "traceback" in bad
     assert any("np.float64" in r for r in bad) and any("lacks" in r for r in bad)
-    assert fc._checks(case, None, "", Path("/x"))[0].startswith("no exit")
+    assert fc.check_output(case, None, "", Path("/x"))[0].startswith("no exit")

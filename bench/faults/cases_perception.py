@@ -1,0 +1,195 @@
+"""Cases of ``train-seg`` and ``perceive``."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+
+from bench.faults.case import Case
+from bench.faults.kit import C, common_path_cases
+from bench.faults.steps import data, mkdir, text, truncate, use
+
+# -- train-seg ------------------------------------------------------------------------------------
+#: Without the learn extra train-seg stops at "needs torch" before it checks training options.
+_TORCH = importlib.util.find_spec("torch") is not None
+
+
+def train_cases() -> list[Case]:
+    ds = (use("agent/seq", "ds/sequences/00"), use("agent/seq", "ds/sequences/01"))
+    return [
+        C("train-seg-missing-dataset", "train-seg {ws}/nope --out {ws}/m.onnx", expect="nope"),
+        C(
+            "train-seg-not-a-dataset",
+            "train-seg {ws}/d --out {ws}/m.onnx",
+            mkdir("d", ["x"]),
+            expect="{ws}/d",
+        ),
+        C(
+            "train-seg-cols-not-multiple-of-8",
+            "train-seg {ws}/ds --out {ws}/m.onnx --labelset semantickitti --cols 1001",
+            *ds,
+            expect="cols",
+        ),
+        C(
+            "train-seg-rows-odd",
+            "train-seg {ws}/ds --out {ws}/m.onnx --labelset semantickitti --rows 15",
+            *ds,
+            expect="rows",
+        ),
+        C(
+            "train-seg-epochs-0",
+            "train-seg {ws}/ds --out {ws}/m.onnx --labelset semantickitti --epochs 0",
+            *ds,
+            expect="epochs" if _TORCH else "torch",
+        ),
+        C(
+            "train-seg-batch-0",
+            "train-seg {ws}/ds --out {ws}/m.onnx --labelset semantickitti --batch-size 0",
+            *ds,
+            expect="batch" if _TORCH else "torch",
+        ),
+        C(
+            "train-seg-lr-negative",
+            "train-seg {ws}/ds --out {ws}/m.onnx --labelset semantickitti --lr -1",
+            *ds,
+            expect="lr" if _TORCH else "torch",
+        ),
+        C(
+            "train-seg-unknown-labelset",
+            "train-seg {ws}/ds --out {ws}/m.onnx --labelset klingon",
+            *ds,
+            expect="klingon",
+        ),
+        C(
+            "train-seg-unknown-val",
+            "train-seg {ws}/ds --out {ws}/m.onnx --labelset semantickitti --val 99",
+            *ds,
+            expect="99",
+        ),
+        C(
+            "train-seg-out-existing-dir",
+            "train-seg {ws}/ds --out {ws}/od --labelset semantickitti",
+            *ds,
+            mkdir("od", ["k"]),
+            expect="{ws}/od",
+            defect=5,
+        ),
+        C(
+            "train-seg-out-under-a-file",
+            "train-seg {ws}/ds --out {ws}/afile/m.onnx --labelset semantickitti",
+            *ds,
+            text("afile", "x"),
+            expect="afile",
+            defect=5,
+        ),
+        C(
+            "train-seg-without-torch-or-runs",
+            "train-seg {ws}/ds --out {ws}/m.onnx --labelset semantickitti --epochs 1 --cols 64",
+            *ds,
+            exit=(0, 2),
+            may_change=("m.onnx", "m.onnx.json"),
+            timeout=120,
+            note="without the learn extra: exit 2 naming torch; with it: a tiny model (exit 0)",
+        ),
+    ]
+
+
+# -- perceive -------------------------------------------------------------------------------------
+def perceive_cases() -> list[Case]:
+    im = use("img.png")
+    cases = common_path_cases("perceive", "--no-ocr", what=".png")
+    cases += [
+        C("perceive-good", "perceive {ws}/img.png --no-ocr", im, exit=0),
+        C("perceive-good-json", "perceive {ws}/img.png --no-ocr --json", im, exit=0),
+        C(
+            "perceive-folder",
+            "perceive {ws}/imgs --no-ocr",
+            mkdir("imgs"),
+            expect="imgs",
+            forbid=("file not found",),
+            defect=20,
+        ),
+        C(
+            "perceive-huge-image",
+            "perceive {ws}/huge.png --no-ocr",
+            use("huge.png"),
+            exit=(0, 2),
+            expect=("huge.png", "megapixels"),
+            defect=19,
+            subprocess=True,
+            timeout=60,
+            note="20000x20000: refused above the documented pixel limit (exit 2) or downscaled "
+            "with a note saying so (exit 0); either way the output names the file and the limit",
+        ),
+        C(
+            "perceive-huge-header-truncated",
+            "perceive {ws}/h.png --no-ocr",
+            use("huge.png", "h.png"),
+            truncate("h.png", 200),
+            expect="h.png",
+            defect=19,
+            subprocess=True,
+            timeout=60,
+        ),
+        C(
+            "perceive-truncated-png",
+            "perceive {ws}/t.png --no-ocr",
+            use("img.png", "t.png"),
+            truncate("t.png", 0.5),
+            exit=(0, 2),
+            expect="t.png",
+            note="OpenCV may decode a cut PNG partly; a refusal or a warning must name it",
+        ),
+        C("perceive-engine-unknown", "perceive {ws}/img.png --engine magic", im, expect="engine"),
+        C(
+            "perceive-detector-missing",
+            "perceive {ws}/img.png --no-ocr --detector {ws}/nope.onnx",
+            im,
+            expect="nope.onnx",
+        ),
+        C(
+            "perceive-detector-garbage",
+            "perceive {ws}/img.png --no-ocr --detector {ws}/junk.onnx",
+            im,
+            data("junk.onnx", os.urandom(1500)),
+            expect="junk.onnx",
+        ),
+        C(
+            "perceive-builtin-unknown",
+            "perceive {ws}/img.png --no-ocr --detector builtin:nope",
+            im,
+            expect="nope",
+        ),
+        C(
+            "perceive-classes-missing",
+            "perceive {ws}/img.png --no-ocr --detector builtin:urban_detector "
+            "--classes {ws}/nope.txt",
+            im,
+            expect="nope.txt",
+        ),
+        C(
+            "perceive-fiducials-unknown",
+            "perceive {ws}/img.png --no-ocr --fiducials DICT_NOPE",
+            im,
+            expect="DICT_NOPE",
+        ),
+        C(
+            "perceive-min-confidence-2",
+            "perceive {ws}/img.png --min-confidence 2",
+            im,
+            expect="min_confidence",
+        ),
+        C(
+            "perceive-min-confidence-nan",
+            "perceive {ws}/img.png --min-confidence nan",
+            im,
+            expect="min_confidence",
+        ),
+        C(
+            "perceive-text-file-named-png",
+            "perceive {ws}/a.png --no-ocr",
+            text("a.png", "hello"),
+            expect="a.png",
+        ),
+    ]
+    return cases
