@@ -596,3 +596,39 @@ def test_imu_batches_hold_the_samples_between_scans(tmp_path):
     for scan, batch in zip(out[::2], out[1::2], strict=True):
         assert len(batch) == 10  # 80 Hz IMU, 8 Hz scans
         assert scan.stamp <= batch.stamps.min() and batch.stamps.max() < scan.stamp + 0.125
+
+
+def _png_header(width: int, height: int) -> bytes:
+    """A PNG holding only its signature and IHDR chunk: Pillow reads the size from it."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        body = kind + data
+        return struct.pack(">I", len(data)) + body + struct.pack(">I", zlib.crc32(body))
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IEND", b"")
+
+
+def test_compressed_image_above_the_pixel_limit_is_skipped_before_decoding(tmp_path, caplog):
+    """A 20000 x 20000 PNG is a few bytes in a bag and gigabytes decoded: skipped from its
+    header, with its size and the limit in the warning."""
+    ok, png = cv2.imencode(".png", np.full((4, 4, 3), 7, np.uint8))
+    t = TS2.types
+    msgs = [
+        (
+            "/c",
+            "sensor_msgs/msg/CompressedImage",
+            (EPOCH + i) * 10**9,
+            t["sensor_msgs/msg/CompressedImage"](
+                header=header(TS2, (EPOCH + i) * 10**9, "c"), format="png", data=d
+            ),
+        )
+        for i, d in enumerate([np.frombuffer(_png_header(20000, 20000), np.uint8), png.ravel()])
+    ]
+    write_ros2_raw(tmp_path / "bag", msgs)
+    with caplog.at_level(logging.WARNING), RosbagReader(tmp_path / "bag") as r:
+        frames = list(r.frames())
+    assert len(frames) == 1 and frames[0].image.shape == (4, 4, 3)
+    assert "20000x20000 image" in caplog.text and "50-megapixel limit" in caplog.text

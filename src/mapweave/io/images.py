@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import threading
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
@@ -25,8 +26,9 @@ MAX_IMAGE_PIXELS = 50_000_000
 _PIL_LIMIT_LOCK = threading.Lock()
 
 
-def image_size(path: str | Path) -> tuple[int, int] | None:
-    """(width, height) from the file's header, without decoding the pixels.
+def image_size(path: str | Path | BinaryIO) -> tuple[int, int] | None:
+    """(width, height) from the header of a file (or of encoded bytes in a file object),
+    without decoding the pixels.
 
     None when Pillow does not know the format or cannot parse the header (OpenCV may still
     read it).

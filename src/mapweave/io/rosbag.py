@@ -23,6 +23,7 @@ the kinds a call streams, so an ambiguous camera does not stop :meth:`RosbagRead
 from __future__ import annotations
 
 import heapq
+import io
 import logging
 from collections import Counter
 from collections.abc import Iterator
@@ -31,6 +32,7 @@ from pathlib import Path
 from mapweave.errors import InputError
 from mapweave.io import ros_msgs as rm
 from mapweave.io.base import InputInfo, Reader
+from mapweave.io.images import MAX_IMAGE_PIXELS, image_size
 from mapweave.io.ros_cloud import scan_from_cloud
 from mapweave.io.ros_source import open_bag
 from mapweave.io.ros_tf import TransformTree, first_message
@@ -250,6 +252,16 @@ class RosbagReader(Reader):
 
     def _frame(self, msg, msgtype: str, topic: str, bag_s: float) -> CameraFrame | None:
         if msgtype.endswith("CompressedImage"):
+            if (size := self._oversized(msg)) is not None:
+                log.warning(
+                    "%s: %s: %dx%d image at %.9f skipped: above the %g-megapixel limit",
+                    self.path,
+                    topic,
+                    *size,
+                    bag_s,
+                    MAX_IMAGE_PIXELS / 1e6,
+                )
+                return None
             img = rm.image_from_compressed(msg, topic)
             if img is None:
                 log.warning(
@@ -269,6 +281,13 @@ class RosbagReader(Reader):
             camera=self.camera_model(),
             frame_id=msg.header.frame_id or "camera",
         )
+
+    @staticmethod
+    def _oversized(msg) -> tuple[int, int] | None:
+        """(width, height) of a compressed image above :data:`MAX_IMAGE_PIXELS`, read from
+        its header before decoding (a few kilobytes of PNG can decode to gigabytes)."""
+        size = image_size(io.BytesIO(bytes(msg.data)))
+        return size if size is not None and size[0] * size[1] > MAX_IMAGE_PIXELS else None
 
     def _ordered(self, items):
         """Re-sort by stamp within the window; drop stamps not after the topic's last one."""
