@@ -469,8 +469,8 @@ def test_writer_is_atomic(tmp_path):
     assert sorted(os.listdir(tmp_path)) == ["bag"]
 
 
-def test_corrupt_compressed_image_is_skipped(tmp_path, caplog):
-    ok, png = cv2.imencode(".png", np.full((4, 4, 3), 7, np.uint8))
+def _compressed_png_bag(path, datas) -> None:
+    """A ROS 2 bag of one CompressedImage ('png') per byte array on topic /c, 1 s apart."""
     t = TS2.types
     msgs = [
         (
@@ -481,9 +481,14 @@ def test_corrupt_compressed_image_is_skipped(tmp_path, caplog):
                 header=header(TS2, (EPOCH + i) * 10**9, "c"), format="png", data=d
             ),
         )
-        for i, d in enumerate([png.reshape(-1), np.frombuffer(b"garbage", np.uint8)])
+        for i, d in enumerate(datas)
     ]
-    write_ros2_raw(tmp_path / "bag", msgs)
+    write_ros2_raw(path, msgs)
+
+
+def test_corrupt_compressed_image_is_skipped(tmp_path, caplog):
+    ok, png = cv2.imencode(".png", np.full((4, 4, 3), 7, np.uint8))
+    _compressed_png_bag(tmp_path / "bag", [png.reshape(-1), np.frombuffer(b"garbage", np.uint8)])
     with caplog.at_level(logging.WARNING), RosbagReader(tmp_path / "bag") as r:
         frames = list(r.frames())
     assert len(frames) == 1 and frames[0].image.shape == (4, 4, 3)
@@ -615,19 +620,9 @@ def test_compressed_image_above_the_pixel_limit_is_skipped_before_decoding(tmp_p
     """A 20000 x 20000 PNG is a few bytes in a bag and gigabytes decoded: skipped from its
     header, with its size and the limit in the warning."""
     ok, png = cv2.imencode(".png", np.full((4, 4, 3), 7, np.uint8))
-    t = TS2.types
-    msgs = [
-        (
-            "/c",
-            "sensor_msgs/msg/CompressedImage",
-            (EPOCH + i) * 10**9,
-            t["sensor_msgs/msg/CompressedImage"](
-                header=header(TS2, (EPOCH + i) * 10**9, "c"), format="png", data=d
-            ),
-        )
-        for i, d in enumerate([np.frombuffer(_png_header(20000, 20000), np.uint8), png.ravel()])
-    ]
-    write_ros2_raw(tmp_path / "bag", msgs)
+    _compressed_png_bag(
+        tmp_path / "bag", [np.frombuffer(_png_header(20000, 20000), np.uint8), png.ravel()]
+    )
     with caplog.at_level(logging.WARNING), RosbagReader(tmp_path / "bag") as r:
         frames = list(r.frames())
     assert len(frames) == 1 and frames[0].image.shape == (4, 4, 3)

@@ -20,23 +20,10 @@ if str(REPO) not in sys.path:
 
 from bench import faults as fc  # noqa: E402
 
-COMMANDS = (
-    "demo",
-    "simulate",
-    "info",
-    "odometry",
-    "map",
-    "landmarks",
-    "fuse",
-    "register",
-    "localize",
-    "ui",
-    "train-seg",
-    "eval",
-    "report",
-    "perceive",
-    "config",
-)
+from mapweave.cli import app  # noqa: E402
+
+#: Every command and command group of the app: each must have cases.
+COMMANDS = [c.name for c in app.registered_commands] + [g.name for g in app.registered_groups]
 
 
 @pytest.fixture(scope="session")
