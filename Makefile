@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: install demo test test-quick test-deps bench lint format clean constraints models-lidar models-imageseg models-detector
+.PHONY: install demo test test-quick test-matrix test-deps bench lint format clean constraints models-lidar models-imageseg models-detector
 
 $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -26,6 +26,9 @@ test: $(STAMP)  ## the whole test suite
 
 test-quick: $(STAMP)  ## the suite without slow end-to-end tests
 	$(BIN)/python -m pytest -n 2 -m "not slow" $(PYTEST_ARGS)
+
+test-matrix: $(STAMP)  ## the mission tests under 1/2 threads x OPENBLAS_CORETYPE unset/Haswell
+	bash scripts/test-matrix.sh $(PYTEST_ARGS)
 
 bench: $(STAMP)  ## every benchmark, side by side with its reference system
 	$(BIN)/pip install --quiet -c constraints.txt -e ".[dev,peers]"
