@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import os
 
 from bench.faults.case import Case
@@ -10,8 +9,7 @@ from bench.faults.kit import C, common_path_cases
 from bench.faults.steps import data, mkdir, text, truncate, use
 
 # -- train-seg ------------------------------------------------------------------------------------
-#: Without the learn extra train-seg stops at "needs torch" before it checks training options.
-_TORCH = importlib.util.find_spec("torch") is not None
+# Its numeric options are checked before torch is needed (with or without the learn extra).
 
 
 def train_cases() -> list[Case]:
@@ -40,19 +38,19 @@ def train_cases() -> list[Case]:
             "train-seg-epochs-0",
             "train-seg {ws}/ds --out {ws}/m.onnx --labelset semantickitti --epochs 0",
             *ds,
-            expect="epochs" if _TORCH else "torch",
+            expect="--epochs",  # checked before torch is needed
         ),
         C(
             "train-seg-batch-0",
             "train-seg {ws}/ds --out {ws}/m.onnx --labelset semantickitti --batch-size 0",
             *ds,
-            expect="batch" if _TORCH else "torch",
+            expect="--batch-size",
         ),
         C(
             "train-seg-lr-negative",
             "train-seg {ws}/ds --out {ws}/m.onnx --labelset semantickitti --lr -1",
             *ds,
-            expect="lr" if _TORCH else "torch",
+            expect="--lr",
         ),
         C(
             "train-seg-unknown-labelset",
