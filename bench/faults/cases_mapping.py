@@ -9,6 +9,19 @@ from bench.faults.kit import SEQ, SESS, C, W, common_path_cases, folder_complete
 from bench.faults.steps import append, data, edit_text, mkdir, stale, symlink, text, truncate, use
 
 
+def stopped(command: str, line: str) -> list[Case]:
+    """``COMMAND-interrupt`` (Ctrl-C: exit 130, defect 2) and ``COMMAND-sigterm`` (a scheduler,
+    docker stop: 143) once the first scan of the long sequence is in: the command unwinds, no
+    partial output is left."""
+    common = dict(interrupt_on="LiDAR-only", interrupt=20.0, timeout=120)
+    return [
+        C(f"{command}-interrupt", line, use("longseq", "seq"), exit=130, expect="interrupted",
+          defect=2, **common),
+        C(f"{command}-sigterm", line, use("longseq", "seq"), exit=143, expect="terminated",
+          stop_signal="SIGTERM", **common),
+    ]  # fmt: skip
+
+
 # -- odometry -------------------------------------------------------------------------------------
 def odometry_cases() -> list[Case]:
     cases = common_path_cases("odometry", f"--out {W}/t.tum")
@@ -148,28 +161,7 @@ def odometry_cases() -> list[Case]:
             env={"MAPWEAVE__ODOMETRY__NO_SUCH_FIELD": "1"},
             expect="no_such_field",
         ),
-        C(
-            "odometry-interrupt",
-            "odometry {ws}/seq --out {ws}/t.tum",
-            use("longseq", "seq"),
-            exit=130,
-            expect="interrupted",
-            interrupt_on="LiDAR-only",  # the first scan is in: the work has begun
-            interrupt=20.0,
-            timeout=120,
-            defect=2,
-        ),
-        C(
-            "odometry-sigterm",
-            "odometry {ws}/seq --out {ws}/t.tum",
-            use("longseq", "seq"),
-            exit=143,
-            expect="terminated",
-            interrupt_on="LiDAR-only",
-            interrupt=20.0,
-            timeout=120,
-            stop_signal="SIGTERM",
-        ),
+        *stopped("odometry", "odometry {ws}/seq --out {ws}/t.tum"),
         C(
             "odometry-verbose-flag",
             "-vv odometry {ws}/seq --out {ws}/t.tum",
@@ -410,29 +402,7 @@ def map_cases() -> list[Case]:
             defect=13,
             note="a temp without a PID (older mapweave) cannot be known dead: reported, kept",
         ),
-        C(
-            "map-interrupt",
-            "map {ws}/seq --no-perception --out {ws}/s",
-            use("longseq", "seq"),
-            exit=130,
-            expect="interrupted",
-            interrupt_on="LiDAR-only",  # the first scan is in: the work has begun
-            interrupt=20.0,
-            timeout=120,
-            defect=2,
-        ),
-        C(
-            "map-sigterm",
-            "map {ws}/seq --no-perception --out {ws}/s",
-            use("longseq", "seq"),
-            exit=143,
-            expect="terminated",
-            interrupt_on="LiDAR-only",
-            interrupt=20.0,
-            timeout=120,
-            stop_signal="SIGTERM",
-            note="SIGTERM (a scheduler, docker stop) unwinds like Ctrl-C: no partial session",
-        ),
+        *stopped("map", "map {ws}/seq --no-perception --out {ws}/s"),
         C(
             "map-out-symlink-to-input-overwrite",
             "map {ws}/seq --no-perception --out {ws}/link --overwrite",
