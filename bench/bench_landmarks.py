@@ -72,7 +72,7 @@ def _run_agent(mission: Path, agent: str, out: Path):
     """(pipeline, evaluation) of one agent's bag with perception on keyframes."""
     from mapweave.config import MapweaveConfig
     from mapweave.eval.landmarks import evaluate_sim_session
-    from mapweave.pipeline import AgentPipeline
+    from mapweave.pipeline.agent import AgentPipeline
 
     cfg = MapweaveConfig()
     cfg.landmarks.detector.fiducials = "DICT_APRILTAG_36h11"  # time the fiducial stage too

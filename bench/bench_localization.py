@@ -10,7 +10,7 @@ sweeps every 3 m, 153 sweeps) cropped to 30 m either side of the street (about 1
 avenues' mouths and alleys are in it), so the search space is one street, not the whole city;
 the 2.5D grid keeps 6.4 m of height (64 levels of 0.1 m), enough for the beams within 22 m.
 The scans are fresh sweeps at the walk's poses (sensor 0.45 m above the road in both).
-Without the simulator the labelled box garage of :mod:`mapweave.localization.synthetic`
+Without the simulator the labelled box garage of :mod:`mapweave.sim.analytic_garage`
 (48 x 30 m) with its analytic 16 x 1800 scan stands in for the garage (no urban rows).
 
 Global localization (issue 9 target): 10 000 particles spread over the free space, the robot
@@ -130,9 +130,9 @@ def _sim_world(seed: int, scenario: str = "garage"):
 
 
 def _box_world(seed: int):
-    from mapweave.localization import synthetic as S
     from mapweave.localization.range_image import RangeImageSpec, project_scan
     from mapweave.localization.render import MapGrid
+    from mapweave.sim import analytic_garage as S
 
     scene = S.garage(seed)
     pts, labels = scene.surface_points(0.15)
@@ -154,8 +154,8 @@ def _world(seed: int = 0, scenario: str = "garage"):
 
 
 def _walk_scans(world, seed: int, steps: int):
-    from mapweave.localization import synthetic as S
     from mapweave.localization.mcl import relative
+    from mapweave.sim import analytic_garage as S
 
     _, _, space, scan, _ = world
     rng = np.random.default_rng(1000 + seed)

@@ -2,7 +2,7 @@
 
 Data: the mission simulator (:mod:`mapweave.sim`, urban canyon, Livox-Mid360-like LiDAR, 200 Hz
 IMU with noise and biases), all three agents run in memory, when it is importable; and the
-analytic box hall of :mod:`mapweave.odometry.synthetic` (16-ring spinning LiDAR, an elliptic
+analytic box hall of :mod:`mapweave.sim.analytic_odometry` (16-ring spinning LiDAR, an elliptic
 loop with yaw wiggles and roll/pitch sway). ATE is the SE(3)-aligned translation RMSE
 (mapweave.eval.trajectory.ate) over all agents' frames; time is the mean per-frame wall time
 (first frame excluded), both single-threaded. KISS-ICP (the `peers` extra; default config, 1 m
@@ -65,7 +65,7 @@ def _errors(gt, est) -> np.ndarray:
 
 def _runs(quick: bool):
     """(label, messages, ground truth, ground truth at mid-sweep, T_imu_lidar) per run."""
-    from mapweave.odometry import synthetic
+    from mapweave.sim import analytic_odometry as synthetic
     from mapweave.types import Scan, Trajectory
 
     runs = []

@@ -126,7 +126,7 @@ def _row(name, value, unit, reference, ref_value):
 
 def run(quick: bool) -> list[dict]:
     from mapweave.config import MapweaveConfig
-    from mapweave.pipeline import AgentPipeline
+    from mapweave.pipeline.agent import AgentPipeline
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:

@@ -3,7 +3,7 @@
 The robot drives the garage scenario's ``loop`` route (:mod:`mapweave.sim.garage`, around two
 aisles and 8 m past its start). Keyframes are chosen on the drifted odometry with the
 pipeline's own :class:`mapweave.sync.KeyframeSelector` (default 5 m / 30 deg) and written
-with :func:`mapweave.session.write_session`, the writer ``mapweave map`` uses.
+with :func:`mapweave.pipeline.session.write_session`, the writer ``mapweave map`` uses.
 
 Approximations, on purpose (the full bag + odometry pipeline would take minutes):
 
@@ -75,8 +75,8 @@ def write_loop_session(
     point and class id, garage8), ``frames`` (keyframe frame indices), ``stamps``.
     """
     from mapweave.config import MapweaveConfig
-    from mapweave.pipeline import AgentResult
-    from mapweave.session import write_session
+    from mapweave.pipeline.agent import AgentResult
+    from mapweave.pipeline.session import write_session
     from mapweave.sim.lidar import lidar_model, simulate_sweep
     from mapweave.sim.mission import T0
     from mapweave.sync import KeyframeSelector

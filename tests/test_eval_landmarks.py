@@ -105,7 +105,7 @@ def test_short_simulated_flight_end_to_end(tmp_path):
     world's signs. Loose: the wiring, the stage timers, and no wildly wrong landmark."""
     from mapweave.config import MapweaveConfig
     from mapweave.eval.landmarks import evaluate_sim_session
-    from mapweave.pipeline import AgentPipeline
+    from mapweave.pipeline.agent import AgentPipeline
     from mapweave.sim.mission import MissionSpec, simulate_mission
 
     mission = tmp_path / "mission"

@@ -231,9 +231,9 @@ def test_fused_overlap_accuracy_beats_each_local_map_mission_like():
     error the EM absorbs; accuracy measured cell by cell on the overlap as the demo does."""
     from scipy.spatial import cKDTree
 
+    from mapweave.fusion.global_map import GlobalMap
     from mapweave.fusion.lattice import cell_index, encode
     from mapweave.fusion.messages import MapMessage, encode_message
-    from mapweave.global_map import GlobalMap
 
     rng = np.random.default_rng(3)
     pts, cls = _surface_world()

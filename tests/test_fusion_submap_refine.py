@@ -82,7 +82,7 @@ def test_submap_refinement_keeps_a_false_first_registration(street):
 
 
 def test_local_cloud_merges_neighbours_by_odometry_and_never_keyframe_zero():
-    from mapweave.mission import AgentMap
+    from mapweave.pipeline.mission import AgentMap
 
     poses = np.stack([make_pose(np.eye(3), [2.0 * k, 0.0, 0.0]) for k in range(4)])
     a = AgentMap("x", None, poses, np.arange(4) * 10, None, None)

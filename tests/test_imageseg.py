@@ -240,7 +240,7 @@ def test_pipeline_maps_with_the_shipped_segmenter(tmp_path):
     import sys
     from pathlib import Path
 
-    from mapweave.pipeline import AgentPipeline
+    from mapweave.pipeline.agent import AgentPipeline
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from bench.bench_pipeline import gt_points, simulate, voxel_label_accuracy

@@ -30,7 +30,7 @@ def tree(folder: Path) -> dict[str, bytes]:
 def session(tmp_path) -> Path:
     """A small hand-made session folder (2 keyframes, 2 submaps, map.npz)."""
     from mapweave.config import MapweaveConfig
-    from mapweave.session import write_session
+    from mapweave.pipeline.session import write_session
     from test_session import _result
 
     return write_session(tmp_path / "s", _result(tmp_path), MapweaveConfig())
@@ -101,7 +101,7 @@ def test_truncated_npz_cli(session, tmp_path, capsys, name, argv):
 
 def test_truncated_keyframe_cloud_session_api(session):
     """What ``ui`` reads (Session.keyframe_cloud) and a good cloud still loads."""
-    from mapweave.session import Session
+    from mapweave.pipeline.session import Session
 
     s = Session.load(session)
     assert len(s.keyframe_cloud(0)["points"]) == 3
@@ -112,7 +112,7 @@ def test_truncated_keyframe_cloud_session_api(session):
 
 def test_global_map_truncated(tmp_path):
     from mapweave.fusion.em_fusion import EMVoxelFusion
-    from mapweave.global_map import GlobalMap
+    from mapweave.fusion.global_map import GlobalMap
 
     (tmp_path / "global_map.npz").write_bytes(b"PK\x03\x04 cut")
     with pytest.raises(InputError, match="global map") as e:
@@ -603,7 +603,7 @@ def test_map_image_seg_missing_model_refused_before_work(tmp_path, capsys):
 def test_future_versions_of_npz_members_and_label_sets(session, tmp_path):
     from mapweave.io.npzfile import load_npz
     from mapweave.labels import load_labelset
-    from mapweave.session import Session
+    from mapweave.pipeline.session import Session
 
     f = session / "keyframes" / "000000.npz"
     data = dict(np.load(f))
@@ -649,7 +649,7 @@ def test_agent_names_that_are_not_one_plain_file_name_are_refused(name):
     """An agent name becomes ``agents/NAME/`` and ``messages/NAME.mwmp`` and a 16-byte message
     id: ``map --agent ../../evil`` wrote trajectory files beside the session."""
     from mapweave.fusion.messages import check_agent_name
-    from mapweave.pipeline import AgentPipeline
+    from mapweave.pipeline.agent import AgentPipeline
 
     with pytest.raises(InputError, match="agent name") as e:
         AgentPipeline(agent=name)
@@ -680,7 +680,7 @@ def test_session_manifest_agent_must_be_a_plain_name(session, capsys):
     [("my recording/2024", "2024"), ("a b:c", "a_b_c"), (".x", "x"), ("y" * 40, "y" * 16)],
 )
 def test_agent_name_from_an_input_path_is_made_valid(tmp_path, name, want):
-    from mapweave.pipeline import _agent_name
+    from mapweave.pipeline.agent import _agent_name
 
     assert _agent_name(Path(tmp_path) / name) == want
     assert _agent_name(Path("/x") / "uav3" / "bag") == "uav3"

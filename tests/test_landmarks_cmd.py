@@ -10,8 +10,8 @@ import pytest
 
 from mapweave.cli import main
 from mapweave.config import MapweaveConfig
-from mapweave.pipeline import AgentResult
-from mapweave.session import write_session
+from mapweave.pipeline.agent import AgentResult
+from mapweave.pipeline.session import write_session
 from mapweave.types import Landmark, Trajectory
 
 LANDMARKS = [

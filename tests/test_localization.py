@@ -1,7 +1,7 @@
 """Semantic range images (eq. 1), map rendering and MCL on a labelled box garage.
 
 Ground truth comes from hand-computed pixels and from the analytic scans of
-:mod:`mapweave.localization.synthetic` at known poses (slab ray casting that shares no code
+:mod:`mapweave.sim.analytic_garage` at known poses (slab ray casting that shares no code
 with the renderer or the filter).
 """
 
@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from mapweave.errors import InputError
-from mapweave.localization import synthetic as S
 from mapweave.localization.mcl import (
     MonteCarloLocalizer,
     compose,
@@ -23,6 +22,7 @@ from mapweave.localization.mcl import (
 )
 from mapweave.localization.range_image import RangeImageSpec, project_scan
 from mapweave.localization.render import MapGrid, render, score
+from mapweave.sim import analytic_garage as S
 
 Z = 0.45
 

@@ -10,10 +10,10 @@ from mapweave.cli import main
 from mapweave.io.ply import write_ply
 from mapweave.io.pointfiles import write_scan
 from mapweave.io.trajectory import read_tum, write_trajectory
-from mapweave.localization import synthetic as S
 from mapweave.localization.mcl import compose, wrap
 from mapweave.localization.prior import read_labelled_cloud
 from mapweave.localization.relocalization import planar, planar_matrix
+from mapweave.sim import analytic_garage as S
 from mapweave.types import Scan, Trajectory
 
 Z = 0.45

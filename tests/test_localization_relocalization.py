@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from mapweave.errors import InputError
-from mapweave.localization import synthetic as S
 from mapweave.localization.mcl import MonteCarloLocalizer, compose, relative, wrap
 from mapweave.localization.range_image import RangeImageSpec, project_scan
 from mapweave.localization.relocalization import (
@@ -21,6 +20,7 @@ from mapweave.localization.relocalization import (
     planar_matrix,
 )
 from mapweave.localization.render import MapGrid
+from mapweave.sim import analytic_garage as S
 from mapweave.types import Trajectory
 
 Z = 0.45

@@ -17,9 +17,9 @@ from mapweave.cli import main
 from mapweave.config import MapweaveConfig
 from mapweave.errors import InputError
 from mapweave.fusion.em_fusion import EMVoxelFusion, VoxelMapArrays
+from mapweave.fusion.global_map import GlobalMap
 from mapweave.fusion.messages import MapMessage, encode_message
 from mapweave.geometry import inv, make_pose, pose_distance, so3_exp
-from mapweave.global_map import GlobalMap
 from mapweave.io.trajectory import read_tum
 
 ROUTES = {
@@ -48,7 +48,7 @@ def mission(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def sessions(mission, tmp_path_factory) -> list[Path]:
-    from mapweave.pipeline import AgentPipeline
+    from mapweave.pipeline.agent import AgentPipeline
 
     out = tmp_path_factory.mktemp("sessions")
     paths = []
@@ -62,7 +62,7 @@ def sessions(mission, tmp_path_factory) -> list[Path]:
 
 @pytest.fixture(scope="module")
 def fused(sessions):
-    from mapweave.mission import MissionPipeline
+    from mapweave.pipeline.mission import MissionPipeline
 
     return MissionPipeline(mission_config()).run_mission(sessions)
 
@@ -86,7 +86,7 @@ def test_mission_agents_take_the_pipeline_section(mission, tmp_path):
     keyframes only); the demo's own defaults keep perception off, the environment wins."""
     from mapweave.commands.demo import demo_overrides
     from mapweave.config import load_config
-    from mapweave.mission import MissionPipeline
+    from mapweave.pipeline.mission import MissionPipeline
 
     env = {"MAPWEAVE__PIPELINE__EVERY_FRAME": "true"}
     cfg = load_config(None, demo_overrides(quick=True), environ=env)
@@ -106,7 +106,7 @@ def test_mission_agents_take_the_pipeline_section(mission, tmp_path):
 def test_label_every_adds_class_evidence_without_occupancy(mission):
     """``label_every``: the scans between keyframes label the voxels their keyframe's submap
     already holds; keyframes, integrated scans and every voxel's occupancy stay as they are."""
-    from mapweave.pipeline import AgentPipeline
+    from mapweave.pipeline.agent import AgentPipeline
 
     bag = mission / "uav0" / "bag"
     runs = [
@@ -134,7 +134,7 @@ def test_map_command_label_every(mission, tmp_path):
     """``mapweave map --label-every 1``: the scans between keyframes are counted in the
     session's manifest as label-only; ``--label-every 0`` (the config default) adds none."""
     from mapweave.cli import main
-    from mapweave.session import Session
+    from mapweave.pipeline.session import Session
 
     counts = {}
     for n in (0, 1):
@@ -189,7 +189,7 @@ def test_edge_errors_counts_false_edges_the_graph_marked(fused):
     from types import SimpleNamespace
 
     from mapweave.commands.fuse import edge_errors
-    from mapweave.mission import world_ground_truth
+    from mapweave.pipeline.mission import world_ground_truth
 
     gts = {a.agent: world_ground_truth(a) for a in fused.agents}
     res = copy.copy(fused)
@@ -222,7 +222,7 @@ def test_matching_saves_registrations_and_keeps_overlaps(fused):
 
 @pytest.mark.slow
 def test_duplicate_and_lost_messages_do_not_corrupt(sessions, fused):
-    from mapweave.mission import MissionPipeline
+    from mapweave.pipeline.mission import MissionPipeline
 
     def flaky(msgs):  # the first agent's message twice, a corrupt copy, then the rest
         bad = bytearray(msgs[1][1])
@@ -277,7 +277,7 @@ def test_false_matches_do_not_bend_trajectories(sessions, fused):
 
 @pytest.mark.slow
 def test_global_map_save_load_and_incremental(sessions, tmp_path):
-    from mapweave.mission import MissionPipeline
+    from mapweave.pipeline.mission import MissionPipeline
 
     first = MissionPipeline(mission_config()).run_mission(sessions[:1])
     assert first.global_map.version == 1
@@ -292,7 +292,7 @@ def test_global_map_save_load_and_incremental(sessions, tmp_path):
 def test_mismatched_label_sets_rejected(sessions, tmp_path):
     import shutil
 
-    from mapweave.mission import MissionPipeline
+    from mapweave.pipeline.mission import MissionPipeline
 
     other = tmp_path / "other"
     shutil.copytree(sessions[1], other)
@@ -304,7 +304,7 @@ def test_mismatched_label_sets_rejected(sessions, tmp_path):
 
 
 def test_non_session_folder_rejected(tmp_path):
-    from mapweave.mission import MissionPipeline
+    from mapweave.pipeline.mission import MissionPipeline
 
     with pytest.raises(InputError, match="not a session"):
         MissionPipeline(mission_config()).run_mission([tmp_path])

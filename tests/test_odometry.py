@@ -1,6 +1,6 @@
 """LiDAR(-inertial) odometry against independent ground truth.
 
-Synthetic worlds (analytic ray casting + analytic IMU, mapweave.odometry.synthetic) give exact
+Synthetic worlds (analytic ray casting + analytic IMU, mapweave.sim.analytic_odometry) give exact
 poses; the real SemanticKITTI scans are checked against a known rigid transform of a real scan
 and against KISS-ICP run on the same scans; the 5 cm target against an independent
 reference is in test_odometry_kitti.py (the sample's poses.txt is a constant-velocity fill).
@@ -16,10 +16,10 @@ import pytest
 from mapweave.eval.trajectory import ate
 from mapweave.geometry import inv, make_pose, pose_distance, rotation_angle, so3_exp
 from mapweave.odometry import LidarInertialOdometry
-from mapweave.odometry import synthetic as sy
 from mapweave.odometry.deskew import deskew
 from mapweave.odometry.eskf import pose_jacobian
 from mapweave.odometry.imu import ImuNoise, NavState, propagate
+from mapweave.sim import analytic_odometry as sy
 from mapweave.sync import Synchronizer
 from mapweave.types import ImuBatch, Scan, Trajectory
 

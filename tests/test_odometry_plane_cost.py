@@ -8,8 +8,8 @@ import small_gicp
 
 from mapweave.geometry import make_pose, skew, so3_exp
 from mapweave.odometry import plane_cost
-from mapweave.odometry import synthetic as sy
 from mapweave.odometry.local_map import LocalMap
+from mapweave.sim import analytic_odometry as sy
 from mapweave.types import Scan
 
 

@@ -15,7 +15,7 @@ pytest.importorskip("mapweave.sim.mission")
 
 @pytest.fixture(scope="module")
 def canyon_run():
-    from mapweave.odometry.synthetic import simulated_run
+    from mapweave.sim.analytic_odometry import simulated_run
 
     return simulated_run("urban-canyon", agent=0, duration=3.0)
 

@@ -32,7 +32,7 @@ from mapweave.io.outputs import (
     clean_stale,
     written_kind,
 )
-from mapweave.session import write_session
+from mapweave.pipeline.session import write_session
 from test_pipeline import _pcd_folder
 from test_session import _result
 
@@ -62,8 +62,8 @@ def seq(tmp_path_factory) -> Path:
 @pytest.fixture
 def no_work(monkeypatch):
     """Any pipeline / mission run fails the test: the check must come before the work."""
-    from mapweave.mission import MissionPipeline
-    from mapweave.pipeline import AgentPipeline
+    from mapweave.pipeline.agent import AgentPipeline
+    from mapweave.pipeline.mission import MissionPipeline
 
     def fail(*a, **k):
         raise AssertionError("the work started before the output was checked")
@@ -332,7 +332,7 @@ def _legacy_session(tmp_path: Path, input_path: str) -> Path:
 
 def test_relative_input_of_an_older_session_is_found_from_anywhere(tmp_path, monkeypatch):
     from mapweave.io.trajectory import write_tum
-    from mapweave.mission import AgentMap, world_ground_truth
+    from mapweave.pipeline.mission import AgentMap, world_ground_truth
 
     s = _legacy_session(tmp_path, "mission/uav0/bag")
     (tmp_path / "mission" / "uav0" / "bag").mkdir(parents=True)
@@ -344,7 +344,7 @@ def test_relative_input_of_an_older_session_is_found_from_anywhere(tmp_path, mon
 
 
 def test_ground_truth_lost_with_its_input_is_a_warning(tmp_path, monkeypatch, caplog):
-    from mapweave.mission import AgentMap, world_ground_truth
+    from mapweave.pipeline.mission import AgentMap, world_ground_truth
 
     s = _legacy_session(tmp_path, "gone/uav0/bag")
     assert (s / "agents" / "r1" / "gt.tum").is_file()  # the session says it has ground truth

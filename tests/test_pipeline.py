@@ -16,9 +16,9 @@ from mapweave.cli import main
 from mapweave.config import MapweaveConfig
 from mapweave.geometry import inv
 from mapweave.io.trajectory import read_trajectory, read_tum
-from mapweave.odometry import synthetic
-from mapweave.pipeline import AgentPipeline
-from mapweave.session import Session
+from mapweave.pipeline.agent import AgentPipeline
+from mapweave.pipeline.session import Session
+from mapweave.sim import analytic_odometry as synthetic
 from mapweave.types import CameraFrame, Scan
 
 REPO = Path(__file__).resolve().parents[1]

@@ -17,8 +17,8 @@ from mapweave.config import MapweaveConfig
 from mapweave.errors import InputError
 from mapweave.geometry import inv, transform_points
 from mapweave.io import open_input
-from mapweave.pipeline import AgentPipeline, _fuse
-from mapweave.session import Session
+from mapweave.pipeline.agent import AgentPipeline, _fuse
+from mapweave.pipeline.session import Session
 
 
 @pytest.fixture(scope="module")

@@ -101,8 +101,8 @@ def test_covariance_round_trips_through_plain_data():
 def _agent_with_diagnostics(tmp_path, frames_json):
     import json
 
-    from mapweave.mission import AgentMap
-    from mapweave.session import Session
+    from mapweave.pipeline.mission import AgentMap
+    from mapweave.pipeline.session import Session
 
     doc = {"format": "mapweave.diagnostics", "format_version": 1, "frames": frames_json}
     (tmp_path / "diagnostics.json").write_text(json.dumps(doc))

@@ -12,8 +12,8 @@ from mapweave.config import MapweaveConfig, load_config
 from mapweave.errors import InputError
 from mapweave.geometry import make_pose
 from mapweave.odometry import FrameDiagnostics
-from mapweave.pipeline import AgentResult
-from mapweave.session import Session, is_session, write_session
+from mapweave.pipeline.agent import AgentResult
+from mapweave.pipeline.session import Session, is_session, write_session
 from mapweave.types import Keyframe, Scan, Trajectory
 
 

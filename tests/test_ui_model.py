@@ -123,10 +123,10 @@ def test_optimize_few_hundred_frames_is_interactive():
 
 
 def test_session_written_by_the_pipeline_writer(tmp_path):
-    """A folder from mapweave.session.write_session (what `mapweave map` writes) loads as is."""
+    """A folder from pipeline.session.write_session (what `mapweave map` writes) loads as is."""
     from mapweave.config import MapweaveConfig
-    from mapweave.pipeline import AgentResult
-    from mapweave.session import write_session
+    from mapweave.pipeline.agent import AgentResult
+    from mapweave.pipeline.session import write_session
     from mapweave.types import Keyframe, Scan, Trajectory
 
     gt = ui_world.circle_poses(6)

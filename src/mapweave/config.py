@@ -572,7 +572,7 @@ class LocalizationConfig(Section):
 
 
 class PipelineConfig(Section):
-    """One agent end to end (mapweave.pipeline.AgentPipeline, ``mapweave map``)."""
+    """One agent end to end (mapweave.pipeline.agent.AgentPipeline, ``mapweave map``)."""
 
     perception: bool = Field(
         True,

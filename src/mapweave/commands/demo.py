@@ -53,7 +53,7 @@ def demo_command(
     from mapweave.commands.fuse import evaluate, print_table, progress_bar, write_run
     from mapweave.config import check_settings
     from mapweave.io.outputs import RUN, check_output
-    from mapweave.mission import MissionPipeline
+    from mapweave.pipeline.mission import MissionPipeline
 
     check_settings("sim", agents=agents, seed=seed, duration=duration)  # before any work
     t0 = time.perf_counter()
@@ -192,7 +192,7 @@ def ground_truth_maps(res, mission: Path, label_samples: int = 20000) -> dict:
     """Label accuracy on the overlap and marker pair distances (see the module docstring)."""
     import json
 
-    from mapweave.mission import world_ground_truth
+    from mapweave.pipeline.mission import world_ground_truth
     from mapweave.sim.scenarios import build_scene
 
     doc = json.loads((mission / "mission.json").read_text())

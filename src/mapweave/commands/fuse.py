@@ -4,7 +4,7 @@ DIR is a run folder (docs/run_folder.md) plus the fusion state, so ``mapweave re
 works and ``--update`` can add sessions later without redoing the others::
 
     DIR/map.ply              fused voxels: x, y, z float32, label int32 (-1 none), red/green/blue
-    DIR/global_map.npz       native global map (mapweave.global_map) + DIR/messages/*.mwmp
+    DIR/global_map.npz       native global map (format mapweave.global_map) + DIR/messages/*.mwmp
     DIR/agents/<a>/trajectory.tum   every scan pose in the global frame (the first agent's
                              origin); gt.tum = the simulator's world ground truth when known
     DIR/graph.json           the pose graph (agents' keyframe poses, all edges)
@@ -41,7 +41,7 @@ def fuse_command(
     """Match, register, optimise and EM-fuse the sessions' maps into one global map."""
     from mapweave.cli import get_config
     from mapweave.io.outputs import RUN, check_output
-    from mapweave.mission import MissionPipeline
+    from mapweave.pipeline.mission import MissionPipeline
 
     check_output(out, RUN, inputs=sessions, overwrite=overwrite, update=update)
     cfg = get_config()
@@ -86,10 +86,10 @@ def load_previous(out: Path, cfg):
 
     from mapweave.errors import InputError
     from mapweave.fusion.em_fusion import EMVoxelFusion
-    from mapweave.global_map import GlobalMap
+    from mapweave.fusion.global_map import GlobalMap
     from mapweave.graph.pose_graph import MultiAgentPoseGraph
     from mapweave.io.versions import check_format_version, read_json
-    from mapweave.mission import AgentMap
+    from mapweave.pipeline.mission import AgentMap
 
     f = out / "mission.json"
     if not f.is_file():
@@ -115,7 +115,7 @@ def evaluate(res) -> dict:
     from mapweave.eval.fusion import exchange_summary
     from mapweave.eval.trajectory import ate
     from mapweave.geometry import inv, pose_distance
-    from mapweave.mission import world_ground_truth
+    from mapweave.pipeline.mission import world_ground_truth
 
     out = {
         "matching": [m.as_dict() for m in res.matchings],
@@ -331,7 +331,7 @@ def _write_files(folder: Path, res, metrics: dict, name: str) -> None:
     from mapweave.io.atomic import atomic_write_text
     from mapweave.io.ply import write_ply
     from mapweave.io.trajectory import write_tum
-    from mapweave.mission import world_ground_truth
+    from mapweave.pipeline.mission import world_ground_truth
     from mapweave.report.run_folder import new_summary, write_summary
 
     gm = res.global_map

@@ -19,7 +19,7 @@ def info(
 ) -> None:
     """Kind of input, streams with types, counts, rates, duration, fields, frames, calibration."""
     from mapweave.io import open_input
-    from mapweave.session import is_session
+    from mapweave.pipeline.session import is_session
 
     if is_session(input):
         _session_info(input, as_json)
@@ -65,7 +65,7 @@ def _print_info(summary) -> None:
 def _session_info(path: Path, as_json: bool) -> None:
     """Summary of a session folder (``mapweave map`` output); exits 2 (after the summary) when
     a keyframe cloud or submap the manifest lists is missing."""
-    from mapweave.session import Session
+    from mapweave.pipeline.session import Session
 
     s = Session.load(path)
     m = s.manifest
@@ -81,7 +81,7 @@ def _session_info(path: Path, as_json: bool) -> None:
 def _refuse_missing(path: Path, missing: list[str]) -> None:
     """InputError (exit 2) naming the listed files that are not in the session folder."""
     from mapweave.errors import InputError
-    from mapweave.session import MANIFEST
+    from mapweave.pipeline.session import MANIFEST
 
     if missing:
         shown = ", ".join(missing[:5]) + (

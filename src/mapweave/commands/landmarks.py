@@ -39,7 +39,7 @@ def read_session_landmarks(session: Path) -> tuple[str, list]:
     or corrupt landmarks file."""
     from mapweave.errors import InputError
     from mapweave.perception.landmarks import load_landmarks
-    from mapweave.session import read_manifest
+    from mapweave.pipeline.session import read_manifest
 
     manifest = read_manifest(session)
     path = session / "landmarks.json"

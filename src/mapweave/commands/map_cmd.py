@@ -90,7 +90,7 @@ def map_command(
     """Odometry, keyframes, Bayesian semantic voxel submaps and landmarks -> SESSION folder."""
     from mapweave.commands.odometry import pipeline_config, print_summary, run_with_progress
     from mapweave.io.outputs import SESSION, check_output
-    from mapweave.pipeline import AgentPipeline
+    from mapweave.pipeline.agent import AgentPipeline
 
     check_output(out, SESSION, inputs=[input], overwrite=overwrite)  # before any work
     overrides = _point_seg_overrides(point_seg, segmenter)

@@ -43,7 +43,7 @@ def odometry(
     """LiDAR(-inertial) odometry: poses of every scan; a summary (ATE when ground truth known)."""
     from mapweave.io.outputs import FILE, check_output
     from mapweave.io.trajectory import write_trajectory
-    from mapweave.pipeline import AgentPipeline
+    from mapweave.pipeline.agent import AgentPipeline
 
     check_output(out, FILE, inputs=[input])  # before any work
     cfg = pipeline_config(no_imu)

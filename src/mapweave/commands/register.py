@@ -39,11 +39,11 @@ def _read(spec: str):
     from pathlib import Path
 
     from mapweave.errors import InputError
-    from mapweave.session import is_session
+    from mapweave.pipeline.session import is_session
 
     head, _, tail = spec.rpartition(":")
     if head and is_session(head):
-        from mapweave.mission import AgentMap, keyframe_landmarks
+        from mapweave.pipeline.mission import AgentMap, keyframe_landmarks
 
         a = AgentMap.load(head)
         try:

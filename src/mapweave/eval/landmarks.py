@@ -243,7 +243,7 @@ def evaluate_sim_session(session_dir, mission_dir, *, max_distance: float = 15.0
     from mapweave.geometry import inv, umeyama
     from mapweave.io.trajectory import read_tum
     from mapweave.io.versions import check_format_version, read_json
-    from mapweave.session import Session
+    from mapweave.pipeline.session import Session
     from mapweave.sim.agent import FORMAT_VERSION as SIM_VERSION
     from mapweave.sim.scenarios import build_scene
 

@@ -222,7 +222,7 @@ class EMVoxelFusion:
         ``combine``: the class probabilities of the voxels sharing a cell are multiplied and
         renormalised instead (the categorical Bayes update of eq. (9), one factor per voxel),
         for voxels that are independent observations of one cell, e.g. the submaps of one agent
-        (:meth:`mapweave.mission.MissionPipeline._render`); unlabelled ones contribute nothing.
+        (``MissionPipeline._render``); unlabelled ones contribute nothing.
         """
         ijk = cell_index(transform_points(np.asarray(T, dtype=np.float64), m.centers), self.voxel)
         keys = encode(ijk)

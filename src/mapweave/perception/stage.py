@@ -1,6 +1,6 @@
 """The landmark stage of one agent's pipeline (issue 5): preprocessing, OCR and detectors on
 keyframe images, boxes placed in 3D with the LiDAR scans around each image, sightings merged
-per agent. :class:`mapweave.pipeline.AgentPipeline` feeds it every scan and keyframe image."""
+per agent. :class:`mapweave.pipeline.agent.AgentPipeline` feeds it every scan and keyframe image."""
 
 from __future__ import annotations
 

@@ -251,7 +251,7 @@ def build_controller(
     single session, else in ``edits`` or ``<first input>.mapweave-edits``.
     """
     from mapweave.labels import load_labelset
-    from mapweave.session import is_session
+    from mapweave.pipeline.session import is_session
     from mapweave.ui.edits import EditModel
     from mapweave.ui.export import load_edits
     from mapweave.ui.frames import load_frames, merge_frame_sets

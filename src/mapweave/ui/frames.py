@@ -117,7 +117,7 @@ def load_frames(
 
     ``every``: every n-th scan of a reader input (n >= 1, else an InputError naming it).
     """
-    from mapweave.session import is_session
+    from mapweave.pipeline.session import is_session
 
     if every < 1:
         raise InputError(f"must be 1 or more (every n-th scan), got {every}", field="--every")
@@ -129,7 +129,7 @@ def load_frames(
 
 def from_session(path: str | Path) -> FrameSet:
     """The keyframes of a session folder (docs/session_format.md) with their anchor poses."""
-    from mapweave.session import Session
+    from mapweave.pipeline.session import Session
 
     s = Session.load(path)
     pts, inten, stamps, poses = [], [], [], []

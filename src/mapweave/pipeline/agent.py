@@ -45,7 +45,7 @@ Progress = Callable[[int, int | None], None]  # (frames done, total frames or No
 
 @dataclass
 class AgentResult:
-    """What one agent's run produced (plain data; :mod:`mapweave.session` writes it)."""
+    """What one agent's run produced (plain data; :mod:`mapweave.pipeline.session` writes it)."""
 
     agent: str
     input_path: Path
@@ -534,7 +534,7 @@ class AgentPipeline:
             self._note(f"ATE not computed: {e.bare_message}")
 
     def _write(self, result: AgentResult, out, overwrite: bool) -> None:
-        from mapweave.session import write_session
+        from mapweave.pipeline.session import write_session
 
         t0 = time.perf_counter()
         write_session(out, result, self.cfg, overwrite=overwrite)

@@ -60,7 +60,7 @@ def _save_npz(path: Path, **arrays) -> None:
 
 
 def write_session(path: str | Path, result, cfg, *, overwrite: bool = False) -> Path:
-    """Write an :class:`mapweave.pipeline.AgentResult` as a session folder at ``path``.
+    """Write an :class:`mapweave.pipeline.agent.AgentResult` as a session folder at ``path``.
 
     ``overwrite`` replaces only an earlier session (see :func:`mapweave.io.atomic.atomic_dir`).
     """

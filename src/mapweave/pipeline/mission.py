@@ -34,8 +34,8 @@ import numpy as np
 from mapweave.config import MapweaveConfig
 from mapweave.errors import InputError
 from mapweave.geometry import inv, transform_points
-from mapweave.pipeline import AgentPipeline, pipeline_options
-from mapweave.session import Session, is_session
+from mapweave.pipeline.agent import AgentPipeline, pipeline_options
+from mapweave.pipeline.session import Session, is_session
 
 log = logging.getLogger(__name__)
 
@@ -286,7 +286,7 @@ class MissionPipeline(AgentPipeline):
             raise InputError(
                 "not a session folder (and no folder to map sensor input into)", path=path
             )
-        from mapweave.pipeline import _agent_name
+        from mapweave.pipeline.agent import _agent_name
 
         name = _agent_name(path)
         out = Path(sessions_dir) / name
@@ -490,9 +490,9 @@ class MissionPipeline(AgentPipeline):
     def _exchange(self, agents, local, sol, previous):
         """Encode each anchored agent's map, pass it through the transport, fuse on arrival."""
         from mapweave.fusion.em_fusion import EMVoxelFusion
+        from mapweave.fusion.global_map import GlobalMap
         from mapweave.fusion.messages import MapMessage, encode_message
         from mapweave.fusion.registration import LandmarkSet
-        from mapweave.global_map import GlobalMap
 
         t0 = time.perf_counter()
         vs = agents[0].submaps().voxel_size
