@@ -34,13 +34,15 @@ bench: $(STAMP)  ## every benchmark, side by side with its reference system
 	$(BIN)/pip install --quiet -c constraints.txt -e ".[dev,peers]"
 	$(BIN)/python -m bench
 
-lint: $(STAMP)
-	$(BIN)/ruff check src tests bench
-	$(BIN)/ruff format --check src tests bench
+lint: $(STAMP)  ## ruff, the import-layer contracts (pyproject [tool.importlinter]) and their figures
+	$(BIN)/ruff check src tests bench scripts
+	$(BIN)/ruff format --check src tests bench scripts
+	$(BIN)/lint-imports --no-cache
+	$(BIN)/python scripts/arch_stats.py
 
 format: $(STAMP)
-	$(BIN)/ruff check --fix src tests bench
-	$(BIN)/ruff format src tests bench
+	$(BIN)/ruff check --fix src tests bench scripts
+	$(BIN)/ruff format src tests bench scripts
 
 models-lidar: $(STAMP)  ## retrain the shipped LiDAR segmenters (needs torch: the learn extra)
 	$(BIN)/python -m mapweave.learning.make_models --work runs/segdata
