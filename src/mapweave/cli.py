@@ -1,8 +1,10 @@
 """The ``mapweave`` command line: a typer app whose commands live in :mod:`mapweave.commands`.
 
 Each command is thin (parse, call the library, print). Heavy modules are imported inside the
-command functions, so ``mapweave --help`` answers at once. Every :class:`MapweaveError` becomes a
-one-line message and its exit code here, in :func:`main`, and nowhere else.
+command functions, so ``mapweave --help`` answers at once. This module imports the commands,
+never the reverse: what they share (the top-level options' ``state``, ``get_config``) lives in
+:mod:`mapweave.commands._common`, filled in by the callback here. Every :class:`MapweaveError`
+becomes a one-line message and its exit code here, in :func:`main`, and nowhere else.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import typer
 
 from mapweave import __version__
 from mapweave.commands import COMMAND_MODULES
+from mapweave.commands._common import state
 
 app = typer.Typer(
     name="mapweave",
@@ -27,16 +30,6 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     context_settings={"help_option_names": ["-h", "--help"]},
 )
-
-
-class State:
-    """Options shared by every command (set by the top-level callback)."""
-
-    config_path: Path | None = None
-    verbose: int = 0
-
-
-state = State()
 
 
 def _version(value: bool) -> None:
@@ -82,13 +75,6 @@ def setup_logging(level: int) -> None:
     root.addHandler(handler)
     root.setLevel(level)
     root.propagate = False
-
-
-def get_config(overrides: dict | None = None):
-    """The effective configuration: defaults, ``--config`` file, overrides, environment."""
-    from mapweave.config import load_config
-
-    return load_config(state.config_path, overrides)
 
 
 for _module in COMMAND_MODULES:

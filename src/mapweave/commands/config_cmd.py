@@ -11,7 +11,7 @@ def register(app: typer.Typer) -> None:
     @config_app.command("dump")
     def dump() -> None:
         """Print the effective configuration (defaults, --config file, MAPWEAVE__* env) as YAML."""
-        from mapweave.cli import get_config
+        from mapweave.commands._common import get_config
         from mapweave.config import dump_config
 
         typer.echo(dump_config(get_config()), nl=False)

@@ -49,7 +49,7 @@ def demo_command(
     ] = False,
 ) -> None:
     """Simulate, map every agent, fuse, evaluate against ground truth, write the HTML report."""
-    from mapweave.cli import get_config
+    from mapweave.commands._common import get_config
     from mapweave.commands.fuse import evaluate, print_table, progress_bar, write_run
     from mapweave.config import check_settings
     from mapweave.io.outputs import RUN, check_output

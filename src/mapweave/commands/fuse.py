@@ -39,7 +39,7 @@ def fuse_command(
     ] = False,
 ) -> None:
     """Match, register, optimise and EM-fuse the sessions' maps into one global map."""
-    from mapweave.cli import get_config
+    from mapweave.commands._common import get_config
     from mapweave.io.outputs import RUN, check_output
     from mapweave.pipeline.mission import MissionPipeline
 

@@ -81,7 +81,7 @@ def localize(
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from mapweave.cli import get_config
+    from mapweave.commands._common import get_config
     from mapweave.io import open_input
     from mapweave.io.trajectory import read_trajectory, write_trajectory
     from mapweave.localization.mcl import MonteCarloLocalizer

@@ -60,7 +60,7 @@ def odometry(
 
 
 def pipeline_config(no_imu: bool, overrides: dict | None = None):
-    from mapweave.cli import get_config
+    from mapweave.commands._common import get_config
 
     overrides = dict(overrides or {})
     if no_imu:

@@ -120,7 +120,7 @@ def perceive(
     ] = None,
 ) -> None:
     """Read text, detect objects/markers in images and time each stage (try your own models)."""
-    from mapweave.cli import get_config
+    from mapweave.commands._common import get_config
 
     over: dict = {"ocr": {}, "detector": {}}
     options = [

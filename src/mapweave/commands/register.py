@@ -100,7 +100,7 @@ def register_command(
 
     import numpy as np
 
-    from mapweave.cli import get_config
+    from mapweave.commands._common import get_config
     from mapweave.errors import InputError
     from mapweave.fusion.global_registration import GlobalRegistration
     from mapweave.fusion.keyframe_registration import KeyframeRegistration

@@ -42,7 +42,7 @@ def simulate(
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from mapweave.cli import get_config
+    from mapweave.commands._common import get_config
     from mapweave.config import check_settings
     from mapweave.errors import InputError
     from mapweave.io.outputs import SIM_MISSION, check_output
