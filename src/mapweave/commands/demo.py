@@ -106,7 +106,8 @@ def fresh_work_folder(out: Path) -> Path:
     import shutil
 
     from mapweave.errors import InputError
-    from mapweave.io.outputs import DEMO_WORK, check_replaceable, write_marker
+    from mapweave.io.atomic import write_marker
+    from mapweave.io.outputs import DEMO_WORK, check_replaceable
 
     work = out.parent / f".{out.name}.work"
     if work.exists():

@@ -311,8 +311,8 @@ def write_run(out: Path, res, metrics: dict, *, name: str, overwrite: bool = Fal
 
     An existing run folder is updated in place (``--update``: each file replaced atomically)
     unless ``overwrite``; with it, only a run folder mapweave wrote is replaced."""
-    from mapweave.io.atomic import atomic_dir
-    from mapweave.io.outputs import RUN, check_replaceable, write_marker
+    from mapweave.io.atomic import atomic_dir, write_marker
+    from mapweave.io.outputs import RUN, check_replaceable
 
     if out.exists() and (out / "mission.json").is_file() and not overwrite:
         check_replaceable(out, RUN)

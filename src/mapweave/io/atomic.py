@@ -19,12 +19,13 @@ from typing import IO
 
 from mapweave.io.outputs import (
     FOLDER,
+    MARKER,
     OutputKind,
     check_replaceable,
     clean_stale,
+    marker_text,
     old_name,
     temp_prefix,
-    write_marker,
 )
 
 
@@ -83,6 +84,14 @@ def atomic_write_npz(path: str | Path, *, compresslevel: int = 1, **arrays) -> N
         for name, value in arrays.items():
             with z.open(f"{name}.npy", "w", force_zip64=True) as member:
                 np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)
+
+
+def write_marker(folder: str | Path, kind: OutputKind) -> None:
+    """``folder/.mapweave.json`` naming ``kind``'s format and version (written atomically).
+
+    Here rather than in :mod:`mapweave.io.outputs` (which says what the marker holds) so that
+    the output rules need no writer: outputs is below atomic, not in a circle with it."""
+    atomic_write_text(Path(folder) / MARKER, marker_text(kind))
 
 
 @contextlib.contextmanager

@@ -116,12 +116,11 @@ KINDS = (FOLDER, SESSION, RUN, SIM_MISSION, BAG, DATASET, DEMO_WORK)
 
 
 # ----------------------------------------------------------------------------- the marker
-def write_marker(folder: str | Path, kind: OutputKind) -> None:
-    """``folder/.mapweave.json`` naming ``kind``'s format and version (written atomically)."""
-    from mapweave.io.atomic import atomic_write_text
-
+def marker_text(kind: OutputKind) -> str:
+    """The content of ``kind``'s marker file: its format and version and mapweave's version,
+    one JSON line (written by :func:`mapweave.io.atomic.write_marker`)."""
     doc = {"format": kind.format, "format_version": kind.version, "mapweave_version": _version()}
-    atomic_write_text(Path(folder) / MARKER, json.dumps(doc) + "\n")
+    return json.dumps(doc) + "\n"
 
 
 def written_kind(folder: str | Path) -> OutputKind | None:
