@@ -172,6 +172,17 @@ class LidarInertialOdometry:
     def trajectory(self) -> Trajectory:
         return self.result().trajectory
 
+    @property
+    def stamps(self) -> list[float]:
+        """The stamps of the scans registered so far, oldest first (the odometry's own list,
+        not a copy: read it, do not change it)."""
+        return self._stamps
+
+    @property
+    def poses(self) -> list[np.ndarray]:
+        """``T_world_lidar`` of the scans registered so far, as :attr:`stamps` (not a copy)."""
+        return self._poses
+
     def register_frame(self, scan: Scan, imu: ImuBatch | None = None) -> FrameResult:
         """Estimate the pose of one scan; the steps of the algorithm in order."""
         t0 = time.perf_counter()
@@ -273,18 +284,7 @@ class LidarInertialOdometry:
         if scan.time_offsets is not None and scan.duration > 0:
             self._first = scan  # deskewed and re-inserted once the motion is known
         if self._imu_mode:  # rotation-only deskew of the first sweep (velocity unknown yet)
-            sweep = self.state.copy()
-            knots = [(sweep.t, sweep.T_world_imu)]
-            propagate(
-                sweep,
-                None,
-                self._imu,
-                scan.stamp + scan.duration,
-                self.noise,
-                self.max_imu_gap,
-                knots,
-            )
-            scan = self._deskew(scan, self._knots_to_ref(knots, scan.stamp))
+            scan = self._deskew(scan, self._sweep_knots(self.state, scan))
         else:
             self._last_ref, self._ref_t = self._T_world_lidar(), scan.stamp + scan.duration / 2
         cloud = self._preprocess(scan)
@@ -353,19 +353,9 @@ class LidarInertialOdometry:
                 msg = "IMU missing over part of the interval: bridged at constant velocity"
                 log.warning("odometry: scan %d: %s", diag.index, msg)
                 diag.notes.append(msg)
-            sweep = x.copy()
-            knots = [(x.t, x.T_world_imu)]
-            propagate(
-                sweep,
-                None,
-                self._imu,
-                scan.stamp + scan.duration,
-                self.noise,
-                self.max_imu_gap,
-                knots,
-            )
+            sweep_knots = self._sweep_knots(x, scan)
             self._drop_imu_before(scan.stamp)
-            return x, P, self._knots_to_ref(knots, scan.stamp)
+            return x, P, sweep_knots
         return self._predict_constant_velocity(scan, dt)
 
     def _predict_constant_velocity(self, scan: Scan, dt: float):
@@ -487,6 +477,22 @@ class LidarInertialOdometry:
 
     def _T_world_lidar(self) -> np.ndarray:
         return make_pose(self.state.R, self.state.p) @ self.T_il
+
+    def _sweep_knots(self, x: NavState, scan: Scan) -> tuple[np.ndarray, np.ndarray]:
+        """The sweep's knots (offsets from the stamp, T_ref_lidar(t)): a copy of state ``x``
+        (at the scan's stamp) propagated through the buffered IMU to the sweep's end."""
+        sweep = x.copy()
+        knots = [(sweep.t, sweep.T_world_imu)]
+        propagate(
+            sweep,
+            None,
+            self._imu,
+            scan.stamp + scan.duration,
+            self.noise,
+            self.max_imu_gap,
+            knots,
+        )
+        return self._knots_to_ref(knots, scan.stamp)
 
     def _knots_to_ref(self, knots, stamp: float):
         """IMU knots (t, T_world_imu) as (offsets from stamp, T_ref_lidar(t))."""

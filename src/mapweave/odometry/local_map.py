@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import small_gicp
 
-from mapweave.odometry import plane_cost
+import mapweave.odometry.plane_cost as plane_cost
 from mapweave.odometry.eskf import Linearization
 
 COSTS = ("gicp", "plane")
