@@ -95,9 +95,10 @@ def _sim_world(seed: int, scenario: str = "garage"):
     """(name, grid, free space, scan(pose, rng, k) -> RangeImage, ignored labels) of a
     simulator scenario: the prior map is the labelled world points of the sweeps of
     ``_MAPS[scenario]``, the scans fresh sweeps (ground-truth labels) at the walk's poses."""
-    from mapweave.localization.range_image import RangeImageSpec, project_scan
+    from mapweave.localization.range_image import project_scan
     from mapweave.localization.relocalization import planar_matrix
     from mapweave.localization.render import MapGrid
+    from mapweave.perception.range_projection import ProjectionSpec
     from mapweave.sim.lidar import lidar_model, simulate_sweep
     from mapweave.sim.scenarios import build_scene
 
@@ -124,14 +125,15 @@ def _sim_world(seed: int, scenario: str = "garage"):
 
     def scan(p, r, k):
         s = sweep(p, k, r)
-        return project_scan(s["points"], s["labels"], RangeImageSpec())
+        return project_scan(s["points"], s["labels"], ProjectionSpec())
 
     return _SHORT[scenario], grid, _GridFreeSpace(grid), scan, spec["ignore"]
 
 
 def _box_world(seed: int):
-    from mapweave.localization.range_image import RangeImageSpec, project_scan
+    from mapweave.localization.range_image import project_scan
     from mapweave.localization.render import MapGrid
+    from mapweave.perception.range_projection import ProjectionSpec
     from mapweave.sim import analytic_garage as S
 
     scene = S.garage(seed)
@@ -139,7 +141,7 @@ def _box_world(seed: int):
 
     def scan(p, r, k):
         q, lab = S.simulate_scan(scene, p, Z, r)
-        return project_scan(q, lab, RangeImageSpec())
+        return project_scan(q, lab, ProjectionSpec())
 
     return "box-garage", MapGrid.from_points(pts, labels), scene, scan, (S.NOISE,)
 
@@ -175,11 +177,11 @@ def _walk_scans(world, seed: int, steps: int):
 
 def _global_trial(grid, mode: str, gt, deltas, image, seed: int, particles: int, ignore=(7,)):
     from mapweave.localization.mcl import MonteCarloLocalizer, wrap
-    from mapweave.localization.range_image import RangeImageSpec
+    from mapweave.perception.range_projection import ProjectionSpec
 
     mcl = MonteCarloLocalizer(
         grid,
-        RangeImageSpec(),
+        ProjectionSpec(),
         z_sensor=Z,
         mode=mode,
         n_particles=particles,
@@ -231,8 +233,8 @@ def global_localization(world, starts: int, particles: int = 10000) -> dict[str,
 
 def relocalization(world, steps: int, seed: int = 5) -> dict[str, float]:
     from mapweave.localization.mcl import MonteCarloLocalizer, compose, relative, wrap
-    from mapweave.localization.range_image import RangeImageSpec
     from mapweave.localization.relocalization import PeriodicRelocalizer, planar, planar_matrix
+    from mapweave.perception.range_projection import ProjectionSpec
     from mapweave.types import Trajectory
 
     grid = world[1]
@@ -250,7 +252,7 @@ def relocalization(world, steps: int, seed: int = 5) -> dict[str, float]:
     def make():
         return MonteCarloLocalizer(
             grid,
-            RangeImageSpec(),
+            ProjectionSpec(),
             z_sensor=Z,
             n_particles=1000,
             min_particles=300,

@@ -15,7 +15,7 @@ from mapweave.learning.dataset import (
     split_sequences,
     to_training,
 )
-from mapweave.learning.range_projection import ProjectionSpec, backproject, pixel_labels, project
+from mapweave.perception.range_projection import ProjectionSpec, backproject, pixel_labels, project
 from mapweave.ui.export import export_semantickitti
 
 SPEC = ProjectionSpec(rows=16, cols=64)

@@ -12,7 +12,7 @@ ort = pytest.importorskip("onnxruntime")
 
 from mapweave.learning.export import export_model  # noqa: E402
 from mapweave.learning.model import RangeSegNet  # noqa: E402
-from mapweave.learning.range_projection import ProjectionSpec  # noqa: E402
+from mapweave.perception.range_projection import ProjectionSpec  # noqa: E402
 
 
 def test_onnx_matches_torch(tmp_path):

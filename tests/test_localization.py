@@ -20,8 +20,9 @@ from mapweave.localization.mcl import (
     relative,
     wrap,
 )
-from mapweave.localization.range_image import RangeImageSpec, project_scan
+from mapweave.localization.range_image import project_scan
 from mapweave.localization.render import MapGrid, render, score
+from mapweave.perception.range_projection import ProjectionSpec
 from mapweave.sim import analytic_garage as S
 
 Z = 0.45
@@ -36,7 +37,7 @@ def garage():
 
 # ---------------------------------------------------------------- eq. (1)
 def test_projection_hand_values():
-    spec = RangeImageSpec(rows=16, cols=1800, fov_up_deg=15, fov_down_deg=-15)
+    spec = ProjectionSpec(rows=16, cols=1800, fov_up_deg=15, fov_down_deg=-15)
     # straight ahead, level: azimuth 0 -> column W/2; elevation 0 -> between rows 7 and 8
     # (rounded to 8: (1 - 15/30) * 15 = 7.5); +15 deg -> row 0; -15 deg -> row 15
     el = np.radians([15.0, -15.0, 1.0])
@@ -60,7 +61,7 @@ def test_projection_hand_values():
 
 
 def test_projection_keeps_nearest_point():
-    spec = RangeImageSpec(rows=4, cols=8, fov_up_deg=3, fov_down_deg=-3)
+    spec = ProjectionSpec(rows=4, cols=8, fov_up_deg=3, fov_down_deg=-3)
     pts = np.array([[5.0, 0, 0], [2.0, -0.01, 0], [9.0, 0, 0.0]], dtype=np.float32)
     img = project_scan(pts, np.array([1, 2, 3]), spec)
     assert img.valid.sum() == 1
@@ -70,17 +71,17 @@ def test_projection_keeps_nearest_point():
 
 
 def test_projection_rejects_bad_input():
-    spec = RangeImageSpec()
+    spec = ProjectionSpec()
     with pytest.raises(InputError, match="points"):
         project_scan(np.zeros((4, 2)), None, spec)
     with pytest.raises(InputError, match="labels"):
         project_scan(np.zeros((4, 3)), np.zeros(3), spec)
     with pytest.raises(InputError, match="fov"):
-        RangeImageSpec(fov_up_deg=-20, fov_down_deg=10)
+        ProjectionSpec(fov_up_deg=-20, fov_down_deg=10)
 
 
 def test_row_and_column_centres_invert_eq1():
-    spec = RangeImageSpec(rows=16, cols=1800)
+    spec = ProjectionSpec(rows=16, cols=1800)
     az, el = spec.col_azimuths(), spec.row_elevations()
     d = (
         np.stack(
@@ -146,7 +147,7 @@ def test_score_eq2_hand_values():
 def test_render_matches_analytic_scan(garage):
     scene, grid = garage
     rng = np.random.default_rng(3)
-    spec = RangeImageSpec()
+    spec = ProjectionSpec()
     pose = S.random_free_pose(scene, rng, Z)
     pts, lab = S.simulate_scan(scene, pose, Z, rng, dropout=0.0, range_noise=0.0)
     img = project_scan(pts, lab, spec)
@@ -193,7 +194,7 @@ def test_coarsened_grid_hand_values():
 def test_coarsened_render_stays_close(garage):
     """Merged 2 x 2 (0.5 m cells), ranges move by about one coarse cell at most."""
     scene, grid = garage
-    spec = RangeImageSpec()
+    spec = ProjectionSpec()
     pose = S.random_free_pose(scene, np.random.default_rng(7), Z)
     az, el = spec.col_azimuths()[::30], spec.row_elevations()
     fine, lf = render(grid, pose[None], Z, az, el, 30.0)
@@ -208,7 +209,7 @@ def test_coarsened_render_stays_close(garage):
 def test_score_prefers_true_pose(garage):
     scene, grid = garage
     rng = np.random.default_rng(4)
-    spec = RangeImageSpec()
+    spec = ProjectionSpec()
     pose = S.random_free_pose(scene, rng, Z)
     pts, lab = S.simulate_scan(scene, pose, Z, rng)
     img = project_scan(pts, lab, spec)
@@ -292,7 +293,7 @@ def test_pixel_samples_global_and_tracking(garage):
     """Global phase (more than coarse_above particles): coarse_columns columns, every
     coarse_row_step-th row; else columns x every row_step-th row."""
     scene, grid = garage
-    mcl = MonteCarloLocalizer(grid, RangeImageSpec(), z_sensor=Z, seed=0)
+    mcl = MonteCarloLocalizer(grid, ProjectionSpec(), z_sensor=Z, seed=0)
     pts, lab = S.simulate_scan(scene, np.array([10.0, 4.0, 0.3]), Z, np.random.default_rng(0))
     img = project_scan(pts, lab, mcl.spec)
     az, el, obs_r, obs_l = mcl.observation(img, coarse=True)
@@ -311,7 +312,7 @@ def test_config_defaults_match_constructor(garage):
 
     a = MonteCarloLocalizer.from_config(garage[1], load_config())
     sig = inspect.signature(MonteCarloLocalizer.__init__).parameters
-    b = MonteCarloLocalizer(garage[1], RangeImageSpec(), z_sensor=Z)
+    b = MonteCarloLocalizer(garage[1], ProjectionSpec(), z_sensor=Z)
     for attr in ("fine", "coarse"):
         assert getattr(a, attr)[0] == getattr(b, attr)[0]
         assert np.array_equal(getattr(a, attr)[1], getattr(b, attr)[1])
@@ -323,7 +324,7 @@ def test_config_defaults_match_constructor(garage):
 def test_converged_after_converge_updates_compact_scans(garage):
     scene, grid = garage
     truth = np.array([10.0, 4.0, 0.3])
-    mcl = MonteCarloLocalizer(grid, RangeImageSpec(), z_sensor=Z, n_particles=500, seed=0)
+    mcl = MonteCarloLocalizer(grid, ProjectionSpec(), z_sensor=Z, n_particles=500, seed=0)
     mcl.init_pose(truth, (0.0, 0.0, 0.0))  # every particle on the truth: spread 0, ESS = N
     rng = np.random.default_rng(1)
     flags = []
@@ -335,7 +336,7 @@ def test_converged_after_converge_updates_compact_scans(garage):
 
 def test_estimate_circular_mean_and_covariance(garage):
     _, grid = garage
-    mcl = MonteCarloLocalizer(grid, RangeImageSpec(), z_sensor=Z, n_particles=4)
+    mcl = MonteCarloLocalizer(grid, ProjectionSpec(), z_sensor=Z, n_particles=4)
     mcl._set(
         np.array(
             [
@@ -354,7 +355,7 @@ def test_estimate_circular_mean_and_covariance(garage):
 
 def test_unknown_mode_rejected(garage):
     with pytest.raises(InputError, match="mode"):
-        MonteCarloLocalizer(garage[1], RangeImageSpec(), z_sensor=Z, mode="lidar")
+        MonteCarloLocalizer(garage[1], ProjectionSpec(), z_sensor=Z, mode="lidar")
 
 
 # ---------------------------------------------------------------- localization
@@ -377,7 +378,7 @@ def test_tracking_from_near_pose(garage):
     scene, grid = garage
     rng = np.random.default_rng(11)
     start = S.random_free_pose(scene, rng, Z)
-    mcl = MonteCarloLocalizer(grid, RangeImageSpec(), z_sensor=Z, n_particles=1000, seed=1)
+    mcl = MonteCarloLocalizer(grid, ProjectionSpec(), z_sensor=Z, n_particles=1000, seed=1)
     mcl.init_pose(start + [0.4, -0.3, 0.05], (0.5, 0.5, 0.1))
     est, truth = _drive(scene, mcl, rng, steps=15, start=start)
     assert est.converged
@@ -397,7 +398,7 @@ def test_global_localization_converges(garage, mode):
         rng = np.random.default_rng(21 + start)
         mcl = MonteCarloLocalizer(
             grid,
-            RangeImageSpec(),
+            ProjectionSpec(),
             z_sensor=Z,
             mode=mode,
             n_particles=10000,

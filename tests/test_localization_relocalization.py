@@ -12,7 +12,7 @@ import pytest
 
 from mapweave.errors import InputError
 from mapweave.localization.mcl import MonteCarloLocalizer, compose, relative, wrap
-from mapweave.localization.range_image import RangeImageSpec, project_scan
+from mapweave.localization.range_image import project_scan
 from mapweave.localization.relocalization import (
     PeriodicRelocalizer,
     inverse,
@@ -20,6 +20,7 @@ from mapweave.localization.relocalization import (
     planar_matrix,
 )
 from mapweave.localization.render import MapGrid
+from mapweave.perception.range_projection import ProjectionSpec
 from mapweave.sim import analytic_garage as S
 from mapweave.types import Trajectory
 
@@ -55,7 +56,7 @@ def test_relocalization_halves_drift_error():
     scene = S.garage(1)
     pts, labels = scene.surface_points(0.15)
     grid = MapGrid.from_points(pts, labels)
-    spec = RangeImageSpec()
+    spec = ProjectionSpec()
     rng = np.random.default_rng(5)
     gt = S.random_walk(scene, S.random_free_pose(scene, rng, Z), 100, rng, Z)
     odom = drifting_odometry(gt, rng)

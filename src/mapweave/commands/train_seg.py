@@ -61,7 +61,7 @@ def train_seg(
 
     from mapweave.errors import InputError
     from mapweave.io.outputs import FILE, check_output
-    from mapweave.learning.range_projection import ProjectionSpec
+    from mapweave.perception.range_projection import ProjectionSpec
     from mapweave.learning.run import plan, train_segmentation
 
     check_output(out, FILE, inputs=datasets)  # before any work (and the model's .json)

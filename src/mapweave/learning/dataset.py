@@ -5,8 +5,9 @@ A dataset root holds ``sequences/NN/`` folders read by
 mapped through ``learning_map`` when the set has one, as SemanticKITTI's); training ids are the
 positions 0..C-1 of the set's valid ids in sorted order (:func:`class_ids`: the identity for
 garage8 and cityscapes19); everything else (ignore ids, unknown ids) becomes ``IGNORE``.
-Frames are loaded into memory as projected network inputs (:mod:`.range_projection`): a few
-hundred 16 x 1024 scans take ~40 MB. numpy only (no torch).
+Frames are loaded into memory as projected network inputs
+(:mod:`mapweave.perception.range_projection`): a few hundred 16 x 1024 scans take ~40 MB.
+numpy only (no torch).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import numpy as np
 from mapweave.errors import InputError
 from mapweave.io.kitti import KittiSequenceReader
 from mapweave.labels import LabelSet
-from mapweave.learning.range_projection import ProjectionSpec, pixel_labels, project
+from mapweave.perception.range_projection import ProjectionSpec, pixel_labels, project
 
 log = logging.getLogger(__name__)
 IGNORE = -1

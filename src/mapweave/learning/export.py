@@ -1,7 +1,8 @@
 """ONNX export of a trained :class:`.model.RangeSegNet` plus the metadata file beside it.
 
 The exported graph includes the softmax: input ``input`` (B, 6, H, W) float32 (the projection
-of :mod:`.range_projection`), output ``probs`` (B, C, H, W) float32 summing to one over C.
+of :mod:`mapweave.perception.range_projection`), output ``probs`` (B, C, H, W) float32 summing
+to one over C.
 Metadata ``<model>.json`` (format ``mapweave.segmodel``): label set, the label-set id of each
 output channel, the projection (rows, cols, FOV, ranges, channels), training data and command.
 Both files are written atomically (the ONNX first, then the metadata that points at it).
@@ -19,7 +20,7 @@ from torch import nn
 
 from mapweave.io.atomic import atomic_write_bytes, atomic_write_text
 from mapweave.learning.model import RangeSegNet
-from mapweave.learning.range_projection import CHANNELS, ProjectionSpec
+from mapweave.perception.range_projection import CHANNELS, ProjectionSpec
 
 FORMAT = "mapweave.segmodel"
 FORMAT_VERSION = 1

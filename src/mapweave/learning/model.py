@@ -1,11 +1,11 @@
 """A small range-image segmentation network (RangeNet/SalsaNext family), torch.
 
-Encoder-decoder on the (6, H, W) projection of :mod:`.range_projection`. A 16-beam image has
-only 16 rows, so the encoder halves the width three times but the height once (at the third
-stage); the decoder upsamples (nearest) and fuses the skip connection with a 1x1 convolution
-followed by a residual 3x3 block, like SalsaNext's decoder without its dilated context module
-(approximation: no dilations, no dropout, no Lovasz loss). ``width`` scales every stage
-(``width``, 2x, 4x, 4x channels); ``width=16`` has ~110 k parameters (~0.5 MB as ONNX).
+Encoder-decoder on the (6, H, W) projection of :mod:`mapweave.perception.range_projection`. A
+16-beam image has only 16 rows, so the encoder halves the width three times but the height once
+(at the third stage); the decoder upsamples (nearest) and fuses the skip connection with a 1x1
+convolution followed by a residual 3x3 block, like SalsaNext's decoder without its dilated
+context module (approximation: no dilations, no dropout, no Lovasz loss). ``width`` scales every
+stage (``width``, 2x, 4x, 4x channels); ``width=16`` has ~110 k parameters (~0.5 MB as ONNX).
 Output: per-pixel logits (B, C, H, W).
 """
 

@@ -22,7 +22,7 @@ from mapweave.learning.dataset import (
     load_frames,
     split_sequences,
 )
-from mapweave.learning.range_projection import ProjectionSpec
+from mapweave.perception.range_projection import ProjectionSpec
 
 log = logging.getLogger(__name__)
 

@@ -6,7 +6,8 @@ learning-rate schedule. Augmentation per batch: a random yaw (a circular shift o
 with the x/y channels rotated to match, exact up to the column quantisation) and a random
 left-right mirror (y -> -y, columns reversed; off by at most one column). Validation after each
 epoch scores the *points* (pixel probabilities back-projected by
-:func:`.range_projection.backproject`) with :func:`mapweave.eval.segmentation.evaluate`.
+:func:`mapweave.perception.range_projection.backproject`) with
+:func:`mapweave.eval.segmentation.evaluate`.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import torch.nn.functional as F
 from mapweave.eval.segmentation import SegmentationResult, evaluate
 from mapweave.learning.dataset import IGNORE, Frames
 from mapweave.learning.model import RangeSegNet
-from mapweave.learning.range_projection import backproject
+from mapweave.perception.range_projection import backproject
 
 log = logging.getLogger(__name__)
 

@@ -1,9 +1,12 @@
 """Semantic range images and Monte-Carlo localization against a prior map (paper 003 §3.4).
 
-- :mod:`.range_image`: the spherical projection of eq. (1), nearest point per pixel;
+- :mod:`.range_image`: range and label per pixel, nearest point per pixel, by the spherical
+  projection of eq. (1) (:mod:`mapweave.perception.range_projection`);
 - :mod:`.render`: expected images from a prior map (2.5D grid, ray casting in numba);
 - :mod:`.mcl`: MCL over (x, y, yaw) with the observation model of eq. (2);
 - :mod:`.relocalization`: periodic relocalization correcting odometry drift;
-- :mod:`.prior`: prior maps from labelled point clouds;
-- :mod:`.synthetic`: a labelled box garage with an analytic 16-beam LiDAR for tests.
+- :mod:`.prior`: prior maps from labelled point clouds.
+
+A labelled box garage with an analytic 16-beam LiDAR for tests is
+:mod:`mapweave.sim.analytic_garage`.
 """

@@ -47,8 +47,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from mapweave.errors import InputError
-from mapweave.localization.range_image import RangeImage, RangeImageSpec
+from mapweave.localization.range_image import RangeImage
 from mapweave.localization.render import MapGrid, score
+from mapweave.perception.range_projection import ProjectionSpec
 
 log = logging.getLogger(__name__)
 
@@ -124,7 +125,7 @@ class MonteCarloLocalizer:
     def __init__(
         self,
         grid: MapGrid,
-        spec: RangeImageSpec,
+        spec: ProjectionSpec,
         *,
         z_sensor: float,
         mode: str = "semantic",
@@ -191,7 +192,7 @@ class MonteCarloLocalizer:
     ) -> MonteCarloLocalizer:
         """From a ``LocalizationConfig`` (or a whole ``MapweaveConfig``)."""
         c = getattr(cfg, "localization", cfg)
-        spec = RangeImageSpec(c.rows, c.cols, c.fov_up_deg, c.fov_down_deg)
+        spec = ProjectionSpec(c.rows, c.cols, c.fov_up_deg, c.fov_down_deg)
         return cls(
             grid,
             spec,

@@ -3,9 +3,9 @@
 :class:`PointSegmenter` loads an ONNX range-image model and the metadata beside it
 (``<model>.json``, format ``mapweave.segmodel``, written by :mod:`mapweave.learning.export`):
 the label set, the label-set id of each output channel and the input projection. A scan is
-projected (:func:`mapweave.learning.range_projection.project`), run through the network and the
+projected (:func:`mapweave.perception.range_projection.project`), run through the network and the
 pixel probabilities are back-projected to every point with a range-consistent neighbourhood
-vote (:func:`~mapweave.learning.range_projection.backproject`; fixes "bleeding" of a near
+vote (:func:`~mapweave.perception.range_projection.backproject`; fixes "bleeding" of a near
 object's class onto the points hidden behind it in the same pixel). No torch is imported.
 
 Shipped models (:func:`shipped_model`): ``garage`` (garage8, 7 classes) and ``urban``
@@ -22,7 +22,6 @@ labels through a confusion model, for tests and the simulator; ``none``: no poin
 
 from __future__ import annotations
 
-import json
 import logging
 from abc import ABC, abstractmethod
 from collections.abc import Callable
@@ -32,9 +31,9 @@ from pathlib import Path
 import numpy as np
 
 from mapweave.errors import ConfigError, InputError
-from mapweave.io.versions import check_format_version
 from mapweave.labels import LabelSet, load_labelset
-from mapweave.learning.range_projection import ProjectionSpec, backproject, project
+from mapweave.perception.onnx_session import load_model_json
+from mapweave.perception.range_projection import ProjectionSpec, backproject, project
 from mapweave.types import Scan
 
 log = logging.getLogger(__name__)
@@ -61,15 +60,7 @@ def read_metadata(model: Path) -> dict:
             "layout; written by mapweave train-seg)",
             path=path,
         )
-    try:
-        meta = json.loads(path.read_text())
-    except (OSError, ValueError) as e:
-        raise InputError(f"not readable JSON ({e})", path=path) from e
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise InputError(f"expected format {FORMAT!r}", path=path, field="format")
-    check_format_version(
-        meta.get("format_version", FORMAT_VERSION), FORMAT_VERSION, path=path, what="model metadata"
-    )
+    meta = load_model_json(path, FORMAT, FORMAT_VERSION)
     for key in ("class_ids", "input", "labelset"):
         if key not in meta:
             raise InputError(f"missing {key!r}", path=path, field=key)

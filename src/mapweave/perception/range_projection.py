@@ -1,0 +1,233 @@
+"""The spherical projection of paper 003 eq. (1): one spec for every range image of a scan.
+
+A :class:`ProjectionSpec` (rows, columns, vertical field of view, range limits) puts a
+sensor-frame point ``(x, y, z)`` at range ``R`` on the pixel
+
+    col = 1/2 [1 - atan2(y, x) / pi] W_r                 (eq. 1, first row)
+    row = [1 - (asin(z / R) + F_down) / F_v] (H_r - 1)   (eq. 1, second row)
+
+Two readings of eq. (1) are made explicit here: the paper's first row divides the azimuth by
+``F_v``, which is a misprint for ``pi`` (the column must span the full turn), and the paper's
+``H_r = F_v / H_scale + 1`` rows put the beams *on* the row centres, so the row is rounded on
+``H_r - 1`` intervals (beam +15 deg -> row 0, beam -15 deg -> row 15), not floored on ``H_r``.
+Column 0 looks backwards (azimuth +pi) and columns grow clockwise, as in the paper. Each pixel
+keeps the nearest point that falls into it (a z-buffer, :func:`nearest_points`).
+
+Two images are made with this one projection; they differ only in what a pixel holds and in
+the width they are usually made at:
+
+- the semantic range image of localization (:mod:`mapweave.localization.range_image`: range
+  and label per pixel), at the sensor's own width (16 x 1800 for a VLP-16, the default spec);
+- the network input of the LiDAR segmenter (:func:`project`, used by
+  :mod:`mapweave.perception.point_segmenter` and the training in :mod:`mapweave.learning`),
+  usually 16 x 1024 (the network needs a width that is a multiple of 8; the model's metadata
+  records its spec). Its feature channels are
+
+    0 range / 20 m, 1 x / 20 m, 2 y / 20 m, 3 z / 5 m, 4 intensity / 255, 5 occupied (0/1)
+
+  (empty pixels are all zero). A 16-beam scan with 1800 returns a ring put on 1024 columns has
+  about 1.8 points per pixel, so points hidden behind a pixel's nearest point get a label from
+  the pixel only through :func:`backproject` (range-consistent neighbourhood vote).
+
+numpy only: inference never needs torch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from mapweave.errors import InputError
+
+CHANNELS = ("range", "x", "y", "z", "intensity", "mask")
+_SCALE = np.array([20.0, 20.0, 20.0, 5.0, 255.0], dtype=np.float32)
+
+
+@dataclass(frozen=True)
+class ProjectionSpec:
+    """Image size, vertical field of view (degrees, ``fov_down_deg`` negative) and the range
+    limits of the points kept (a 16-beam VLP-16 at its 1800 returns per ring by default)."""
+
+    rows: int = 16
+    cols: int = 1800
+    fov_up_deg: float = 15.0
+    fov_down_deg: float = -15.0
+    max_range: float = 100.0
+    min_range: float = 0.3
+
+    def __post_init__(self) -> None:
+        if self.rows < 1 or self.cols < 1:
+            raise InputError(
+                f"image size must be positive, got {self.rows}x{self.cols}", field="rows/cols"
+            )
+        if self.fov_up_deg <= self.fov_down_deg:
+            raise InputError(
+                f"fov_up ({self.fov_up_deg}) must exceed fov_down ({self.fov_down_deg})",
+                field="fov",
+            )
+
+    @property
+    def fov(self) -> float:
+        return np.radians(self.fov_up_deg - self.fov_down_deg)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def row_elevations(self) -> np.ndarray:
+        """Elevation (rad) of each row centre, row 0 = top."""
+        if self.rows == 1:
+            return np.array([np.radians(0.5 * (self.fov_up_deg + self.fov_down_deg))])
+        return np.radians(np.linspace(self.fov_up_deg, self.fov_down_deg, self.rows))
+
+    def col_azimuths(self) -> np.ndarray:
+        """Azimuth (rad) of each column centre (inverse of eq. 1's first row)."""
+        u = (np.arange(self.cols) + 0.5) / self.cols
+        return np.pi * (1.0 - 2.0 * u)
+
+    def pixel_of(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(row, col, range) of sensor-frame points; row is -1 outside the vertical FOV."""
+        p = np.asarray(points, dtype=np.float64)
+        r = np.linalg.norm(p, axis=1)
+        safe = np.maximum(r, 1e-9)
+        az = np.arctan2(p[:, 1], p[:, 0])
+        el = np.arcsin(np.clip(p[:, 2] / safe, -1.0, 1.0))
+        col = np.floor(0.5 * (1.0 - az / np.pi) * self.cols).astype(np.int64) % self.cols
+        if self.rows == 1:
+            frac = np.full(len(p), 0.5)
+        else:
+            frac = 1.0 - (el - np.radians(self.fov_down_deg)) / self.fov
+        row = np.rint(frac * (self.rows - 1)).astype(np.int64)
+        half = 0.5 / max(self.rows - 1, 1)
+        outside = (
+            (frac < -half)
+            | (frac > 1.0 + half)
+            | (r < self.min_range)
+            | (r > self.max_range)
+            | ~np.isfinite(r)
+        )
+        row[outside] = -1
+        return row, col, r
+
+
+def check_points(points: np.ndarray, dtype=None) -> np.ndarray:
+    """``points`` as an (N, 3) array, else :class:`InputError` (field ``points``)."""
+    pts = np.asarray(points) if dtype is None else np.asarray(points, dtype=dtype)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise InputError(f"expected (N, 3) points, got shape {pts.shape}", field="points")
+    return pts
+
+
+def nearest_points(
+    row: np.ndarray, col: np.ndarray, r: np.ndarray, spec: ProjectionSpec
+) -> np.ndarray:
+    """(rows, cols) int64 z-buffer: the index of the nearest point in each pixel, -1 empty.
+
+    ``row``/``col``/``r`` come from :meth:`ProjectionSpec.pixel_of` (points with row -1 are
+    left out)."""
+    ok = np.flatnonzero(row >= 0)
+    order = ok[np.argsort(-r[ok], kind="stable")]  # far first: the nearest is written last
+    winner = np.full((spec.rows, spec.cols), -1, dtype=np.int64)
+    winner[row[order], col[order]] = order
+    return winner
+
+
+@dataclass
+class Projection:
+    """``image`` (6, rows, cols) float32; per point its ``row``/``col`` (-1 outside the FOV)
+    and ``range``; ``winner`` (rows, cols) the index of the point each pixel holds (-1 empty)."""
+
+    image: np.ndarray
+    row: np.ndarray
+    col: np.ndarray
+    range: np.ndarray
+    winner: np.ndarray
+
+
+def project(points: np.ndarray, intensity: np.ndarray | None, spec: ProjectionSpec) -> Projection:
+    """The network input of one scan (sensor-frame points (N, 3))."""
+    pts = check_points(points, np.float32)
+    inten = (
+        np.zeros(len(pts), np.float32)
+        if intensity is None
+        else np.asarray(intensity, np.float32).reshape(-1)
+    )
+    if len(inten) != len(pts):
+        raise InputError(f"{len(inten)} intensities for {len(pts)} points", field="intensity")
+    row, col, r = spec.pixel_of(pts)
+    winner = nearest_points(row, col, r, spec)
+    image = np.zeros((len(CHANNELS), spec.rows, spec.cols), dtype=np.float32)
+    occ = winner >= 0
+    w = winner[occ]
+    feats = np.column_stack([r[w], pts[w], inten[w]]).astype(np.float32) / _SCALE
+    image[:5, occ] = feats.T
+    image[5, occ] = 1.0
+    return Projection(image, row, col, r.astype(np.float32), winner)
+
+
+def pixel_labels(proj: Projection, labels: np.ndarray, ignore_index: int = -1) -> np.ndarray:
+    """(rows, cols) int64 training target: the label of each pixel's nearest point."""
+    out = np.full(proj.winner.shape, ignore_index, dtype=np.int64)
+    occ = proj.winner >= 0
+    out[occ] = np.asarray(labels)[proj.winner[occ]]
+    return out
+
+
+def backproject(
+    probs: np.ndarray,
+    proj: Projection,
+    *,
+    window: tuple[int, int] = (3, 5),
+    range_sigma: float = 0.3,
+) -> np.ndarray:
+    """Per-point class probabilities (N, C) from pixel probabilities (C, rows, cols).
+
+    A point whose range is within ``2 * range_sigma`` of its pixel's (the pixel's own point
+    and the points on the same surface) takes the pixel's probabilities. Any other point — one
+    hidden behind a nearer object in the same pixel, the back-projection "bleeding" — averages
+    the occupied pixels of a ``window`` (rows x cols) around its pixel weighted by
+    ``exp(-|r_point - r_pixel| / range_sigma)`` (approximate, RangeNet++-style kNN), so it
+    takes the class of the pixels at its own range. Points outside the vertical FOV take the
+    nearest row's pixel in their column. ``window=(1, 1)`` is the plain nearest-pixel lookup.
+    """
+    C, H, W = probs.shape
+    row = np.clip(proj.row, 0, H - 1)
+    col = proj.col % W
+    flat = probs.reshape(C, -1).T  # (H*W, C)
+    pix_range = (proj.image[0] * _SCALE[0]).reshape(-1)
+    own = row * W + col
+    out = flat[own].astype(np.float32)
+    far = np.flatnonzero(np.abs(proj.range - pix_range[own]) > 2 * range_sigma)
+    if len(far) and window != (1, 1):
+        out[far] = _vote(
+            flat,
+            pix_range,
+            proj.image[5].reshape(-1) > 0,
+            row[far],
+            col[far],
+            proj.range[far],
+            (H, W),
+            window,
+            range_sigma,
+            out[far],
+        )
+    return out
+
+
+def _vote(flat, pix_range, occupied, row, col, rng, shape, window, sigma, fallback) -> np.ndarray:
+    H, W = shape
+    acc = np.zeros_like(fallback)
+    wsum = np.zeros(len(row), dtype=np.float32)
+    for dr in range(-(window[0] // 2), window[0] // 2 + 1):
+        rr = row + dr
+        inside = (rr >= 0) & (rr < H)
+        rr = np.clip(rr, 0, H - 1)
+        for dc in range(-(window[1] // 2), window[1] // 2 + 1):
+            idx = rr * W + (col + dc) % W
+            wgt = np.exp(-np.abs(rng - pix_range[idx]) / sigma) * (inside & occupied[idx])
+            acc += wgt[:, None].astype(np.float32) * flat[idx]
+            wsum += wgt
+    empty = wsum < 1e-6
+    acc[empty], wsum[empty] = fallback[empty], 1.0
+    acc /= wsum[:, None]
+    return acc / np.maximum(acc.sum(1, keepdims=True), 1e-12)
