@@ -454,3 +454,27 @@ def test_empty_and_unlabelled_scans():
     known, q = m.lookup(P_IN_5)
     assert known[0] and q.labels[0] == -1 and m.num_semantic == 0
     assert len(m.occupied()) == 1
+
+
+def test_every_voxel_map_knob_is_a_mapping_setting_with_the_same_choices():
+    """map_kwargs reads the VoxelMapParams fields from the ``mapping`` section by name: each one
+    is a setting there, the modes with the same Literal choices, the semantic models those the
+    class update knows."""
+    from dataclasses import fields
+    from typing import get_args, get_type_hints
+
+    from mapweave.config import MappingConfig, SemanticModel
+    from mapweave.mapping import VoxelMapParams, map_kwargs, semantics
+
+    section = MappingConfig.model_fields
+    hints = get_type_hints(VoxelMapParams)
+    for f in fields(VoxelMapParams):
+        assert f.name in section
+        if f.name in ("semantic_model", "point_fusion"):
+            assert section[f.name].annotation == hints[f.name]
+    assert set(semantics.MODELS) == set(get_args(SemanticModel))
+    kw = map_kwargs(MappingConfig())
+    m = SemanticVoxelMap(**kw)
+    assert m.params == {k: v for k, v in kw.items() if k not in ("voxel_size", "num_classes")}
+    with pytest.raises(TypeError):
+        SemanticVoxelMap(0.2, 3, no_such_knob=1)

@@ -21,6 +21,13 @@ from mapweave.errors import ConfigError
 
 ENV_PREFIX = "MAPWEAVE__"
 
+# Modes whose choices a stage's plain-argument constructor also names: declared once here and
+# imported by that stage (mapping/voxel_map.py) for its type hints and checks.
+SemanticModel = Literal["categorical", "binary"]
+"""Eq. (9) as one categorical variable per voxel, or as printed (per-class binary odds)."""
+PointFusion = Literal["mean", "product"]
+"""Points of one scan in one voxel: one observation (likelihoods averaged), or independent."""
+
 
 class Section(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
@@ -413,10 +420,12 @@ class MappingConfig(Section):
         description="stop a ray after this many voxels "
         "already freed in the scan (approximate); 0 = exact",
     )
-    semantic_model: str = Field(
+    semantic_model: SemanticModel = Field(
         "categorical", description="categorical | binary (eq. 9 as printed, per-class odds)"
     )
-    point_fusion: str = Field("mean", description="points of a scan in one voxel: mean | product")
+    point_fusion: PointFusion = Field(
+        "mean", description="points of a scan in one voxel: mean | product"
+    )
     semantic_floor: float = Field(20.0, gt=0, le=31, description="class log-probability clamp")
     likelihood_eps: float = Field(1e-3, gt=0, lt=0.5, description="class likelihood floor")
     projection: ProjectionConfig = ProjectionConfig()

@@ -10,16 +10,16 @@ thread). libgomp reads the variable once, when it is loaded (numba's first paral
 the package's ``__init__`` sets it before any stage can run parallel code.
 """
 
-from mapweave.mapping.factory import map_kwargs, submaps_from_config, voxel_map_from_config
 from mapweave.mapping.raycast import traverse
 from mapweave.mapping.storage import load_map, load_submaps, save_map, save_submaps
 from mapweave.mapping.submaps import RenderedMap, SubmapCollection, merge_maps
-from mapweave.mapping.voxel_map import SemanticVoxelMap, VoxelQuery
+from mapweave.mapping.voxel_map import SemanticVoxelMap, VoxelMapParams, VoxelQuery, map_kwargs
 
 __all__ = [
     "RenderedMap",
     "SemanticVoxelMap",
     "SubmapCollection",
+    "VoxelMapParams",
     "VoxelQuery",
     "load_map",
     "load_submaps",
@@ -27,7 +27,5 @@ __all__ = [
     "merge_maps",
     "save_map",
     "save_submaps",
-    "submaps_from_config",
     "traverse",
-    "voxel_map_from_config",
 ]

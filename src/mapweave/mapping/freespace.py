@@ -32,16 +32,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from mapweave.mapping.hashgrid import (
-    KEY_BITS,
-    KEY_MASK,
-    KEY_OFFSET,
-    PREFETCH_AHEAD,
-    find,
-    hash_slot,
-    prefetch,
-)
-from mapweave.mapping.raycast import _axis_setup, _bit_of, _pack
+import mapweave.mapping.hashgrid as hashgrid
+from mapweave.mapping.raycast import _axis_setup, _bit_of, _pack, _unpack
 
 
 @numba.njit(cache=True)
@@ -135,9 +127,7 @@ def collect_free(ends, skip_end, origin, bounds, offsets, bits, box, buf):
     for c in range(1, nc):
         for p in range(offsets[c], counts[c]):
             key = buf[p]
-            i = ((key >> (2 * KEY_BITS)) & KEY_MASK) - KEY_OFFSET
-            j = ((key >> KEY_BITS) & KEY_MASK) - KEY_OFFSET
-            k = (key & KEY_MASK) - KEY_OFFSET
+            i, j, k = _unpack(key)
             w, m = _bit_of(box, i, j, k)
             old = bits[w]
             if old & m:
@@ -156,11 +146,11 @@ def update_known(tkey, tslot, logodds, keys, l_miss, l_min, pos):
     order."""
     mask = np.int64(len(tkey) - 1)
     for p in numba.prange(len(keys)):
-        if p + PREFETCH_AHEAD < len(keys):
-            q = hash_slot(keys[p + PREFETCH_AHEAD], mask)
-            prefetch(tkey, q)
-            prefetch(tslot, q)
-        h = find(tkey, keys[p])
+        if p + hashgrid.PREFETCH_AHEAD < len(keys):
+            q = hashgrid.hash_slot(keys[p + hashgrid.PREFETCH_AHEAD], mask)
+            hashgrid.prefetch(tkey, q)
+            hashgrid.prefetch(tslot, q)
+        h = hashgrid.find(tkey, keys[p])
         if tkey[h] >= 0:
             pos[p] = h
             s = tslot[h]
@@ -179,14 +169,14 @@ def insert_new(tkey, tslot, logodds, stamp, sem_idx, n, keys, pos, new, resume, 
     v = np.float32(0.0) + l_miss
     v = v if v > l_min else l_min
     for q in range(len(new)):
-        if q + PREFETCH_AHEAD < len(new):
-            p = new[q + PREFETCH_AHEAD]
-            h = -1 - pos[p] if resume else hash_slot(keys[p], mask)
-            prefetch(tkey, h)
-            prefetch(tslot, h)
+        if q + hashgrid.PREFETCH_AHEAD < len(new):
+            p = new[q + hashgrid.PREFETCH_AHEAD]
+            h = -1 - pos[p] if resume else hashgrid.hash_slot(keys[p], mask)
+            hashgrid.prefetch(tkey, h)
+            hashgrid.prefetch(tslot, h)
         p = new[q]
         key = keys[p]
-        h = -1 - pos[p] if resume else hash_slot(key, mask)
+        h = -1 - pos[p] if resume else hashgrid.hash_slot(key, mask)
         while tkey[h] >= 0:  # probe on past keys inserted since the lookup
             h = (h + 1) & mask
         s = n[0]
@@ -210,12 +200,12 @@ def update_or_insert(
     v_new = np.float32(0.0) + l_miss
     v_new = v_new if v_new > l_min else l_min
     for p in range(start, len(keys)):
-        if p + PREFETCH_AHEAD < len(keys):
-            q = hash_slot(keys[p + PREFETCH_AHEAD], mask)
-            prefetch(tkey, q)
-            prefetch(tslot, q)
+        if p + hashgrid.PREFETCH_AHEAD < len(keys):
+            q = hashgrid.hash_slot(keys[p + hashgrid.PREFETCH_AHEAD], mask)
+            hashgrid.prefetch(tkey, q)
+            hashgrid.prefetch(tslot, q)
         key = keys[p]
-        h = find(tkey, key)
+        h = hashgrid.find(tkey, key)
         if tkey[h] >= 0:
             s = tslot[h]
             v = logodds[s] + l_miss

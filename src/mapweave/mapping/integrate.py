@@ -24,8 +24,11 @@ import os
 import numba
 import numpy as np
 
+import mapweave.mapping.freespace as freespace
+import mapweave.mapping.hashgrid as hashgrid
+import mapweave.mapping.raycast as raycast
+import mapweave.mapping.semantics as semantics
 from mapweave.errors import InputError
-from mapweave.mapping import freespace, hashgrid, raycast, semantics
 
 log = logging.getLogger(__name__)
 
@@ -117,71 +120,50 @@ def _cast_exact(m, ends, skip_end, origin_v, bits, box):
     keys = freespace.collect_free(ends, skip_end, origin_v, bounds, cum[bounds], bits, box, buf)
     l_miss, l_min = np.float32(m.l_miss), np.float32(m.l_min)
     if nc == 1:  # one pass (a second probe per new key costs more than one thread gains)
-        start = 0
-        while start < len(keys):
-            max_entries = min(len(m._logodds), int(len(m._tkey) * hashgrid.MAX_LOAD))
-            start = freespace.update_or_insert(
-                m._tkey,
-                m._tslot,
-                m._logodds,
-                m._stamp,
-                m._sem_idx,
-                m._n,
-                max_entries,
-                keys,
-                start,
-                l_miss,
-                l_min,
-            )
-            if start < len(keys):
-                m._reserve(len(keys) - start)  # (at most this many are new)
+        _resumed(
+            m,
+            len(keys),
+            lambda cap, start: freespace.update_or_insert(
+                *_storage(m), cap, keys, start, l_miss, l_min
+            ),
+            lambda start: len(keys) - start,  # (at most this many are new)
+        )
         return
     pos = np.empty(len(keys), dtype=np.int64)
     new = freespace.update_known(m._tkey, m._tslot, m._logodds, keys, l_miss, l_min, pos)
     table = m._tkey
     m._reserve(len(new))
-    freespace.insert_new(
-        m._tkey,
-        m._tslot,
-        m._logodds,
-        m._stamp,
-        m._sem_idx,
-        m._n,
-        keys,
-        pos,
-        new,
-        m._tkey is table,
-        l_miss,
-        l_min,
-    )
+    freespace.insert_new(*_storage(m), keys, pos, new, m._tkey is table, l_miss, l_min)
 
 
 def _cast(m, ends, skip_end, origin_v, hit_stamp, miss_stamp, bits, box):
+    """Free-space update of the serial cast (:func:`mapweave.mapping.raycast.cast_rays`)."""
+    l_miss, l_min = np.float32(m.l_miss), np.float32(m.l_min)
+    after_start = (hit_stamp, miss_stamp, l_miss, l_min, m.max_ray_collisions, bits, box)
+
+    def run(max_entries, start):
+        rays = (ends, origin_v, skip_end)
+        return raycast.cast_rays(*_storage(m), max_entries, *rays, start, *after_start)
+
+    _resumed(m, len(ends), run, lambda start: max(len(m), 1 << 16))
+
+
+def _storage(m) -> tuple[np.ndarray, ...]:
+    """The map's table and per-voxel arrays, in the order the kernels take them: table keys and
+    slots, log-odds, stamps, class-row indices and the voxel count (a 1-array)."""
+    return m._tkey, m._tslot, m._logodds, m._stamp, m._sem_idx, m._n
+
+
+def _resumed(m, total: int, run, room) -> None:
+    """Run a kernel that stops before it would fill the storage until its ``total`` items are
+    done: ``run(max_entries, start)`` returns the first item not processed, and the storage
+    then grows by ``room(start)`` voxels (read anew each round: growing replaces the arrays)."""
     start = 0
-    while start < len(ends):
+    while start < total:
         max_entries = min(len(m._logodds), int(len(m._tkey) * hashgrid.MAX_LOAD))
-        start = raycast.cast_rays(
-            m._tkey,
-            m._tslot,
-            m._logodds,
-            m._stamp,
-            m._sem_idx,
-            m._n,
-            max_entries,
-            ends,
-            origin_v,
-            skip_end,
-            start,
-            hit_stamp,
-            miss_stamp,
-            np.float32(m.l_miss),
-            np.float32(m.l_min),
-            m.max_ray_collisions,
-            bits,
-            box,
-        )
-        if start < len(ends):
-            m._reserve(max(len(m), 1 << 16))
+        start = run(max_entries, start)
+        if start < total:
+            m._reserve(room(start))
 
 
 def _semantic_update(m, hit, mask, probs, hits):
@@ -234,7 +216,10 @@ def threads_for(available: int, running: int, cores: int) -> int:
 
 
 def integrate_scan(m, points, T_map_sensor=None, probabilities=None, mask=None) -> None:
-    """Integrate sensor-frame ``points`` observed from pose ``T_map_sensor`` into map ``m``."""
+    """Integrate one scan into map ``m`` (``SemanticVoxelMap.integrate``): sensor-frame
+    ``points`` (N, 3) observed from pose ``T_map_sensor`` in the map frame (None = identity),
+    optional class ``probabilities`` (N, C) and a ``mask`` (N,) of the points that carry them
+    (the probabilities then as (N, C) or as the masked rows only)."""
     pts, T, probabilities, mask = _check_inputs(m, points, T_map_sensor, probabilities, mask)
     available = numba.get_num_threads()
     threads = scan_threads(available)
@@ -249,9 +234,10 @@ def integrate_scan(m, points, T_map_sensor=None, probabilities=None, mask=None) 
 
 
 def label_scan(m, points, T_map_sensor=None, probabilities=None, mask=None) -> None:
-    """Class evidence of one scan without its occupancy: the eq. (9) update of the voxels the
-    map already holds that receive a labelled point in range; no ray is cast, no occupancy
-    changes and no voxel is added (points in voxels the map has not observed are skipped).
+    """Class evidence of one scan without its occupancy (``SemanticVoxelMap.label``, arguments
+    as for :func:`integrate_scan`): the eq. (9) update of the voxels the map already holds
+    that receive a labelled point in range; no ray is cast, no occupancy changes and no voxel
+    is added (points in voxels the map has not observed are skipped).
 
     For labelling more views than the scans integrated in full (``pipeline.label_every``):
     the free-space rays are most of a scan's cost, the class update is a small part of it."""
@@ -289,9 +275,7 @@ def _integrate(m, pts, T, probabilities, mask) -> None:
     bits, box = _scan_bitset(lo, hi)
     hit_stamp, miss_stamp = 2 * m.scans + 1, 2 * m.scans + 2
     m._reserve(len(hit_ijk))
-    hits = raycast.mark_hits(
-        m._tkey, m._tslot, m._logodds, m._stamp, m._sem_idx, m._n, hit_ijk, hit_stamp, bits, box
-    )
+    hits = raycast.mark_hits(*_storage(m), hit_ijk, hit_stamp, bits, box)
     if THREADED_EXACT and m.max_ray_collisions == 0 and box[6] != 0 and len(ends):
         _cast_exact(m, ends, skip_end, origin_v, bits, box)
     else:

@@ -23,6 +23,7 @@ import numpy as np
 
 from mapweave.mapping.hashgrid import (
     KEY_BITS,
+    KEY_MASK,
     KEY_OFFSET,
     PREFETCH_AHEAD,
     find,
@@ -34,6 +35,16 @@ from mapweave.mapping.hashgrid import (
 @numba.njit(cache=True)
 def _pack(i, j, k):
     return ((i + KEY_OFFSET) << (2 * KEY_BITS)) | ((j + KEY_OFFSET) << KEY_BITS) | (k + KEY_OFFSET)
+
+
+@numba.njit(cache=True)
+def _unpack(key):
+    """The voxel coordinates (i, j, k) of a key (:func:`_pack`'s inverse)."""
+    return (
+        ((key >> (2 * KEY_BITS)) & KEY_MASK) - KEY_OFFSET,
+        ((key >> KEY_BITS) & KEY_MASK) - KEY_OFFSET,
+        (key & KEY_MASK) - KEY_OFFSET,
+    )
 
 
 @numba.njit(cache=True)

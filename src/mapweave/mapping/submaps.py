@@ -14,10 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+import mapweave.mapping.semantics as semantics
 from mapweave.errors import InputError
 from mapweave.geometry import inv, transform_points
-from mapweave.mapping import semantics
-from mapweave.mapping.voxel_map import SemanticVoxelMap
+from mapweave.mapping.voxel_map import SemanticVoxelMap, map_kwargs
 
 log = logging.getLogger(__name__)
 
@@ -53,8 +53,6 @@ class SubmapCollection:
     @classmethod
     def from_config(cls, cfg) -> SubmapCollection:
         """Built from a MappingConfig (or a MapweaveConfig)."""
-        from mapweave.mapping.factory import map_kwargs
-
         return cls(**map_kwargs(cfg))
 
     @property

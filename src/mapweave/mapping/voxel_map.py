@@ -15,12 +15,16 @@ voxels that received a labelled point also hold a class row (int16 x C, 38 B for
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, fields
+from typing import get_args
 
 import numpy as np
 
+import mapweave.mapping.hashgrid as hashgrid
+import mapweave.mapping.semantics as semantics
+from mapweave.config import PointFusion, SemanticModel
 from mapweave.errors import InputError
-from mapweave.mapping import hashgrid, semantics
+from mapweave.mapping.integrate import integrate_scan, label_scan
 
 log = logging.getLogger(__name__)
 
@@ -45,6 +49,40 @@ class VoxelQuery:
         return len(self.keys)
 
 
+@dataclass(frozen=True)
+class VoxelMapParams:
+    """The knobs of a :class:`SemanticVoxelMap` beside its voxel size and class count: the one
+    declaration of their names, order and the constructor's defaults.
+
+    ``SemanticVoxelMap(voxel_size, num_classes, **params)`` takes them by name, keeps them as
+    ``SemanticVoxelMap.params`` (saved with the map by :mod:`.storage`, passed on by
+    :func:`.submaps.merge_maps`), and :func:`map_kwargs` reads the fields of these names from
+    the configuration's ``mapping`` section, whose defaults are those of a run (``max_range``
+    50 m there, unlimited here); test_voxel_map checks that the section declares every one.
+    """
+
+    p_hit: float = 0.7
+    p_miss: float = 0.4
+    p_min: float = 0.12
+    p_max: float = 0.97
+    max_range: float = 0.0
+    min_range: float = 0.0
+    discretize: bool = False
+    max_ray_collisions: int = 0
+    semantic_model: SemanticModel = "categorical"
+    point_fusion: PointFusion = "mean"
+    semantic_floor: float = 20.0
+    likelihood_eps: float = 1e-3
+
+
+def map_kwargs(cfg) -> dict:
+    """SemanticVoxelMap arguments of a MappingConfig (or of a MapweaveConfig's ``mapping``):
+    voxel size, class count and the :class:`VoxelMapParams` fields."""
+    section = getattr(cfg, "mapping", cfg)
+    names = ("voxel_size", "num_classes", *(f.name for f in fields(VoxelMapParams)))
+    return {name: getattr(section, name) for name in names}
+
+
 class SemanticVoxelMap:
     """A sparse voxel grid with occupancy log-odds and per-class probabilities.
 
@@ -53,7 +91,8 @@ class SemanticVoxelMap:
     space only up to ``max_range``. Two approximations speed up free-space casting, both off by
     default (exact): ``discretize`` casts one ray per distinct end voxel (OctoMap's option of
     the same name), ``max_ray_collisions`` > 0 stops a ray after that many consecutive voxels
-    already freed in the scan (see :mod:`.raycast`).
+    already freed in the scan (see :mod:`.raycast`). ``params``: the :class:`VoxelMapParams`
+    fields by name (an unknown name is a TypeError).
     """
 
     def __init__(
@@ -61,88 +100,54 @@ class SemanticVoxelMap:
         voxel_size: float = 0.2,
         num_classes: int = 19,
         *,
-        p_hit: float = 0.7,
-        p_miss: float = 0.4,
-        p_min: float = 0.12,
-        p_max: float = 0.97,
-        max_range: float = 0.0,
-        min_range: float = 0.0,
-        discretize: bool = False,
-        max_ray_collisions: int = 0,
-        semantic_model: str = "categorical",
-        point_fusion: str = "mean",
-        semantic_floor: float = 20.0,
-        likelihood_eps: float = 1e-3,
         initial_capacity: int = 4096,
+        **params,
     ):
-        self._check_params(
-            voxel_size,
-            num_classes,
-            p_hit,
-            p_miss,
-            p_min,
-            p_max,
-            semantic_model,
-            point_fusion,
-            semantic_floor,
-        )
+        p = VoxelMapParams(**params)
+        self._check_params(voxel_size, num_classes, p)
         self.voxel_size = float(voxel_size)
         self.num_classes = int(num_classes)
-        self.l_hit, self.l_miss = logit(p_hit), logit(p_miss)
-        self.l_min, self.l_max = logit(p_min), logit(p_max)
-        self.max_range, self.min_range = float(max_range), float(min_range)
-        self.discretize = bool(discretize)
-        self.max_ray_collisions = int(max_ray_collisions)
-        self.semantic_model = semantic_model
-        self.point_fusion = point_fusion
-        self.semantic_floor = float(semantic_floor)
-        self.likelihood_eps = float(likelihood_eps)
-        self.params = dict(
-            p_hit=p_hit,
-            p_miss=p_miss,
-            p_min=p_min,
-            p_max=p_max,
-            max_range=max_range,
-            min_range=min_range,
-            discretize=discretize,
-            max_ray_collisions=max_ray_collisions,
-            semantic_model=semantic_model,
-            point_fusion=point_fusion,
-            semantic_floor=semantic_floor,
-            likelihood_eps=likelihood_eps,
-        )
+        self.params = asdict(p)
+        self.l_hit, self.l_miss = logit(p.p_hit), logit(p.p_miss)
+        self.l_min, self.l_max = logit(p.p_min), logit(p.p_max)
+        self.max_range, self.min_range = float(p.max_range), float(p.min_range)
+        self.discretize = bool(p.discretize)
+        self.max_ray_collisions = int(p.max_ray_collisions)
+        self.semantic_model = p.semantic_model
+        self.point_fusion = p.point_fusion
+        self.semantic_floor = float(p.semantic_floor)
+        self.likelihood_eps = float(p.likelihood_eps)
         self.scans = 0
         self._alloc(int(initial_capacity), 0)
 
     @staticmethod
-    def _check_params(vs, C, p_hit, p_miss, p_min, p_max, model, fusion, floor) -> None:
+    def _check_params(vs, C, p: VoxelMapParams) -> None:
         if not vs > 0 or C < 1:
             raise InputError(
                 f"voxel_size must be > 0 and num_classes >= 1 (got {vs}, {C})", field="mapping"
             )
-        if not (0 < p_min < p_miss < 0.5 < p_hit < p_max < 1):
+        if not (0 < p.p_min < p.p_miss < 0.5 < p.p_hit < p.p_max < 1):
             raise InputError(
                 "need 0 < p_min < p_miss < 0.5 < p_hit < p_max < 1 "
-                f"(got {p_min}, {p_miss}, {p_hit}, {p_max})",
+                f"(got {p.p_min}, {p.p_miss}, {p.p_hit}, {p.p_max})",
                 field="mapping",
             )
-        if model not in semantics.MODELS or fusion not in ("mean", "product"):
+        models, fusions = get_args(SemanticModel), get_args(PointFusion)
+        if p.semantic_model not in models or p.point_fusion not in fusions:
             raise InputError(
-                f"semantic_model must be one of {sorted(semantics.MODELS)} and "
-                f"point_fusion 'mean' or 'product' (got {model!r}, {fusion!r})",
+                f"semantic_model must be one of {sorted(models)} and point_fusion one of "
+                f"{sorted(fusions)} (got {p.semantic_model!r}, {p.point_fusion!r})",
                 field="mapping",
             )
-        if not 0 < floor <= 31:
+        if not 0 < p.semantic_floor <= 31:
             raise InputError(
-                f"semantic_floor must be in (0, 31] nats, got {floor}",
+                f"semantic_floor must be in (0, 31] nats, got {p.semantic_floor}",
                 field="mapping.semantic_floor",
             )
 
     @classmethod
     def from_config(cls, cfg) -> SemanticVoxelMap:
         """Built from a MappingConfig (or a MapweaveConfig)."""
-        from mapweave.mapping.factory import map_kwargs
-
         return cls(**map_kwargs(cfg))
 
     # ---------------------------------------------------------------- storage
@@ -218,31 +223,10 @@ class SemanticVoxelMap:
         return hashgrid.keys_by_slot(self._tkey, self._tslot, len(self))
 
     # ---------------------------------------------------------------- update
-    def integrate(
-        self,
-        points: np.ndarray,
-        T_map_sensor: np.ndarray | None = None,
-        probabilities: np.ndarray | None = None,
-        mask: np.ndarray | None = None,
-    ) -> None:
-        """Integrate one scan: sensor-frame points (N, 3), the sensor pose in the map frame,
-        optional class probabilities (N, C) and a mask of the points that carry them."""
-        from mapweave.mapping.integrate import integrate_scan
-
-        integrate_scan(self, points, T_map_sensor, probabilities, mask)
-
-    def label(
-        self,
-        points: np.ndarray,
-        T_map_sensor: np.ndarray | None = None,
-        probabilities: np.ndarray | None = None,
-        mask: np.ndarray | None = None,
-    ) -> None:
-        """Class evidence of one scan for the voxels already observed; occupancy unchanged
-        (:func:`mapweave.mapping.integrate.label_scan`). Arguments as for ``integrate``."""
-        from mapweave.mapping.integrate import label_scan
-
-        label_scan(self, points, T_map_sensor, probabilities, mask)
+    # one scan with its free-space rays, or the class evidence alone (:mod:`.integrate`):
+    # ``m.integrate(points, T_map_sensor, probabilities, mask)``, ``m.label(...)``
+    integrate = integrate_scan
+    label = label_scan
 
     # ---------------------------------------------------------------- queries
     def keys_of(self, points: np.ndarray) -> np.ndarray:
