@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from mapweave.errors import InputError
+from mapweave.io.semantickitti import export_semantickitti
 from mapweave.labels import builtin
 from mapweave.learning.dataset import (
     IGNORE,
@@ -16,7 +17,6 @@ from mapweave.learning.dataset import (
     to_training,
 )
 from mapweave.perception.range_projection import ProjectionSpec, backproject, pixel_labels, project
-from mapweave.ui.export import export_semantickitti
 
 SPEC = ProjectionSpec(rows=16, cols=64)
 

@@ -8,9 +8,9 @@ import pytest
 import ui_world
 from mapweave.errors import InputError
 from mapweave.io.kitti import KittiSequenceReader
+from mapweave.io.semantickitti import export_semantickitti
 from mapweave.io.trajectory import read_tum
 from mapweave.ui.edits import EditModel
-from mapweave.ui.export import export_semantickitti
 from mapweave.ui.frames import load_frames
 from mapweave.ui.labels_store import world_points
 

@@ -5,7 +5,7 @@ scenarios.build_scene`), the agent's flight plan, and its LiDAR sweeps with the 
 per-point classes (the world's label set: ``garage8`` for the garage, ``cityscapes19`` for the
 urban canyon). Only the LiDAR is simulated (no camera, no IMU), every ``stride``-th sweep is
 kept. Layout: ``OUT/sequences/NN/{velodyne,labels,poses.txt,calib.txt,times.txt}`` written by
-:func:`mapweave.ui.export.export_semantickitti` (atomic), plus ``OUT/mapweave_simdata.json``
+:func:`mapweave.io.semantickitti.export_semantickitti` (atomic), plus ``OUT/mapweave_simdata.json``
 naming, for each sequence, its scenario, seed and agent. Different seeds give different scenes
 (and noise), so a train/validation split by sequence never shares a scene.
 """
@@ -76,7 +76,7 @@ def write_dataset(
 ) -> list[dict]:
     """Simulate ``len(seeds) * agents`` sequences into ``OUT/sequences/NN``; returns the table
     (sequence, scenario, seed, agent, frames) also written to ``OUT/mapweave_simdata.json``."""
-    from mapweave.ui.export import export_semantickitti
+    from mapweave.io.semantickitti import export_semantickitti
 
     root = Path(out)
     table, total = [], len(seeds) * agents

@@ -196,7 +196,7 @@ def export_poses(model: EditModel, path: str | Path, fmt: str = "tum") -> Path:
 
 def export_dataset(model: EditModel, out: str | Path, *, overwrite: bool = False) -> Path:
     """The SemanticKITTI-layout dataset of the corrected, labelled frames."""
-    from mapweave.ui.export import export_semantickitti
+    from mapweave.io.semantickitti import export_semantickitti
 
     f = model.frames
     return export_semantickitti(
