@@ -14,7 +14,7 @@ from mapweave.config import MapweaveConfig
 from mapweave.errors import ConfigError, InputError
 from mapweave.labels import load_labelset
 from mapweave.perception.image_segmenter import OnnxImageSegmenter, shipped_image_model
-from mapweave.perception.segmentation_source import source_from_config
+from mapweave.perception.source_registry import source_from_config
 from mapweave.types import CameraFrame
 
 CITY = load_labelset("cityscapes19")

@@ -10,7 +10,8 @@ from mapweave.config import load_config
 from mapweave.errors import CalibrationError, ConfigError, InputError
 from mapweave.geometry import make_pose
 from mapweave.perception.projection import SemanticProjector, project_to_image
-from mapweave.perception.segmentation_source import LabelImageSource, source_from_config
+from mapweave.perception.segmentation_source import LabelImageSource
+from mapweave.perception.source_registry import source_from_config
 from mapweave.types import CameraFrame, CameraModel
 
 # LiDAR x forward, y left, z up -> camera z forward, x right, y down

@@ -60,7 +60,7 @@ def perceive_image(
 
 def build_stages(cfg, *, preprocess: bool = True, ocr: bool = True):
     """(preprocessor or None, recognizer or None, [(name, detector)]) from a LandmarksConfig."""
-    from mapweave.perception.detection import detectors_from_config
+    from mapweave.perception.detectors import detectors_from_config
     from mapweave.perception.ocr import recognizer_from_config
     from mapweave.perception.preprocess import Preprocessor
 

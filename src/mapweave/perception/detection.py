@@ -314,25 +314,3 @@ def make_detector(spec: str, classes: str | Path | None = None, **kwargs) -> Det
     if classes is None:
         raise MapweaveError(f"{spec}: an ONNX detector needs a class names file (--classes)")
     return DETECTORS["onnx"](spec, load_class_names(classes), **kwargs)
-
-
-def detectors_from_config(d) -> list[tuple[str, Detector]]:
-    """The configured detectors as (stage name, detector): the ONNX/builtin model when
-    ``d.model`` is set, then fiducials when ``d.fiducials`` is set (a ``DetectorConfig``)."""
-    from mapweave.perception.fiducials import FiducialDetector
-
-    out: list[tuple[str, Detector]] = []
-    if d.model:
-        detector = make_detector(
-            d.model,
-            d.classes,
-            min_score=d.min_score,
-            nms_iou=d.nms_iou,
-            layout=d.layout,
-            input_size=d.input_size,
-            threads=d.threads,
-        )
-        out.append(("detector", detector))
-    if d.fiducials:
-        out.append(("fiducials", FiducialDetector.from_config(d)))
-    return out

@@ -28,7 +28,6 @@ with dynamic height and width gets the frame at its own size.
 
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import dataclass
 from importlib import resources
@@ -37,8 +36,8 @@ from pathlib import Path
 import numpy as np
 
 from mapweave.errors import InputError
-from mapweave.io.versions import check_format_version
 from mapweave.labels import LabelSet, load_labelset
+from mapweave.perception.onnx_session import load_model_json
 from mapweave.perception.segmentation_source import SegmentationSource
 from mapweave.types import CameraFrame
 
@@ -117,15 +116,7 @@ def read_model_metadata(model: Path) -> ImageModelSpec | None:
     path = model.with_suffix(".json")
     if not path.is_file():
         return None
-    try:
-        meta = json.loads(path.read_text())
-    except (OSError, ValueError) as e:
-        raise InputError(f"not readable JSON ({e})", path=path) from e
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise InputError(f"expected format {FORMAT!r}", path=path, field="format")
-    check_format_version(
-        meta.get("format_version", FORMAT_VERSION), FORMAT_VERSION, path=path, what="model metadata"
-    )
+    meta = load_model_json(path, FORMAT, FORMAT_VERSION)
     try:
         ls, inp = load_labelset(meta["labelset"]), meta["input"]
         ids = [int(i) for i in meta["class_ids"]]

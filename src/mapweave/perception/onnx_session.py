@@ -1,10 +1,29 @@
-"""One way to open an ONNX model with onnxruntime for the perception stages (CPU provider)."""
+"""One way to open an ONNX model with onnxruntime for the perception stages (CPU provider),
+and one way to read the metadata file that mapweave writes beside a model it trained."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 from mapweave.errors import InputError
+from mapweave.io.versions import check_format_version
+
+
+def load_model_json(path: Path, fmt: str, version: int) -> dict:
+    """The model metadata file ``path``: a JSON object of format ``fmt`` whose
+    ``format_version`` (default ``version``) is at most ``version``, the newest this reader
+    knows; anything else is an InputError naming the file (and field)."""
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise InputError(f"not readable JSON ({e})", path=path) from e
+    if not isinstance(meta, dict) or meta.get("format") != fmt:
+        raise InputError(f"expected format {fmt!r}", path=path, field="format")
+    check_format_version(
+        meta.get("format_version", version), version, path=path, what="model metadata"
+    )
+    return meta
 
 
 def open_onnx(path: Path, threads: int):

@@ -5,19 +5,18 @@ pixels sum to one; the projection (:mod:`.projection`) reads it. :class:`LabelIm
 makes one from a ground-truth label image through a confusion model (tests, the simulator);
 the ONNX segmenter (:class:`.image_segmenter.OnnxImageSegmenter`: the shipped ``urban`` model
 or a user model with a label map) implements the same interface (``num_classes`` +
-``probabilities``) and is registered in :data:`SOURCES` as ``onnx``, so ``from_config`` picks
-it by name (``mapping.segmentation.source``).
+``probabilities``). Both are registered by name in :mod:`.source_registry`, whose
+``source_from_config`` picks the one ``mapping.segmentation.source`` names.
 """
 
 from __future__ import annotations
 
 import logging
 from abc import ABC, abstractmethod
-from collections.abc import Callable
 
 import numpy as np
 
-from mapweave.errors import ConfigError, InputError
+from mapweave.errors import InputError
 from mapweave.types import CameraFrame
 
 log = logging.getLogger(__name__)
@@ -89,55 +88,3 @@ class LabelImageSource(SegmentationSource):
         index = frame.index if frame.index >= 0 else self._counter
         self._counter += 1
         return self._table[self.reported_labels(labels, index)]
-
-
-SOURCES: dict[str, Callable[..., SegmentationSource]] = {}
-
-
-def register_source(name: str, builder: Callable[..., SegmentationSource]) -> None:
-    """Make a source available to :func:`source_from_config` (``builder(section, C)``)."""
-    SOURCES[name] = builder
-
-
-def _label_source(section, num_classes: int) -> SegmentationSource:
-    return LabelImageSource(
-        num_classes, error_rate=section.error_rate, confidence=section.confidence, seed=section.seed
-    )
-
-
-register_source("labels", _label_source)
-
-
-def _onnx_source(section, num_classes: int) -> SegmentationSource:
-    """An ONNX image segmenter (:mod:`.image_segmenter`): ``section.model`` is a shipped
-    name (``urban``) or a path, ``section.label_map`` its channel names file."""
-    from mapweave.perception.image_segmenter import OnnxImageSegmenter
-
-    if not section.model:
-        raise ConfigError(
-            "mapping.segmentation.model: the onnx source needs a model (a shipped name: "
-            "urban, or an .onnx path with a label_map file)"
-        )
-    return OnnxImageSegmenter(
-        section.model,
-        label_map=section.label_map,
-        num_classes=num_classes,
-        threads=getattr(section, "threads", 2),
-    )
-
-
-register_source("onnx", _onnx_source)
-
-
-def source_from_config(cfg) -> SegmentationSource:
-    """The source named by ``mapping.segmentation.source`` (MapweaveConfig or MappingConfig)."""
-    mapping = getattr(cfg, "mapping", cfg)
-    section = mapping.segmentation
-    try:
-        builder = SOURCES[section.source]
-    except KeyError:
-        raise ConfigError(
-            f"mapping.segmentation.source: unknown source {section.source!r} "
-            f"(known: {', '.join(sorted(SOURCES))})"
-        ) from None
-    return builder(section, mapping.num_classes)

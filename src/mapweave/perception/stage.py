@@ -30,7 +30,7 @@ class LandmarkStage:
 
     def __init__(self, cfg) -> None:
         from mapweave.perception.descriptor import DescriptorEncoder
-        from mapweave.perception.detection import detectors_from_config
+        from mapweave.perception.detectors import detectors_from_config
         from mapweave.perception.landmarks import LandmarkBuilder, LandmarkMerger
         from mapweave.perception.neighbours import NeighbourViews
         from mapweave.perception.ocr import recognizer_from_config
