@@ -16,7 +16,7 @@ the image, :mod:`mapweave.perception.support`; lines without LiDAR support trian
 the rays of their keyframe and of 2x crops of the frames 0.5 s and 1 s before it,
 :mod:`mapweave.perception.triangulation`, ``neighbours`` and ``triangulate`` rows) and its
 session is scored by
-:func:`mapweave.eval.landmarks.evaluate_sim_session` (a sign is *passed* when seen whole,
+:func:`mapweave.sim.landmark_truth.evaluate_sim_session` (a sign is *passed* when seen whole,
 unoccluded, from its front within 15 m at a keyframe, with the ground-truth camera pose).
 Counts are pooled over agents before the ratios are taken.
 
@@ -71,8 +71,8 @@ def _mission(quick: bool, tmp: Path) -> Path:
 def _run_agent(mission: Path, agent: str, out: Path):
     """(pipeline, evaluation) of one agent's bag with perception on keyframes."""
     from mapweave.config import MapweaveConfig
-    from mapweave.eval.landmarks import evaluate_sim_session
     from mapweave.pipeline.agent import AgentPipeline
+    from mapweave.sim.landmark_truth import evaluate_sim_session
 
     cfg = MapweaveConfig()
     cfg.landmarks.detector.fiducials = "DICT_APRILTAG_36h11"  # time the fiducial stage too

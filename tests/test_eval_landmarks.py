@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from mapweave.errors import InputError
-from mapweave.eval.landmarks import edit_distance, eval_text, passed_signs, score_text_landmarks
+from mapweave.eval.landmarks import edit_distance, eval_text, score_text_landmarks
 from mapweave.geometry import make_pose
 from mapweave.sim.camera import pinhole
+from mapweave.sim.landmark_truth import passed_signs
 from mapweave.sim.world import World
 
 
@@ -104,8 +105,8 @@ def test_short_simulated_flight_end_to_end(tmp_path):
     """uav1's first 12 s through the real pipeline with OCR on keyframes, scored against the
     world's signs. Loose: the wiring, the stage timers, and no wildly wrong landmark."""
     from mapweave.config import MapweaveConfig
-    from mapweave.eval.landmarks import evaluate_sim_session
     from mapweave.pipeline.agent import AgentPipeline
+    from mapweave.sim.landmark_truth import evaluate_sim_session
     from mapweave.sim.mission import MissionSpec, simulate_mission
 
     mission = tmp_path / "mission"
