@@ -2,7 +2,8 @@
 
 Modules: :mod:`.world` (primitives, materials), :mod:`.raycast` (numba grid ray caster, exact
 point-to-surface distances), :mod:`.shading` (albedo, reflectivity, dropout at a hit),
-:mod:`.textures` (text signs), :mod:`.scenarios` + :mod:`.canyon` + :mod:`.garage` (the scenes),
+:mod:`.textures` (text signs), :mod:`.scene` (what a scenario builds, shared builders),
+:mod:`.scenarios` (the registry) + :mod:`.canyon` + :mod:`.garage` (the scenes),
 :mod:`.trajectory` (quintic-spline trajectories with analytic derivatives), :mod:`.lidar`,
 :mod:`.imu`, :mod:`.camera`, :mod:`.agent` (one agent's recording) and :mod:`.mission` (all
 agents, the output folder).

@@ -93,33 +93,20 @@ def render(
     rad = np.empty((n, 3))
     labels = np.empty(n, dtype=np.uint8)
     indoor = np.asarray(world.indoor_boxes, dtype=np.float64).reshape(-1, 6)
-    (mats, texids, params, alb, refl, drop, pcode, tex, tex_off, tex_w, tex_h) = surface_tables(
-        world
-    )
     _shade(
         o,
         dw,
         t,
         ids,
         a["kinds"],
-        params,
         a["classes"],
         world.no_hit_class,
         indoor,
         SUN,
-        mats,
-        texids,
-        alb,
-        refl,
-        drop,
-        pcode,
-        tex,
-        tex_off,
-        tex_w,
-        tex_h,
+        surface_tables(world),
         pix,
         bool(area_textures),
-        *mip_tables(world),
+        mip_tables(world),
         rad,
         labels,
     )
@@ -135,39 +122,11 @@ def render(
 
 
 @njit(cache=True)
-def _shade(
-    o,
-    dw,
-    t,
-    ids,
-    kinds,
-    params,
-    classes,
-    no_hit,
-    indoor,
-    sun,
-    mats,
-    texids,
-    alb,
-    refl,
-    drop,
-    pcode,
-    tex,
-    tex_off,
-    tex_w,
-    tex_h,
-    pix,
-    area,
-    mip,
-    mip_off,
-    mip_w,
-    mip_h,
-    mip_n,
-    rad,
-    labels,
-):
+def _shade(o, dw, t, ids, kinds, classes, no_hit, indoor, sun, surf, pix, area, mips, rad, labels):
+    """Radiance and label of each pixel ray; ``surf`` and ``mips`` are the world's
+    :func:`~mapweave.sim.shading.surface_tables` and :func:`~mapweave.sim.shading.mip_tables`."""
     tap = np.empty(3)
-    mips = (mip, mip_off, mip_w, mip_h, mip_n)
+    texids, params = surf[1], surf[2]
     for r in range(ids.shape[0]):
         i = ids[r]
         dx, dy, dz = dw[r, 0], dw[r, 1], dw[r, 2]
@@ -180,26 +139,7 @@ def _shade(
             continue
         x, y, z = o[0] + t[r] * dx, o[1] + t[r] * dy, o[2] + t[r] * dz
         nx, ny, nz = normal_one(kinds[i], params[i], x, y, z, dx, dy, dz)
-        c0, c1, c2, _, _ = surface_one(
-            i,
-            x,
-            y,
-            z,
-            nx,
-            ny,
-            nz,
-            mats,
-            texids,
-            params,
-            alb,
-            refl,
-            drop,
-            pcode,
-            tex,
-            tex_off,
-            tex_w,
-            tex_h,
-        )
+        c0, c1, c2, _, _ = surface_one(i, x, y, z, nx, ny, nz, surf)
         ti = texids[i]
         if (
             area

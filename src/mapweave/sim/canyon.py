@@ -31,7 +31,7 @@ import copy
 import numpy as np
 
 from mapweave.sim.raycast import cast_rays
-from mapweave.sim.scenarios import Builder, FlightPlan, Scene
+from mapweave.sim.scene import Builder, FlightPlan, Scene
 from mapweave.sim.world import World
 
 EW = {"MAIN ST": 0.0, "HARBOR RD": 70.0}  # name -> y

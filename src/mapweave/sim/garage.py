@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mapweave.sim.scenarios import Builder, FlightPlan, Scene
+from mapweave.sim.scene import Builder, FlightPlan, Scene
 from mapweave.sim.world import World
 
 

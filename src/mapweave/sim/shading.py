@@ -46,7 +46,7 @@ def surface(
         np.ascontiguousarray(ids, np.int64),
         np.ascontiguousarray(points, np.float64),
         np.ascontiguousarray(normals, np.float64),
-        *surface_tables(world),
+        surface_tables(world),
         albedo,
         refl,
         drop,
@@ -158,27 +158,11 @@ def texture_area(t, uu, vv, ju, jv, ku, kv, mip, mip_off, mip_w, mip_h, mip_n, o
 
 
 @njit(cache=True)
-def surface_one(
-    i,
-    x,
-    y,
-    z,
-    nx,
-    ny,
-    nz,
-    mats,
-    texids,
-    params,
-    alb_t,
-    refl_t,
-    drop_t,
-    pcode,
-    tex,
-    tex_off,
-    tex_w,
-    tex_h,
-):
-    """(r, g, b, reflectivity, dropout) of primitive ``i`` at (x, y, z) with normal n."""
+def surface_one(i, x, y, z, nx, ny, nz, tables):
+    """(r, g, b, reflectivity, dropout) of primitive ``i`` at (x, y, z) with normal n;
+    ``tables`` is :func:`surface_tables`' tuple (one argument, so the LiDAR and camera kernels
+    pass the world's surface arrays without spelling out all eleven)."""
+    mats, texids, params, alb_t, refl_t, drop_t, pcode, tex, tex_off, tex_w, tex_h = tables
     m = mats[i]
     c0, c1, c2 = alb_t[m, 0], alb_t[m, 1], alb_t[m, 2]
     rf, dp = refl_t[m], drop_t[m]
@@ -213,51 +197,18 @@ def surface_one(
 
 
 @njit(cache=True)
-def _surface_kernel(
-    ids,
-    pts,
-    nrm,
-    mats,
-    texids,
-    params,
-    alb_t,
-    refl_t,
-    drop_t,
-    pcode,
-    tex,
-    tex_off,
-    tex_w,
-    tex_h,
-    albedo,
-    refl,
-    drop,
-):
+def _surface_kernel(ids, pts, nrm, tables, albedo, refl, drop):
     for r in range(ids.shape[0]):
         c0, c1, c2, rf, dp = surface_one(
-            ids[r],
-            pts[r, 0],
-            pts[r, 1],
-            pts[r, 2],
-            nrm[r, 0],
-            nrm[r, 1],
-            nrm[r, 2],
-            mats,
-            texids,
-            params,
-            alb_t,
-            refl_t,
-            drop_t,
-            pcode,
-            tex,
-            tex_off,
-            tex_w,
-            tex_h,
+            ids[r], pts[r, 0], pts[r, 1], pts[r, 2], nrm[r, 0], nrm[r, 1], nrm[r, 2], tables
         )
         albedo[r, 0], albedo[r, 1], albedo[r, 2], refl[r], drop[r] = c0, c1, c2, rf, dp
 
 
 def surface_tables(world: World) -> tuple:
-    """The arrays :func:`surface_one` needs after ``i, x, y, z, nx, ny, nz``."""
+    """The arrays :func:`surface_one` needs after ``i, x, y, z, nx, ny, nz``, as one tuple:
+    materials, texture ids, params, albedo, reflectivity, dropout and pattern code per
+    material, then the packed textures (data, offsets, widths, heights)."""
     a = world.finalize()
     if "tex_data" not in a:
         a.update(_pack_textures(world.textures))
