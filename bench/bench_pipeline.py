@@ -90,7 +90,7 @@ def source_point_accuracy(bag: Path, scans: list, labels_per_scan: list, cfg) ->
     the scan time; the camera is 23 ms later, an approximation of the pipeline's step)."""
     from mapweave.io import open_input
     from mapweave.perception.projection import SemanticProjector
-    from mapweave.perception.segmentation_source import source_from_config
+    from mapweave.perception.source_registry import source_from_config
     from mapweave.types import CameraFrame
 
     with np.load(bag.parent / "label_images.npz") as z:
@@ -126,6 +126,7 @@ def _row(name, value, unit, reference, ref_value):
 
 def run(quick: bool) -> list[dict]:
     from mapweave.config import MapweaveConfig
+    from mapweave.eval.local_map import add_ate
     from mapweave.pipeline.agent import AgentPipeline
 
     rows = []
@@ -133,7 +134,9 @@ def run(quick: bool) -> list[dict]:
         bag = simulate(Path(tmp) / "mission", 4.0 if quick else 12.0)
         AgentPipeline(MapweaveConfig(), perception=False, max_frames=3).run(bag)  # JIT warm-up
         t0, c0 = time.perf_counter(), time.process_time()
-        res = AgentPipeline(MapweaveConfig(), perception=False).run(bag, Path(tmp) / "s1")
+        res = AgentPipeline(MapweaveConfig(), perception=False, evaluate=add_ate).run(
+            bag, Path(tmp) / "s1"
+        )
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         rows.append(
             _row("map_realtime_factor", res.duration / wall, "x", "sensor rate (issue target)", 2.0)

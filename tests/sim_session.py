@@ -75,7 +75,7 @@ def write_loop_session(
     point and class id, garage8), ``frames`` (keyframe frame indices), ``stamps``.
     """
     from mapweave.config import MapweaveConfig
-    from mapweave.pipeline.agent import AgentResult
+    from mapweave.pipeline.local_map import LocalMap
     from mapweave.pipeline.session import write_session
     from mapweave.sim.lidar import lidar_model, simulate_sweep
     from mapweave.sim.mission import T0
@@ -105,7 +105,7 @@ def write_loop_session(
         keyframes.append(Keyframe(i, float(stamps[k]), odo[k].copy(), scan=scan))
         world_points.append(sw["world_points"])
         classes.append(sw["labels"].astype(np.int32))
-    result = AgentResult(
+    result = LocalMap(
         agent=AGENT,
         input_path=Path(folder).with_name("simulator"),
         kind="simulator",

@@ -82,12 +82,16 @@ def test_submap_refinement_keeps_a_false_first_registration(street):
 
 
 def test_local_cloud_merges_neighbours_by_odometry_and_never_keyframe_zero():
-    from mapweave.pipeline.mission import AgentMap
+    from pathlib import Path
+
+    from mapweave.pipeline.local_map import LocalMap
+    from mapweave.types import Keyframe, Scan
 
     poses = np.stack([make_pose(np.eye(3), [2.0 * k, 0.0, 0.0]) for k in range(4)])
-    a = AgentMap("x", None, poses, np.arange(4) * 10, None, None)
-    for k in range(4):  # one point per keyframe, at its own origin
-        a._clouds[k] = (np.zeros((1, 3)), np.zeros(1))
+    kfs = [  # one point per keyframe, at its own origin
+        Keyframe(k, 0.0, poses[k], scan=Scan(0.0, np.zeros((1, 3), np.float32))) for k in range(4)
+    ]
+    a = LocalMap("x", Path("x"), "test", None, kfs, list(np.arange(4) * 10), None, [], [], {})
     np.testing.assert_allclose(a.local_cloud(2, 1), [[-2.0, 0, 0], [0, 0, 0], [2.0, 0, 0]])
     np.testing.assert_allclose(a.local_cloud(1, 1), [[0, 0, 0], [2.0, 0, 0]])  # no kf 0
     np.testing.assert_allclose(a.local_cloud(0, 2), [[0, 0, 0]])  # kf 0 alone

@@ -680,10 +680,10 @@ def test_session_manifest_agent_must_be_a_plain_name(session, capsys):
     [("my recording/2024", "2024"), ("a b:c", "a_b_c"), (".x", "x"), ("y" * 40, "y" * 16)],
 )
 def test_agent_name_from_an_input_path_is_made_valid(tmp_path, name, want):
-    from mapweave.pipeline.agent import _agent_name
+    from mapweave.pipeline.agent import agent_name
 
-    assert _agent_name(Path(tmp_path) / name) == want
-    assert _agent_name(Path("/x") / "uav3" / "bag") == "uav3"
+    assert agent_name(Path(tmp_path) / name) == want
+    assert agent_name(Path("/x") / "uav3" / "bag") == "uav3"
 
 
 # ----------------------------------------------------------------------------- endless text

@@ -10,7 +10,7 @@ import pytest
 
 from mapweave.cli import main
 from mapweave.config import MapweaveConfig
-from mapweave.pipeline.agent import AgentResult
+from mapweave.pipeline.local_map import LocalMap
 from mapweave.pipeline.session import write_session
 from mapweave.types import Landmark, Trajectory
 
@@ -44,7 +44,7 @@ def session(tmp_path) -> Path:
     stamps = np.arange(3) * 0.1
     poses = np.repeat(np.eye(4)[None], 3, axis=0)
     poses[:, 0, 3] = stamps
-    result = AgentResult(
+    result = LocalMap(
         agent="uav7",
         input_path=tmp_path / "in",
         kind="test",

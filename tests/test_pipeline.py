@@ -14,6 +14,7 @@ import pytest
 
 from mapweave.cli import main
 from mapweave.config import MapweaveConfig
+from mapweave.eval.local_map import add_ate
 from mapweave.geometry import inv
 from mapweave.io.trajectory import read_trajectory, read_tum
 from mapweave.pipeline.agent import AgentPipeline
@@ -45,7 +46,8 @@ def noisy_run(sim_bag, tmp_path_factory):
     cfg.mapping.segmentation.error_rate = 0.3
     cfg.sync.keyframe_interval = 1.0  # the drone climbs slowly at first: keyframes by time
     out = tmp_path_factory.mktemp("session") / "S"
-    res = AgentPipeline(cfg, perception=False, every_frame=True).run(sim_bag, out)
+    pipe = AgentPipeline(cfg, perception=False, every_frame=True, evaluate=add_ate)
+    res = pipe.run(sim_bag, out)
     return cfg, res, out
 
 

@@ -101,13 +101,13 @@ def test_covariance_round_trips_through_plain_data():
 def _agent_with_diagnostics(tmp_path, frames_json):
     import json
 
-    from mapweave.pipeline.mission import AgentMap
+    from mapweave.pipeline.local_map import LocalMap
     from mapweave.pipeline.session import Session
 
     doc = {"format": "mapweave.diagnostics", "format_version": 1, "frames": frames_json}
     (tmp_path / "diagnostics.json").write_text(json.dumps(doc))
     session = Session(tmp_path, {}, None, None)  # only its path is read here
-    return AgentMap("a", session, straight_line(), np.array([0, 1, 2]), None, None)
+    return LocalMap("a", tmp_path, "test", None, [], [0, 1, 2], None, [], [], {}, session=session)
 
 
 def test_session_diagnostics_read_back(tmp_path):

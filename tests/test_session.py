@@ -12,12 +12,12 @@ from mapweave.config import MapweaveConfig, load_config
 from mapweave.errors import InputError
 from mapweave.geometry import make_pose
 from mapweave.odometry import FrameDiagnostics
-from mapweave.pipeline.agent import AgentResult
+from mapweave.pipeline.local_map import LocalMap
 from mapweave.pipeline.session import Session, is_session, write_session
 from mapweave.types import Keyframe, Scan, Trajectory
 
 
-def _result(tmp_path: Path) -> AgentResult:
+def _result(tmp_path: Path) -> LocalMap:
     """A hand-made result: 4 poses 1 m apart, keyframes at 0 and 2, one voxel per keyframe."""
     from mapweave.mapping.submaps import SubmapCollection
 
@@ -42,7 +42,7 @@ def _result(tmp_path: Path) -> AgentResult:
         FrameDiagnostics(index=i, stamp=float(t), mode="lidar", degenerate=i == 3)
         for i, t in enumerate(stamps)
     ]
-    return AgentResult(
+    return LocalMap(
         agent="r1",
         input_path=tmp_path / "in",
         kind="point-files",

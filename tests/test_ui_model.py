@@ -125,7 +125,7 @@ def test_optimize_few_hundred_frames_is_interactive():
 def test_session_written_by_the_pipeline_writer(tmp_path):
     """A folder from pipeline.session.write_session (what `mapweave map` writes) loads as is."""
     from mapweave.config import MapweaveConfig
-    from mapweave.pipeline.agent import AgentResult
+    from mapweave.pipeline.local_map import LocalMap
     from mapweave.pipeline.session import write_session
     from mapweave.types import Keyframe, Scan, Trajectory
 
@@ -142,7 +142,7 @@ def test_session_written_by_the_pipeline_writer(tmp_path):
         )
         for i in range(6)
     ]
-    res = AgentResult(
+    res = LocalMap(
         agent="r1",
         input_path=tmp_path / "in",
         kind="point-files",

@@ -89,6 +89,7 @@ def map_command(
 ) -> None:
     """Odometry, keyframes, Bayesian semantic voxel submaps and landmarks -> SESSION folder."""
     from mapweave.commands.odometry import pipeline_config, print_summary, run_with_progress
+    from mapweave.eval.local_map import add_ate
     from mapweave.io.outputs import SESSION, check_output
     from mapweave.pipeline.agent import AgentPipeline
 
@@ -113,6 +114,7 @@ def map_command(
             "camera_topic": camera_topic,
             "camera_info_topic": camera_info_topic,
         },
+        evaluate=add_ate,
     )
     result = run_with_progress(pipe, input, out=out, overwrite=overwrite)
     extra = [

@@ -41,6 +41,7 @@ def odometry(
     max_frames: MaxFrames = None,
 ) -> None:
     """LiDAR(-inertial) odometry: poses of every scan; a summary (ATE when ground truth known)."""
+    from mapweave.eval.local_map import add_ate
     from mapweave.io.outputs import FILE, check_output
     from mapweave.io.trajectory import write_trajectory
     from mapweave.pipeline.agent import AgentPipeline
@@ -53,6 +54,7 @@ def odometry(
         perception=False,
         max_frames=max_frames,
         reader_options={"lidar_topic": lidar_topic, "imu_topic": imu_topic},
+        evaluate=add_ate,
     )
     result = run_with_progress(pipe, input)
     write_trajectory(out, result.trajectory, fmt.value)

@@ -43,9 +43,10 @@ def _read(spec: str):
 
     head, _, tail = spec.rpartition(":")
     if head and is_session(head):
-        from mapweave.pipeline.mission import AgentMap, keyframe_landmarks
+        from mapweave.pipeline.mission import keyframe_landmarks
+        from mapweave.pipeline.session import load_local_map
 
-        a = AgentMap.load(head)
+        a = load_local_map(head, with_submaps=False)
         try:
             k = int(tail)
         except ValueError:

@@ -25,7 +25,7 @@ import numpy as np
 from mapweave.errors import InputError
 from mapweave.fusion.em_fusion import EMVoxelFusion, VoxelMapArrays
 from mapweave.fusion.landmarks import merge_landmarks
-from mapweave.fusion.messages import MapMessage, MapReceiver, decode_message
+from mapweave.fusion.messages import AGENT_ID_BYTES, MapMessage, MapReceiver, decode_message
 from mapweave.fusion.registration import LandmarkSet
 from mapweave.geometry import pose_distance
 from mapweave.io.atomic import atomic_write_bytes, atomic_write_npz
@@ -36,6 +36,21 @@ log = logging.getLogger(__name__)
 
 FORMAT = "mapweave.global_map"
 FORMAT_VERSION = 1
+
+
+#: Where a map message's header holds its agent id: after magic (4 B), version and kind (2 B
+#: each); :data:`~mapweave.fusion.messages.AGENT_ID_BYTES` long (the layout in
+#: :mod:`mapweave.fusion.messages`).
+AGENT_ID_OFFSET = 8
+
+
+def message_agent(data: bytes) -> str:
+    """The agent a map message names in its header (read without checking or decoding the
+    message, to route it on arrival); '' for bytes too short to hold the id."""
+    end = AGENT_ID_OFFSET + AGENT_ID_BYTES
+    if len(data) < end:
+        return ""
+    return data[AGENT_ID_OFFSET:end].rstrip(b"\0").decode("utf-8", errors="replace")
 
 
 def _no_landmarks() -> LandmarkSet:

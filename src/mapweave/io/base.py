@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import ClassVar
 
+import numpy as np
+
 from mapweave.types import CameraFrame, CameraModel, ImuBatch, Scan, Trajectory
 
 Message = Scan | ImuBatch | CameraFrame
@@ -76,19 +78,29 @@ class InputInfo:
 
 
 class Reader:
-    """Base class of all readers. Subclasses set ``kind`` and implement ``messages``."""
+    """Base class of all readers. Subclasses set ``kind`` and implement ``messages``.
+
+    The methods below are everything :class:`mapweave.pipeline.agent.AgentPipeline` asks of
+    a reader; each has a default for the formats that lack it (no stream, no calibration, no
+    ground truth), so the pipeline calls them on any reader without probing for them.
+    """
 
     kind: ClassVar[str] = "abstract"
     #: The label set of the per-point labels the scans carry (``Scan.labels``), when the
     #: format fixes it (a SemanticKITTI sequence: raw ``semantickitti`` ids); None = unknown.
     point_labelset: str | None = None
+    #: Whether the reader takes the topic options (``lidar_topic``, ``imu_topic``,
+    #: ``camera_topic``, ``camera_info_topic``): only bags have topics to choose.
+    takes_topics: ClassVar[bool] = False
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
 
     # -- streaming -----------------------------------------------------------------------
-    def messages(self) -> Iterator[Message]:
-        """All messages in time order."""
+    def messages(self, kinds: tuple[str, ...] | None = None) -> Iterator[Message]:
+        """All messages in time order. ``kinds`` (``"lidar"``, ``"imu"``, ``"camera"``) names
+        the streams wanted; a reader that reads all streams at once may ignore it (its
+        consumer drops what it does not use), a bag reads only those topics."""
         raise NotImplementedError
 
     def __iter__(self) -> Iterator[Message]:
@@ -98,6 +110,15 @@ class Reader:
         for m in self.messages():
             if isinstance(m, Scan):
                 yield m
+
+    def frame_count(self) -> int | None:
+        """The number of scans when the format knows it without reading (a folder of
+        files), else None (a bag: known only once streamed)."""
+        return None
+
+    def require_lidar(self) -> None:
+        """Raise InputError naming the input when it holds no usable LiDAR stream; readers of
+        formats that are LiDAR scans by construction have nothing to check."""
 
     # -- metadata ------------------------------------------------------------------------
     def info(self) -> InputInfo:
@@ -109,6 +130,22 @@ class Reader:
 
     def camera_model(self) -> CameraModel | None:
         """Camera intrinsics and T_cam_lidar when the input carries them."""
+        return None
+
+    def image_topic(self) -> str | None:
+        """The name of the camera stream the pipeline maps with (a bag's image topic), None
+        when there is none or the choice is ambiguous; see :meth:`has_camera`."""
+        return None
+
+    def has_camera(self) -> bool:
+        """Whether the input has a camera stream for semantics and landmarks (a bag with one
+        image topic). Formats whose images are not a stream synchronised with the scans
+        (KITTI object frames) say False: their maps are built without camera classes."""
+        return bool(self.image_topic())
+
+    def static_transform(self, parent: str, child: str) -> np.ndarray | None:
+        """4x4 ``T_parent_child`` from the input's static calibration (a bag's tf_static), or
+        None when the input has none or lacks one of the frames."""
         return None
 
     def close(self) -> None:

@@ -258,6 +258,9 @@ class KittiSequenceReader(Reader):
     def __len__(self) -> int:
         return len(self.files)
 
+    def frame_count(self) -> int:
+        return len(self)
+
     def label_path(self, i: int) -> Path:
         return self.path / "labels" / (self.files[i].stem + ".label")
 
@@ -281,7 +284,8 @@ class KittiSequenceReader(Reader):
         )
         return drop_non_finite(scan, self.files[i])
 
-    def messages(self) -> Iterator[Scan]:
+    def messages(self, kinds: tuple[str, ...] | None = None) -> Iterator[Scan]:
+        """Every scan in order (the only stream: ``kinds`` is not needed)."""
         for i in range(len(self)):
             yield self[i]
 
@@ -459,6 +463,9 @@ class KittiObjectReader(Reader):
     def __len__(self) -> int:
         return len(self.files)
 
+    def frame_count(self) -> int:
+        return len(self)
+
     def _frame_file(self, folder: str, i: int, suffixes: tuple[str, ...]) -> Path | None:
         for s in suffixes:
             p = self.path / folder / (self.files[i].stem + s)
@@ -523,7 +530,9 @@ class KittiObjectReader(Reader):
             self.stamp(i), read_image_rgb(image), self.camera_model(i), frame_id="camera_2", index=i
         )
 
-    def messages(self) -> Iterator[Scan | CameraFrame]:
+    def messages(self, kinds: tuple[str, ...] | None = None) -> Iterator[Scan | CameraFrame]:
+        """Each frame's scan, then its camera image when there is one (all streams, whatever
+        ``kinds`` asks: one frame's files are read together)."""
         for i in range(len(self)):
             yield self[i]
             frame = self.camera_frame(i)

@@ -221,6 +221,9 @@ class PointFileReader(Reader):
     def __len__(self) -> int:
         return len(self.files)
 
+    def frame_count(self) -> int:
+        return len(self)
+
     def __getitem__(self, i: int) -> Scan:
         if not -len(self) <= i < len(self):
             raise IndexError(f"scan {i} out of range (0..{len(self) - 1})")
@@ -229,7 +232,8 @@ class PointFileReader(Reader):
             read_point_file(self.files[i]), float(self.stamps[i]), i, self.files[i]
         )
 
-    def messages(self) -> Iterator[Scan]:
+    def messages(self, kinds: tuple[str, ...] | None = None) -> Iterator[Scan]:
+        """Every scan in order (the only stream: ``kinds`` is not needed)."""
         for i in range(len(self)):
             yield self[i]
 

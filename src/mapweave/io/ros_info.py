@@ -3,7 +3,8 @@
 Per-topic start/end come from one pass over the bag's message records (no decoding) when its
 storage files total at most ``FULL_SCAN_BYTES``; for larger bags every topic gets the bag's
 start/end (rates are then approximate, and a note says so). Only the first message of each
-usable topic is decoded.
+usable topic is decoded. :data:`KIND_OF_TYPE` (the message types read, by stream kind) is
+here so that the bag reader imports this module and not the other way round.
 """
 
 from __future__ import annotations
@@ -16,6 +17,16 @@ from mapweave.io.base import InputInfo, StreamInfo
 from mapweave.io.ros_msgs import POINTFIELD_DTYPES
 from mapweave.io.ros_tf import first_message
 
+#: The message types a bag reader decodes, and the stream kind of each.
+KIND_OF_TYPE = {
+    "sensor_msgs/msg/PointCloud2": "lidar",
+    "sensor_msgs/msg/Imu": "imu",
+    "sensor_msgs/msg/Image": "camera",
+    "sensor_msgs/msg/CompressedImage": "camera",
+    "sensor_msgs/msg/CameraInfo": "camera_info",
+    "tf2_msgs/msg/TFMessage": "tf",
+    "tf/msg/tfMessage": "tf",
+}
 FULL_SCAN_BYTES = 2 * 2**30
 CLOCK_GAP = 5.0
 VENDOR_NOTES = {
@@ -46,16 +57,14 @@ def _size(path: Path) -> int:
 
 def _scan_times(reader) -> tuple[dict[str, list[int]], dict[str, object]]:
     """Per topic [first ns, last ns] and the first decoded message of each usable topic."""
-    from mapweave.io.rosbag import KIND_OF_TYPE
-
     times: dict[str, list[int]] = {}
     firsts: dict[str, object] = {}
-    for conn, ts, raw in reader._raw(set(reader.topics)):
+    for conn, ts, raw in reader.raw(set(reader.topics)):
         span = times.setdefault(conn.topic, [ts, ts])
         span[0], span[1] = min(span[0], ts), max(span[1], ts)
         if conn.topic not in firsts and conn.msgtype in KIND_OF_TYPE:
             try:
-                firsts[conn.topic] = reader._bag.deserialize(raw, conn.msgtype)
+                firsts[conn.topic] = reader.bag.deserialize(raw, conn.msgtype)
             except Exception:  # reported as undecodable below
                 firsts[conn.topic] = None
     return times, firsts
@@ -96,9 +105,7 @@ def _clock_note(stream: StreamInfo, msg, span) -> None:
 
 
 def _streams(reader, times, firsts, approximate: bool) -> list[StreamInfo]:
-    from mapweave.io.rosbag import KIND_OF_TYPE
-
-    bag = reader._bag
+    bag = reader.bag
     streams = []
     for topic, (typ, count) in sorted(reader.topics.items()):
         kind = KIND_OF_TYPE.get(typ, "other")
@@ -169,13 +176,11 @@ def _notes(reader) -> list[str]:
 
 def bag_info(reader) -> InputInfo:
     """The InputInfo of an open :class:`~mapweave.io.rosbag.RosbagReader`."""
-    from mapweave.io.rosbag import KIND_OF_TYPE
-
     approximate = _size(reader.path) > FULL_SCAN_BYTES
     if approximate:
         times = {}
         firsts = {
-            t: first_message(reader._bag, reader._raw, t)
+            t: first_message(reader.bag, reader.raw, t)
             for t, (typ, _) in reader.topics.items()
             if typ in KIND_OF_TYPE
         }
@@ -192,6 +197,6 @@ def bag_info(reader) -> InputInfo:
         info.notes.append(f"unusable topics: mapweave reads {READ_TYPES}")
     if approximate:
         info.notes.append("large bag: topic start/end and rates are taken from the whole bag")
-    if getattr(reader._bag, "note", None):
-        info.notes.append(reader._bag.note)
+    if reader.note:
+        info.notes.append(reader.note)
     return info

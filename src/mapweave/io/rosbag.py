@@ -34,21 +34,13 @@ from mapweave.io import ros_msgs as rm
 from mapweave.io.base import InputInfo, Reader
 from mapweave.io.images import MAX_IMAGE_PIXELS, image_size
 from mapweave.io.ros_cloud import scan_from_cloud
+from mapweave.io.ros_info import KIND_OF_TYPE, bag_info
 from mapweave.io.ros_source import open_bag
 from mapweave.io.ros_tf import TransformTree, first_message
 from mapweave.types import CameraFrame, CameraModel, ImuBatch, Scan
 
 log = logging.getLogger(__name__)
 
-KIND_OF_TYPE = {
-    "sensor_msgs/msg/PointCloud2": "lidar",
-    "sensor_msgs/msg/Imu": "imu",
-    "sensor_msgs/msg/Image": "camera",
-    "sensor_msgs/msg/CompressedImage": "camera",
-    "sensor_msgs/msg/CameraInfo": "camera_info",
-    "tf2_msgs/msg/TFMessage": "tf",
-    "tf/msg/tfMessage": "tf",
-}
 OPTION = {
     "lidar": "lidar_topic (--lidar-topic)",
     "imu": "imu_topic (--imu-topic)",
@@ -73,6 +65,7 @@ class RosbagReader(Reader):
     """
 
     kind = "ros2-bag"
+    takes_topics = True
 
     def __init__(
         self,
@@ -149,6 +142,10 @@ class RosbagReader(Reader):
         except InputError:
             return None
 
+    def image_topic(self) -> str | None:
+        """The camera topic (:meth:`topic`), None when there is none or several."""
+        return self._topic_or_none("camera")
+
     def require_lidar(self) -> str:
         """The LiDAR topic, or an InputError listing the bag's topics when there is none."""
         topic = self.topic("lidar")
@@ -171,8 +168,10 @@ class RosbagReader(Reader):
     def frames(self) -> Iterator[CameraFrame]:
         yield from self.messages(("camera",))
 
-    def messages(self, kinds: tuple[str, ...] = ("lidar", "imu", "camera")):
-        """Scans, IMU batches and camera frames of the chosen topics, in stamp order."""
+    def messages(self, kinds: tuple[str, ...] | None = None):
+        """Scans, IMU batches and camera frames of the chosen topics of ``kinds`` (default:
+        all three), in stamp order; only those topics are read."""
+        kinds = ("lidar", "imu", "camera") if kinds is None else kinds
         chosen = {k: t for k in kinds if (t := self.topic(k)) is not None}
         if not chosen:
             return
@@ -181,7 +180,17 @@ class RosbagReader(Reader):
         ordered = self._ordered(self._decoded({t: k for k, t in chosen.items()}))
         yield from self._batched(ordered)
 
-    def _raw(self, topics):
+    @property
+    def bag(self):
+        """The open rosbags reader (or :class:`~mapweave.io.ros_source.RecoveredMcap`)."""
+        return self._bag
+
+    @property
+    def note(self) -> str | None:
+        """What opening the bag had to work around (a cut-off MCAP file), else None."""
+        return getattr(self._bag, "note", None)  # only RecoveredMcap has one
+
+    def raw(self, topics):
         """(connection, bag ns, raw) of ``topics``; a read error ends the stream with a warning."""
         conns = [c for c in self._bag.connections if c.topic in topics]
         it = self._bag.messages(conns) if conns else iter(())
@@ -208,7 +217,7 @@ class RosbagReader(Reader):
         lidar = self.topic("lidar") if "lidar" in kind_of.values() else None
         max_sweep = self._sweep_bound(lidar) if lidar else 1.0
         empty = 0
-        for conn, ts, raw in self._raw(set(kind_of)):
+        for conn, ts, raw in self.raw(set(kind_of)):
             kind, bag_s = kind_of[conn.topic], rm.ns_to_seconds(ts)
             try:
                 msg = self._bag.deserialize(raw, conn.msgtype)
@@ -345,7 +354,7 @@ class RosbagReader(Reader):
     def transform_tree(self) -> TransformTree:
         """All tf_static transforms (read once)."""
         if self._tree is None:
-            self._tree = TransformTree.from_bag(self._bag, self._raw, self.topics_of("tf"))
+            self._tree = TransformTree.from_bag(self._bag, self.raw, self.topics_of("tf"))
         return self._tree
 
     def static_transform(self, parent: str, child: str):
@@ -355,7 +364,7 @@ class RosbagReader(Reader):
     def transforms(self):
         """(stamp s, parent, child, T_parent_child) of each /tf and /tf_static entry, bag order."""
         tf_topics = set(self.topics_of("tf"))
-        for conn, _, raw in self._raw(tf_topics):
+        for conn, _, raw in self.raw(tf_topics):
             for tf in self._bag.deserialize(raw, conn.msgtype).transforms:
                 yield (
                     rm.ns_to_seconds(rm.stamp_ns(tf.header)),
@@ -381,11 +390,11 @@ class RosbagReader(Reader):
         if self._camera is False:
             self._camera = None
             topic = self.camera_info_topic()
-            msg = first_message(self._bag, self._raw, topic) if topic else None
+            msg = first_message(self._bag, self.raw, topic) if topic else None
             if msg is not None:
                 cam = rm.camera_model_from_info(msg, topic)
                 lidar = self._topic_or_none("lidar")
-                cloud = first_message(self._bag, self._raw, lidar) if lidar else None
+                cloud = first_message(self._bag, self.raw, lidar) if lidar else None
                 if cloud is not None and cloud.header.frame_id:
                     cam.T_cam_lidar = self.static_transform(cam.frame_id, cloud.header.frame_id)
                 self._camera = cam
@@ -393,8 +402,6 @@ class RosbagReader(Reader):
 
     # -- metadata -------------------------------------------------------------------------
     def info(self) -> InputInfo:
-        from mapweave.io.ros_info import bag_info
-
         return bag_info(self)
 
     def close(self) -> None:

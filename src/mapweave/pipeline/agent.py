@@ -3,8 +3,14 @@
 :class:`AgentPipeline` reads as its steps (``run``): open the input, build the stages, then per
 synchronised scan: odometry, keyframe decision, semantic point cloud (scan projected into the
 synced camera frame, classes from the segmentation source), integration into the current
-keyframe's submap, and landmarks (OCR / detections) on keyframe images. A larger pipeline
-(several agents + fusion) extends it by overriding or adding steps, not by copying it.
+keyframe's submap, and landmarks (OCR / detections) on keyframe images. The run's product is
+a :class:`~mapweave.pipeline.local_map.LocalMap`; the mission
+(:class:`~mapweave.pipeline.mission.MissionPipeline`) runs one pipeline per agent. The reader
+is used only through the interface :class:`mapweave.io.base.Reader` declares.
+
+Figures against ground truth are not computed here (evaluation sits above the pipeline):
+``evaluate``, when given (``mapweave map`` and ``odometry`` pass
+:func:`mapweave.eval.local_map.add_ate`), is called on the finished map before it is written.
 
 The pipeline never reads per-point ground-truth labels: ``Scan.labels`` is dropped at the input.
 Classes come from camera images through the configured segmentation source
@@ -27,63 +33,25 @@ import logging
 import os
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from mapweave.config import MapweaveConfig
 from mapweave.errors import InputError
+from mapweave.io.base import Reader
 from mapweave.io.npzfile import load_npz
 from mapweave.perception.stage import LandmarkStage
-from mapweave.types import CameraFrame, Keyframe, Landmark, Scan, Trajectory
+from mapweave.pipeline.local_map import LocalMap
+from mapweave.types import CameraFrame, Keyframe, Scan, Trajectory
 
 log = logging.getLogger(__name__)
 
 Progress = Callable[[int, int | None], None]  # (frames done, total frames or None)
-
-
-@dataclass
-class AgentResult:
-    """What one agent's run produced (plain data; :mod:`mapweave.pipeline.session` writes it)."""
-
-    agent: str
-    input_path: Path
-    kind: str
-    trajectory: Trajectory
-    keyframes: list[Keyframe]
-    keyframe_frames: list[int]  # frame index (into trajectory) of each keyframe
-    submaps: object | None  # mapping.submaps.SubmapCollection
-    landmarks: list[Landmark]
-    diagnostics: list  # odometry FrameDiagnostics per frame
-    timings: dict[str, float]
-    notes: list[str] = field(default_factory=list)
-    ground_truth: Trajectory | None = None
-    labelset: str | None = None
-    image_topic: str | None = None
-    integrated_frames: int = 0
-    label_only_frames: int = 0  # scans that added class evidence only (label_every)
-    labelled_points: int = 0
-    wall_s: float = 0.0
-    ate: dict | None = None
-
-    @property
-    def frames(self) -> int:
-        return len(self.trajectory)
-
-    @property
-    def duration(self) -> float:
-        s = self.trajectory.stamps
-        return float(s[-1] - s[0]) if len(s) > 1 else 0.0
-
-    @property
-    def realtime_factor(self) -> float:
-        """Sensor time per wall-clock second (> 1 = faster than the sensor)."""
-        return self.duration / self.wall_s if self.wall_s > 0 else 0.0
-
-    @property
-    def degenerate_frames(self) -> list[int]:
-        return [d.index for d in self.diagnostics if d.degenerate]
+#: Called on a finished local map before it is written: figures against the input's ground
+#: truth (``ate``), or notes saying why there are none.
+Evaluate = Callable[[LocalMap], None]
 
 
 class _Timer(dict):
@@ -111,6 +79,7 @@ class AgentPipeline:
         label_every: int = 0,
         max_frames: int | None = None,
         reader_options: dict | None = None,
+        evaluate: Evaluate | None = None,
     ) -> None:
         from mapweave.fusion.messages import check_agent_name
 
@@ -124,6 +93,7 @@ class AgentPipeline:
         self.label_every = int(label_every)
         self.max_frames = max_frames
         self.reader_options = dict(reader_options or {})
+        self.evaluate = evaluate
 
     @classmethod
     def from_config(cls, cfg: MapweaveConfig, **kwargs) -> AgentPipeline:
@@ -138,8 +108,9 @@ class AgentPipeline:
         *,
         progress: Progress | None = None,
         overwrite: bool = False,
-    ) -> AgentResult:
-        """Process ``input_path``; write a session folder to ``out`` when given."""
+    ) -> LocalMap:
+        """Process ``input_path`` into a local map; write it as a session folder to ``out``
+        when given."""
         t_start = time.perf_counter()
         if out is not None:  # fail before any work; never write into or over the input
             from mapweave.io.outputs import SESSION, check_output
@@ -166,7 +137,8 @@ class AgentPipeline:
         finally:
             self.reader.close()
         result = self._result(time.perf_counter() - t_start)
-        self._evaluate(result)
+        if self.evaluate is not None:
+            self.evaluate(result)
         if out is not None:
             self._write(result, out, overwrite)
         return result
@@ -176,11 +148,10 @@ class AgentPipeline:
         from mapweave.io import open_input
 
         self.input_path = Path(input_path)
-        self.reader = open_input(self.input_path, **self._reader_kwargs())
-        if hasattr(self.reader, "require_lidar"):
-            self.reader.require_lidar()
-        self.kind = getattr(self.reader, "kind", "unknown")
-        n = len(self.reader) if hasattr(self.reader, "__len__") else None
+        self.reader: Reader = open_input(self.input_path, **self._reader_kwargs())
+        self.reader.require_lidar()
+        self.kind = self.reader.kind
+        n = self.reader.frame_count()
         self._total = min(n, self.max_frames) if n and self.max_frames else (n or self.max_frames)
         self.notes: list[str] = []
         self.timer = _Timer()
@@ -190,26 +161,28 @@ class AgentPipeline:
         from mapweave.io.registry import detect
 
         opts = dict(self.reader_options)
-        if detect(self.input_path).module == "mapweave.io.rosbag":
-            io = self.cfg.io
-            for key in ("lidar_topic", "imu_topic", "camera_topic"):
-                if opts.get(key) is None and getattr(io, key) is not None:
-                    opts[key] = getattr(io, key)
+        if detect(self.input_path).load().takes_topics:
+            io = self.cfg.io  # the configured topics, where no option names one
+            configured = {
+                "lidar_topic": io.lidar_topic,
+                "imu_topic": io.imu_topic,
+                "camera_topic": io.camera_topic,
+            }
+            for key, topic in configured.items():
+                if opts.get(key) is None and topic is not None:
+                    opts[key] = topic
             return {k: v for k, v in opts.items() if v is not None}
         if any(v is not None for v in opts.values()):
             log.warning("pipeline: topic options ignored: %s is not a bag", self.input_path)
         return {}
 
     def _camera(self):
-        cam = self.reader.camera_model() if hasattr(self.reader, "camera_model") else None
+        cam = self.reader.camera_model()
         return cam if cam is not None and cam.T_cam_lidar is not None else None
 
     def _T_imu_lidar(self) -> np.ndarray | None:
-        st = getattr(self.reader, "static_transform", None)
-        if st is None:
-            return None
         try:
-            return st("imu", "lidar")
+            return self.reader.static_transform("imu", "lidar")
         except Exception:  # noqa: BLE001 - absent frames: the config's extrinsic applies
             return None
 
@@ -226,6 +199,8 @@ class AgentPipeline:
         self.camera = self._camera()
         self.integrated = self.labelled = self.label_only = 0
         self.label_images = None
+        self.labelset: str | None = None
+        self.point_source = None
         if self.mapping:
             self._adopt_input_labelset()
         self.submaps = self._build_mapping() if self.mapping else None
@@ -263,7 +238,7 @@ class AgentPipeline:
     def _build_segmentation(self):
         """Projector + source, or None (occupancy-only map) with a logged reason."""
         from mapweave.perception.projection import SemanticProjector
-        from mapweave.perception.segmentation_source import source_from_config
+        from mapweave.perception.source_registry import source_from_config
 
         if not self._has_camera_stream():
             if self.cfg.point_segmentation.source == "none":
@@ -296,7 +271,7 @@ class AgentPipeline:
             return None
         ids, C = np.asarray(source.class_ids), self.cfg.mapping.num_classes
         name = _point_labelset(source, self.cfg.point_segmentation)
-        cam = getattr(self, "labelset", None)
+        cam = self.labelset
         if cam is not None and name is not None and cam != name:
             raise InputError(
                 f"the point segmenter's label set {name!r} is not the camera labels' {cam!r} "
@@ -323,8 +298,7 @@ class AgentPipeline:
         return True
 
     def _has_camera_stream(self) -> bool:
-        topic = getattr(self.reader, "_topic_or_none", None)
-        return bool(topic and topic("camera"))
+        return self.reader.has_camera()
 
     # ----------------------------------------------------------------- per frame
     def _synced_scans(self) -> Iterator:
@@ -338,12 +312,7 @@ class AgentPipeline:
 
     def _messages(self) -> Iterator:
         wanted = ("lidar", "imu") + (("camera",) if self.mapping or self._perceive else ())
-        stream = (
-            self.reader.messages(wanted)
-            if hasattr(self.reader, "topics_of")
-            else self.reader.messages()
-        )  # a bag reads only the topics needed
-        for msg in stream:
+        for msg in self.reader.messages(wanted):  # a bag reads only the topics needed
             if isinstance(msg, Scan):
                 if self._wants_scan_labels() and msg.labels is not None:
                     self._scan_labels[msg.index] = msg.labels
@@ -355,7 +324,7 @@ class AgentPipeline:
     def _wants_scan_labels(self) -> bool:
         from mapweave.perception.point_segmenter import LabelPointSource
 
-        return isinstance(getattr(self, "point_source", None), LabelPointSource)
+        return isinstance(self.point_source, LabelPointSource)
 
     def _point_semantics(self, frame, semantics):
         """Camera ``(probs (M, C), mask)`` fused with the LiDAR source's (N, C), or unchanged
@@ -426,7 +395,7 @@ class AgentPipeline:
         camera time (constant-velocity extrapolation from the last two poses; approximate)."""
         from mapweave.geometry import inv, se3_exp, se3_log
 
-        st, ps = self.odom._stamps, self.odom._poses
+        st, ps = self.odom.stamps, self.odom.poses
         if len(st) < 2 or st[-1] <= st[-2]:
             return np.eye(4)
         twist = se3_log(inv(ps[-2]) @ ps[-1]) / (st[-1] - st[-2])
@@ -497,13 +466,13 @@ class AgentPipeline:
         log.warning("pipeline: %s", msg)
         self.notes.append(msg)
 
-    def _result(self, wall_s: float) -> AgentResult:
+    def _result(self, wall_s: float) -> LocalMap:
         res = self.odom.result()
         if len(res.trajectory) == 0:
             raise InputError("no scans in the input", path=self.input_path)
         lms = self.landmark_stage.merged() if self._perceive else []
-        return AgentResult(
-            agent=self.agent or _agent_name(self.input_path),
+        return LocalMap(
+            agent=self.agent or agent_name(self.input_path),
             input_path=self.input_path,
             kind=self.kind,
             trajectory=res.trajectory,
@@ -515,25 +484,15 @@ class AgentPipeline:
             timings=dict(self.timer),
             notes=self.notes,
             ground_truth=self.ground_truth,
-            labelset=getattr(self, "labelset", None),
-            image_topic=_image_topic(self.reader),
+            labelset=self.labelset,
+            image_topic=self.reader.image_topic(),
             integrated_frames=self.integrated,
             label_only_frames=self.label_only,
             labelled_points=self.labelled,
             wall_s=wall_s,
         )
 
-    def _evaluate(self, result: AgentResult) -> None:
-        if result.ground_truth is None or len(result.trajectory) < 3:
-            return
-        from mapweave.eval.trajectory import ate
-
-        try:
-            result.ate = ate(result.ground_truth, result.trajectory, max_diff=0.02).to_dict()
-        except InputError as e:
-            self._note(f"ATE not computed: {e.bare_message}")
-
-    def _write(self, result: AgentResult, out, overwrite: bool) -> None:
+    def _write(self, result: LocalMap, out, overwrite: bool) -> None:
         from mapweave.pipeline.session import write_session
 
         t0 = time.perf_counter()
@@ -552,18 +511,13 @@ def pipeline_options(cfg: MapweaveConfig, kwargs: dict) -> dict:
     return out
 
 
-def _agent_name(path: Path) -> str:
+def agent_name(path: Path) -> str:
     """The simulator's ``<agent>/bag`` gives the agent's name; else the input's stem (made a
     valid agent name: :func:`mapweave.fusion.messages.agent_name_like`)."""
     from mapweave.fusion.messages import agent_name_like
 
     path = Path(os.path.abspath(path))
     return agent_name_like(path.parent.name if path.name == "bag" else path.stem)
-
-
-def _image_topic(reader) -> str | None:
-    f = getattr(reader, "_topic_or_none", None)
-    return f("camera") if f else None
 
 
 def _sim_ground_truth(path: Path) -> Trajectory | None:

@@ -16,6 +16,9 @@ Layout (docs/session_format.md)::
                                 the run-folder files ``mapweave report`` reads (docs/run_folder.md)
 
 The folder is built with :func:`mapweave.io.atomic.atomic_dir`: it appears complete or not at all.
+:func:`write_session` stores a :class:`~mapweave.pipeline.local_map.LocalMap`;
+:class:`Session` reads the folder's files (the manifest checked, clouds and submaps on demand)
+and :func:`load_local_map` gives the local map back.
 """
 
 from __future__ import annotations
@@ -33,7 +36,8 @@ from mapweave.io.atomic import atomic_dir, atomic_write_npz, atomic_write_text
 from mapweave.io.npzfile import load_npz
 from mapweave.io.outputs import SESSION
 from mapweave.io.versions import check_format_version
-from mapweave.types import Trajectory
+from mapweave.pipeline.local_map import LocalMap, diagnostics_rows, size_of
+from mapweave.types import Keyframe, Trajectory
 
 FORMAT = "mapweave.session"
 FORMAT_VERSION = 1
@@ -59,8 +63,9 @@ def _save_npz(path: Path, **arrays) -> None:
     atomic_write_npz(path, format_version=np.array(FORMAT_VERSION), **arrays)
 
 
-def write_session(path: str | Path, result, cfg, *, overwrite: bool = False) -> Path:
-    """Write an :class:`mapweave.pipeline.agent.AgentResult` as a session folder at ``path``.
+def write_session(path: str | Path, result: LocalMap, cfg, *, overwrite: bool = False) -> Path:
+    """Write a :class:`~mapweave.pipeline.local_map.LocalMap` (with the configuration ``cfg``
+    it was built with) as a session folder at ``path``.
 
     ``overwrite`` replaces only an earlier session (see :func:`mapweave.io.atomic.atomic_dir`).
     """
@@ -82,14 +87,14 @@ def write_session(path: str | Path, result, cfg, *, overwrite: bool = False) -> 
     return path
 
 
-def _keyframe_trajectory(result) -> Trajectory:
+def _keyframe_trajectory(result: LocalMap) -> Trajectory:
     kfs = result.keyframes
     return Trajectory(
         np.array([k.stamp for k in kfs]), np.array([k.T_world_lidar for k in kfs]).reshape(-1, 4, 4)
     )
 
 
-def _write_keyframe(folder: Path, result, kf) -> dict:
+def _write_keyframe(folder: Path, result: LocalMap, kf: Keyframe) -> dict:
     name = f"keyframes/{kf.index:06d}.npz"
     scan = kf.scan
     inten = scan.intensity if scan.intensity is not None else np.zeros(len(scan), np.float32)
@@ -122,7 +127,7 @@ def _write_keyframe(folder: Path, result, kf) -> dict:
     return entry
 
 
-def _write_submaps(folder: Path, result) -> None:
+def _write_submaps(folder: Path, result: LocalMap) -> None:
     from mapweave.mapping.storage import save_map
 
     if result.submaps is None:
@@ -131,37 +136,18 @@ def _write_submaps(folder: Path, result) -> None:
         save_map(folder / f"submaps/{kf:06d}.npz", m)
 
 
-def _write_landmarks(folder: Path, result) -> None:
+def _write_landmarks(folder: Path, result: LocalMap) -> None:
     from mapweave.perception.landmarks import save_landmarks
 
     save_landmarks(folder / "landmarks.json", result.landmarks)
 
 
-def _diagnostics(result) -> dict:
-    keys = (
-        "index",
-        "stamp",
-        "mode",
-        "n_points",
-        "n_far",
-        "inliers",
-        "iterations",
-        "degenerate",
-        "trans_ratio",
-        "rot_ratio",
-        "imu_gap",
-        "lost",
-        "time_s",
-        "notes",
-    )
+def _diagnostics(result: LocalMap) -> dict:
     return {
         "format": "mapweave.diagnostics",
         "format_version": FORMAT_VERSION,
         "notes": list(result.notes),
-        "frames": [
-            {k: getattr(d, k) for k in keys} | {"weak_direction": _listed(d.weak_direction)}
-            for d in result.diagnostics
-        ],
+        "frames": diagnostics_rows(result.diagnostics),
     }
 
 
@@ -173,11 +159,7 @@ def _absolute(p) -> str:
     return os.path.abspath(p)
 
 
-def _listed(v) -> list[float] | None:
-    return None if v is None else [float(x) for x in np.asarray(v).ravel()]
-
-
-def _manifest(result, table: list[dict]) -> dict:
+def _manifest(result: LocalMap, table: list[dict]) -> dict:
     return {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -207,7 +189,7 @@ def _manifest(result, table: list[dict]) -> dict:
     }
 
 
-def write_run_files(folder: Path, result) -> None:
+def write_run_files(folder: Path, result: LocalMap) -> None:
     """The run-folder part (docs/run_folder.md) so ``mapweave report SESSION`` works."""
     from mapweave.io.trajectory import write_tum
 
@@ -247,7 +229,9 @@ def write_run_files(folder: Path, result) -> None:
 
 @dataclass
 class Session:
-    """A loaded session folder; submaps and keyframe clouds are read on demand."""
+    """A session folder's files: the checked manifest, the trajectories, and the keyframe
+    clouds, submaps, landmarks and diagnostics read on demand. :meth:`local_map` gives the
+    local map it stores."""
 
     path: Path
     manifest: dict
@@ -302,9 +286,9 @@ class Session:
 
     def submaps(self):
         """The SubmapCollection (each submap at its keyframe anchor)."""
-        from mapweave.mapping.factory import map_kwargs
         from mapweave.mapping.storage import load_map
         from mapweave.mapping.submaps import SubmapCollection
+        from mapweave.mapping.voxel_map import map_kwargs
 
         sc = None
         for k in self.keyframes:
@@ -328,6 +312,59 @@ class Session:
 
         return load_landmarks(self.path / "landmarks.json").landmarks
 
+    def input_path(self) -> Path:
+        """The session's input: absolute as recorded; a relative path (sessions written
+        before inputs were recorded absolute: relative to the folder ``map`` ran in) is looked
+        up from the current folder, then from each folder above the session; the first that
+        exists, else the path as recorded."""
+        raw = str(self.manifest.get("input") or "")
+        p = Path(raw)
+        if p.is_absolute() or not raw:
+            return p
+        bases = [Path.cwd(), *Path(self.path).resolve().parents]
+        return next((b / p for b in bases if (b / p).exists()), p)
+
+    def local_map(self, *, submaps=None, with_submaps: bool = True) -> LocalMap:
+        """The stored local map: trajectory, keyframe poses (their clouds read on demand),
+        submaps, landmarks and the manifest's figures. ``submaps``, when given, is used instead
+        of reading them (the collection this session was just written from);
+        ``with_submaps=False`` leaves them unread (``submaps`` None: for a use of keyframes
+        and landmarks only). ``ground_truth`` is not read back (``agents/<agent>/gt.tum`` is
+        the run folder's)."""
+        table = sorted(self.keyframes, key=lambda k: int(k["id"]))
+        if not table:
+            raise InputError("session has no keyframes", path=self.path, field="keyframes")
+        poses = np.array([np.asarray(k["anchor"], float) for k in table]).reshape(-1, 4, 4)
+        keyframes = [
+            Keyframe(index=int(k["id"]), stamp=float(k.get("stamp", np.nan)), T_world_lidar=T)
+            for k, T in zip(table, poses, strict=True)
+        ]
+        m, counts = self.manifest, self.manifest["counts"]
+        topics = [k["image"]["topic"] for k in table if isinstance(k.get("image"), dict)]
+        input_path = self.input_path()
+        return LocalMap(
+            agent=self.agent,
+            input_path=input_path,
+            kind=m.get("kind", "unknown"),
+            trajectory=self.trajectory,
+            keyframes=keyframes,
+            keyframe_frames=[int(k["frame"]) for k in table],
+            submaps=submaps if submaps is not None or not with_submaps else self.submaps(),
+            landmarks=self.landmarks(),
+            diagnostics=[],
+            timings=dict(m.get("timings") or {}),
+            notes=list(m.get("notes") or []),
+            labelset=m.get("labelset"),
+            image_topic=topics[0] if topics else None,
+            integrated_frames=int(counts.get("integrated_frames", 0)),
+            label_only_frames=int(counts.get("label_only_frames", 0)),
+            labelled_points=int(counts.get("labelled_points", 0)),
+            wall_s=float(m.get("wall_s") or 0.0),
+            ate=m.get("ate"),
+            session=self,
+            raw_bytes=size_of(input_path),
+        )
+
     def config_text(self) -> str:
         return (self.path / "config.yaml").read_text()
 
@@ -348,6 +385,11 @@ class Session:
         if not isinstance(doc.get("frames"), list):
             raise InputError("diagnostics lack a 'frames' list", path=f, field="frames")
         return doc["frames"]
+
+
+def load_local_map(path: str | Path, *, submaps=None, with_submaps: bool = True) -> LocalMap:
+    """The local map stored in the session folder ``path`` (:meth:`Session.local_map`)."""
+    return Session.load(path).local_map(submaps=submaps, with_submaps=with_submaps)
 
 
 def read_manifest(path: Path) -> dict:
