@@ -56,3 +56,28 @@ def test_labelset_file_errors(tmp_path):
         LabelSet.from_file(f)
     with pytest.raises(InputError, match="unknown label set"):
         builtin("nope")
+
+
+def test_mission_accepts_inter_agent_edges_by_its_own_thresholds():
+    """A mission's registration is the fusion section's, accepted by ``mission.min_fitness`` /
+    ``mission.min_feature_inliers``; ``mapweave register`` keeps the fusion section's pair."""
+    from mapweave.fusion.keyframe_registration import KeyframeRegistration
+
+    cfg = load_config(environ={"MAPWEAVE__MISSION__MIN_FITNESS": "0.5"})
+    mission = KeyframeRegistration.from_config(cfg.fusion, accept=cfg.mission)
+    assert mission.geometric.min_feature_inliers == 8
+    assert mission.geometric.refiner.min_fitness == mission.semantic.refiner.min_fitness == 0.5
+    pairwise = KeyframeRegistration.from_config(cfg.fusion)
+    assert pairwise.geometric.min_feature_inliers == 30
+    assert pairwise.geometric.refiner.min_fitness == pairwise.semantic.refiner.min_fitness == 0.3
+    assert pairwise.geometric.voxel == mission.geometric.voxel == cfg.fusion.fpfh_voxel_m
+
+
+def test_mode_settings_name_their_choices():
+    """Mode settings are Literals: a wrong value names the setting and every choice."""
+    with pytest.raises(ConfigError, match=r"graph.robust = tukey .*'none', 'huber', 'cauchy'"):
+        load_config(environ={"MAPWEAVE__GRAPH__ROBUST": "tukey"})
+    with pytest.raises(ConfigError, match=r"mapping.point_fusion = sum .*'mean' or 'product'"):
+        load_config(environ={"MAPWEAVE__MAPPING__POINT_FUSION": "sum"})
+    cfg = load_config(environ={"MAPWEAVE__LOCALIZATION__MODE": "range"})
+    assert cfg.localization.mode == "range"

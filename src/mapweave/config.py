@@ -21,12 +21,21 @@ from mapweave.errors import ConfigError
 
 ENV_PREFIX = "MAPWEAVE__"
 
-# Modes whose choices a stage's plain-argument constructor also names: declared once here and
-# imported by that stage (mapping/voxel_map.py) for its type hints and checks.
+# Mode settings are Literals: pydantic checks them and a wrong value's message lists the
+# choices. Modes whose choices a stage's plain-argument constructor also names are declared
+# once here and imported by that stage (mapping/voxel_map.py) for its type hints and checks.
+# Settings naming an entry of a registry a user can extend (segmentation and point sources,
+# simulator scenarios and LiDAR models) stay strings, checked by the registry, which lists
+# the names it knows.
 SemanticModel = Literal["categorical", "binary"]
 """Eq. (9) as one categorical variable per voxel, or as printed (per-class binary odds)."""
 PointFusion = Literal["mean", "product"]
 """Points of one scan in one voxel: one observation (likelihoods averaged), or independent."""
+
+# What a registration needs to be accepted, bounds declared once: the fusion section's pair
+# decides for ``mapweave register``, the mission section's for a mission's inter-agent edges.
+MinFitness = Annotated[float, Field(ge=0, le=1)]
+MinFeatureInliers = Annotated[int, Field(ge=3, le=1_000_000)]
 
 
 class Section(BaseModel):
@@ -46,7 +55,14 @@ class IoConfig(Section):
 
 
 class FusionConfig(Section):
-    """Registration between agents, EM voxel association, map fusion (000 §3.4, 004 §IV-C)."""
+    """Registration between agents, EM voxel association, map fusion (000 §3.4, 004 §IV-C).
+
+    Every registration setting of a mission is read here except its acceptance:
+    ``min_fitness`` / ``min_feature_inliers`` accept a pairwise registration (``mapweave
+    register``), while a mission (``demo``, ``fuse``) accepts its inter-agent keyframe edges by
+    :class:`MissionConfig`'s settings of the same names
+    (``KeyframeRegistration.from_config(fusion, accept=mission)``).
+    """
 
     min_similarity: float = Field(0.5, ge=-1, le=1, description="landmark cosine to pair")
     match_min_similarity: float = Field(
@@ -72,13 +88,13 @@ class FusionConfig(Section):
     fitness_distance_m: float = Field(
         0.5, gt=0, le=100, description="NN distance counted as inlier (m)"
     )
-    min_fitness: float = Field(0.3, ge=0, le=1, description="inlier ratio needed to accept")
+    min_fitness: MinFitness = Field(0.3, description="inlier ratio needed to accept")
     max_rmse_m: float = Field(0.3, gt=0, le=100, description="inlier RMSE allowed to accept (m)")
     fpfh_voxel_m: float = Field(
         0.75, gt=0, le=100, description="voxel size for FPFH global registration"
     )
-    min_feature_inliers: int = Field(
-        30, ge=3, le=1_000_000, description="FPFH RANSAC inliers needed to accept"
+    min_feature_inliers: MinFeatureInliers = Field(
+        30, description="FPFH RANSAC inliers needed to accept"
     )
     em_radius_m: float = Field(0.3, gt=0, le=100, description="EM candidate search radius (m)")
     em_sigma_m: float = Field(0.1, gt=0, le=100, description="EM position sigma (m)")
@@ -94,9 +110,8 @@ class GraphConfig(Section):
 
     odom_sigma_m: float = Field(0.05, gt=0, le=1000, description="odometry translation sigma (m)")
     odom_sigma_rad: float = Field(0.005, gt=0, le=10, description="odometry rotation sigma (rad)")
-    odom_noise: str = Field(
+    odom_noise: Literal["fixed", "diagnostics"] = Field(
         "diagnostics",
-        pattern="^(fixed|diagnostics)$",
         description="odometry edge noise: the fixed odom_sigma_* for every edge, or (sessions "
         "with diagnostics) odom_constrained_sigma_* inflated along the weak axis of the scans "
         "the odometry flagged degenerate",
@@ -119,7 +134,7 @@ class GraphConfig(Section):
     loop_sigma_rad: float = Field(
         0.01, gt=0, le=10, description="loop / inter-agent rotation sigma (rad)"
     )
-    robust: str = Field("cauchy", pattern="^(none|huber|cauchy|gnc)$", description="robust kernel")
+    robust: Literal["none", "huber", "cauchy", "gnc"] = Field("cauchy", description="robust kernel")
     robust_k: float = Field(1.0, gt=0, le=1000, description="robust kernel width (whitened units)")
     max_iterations: int = Field(100, ge=1, le=100_000, description="Levenberg-Marquardt iterations")
 
@@ -127,9 +142,8 @@ class GraphConfig(Section):
 class PreprocessConfig(Section):
     """Image preprocessing before OCR and detection (paper 000 §3.2)."""
 
-    equalize: str = Field(
+    equalize: Literal["none", "clahe", "global"] = Field(
         "clahe",
-        pattern="^(none|clahe|global)$",
         description="histogram equalisation of the LAB L channel",
     )
     clahe_clip: float = Field(2.0, gt=0, le=1000, description="CLAHE contrast clip limit")
@@ -142,10 +156,10 @@ class PreprocessConfig(Section):
 class OcrConfig(Section):
     """Text recognition: engine, confidence threshold."""
 
-    engine: str = Field("rapidocr", pattern="^(rapidocr|tesseract)$", description="OCR engine")
+    engine: Literal["rapidocr", "tesseract"] = Field("rapidocr", description="OCR engine")
     min_confidence: float = Field(0.6, ge=0, le=1, description="keep text read above this")
-    script: str = Field(
-        "latin", pattern="^(any|latin)$", description="keep lines in this script (latin | any)"
+    script: Literal["latin", "any"] = Field(
+        "latin", description="keep lines in this script (latin | any)"
     )
     box_threshold: float = Field(0.5, ge=0, le=1, description="text-detector box score threshold")
     threads: int = Field(2, ge=1, le=256, description="inference threads")
@@ -160,7 +174,7 @@ class DetectorConfig(Section):
 
     model: str | None = Field(None, description="ONNX model file; None = no object detector")
     classes: str | None = Field(None, description="class names file (.txt or .yaml)")
-    layout: str = Field("auto", pattern="^(auto|v5|v8)$", description="YOLO output layout")
+    layout: Literal["auto", "v5", "v8"] = Field("auto", description="YOLO output layout")
     input_size: int = Field(
         640, ge=32, le=16_384, description="letterbox size when the model is dynamic"
     )
@@ -433,7 +447,14 @@ class MappingConfig(Section):
 
 
 class MissionConfig(Section):
-    """Multi-agent mission: which keyframe pairs to register, ground-truth overlap radius."""
+    """Multi-agent mission: which keyframe pairs to register, ground-truth overlap radius.
+
+    ``min_feature_inliers`` / ``min_fitness`` decide which inter-agent keyframe registrations
+    become edges, in place of the fusion section's pair (which accepts ``mapweave register``):
+    single scans overlap less than the clouds of a pairwise registration, so fewer FPFH inliers
+    (8, not 30) but a better fit (0.45, not 0.3) are asked. Everything else about the
+    registration is the fusion section's.
+    """
 
     landmark_range_m: float = Field(
         25.0, gt=0, le=100_000, description="landmarks seen from a keyframe (m)"
@@ -450,10 +471,10 @@ class MissionConfig(Section):
     overlap_m: float = Field(
         15.0, gt=0, le=100_000, description="true overlap: keyframes this close (m)"
     )
-    min_feature_inliers: int = Field(
-        8, ge=3, le=1_000_000, description="inter-agent FPFH inliers to accept"
+    min_feature_inliers: MinFeatureInliers = Field(
+        8, description="inter-agent FPFH inliers to accept"
     )
-    min_fitness: float = Field(0.45, ge=0, le=1, description="inter-agent cloud fitness to accept")
+    min_fitness: MinFitness = Field(0.45, description="inter-agent cloud fitness to accept")
     submap_neighbours: int = Field(
         1, ge=0, le=1000, description="keyframes each side merged to refine an edge on (0 = off)"
     )
@@ -497,9 +518,8 @@ class SimConfig(Section):
 class LocalizationConfig(Section):
     """Semantic range-image Monte-Carlo localization and periodic relocalization (paper 003)."""
 
-    mode: str = Field(
+    mode: Literal["semantic", "range"] = Field(
         "semantic",
-        pattern="^(semantic|range)$",
         description="observation model: semantic (labels + range) or range only",
     )
     rows: int = Field(16, ge=1, le=4096, description="range-image rows (beams)")

@@ -84,17 +84,20 @@ class GlobalRegistration:
         self.max_correspondences = max_correspondences
 
     @classmethod
-    def from_config(cls, cfg) -> GlobalRegistration:
-        """From a :class:`mapweave.config.FusionConfig`."""
+    def from_config(cls, cfg, accept=None) -> GlobalRegistration:
+        """From a :class:`mapweave.config.FusionConfig`; ``accept``: the section whose
+        ``min_fitness`` / ``min_feature_inliers`` accept a result (default ``cfg``; a mission
+        passes its :class:`mapweave.config.MissionConfig`)."""
+        accept = cfg if accept is None else accept
         return cls(
             voxel=cfg.fpfh_voxel_m,
             ransac_iterations=cfg.ransac_iterations,
             gicp_downsample=cfg.gicp_downsample_m,
             gicp_max_correspondence=cfg.gicp_max_corr_m,
             fitness_distance=cfg.fitness_distance_m,
-            min_fitness=cfg.min_fitness,
+            min_fitness=accept.min_fitness,
             max_rmse=cfg.max_rmse_m,
-            min_feature_inliers=cfg.min_feature_inliers,
+            min_feature_inliers=accept.min_feature_inliers,
             seed=cfg.seed,
         )
 

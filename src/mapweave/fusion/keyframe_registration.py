@@ -37,9 +37,14 @@ class KeyframeRegistration:
         self.geometric = geometric or GlobalRegistration()
 
     @classmethod
-    def from_config(cls, cfg) -> KeyframeRegistration:
-        """From a :class:`mapweave.config.FusionConfig`."""
-        return cls(SemanticRegistration.from_config(cfg), GlobalRegistration.from_config(cfg))
+    def from_config(cls, cfg, accept=None) -> KeyframeRegistration:
+        """From a :class:`mapweave.config.FusionConfig`; ``accept``: the section whose
+        ``min_fitness`` / ``min_feature_inliers`` accept a result (default ``cfg``; a mission
+        passes its :class:`mapweave.config.MissionConfig`)."""
+        return cls(
+            SemanticRegistration.from_config(cfg, accept),
+            GlobalRegistration.from_config(cfg, accept),
+        )
 
     def register(
         self,

@@ -146,8 +146,11 @@ class SemanticRegistration:
         self.seed = seed
 
     @classmethod
-    def from_config(cls, cfg) -> SemanticRegistration:
-        """From a :class:`mapweave.config.FusionConfig`."""
+    def from_config(cls, cfg, accept=None) -> SemanticRegistration:
+        """From a :class:`mapweave.config.FusionConfig`; ``accept``: the section whose
+        ``min_fitness`` accepts a result (default ``cfg``; a mission passes its
+        :class:`mapweave.config.MissionConfig`)."""
+        accept = cfg if accept is None else accept
         return cls(
             min_similarity=cfg.min_similarity,
             inlier_threshold=cfg.landmark_inlier_m,
@@ -156,7 +159,7 @@ class SemanticRegistration:
             gicp_downsample=cfg.gicp_downsample_m,
             gicp_max_correspondence=cfg.gicp_max_corr_m,
             fitness_distance=cfg.fitness_distance_m,
-            min_fitness=cfg.min_fitness,
+            min_fitness=accept.min_fitness,
             max_rmse=cfg.max_rmse_m,
             seed=cfg.seed,
         )
