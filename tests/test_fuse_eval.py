@@ -1,4 +1,4 @@
-"""Evaluation helpers of mapweave.commands.fuse on hand-made inputs."""
+"""Mission evaluation helpers (mapweave.eval.mission) on hand-made inputs."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from mapweave.commands.fuse import meeting_point
+from mapweave.eval.mission import meeting_point
 from mapweave.geometry import make_pose
 
 

@@ -167,7 +167,7 @@ def test_demo_refuses_an_existing_out_without_overwrite(tmp_path, capsys, no_wor
 
 
 def test_demo_work_folder_is_renewed_only_when_the_demo_made_it(tmp_path, caplog):
-    from mapweave.commands.demo import fresh_work_folder
+    from mapweave.report.run_folder import fresh_work_folder
 
     out = tmp_path / "run"
     legacy = tmp_path / ".run.work"  # an interrupted demo from before the marker
@@ -332,25 +332,27 @@ def _legacy_session(tmp_path: Path, input_path: str) -> Path:
 
 def test_relative_input_of_an_older_session_is_found_from_anywhere(tmp_path, monkeypatch):
     from mapweave.io.trajectory import write_tum
-    from mapweave.pipeline.mission import AgentMap, world_ground_truth
+    from mapweave.pipeline.mission import world_ground_truth
+    from mapweave.pipeline.session import load_local_map
 
     s = _legacy_session(tmp_path, "mission/uav0/bag")
     (tmp_path / "mission" / "uav0" / "bag").mkdir(parents=True)
     write_tum(tmp_path / "mission" / "uav0" / "gt_lidar.tum", _result(tmp_path).trajectory)
     monkeypatch.chdir("/")
-    a = AgentMap.load(s)
+    a = load_local_map(s)
     assert a.input_path == tmp_path / "mission" / "uav0" / "bag"
     assert world_ground_truth(a) is not None
 
 
 def test_ground_truth_lost_with_its_input_is_a_warning(tmp_path, monkeypatch, caplog):
-    from mapweave.pipeline.mission import AgentMap, world_ground_truth
+    from mapweave.pipeline.mission import world_ground_truth
+    from mapweave.pipeline.session import load_local_map
 
     s = _legacy_session(tmp_path, "gone/uav0/bag")
     assert (s / "agents" / "r1" / "gt.tum").is_file()  # the session says it has ground truth
     monkeypatch.chdir("/")
     with caplog.at_level(logging.WARNING, logger="mapweave"):
-        assert world_ground_truth(AgentMap.load(s)) is None
+        assert world_ground_truth(load_local_map(s)) is None
     assert "gone/uav0/bag" in caplog.text and "not evaluated" in caplog.text
 
 

@@ -1,9 +1,12 @@
 """Evaluation: trajectory errors, marker distances, map quality, segmentation and fusion metrics.
 
 Submodules are imported on demand (``from mapweave.eval.trajectory import ate``) so that
-importing :mod:`mapweave.eval` stays cheap. Every function here takes arrays or
-:class:`~mapweave.types.Trajectory` objects and returns result dataclasses; reading files and
-printing tables is left to :mod:`mapweave.commands.eval_cmd` and the report.
+importing :mod:`mapweave.eval` stays cheap. The metrics take arrays or
+:class:`~mapweave.types.Trajectory` objects and return result dataclasses; files are read only
+by :mod:`mapweave.eval.files` and by :mod:`mapweave.eval.file_metrics` (``mapweave eval``'s
+inputs, read, evaluated and laid out as tables); printing is left to the commands and the
+report. :mod:`mapweave.eval.mission` evaluates a fused mission
+(:class:`~mapweave.eval.mission.MissionEvaluation`).
 """
 
 from __future__ import annotations

@@ -12,6 +12,10 @@
 
 Everything but ``summary.json`` is optional; a missing part is simply left out of the report.
 :func:`write_summary` / :func:`add_stage_timing` / :func:`add_metrics` are what stages call.
+
+A fused mission's run folder (``mapweave fuse`` and ``mapweave demo``) is written in one place,
+:func:`write_run`, and adds the fusion state (``global_map.npz``, ``messages/``, ``graph.json``,
+``mission.json``) that :func:`load_previous` reads back for ``fuse --update``.
 """
 
 from __future__ import annotations
@@ -141,3 +145,148 @@ def _load_map(run: Path):
             labels = fields.get("label", fields.get("labels"))
             return fields["points"], None if labels is None else np.asarray(labels).astype(int)
     return None, None
+
+
+# ----------------------------------------------------------- fused missions (fuse, demo)
+#: ``mission.json`` of a fused mission's run folder: the sessions fused and their order
+MISSION_FORMAT = "mapweave.mission"
+MISSION_FORMAT_VERSION = 1
+
+
+def load_previous(out: Path, cfg):
+    """The state of an earlier ``fuse`` in ``out`` (agents, pose graph, global map)."""
+    from types import SimpleNamespace
+
+    from mapweave.fusion.em_fusion import EMVoxelFusion
+    from mapweave.fusion.global_map import GlobalMap
+    from mapweave.graph.pose_graph import MultiAgentPoseGraph
+    from mapweave.pipeline.session import load_local_map
+
+    f = out / "mission.json"
+    if not f.is_file():
+        raise InputError("not a fuse output folder (no mission.json)", path=out)
+    doc = read_json(f, what="mission file")
+    if not isinstance(doc, dict) or doc.get("format") != MISSION_FORMAT:
+        raise InputError(f"expected {MISSION_FORMAT}", path=f, field="format")
+    check_format_version(
+        doc.get("format_version"), MISSION_FORMAT_VERSION, path=f, what="mission file"
+    )
+    if not isinstance(doc.get("sessions"), list):
+        raise InputError("expected a list of session folders", path=f, field="sessions")
+    agents = [load_local_map(p) for p in doc["sessions"]]
+    graph = MultiAgentPoseGraph.from_config(cfg.graph)
+    graph.load_dict(read_json(out / "graph.json", what="pose graph file"))
+    vs = agents[0].submaps.voxel_size
+    gmap = GlobalMap.load(out, EMVoxelFusion.from_config(cfg.fusion, voxel=vs))
+    return SimpleNamespace(agents=agents, graph=graph, global_map=gmap)
+
+
+def write_run(out: Path, res, metrics: dict, *, name: str, overwrite: bool = False) -> None:
+    """A fused mission's run folder (``mapweave fuse``'s layout: map.ply, global_map.npz +
+    messages/, agents/<a>/trajectory.tum and gt.tum, graph.json, mission.json, summary.json
+    with ``metrics.fusion`` = ``metrics``); fresh folders appear complete or not at all.
+
+    An existing run folder is updated in place (``--update``: each file replaced atomically)
+    unless ``overwrite``; with it, only a run folder mapweave wrote is replaced."""
+    from mapweave.io.atomic import atomic_dir, write_marker
+    from mapweave.io.outputs import RUN, check_replaceable
+
+    if out.exists() and (out / "mission.json").is_file() and not overwrite:
+        check_replaceable(out, RUN)
+        write_marker(out, RUN)  # a run folder written before the marker existed gets it
+        _write_files(out, res, metrics, name)
+        return
+    with atomic_dir(out, kind=RUN, overwrite=overwrite) as tmp:
+        _write_files(tmp, res, metrics, name)
+
+
+def _write_files(folder: Path, res, metrics: dict, name: str) -> None:
+    from mapweave.io.ply import write_ply
+    from mapweave.io.trajectory import write_tum
+    from mapweave.pipeline.mission import world_ground_truth
+
+    gm = res.global_map
+    labelset = res.agents[0].labelset
+    gm.save(folder)
+    v = gm.voxels
+    if v is not None and len(v):
+        C = v.class_probs.shape[1]
+        labelled = v.class_probs.max(axis=1) > 1.0 / C + 1e-3
+        label = np.where(labelled, v.labels, -1).astype(np.int32)
+        rgb = _colours(labelset, label)
+        write_ply(
+            folder / "map.ply",
+            {
+                "x": v.centers[:, 0].astype(np.float32),
+                "y": v.centers[:, 1].astype(np.float32),
+                "z": v.centers[:, 2].astype(np.float32),
+                "label": label,
+                "red": rgb[:, 0],
+                "green": rgb[:, 1],
+                "blue": rgb[:, 2],
+            },
+        )
+    for a in res.agents:
+        if a.agent in res.unanchored:
+            continue
+        write_tum(folder / "agents" / a.agent / "trajectory.tum", res.trajectory(a))
+        gt = world_ground_truth(a)
+        if gt is not None:
+            write_tum(folder / "agents" / a.agent / "gt.tum", gt)
+    atomic_write_text(folder / "graph.json", json.dumps(res.graph.to_dict()))
+    atomic_write_text(
+        folder / "mission.json",
+        json.dumps(
+            {
+                "format": MISSION_FORMAT,
+                "format_version": MISSION_FORMAT_VERSION,
+                "sessions": [str(a.session.path.resolve()) for a in res.agents],
+                "order": gm.order,
+                "unanchored": res.unanchored,
+            },
+            indent=2,
+        ),
+    )
+    summary = new_summary(name, labelset)
+    summary["stages"] = [
+        {"name": k, "agent": None, "seconds": float(s)} for k, s in res.timings.items()
+    ]
+    summary["metrics"] = {"fusion": metrics}
+    write_summary(folder, summary)
+
+
+def _colours(labelset: str | None, label: np.ndarray) -> np.ndarray:
+    """(N, 3) uint8 colours of the labels in ``labelset`` (grey for -1 and unknown ids)."""
+    from mapweave.labels import load_labelset
+
+    out = np.full((len(label), 3), 128, np.uint8)
+    if labelset:
+        lut = np.asarray(load_labelset(labelset).color_lut(), np.uint8)
+        ok = (label >= 0) & (label < len(lut))
+        out[ok] = lut[label[ok]]
+    return out
+
+
+def fresh_work_folder(out: Path) -> Path:
+    """The demo's scratch folder ``.NAME.work`` beside ``out``, new and empty but for its
+    marker: the simulated mission and the agents' sessions go there and stay after the run
+    (the run folder's ``mission.json`` names the sessions, for ``fuse --update``). One left by
+    an earlier demo of the same ``out`` is removed first (with a warning when ``out`` does not
+    exist: that demo was interrupted); a folder of that name the demo did not make is an
+    InputError (:func:`mapweave.io.outputs.check_replaceable`)."""
+    import shutil
+
+    from mapweave.io.atomic import write_marker
+    from mapweave.io.outputs import DEMO_WORK, check_replaceable
+
+    work = out.parent / f".{out.name}.work"
+    if work.exists():
+        if not work.is_dir():
+            raise InputError("demo work path exists and is not a folder", path=work)
+        check_replaceable(work, DEMO_WORK)
+        if not out.exists():
+            log.warning("removed %s, left by an interrupted demo", work)
+        shutil.rmtree(work)
+    work.mkdir(parents=True)
+    write_marker(work, DEMO_WORK)
+    return work

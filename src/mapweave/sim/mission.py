@@ -34,7 +34,8 @@ from mapweave.sim.agent import FORMAT_VERSION, TOPICS, AgentRecorder, Sensors
 from mapweave.sim.camera import default_T_cam_lidar, pinhole
 from mapweave.sim.imu import ImuModel
 from mapweave.sim.lidar import lidar_model
-from mapweave.sim.scenarios import FlightPlan, Scene, build_scene, marker_pairs
+from mapweave.sim.scenarios import build_scene
+from mapweave.sim.scene import FlightPlan, Scene, marker_pairs
 from mapweave.sim.trajectory import SplineTrajectory
 
 log = logging.getLogger(__name__)
@@ -159,7 +160,7 @@ def simulate_mission(
         Path(tmp).chmod(0o755)  # mkdtemp makes 0700; a mission folder is meant to be shared
         agents = _run_all(spec, tmp, per_agent, progress)
         manifest = _manifest(spec, scene, sensors, agents, time.perf_counter() - t_start)
-        _write_world_files(tmp, scene)
+        write_world_files(tmp, scene)
         atomic_write_text(Path(tmp) / "mission.json", json.dumps(manifest, indent=2))
     log.info("simulated %d agents in %.1f s -> %s", spec.agents, manifest["wall_time_s"], out)
     return manifest
@@ -237,7 +238,10 @@ def _manifest(
     )
 
 
-def _write_world_files(folder: Path, scene: Scene) -> None:
+def write_world_files(folder: Path, scene: Scene) -> None:
+    """The scene's ground truth in a mission folder: ``markers.json`` (marker positions and
+    pair distances), ``signs.json`` and ``world.npz`` (the primitives, for checks); shared by
+    :func:`simulate_mission` and :func:`mapweave.sim.routes.simulate_routes`."""
     w = scene.world
     markers = [dict(name=f"M{m['id'] + 1}", **m) for m in w.markers]
     pairs = marker_pairs(w.markers)
