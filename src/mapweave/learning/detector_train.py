@@ -24,7 +24,6 @@ cost to an eighth; the fully convolutional network then runs on the whole input.
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import logging
 import os
@@ -131,21 +130,22 @@ def train(train_data: dict, val_data: dict, *, epochs: int, batch: int = 16, lr:
     """The best-validation-mAP model (a :class:`YoloHead`), the per-epoch history and the best
     epoch; ``on_best(head, history, scores)`` is called whenever validation mAP improves.
 
-    ``checkpoint`` (a path): the run's state is written there after every epoch
-    (:mod:`.detector_checkpoint`); with ``resume`` a run found there is continued. Resumed with
-    the same ``epochs`` it goes on exactly; with other ``epochs`` (say more) the weights and
-    history are kept and a fresh one-cycle schedule spans the remaining epochs."""
+    The loop is :func:`.fit.fit` (AdamW, one-cycle learning rate with a 10 % warm-up, the last
+    partial batch left out). ``checkpoint`` (a path): the run's state is written there after
+    every epoch (:mod:`.detector_checkpoint`); with ``resume`` a run found there is continued.
+    Resumed with the same ``epochs`` it goes on exactly; with other ``epochs`` (say more) the
+    weights and history are kept and a fresh one-cycle schedule spans the remaining epochs."""
     import torch
 
     from mapweave.learning import detector_checkpoint as ckpt
-    from mapweave.learning.detector_model import TinyCenterNet, YoloHead
+    from mapweave.learning.detector_model import TinyCenterNet, YoloHead, loss
+    from mapweave.learning.fit import Best, FitOptions, Resume, fit
 
     torch.manual_seed(seed)
     torch.set_num_threads(threads)
     rng = np.random.default_rng(seed)
     input_hw = tuple(val_data["images"].shape[1:3]) if input_hw is None else tuple(input_hw)
     head = YoloHead(TinyCenterNet(len(CLASSES), width), input_hw)
-    opt = torch.optim.AdamW(head.model.parameters(), lr=lr, weight_decay=1e-4)
     n = len(train_data["images"])
     config = dict(width=width, input_hw=list(input_hw), classes=list(CLASSES))
     state = (
@@ -153,65 +153,54 @@ def train(train_data: dict, val_data: dict, *, epochs: int, batch: int = 16, lr:
         if resume and checkpoint and Path(checkpoint).is_file()
         else None
     )
-    done, best, history = 0, None, []
+    start = None
     if state is not None:
         head.load_state_dict(state["model"])
-        done, history = state["epoch"], state["history"]
-        if state["best"] is not None:
-            best = (state["best"]["map50"], state["best"]["epoch"], state["best"]["state"])
+        b = state["best"]
+        same = state["epochs"] == epochs  # same plan: the schedule goes on where it stopped
+        start = Resume(
+            state["epoch"],
+            state["history"],
+            None if b is None else Best(b["map50"], b["epoch"], b["state"]),
+            state["opt"] if same else None,
+            state["sched"] if same else None,
+        )
         rng.bit_generator.state = state["numpy_rng"]
         torch.set_rng_state(state["torch_rng"])
-    steps = max(epochs - done, 1) * (n // batch)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, lr, total_steps=steps, pct_start=0.1)
-    if state is not None and state["epochs"] == epochs:
-        opt.load_state_dict(state["opt"])
-        sched.load_state_dict(state["sched"])
-    log.info("training on %d frames, epochs %d-%d", n, done + 1, epochs)
-    for ep in range(done, epochs):
-        row = _epoch(head, opt, sched, train_data, val_data, rng, batch, crop_hw, focus,
-                     class_weight, ep)  # fmt: skip
-        scores = row.pop("_scores")
-        history.append(row)
-        log.info("epoch %d: %s", ep + 1, json.dumps(row))
-        m = -1.0 if row["val_map50"] is None else row["val_map50"]
-        if best is None or m > best[0]:
-            best = (m, ep + 1, copy.deepcopy(head.state_dict()))
-            if on_best is not None:
-                on_best(head, history, scores)
-        if checkpoint:
-            ckpt.save(checkpoint, head=head, opt=opt, sched=sched, rng=rng, epoch=ep + 1,
-                      epochs=epochs, history=history, best=best, config=config)  # fmt: skip
-    head.load_state_dict(best[2])
-    head.eval()
-    return head, history, best[1]
+    log.info("training on %d frames, epochs %d-%d", n, (start.done if start else 0) + 1, epochs)
+
+    def make_batch(idx: np.ndarray, rng: np.random.Generator):
+        return _batch(train_data["images"], train_data["boxes"], idx, rng, crop_hw, focus)
+
+    def step_loss(b) -> tuple:
+        total, p = loss(head.model(b[0]), b[1], class_weight)
+        return total, [p["hm"], p["wh"], p["off"]]
+
+    def score() -> tuple[float, list]:
+        scores = validate(head, val_data)
+        m = _num(mean_ap(scores))
+        return (-1.0 if m is None else m), scores
+
+    def save(number: int, history: list, best: Best, opt, sched) -> None:
+        ckpt.save(checkpoint, head=head, opt=opt, sched=sched, rng=rng, epoch=number,
+                  epochs=epochs, history=history, best=(best.metric, best.epoch, best.state),
+                  config=config)  # fmt: skip
+
+    opts = FitOptions(epochs, batch, lr, weight_decay=1e-4, pct_start=0.1, drop_last=True)
+    res = fit(head.model, n, make_batch, step_loss, score, _record, opts, rng, keep=head,
+              resume=start, after_epoch=save if checkpoint else None,
+              on_best=None if on_best is None else lambda h, sc: on_best(head, h, sc))  # fmt: skip
+    return head, res.history, res.best.epoch
 
 
-def _epoch(head, opt, sched, train_data, val_data, rng, batch, crop_hw, focus, class_weight,
-           ep) -> dict:  # fmt: skip
-    """One pass over the training frames, then validation: the history row (with the
-    validation scores under ``_scores``, for the caller to pop)."""
-    from mapweave.learning.detector_model import loss
-
-    t0, parts, n = time.perf_counter(), [], len(train_data["images"])
-    head.model.train()
-    order = rng.permutation(n)
-    for s in range(0, n - batch + 1, batch):
-        idx = order[s : s + batch]
-        x, tgt = _batch(train_data["images"], train_data["boxes"], idx, rng, crop_hw, focus)
-        total, p = loss(head.model(x), tgt, class_weight)
-        opt.zero_grad()
-        total.backward()
-        opt.step()
-        sched.step()
-        parts.append([p["hm"], p["wh"], p["off"]])
-    scores = validate(head, val_data)
+def _record(e) -> dict:
+    """The history row of a :class:`.fit.Epoch`: mean loss parts, validation mAP and AP."""
     return dict(
-        epoch=ep + 1,
-        seconds=round(time.perf_counter() - t0, 1),
-        loss=dict(zip(("hm", "wh", "off"), np.round(np.mean(parts, 0), 4).tolist(), strict=True)),
-        val_map50=_num(mean_ap(scores)),
-        val_ap50={c: _num(s.ap) for c, s in zip(CLASSES, scores, strict=True)},
-        _scores=scores,
+        epoch=e.number,
+        seconds=round(e.seconds, 1),
+        loss=dict(zip(("hm", "wh", "off"), np.round(np.mean(e.steps, 0), 4).tolist(), strict=True)),
+        val_map50=_num(mean_ap(e.scores)),
+        val_ap50={c: _num(s.ap) for c, s in zip(CLASSES, e.scores, strict=True)},
     )
 
 

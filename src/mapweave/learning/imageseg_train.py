@@ -1,12 +1,12 @@
-"""Training and ONNX export of :class:`.imageseg_model.ImageSegNet` (torch, CPU).
+"""Training and ONNX export of :class:`.model.ImageSegNet` (torch, CPU).
 
-Loss: pixel cross-entropy with class weights ``1/sqrt(freq)`` (:func:`.train.class_weights`),
-pixels of ignored ids left out. AdamW with a one-cycle schedule. Each sample is a random
-``crop`` of a training frame (full frames cost ~3x more per step on CPU; the network is
-fully convolutional, so it runs on whole frames afterwards), mirrored left-right with
-probability 1/2 and photometrically jittered (a gain in [0.6, 1.4] and a gamma in [0.75, 1.33]
-on the [0, 1] image, like the simulator's auto-exposure swings). Validation after each epoch
-scores whole validation frames with :func:`mapweave.eval.segmentation.evaluate`; the epoch
+The loop is :func:`.fit.fit`. Loss: pixel cross-entropy with class weights ``1/sqrt(freq)``
+(:func:`.train.class_weights`), pixels of ignored ids left out. AdamW with a one-cycle schedule.
+Each sample is a random ``crop`` of a training frame (full frames cost ~3x more per step on CPU;
+the network is fully convolutional, so it runs on whole frames afterwards), mirrored left-right
+with probability 1/2 and photometrically jittered (a gain in [0.6, 1.4] and a gamma in [0.75,
+1.33] on the [0, 1] image, like the simulator's auto-exposure swings). Validation after each
+epoch scores whole validation frames with :func:`mapweave.eval.segmentation.evaluate`; the epoch
 with the best mIoU is kept.
 
 Export: the graph includes the softmax: input ``image`` (B, 3, H, W) float32, RGB in [0, 1]
@@ -21,7 +21,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,7 +33,8 @@ from mapweave.eval.segmentation import SegmentationResult, evaluate
 from mapweave.io.atomic import atomic_write_bytes, atomic_write_text
 from mapweave.learning.dataset import IGNORE
 from mapweave.learning.export import OPSET, _WithSoftmax
-from mapweave.learning.imageseg_model import ImageSegNet
+from mapweave.learning.fit import Epoch, FitOptions, fit
+from mapweave.learning.model import ImageSegNet
 from mapweave.learning.train import class_weights
 
 log = logging.getLogger(__name__)
@@ -125,43 +125,31 @@ def train_imageseg(
     m_t, s_t = torch.from_numpy(mean)[:, None, None], torch.from_numpy(std)[:, None, None]
     val_in = normalise(val_images, mean, std)
     weights = class_weights(train_targets, C)
-    n = len(train_images)
-    steps = math.ceil(n / opts.batch_size)
-    optim = torch.optim.AdamW(model.parameters(), lr=opts.lr, weight_decay=opts.weight_decay)
-    sched = torch.optim.lr_scheduler.OneCycleLR(
-        optim, opts.lr, total_steps=steps * opts.epochs, pct_start=0.15
-    )
-    res, best_state, t_start = ImageTrainResult(model, mean, std), None, time.perf_counter()
-    for epoch in range(opts.epochs):
-        model.train()
-        t0, losses, order = time.perf_counter(), [], rng.permutation(n)
-        for start in range(0, n, opts.batch_size):
-            x, y = _batch(
-                train_images, train_targets, order[start : start + opts.batch_size], opts.crop, rng
-            )
-            loss = F.cross_entropy(model((x - m_t) / s_t), y, weight=weights, ignore_index=IGNORE)
-            optim.zero_grad()
-            loss.backward()
-            optim.step()
-            sched.step()
-            losses.append(loss.item())
+
+    def batch(idx: np.ndarray, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        return _batch(train_images, train_targets, idx, opts.crop, rng)
+
+    def loss(xy: tuple[torch.Tensor, torch.Tensor]) -> tuple[torch.Tensor, float]:
+        x, y = xy
+        value = F.cross_entropy(model((x - m_t) / s_t), y, weight=weights, ignore_index=IGNORE)
+        return value, value.item()
+
+    def validate() -> tuple[float, SegmentationResult]:
         sc = score(predict(model, val_in), val_targets, class_names)
-        rec = dict(
-            epoch=epoch + 1,
-            loss=round(float(np.mean(losses)), 4),
-            miou=round(sc.miou, 4),
-            seconds=round(time.perf_counter() - t0, 1),
+        return sc.miou, sc
+
+    def record(e: Epoch) -> dict:
+        return dict(
+            epoch=e.number,
+            loss=round(float(np.mean(e.steps)), 4),
+            miou=round(e.metric, 4),
+            seconds=round(e.seconds, 1),
         )
-        res.history.append(rec)
-        if res.best is None or sc.miou > res.best.miou:
-            res.best, best_state = sc, {k: v.clone() for k, v in model.state_dict().items()}
-        log.info("epoch %d: loss %.4f, val mIoU %.4f (%.0f s)", *rec.values())
-        if on_epoch:
-            on_epoch(rec)
-    model.load_state_dict(best_state)
-    model.eval()
-    res.seconds = time.perf_counter() - t_start
-    return res
+
+    fit_opts = FitOptions(opts.epochs, opts.batch_size, opts.lr, opts.weight_decay, 0.15)
+    res = fit(model, len(train_images), batch, loss, validate, record, fit_opts, rng,
+              on_epoch=on_epoch)  # fmt: skip
+    return ImageTrainResult(model, mean, std, res.history, res.best.scores, res.seconds)
 
 
 def export_imageseg(

@@ -1,21 +1,36 @@
-"""A small range-image segmentation network (RangeNet/SalsaNext family), torch.
+"""The segmentation networks: one small U-Net, configured for range images and camera images.
 
-Encoder-decoder on the (6, H, W) projection of :mod:`mapweave.perception.range_projection`. A
-16-beam image has only 16 rows, so the encoder halves the width three times but the height once
-(at the third stage); the decoder upsamples (nearest) and fuses the skip connection with a 1x1
-convolution followed by a residual 3x3 block, like SalsaNext's decoder without its dilated
-context module (approximation: no dilations, no dropout, no Lovasz loss). ``width`` scales every
-stage (``width``, 2x, 4x, 4x channels); ``width=16`` has ~110 k parameters (~0.5 MB as ONNX).
-Output: per-pixel logits (B, C, H, W).
+:class:`UNet` is an encoder-decoder of the RangeNet/SalsaNext family: a stem, three encoder
+stages (a strided 3x3 convolution, then residual 3x3 blocks), and a decoder that mirrors the
+encoder's strides (:class:`Up`: nearest upsampling, 1x1 fusion with the skip connection, a
+residual 3x3 refinement), then a 1x1 head. ``width`` scales every stage (``width``, 2x, 4x, 4x
+channels). Approximations against SalsaNext: no dilated context module (only the optional
+dilated last block), no dropout, no Lovasz loss. Output: per-pixel logits (B, C, H, W).
+
+Two configurations, each its own class so the exported graphs and the metadata's
+``architecture`` name stay as they were:
+
+- :class:`RangeSegNet`: the LiDAR range image (6, H, W) of
+  :mod:`mapweave.perception.range_projection`. A 16-beam image has only 16 rows, so the encoder
+  halves the width three times but the height once (at the third stage); W must be a multiple
+  of 8 and H even. ``width=16``: ~110 k parameters (~0.5 MB as ONNX).
+- :class:`ImageSegNet`: normalised RGB (3, H, W), H and W multiples of 16. A stride-2 stem and
+  three stride-2 stages; the last stage ends in a dilated residual block (a wider context); the
+  decoder goes back to H/2, where the head's logits are upsampled bilinearly to the input size
+  (approximation: class edges are resolved at half resolution). ``width=16``: ~0.41 M
+  parameters, ~1.7 MB as ONNX (float32).
 """
 
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
+Stride = tuple[int, int]
 
-def _conv(cin: int, cout: int, k: int = 3, stride=(1, 1)) -> nn.Sequential:
+
+def _conv(cin: int, cout: int, k: int = 3, stride: Stride = (1, 1)) -> nn.Sequential:
     return nn.Sequential(
         nn.Conv2d(cin, cout, k, stride=stride, padding=k // 2, bias=False),
         nn.BatchNorm2d(cout),
@@ -24,9 +39,15 @@ def _conv(cin: int, cout: int, k: int = 3, stride=(1, 1)) -> nn.Sequential:
 
 
 class ResBlock(nn.Module):
-    def __init__(self, ch: int):
+    """``x + conv(conv(x))`` (3x3, the first one dilated by ``dilation``), then LeakyReLU."""
+
+    def __init__(self, ch: int, dilation: int = 1):
         super().__init__()
-        self.a = _conv(ch, ch)
+        self.a = nn.Sequential(
+            nn.Conv2d(ch, ch, 3, padding=dilation, dilation=dilation, bias=False),
+            nn.BatchNorm2d(ch),
+            nn.LeakyReLU(0.1, inplace=True),
+        )
         self.b = nn.Sequential(nn.Conv2d(ch, ch, 3, padding=1, bias=False), nn.BatchNorm2d(ch))
         self.act = nn.LeakyReLU(0.1, inplace=True)
 
@@ -37,7 +58,7 @@ class ResBlock(nn.Module):
 class Up(nn.Module):
     """Upsample by ``scale``, fuse with the skip (1x1), refine (residual 3x3)."""
 
-    def __init__(self, cin: int, cskip: int, cout: int, scale: tuple[int, int]):
+    def __init__(self, cin: int, cskip: int, cout: int, scale: Stride):
         super().__init__()
         self.up = nn.Upsample(scale_factor=scale, mode="nearest")
         self.fuse = _conv(cin + cskip, cout, k=1)
@@ -47,22 +68,41 @@ class Up(nn.Module):
         return self.refine(self.fuse(torch.cat([self.up(x), skip], dim=1)))
 
 
-class RangeSegNet(nn.Module):
-    """Range-image segmenter: (B, in_channels, H, W) -> logits (B, num_classes, H, W).
+class UNet(nn.Module):
+    """(B, in_channels, H, W) -> logits (B, num_classes, H, W); see the module doc.
 
-    W must be a multiple of 8 and H even."""
+    ``stem_stride``: the stem's stride (both axes); ``stem_residual``: the stem's second block
+    is residual (else a plain 3x3 convolution); ``strides``: the three encoder stages' strides
+    (the decoder upsamples by the same in reverse); ``context_dilation``: dilation of the last
+    stage's second block; ``out_scale``: bilinear upsampling of the logits (undoes the stem's
+    stride)."""
 
-    def __init__(self, num_classes: int, in_channels: int = 6, width: int = 16):
+    def __init__(
+        self,
+        num_classes: int,
+        in_channels: int,
+        width: int,
+        *,
+        stem_stride: int,
+        stem_residual: bool,
+        strides: tuple[Stride, Stride, Stride],
+        context_dilation: int,
+        out_scale: int,
+    ):
         super().__init__()
         c1, c2, c3, c4 = width, 2 * width, 4 * width, 4 * width
         self.num_classes, self.in_channels, self.width = num_classes, in_channels, width
-        self.stem = nn.Sequential(_conv(in_channels, c1), ResBlock(c1))
-        self.down1 = nn.Sequential(_conv(c1, c2, stride=(1, 2)), ResBlock(c2))
-        self.down2 = nn.Sequential(_conv(c2, c3, stride=(1, 2)), ResBlock(c3))
-        self.down3 = nn.Sequential(_conv(c3, c4, stride=(2, 2)), ResBlock(c4), ResBlock(c4))
-        self.up3 = Up(c4, c3, c3, (2, 2))
-        self.up2 = Up(c3, c2, c2, (1, 2))
-        self.up1 = Up(c2, c1, c1, (1, 2))
+        self.out_scale = out_scale
+        first = _conv(in_channels, c1, stride=(stem_stride,) * 2)  # built in order: seeded init
+        self.stem = nn.Sequential(first, ResBlock(c1) if stem_residual else _conv(c1, c1))
+        self.down1 = nn.Sequential(_conv(c1, c2, stride=strides[0]), ResBlock(c2))
+        self.down2 = nn.Sequential(_conv(c2, c3, stride=strides[1]), ResBlock(c3))
+        self.down3 = nn.Sequential(
+            _conv(c3, c4, stride=strides[2]), ResBlock(c4), ResBlock(c4, context_dilation)
+        )
+        self.up3 = Up(c4, c3, c3, strides[2])
+        self.up2 = Up(c3, c2, c2, strides[1])
+        self.up1 = Up(c2, c1, c1, strides[0])
         self.head = nn.Conv2d(c1, num_classes, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -70,6 +110,44 @@ class RangeSegNet(nn.Module):
         s2 = self.down1(s1)
         s3 = self.down2(s2)
         y = self.down3(s3)
-        y = self.up3(y, s3)
-        y = self.up2(y, s2)
-        return self.head(self.up1(y, s1))
+        y = self.head(self.up1(self.up2(self.up3(y, s3), s2), s1))
+        if self.out_scale == 1:
+            return y
+        return F.interpolate(
+            y, scale_factor=float(self.out_scale), mode="bilinear", align_corners=False
+        )
+
+
+class RangeSegNet(UNet):
+    """Range-image segmenter: (B, in_channels, H, W) -> logits (B, num_classes, H, W).
+
+    W must be a multiple of 8 and H even."""
+
+    def __init__(self, num_classes: int, in_channels: int = 6, width: int = 16):
+        super().__init__(
+            num_classes,
+            in_channels,
+            width,
+            stem_stride=1,
+            stem_residual=True,
+            strides=((1, 2), (1, 2), (2, 2)),
+            context_dilation=1,
+            out_scale=1,
+        )
+
+
+class ImageSegNet(UNet):
+    """Camera image segmenter: (B, 3, H, W) -> logits (B, num_classes, H, W); H, W multiples
+    of 16."""
+
+    def __init__(self, num_classes: int, width: int = 16):
+        super().__init__(
+            num_classes,
+            3,
+            width,
+            stem_stride=2,
+            stem_residual=False,
+            strides=((2, 2), (2, 2), (2, 2)),
+            context_dilation=2,
+            out_scale=2,
+        )

@@ -1,4 +1,4 @@
-"""Training loop of :class:`.model.RangeSegNet` (torch, CPU).
+"""Training of :class:`.model.RangeSegNet` (torch, CPU) with the shared loop :func:`.fit.fit`.
 
 Loss: cross-entropy on pixels (each pixel = its nearest point), class weights ``1/sqrt(freq)``
 normalised to mean 1, ignored pixels (empty, ignore ids) left out. AdamW with a one-cycle
@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -24,6 +23,7 @@ import torch.nn.functional as F
 
 from mapweave.eval.segmentation import SegmentationResult, evaluate
 from mapweave.learning.dataset import IGNORE, Frames
+from mapweave.learning.fit import Epoch, FitOptions, fit
 from mapweave.learning.model import RangeSegNet
 from mapweave.perception.range_projection import backproject
 
@@ -116,44 +116,24 @@ def train(
     rng = np.random.default_rng(opts.seed)
     model = RangeSegNet(num_classes, in_channels=train_frames.inputs.shape[1], width=opts.width)
     weights = class_weights(train_frames.targets, num_classes)
-    n = len(train_frames.inputs)
-    steps = math.ceil(n / opts.batch_size)
-    optim = torch.optim.AdamW(model.parameters(), lr=opts.lr, weight_decay=opts.weight_decay)
-    sched = torch.optim.lr_scheduler.OneCycleLR(
-        optim, opts.lr, total_steps=steps * opts.epochs, pct_start=0.15
-    )
-    result, best_state, t_start = TrainResult(model), None, time.perf_counter()
-    for epoch in range(opts.epochs):
-        model.train()
-        t0, losses, order = time.perf_counter(), [], rng.permutation(n)
-        for b, start in enumerate(range(0, n, opts.batch_size)):
-            idx = order[start : start + opts.batch_size]
-            x = torch.from_numpy(train_frames.inputs[idx])
-            y = torch.from_numpy(train_frames.targets[idx])
-            x, y = augment(x, y, rng)
-            loss = F.cross_entropy(model(x), y, weight=weights, ignore_index=IGNORE)
-            optim.zero_grad()
-            loss.backward()
-            optim.step()
-            sched.step()
-            losses.append(loss.item())
-            if on_step:
-                on_step(epoch, b + 1, losses[-1])
-        score = validate(model, val_frames, class_names)
-        rec = dict(
-            epoch=epoch + 1,
-            loss=float(np.mean(losses)),
-            miou=score.miou,
-            seconds=time.perf_counter() - t0,
-        )
-        result.history.append(rec)
-        if result.best is None or score.miou > result.best.miou:
-            result.best = score
-            best_state = {k: v.clone() for k, v in model.state_dict().items()}
-        log.info("epoch %d: loss %.4f, val mIoU %.4f", rec["epoch"], rec["loss"], rec["miou"])
-        if on_epoch:
-            on_epoch(rec)
-    model.load_state_dict(best_state)
-    model.eval()
-    result.seconds = time.perf_counter() - t_start
-    return result
+
+    def batch(idx: np.ndarray, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        x = torch.from_numpy(train_frames.inputs[idx])
+        y = torch.from_numpy(train_frames.targets[idx])
+        return augment(x, y, rng)
+
+    def loss(xy: tuple[torch.Tensor, torch.Tensor]) -> tuple[torch.Tensor, float]:
+        value = F.cross_entropy(model(xy[0]), xy[1], weight=weights, ignore_index=IGNORE)
+        return value, value.item()
+
+    def score() -> tuple[float, SegmentationResult]:
+        s = validate(model, val_frames, class_names)
+        return s.miou, s
+
+    def record(e: Epoch) -> dict:
+        return dict(epoch=e.number, loss=float(np.mean(e.steps)), miou=e.metric, seconds=e.seconds)
+
+    fit_opts = FitOptions(opts.epochs, opts.batch_size, opts.lr, opts.weight_decay, 0.15)
+    res = fit(model, len(train_frames.inputs), batch, loss, score, record, fit_opts, rng,
+              on_step=on_step, on_epoch=on_epoch)  # fmt: skip
+    return TrainResult(model, res.history, res.best.scores, res.seconds)
