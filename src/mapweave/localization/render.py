@@ -155,6 +155,8 @@ class MapGrid:
         return self._blocks
 
     def args(self) -> tuple:
+        """The grid as the kernels take it: masks, block masks, labels, x0, y0, cell, nx, ny,
+        zbase, dz (one tuple argument)."""
         return (
             self.masks,
             self.block_masks(),
@@ -194,32 +196,14 @@ def _span_mask(a, b):  # pragma: no cover - compiled
 
 
 @nb.njit(cache=True, fastmath=True)
-def _cast_column(
-    px,
-    py,
-    theta,
-    z_s,
-    tans,
-    cosines,
-    max_range,
-    masks,
-    blocks,
-    labels,
-    x0,
-    y0,
-    cell,
-    nx,
-    ny,
-    zbase,
-    dz,
-    out_r,
-    out_l,
-    done,
-):  # pragma: no cover - compiled
+def _cast_column(px, py, theta, rays, grid, out_r, out_l, done):  # pragma: no cover - compiled
     """Cast every row of one azimuth (``tans`` ascending); ranges (0 = no return) and labels
     into out_r/out_l (``done``: a work buffer). A 2D DDA over the cells; when the height span
     of the unresolved rows until the ray leaves the current block misses the block's mask,
-    the walk jumps to the block's exit."""
+    the walk jumps to the block's exit. ``rays`` = (z_s, tans, cosines, max_range) and
+    ``grid`` = :meth:`MapGrid.args`, as :func:`_kernel_args` prepares them."""
+    z_s, tans, cosines, max_range = rays
+    masks, blocks, labels, x0, y0, cell, nx, ny, zbase, dz = grid
     nrows = len(tans)
     for r in range(nrows):
         out_r[r] = 0.0
@@ -331,9 +315,8 @@ def _hit_rows(
 
 
 @nb.njit(parallel=True, cache=True)
-def _render_kernel(
-    poses, z_s, az, tans, cosines, max_range, masks, blocks, labels, x0, y0, cell, nx, ny, zbase, dz
-):  # pragma: no cover - compiled
+def _render_kernel(poses, az, rays, grid):  # pragma: no cover - compiled
+    tans = rays[1]
     P, A, R = len(poses), len(az), len(tans)
     out_r = np.zeros((P, A, R), dtype=np.float32)
     out_l = np.full((P, A, R), -1, dtype=np.int16)
@@ -342,28 +325,7 @@ def _render_kernel(
         ll = np.zeros(R, dtype=np.int16)
         done = np.zeros(R, dtype=np.bool_)
         for a in range(A):
-            _cast_column(
-                poses[p, 0],
-                poses[p, 1],
-                poses[p, 2] + az[a],
-                z_s,
-                tans,
-                cosines,
-                max_range,
-                masks,
-                blocks,
-                labels,
-                x0,
-                y0,
-                cell,
-                nx,
-                ny,
-                zbase,
-                dz,
-                rr,
-                ll,
-                done,
-            )
+            _cast_column(poses[p, 0], poses[p, 1], poses[p, 2] + az[a], rays, grid, rr, ll, done)
             for r in range(R):
                 out_r[p, a, r] = rr[r]
                 out_l[p, a, r] = ll[r]
@@ -371,30 +333,9 @@ def _render_kernel(
 
 
 @nb.njit(parallel=True, cache=True, fastmath=True)
-def _score_kernel(
-    poses,
-    z_s,
-    az,
-    tans,
-    cosines,
-    max_range,
-    masks,
-    blocks,
-    labels,
-    x0,
-    y0,
-    cell,
-    nx,
-    ny,
-    zbase,
-    dz,
-    obs_r,
-    obs_l,
-    clip,
-    label_scale,
-    ignore,
-):
+def _score_kernel(poses, az, rays, grid, obs_r, obs_l, clip, label_scale, ignore):
     # pragma: no cover - compiled
+    tans, max_range = rays[1], rays[3]
     P, A, R = len(poses), len(az), len(tans)
     d_range = np.zeros(P)
     d_label = np.zeros(P)
@@ -413,28 +354,7 @@ def _score_kernel(
         sr = 0.0
         sl = 0.0
         for a in range(A):
-            _cast_column(
-                poses[p, 0],
-                poses[p, 1],
-                poses[p, 2] + az[a],
-                z_s,
-                tans,
-                cosines,
-                max_range,
-                masks,
-                blocks,
-                labels,
-                x0,
-                y0,
-                cell,
-                nx,
-                ny,
-                zbase,
-                dz,
-                rr,
-                ll,
-                done,
-            )
+            _cast_column(poses[p, 0], poses[p, 1], poses[p, 2] + az[a], rays, grid, rr, ll, done)
             for r in range(R):
                 o = obs_r[a, r]
                 if o <= 0:
@@ -462,8 +382,21 @@ def _rays(elevations: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.tan(el[order]), np.cos(el[order]), order
 
 
-def _poses(poses: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(np.asarray(poses, dtype=np.float64).reshape(-1, 3))
+def _kernel_args(
+    grid: MapGrid,
+    poses: np.ndarray,
+    z_sensor: float,
+    azimuths: np.ndarray,
+    elevations: np.ndarray,
+    max_range: float,
+) -> tuple[tuple, np.ndarray]:
+    """The arguments the render and score kernels share, (poses (P, 3), azimuths, rays,
+    grid), and the order that sorted the elevations (rays = z, tan and cos of the sorted
+    elevations, max range)."""
+    tans, cosines, order = _rays(elevations)
+    rays = (float(z_sensor), tans, cosines, float(max_range))
+    poses = np.ascontiguousarray(np.asarray(poses, dtype=np.float64).reshape(-1, 3))
+    return (poses, np.asarray(azimuths, np.float64), rays, grid.args()), order
 
 
 def render(
@@ -476,16 +409,8 @@ def render(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Expected (range, label) at pixels (azimuth a, elevation r) for poses (P, 3) x,y,yaw:
     two (P, A, R) arrays, range 0 / label -1 where the ray returns nothing."""
-    tans, cosines, order = _rays(elevations)
-    rng, lab = _render_kernel(
-        _poses(poses),
-        float(z_sensor),
-        np.asarray(azimuths, np.float64),
-        tans,
-        cosines,
-        float(max_range),
-        *grid.args(),
-    )
+    args, order = _kernel_args(grid, poses, z_sensor, azimuths, elevations, max_range)
+    rng, lab = _render_kernel(*args)
     back = np.argsort(order)
     return rng[:, :, back], lab[:, :, back]
 
@@ -512,7 +437,7 @@ def score(
     min(|l_obs - l_exp| / label_scale, 1), eq. (2)'s literal index difference (``label_scale``
     > 0); an expected pixel with no return counts 1.
     """
-    tans, cosines, order = _rays(elevations)
+    args, order = _kernel_args(grid, poses, z_sensor, azimuths, elevations, max_range)
     obs_range = np.asarray(obs_range)[:, order]
     obs_labels = np.asarray(obs_labels)[:, order]
     if ignore is None:
@@ -522,13 +447,7 @@ def score(
     ign = np.zeros(n_lab, dtype=np.bool_)
     ign[: len(ignore)] = ignore
     return _score_kernel(
-        _poses(poses),
-        float(z_sensor),
-        np.asarray(azimuths, np.float64),
-        tans,
-        cosines,
-        float(max_range),
-        *grid.args(),
+        *args,
         np.ascontiguousarray(obs_range, dtype=np.float32),
         np.ascontiguousarray(obs_l),
         float(clip),
