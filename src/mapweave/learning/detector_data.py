@@ -35,6 +35,7 @@ from mapweave.errors import InputError
 from mapweave.io.atomic import atomic_write_npz
 from mapweave.io.npzfile import load_npz
 from mapweave.io.versions import check_format_version
+from mapweave.learning.simflights import flights
 
 log = logging.getLogger(__name__)
 FORMAT = "mapweave.detdata"
@@ -118,31 +119,26 @@ def flight_frames(
     (``agents`` > 3 flies the three routes again in reverse, see :func:`mission.agent_plans`)."""
     from mapweave.geometry import inv
     from mapweave.labels import builtin
-    from mapweave.sim.agent import AgentRecorder
     from mapweave.sim.camera import AutoExposure, pixel_rays
-    from mapweave.sim.mission import MissionSpec, build_scene, sensors_for, trajectories
 
-    spec = MissionSpec(scenario=SCENARIO, seed=seed, duration=duration, agents=agents)
-    scene = build_scene(SCENARIO, seed)
-    world = scene.world
-    arrays = world.finalize()
-    ls = builtin(world.labelset)
-    class_ids = [ls.id_of(c) for c in CLASSES]
-    sensors = sensors_for(scene, spec)
-    rays = pixel_rays(sensors.camera)
-    T_lidar_cam = inv(sensors.camera.T_cam_lidar)
-    instances = np.asarray(world.instances, np.int64)
-    for a, traj in enumerate(trajectories(scene, spec)):
-        rec = AgentRecorder(world, traj, sensors, seed=seed, index=a, t0=0.0)
-        exposure = AutoExposure()
-        for k, t in enumerate(np.arange(0.5, traj.duration, every)):
+    for fl in flights(SCENARIO, [seed], agents=agents, duration=duration):
+        if fl.agent == 0:  # what the seed's agents share: the world's arrays, the camera rays
+            world = fl.scene.world
+            arrays = world.finalize()
+            ls = builtin(world.labelset)
+            class_ids = [ls.id_of(c) for c in CLASSES]
+            rays = pixel_rays(fl.sensors.camera)
+            T_lidar_cam = inv(fl.sensors.camera.T_cam_lidar)
+            instances = np.asarray(world.instances, np.int64)
+        rec, exposure = fl.rec, AutoExposure()
+        for k, t in enumerate(np.arange(0.5, fl.traj.duration, every)):
             img, r = rec.render_camera(
                 float(t), rays, T_lidar_cam, exposure, rec.rng(2, k), primitives=True
             )
             boxes, cls, diff = instance_boxes(
                 r["primitive"], instances, arrays["classes"], class_ids, min_pixels=min_pixels
             )
-            yield Frame(img, boxes, cls, diff, seed, a, float(t))
+            yield Frame(img, boxes, cls, diff, seed, fl.agent, float(t))
 
 
 def write_dataset(

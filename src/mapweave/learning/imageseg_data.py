@@ -1,7 +1,7 @@
 """(image, label image) pairs from the simulator camera, for the image segmenter.
 
-One sequence = one (scenario, seed, agent) flight: the scene of ``seed``
-(:func:`mapweave.sim.scenarios.build_scene`), the agent's flight plan and one camera frame
+One sequence = one (scenario, seed, agent) flight of :mod:`.simflights` (the scene of ``seed``,
+the agent's flight plan) and one camera frame
 every ``every`` seconds, rendered exactly as a mission renders them
 (:meth:`mapweave.sim.agent.AgentRecorder.render_frame`: shading, auto-exposure, noise) with
 the world's class of each pixel (``cityscapes19`` in the urban canyon, ``garage8`` in the
@@ -27,6 +27,7 @@ import numpy as np
 from mapweave.errors import InputError
 from mapweave.io.atomic import atomic_write_npz, atomic_write_text
 from mapweave.io.npzfile import load_npz
+from mapweave.learning.simflights import Flight, flight, write_flights
 
 log = logging.getLogger(__name__)
 FORMAT = "mapweave.imageseg_data"
@@ -55,23 +56,18 @@ def simulate_frames(
     agents: int = 3,
 ) -> dict:
     """Frames of one agent: ``images`` (F, h, w, 3), ``labels`` (F, h, w), ``stamps``, label set."""
-    from mapweave.geometry import inv
-    from mapweave.sim.agent import AgentRecorder
-    from mapweave.sim.camera import AutoExposure, pixel_rays
-    from mapweave.sim.mission import MissionSpec, build_scene, sensors_for, trajectories
+    return frames(flight(scenario, seed, agent, agents=agents, duration=duration), every, scale)
 
-    spec = MissionSpec(scenario=scenario, seed=seed, duration=duration, agents=agents)
-    scene = build_scene(scenario, seed)
-    sensors = sensors_for(scene, spec)
-    traj = trajectories(scene, spec)[agent]
-    rec = AgentRecorder(scene.world, traj, sensors, seed=seed, index=agent, t0=0.0)
-    rays, fix, exposure = (
-        pixel_rays(sensors.camera),
-        inv(sensors.camera.T_cam_lidar),
-        AutoExposure(),
-    )
+
+def frames(fl: Flight, every: float, scale: int) -> dict:
+    """A camera frame and its label image every ``every`` seconds of a flight, downscaled."""
+    from mapweave.geometry import inv
+    from mapweave.sim.camera import AutoExposure, pixel_rays
+
+    rec, camera = fl.rec, fl.sensors.camera
+    rays, fix, exposure = pixel_rays(camera), inv(camera.T_cam_lidar), AutoExposure()
     images, labels, stamps = [], [], []
-    for k, tc in enumerate(np.arange(0.0, traj.duration - 1e-9, every)):
+    for k, tc in enumerate(np.arange(0.0, fl.traj.duration - 1e-9, every)):
         frame = rec.render_frame(float(tc), rays, fix, exposure, rec.rng(2, k))
         img, lab = downscale(frame.image, frame.labels, scale)
         images.append(img)
@@ -81,7 +77,7 @@ def simulate_frames(
         images=np.stack(images),
         labels=np.stack(labels).astype(np.uint8),
         stamps=np.asarray(stamps),
-        labelset=scene.world.labelset,
+        labelset=fl.scene.world.labelset,
     )
 
 
@@ -103,34 +99,31 @@ def write_dataset(
     """Simulate ``len(seeds) * agents`` sequences into ``OUT``; returns the sequence table."""
     root = Path(out)
     root.mkdir(parents=True, exist_ok=True)
-    table, total = [], len(seeds) * agents
-    for seed in seeds:
-        for a in range(agents):
-            d = simulate_frames(
-                scenario, seed, a, duration=duration, every=every, scale=scale, agents=agents
-            )
-            name = sequence_name(scenario, seed, a)
-            atomic_write_npz(
-                root / f"{name}.npz",
-                compresslevel=6,
-                format_version=np.array(FORMAT_VERSION),
-                images=d["images"],
-                labels=d["labels"],
-                stamps=d["stamps"],
-            )
-            table.append(
-                dict(
-                    name=name,
-                    scenario=scenario,
-                    seed=int(seed),
-                    agent=a,
-                    frames=len(d["images"]),
-                    labelset=d["labelset"],
-                )
-            )
-            log.info("%s: %d frames", name, len(d["images"]))
-            if progress:
-                progress(len(table), total)
+
+    def write(number: int, fl: Flight) -> dict:
+        d = frames(fl, every, scale)
+        name = sequence_name(scenario, fl.seed, fl.agent)
+        atomic_write_npz(
+            root / f"{name}.npz",
+            compresslevel=6,
+            format_version=np.array(FORMAT_VERSION),
+            images=d["images"],
+            labels=d["labels"],
+            stamps=d["stamps"],
+        )
+        log.info("%s: %d frames", name, len(d["images"]))
+        return dict(
+            name=name,
+            scenario=scenario,
+            seed=int(fl.seed),
+            agent=fl.agent,
+            frames=len(d["images"]),
+            labelset=d["labelset"],
+        )
+
+    table = write_flights(
+        scenario, seeds, write, agents=agents, duration=duration, progress=progress
+    )
     meta = dict(
         format=FORMAT,
         format_version=FORMAT_VERSION,

@@ -1,13 +1,14 @@
 """Labelled training scans from the simulator, written in the SemanticKITTI layout.
 
-One sequence = one (seed, agent) recording: the scene of ``seed`` (:func:`mapweave.sim.
-scenarios.build_scene`), the agent's flight plan, and its LiDAR sweeps with the simulator's
-per-point classes (the world's label set: ``garage8`` for the garage, ``cityscapes19`` for the
-urban canyon). Only the LiDAR is simulated (no camera, no IMU), every ``stride``-th sweep is
-kept. Layout: ``OUT/sequences/NN/{velodyne,labels,poses.txt,calib.txt,times.txt}`` written by
-:func:`mapweave.io.semantickitti.export_semantickitti` (atomic), plus ``OUT/mapweave_simdata.json``
-naming, for each sequence, its scenario, seed and agent. Different seeds give different scenes
-(and noise), so a train/validation split by sequence never shares a scene.
+One sequence = one (seed, agent) flight of :mod:`.simflights` (the scene of ``seed``, the
+agent's flight plan) and its LiDAR sweeps with the simulator's per-point classes (the world's
+label set: ``garage8`` for the garage, ``cityscapes19`` for the urban canyon). Only the LiDAR is
+simulated (no camera, no IMU), every ``stride``-th sweep is kept. Layout:
+``OUT/sequences/NN/{velodyne,labels,poses.txt,calib.txt,times.txt}`` written by
+:func:`mapweave.io.semantickitti.export_semantickitti` (atomic), plus
+``OUT/mapweave_simdata.json`` naming, for each sequence, its scenario, seed and agent. Different
+seeds give different scenes (and noise), so a train/validation split by sequence never shares a
+scene.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from mapweave.io.atomic import atomic_write_text
+from mapweave.learning.simflights import Flight, flight, write_flights
 
 log = logging.getLogger(__name__)
 FORMAT = "mapweave.simdata"
@@ -37,20 +39,19 @@ def simulate_sequence(
     agents: int = 3,
 ) -> dict:
     """Sweeps of one agent: lists of points, intensity, labels, T_world_lidar and stamps."""
-    from mapweave.sim.agent import AgentRecorder
-    from mapweave.sim.lidar import simulate_sweep
-    from mapweave.sim.mission import MissionSpec, build_scene, sensors_for, trajectories
+    fl = flight(scenario, seed, agent, agents=agents, duration=duration, lidar=lidar)
+    return sweeps(fl, stride)
 
-    spec = MissionSpec(scenario=scenario, seed=seed, duration=duration, lidar=lidar, agents=agents)
-    scene = build_scene(scenario, seed)
-    traj = trajectories(scene, spec)[agent]
-    rec = AgentRecorder(scene.world, traj, sensors_for(scene, spec), seed=seed, index=agent, t0=0.0)
+
+def sweeps(fl: Flight, stride: int) -> dict:
+    """Every ``stride``-th LiDAR sweep of a flight with the world's class of each point."""
+    from mapweave.sim.lidar import simulate_sweep
+
+    rec, world = fl.rec, fl.scene.world
     per = 1.0 / rec.s.lidar.rate
-    out = dict(
-        points=[], intensity=[], labels=[], poses=[], stamps=[], labelset=scene.world.labelset
-    )
+    out = dict(points=[], intensity=[], labels=[], poses=[], stamps=[], labelset=world.labelset)
     for k in range(0, rec.n, stride):
-        sw = simulate_sweep(scene.world, rec.s.lidar, rec.lidar_poses, k * per, k, rec.rng(1, k))
+        sw = simulate_sweep(world, rec.s.lidar, rec.lidar_poses, k * per, k, rec.rng(1, k))
         out["points"].append(sw["points"])
         out["intensity"].append(sw["intensity"])
         out["labels"].append(sw["labels"].astype(np.int64))
@@ -79,45 +80,37 @@ def write_dataset(
     from mapweave.io.semantickitti import export_semantickitti
 
     root = Path(out)
-    table, total = [], len(seeds) * agents
-    for s_i, seed in enumerate(seeds):
-        for a in range(agents):
-            seq = first_sequence + s_i * agents + a
-            d = simulate_sequence(
-                scenario, seed, a, duration=duration, stride=stride, lidar=lidar, agents=agents
-            )
-            unl = 7 if d["labelset"] == "garage8" else 255
-            export_semantickitti(
-                root / "sequences" / f"{seq:02d}",
-                d["points"],
-                d["intensity"],
-                d["poses"],
-                d["labels"],
-                d["stamps"],
-                unlabelled_id=unl,
-                labelset=d["labelset"],
-                overwrite=overwrite,
-            )
-            table.append(
-                dict(
-                    sequence=f"{seq:02d}",
-                    scenario=scenario,
-                    seed=int(seed),
-                    agent=a,
-                    frames=len(d["points"]),
-                    labelset=d["labelset"],
-                )
-            )
-            log.info(
-                "sequence %02d: %s seed %d agent %d, %d scans",
-                seq,
-                scenario,
-                seed,
-                a,
-                len(d["points"]),
-            )
-            if progress:
-                progress(len(table), total)
+
+    def write(number: int, fl: Flight) -> dict:
+        seq = first_sequence + number
+        d = sweeps(fl, stride)
+        export_semantickitti(
+            root / "sequences" / f"{seq:02d}",
+            d["points"],
+            d["intensity"],
+            d["poses"],
+            d["labels"],
+            d["stamps"],
+            unlabelled_id=7 if d["labelset"] == "garage8" else 255,
+            labelset=d["labelset"],
+            overwrite=overwrite,
+        )
+        n = len(d["points"])
+        log.info(
+            "sequence %02d: %s seed %d agent %d, %d scans", seq, scenario, fl.seed, fl.agent, n
+        )
+        return dict(
+            sequence=f"{seq:02d}",
+            scenario=scenario,
+            seed=int(fl.seed),
+            agent=fl.agent,
+            frames=n,
+            labelset=d["labelset"],
+        )
+
+    table = write_flights(
+        scenario, seeds, write, agents=agents, duration=duration, lidar=lidar, progress=progress
+    )
     meta = dict(
         format=FORMAT,
         format_version=FORMAT_VERSION,
