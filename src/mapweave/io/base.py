@@ -15,6 +15,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from mapweave.io.sidecar import LabelImages, find_label_images
 from mapweave.types import CameraFrame, CameraModel, ImuBatch, Scan, Trajectory
 
 Message = Scan | ImuBatch | CameraFrame
@@ -142,6 +143,12 @@ class Reader:
         image topic). Formats whose images are not a stream synchronised with the scans
         (KITTI object frames) say False: their maps are built without camera classes."""
         return bool(self.image_topic())
+
+    def label_images(self) -> LabelImages | None:
+        """Class images per camera frame shipped with the input (the simulator's
+        ``label_images.npz`` in or beside it: :mod:`mapweave.io.sidecar`), or None; the
+        ``labels`` segmentation source reads them."""
+        return find_label_images(self.path)
 
     def static_transform(self, parent: str, child: str) -> np.ndarray | None:
         """4x4 ``T_parent_child`` from the input's static calibration (a bag's tf_static), or

@@ -33,7 +33,6 @@ import logging
 import os
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -41,10 +40,10 @@ import numpy as np
 from mapweave.config import MapweaveConfig
 from mapweave.errors import InputError
 from mapweave.io.base import Reader
-from mapweave.io.npzfile import load_npz
+from mapweave.io.sidecar import find_origin_ground_truth
 from mapweave.perception.stage import LandmarkStage
 from mapweave.pipeline.local_map import LocalMap
-from mapweave.types import CameraFrame, Keyframe, Scan, Trajectory
+from mapweave.types import CameraFrame, Keyframe, Scan
 
 log = logging.getLogger(__name__)
 
@@ -155,7 +154,7 @@ class AgentPipeline:
         self._total = min(n, self.max_frames) if n and self.max_frames else (n or self.max_frames)
         self.notes: list[str] = []
         self.timer = _Timer()
-        self.ground_truth = self.reader.ground_truth() or _sim_ground_truth(self.input_path)
+        self.ground_truth = self.reader.ground_truth() or find_origin_ground_truth(self.input_path)
 
     def _reader_kwargs(self) -> dict:
         from mapweave.io.registry import detect
@@ -248,7 +247,7 @@ class AgentPipeline:
             return None
         source = source_from_config(self.cfg)
         if self.cfg.mapping.segmentation.source == "labels":
-            self.label_images = _label_images(self.input_path)
+            self.label_images = self.reader.label_images()
             if self.label_images is None:
                 self._note(
                     "segmentation source 'labels' needs label images (the simulator's "
@@ -520,17 +519,6 @@ def agent_name(path: Path) -> str:
     return agent_name_like(path.parent.name if path.name == "bag" else path.stem)
 
 
-def _sim_ground_truth(path: Path) -> Trajectory | None:
-    """The simulator's ``gt_lidar_origin.tum`` beside ``<agent>/bag`` (origin frame)."""
-    from mapweave.io.trajectory import read_tum
-
-    for folder in (path, path.parent):
-        p = folder / "gt_lidar_origin.tum"
-        if p.is_file():
-            return read_tum(p)
-    return None
-
-
 def _point_labelset(source, section) -> str | None:
     """Name of the point source's label set (onnx: the model's; labels: the configured)."""
     seg = getattr(source, "segmenter", None)
@@ -557,35 +545,3 @@ def _points_at_camera(points: np.ndarray, T_lidarcam_lidar: np.ndarray) -> np.nd
     if np.allclose(T_lidarcam_lidar, np.eye(4)):
         return points
     return transform_points(T_lidarcam_lidar, points).astype(np.float32)
-
-
-@dataclass
-class _LabelImages:
-    """The simulator's label images (one class image per camera frame), looked up by stamp."""
-
-    stamps: np.ndarray
-    images: np.ndarray
-    labelset: str | None
-
-    def at(self, stamp: float, tol: float = 1e-3) -> np.ndarray | None:
-        if not len(self.stamps):
-            return None
-        i = int(np.argmin(np.abs(self.stamps - stamp)))
-        return self.images[i] if abs(self.stamps[i] - stamp) <= tol else None
-
-
-def _label_images(path: Path) -> _LabelImages | None:
-    """``label_images.npz`` in or beside the input (simulator layout ``<agent>/bag``).
-
-    These are image-space class images (what a perfect segmenter would output), the input of
-    the LabelImageSource confusion model; the per-point ``labels.npz`` is never read here.
-    """
-    for folder in (path, path.parent):
-        f = folder / "label_images.npz"
-        if f.is_file():
-            z = load_npz(
-                f, required=("stamps", "labels"), what="label images file", newest_version=1
-            )
-            ls = str(z["labelset"]) if "labelset" in z else None
-            return _LabelImages(np.asarray(z["stamps"], float), z["labels"], ls)
-    return None
