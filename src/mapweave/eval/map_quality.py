@@ -85,21 +85,22 @@ def _xorshift(state):
     return state
 
 
+def _plane_distance(off, r, nrm, anc):
+    """Signed distance of row ``r`` of ``off`` from the plane through ``anc``, normal ``nrm``."""
+    return (
+        (off[r, 0] - anc[0]) * nrm[0]
+        + (off[r, 1] - anc[1]) * nrm[1]
+        + (off[r, 2] - anc[2]) * nrm[2]
+    )
+
+
 def _plane_fit(off, thr, nrm, anc, use_all):
     """Mean and covariance eigen-decomposition of the rows within ``thr`` of a plane (or all)."""
     n = off.shape[0]
     sx = sy = sz = 0.0
     cnt = 0
     for r in range(n):
-        if (
-            use_all
-            or abs(
-                (off[r, 0] - anc[0]) * nrm[0]
-                + (off[r, 1] - anc[1]) * nrm[1]
-                + (off[r, 2] - anc[2]) * nrm[2]
-            )
-            <= thr
-        ):
+        if use_all or abs(_plane_distance(off, r, nrm, anc)) <= thr:
             sx += off[r, 0]
             sy += off[r, 1]
             sz += off[r, 2]
@@ -107,15 +108,7 @@ def _plane_fit(off, thr, nrm, anc, use_all):
     mu = np.array([sx / cnt, sy / cnt, sz / cnt])
     cov = np.zeros((3, 3))
     for r in range(n):
-        if (
-            use_all
-            or abs(
-                (off[r, 0] - anc[0]) * nrm[0]
-                + (off[r, 1] - anc[1]) * nrm[1]
-                + (off[r, 2] - anc[2]) * nrm[2]
-            )
-            <= thr
-        ):
+        if use_all or abs(_plane_distance(off, r, nrm, anc)) <= thr:
             dx, dy, dz = off[r, 0] - mu[0], off[r, 1] - mu[1], off[r, 2] - mu[2]
             cov[0, 0] += dx * dx
             cov[0, 1] += dx * dy
@@ -131,12 +124,7 @@ def _plane_fit(off, thr, nrm, anc, use_all):
 def _inliers(off, nrm, anc, thr):
     cnt = 0
     for r in range(off.shape[0]):
-        d = (
-            (off[r, 0] - anc[0]) * nrm[0]
-            + (off[r, 1] - anc[1]) * nrm[1]
-            + (off[r, 2] - anc[2]) * nrm[2]
-        )
-        if abs(d) <= thr:
+        if abs(_plane_distance(off, r, nrm, anc)) <= thr:
             cnt += 1
     return cnt
 
@@ -175,11 +163,7 @@ def _point_scores(off, thr, hypotheses, state, reference):
     centre, normal, _ = _plane_fit(off, thr, best_n, best_a, False)
     dist = np.empty(n)
     for r in range(n):
-        dist[r] = abs(
-            (off[r, 0] - centre[0]) * normal[0]
-            + (off[r, 1] - centre[1]) * normal[1]
-            + (off[r, 2] - centre[2]) * normal[2]
-        )
+        dist[r] = abs(_plane_distance(off, r, normal, centre))
     dist.sort()
     q = n // 4
     if reference:
@@ -249,7 +233,7 @@ def _kernel():
     if not _KERNELS:
         jit = numba.njit(cache=True)
         g = globals()
-        for name in ("_xorshift", "_plane_fit", "_inliers", "_point_scores"):
+        for name in ("_xorshift", "_plane_distance", "_plane_fit", "_inliers", "_point_scores"):
             g[name] = jit(g[name])
         _KERNELS["loop"] = numba.njit(cache=True, parallel=True)(_scores_loop)
     return _KERNELS["loop"]
