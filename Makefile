@@ -44,14 +44,24 @@ format: $(STAMP)
 	$(BIN)/ruff check --fix src tests bench scripts
 	$(BIN)/ruff format src tests bench scripts
 
+# The shipped LiDAR segmenters: simulator scans of seeds 1-5 (train-seg-data, kept once
+# written), validated on seed 5's sequences 12-14.
+SEG_VAL := --val 12 --val 13 --val 14
 models-lidar: $(STAMP)  ## retrain the shipped LiDAR segmenters (needs torch: the learn extra)
-	$(BIN)/python -m mapweave.learning.make_models --work runs/segdata
+	test -f runs/segdata/garage/mapweave_simdata.json || \
+		$(BIN)/mapweave train-seg-data garage runs/segdata/garage --overwrite
+	$(BIN)/mapweave train-seg runs/segdata/garage --out src/mapweave/models/garage_rangenet.onnx \
+		--epochs 10 $(SEG_VAL)
+	test -f runs/segdata/urban/mapweave_simdata.json || \
+		$(BIN)/mapweave train-seg-data urban-canyon runs/segdata/urban --overwrite
+	$(BIN)/mapweave train-seg runs/segdata/urban --out src/mapweave/models/urban_rangenet.onnx \
+		--epochs 12 $(SEG_VAL)
 
 models-imageseg: $(STAMP)  ## retrain the shipped camera image segmenters (learn extra)
-	$(BIN)/python -m mapweave.learning.make_imageseg --work runs/imagesegdata
+	$(BIN)/mapweave train-imageseg --work runs/imagesegdata
 
 models-detector: $(STAMP)  ## retrain the shipped object detector (learn extra)
-	$(BIN)/python -m mapweave.learning.detector_train --work runs/detdata
+	$(BIN)/mapweave train-detector --work runs/detdata
 
 constraints:  ## re-pin constraints.txt from the current venv (after a tested upgrade)
 	$(BIN)/pip freeze --exclude-editable | grep -v '^-e' > constraints.txt

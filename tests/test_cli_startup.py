@@ -20,6 +20,9 @@ COMMANDS = (
     "localize",
     "ui",
     "train-seg",
+    "train-seg-data",
+    "train-imageseg",
+    "train-detector",
     "report",
     "perceive",
 )

@@ -1,4 +1,5 @@
-"""Cases of ``train-seg`` and ``perceive``."""
+"""Cases of ``train-seg``, ``train-seg-data``, ``train-imageseg``, ``train-detector`` and
+``perceive``."""
 
 from __future__ import annotations
 
@@ -88,6 +89,52 @@ def train_cases() -> list[Case]:
             may_change=("m.onnx", "m.onnx.json"),
             timeout=120,
             note="without the learn extra: exit 2 naming torch; with it: a tiny model (exit 0)",
+        ),
+        # train-seg-data / train-imageseg / train-detector: refused before any work or torch
+        C("train-seg-data-unknown-scenario", "train-seg-data klingon {ws}/sd", expect="klingon"),
+        C(
+            "train-seg-data-unknown-lidar",
+            "train-seg-data garage {ws}/sd --lidar klingon",
+            expect="klingon",
+        ),
+        C(
+            "train-seg-data-out-is-a-file",
+            "train-seg-data garage {ws}/afile",
+            text("afile", "x"),
+            expect="afile",
+        ),
+        C(
+            "train-imageseg-unknown-model",
+            "train-imageseg --work {ws}/w --out {ws}/m --only klingon",
+            expect="klingon",
+        ),
+        C(
+            "train-imageseg-epochs-0",
+            "train-imageseg --work {ws}/w --out {ws}/m --epochs 0",
+            expect="--epochs",
+        ),
+        C(
+            "train-imageseg-work-is-a-file",
+            "train-imageseg --work {ws}/afile --out {ws}/m --only garage",
+            text("afile", "x"),
+            expect="afile",
+        ),
+        C(
+            "train-detector-epochs-0",
+            "train-detector --work {ws}/w --out {ws}/d.onnx --epochs 0",
+            expect="--epochs",
+        ),
+        C(
+            "train-detector-lr-negative",
+            "train-detector --work {ws}/w --out {ws}/d.onnx --lr -1",
+            expect="--lr",
+        ),
+        C(
+            "train-detector-out-existing-dir",
+            "train-detector --work {ws}/w --out {ws}/od",
+            mkdir("od", ["k"]),
+            expect="{ws}/od",
+            defect=5,
         ),
     ]
 

@@ -19,7 +19,10 @@ from mapweave.commands import (
     register,
     report,
     simulate,
+    train_detector,
+    train_imageseg,
     train_seg,
+    train_seg_data,
     ui,
 )
 
@@ -36,6 +39,9 @@ COMMAND_MODULES = [
     localize,
     ui,
     train_seg,
+    train_seg_data,
+    train_imageseg,
+    train_detector,
     eval_cmd,
     report,
     perceive,

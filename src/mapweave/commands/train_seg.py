@@ -61,8 +61,8 @@ def train_seg(
 
     from mapweave.errors import InputError
     from mapweave.io.outputs import FILE, check_output
-    from mapweave.perception.range_projection import ProjectionSpec
     from mapweave.learning.run import plan, train_segmentation
+    from mapweave.perception.range_projection import ProjectionSpec
 
     check_output(out, FILE, inputs=datasets)  # before any work (and the model's .json)
     check_output(out.with_suffix(".json"), FILE, inputs=datasets)

@@ -3,7 +3,7 @@
 A checkpoint (format ``mapweave.detckpt``, a ``torch.save`` file) holds the model, optimiser
 and learning-rate schedule states, the epochs done and planned, the per-epoch history, the
 best epoch's validation mAP, number and model state, and the numpy and torch random states,
-so ``python -m mapweave.learning.detector_train --resume`` continues a cut run where it
+so ``mapweave train-detector --resume`` continues a cut run where it
 stopped (the batches then differ from an uncut run only by the data-loader order already
 drawn). Also the network width and input size, which a resumed run must match. Needs torch.
 """

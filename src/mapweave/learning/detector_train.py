@@ -1,6 +1,6 @@
 """Train, validate and export the shipped image detector (``mapweave/models/urban_detector``).
 
-Run ``python -m mapweave.learning.detector_train``.
+Run ``mapweave train-detector`` (:func:`train_shipped`).
 
 Reproduces ``mapweave/models/urban_detector.{onnx,names,json}``: renders the detector frames
 (:mod:`.detector_data`) of the canyon seeds 1-4 (training) and 5 (validation) at the input size
@@ -23,7 +23,6 @@ cost to an eighth; the fully convolutional network then runs on the whole input.
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import os
@@ -272,7 +271,7 @@ def export(head, out: Path, training: dict, val_scores) -> Path:
         },
         validation_map50=_num(mean_ap(val_scores)),
         training=training,
-        reproduce="python -m mapweave.learning.detector_train",
+        reproduce="mapweave train-detector",
     )
     atomic_write_text(out.with_suffix(".json"), json.dumps(meta, indent=1, allow_nan=False))
     return out.with_suffix(".json")
@@ -300,28 +299,35 @@ def mark_small(data: dict) -> dict:
     return data
 
 
-def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--work", type=Path, default=Path("detdata"), help="dataset folder")
-    default_out = Path(__file__).parents[1] / "models" / "urban_detector.onnx"
-    ap.add_argument("--out", type=Path, default=default_out)
-    ap.add_argument("--epochs", type=int, default=15)
-    ap.add_argument("--width", type=int, default=12)
-    ap.add_argument("--batch", type=int, default=16)
-    ap.add_argument("--lr", type=float, default=5e-3)
-    ap.add_argument("--input", type=int, nargs=2, default=list(INPUT_HW), metavar=("H", "W"))
-    ap.add_argument("--crop", type=int, nargs=2, default=list(CROP_HW), metavar=("H", "W"))
-    ap.add_argument("--focus", type=float, default=0.5, help="share of sign/pole-centred crops")
-    ap.add_argument("--class-weight", type=float, nargs=len(CLASSES), default=list(CLASS_WEIGHT))
-    ap.add_argument("--resume", action="store_true", help="continue the run in --work")
-    ap.add_argument("--threads", type=int, default=2)
-    args = ap.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+def train_shipped(
+    work: str | Path,
+    out: str | Path | None = None,
+    *,
+    epochs: int = 15,
+    width: int = 12,
+    batch: int = 16,
+    lr: float = 5e-3,
+    input_hw: tuple[int, int] = INPUT_HW,
+    crop_hw: tuple[int, int] = CROP_HW,
+    focus: float = 0.5,
+    class_weight: tuple[float, ...] = CLASS_WEIGHT,
+    resume: bool = False,
+    threads: int = 2,
+) -> tuple[Path, float]:
+    """Render (if not there yet) the frames of :data:`TRAIN_SEEDS` / :data:`VAL_SEEDS` into
+    ``work``, train, and export the detector to ``out`` (default: the shipped
+    ``mapweave/models/urban_detector.onnx``; also after every improving epoch, should the run
+    be cut). Returns the metadata path and the validation mAP@0.5."""
+    from mapweave.learning import require_torch
+
+    require_torch("train-detector")
+    work = Path(work)
+    out = Path(__file__).parents[1] / "models" / "urban_detector.onnx" if out is None else Path(out)
     t0, c0 = time.perf_counter(), time.process_time()
-    hw = tuple(args.input)
+    hw = tuple(input_hw)
     tag = f"{hw[0]}x{hw[1]}"
-    tr = _dataset(args.work / f"train_{tag}.npz", TRAIN_SEEDS, hw)
-    va = _dataset(args.work / f"val_{tag}.npz", VAL_SEEDS, hw)
+    tr = _dataset(work / f"train_{tag}.npz", TRAIN_SEEDS, hw)
+    va = _dataset(work / f"val_{tag}.npz", VAL_SEEDS, hw)
     t_train = time.perf_counter()
 
     def training(history: list, best: int) -> dict:
@@ -333,14 +339,14 @@ def main(argv: list[str] | None = None) -> None:
             train_frames=len(tr["images"]),
             val_frames=len(va["images"]),
             frames=tr["header"]["frame_kwargs"] or "detector_data.flight_frames defaults",
-            epochs=args.epochs,
+            epochs=epochs,
             best_epoch=best,
-            batch=args.batch,
-            lr=args.lr,
-            crop_hw=list(args.crop),
-            focus=args.focus,
-            class_weight=list(args.class_weight),
-            threads=args.threads,
+            batch=batch,
+            lr=lr,
+            crop_hw=list(crop_hw),
+            focus=focus,
+            class_weight=list(class_weight),
+            threads=threads,
             train_wall_seconds=round(time.perf_counter() - t_train, 1),
             wall_seconds=round(time.perf_counter() - t0, 1),
             cpu_seconds=round(time.process_time() - c0, 1),
@@ -349,18 +355,14 @@ def main(argv: list[str] | None = None) -> None:
         )
 
     def checkpoint(head, history, scores) -> None:  # the best so far, should the run be cut
-        export(head, args.out, training(history, len(history)), scores)
+        export(head, out, training(history, len(history)), scores)
 
-    head, history, best = train(tr, va, epochs=args.epochs, batch=args.batch, lr=args.lr,
-                                width=args.width, threads=args.threads,
-                                crop_hw=tuple(args.crop), input_hw=hw, focus=args.focus,
-                                class_weight=args.class_weight, on_best=checkpoint,
-                                checkpoint=args.work / f"{args.out.stem}_{tag}.pt",
-                                resume=args.resume)  # fmt: skip
+    head, history, best = train(tr, va, epochs=epochs, batch=batch, lr=lr, width=width,
+                                threads=threads, crop_hw=tuple(crop_hw), input_hw=hw,
+                                focus=focus, class_weight=list(class_weight), on_best=checkpoint,
+                                checkpoint=work / f"{out.stem}_{tag}.pt",
+                                resume=resume)  # fmt: skip
     scores = validate(head, va)
-    meta = export(head, args.out, training(history, best), scores)
-    log.info("wrote %s and %s (val mAP@0.5 %.3f)", args.out, meta, mean_ap(scores))
-
-
-if __name__ == "__main__":
-    main()
+    meta = export(head, out, training(history, best), scores)
+    log.info("wrote %s and %s (val mAP@0.5 %.3f)", out, meta, mean_ap(scores))
+    return meta, mean_ap(scores)

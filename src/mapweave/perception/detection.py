@@ -11,7 +11,7 @@
 - The detector the project trains on simulator images is looked up by name in
   :data:`DETECTORS` (``"builtin:<name>"``): it is an ONNX file plus a names file shipped in
   ``mapweave/models/``. Shipped: ``builtin:urban_detector`` (traffic sign, car, pole, person),
-  trained on simulator frames by :mod:`mapweave.learning.detector_train` (``learn`` extra); its
+  trained on simulator frames by ``mapweave train-detector`` (``learn`` extra); its
   graph decodes to the YOLOv8 layout, so :class:`OnnxYoloDetector` runs it unchanged (metadata
   and training figures in ``urban_detector.json``). An unknown name raises a clear error.
 """

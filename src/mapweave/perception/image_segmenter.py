@@ -11,7 +11,7 @@ Where the model's description comes from:
 
 - a shipped model (:data:`SHIPPED`: ``urban`` = cityscapes19, trained on simulator
   urban-canyon frames; ``garage`` = garage8, trained on simulator garage frames; both
-  rebuilt by :mod:`mapweave.learning.make_imageseg`) or any model with a
+  rebuilt by ``mapweave train-imageseg``, :mod:`mapweave.learning.imageseg_run`) or any model with a
   ``<model>.json`` beside it (format ``mapweave.imagesegmodel``, written by
   :mod:`mapweave.learning.imageseg_train`): label set, channel ids, input size, normalisation.
   A ``label_map`` given as well must name the same classes (otherwise :class:`InputError`).
@@ -72,8 +72,8 @@ def shipped_image_model(name: str) -> Path:
     path = Path(str(resources.files("mapweave") / "models" / SHIPPED[name]))
     if not path.is_file():
         raise InputError(
-            f"image model {name!r} is not in this installation (build it with python -m "
-            f"mapweave.learning.make_imageseg --only {name})",
+            f"image model {name!r} is not in this installation (build it with mapweave "
+            f"train-imageseg --only {name})",
             path=path,
             field="model",
         )

@@ -1,4 +1,4 @@
-"""Rebuild the shipped image segmenters: ``python -m mapweave.learning.make_imageseg``.
+"""Rebuild the shipped image segmenters (what ``mapweave train-imageseg`` calls).
 
 For each scenario (``urban``: the urban canyon, cityscapes19; ``garage``: garage8): render
 seeds ``SEEDS`` (3 agents each, 30 s flights, one camera frame per second, downscaled 2x to
@@ -11,12 +11,13 @@ are in the metadata's ``training`` record.
 
 from __future__ import annotations
 
-import argparse
 import logging
-import shlex
-import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
+
+from mapweave.errors import InputError
+from mapweave.learning import require_torch
 
 SCENARIOS = {"urban": "urban-canyon", "garage": "garage"}
 SEEDS = {"urban": (1, 2, 3, 4, 5, 6, 7, 8, 9), "garage": (1, 2, 3, 4, 5)}
@@ -80,26 +81,35 @@ def build(name: str, work: Path, out: Path, epochs: int, threads: int, command: 
     return record
 
 
-def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--work", type=Path, default=Path("imagesegdata"), help="dataset folder")
-    ap.add_argument("--out", type=Path, default=Path(__file__).parents[1] / "models")
-    ap.add_argument("--only", choices=sorted(SCENARIOS), action="append")
-    ap.add_argument("--epochs", type=int, help="default: 10 urban, 5 garage")
-    ap.add_argument("--threads", type=int, default=2, help="torch threads")
-    args = ap.parse_args(argv)
-    logging.basicConfig(level=logging.INFO)
-    argv = sys.argv[1:] if argv is None else argv
-    command = shlex.join(["python", "-m", "mapweave.learning.make_imageseg", *argv])
-    for name in args.only or sorted(SCENARIOS):
-        rec = build(name, args.work, args.out, args.epochs or EPOCHS[name], args.threads, command)
-        log.info(
-            "%s: val mIoU %.4f after %.0f s of training",
-            name,
-            rec["val_miou"],
-            rec["train_seconds"],
+def shipped_dir() -> Path:
+    """The package's ``models`` folder, where the shipped models live."""
+    return Path(__file__).parents[1] / "models"
+
+
+def build_shipped(
+    work: str | Path,
+    out: str | Path | None = None,
+    *,
+    only: Sequence[str] | None = None,
+    epochs: int | None = None,
+    threads: int = 2,
+    command: str,
+) -> dict[str, dict]:
+    """Render (if not there yet), train and export the image segmenters ``only`` (default:
+    all of :data:`SCENARIOS`) into ``out`` (default: :func:`shipped_dir`); ``{name: training
+    record}``. ``epochs`` None: :data:`EPOCHS`; ``command`` goes into the records."""
+    names = sorted(SCENARIOS) if not only else list(dict.fromkeys(only))
+    unknown = [n for n in names if n not in SCENARIOS]
+    if unknown:
+        raise InputError(
+            f"unknown model {unknown[0]!r} (known: {', '.join(sorted(SCENARIOS))})", field="--only"
         )
-
-
-if __name__ == "__main__":
-    main()
+    require_torch("train-imageseg")
+    out = shipped_dir() if out is None else Path(out)
+    records = {}
+    for name in names:
+        rec = build(name, Path(work), out, epochs or EPOCHS[name], threads, command)
+        log.info("%s: val mIoU %.4f after %.0f s of training", name, rec["val_miou"],
+                 rec["train_seconds"])  # fmt: skip
+        records[name] = rec
+    return records
