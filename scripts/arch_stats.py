@@ -72,7 +72,7 @@ def read_layering(pyproject: Path) -> Layering:
         sep = INDEPENDENT if INDEPENDENT in raw else NOT_INDEPENDENT
         names = tuple(name.strip().strip("()") for name in raw.split(sep))
         layers.append(tuple(n.removeprefix(f"{PACKAGE}.") for n in names))
-        independent.append(sep == INDEPENDENT)
+        independent.append(sep == INDEPENDENT or len(names) == 1)
     return Layering(tuple(layers), tuple(independent))
 
 
@@ -81,10 +81,10 @@ def build_graph() -> grimp.ImportGraph:
     return grimp.build_graph(PACKAGE, cache_dir=None)
 
 
-def module_path(graph: grimp.ImportGraph, module: str) -> str:
+def module_path(module: str) -> str:
     """The source file of a module, relative to the repository root."""
     path = "src/" + module.replace(".", "/")
-    return path + ("/__init__.py" if graph.find_children(module) else ".py")
+    return path + ("/__init__.py" if (ROOT / path / "__init__.py").is_file() else ".py")
 
 
 def import_edges(graph: grimp.ImportGraph) -> Edges:
@@ -98,7 +98,7 @@ def import_edges(graph: grimp.ImportGraph) -> Edges:
     for importer in sorted(graph.modules):
         for imported in sorted(graph.find_modules_directly_imported_by(importer)):
             for d in graph.get_import_details(importer=importer, imported=imported):
-                line = f"{module_path(graph, importer)}:{d['line_number']}: {d['line_contents']}"
+                line = f"{module_path(importer)}:{d['line_number']}: {d['line_contents']}"
                 edges[importer].setdefault(imported, []).append(line)
                 through = FROM_IMPORT.match(d["line_contents"])
                 package = through.group(1) if through else None
