@@ -118,22 +118,30 @@ class UNet(nn.Module):
         )
 
 
+#: The two configurations of :class:`UNet` (see the module doc).
+RANGE_IMAGE = dict(
+    stem_stride=1,
+    stem_residual=True,
+    strides=((1, 2), (1, 2), (2, 2)),
+    context_dilation=1,
+    out_scale=1,
+)
+CAMERA_IMAGE = dict(
+    stem_stride=2,
+    stem_residual=False,
+    strides=((2, 2), (2, 2), (2, 2)),
+    context_dilation=2,
+    out_scale=2,
+)
+
+
 class RangeSegNet(UNet):
     """Range-image segmenter: (B, in_channels, H, W) -> logits (B, num_classes, H, W).
 
     W must be a multiple of 8 and H even."""
 
     def __init__(self, num_classes: int, in_channels: int = 6, width: int = 16):
-        super().__init__(
-            num_classes,
-            in_channels,
-            width,
-            stem_stride=1,
-            stem_residual=True,
-            strides=((1, 2), (1, 2), (2, 2)),
-            context_dilation=1,
-            out_scale=1,
-        )
+        super().__init__(num_classes, in_channels, width, **RANGE_IMAGE)
 
 
 class ImageSegNet(UNet):
@@ -141,13 +149,4 @@ class ImageSegNet(UNet):
     of 16."""
 
     def __init__(self, num_classes: int, width: int = 16):
-        super().__init__(
-            num_classes,
-            3,
-            width,
-            stem_stride=2,
-            stem_residual=False,
-            strides=((2, 2), (2, 2), (2, 2)),
-            context_dilation=2,
-            out_scale=2,
-        )
+        super().__init__(num_classes, 3, width, **CAMERA_IMAGE)
