@@ -23,6 +23,8 @@ Two configurations, each its own class so the exported graphs and the metadata's
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -68,8 +70,9 @@ class Up(nn.Module):
         return self.refine(self.fuse(torch.cat([self.up(x), skip], dim=1)))
 
 
-class UNet(nn.Module):
-    """(B, in_channels, H, W) -> logits (B, num_classes, H, W); see the module doc.
+@dataclass(frozen=True)
+class Layout:
+    """What differs between the U-Net's configurations.
 
     ``stem_stride``: the stem's stride (both axes); ``stem_residual``: the stem's second block
     is residual (else a plain 3x3 convolution); ``strides``: the three encoder stages' strides
@@ -77,28 +80,32 @@ class UNet(nn.Module):
     stage's second block; ``out_scale``: bilinear upsampling of the logits (undoes the stem's
     stride)."""
 
-    def __init__(
-        self,
-        num_classes: int,
-        in_channels: int,
-        width: int,
-        *,
-        stem_stride: int,
-        stem_residual: bool,
-        strides: tuple[Stride, Stride, Stride],
-        context_dilation: int,
-        out_scale: int,
-    ):
+    stem_stride: int
+    stem_residual: bool
+    strides: tuple[Stride, Stride, Stride]
+    context_dilation: int
+    out_scale: int
+
+
+RANGE_IMAGE = Layout(1, True, ((1, 2), (1, 2), (2, 2)), 1, 1)  # 16 rows: height halved once
+CAMERA_IMAGE = Layout(2, False, ((2, 2), (2, 2), (2, 2)), 2, 2)
+
+
+class UNet(nn.Module):
+    """(B, in_channels, H, W) -> logits (B, num_classes, H, W); see the module doc."""
+
+    def __init__(self, num_classes: int, in_channels: int, width: int, layout: Layout):
         super().__init__()
         c1, c2, c3, c4 = width, 2 * width, 4 * width, 4 * width
         self.num_classes, self.in_channels, self.width = num_classes, in_channels, width
-        self.out_scale = out_scale
-        first = _conv(in_channels, c1, stride=(stem_stride,) * 2)  # built in order: seeded init
-        self.stem = nn.Sequential(first, ResBlock(c1) if stem_residual else _conv(c1, c1))
+        self.out_scale = layout.out_scale
+        strides, dilation = layout.strides, layout.context_dilation
+        first = _conv(in_channels, c1, stride=(layout.stem_stride,) * 2)  # in order: seeded init
+        self.stem = nn.Sequential(first, ResBlock(c1) if layout.stem_residual else _conv(c1, c1))
         self.down1 = nn.Sequential(_conv(c1, c2, stride=strides[0]), ResBlock(c2))
         self.down2 = nn.Sequential(_conv(c2, c3, stride=strides[1]), ResBlock(c3))
         self.down3 = nn.Sequential(
-            _conv(c3, c4, stride=strides[2]), ResBlock(c4), ResBlock(c4, context_dilation)
+            _conv(c3, c4, stride=strides[2]), ResBlock(c4), ResBlock(c4, dilation)
         )
         self.up3 = Up(c4, c3, c3, strides[2])
         self.up2 = Up(c3, c2, c2, strides[1])
@@ -118,30 +125,13 @@ class UNet(nn.Module):
         )
 
 
-#: The two configurations of :class:`UNet` (see the module doc).
-RANGE_IMAGE = dict(
-    stem_stride=1,
-    stem_residual=True,
-    strides=((1, 2), (1, 2), (2, 2)),
-    context_dilation=1,
-    out_scale=1,
-)
-CAMERA_IMAGE = dict(
-    stem_stride=2,
-    stem_residual=False,
-    strides=((2, 2), (2, 2), (2, 2)),
-    context_dilation=2,
-    out_scale=2,
-)
-
-
 class RangeSegNet(UNet):
     """Range-image segmenter: (B, in_channels, H, W) -> logits (B, num_classes, H, W).
 
     W must be a multiple of 8 and H even."""
 
     def __init__(self, num_classes: int, in_channels: int = 6, width: int = 16):
-        super().__init__(num_classes, in_channels, width, **RANGE_IMAGE)
+        super().__init__(num_classes, in_channels, width, RANGE_IMAGE)
 
 
 class ImageSegNet(UNet):
@@ -149,4 +139,4 @@ class ImageSegNet(UNet):
     of 16."""
 
     def __init__(self, num_classes: int, width: int = 16):
-        super().__init__(num_classes, 3, width, **CAMERA_IMAGE)
+        super().__init__(num_classes, 3, width, CAMERA_IMAGE)
