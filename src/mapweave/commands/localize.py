@@ -26,34 +26,6 @@ def register(app: typer.Typer) -> None:
     app.command("localize")(localize)
 
 
-def _frames(reader, spec, odometry, need_labels: bool, odo_cfg):
-    """(stamp, T_odom_lidar, RangeImage) per scan."""
-    from mapweave.errors import InputError
-    from mapweave.localization.range_image import project_scan
-
-    lio = None
-    if odometry is None:
-        from mapweave.odometry import LidarInertialOdometry
-
-        lio = LidarInertialOdometry.from_config(
-            odo_cfg.odometry.model_copy(update={"use_imu": False})
-        )
-    for scan in reader.scans():
-        if need_labels and scan.labels is None:
-            raise InputError(
-                f"scan {scan.index} has no per-point labels (semantic mode needs "
-                "them; use --mode range)",
-                path=reader.path,
-                field="labels",
-            )
-        T = (
-            odometry.interpolate(scan.stamp)
-            if odometry is not None
-            else lio.register_frame(scan).T_world_lidar
-        )
-        yield scan.stamp, T, project_scan(scan.points, scan.labels, spec)
-
-
 def localize(
     map_path: Annotated[Path, typer.Argument(metavar="MAP", help="Labelled PLY/PCD prior map.")],
     input_path: Annotated[Path, typer.Argument(metavar="INPUT", help="Scans (any reader).")],
@@ -76,17 +48,12 @@ def localize(
     max_scans: Annotated[int | None, typer.Option(help="Stop after this many scans.")] = None,
 ) -> None:
     """Localize a scan sequence in a prior semantic map (global, then tracking)."""
-    import itertools
-
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from mapweave.commands._common import get_config
-    from mapweave.io import open_input
-    from mapweave.io.trajectory import read_trajectory, write_trajectory
-    from mapweave.localization.mcl import MonteCarloLocalizer
-    from mapweave.localization.prior import prior_grid, read_labelled_cloud
-    from mapweave.localization.sequence import localize_sequence
+    from mapweave.io.trajectory import write_trajectory
+    from mapweave.localization.files import localize_files
 
     if max_scans is not None and max_scans < 1:
         from mapweave.errors import InputError
@@ -109,35 +76,28 @@ def localize(
     }
     cfg = get_config({"localization": over} if over else None)
     c = cfg.localization
-    semantic = c.mode == "semantic"
-    pts, labels = read_labelled_cloud(map_path, need_labels=semantic)
-    grid = prior_grid(pts, labels, c)
-    mcl = MonteCarloLocalizer.from_config(grid, c)
-    odo = read_trajectory(odometry) if odometry is not None else None
     console = Console(stderr=True)
-    with open_input(input_path) as reader:
-        frames = _frames(reader, mcl.spec, odo, semantic, cfg)
-        if max_scans:
-            frames = itertools.islice(frames, max_scans)
-        cols_ = (
-            TextColumn("{task.description}"),
-            BarColumn(),
-            TextColumn("{task.completed}"),
-            TextColumn("{task.fields[state]}"),
-            TimeElapsedColumn(),
+    cols_ = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}"),
+        TextColumn("{task.fields[state]}"),
+        TimeElapsedColumn(),
+    )
+    with Progress(*cols_, console=console, transient=True) as bar:
+        task = bar.add_task("localizing", total=max_scans, state="")
+
+        def tick(k, est):
+            state = (
+                "converged"
+                if est.converged
+                else f"spread {est.spread_xy:.2f} m, {est.n_particles} particles"
+            )
+            bar.update(task, advance=1, state=state)
+
+        run = localize_files(
+            map_path, input_path, cfg, odometry=odometry, max_scans=max_scans, on_frame=tick
         )
-        with Progress(*cols_, console=console, transient=True) as bar:
-            task = bar.add_task("localizing", total=max_scans, state="")
-
-            def tick(k, est):
-                state = (
-                    "converged"
-                    if est.converged
-                    else f"spread {est.spread_xy:.2f} m, {est.n_particles} particles"
-                )
-                bar.update(task, advance=1, state=state)
-
-            run = localize_sequence(mcl, frames, on_frame=tick)
     _summary(console, run, c)
     if out is not None:
         write_trajectory(out, run.trajectory(c.sensor_height), "tum")
