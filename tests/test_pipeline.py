@@ -14,7 +14,6 @@ import pytest
 
 from mapweave.cli import main
 from mapweave.config import MapweaveConfig
-from mapweave.eval.local_map import add_ate
 from mapweave.geometry import inv
 from mapweave.io.trajectory import read_trajectory, read_tum
 from mapweave.pipeline.agent import AgentPipeline
@@ -26,29 +25,12 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 from bench.bench_pipeline import (  # noqa: E402
     gt_points,
-    simulate,
     source_point_accuracy,
     voxel_label_accuracy,
 )
 
 # ------------------------------------------------------------------ simulated mission
-
-
-@pytest.fixture(scope="module")
-def sim_bag(tmp_path_factory) -> Path:
-    return simulate(tmp_path_factory.mktemp("sim") / "mission", duration=2.5)
-
-
-@pytest.fixture(scope="module")
-def noisy_run(sim_bag, tmp_path_factory):
-    """Every scan integrated, 30 % of the label-image pixels wrong, session written."""
-    cfg = MapweaveConfig()
-    cfg.mapping.segmentation.error_rate = 0.3
-    cfg.sync.keyframe_interval = 1.0  # the drone climbs slowly at first: keyframes by time
-    out = tmp_path_factory.mktemp("session") / "S"
-    pipe = AgentPipeline(cfg, perception=False, every_frame=True, evaluate=add_ate)
-    res = pipe.run(sim_bag, out)
-    return cfg, res, out
+# sim_bag and noisy_run (tests/conftest.py): built once per test run, read-only here.
 
 
 @pytest.mark.slow

@@ -1,4 +1,7 @@
-"""A tiny simulated mission end to end: bag contents, ground truth, labels, determinism."""
+"""A tiny simulated mission end to end: bag contents, ground truth, labels, determinism.
+
+The mission (missions.SHORT_SPEC) is built once per test run (tests/conftest.py).
+"""
 
 from __future__ import annotations
 
@@ -11,23 +14,7 @@ from mapweave.geometry import interpolate_poses, inv, project_points
 from mapweave.sim.mission import MissionSpec, simulate_mission
 from mapweave.sim.raycast import distance_to_surfaces
 from mapweave.sim.scenarios import build_scene
-
-SPEC = dict(
-    scenario="urban-canyon",
-    agents=1,
-    seed=0,
-    duration=1.5,
-    camera_width=160,
-    camera_height=120,
-    workers=1,
-)
-
-
-@pytest.fixture(scope="module")
-def mission(tmp_path_factory):
-    out = tmp_path_factory.mktemp("sim") / "m"
-    manifest = simulate_mission(MissionSpec(**SPEC), out)
-    return out, manifest
+from missions import SHORT_SPEC as SPEC
 
 
 def read_bag(path):
@@ -46,10 +33,10 @@ def read_bag(path):
     return scans, frames, ImuBatch.concat(imu)
 
 
-def test_layout_and_manifest(mission):
+def test_layout_and_manifest(short_mission):
     from mapweave.eval.files import read_markers_json
 
-    out, man = mission
+    out, man = short_mission
     assert (out / "mission.json").is_file() and json.loads((out / "mission.json").read_text())
     assert man["format_version"] == 1 and man["scenario"] == "urban-canyon"
     a = man["agents"][0]
@@ -65,12 +52,12 @@ def test_layout_and_manifest(mission):
     assert {"text", "kind", "cls", "position", "facing"} <= set(signs[0])
 
 
-def test_bag_opens_with_rosbags_and_the_foundation_reader(mission):
+def test_bag_opens_with_rosbags_and_the_foundation_reader(short_mission):
     from rosbags.highlevel import AnyReader
 
     from mapweave.cli import main
 
-    out, man = mission
+    out, man = short_mission
     bag = out / man["agents"][0]["bag"]
     with AnyReader([bag]) as r:
         counts = {c.topic: c.msgcount for c in r.connections}
@@ -91,8 +78,8 @@ def _world_points(out, agent, scan):
     return np.einsum("nij,nj->ni", T[:, :3, :3], scan.points.astype(float)) + T[:, :3, 3]
 
 
-def test_scans_lie_on_the_world_surfaces(mission):
-    out, man = mission
+def test_scans_lie_on_the_world_surfaces(short_mission):
+    out, man = short_mission
     agent = man["agents"][0]
     scans, _, _ = read_bag(out / agent["bag"])
     world = build_scene("urban-canyon", 0).world
@@ -103,10 +90,10 @@ def test_scans_lie_on_the_world_surfaces(mission):
         assert np.percentile(d, 95) < 3 * noise
 
 
-def test_origin_and_trajectories(mission):
+def test_origin_and_trajectories(short_mission):
     from mapweave.io.trajectory import read_tum
 
-    out, man = mission
+    out, man = short_mission
     agent = man["agents"][0]
     world = read_tum(out / agent["files"]["gt_lidar"])
     local = read_tum(out / agent["files"]["gt_lidar_origin"])
@@ -117,8 +104,8 @@ def test_origin_and_trajectories(mission):
     assert len(world) == 15
 
 
-def test_labels_agree_with_the_label_images(mission):
-    out, man = mission
+def test_labels_agree_with_the_label_images(short_mission):
+    out, man = short_mission
     agent = man["agents"][0]
     scans, frames, _ = read_bag(out / agent["bag"])
     lab = np.load(out / agent["files"]["labels"])
@@ -153,8 +140,8 @@ def test_labels_agree_with_the_label_images(mission):
     assert agree / total > 0.97
 
 
-def test_same_seed_same_bags(mission, tmp_path):
-    out, man = mission
+def test_same_seed_same_bags(short_mission, tmp_path):
+    out, man = short_mission
     again = tmp_path / "again"
     simulate_mission(MissionSpec(**SPEC), again)
     name = man["agents"][0]["name"]

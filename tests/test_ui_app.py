@@ -14,13 +14,14 @@ from mapweave.ui.controller import AppController, ColorBy
 from mapweave.ui.edits import EditModel
 from mapweave.ui.frames import load_frames
 from mapweave.ui.selection import CameraView
+from missions import copy_of
 
 
 @pytest.fixture(scope="module")
-def session(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("uiapp") / "session"
-    truth = ui_world.write_session(folder, n=10)
-    return folder, truth
+def session(ui_session):
+    """(folder, truth) of the 10-frame hall session, shared and read-only (tests/conftest.py):
+    a test that saves or exports into it works on its own copy."""
+    return ui_session(10)
 
 
 def _top_down(height=20.0):
@@ -88,7 +89,7 @@ def test_filters_limit_selection(session):
 def test_app_handlers_and_http(session, tmp_path):
     from mapweave.ui.app import serve
 
-    folder, _ = session
+    folder = copy_of(session[0], tmp_path)  # poses and edits are saved into the session
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
@@ -131,7 +132,7 @@ def test_two_sessions_served_together(session, tmp_path):
     from mapweave.ui.app import serve
     from mapweave.ui.controller import AGENT_RGB
 
-    folder, _ = session
+    folder = copy_of(session[0], tmp_path)  # edits are saved beside the first session
     ui_world.write_session(tmp_path / "s2", n=5, agent="uav1")
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

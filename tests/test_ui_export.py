@@ -16,9 +16,9 @@ from mapweave.ui.labels_store import world_points
 
 
 @pytest.fixture(scope="module")
-def model(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("uiexp") / "session"
-    truth = ui_world.write_session(folder, n=12)
+def model(ui_session):
+    """The edit model of the 12-frame hall session (shared, tests/conftest.py) and its truth."""
+    folder, truth = ui_session(12)
     return EditModel(load_frames(folder)), truth
 
 

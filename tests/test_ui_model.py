@@ -15,10 +15,9 @@ from mapweave.ui.frames import FrameSet, load_frames
 
 
 @pytest.fixture(scope="module")
-def session(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("ui") / "session"
-    truth = ui_world.write_session(folder, n=30)
-    return folder, truth
+def session(ui_session):
+    """(folder, truth) of the 30-frame hall session, shared and read-only (tests/conftest.py)."""
+    return ui_session(30)
 
 
 def test_frames_from_session(session):
