@@ -477,7 +477,9 @@ def test_short_poses_file_cli(tmp_path, capsys):
     code, out, err = run(["odometry", seq, "--out", tmp_path / "t.tum"], capsys)
     text = " ".join((out + err).split())
     assert code == 0, text
-    assert "poses.txt: 1 poses for 6 scans" in text
+    # The log wraps at the console width wherever the tmp path's length puts the break (even
+    # between "poses.txt" and its colon): compare without any whitespace.
+    assert "poses.txt:1posesfor6scans" in "".join(text.split())
     assert ": :" not in text and "reference (1 poses)" in text
 
 
