@@ -2,7 +2,8 @@
 
 The tiny mission: two drones in the urban canyon taking off 20 m apart on the same street and
 flying towards each other's start, so their maps overlap from the first keyframes. Ground
-truth the pipeline never reads: gt_lidar.tum (world poses), the world's primitives.
+truth the pipeline never reads: gt_lidar.tum (world poses), the world's primitives. The
+mission, its two sessions and their fusion are built once per test run (tests/conftest.py).
 """
 
 from __future__ import annotations
@@ -21,56 +22,13 @@ from mapweave.fusion.global_map import GlobalMap
 from mapweave.fusion.messages import MapMessage, encode_message
 from mapweave.geometry import inv, make_pose, pose_distance, so3_exp
 from mapweave.io.trajectory import read_tum
-
-ROUTES = {
-    "uav0": [(0, 0, 0.2), (0, 0, 4), (14, 0, 5)],
-    "uav1": [(12, -2, 0.2), (12, -2, 4), (0, -2, 5)],
-}
-
-
-def tiny_mission(out: Path, duration: float = 4.0) -> Path:
-    """A 2-agent mission folder (``mapweave simulate``'s layout) of the routes above."""
-    from mapweave.commands.demo import simulate_routes
-
-    return simulate_routes(out, list(ROUTES.values()), duration)
-
-
-def mission_config() -> MapweaveConfig:
-    cfg = MapweaveConfig()
-    cfg.sync.keyframe_interval = 1.0  # short flight: keyframes by time as well
-    return cfg
-
-
-@pytest.fixture(scope="module")
-def mission(tmp_path_factory) -> Path:
-    return tiny_mission(tmp_path_factory.mktemp("mission") / "m")
-
-
-@pytest.fixture(scope="module")
-def sessions(mission, tmp_path_factory) -> list[Path]:
-    from mapweave.pipeline.agent import AgentPipeline
-
-    out = tmp_path_factory.mktemp("sessions")
-    paths = []
-    for name in ROUTES:
-        AgentPipeline(mission_config(), agent=name, perception=False).run(
-            mission / name / "bag", out / name
-        )
-        paths.append(out / name)
-    return paths
-
-
-@pytest.fixture(scope="module")
-def fused(sessions):
-    from mapweave.pipeline.mission import MissionPipeline
-
-    return MissionPipeline(mission_config()).run_mission(sessions)
+from missions import ROUTES, mission_config
 
 
 def _true_relative(mission: Path, fused) -> np.ndarray:
     """True T_origin0_origin1 of the odometry frames: ground truth at the first scan times the
     inverse of the odometry's first pose (which is not the identity, see true_world_origin)."""
-    from mapweave.commands.fuse import true_world_origin
+    from mapweave.eval.mission import true_world_origin
 
     W = [
         true_world_origin(read_tum(mission / a.agent / "gt_lidar.tum"), a.session.trajectory)
@@ -84,23 +42,28 @@ def test_mission_agents_take_the_pipeline_section(mission, tmp_path):
     """``cfg.pipeline`` reaches the agents a mission maps from bags (``MissionPipeline`` used
     to pass only its kwargs, so ``MAPWEAVE__PIPELINE__EVERY_FRAME=true mapweave demo`` mapped
     keyframes only); the demo's own defaults keep perception off, the environment wins."""
-    from mapweave.commands.demo import demo_overrides
     from mapweave.config import load_config
     from mapweave.pipeline.mission import MissionPipeline
+    from mapweave.report.mission_run import demo_overrides
 
     env = {"MAPWEAVE__PIPELINE__EVERY_FRAME": "true"}
     cfg = load_config(None, demo_overrides(quick=True), environ=env)
     pipe = MissionPipeline(cfg, max_frames=6)
-    assert pipe.every_frame is True and pipe.perception is False
+    agents = pipe.agent_pipeline
+    assert agents.every_frame is True and agents.perception is False
     res = pipe.run_mission([mission / "uav0" / "bag"], tmp_path)
     manifest = res.agents[0].session.manifest
     assert len(res.agents[0].poses) == 1 and manifest["counts"]["integrated_frames"] == 6
-    assert MissionPipeline(mission_config()).perception is None  # on where a camera is calibrated
-    assert MissionPipeline(mission_config(), every_frame=True).every_frame is True
+
+    def agent_pipeline(cfg, **kwargs):
+        return MissionPipeline(cfg, **kwargs).agent_pipeline
+
+    assert agent_pipeline(mission_config()).perception is None  # on where a camera is calibrated
+    assert agent_pipeline(mission_config(), every_frame=True).every_frame is True
     off = load_config(None, demo_overrides(quick=False))
-    assert MissionPipeline(off).every_frame is False and MissionPipeline(off).perception is False
-    assert MissionPipeline(off).label_every == 1 == pipe.label_every
-    assert MissionPipeline(mission_config()).label_every == 0
+    assert agent_pipeline(off).every_frame is False and agent_pipeline(off).perception is False
+    assert agent_pipeline(off).label_every == 1 == agents.label_every
+    assert agent_pipeline(mission_config()).label_every == 0
 
 
 def test_label_every_adds_class_evidence_without_occupancy(mission):
@@ -169,9 +132,9 @@ def test_edges_refined_on_submaps_and_global_ate_within_odometry(fused):
     (one flipped 180 degrees, 24 m off, is accepted on some machines) is allowed only if the
     robust pose graph marks it an outlier, and then the agents' global ATE after one common
     SE(3) alignment stays within 1.5x their own odometry ATE (issue 6; measured 1.0-1.1x)."""
-    from mapweave.commands.fuse import evaluate
+    from mapweave.eval.mission import MissionEvaluation
 
-    m = evaluate(fused)
+    m = MissionEvaluation.from_result(fused).as_dict()
     ed = m["edges"]
     true = ed["accepted"] - ed["false"]
     assert true >= 2 and ed["refined"] == true, ed
@@ -188,7 +151,7 @@ def test_edge_errors_counts_false_edges_the_graph_marked(fused):
     import copy
     from types import SimpleNamespace
 
-    from mapweave.commands.fuse import edge_errors
+    from mapweave.eval.mission import edge_errors
     from mapweave.pipeline.mission import world_ground_truth
 
     gts = {a.agent: world_ground_truth(a) for a in fused.agents}
@@ -462,7 +425,7 @@ def test_fused_overlap_label_accuracy_not_below_local_maps(fused, mission):
     voxels; on the co-labelled overlap, when there is one, fused accuracy must not drop at all.
     The strict gain is asserted on the synthetic case in tests/test_fusion_em.py and measured on the
     default demo's co-labelled overlap (bench/bench_mission.py)."""
-    from mapweave.commands.demo import ground_truth_maps
+    from mapweave.sim.truth import ground_truth_maps
 
     labels = ground_truth_maps(fused, mission)["labels"]
     rows = {r["agent"]: r for r in labels["per_agent"]}
