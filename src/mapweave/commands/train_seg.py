@@ -8,7 +8,6 @@ the ``learn`` extra (torch).
 
 from __future__ import annotations
 
-import shlex
 from pathlib import Path
 from typing import Annotated
 
@@ -61,7 +60,7 @@ def train_seg(
 
     from mapweave.errors import InputError
     from mapweave.io.outputs import FILE, check_output
-    from mapweave.learning.run import plan, train_segmentation
+    from mapweave.learning.run import train_from_datasets
     from mapweave.perception.range_projection import ProjectionSpec
 
     check_output(out, FILE, inputs=datasets)  # before any work (and the model's .json)
@@ -77,22 +76,8 @@ def train_seg(
         raise InputError(
             f"cols must be a multiple of 8 and rows even (got {rows}x{cols})", field="cols/rows"
         )
-    p = plan(datasets, val, labelset)
-    try:
-        from mapweave.learning.train import TrainOptions
-    except ImportError as e:
-        raise InputError(f"train-seg needs torch (pip install 'mapweave[learn]'): {e}") from e
-    console = Console(stderr=True)
-    console.print(
-        f"label set {p.labelset.name}: train {len(p.train)} sequences "
-        f"({p.train_frames} scans), val {', '.join(s.key for s in p.val)} "
-        f"({p.val_frames} scans)"
-    )
     spec = ProjectionSpec(rows=rows, cols=cols, fov_up_deg=fov_up, fov_down_deg=fov_down)
-    opts = TrainOptions(
-        epochs=epochs, batch_size=batch_size, lr=lr, width=width, seed=seed, threads=threads
-    )
-    steps = -(-p.train_frames // batch_size)
+    steps = 1  # batches per epoch: set by on_plan, once the training frames are counted
     cols_ = (
         TextColumn("{task.description}"),
         BarColumn(),
@@ -101,13 +86,23 @@ def train_seg(
         TimeElapsedColumn(),
         TimeRemainingColumn(),
     )
-    with Progress(*cols_, console=console) as bar:
-        load = bar.add_task("loading", total=p.train_frames + p.val_frames, info="")
-        fit = bar.add_task("training", total=steps * epochs, info="")
+    with Progress(*cols_, console=Console(stderr=True)) as bar:
+        tasks: dict[str, int] = {}
+
+        def on_plan(p) -> None:
+            nonlocal steps
+            bar.console.print(
+                f"label set {p.labelset.name}: train {len(p.train)} sequences "
+                f"({p.train_frames} scans), val {', '.join(s.key for s in p.val)} "
+                f"({p.val_frames} scans)"
+            )
+            steps = -(-p.train_frames // batch_size)
+            tasks["load"] = bar.add_task("loading", total=p.train_frames + p.val_frames, info="")
+            tasks["fit"] = bar.add_task("training", total=steps * epochs, info="")
 
         def on_step(epoch: int, batch: int, loss: float) -> None:
             bar.update(
-                fit,
+                tasks["fit"],
                 completed=epoch * steps + batch,
                 info=f"epoch {epoch + 1}/{epochs} loss {loss:.3f}",
             )
@@ -118,45 +113,20 @@ def train_seg(
                 f"{100 * rec['miou']:.1f}%  ({rec['seconds']:.0f} s)"
             )
 
-        command = shlex.join(
-            [
-                "mapweave",
-                "train-seg",
-                *map(str, datasets),
-                "--out",
-                str(out),
-                "--epochs",
-                str(epochs),
-                *sum((["--val", v] for v in val or []), []),
-                "--labelset",
-                p.labelset.name,
-                "--width",
-                str(width),
-                "--cols",
-                str(cols),
-                "--rows",
-                str(rows),
-                "--fov-up",
-                str(fov_up),
-                "--fov-down",
-                str(fov_down),
-                "--batch-size",
-                str(batch_size),
-                "--lr",
-                str(lr),
-                "--seed",
-                str(seed),
-                "--threads",
-                str(threads),
-            ]
-        )
-        record = train_segmentation(
-            p,
+        record = train_from_datasets(
+            datasets,
             out,
-            opts,
             spec,
-            command=command,
-            on_load=lambda n: bar.advance(load, n),
+            val=val,
+            labelset=labelset,
+            epochs=epochs,
+            batch_size=batch_size,
+            lr=lr,
+            width=width,
+            seed=seed,
+            threads=threads,
+            on_plan=on_plan,
+            on_load=lambda n: bar.advance(tasks["load"], n),
             on_step=on_step,
             on_epoch=on_epoch,
         )

@@ -1,13 +1,15 @@
 """``train-seg`` end to end: find sequences, split, load, train, export (no printing here).
 
-:func:`train_segmentation` is what ``mapweave train-seg`` calls; progress reaches the caller
-through callbacks (``on_load(n)``, ``on_step(epoch, batch, loss)``, ``on_epoch(record)``).
+:func:`train_from_datasets` is what ``mapweave train-seg`` calls (the plan, then
+:func:`train_segmentation`); progress reaches the caller through callbacks (``on_plan(plan)``,
+``on_load(n)``, ``on_step(epoch, batch, loss)``, ``on_epoch(record)``).
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import shlex
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -15,6 +17,7 @@ from pathlib import Path
 
 from mapweave.errors import InputError
 from mapweave.labels import load_labelset
+from mapweave.learning import require_torch
 from mapweave.learning.dataset import (
     class_ids,
     count_frames,
@@ -114,3 +117,76 @@ def train_segmentation(
         res.model, out, spec, labelset=ls.name, class_ids=ids, class_names=names, training=record
     )
     return record
+
+
+def seg_command(datasets: Sequence[str | Path], out: str | Path, val: Sequence[str] | None,
+                labelset: str, spec: ProjectionSpec, opts) -> str:  # fmt: skip
+    """The ``mapweave train-seg`` command line of a run, every option spelled out (recorded in
+    the model's metadata)."""
+    return shlex.join(
+        [
+            "mapweave",
+            "train-seg",
+            *map(str, datasets),
+            "--out",
+            str(out),
+            "--epochs",
+            str(opts.epochs),
+            *sum((["--val", v] for v in val or []), []),
+            "--labelset",
+            labelset,
+            "--width",
+            str(opts.width),
+            "--cols",
+            str(spec.cols),
+            "--rows",
+            str(spec.rows),
+            "--fov-up",
+            str(spec.fov_up_deg),
+            "--fov-down",
+            str(spec.fov_down_deg),
+            "--batch-size",
+            str(opts.batch_size),
+            "--lr",
+            str(opts.lr),
+            "--seed",
+            str(opts.seed),
+            "--threads",
+            str(opts.threads),
+        ]
+    )
+
+
+def train_from_datasets(
+    datasets: Sequence[str | Path],
+    out: str | Path,
+    spec: ProjectionSpec,
+    *,
+    val: Sequence[str] | None,
+    labelset: str | None,
+    epochs: int,
+    batch_size: int,
+    lr: float,
+    width: int,
+    seed: int,
+    threads: int,
+    on_plan: Callable[[Plan], None] | None = None,
+    on_load: Callable[[int], None] | None = None,
+    on_step=None,
+    on_epoch=None,
+) -> dict:
+    """Plan (the datasets' sequences and split: input errors before torch is asked for), then
+    train and export; returns the metadata's training record."""
+    p = plan(datasets, val, labelset)
+    require_torch("train-seg")
+    from mapweave.learning.train import TrainOptions
+
+    if on_plan:
+        on_plan(p)
+    opts = TrainOptions(
+        epochs=epochs, batch_size=batch_size, lr=lr, width=width, seed=seed, threads=threads
+    )
+    command = seg_command(datasets, out, val, p.labelset.name, spec, opts)
+    return train_segmentation(
+        p, out, opts, spec, command=command, on_load=on_load, on_step=on_step, on_epoch=on_epoch
+    )
