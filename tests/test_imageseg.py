@@ -228,7 +228,7 @@ def test_unknown_or_unbuilt_shipped_model():
         shipped_image_model("forest")
     built = (shipped_image_model("urban").parent / SHIPPED["garage"]).is_file()
     if not built:
-        with pytest.raises(InputError, match="make_imageseg --only garage"):
+        with pytest.raises(InputError, match="train-imageseg --only garage"):
             OnnxImageSegmenter("garage")
 
 
