@@ -3,6 +3,10 @@
 Modules here import only typer and the standard library at top level; heavy imports go inside
 the command functions so ``mapweave --help`` stays instant. To add a command, add its module
 to ``COMMAND_MODULES`` (the order is the order of ``--help``).
+
+A command parses its options, calls one library function and prints. What the commands share
+(``get_config``, the top-level options' state, a progress bar) is in :mod:`._common`; no command
+imports :mod:`mapweave.cli`, and no library module or test imports a command module.
 """
 
 from mapweave.commands import (
