@@ -233,19 +233,19 @@ def test_unknown_or_unbuilt_shipped_model():
 
 
 @pytest.mark.slow
-def test_pipeline_maps_with_the_shipped_segmenter(tmp_path):
-    """`mapping.segmentation.source: onnx` end to end on a short simulated mission: the map's
-    voxel classes agree with the simulator's point labels (0.90 measured; the confusion-model
-    source at error rate 0.3 gives 0.79 on the same mission)."""
+def test_pipeline_maps_with_the_shipped_segmenter(sim_bag, tmp_path):
+    """`mapping.segmentation.source: onnx` end to end on a short simulated mission (test_pipeline's
+    ``sim_bag``): the map's voxel classes agree with the simulator's point labels (0.90
+    measured; the confusion-model source at error rate 0.3 gives 0.79 on the same mission)."""
     import sys
     from pathlib import Path
 
     from mapweave.pipeline.agent import AgentPipeline
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    from bench.bench_pipeline import gt_points, simulate, voxel_label_accuracy
+    from bench.bench_pipeline import gt_points, voxel_label_accuracy
 
-    bag = simulate(tmp_path / "mission", duration=2.5)
+    bag = sim_bag
     cfg = _cfg(source="onnx", model="urban")
     cfg.sync.keyframe_interval = 1.0
     res = AgentPipeline(cfg, perception=False, every_frame=True).run(bag, tmp_path / "S")
