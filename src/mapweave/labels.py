@@ -76,6 +76,43 @@ class LabelSet:
             lut[k] = v
         return lut[raw]
 
+    def canonical_raw(self) -> dict[int, int]:
+        """Training id -> the raw id written for a point relabelled to that class: the smallest
+        raw id that ``learning_map`` maps to it and whose raw name is not a ``moving-`` one
+        (car -> 10, not 252); the smallest raw id at all when every one is ``moving-``."""
+        out: dict[int, int] = {}
+        for raw in sorted(self.learning_map, key=lambda r: (self._is_moving(r), r)):
+            out.setdefault(self.learning_map[raw], raw)
+        return out
+
+    def _is_moving(self, raw: int) -> bool:
+        return self.raw_names.get(raw, "").startswith("moving-")
+
+    def to_raw(self, ids: np.ndarray, original: np.ndarray | None = None) -> np.ndarray:
+        """Label-set ids back to raw ids (the inverse of :meth:`map_raw`), int64.
+
+        Where ``original`` (the raw ids the points were read with) maps to the same id, the
+        original raw id is kept (a moving-car stays 252); elsewhere the id's
+        :meth:`canonical_raw`. Negative ids (unlabelled) count as 0 (SemanticKITTI's
+        "unlabeled"). An id that no raw id maps to is an InputError.
+        """
+        ids = np.maximum(np.asarray(ids, np.int64), 0)
+        canon = self.canonical_raw()
+        missing = sorted(set(np.unique(ids).tolist()) - set(canon))
+        if missing:
+            raise InputError(
+                f"label set {self.name!r}: no raw id maps to class id(s) {missing}",
+                field="learning_map",
+            )
+        lut = np.zeros(max(canon) + 1, np.int64)
+        lut[list(canon)] = list(canon.values())
+        raw = lut[ids]
+        if original is not None:
+            original = np.asarray(original, np.int64).reshape(ids.shape)
+            keep = self.map_raw(original) == ids
+            raw[keep] = original[keep]
+        return raw
+
     @staticmethod
     def from_dict(name: str, d: dict) -> LabelSet:
         try:
