@@ -230,6 +230,19 @@ def _bins(folder: Path) -> list[Path]:
     return sorted(folder.glob("*.bin"), key=natural_key)
 
 
+def _labels_labelset(folder: Path) -> str | None:
+    """The label set of a sequence's labels/: the one its ``mapweave_export.json`` names (a
+    mapweave export; None when it names none), else ``semantickitti`` (raw ids)."""
+    meta = folder / "mapweave_export.json"
+    if not meta.is_file():
+        return "semantickitti"
+    from mapweave.io.versions import read_json
+
+    doc = read_json(meta, what="export description")
+    name = doc.get("labelset") if isinstance(doc, dict) else None
+    return name if isinstance(name, str) else None
+
+
 # -- sequences -------------------------------------------------------------------------------
 class KittiSequenceReader(Reader):
     """A KITTI odometry / SemanticKITTI sequence folder, streamed scan by scan."""
@@ -242,7 +255,7 @@ class KittiSequenceReader(Reader):
         if not self.files:
             raise InputError("no velodyne/*.bin scans", path=self.path)
         if (self.path / "labels").is_dir():
-            self.point_labelset = "semantickitti"  # raw ids (instance << 16 | class)
+            self.point_labelset = _labels_labelset(self.path)
         self.notes: list[str] = []
         times = self.path / "times.txt"
         if times.is_file():

@@ -15,12 +15,17 @@ Layout (read back by :class:`mapweave.io.kitti.KittiSequenceReader`)::
     OUT/times.txt             seconds since the first frame
     OUT/mapweave_export.json  format ``mapweave.semantickitti_export``, version, label set
 
-Class ids are the session label set's ids (SemanticKITTI's raw ids for ``semantickitti``).
+Class ids are the session label set's ids, or, with ``to_raw`` (a label set's inverse map,
+:meth:`mapweave.labels.LabelSet.to_raw` of ``semantickitti``), its training ids written back
+as raw ids: a point whose class is the one its original raw id (``raw_labels``) maps to keeps
+that raw id and its instance id exactly; any other point gets the class's canonical raw id
+(the smallest non-``moving-`` raw id mapping to it: car -> 10) and instance 0.
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +37,10 @@ from mapweave.io.outputs import DATASET
 
 FORMAT = "mapweave.semantickitti_export"
 FORMAT_VERSION = 1
+
+#: ``to_raw(ids, original_raw_or_None) -> raw ids``: a label set's inverse map (labels are
+#: above io in the layers, so the writer takes the function, not the set).
+ToRaw = Callable[[np.ndarray, np.ndarray | None], np.ndarray]
 
 
 def _rows(mats: np.ndarray) -> str:
@@ -51,9 +60,14 @@ def export_semantickitti(
     labelset: str | None = None,
     overwrite: bool = False,
     instances: list[np.ndarray] | None = None,
+    to_raw: ToRaw | None = None,
+    raw_labels: list[np.ndarray] | None = None,
 ) -> Path:
-    """Writes the dataset folder atomically; returns its path (``instances``: upper 16 bits)."""
+    """Writes the dataset folder atomically; returns its path (``instances``: upper 16 bits;
+    ``to_raw``/``raw_labels``: training ids written back as raw ids, see the module)."""
     n = len(points)
+    if to_raw is not None:
+        labels, instances = _raw_ids(to_raw, labels, raw_labels, instances)
     if not (len(intensity) == len(poses) == len(labels) == len(stamps) == n):
         raise InputError(
             "export: points, intensity, poses, labels and stamps differ in length", field="frames"
@@ -80,6 +94,26 @@ def export_semantickitti(
         }
         atomic_write_text(tmp / "mapweave_export.json", json.dumps(meta, indent=1))
     return Path(out)
+
+
+def _raw_ids(to_raw: ToRaw, labels, raw_labels, instances):
+    """(raw ids, instance ids) per frame of label-set ``labels``; see the module docstring."""
+    out_lab, out_inst = [], []
+    for i, lab in enumerate(labels):
+        lab = np.asarray(lab).reshape(-1)
+        orig = None if raw_labels is None else np.asarray(raw_labels[i]).reshape(-1)
+        if orig is not None and len(orig) != len(lab):
+            raise InputError(
+                f"frame {i}: {len(orig)} original raw ids for {len(lab)} labels", field="labels"
+            )
+        raw = np.asarray(to_raw(lab, orig), np.int64)
+        inst = np.zeros(len(lab), np.int64)
+        if orig is not None and instances is not None:
+            kept = raw == orig  # unchanged class: the original raw id, so its instance too
+            inst[kept] = np.asarray(instances[i], np.int64).reshape(-1)[kept]
+        out_lab.append(raw)
+        out_inst.append(inst)
+    return out_lab, out_inst
 
 
 def _write_scan(folder: Path, i: int, pts, inten, lab, unlabelled_id: int, inst=None) -> None:
