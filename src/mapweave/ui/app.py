@@ -15,7 +15,15 @@ from pathlib import Path
 import numpy as np
 
 from mapweave.errors import InputError, MapweaveError
-from mapweave.ui.controller import AppController, ColorBy, SelectMode, export_dataset, export_poses
+from mapweave.labels import LabelSet
+from mapweave.ui.controller import (
+    AppController,
+    ColorBy,
+    SelectMode,
+    class_counts,
+    export_dataset,
+    export_poses,
+)
 from mapweave.ui.selection import CameraView
 
 log = logging.getLogger(__name__)
@@ -40,10 +48,12 @@ class MapweaveApp:
         export_dir: Path,
         class_names: list[str],
         class_ids: list[int],
+        labelset: LabelSet | None = None,
     ) -> None:
         self.server, self.ctl = server, ctl
         self.save_dir, self.export_dir = Path(save_dir), Path(export_dir)
         self.class_names, self.class_ids = class_names, class_ids
+        self.labelset = labelset
         self.lock = threading.Lock()
         self._edges: dict = {}
         self.message = ""
@@ -227,9 +237,17 @@ class MapweaveApp:
         return (
             f"**{s.frames} frames**, {s.points} points ({shown} shown)  \n"
             f"edges: {edges}  \nATE RMSE: {ate}  \n"
-            f"proposal: {prop}  \nlabelled: {s.labelled}  \n"
+            f"proposal: {prop}  \nlabelled: {s.labelled}{self._counts_text()}  \n"
             f"undo {s.undo} / redo {s.redo}  \n{self.message}"
         )
+
+    def _counts_text(self) -> str:
+        """`` (road 51234, car 812, ...)``: points per class, the 8 largest."""
+        if self.labelset is None:
+            return ""
+        counts = list(class_counts(self.ctl.model, self.labelset).items())
+        more = ", ..." if len(counts) > 8 else ""
+        return " (" + ", ".join(f"{k} {v}" for k, v in counts[:8]) + more + ")" if counts else ""
 
 
 def camera_of(client) -> CameraView:
@@ -248,7 +266,9 @@ def build_controller(
     """Frames of ``path`` (one or several agents' inputs) + saved edits (when present).
 
     Returns (controller, label set, save dir). Edits are kept in the session folder of a
-    single session, else in ``edits`` or ``<first input>.mapweave-edits``.
+    single session, else in ``edits`` or ``<first input>.mapweave-edits``. A SemanticKITTI
+    sequence (the reader's ``point_labelset`` is ``semantickitti``) picks that set without
+    ``labelset``; its raw ids are shown and edited as the set's training ids.
     """
     from mapweave.labels import load_labelset
     from mapweave.pipeline.session import is_session
@@ -269,9 +289,12 @@ def build_controller(
     )
     check_save_dir(save_dir)
     frames = merge_frame_sets([load_frames(p, poses=poses, every=every) for p in paths])
-    doc, labels = load_edits(save_dir) if save_dir.is_dir() else (None, None)
-    model = EditModel.restore(frames, doc, labels)
     ls = load_labelset(labelset or frames.labelset or "semantickitti")
+    if frames.raw_labels is not None and ls != frames.raw_labelset:
+        frames.read_raw_ids(ls)  # --labelset names another set: read the raw ids with it
+    raw = frames.raw_labelset
+    doc, labels = load_edits(save_dir, raw) if save_dir.is_dir() else (None, None)
+    model = EditModel.restore(frames, doc, labels)
     ctl = AppController(model, lut=ls.color_lut(max(256, max(ls.ids) + 1)))
     return ctl, ls, save_dir
 
@@ -331,6 +354,7 @@ def serve(
         export_dir=export_dir,
         class_names=list(ls.names),
         class_ids=list(ls.ids),
+        labelset=ls,
     )
     app.url, app.gate = url, gate
     return server, app

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from mapweave.errors import InputError
+from mapweave.labels import LabelSet
 from mapweave.ui.edits import EditModel, LoopProposal
 from mapweave.ui.labels_store import voxel_representatives, world_points
 from mapweave.ui.selection import CameraView, Filters, box_mask, brush_mask, lasso_mask
@@ -195,7 +196,8 @@ def export_poses(model: EditModel, path: str | Path, fmt: str = "tum") -> Path:
 
 
 def export_dataset(model: EditModel, out: str | Path, *, overwrite: bool = False) -> Path:
-    """The SemanticKITTI-layout dataset of the corrected, labelled frames."""
+    """The SemanticKITTI-layout dataset of the corrected, labelled frames (labels read as raw
+    ids are written back as raw ids: unchanged points keep theirs, with their instance)."""
     from mapweave.io.semantickitti import export_semantickitti
 
     f = model.frames
@@ -209,7 +211,18 @@ def export_dataset(model: EditModel, out: str | Path, *, overwrite: bool = False
         labelset=f.labelset,
         overwrite=overwrite,
         instances=f.instances,
+        to_raw=None if f.raw_labelset is None else f.raw_labelset.to_raw,
+        raw_labels=f.raw_labels,
     )
+
+
+def class_counts(model: EditModel, ls: LabelSet) -> dict[str, int]:
+    """Points per class of ``ls`` that has any (label-set ids, so training ids of a
+    SemanticKITTI input; an id the set lacks counts under ``unknown-ID``), most first."""
+    lab = model.labels.flat
+    ids, counts = np.unique(lab[lab >= 0], return_counts=True)
+    order = np.argsort(-counts, kind="stable")
+    return {ls.name_of(int(ids[k])): int(counts[k]) for k in order}
 
 
 def _ramp(v: np.ndarray) -> np.ndarray:

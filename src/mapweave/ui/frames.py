@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from mapweave.errors import InputError
+from mapweave.labels import LabelSet, builtin
 from mapweave.types import Trajectory
 
 log = logging.getLogger(__name__)
@@ -38,6 +39,10 @@ class FrameSet:
     frame_agent: list[str] | None = None
     ground_truths: dict[str, Trajectory] = field(default_factory=dict)
     instances: list[np.ndarray] | None = None
+    #: The raw ids the labels were read with, when the input's label set maps raw ids
+    #: (SemanticKITTI): ``labels`` then holds ``raw_labelset``'s training ids.
+    raw_labels: list[np.ndarray] | None = None
+    raw_labelset: LabelSet | None = None
 
     def __post_init__(self) -> None:
         self.stamps = np.asarray(self.stamps, dtype=np.float64).reshape(-1)
@@ -79,6 +84,24 @@ class FrameSet:
     def sizes(self) -> np.ndarray:
         return np.array([len(p) for p in self.points], dtype=np.int64)
 
+    def read_raw_ids(self, ls: LabelSet) -> None:
+        """Labels read as raw ids (SemanticKITTI's 10, 40, ...) become ``ls``'s training ids
+        through its ``learning_map``; the raw ids are kept for the export
+        (:func:`mapweave.io.semantickitti.export_semantickitti` writes them back). Called
+        again with another set, it maps the kept raw ids anew."""
+        if not ls.learning_map:
+            raise InputError(
+                f"the input's labels are raw ids; label set {ls.name!r} has no learning_map "
+                "to read them (use semantickitti or a set with a learning_map)",
+                field="--labelset",
+            )
+        if self.raw_labels is None:
+            if self.labels is None:
+                return
+            self.raw_labels = self.labels
+        self.labels = [ls.map_raw(r).astype(np.int32) for r in self.raw_labels]
+        self.raw_labelset, self.labelset = ls, ls.name
+
 
 def merge_frame_sets(sets: list[FrameSet]) -> FrameSet:
     """Several agents' frames as one set (each keeps its agent name; names must differ)."""
@@ -88,21 +111,28 @@ def merge_frame_sets(sets: list[FrameSet]) -> FrameSet:
     if len(set(names)) != len(names):
         raise InputError(f"agent names repeat across inputs ({', '.join(names)})", field="agent")
     gts = {a: t for s in sets for a, t in s.ground_truths.items()}
-    labels = None
-    if all(s.labels is not None for s in sets):
-        labels = [lab for s in sets for lab in s.labels]
+
+    def joined(attr: str) -> list | None:
+        parts = [getattr(s, attr) for s in sets]
+        return None if any(p is None for p in parts) else [x for p in parts for x in p]
+
+    raw_set = sets[0].raw_labelset
+    same_raw = all(s.raw_labelset == raw_set for s in sets)
     return FrameSet(
         sets[0].agent,
         np.concatenate([s.stamps for s in sets]),
         np.concatenate([s.poses for s in sets]),
         [p for s in sets for p in s.points],
         [i for s in sets for i in s.intensity],
-        labels=labels,
+        labels=joined("labels"),
         labelset=sets[0].labelset,
         source=sets[0].source,
         kind=sets[0].kind,
         frame_agent=[a for s in sets for a in s.frame_agent],
         ground_truths=gts,
+        instances=joined("instances"),
+        raw_labels=joined("raw_labels") if same_raw else None,
+        raw_labelset=raw_set if same_raw else None,
     )
 
 
@@ -169,11 +199,14 @@ def from_reader(
     """Scans of a reader input; poses from ``poses`` (TUM/KITTI) or the reader's ground truth.
 
     A KITTI poses file has one pose per scan (matched by index); a TUM file is matched by
-    stamp to the nearest scan within 10 ms.
+    stamp to the nearest scan within 10 ms. Labels in the raw ids of the reader's label set
+    (``point_labelset`` with a ``learning_map``: a SemanticKITTI sequence) are read through
+    it (:meth:`FrameSet.read_raw_ids`).
     """
     from mapweave.io.registry import open_input
 
     reader = open_input(path)
+    point_labelset = reader.point_labelset
     try:
         scans = [s for k, s in enumerate(reader.scans()) if k % max(every, 1) == 0]
         traj = _poses_for(reader, poses, path)
@@ -187,19 +220,32 @@ def from_reader(
         labels = [np.asarray(s.labels, np.int32) for s in scans]
     if all(s.instances is not None for s in scans):
         instances = [np.asarray(s.instances, np.int32) for s in scans]
-    return FrameSet(
+    frames = FrameSet(
         Path(path).name,
         np.array([s.stamp for s in scans]),
         T,
         [np.asarray(s.points, np.float32) for s in scans],
         [s.intensity if s.intensity is not None else np.zeros(len(s), np.float32) for s in scans],
         labels=labels,
-        labelset="semantickitti" if labels else None,
+        labelset=point_labelset if labels else None,
         ground_truth=None,
         source=Path(path),
         kind=reader.kind,
         instances=instances,
     )
+    ls = _builtin_or_none(frames.labelset)
+    if labels and ls is not None and ls.learning_map:
+        frames.read_raw_ids(ls)
+    return frames
+
+
+def _builtin_or_none(name: str | None) -> LabelSet | None:
+    """The built-in label set ``name`` (None for None or a name that is not built in: a
+    mapweave export labelled with a user's YAML set, which ``--labelset`` can name)."""
+    try:
+        return builtin(name) if name else None
+    except InputError:
+        return None
 
 
 def _poses_for(reader, poses, path) -> Trajectory:
