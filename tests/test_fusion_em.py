@@ -298,3 +298,112 @@ def test_unlabelled_side_is_the_prior_and_cells_combine_evidence():
     assert kept.class_probs[np.flatnonzero(np.isclose(kept.centers[:, 0], 0.1))[0], 1] == (
         pytest.approx(0.8)
     )
+
+
+# ------------------------------------------- issue 24: the association gate, hand-built maps
+def _odds(p):
+    return p / (1 - p)
+
+
+def _eq18(*ps):
+    """Eq. (18) applied in turn (prior 0.5): the odds multiply."""
+    o = np.prod([_odds(p) for p in ps])
+    return o / (1 + o)
+
+
+def _eq19(a, b):
+    """Eq. (19) per class with prior 1/C (odds 1/(C-1)), then normalised."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    o = _odds(a) * _odds(b) * (len(a) - 1)
+    p = o / (1 + o)
+    return p / p.sum()
+
+
+def _tiny(centers, occ, probs):
+    return VoxelMapArrays(np.asarray(centers, float), occ, probs)
+
+
+CAR, ROAD = [0.9, 0.05, 0.05], [0.1, 0.8, 0.1]
+
+
+@pytest.mark.parametrize("association", ["cell", "em"])
+def test_disagreeing_own_cell_is_fused_not_dropped(association):
+    """Issue 24: own cell at occupancy 0.97 / class 0, incoming 0.12 / class 1 at the same
+    centre: cost 0 + (0.85 / 0.3)^2 + 1 = 9.03 > d_out = 9. Its evidence used to be dropped
+    as a duplicate; the cell is taken, so the own-cell voxel is the only place it can go."""
+    g = _tiny([[0.1, 0.1, 0.1]], [0.97], [CAR])
+    inc = _tiny([[0.1, 0.1, 0.1]], [0.12], [ROAD])
+    f = EMVoxelFusion(association=association, align=False)
+    assert (0.85 / 0.3) ** 2 + 1 > f.d_out
+    fused, s = f.fuse(g, inc, np.eye(4))
+    assert len(fused) == 1 and s.matched == 1 and s.added == 0
+    # odds 0.97/0.03 * 0.12/0.88 = 4.409 -> 0.8151
+    assert fused.occupancy[0] == pytest.approx(_eq18(0.97, 0.12), rel=1e-4)
+    assert fused.occupancy[0] == pytest.approx(0.8151, abs=1e-4)
+    assert fused.class_probs[0] == pytest.approx(_eq19(CAR, ROAD), rel=1e-4)
+
+
+def test_better_neighbour_takes_the_voxel_under_em_own_cell_under_cell():
+    """Incoming (0.19, 0.1, 0.1), occupancy 0.12, class 1, in cell 0 (0.97, class 0), next
+    to cell 1 (0.15, class 1). Eq. (14): to cell 0, 0.09^2/0.1^2 + (0.85/0.3)^2 + 1 = 9.84;
+    to cell 1, 0.11^2/0.1^2 + (0.03/0.3)^2 = 1.22: em fuses it into cell 1. The old gate forced
+    the own-cell cost to 0."""
+    g = _tiny([[0.1, 0.1, 0.1], [0.3, 0.1, 0.1]], [0.97, 0.15], [CAR, ROAD])
+    inc = _tiny([[0.19, 0.1, 0.1]], [0.12], [ROAD])
+    fused, s = EMVoxelFusion(association="em", align=False).fuse(g, inc, np.eye(4))
+    assert len(fused) == 2 and s.pairs.tolist() == [[1, 0]]
+    assert fused.occupancy.tolist() == pytest.approx([0.97, _eq18(0.15, 0.12)], rel=1e-4)
+    assert fused.class_probs[0] == pytest.approx(CAR, rel=1e-6)
+    assert fused.class_probs[1] == pytest.approx(_eq19(ROAD, ROAD), rel=1e-4)
+    fused, s = EMVoxelFusion(association="cell", align=False).fuse(g, inc, np.eye(4))
+    assert s.pairs.tolist() == [[0, 0]]
+    assert fused.occupancy.tolist() == pytest.approx([_eq18(0.97, 0.12), 0.15], rel=1e-4)
+    assert fused.class_probs[0] == pytest.approx(_eq19(CAR, ROAD), rel=1e-4)
+
+
+@pytest.mark.parametrize("association", ["cell", "em"])
+def test_every_incoming_voxel_is_fused_or_added(association):
+    """Global: cell 0 (0.9, class 0). Incoming: two voxels in cell 0 (one unlabelled: the
+    prior of eq. 19), one in cell 1 (0.2 m from cell 0: cost 4 < d_out, em fuses it there,
+    cell adds it), two in cell 2 (0.4 m away, beyond the radius: one new voxel of both)."""
+    flat = [1 / 3] * 3
+    g = _tiny([[0.1, 0.1, 0.1]], [0.9], [CAR])
+    inc = _tiny(
+        [
+            [0.05, 0.05, 0.05],
+            [0.15, 0.15, 0.15],
+            [0.3, 0.1, 0.1],
+            [0.5, 0.1, 0.1],
+            [0.45, 0.1, 0.1],
+        ],
+        [0.7, 0.8, 0.9, 0.6, 0.7],
+        [ROAD, flat, CAR, CAR, ROAD],
+    )
+    fused, s = EMVoxelFusion(association=association, align=False).fuse(g, inc, np.eye(4))
+    cell0 = fused.class_probs[0]
+    if association == "em":
+        assert len(fused) == 2 and s.matched == 3 and s.added == 1
+        assert fused.occupancy[0] == pytest.approx(_eq18(0.9, 0.7, 0.8, 0.9), rel=1e-4)
+        # labelled ones first, the cheaper first: ROAD (cost 0.75 + 0.44 + 1) then CAR (4)
+        assert cell0 == pytest.approx(_eq19(_eq19(CAR, ROAD), CAR), rel=1e-4)
+    else:
+        assert len(fused) == 3 and s.matched == 2 and s.added == 2
+        assert fused.occupancy[0] == pytest.approx(_eq18(0.9, 0.7, 0.8), rel=1e-4)
+        assert cell0 == pytest.approx(_eq19(CAR, ROAD), rel=1e-4)
+        row1 = np.flatnonzero(np.isclose(fused.centers[:, 0], 0.3))[0]
+        assert fused.occupancy[row1] == pytest.approx(0.9, rel=1e-6)
+    # cell 2 (no candidates, both at cost inf): the first starts it, the other is fused in
+    row2 = np.flatnonzero(np.isclose(fused.centers[:, 0], 0.5))[0]
+    assert fused.centers[row2] == pytest.approx([0.5, 0.1, 0.1])
+    assert fused.occupancy[row2] == pytest.approx(_eq18(0.6, 0.7), rel=1e-4)
+    assert fused.class_probs[row2] == pytest.approx(_eq19(CAR, ROAD), rel=1e-4)
+    assert s.matched + s.added + s.duplicates == len(inc)
+
+
+def test_association_and_alignment_from_config():
+    f = EMVoxelFusion.from_config(FusionConfig(em_association="em", em_align=False))
+    assert f.association == "em" and not f.align
+    with pytest.raises(Exception, match="em_association"):
+        FusionConfig(em_association="nearest")
+    with pytest.raises(InputError, match="association"):
+        EMVoxelFusion(association="nearest")

@@ -101,6 +101,18 @@ class FusionConfig(Section):
     em_sigma_occ: float = Field(0.3, gt=0, le=100, description="EM occupancy sigma")
     em_label_penalty: float = Field(1.0, ge=0, le=1e6, description="EM cost of a label mismatch")
     em_iterations: int = Field(3, ge=0, le=1000, description="EM alignment refinement iterations")
+    em_association: Literal["cell", "em"] = Field(
+        "cell",
+        description="EM fusion pairs: 'cell' fuses an incoming voxel with the global voxel of "
+        "its own lattice cell; 'em' with the argmin of eq. (14) of paper 004 among the voxels "
+        "within em_radius_m (a free own cell is 'no match' at cost (em_radius_m/em_sigma_m)^2); "
+        "either way, unpaired voxels are added, none dropped (docs/fusion.md)",
+    )
+    em_align: bool = Field(
+        True,
+        description="EM fusion: the rigid alignment correction step before association "
+        "(em_iterations hard-EM Umeyama steps; not in paper 004, docs/fusion.md)",
+    )
     top_k_classes: int = Field(3, ge=1, le=1000, description="classes kept per voxel in messages")
     seed: int = Field(0, ge=0, le=2**32 - 1, description="random seed for RANSAC")
 

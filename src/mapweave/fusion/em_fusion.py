@@ -17,26 +17,31 @@ global octomap at a fixed resolution): one voxel per cell, centres at (k + 0.5) 
    mismatch indicator is used instead; it counts only when both voxels carry class evidence,
    see "Unlabelled voxels" below). Soft responsibilities are exp(-D/2), normalised
    together with an outlier term exp(-D_out/2), D_out = (radius / s_x)^2 (no match).
-3. M-step, alignment: a weighted Umeyama step moves each incoming voxel towards its most
-   responsible candidate, weighted by that responsibility (classification/hard EM; the soft
-   mean over the 8 lattice neighbours is biased because they are not symmetric about the
-   voxel), repeated ``iterations`` times on a random subsample of at most ``sample`` voxels.
-   This absorbs registration errors below about half a voxel; larger ones alias to the wrong
-   cell, so the registration must be that good.
-4. M-step, probability update: each incoming voxel is fused with the global voxel of the
-   lattice cell its (aligned) centre falls in, when there is one (``associate_neighbours=False``,
-   the default); otherwise it is new. The paper's nearest neighbour within ``radius`` (the
-   lowest-cost candidate, kept with ``associate_neighbours=True``) reaches into the 26
-   neighbouring cells: on the mission's maps, whose lattices are rotated against each other, it
-   merged distinct surface voxels one cell apart (the evidence of the incoming one landed on a
-   neighbour, its own cell was later filled by an unlabelled voxel) and broke more labels than
-   it corrected. Registration errors are absorbed by the alignment step 3, not by the gate.
-   One incoming voxel per global voxel: a labelled one before an unlabelled one, then the
-   cheapest; further ones are dropped as duplicates. Occupancy by eq. (18), class
-   probabilities by eq. (19) and the label by eq. (20). Eq. (19) is applied per class as a
-   binary Bayes filter with prior 1/C; the C results are renormalised to a distribution, which
-   the paper leaves implicit. Unmatched incoming voxels are snapped to their lattice cell and
-   appended (dropped as duplicates when that cell is already taken).
+3. Alignment (``align``, ``fusion.em_align``; a step of this project, not of the paper): a
+   weighted Umeyama step moves each incoming voxel towards its most responsible candidate,
+   weighted by that responsibility (classification/hard EM; the soft mean over the 8 lattice
+   neighbours is biased because they are not symmetric about the voxel), repeated
+   ``iterations`` times on a random subsample of at most ``sample`` voxels. This absorbs
+   registration errors below about half a voxel; larger ones alias to the wrong cell, so the
+   registration must be that good.
+4. Association (``association``, ``fusion.em_association``), on the (aligned) centres. One
+   rule each, and no incoming voxel is dropped: it is fused with the global voxel the rule
+   picks, or it is a new voxel of its own lattice cell.
+
+   * ``"em"``, eq. (14) as the paper means it (nearest neighbour in the 5D descriptor): the
+     lowest-cost candidate of the E-step. "No match" costs ``d_out`` and means a new voxel in
+     the incoming voxel's own cell, so it is an option only while that cell is free; a taken
+     own cell is itself a candidate (its centre is within sqrt(3)/2 voxel, inside ``radius``)
+     and stands for it. This reaches into the 26 neighbouring cells.
+   * ``"cell"``: the global voxel of its own lattice cell when there is one, else new.
+
+   Several incoming voxels of one target are all fused into it, one after another (labelled
+   ones first, then by cost): eqs. (18)-(19) are products of odds, so this is the Bayes update
+   by each of them; several new ones in one free cell make one new voxel. Occupancy by eq.
+   (18), class probabilities by eq. (19) and the label by eq. (20). Eq. (19) is applied per
+   class as a binary Bayes filter with prior 1/C; the C results are renormalised to a
+   distribution, which the paper leaves implicit. Which association is the default, and why,
+   is measured in docs/fusion.md.
 
 Unlabelled voxels (a refinement of the paper, issue 6): most occupied voxels of a mission map
 were never seen by the camera; their class distribution is uniform, or nearly so after the top-k
@@ -46,7 +51,8 @@ probability above ``UNLABELLED_MARGIN``); they take no part in the label term of
 they are the prior in eq. (19) (the other side is kept as it is; two of them give the exact
 uniform), and :meth:`EMVoxelFusion.to_lattice` keeps, of equally occupied voxels sharing a
 cell, the most confident one. Measured on ``mapweave demo --quick``'s maps, this and the cell
-gate turn fused overlap accuracy from below each local map's to at or above it.
+gate (the association ``"cell"``) turn fused overlap accuracy from below each local map's to
+at or above it.
 
 Cost: sorting keys and ``searchsorted`` lookups, O(N log N); see bench/bench_fusion.py.
 """
@@ -120,7 +126,10 @@ class VoxelMapArrays:
 
 @dataclass
 class FusionStats:
-    """What one pairwise fusion did; ``pairs`` are (global index, incoming index) fused."""
+    """What one pairwise fusion did: ``matched`` incoming voxels fused into existing global
+    voxels (``pairs``: (global index, incoming index), a global voxel may appear more than
+    once), ``added`` new voxels, ``duplicates`` further incoming voxels fused into a new voxel
+    of the same cell; ``matched + added + duplicates`` is the incoming voxel count."""
 
     matched: int
     added: int
@@ -193,13 +202,18 @@ class EMVoxelFusion:
         iterations: int = 3,
         sample: int = 50_000,
         seed: int = 0,
-        associate_neighbours: bool = False,
+        association: str = "cell",
+        align: bool = True,
     ) -> None:
+        if association not in ("cell", "em"):
+            raise InputError(
+                f"association must be 'cell' or 'em', got {association!r}", field="association"
+            )
         self.voxel, self.radius = voxel, radius
         self.sigma_pos, self.sigma_occ = sigma_pos, sigma_occ
         self.label_penalty, self.iterations = label_penalty, iterations
         self.sample, self.seed = sample, seed
-        self.associate_neighbours = associate_neighbours
+        self.association, self.align = association, align
         self.d_out = (radius / sigma_pos) ** 2
 
     @classmethod
@@ -213,6 +227,8 @@ class EMVoxelFusion:
             label_penalty=cfg.em_label_penalty,
             iterations=cfg.em_iterations,
             seed=cfg.seed,
+            association=cfg.em_association,
+            align=cfg.em_align,
         )
 
     def to_lattice(self, m: VoxelMapArrays, T: np.ndarray, combine: bool = False) -> VoxelMapArrays:
@@ -266,7 +282,11 @@ class EMVoxelFusion:
         )
         in_labels = _evidence_labels(incoming.class_probs)
         T = np.asarray(T_global_incoming, dtype=np.float64)
-        T_corr = self._refine_alignment(ctx, global_map, incoming, in_labels, T)
+        T_corr = (
+            self.refine_alignment(ctx, global_map, incoming, in_labels, T)
+            if self.align
+            else np.eye(4)
+        )
         centers = transform_points(T_corr @ T, incoming.centers)
         best_cost, best_row, _ = self._e_step(ctx, centers, incoming.occupancy, in_labels)
         return self._m_step(table, global_map, incoming, centers, best_cost, best_row, T_corr)
@@ -315,8 +335,9 @@ class EMVoxelFusion:
         out_row[order] = np.where(best_pos >= 0, table.order[np.maximum(best_pos, 0)], -1)
         return out_cost, out_row, out_resp
 
-    def _refine_alignment(self, ctx, gmap, inc, in_labels, T) -> np.ndarray:
-        """Hard-EM correction (4x4, global frame) on a subsample; see the module docstring."""
+    def refine_alignment(self, ctx, gmap, inc, in_labels, T) -> np.ndarray:
+        """The alignment step (``align``, not in the paper): a hard-EM rigid correction (4x4,
+        global frame) on a subsample; see the module docstring."""
         T_corr = np.eye(4)
         n = len(inc)
         if self.iterations == 0 or n < 3:
@@ -338,43 +359,61 @@ class EMVoxelFusion:
         log.debug("EM alignment correction: %s", T_corr[:3, 3])
         return T_corr
 
-    def _m_step(self, table, gmap, inc, centers, best_cost, best_idx, T_corr):
-        """Hard association from the E-step, eq. (18)-(20) on the pairs, append the rest."""
-        if not self.associate_neighbours:  # fuse only with the global voxel of its own cell
-            own = table.find(encode(cell_index(centers, self.voxel)))
-            best_cost = np.where((own >= 0) & (own == best_idx), best_cost, np.inf)
-            take = (own >= 0) & (own != best_idx)
-            best_cost[take] = 0.0  # associated by position alone; ranked below by evidence
-            best_idx = np.where(own >= 0, own, best_idx)
-        cand = np.flatnonzero(best_cost < self.d_out)
-        # per global voxel, labelled incoming voxels first, then the cheapest
-        unlab = ~informative(inc.class_probs[cand])
-        order = cand[np.lexsort((best_cost[cand], unlab))]
-        _, first = np.unique(best_idx[order], return_index=True)  # cheapest per global voxel
-        j = order[first]
-        i = best_idx[j]
-        free = np.ones(len(inc), dtype=bool)
-        free[cand] = False
-        ijk = cell_index(centers[free], self.voxel)
+    def _m_step(self, table, gmap, inc, centers, best_cost, best_row, T_corr):
+        """Association (``cell`` or ``em``, see the module docstring), then eqs. (18)-(20) on
+        every pair and the rest appended; no incoming voxel is dropped."""
+        ijk = cell_index(centers, self.voxel)
         keys = encode(ijk)
-        new_cells = table.find(keys) < 0  # a taken cell means a duplicate of a global voxel
-        _, uniq = np.unique(keys[new_cells], return_index=True)
-        new = np.flatnonzero(free)[np.flatnonzero(new_cells)[uniq]]
-        new_ijk = ijk[np.flatnonzero(new_cells)[uniq]]
-        q_i = gmap.class_probs[i]
-        q_fused = fuse_class_probs(q_i, inc.class_probs[j])  # eq. (19)
-        occ = np.concatenate([gmap.occupancy, inc.occupancy[new]])
-        probs = np.concatenate([gmap.class_probs, inc.class_probs[new]])
-        occ[i] = fuse_occupancy(occ[i], inc.occupancy[j])  # eq. (18)
-        probs[i] = q_fused
+        own = table.find(keys)  # global row of the incoming voxel's own cell, -1 when free
+        if self.association == "cell":
+            target = own
+        else:  # eq. (14): the cheapest candidate; "no match" (cost d_out) only in a free cell
+            target = np.where(
+                own >= 0,
+                np.where(best_row >= 0, best_row, own),
+                np.where(best_cost < self.d_out, best_row, -1),
+            )
+        n_g = len(gmap)
+        new_mask = target < 0
+        new_keys, first, inv_new = np.unique(keys[new_mask], return_index=True, return_inverse=True)
+        target = target.copy()
+        target[new_mask] = n_g + inv_new.reshape(-1)
+        new_ijk = ijk[np.flatnonzero(new_mask)[first]]
+        occ = np.concatenate([gmap.occupancy, np.zeros(len(new_keys), np.float32)])
+        probs = np.concatenate(
+            [gmap.class_probs, np.zeros((len(new_keys), gmap.class_probs.shape[1]), np.float32)]
+        )
+        # several incoming voxels of one target are fused one after another (eq. 18-19 are
+        # products of odds), labelled ones first, then by eq. (14) cost; the first one of a new
+        # cell becomes that voxel
+        unlab = ~informative(inc.class_probs)
+        order = np.lexsort((best_cost, unlab, target))
+        t_sorted = target[order]
+        starts = np.r_[0, np.flatnonzero(np.diff(t_sorted)) + 1]
+        rank = np.arange(len(order)) - np.repeat(starts, np.diff(np.r_[starts, len(order)]))
+        rows0 = probs[:n_g].argmax(axis=1)
+        for r in range(int(rank.max()) + 1 if len(rank) else 0):
+            sel = order[rank == r]
+            t = target[sel]
+            if r == 0:
+                init = t >= n_g
+                occ[t[init]] = inc.occupancy[sel[init]]
+                probs[t[init]] = inc.class_probs[sel[init]]
+                sel, t = sel[~init], t[~init]
+            occ[t] = fuse_occupancy(occ[t], inc.occupancy[sel])  # eq. (18)
+            probs[t] = fuse_class_probs(probs[t], inc.class_probs[sel])  # eq. (19)
         fused = VoxelMapArrays(
             np.concatenate([gmap.centers, centers_of(new_ijk, self.voxel)]), occ, probs
         )
-        changed = int(np.sum(q_i.argmax(axis=1) != q_fused.argmax(axis=1)))  # eq. (20)
+        into_global = target < n_g
+        j = np.flatnonzero(into_global)
+        i = target[j]
+        touched = np.unique(i)
+        changed = int(np.sum(rows0[touched] != probs[touched].argmax(axis=1)))  # eq. (20)
         stats = FusionStats(
             matched=len(j),
-            added=len(new),
-            duplicates=len(inc) - len(j) - len(new),
+            added=len(new_keys),
+            duplicates=int(new_mask.sum()) - len(new_keys),
             T_correction=T_corr,
             pairs=np.column_stack([i, j]),
             label_changed=changed,
