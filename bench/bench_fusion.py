@@ -4,6 +4,8 @@
   random lattice maps of N voxels each (19 classes, ~70% overlap, a 0.1 rad / 0.5 m relative
   pose), against the conventional association step alone: a scipy cKDTree on the global map
   plus a 1-NN query of all incoming voxels (no EM, no Bayes update). Target: 2 x 1 M in 5 s.
+* ``fusion_2x{N}_em_association_wall``: the same fusion with ``association="em"`` (eq. 14's
+  argmin picks the pairs, issue 24) against ``"cell"`` (the default) on the same maps.
 * ``fusion_scaling_exponent``: slope of log(time) over log(N) for N = 1/8 .. 1 of the full
   size (N log N gives slightly above 1); reference 1.0.
 * ``pose_graph_1000_loop``: batch Levenberg-Marquardt of
@@ -33,7 +35,7 @@ def _random_map(n: int, rng, C: int = 19, v: float = 0.2):
     return VoxelMapArrays((ijk + 0.5) * v, rng.uniform(0.5, 0.95, n), q)
 
 
-def _time_fusion(n: int, rng) -> tuple[float, float, float]:
+def _time_fusion(n: int, rng, association: str = "cell") -> tuple[float, float, float]:
     """(wall s, cpu s, k-d tree reference wall s) for fusing two n-voxel maps."""
     from scipy.spatial import cKDTree
 
@@ -44,7 +46,7 @@ def _time_fusion(n: int, rng) -> tuple[float, float, float]:
     T = make_pose(so3_exp([0, 0, 0.1]), [0.5, 0.3, 0.0])
     b = VoxelMapArrays(transform_points(inv(T), b.centers), b.occupancy, b.class_probs)
     t0, c0 = time.perf_counter(), time.process_time()
-    EMVoxelFusion().fuse(a, b, T)
+    EMVoxelFusion(association=association).fuse(a, b, T)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     t0 = time.perf_counter()
     cKDTree(a.centers).query(
@@ -119,6 +121,8 @@ def run(quick: bool) -> list[dict]:
     times = {n: _time_fusion(n, rng) for n in sizes}
     wall, cpu, kd = times[full]
     slope = float(np.polyfit(np.log(sizes), np.log([times[n][0] for n in sizes]), 1)[0])
+    cell_wall = _time_fusion(full, np.random.default_rng(1), "cell")[0]
+    em_wall = _time_fusion(full, np.random.default_rng(1), "em")[0]
     ours, ours_cpu, isam = _time_pose_graph(1000, rng)
     bpv = _message_size(full // 8, rng)
     tag = f"2x{full // 1000}k"
@@ -136,6 +140,13 @@ def run(quick: bool) -> list[dict]:
             "s",
             "target (issue 6)",
             5.0 * full / 1_000_000,
+        ),
+        result(
+            f"fusion_{tag}_em_association_wall",
+            em_wall,
+            "s",
+            "association cell",
+            cell_wall,
         ),
         result(
             "fusion_scaling_exponent",
