@@ -530,9 +530,11 @@ class SimConfig(Section):
 class LocalizationConfig(Section):
     """Semantic range-image Monte-Carlo localization and periodic relocalization (paper 003)."""
 
-    mode: Literal["semantic", "range"] = Field(
+    mode: Literal["semantic", "range", "labels"] = Field(
         "semantic",
-        description="observation model: semantic (labels + range) or range only",
+        description="observation model: semantic (labels + range_weight x range), range only, "
+        "or labels (paper 003 eq. 2 as printed: label images only, mean over every compared "
+        "pixel; docs/localization.md)",
     )
     rows: int = Field(16, ge=1, le=4096, description="range-image rows (beams)")
     cols: int = Field(1800, ge=8, le=1_000_000, description="range-image columns")
@@ -575,10 +577,24 @@ class LocalizationConfig(Section):
     label_scale: float = Field(
         0.0, ge=0, le=1e6, description="0: label mismatch; >0: |index diff| / this"
     )
-    ignore_labels: list[Annotated[int, Field(ge=0, le=2**32 - 1)]] = Field(
-        [7], description="observed labels not compared (noise)"
+    labelset: str | None = Field(
+        None,
+        description="label set of the map's and scans' labels (built-in name or YAML path); "
+        "None: the input's own (a SemanticKITTI folder: semantickitti raw ids), else garage8",
+    )
+    ignore_labels: list[Annotated[int, Field(ge=0, le=2**32 - 1)]] | None = Field(
+        None,
+        description="observed labels not compared; None: the label set's noise/unlabelled "
+        "classes (garage8 7, cityscapes19 255, semantickitti raw 0 1 52 99)",
     )
     sigma: float = Field(0.05, gt=0, le=1e6, description="likelihood exp(-d / sigma)")
+    labels_sigma: float = Field(
+        0.01,
+        gt=0,
+        le=1e6,
+        description="sigma of mode labels (its d has no range term and averages over empty "
+        "pixels too, so it is smaller; docs/localization.md)",
+    )
     motion_noise: list[Annotated[float, Field(ge=0, le=10)]] = Field(
         [0.05, 0.05, 0.02, 0.005],
         min_length=4,

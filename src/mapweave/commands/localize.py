@@ -20,6 +20,7 @@ import typer
 class ModeChoice(StrEnum):
     semantic = "semantic"
     range = "range"
+    labels = "labels"
 
 
 def register(app: typer.Typer) -> None:

@@ -40,12 +40,13 @@ def localize_files(
     from mapweave.localization.prior import prior_grid, read_labelled_cloud
 
     c = cfg.localization
-    semantic = c.mode == "semantic"
+    semantic = c.mode != "range"
     pts, labels = read_labelled_cloud(map_path, need_labels=semantic)
     grid = prior_grid(pts, labels, c)
-    mcl = MonteCarloLocalizer.from_config(grid, c)
     odo = read_trajectory(odometry) if odometry is not None else None
     with open_input(input_path) as reader:
+        # ignored labels: the configured set's noise classes, else the input's set's
+        mcl = MonteCarloLocalizer.from_config(grid, c, labelset=reader.point_labelset)
         frames = scan_frames(reader, mcl.spec, odo, semantic, cfg)
         if max_scans:
             frames = itertools.islice(frames, max_scans)

@@ -21,12 +21,25 @@ Each particle is a level pose at the sensor height. Per scan:
      on label images (per pixel 1 for differing labels, or with ``label_scale`` > 0 the
      paper's literal index difference ``|l_r - l_p| / label_scale`` capped at 1) and
      ``d_range`` the same on range images with differences clipped at ``range_clip`` and
-     divided by it. ``range_weight = 0`` is eq. (2) on labels alone.
+     divided by it. ``range_weight = 0`` leaves labels alone, still averaged over the
+     observed pixels only (eq. (2) as printed is ``mode="labels"``).
    - ``mode="range"``: ``d = d_range`` (the paper's range-based baseline).
+   - ``mode="labels"``: eq. (2) as the paper prints it, on label images alone: ``d = sum
+     |SRM_r - SRM_p| / (W H)`` over *every* compared pixel (W x H of the sample; the paper's
+     whole 16 x 1800 image with ``sample_columns = cols``, ``row_step = 1``), not only the
+     observed ones: a pixel counts 0 when both images are empty or the labels agree, 1 when
+     only one image has a return, and the label difference (as in semantic mode) otherwise;
+     observed pixels of ignored (noise) labels count 0 but stay in W H, as the paper drops
+     its noise class from the scan. No range term (:func:`label_distances`).
 
-   The likelihood is ``exp(-d / sigma)``; weights multiply across scans. When one scan would
-   leave fewer than ``min_ess`` effective particles (early in global localization, where the
-   uniform particles are far apart) the likelihood is tempered, ``exp(-beta d / sigma)`` with
+   Ignored labels (``ignore_labels``) default to the noise / unlabelled classes of the label
+   set in use (:func:`noise_labels`), see :func:`ignored_labels`.
+
+   The likelihood is ``exp(-d / sigma)`` (``labels_sigma`` in labels mode, whose d is
+   smaller and flatter: no range term, and the empty pixels in the mean); weights multiply
+   across scans. When one scan would leave fewer than ``min_ess`` effective particles (early
+   in global localization, where the uniform particles are far apart) the likelihood is
+   tempered, ``exp(-beta d / sigma)`` with
    the largest beta keeping that ESS (at most 5 % of the particles; adaptive annealing: the
    filter is then deliberately less certain than Bayes would make it, and a scan with
    beta < 0.5 does not count towards convergence);
@@ -47,13 +60,69 @@ from dataclasses import dataclass
 import numpy as np
 
 from mapweave.errors import InputError
+from mapweave.labels import LabelSet, load_labelset
 from mapweave.localization.range_image import RangeImage
-from mapweave.localization.render import MapGrid, score
+from mapweave.localization.render import MapGrid, render, score
 from mapweave.perception.range_projection import ProjectionSpec
 
 log = logging.getLogger(__name__)
 
-MODES = ("semantic", "range")
+MODES = ("semantic", "range", "labels")
+#: the label set assumed when neither the configuration nor the input names one (the
+#: simulator's garage and the default demo)
+DEFAULT_LABELSET = "garage8"
+
+
+def noise_labels(labelset: LabelSet) -> tuple[int, ...]:
+    """The ids of a label set's noise / unlabelled classes, as localization sees its labels:
+    the set's ``ignore`` ids (garage8: 7 noise; cityscapes19: 255 unlabeled), or, for a set
+    with a ``learning_map`` (semantickitti, whose scans carry raw ids), every raw id the map
+    sends to an ignored training id (raw 0 unlabeled, 1 outlier, 52 other-structure, 99
+    other-object)."""
+    if labelset.learning_map:
+        ids = {raw for raw, t in labelset.learning_map.items() if t in labelset.ignore}
+    else:
+        ids = set(labelset.ignore)
+    return tuple(sorted(int(i) for i in ids))
+
+
+def ignored_labels(cfg, labelset: str | None = None) -> tuple[int, ...]:
+    """The observed labels a ``LocalizationConfig`` leaves uncompared: its explicit
+    ``ignore_labels`` when given, else :func:`noise_labels` of its ``labelset``, else of
+    ``labelset`` (the input's own, e.g. a reader's ``point_labelset``), else of garage8."""
+    c = getattr(cfg, "localization", cfg)
+    if c.ignore_labels is not None:
+        return tuple(int(i) for i in c.ignore_labels)
+    return noise_labels(load_labelset(c.labelset or labelset or DEFAULT_LABELSET))
+
+
+def label_distances(
+    exp_r: np.ndarray,
+    exp_l: np.ndarray,
+    obs_r: np.ndarray,
+    obs_l: np.ndarray,
+    ignore: np.ndarray,
+    label_scale: float = 0.0,
+) -> np.ndarray:
+    """Eq. (2) on label images over every pixel: expected (P, A, R) ranges / labels (0 / -1 =
+    no return) against observed (A, R) ones; per pose the mean over all A x R pixels of 0
+    (both empty, same label, or an ignored observed label), 1 (a return in one image only),
+    or the label difference (1, or min(|l_r - l_p| / label_scale, 1) when label_scale > 0)."""
+    seen = np.asarray(obs_r) > 0
+    lab = np.asarray(obs_l).astype(np.int64)
+    ign = np.zeros(seen.shape, dtype=bool)
+    known = seen & (lab >= 0) & (lab < len(ignore))
+    ign[known] = ignore[lab[known]]
+    hit = np.asarray(exp_r) > 0
+    el = np.asarray(exp_l).astype(np.int64)
+    if label_scale > 0:
+        diff = np.minimum(np.abs(lab[None] - el) / label_scale, 1.0)
+    else:
+        diff = (lab[None] != el).astype(np.float64)
+    both = seen[None] & hit
+    per = np.where(both, diff, (seen[None] != hit).astype(np.float64))
+    per[:, ign] = 0.0
+    return per.reshape(len(per), -1).mean(axis=1)
 
 
 @dataclass
@@ -143,6 +212,7 @@ class MonteCarloLocalizer:
         label_scale: float = 0.0,
         ignore_labels: tuple[int, ...] = (),
         sigma: float = 0.05,
+        labels_sigma: float = 0.01,
         motion_noise: tuple[float, float, float, float] = (0.05, 0.05, 0.02, 0.005),
         ess_threshold: float = 0.5,
         min_ess: float = 250.0,
@@ -167,7 +237,7 @@ class MonteCarloLocalizer:
         ign = np.zeros(max(ignore_labels, default=0) + 1, dtype=bool)
         ign[list(ignore_labels)] = True
         self.ignore = ign
-        self.sigma = float(sigma)
+        self.sigma = float(labels_sigma if mode == "labels" else sigma)
         self.alpha = tuple(float(a) for a in motion_noise)
         self.ess_threshold, self.kld_epsilon = float(ess_threshold), float(kld_epsilon)
         self.min_ess, self.roughen = float(min_ess), float(roughen)
@@ -189,8 +259,11 @@ class MonteCarloLocalizer:
         mode: str | None = None,
         n_particles: int | None = None,
         seed: int | None = None,
+        labelset: str | None = None,
     ) -> MonteCarloLocalizer:
-        """From a ``LocalizationConfig`` (or a whole ``MapweaveConfig``)."""
+        """From a ``LocalizationConfig`` (or a whole ``MapweaveConfig``); ``labelset``: the
+        input's label set, used for the ignored labels when the configuration names none
+        (:func:`ignored_labels`)."""
         c = getattr(cfg, "localization", cfg)
         spec = ProjectionSpec(c.rows, c.cols, c.fov_up_deg, c.fov_down_deg)
         return cls(
@@ -210,8 +283,9 @@ class MonteCarloLocalizer:
             range_clip=c.range_clip,
             range_weight=c.range_weight,
             label_scale=c.label_scale,
-            ignore_labels=tuple(c.ignore_labels),
+            ignore_labels=ignored_labels(c, labelset),
             sigma=c.sigma,
+            labels_sigma=c.labels_sigma,
             motion_noise=tuple(c.motion_noise),
             ess_threshold=c.ess_threshold,
             min_ess=c.min_ess,
@@ -283,8 +357,12 @@ class MonteCarloLocalizer:
         p = self.particles if particles is None else particles
         coarse = len(p) > self.coarse_above
         az, el, obs_r, obs_l = self.observation(image, coarse=coarse)
+        grid = self.grid.coarsened(self.coarse_cell) if coarse else self.grid
+        if self.mode == "labels":
+            exp_r, exp_l = render(grid, p, self.z, az, el, self.max_range)
+            return label_distances(exp_r, exp_l, obs_r, obs_l, self.ignore, self.label_scale)
         d_range, d_label = score(
-            self.grid.coarsened(self.coarse_cell) if coarse else self.grid,
+            grid,
             p,
             self.z,
             az,
