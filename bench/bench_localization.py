@@ -16,7 +16,8 @@ Without the simulator the labelled box garage of :mod:`mapweave.sim.analytic_gar
 Global localization (issue 9 target): 10 000 particles spread over the free space, the robot
 drives a random walk (0.4 m per scan, odometry = true increments + noise); a start succeeds
 when the filter declares convergence within 40 scans and the estimate is within 0.5 m and
-2 deg of the truth. Both modes see the same walks and scans. Time is the filter's wall time
+2 deg of the truth. All modes (semantic, range, and ``labels``: paper 003 eq. (2) as printed)
+see the same walks and scans. Time is the filter's wall time
 until convergence (scan simulation excluded), median over the starts; also the CPU time
 (process time, both numba threads) and the load average at the start (``machine``): on the
 shared 2-core machine the wall time is inflated by the load, the CPU time much less.
@@ -38,6 +39,9 @@ from bench.common import result
 
 Z = 0.45
 SCENARIOS = ("garage", "urban-canyon")
+#: observation models compared on the same starts: today's semantic (labels + range), the
+#: range-only baseline, and paper 003 eq. (2) as printed (labels only, every pixel; issue 24)
+MODES = ("semantic", "range", "labels")
 #: relocalization run length in both modes: the odometry error grows with the distance driven
 #: while the corrected error stays bounded by the drift of one period, so a short run would
 #: understate the correction (only the fix scans are simulated, so a long run is cheap)
@@ -72,20 +76,21 @@ class _GridFreeSpace:
 
 
 #: per simulator scenario: the poses of the ground-truth sweeps that make the prior map, the
-#: xy box the map is cropped to, and the observed labels the filter ignores
+#: xy box the map is cropped to, and the label set of its labels (the observed labels the
+#: filter ignores are that set's noise classes, as ``localization.labelset`` gives them)
 _MAPS = {
     # the whole 100 x 60 m garage: 4 aisles, a sweep every 3 m
     "garage": dict(
         sweeps=[(x, y) for y in (7.5, 22.5, 37.5, 52.5) for x in np.arange(3.0, 98.0, 3.0)],
         crop=None,
-        ignore=(7,),  # garage8 noise
+        labelset="garage8",  # ignores 7 (noise)
     ),
     # urban-canyon: MAIN ST (y = 0, 18 m wide) from 1ST AVE to 3RD AVE, 3 lanes of sweeps every
     # 3 m; the map keeps everything within 30 m of the street (the avenues' mouths included)
     "urban-canyon": dict(
         sweeps=[(x, y) for y in (-4.5, 0.0, 4.5) for x in np.arange(-6.0, 147.0, 3.0)],
         crop=(-25.0, -30.0, 165.0, 30.0),
-        ignore=(),
+        labelset="cityscapes19",  # ignores 255 (unlabeled; the simulator writes none)
     ),
 }
 _SHORT = {"garage": "sim-garage", "urban-canyon": "sim-urban"}
@@ -127,7 +132,11 @@ def _sim_world(seed: int, scenario: str = "garage"):
         s = sweep(p, k, r)
         return project_scan(s["points"], s["labels"], ProjectionSpec())
 
-    return _SHORT[scenario], grid, _GridFreeSpace(grid), scan, spec["ignore"]
+    from mapweave.labels import builtin
+    from mapweave.localization.mcl import noise_labels
+
+    ignore = noise_labels(builtin(spec["labelset"]))
+    return _SHORT[scenario], grid, _GridFreeSpace(grid), scan, ignore
 
 
 def _box_world(seed: int):
@@ -212,7 +221,7 @@ def _global_trial(grid, mode: str, gt, deltas, image, seed: int, particles: int,
 
 def global_localization(world, starts: int, particles: int = 10000) -> dict[str, dict]:
     grid = world[1]
-    out = {m: [] for m in ("semantic", "range")}
+    out = {m: [] for m in MODES}
     for s in range(starts):
         gt, deltas, image = _walk_scans(world, s, 40)
         for mode in out:
@@ -225,6 +234,7 @@ def global_localization(world, starts: int, particles: int = 10000) -> dict[str,
             median_wall=float(np.median([r["wall"] for r in rs])),
             median_cpu=float(np.median([r["cpu"] for r in rs])),
             median_scans=float(np.median([r["scans"] for r in rs])),
+            median_err=float(np.median([r["err"] for r in rs])),
             trials=rs,
         )
         for m, rs in out.items()
@@ -288,9 +298,15 @@ def _row(name, value, unit, reference, ref_value, machine):
 def _scenario_rows(world, starts: int, machine: str) -> list[dict]:
     g = global_localization(world, starts)
     r = relocalization(world, RELOC_STEPS)
-    sem, rng_ = g["semantic"], g["range"]
+    sem, rng_, lab = g["semantic"], g["range"], g["labels"]
     ref = "range-based MCL, same starts"
+    ref_l = "semantic (labels + range) MCL, same starts"
     specs = [
+        ("global_success_labels", lab["success"], "%", ref_l, sem["success"]),
+        ("global_median_time_labels", lab["median_wall"], "s", ref_l, sem["median_wall"]),
+        ("global_median_scans_labels", lab["median_scans"], "scans", ref_l, sem["median_scans"]),
+        ("global_median_error_labels", lab["median_err"], "m", ref_l, sem["median_err"]),
+        ("global_median_error_semantic", sem["median_err"], "m", ref, rng_["median_err"]),
         ("global_success_semantic", sem["success"], "%", ref, rng_["success"]),
         ("global_median_time_semantic", sem["median_wall"], "s", ref, rng_["median_wall"]),
         ("global_median_cpu_semantic", sem["median_cpu"], "s", ref, rng_["median_cpu"]),
