@@ -63,6 +63,9 @@ def test_unlabelled_map_is_refused_in_semantic_mode(tmp_path, capsys):
     )
     rc = main(["localize", str(tmp_path / "bare.ply"), str(tmp_path)])
     assert rc == 2 and "label" in capsys.readouterr().err
+    # labels mode (eq. 2 as printed) compares labels only: it needs them as well
+    rc = main(["localize", str(tmp_path / "bare.ply"), str(tmp_path), "--mode", "labels"])
+    assert rc == 2 and "label" in capsys.readouterr().err
 
 
 @pytest.mark.slow
