@@ -57,3 +57,69 @@ def test_no_landmarks_no_candidates():
     empty = LandmarkSet(np.zeros((0, 3)), np.zeros((0, 4)), [])
     res = match_keyframes([empty, empty], [empty])
     assert len(res.pairs) == 0 and res.exhaustive == 2 and res.saved_fraction == 1.0
+
+
+# ---------------------------------------------------------------- keyframe gating (paper 000 §3.4)
+def _gating_case():
+    """Three keyframes of agent a, three of agent b. a0 and b0 hold landmarks and were paired by
+    the landmark matcher, as was (a1, b1); a2 and b2 hold none."""
+    semantic = np.array([[0, 0], [1, 1]])
+    sim = np.array(
+        [
+            [0.99, 0.50, 0.95],  # a0: top 2 = b0 (0.99), b2 (0.95)
+            [0.94, 0.20, 0.91],  # a1: top 2 = b0 (0.94), b2 (0.91)
+            [0.97, 0.30, 0.85],  # a2: top 2 = b0 (0.97), b2 (0.85 < 0.9: dropped)
+        ]
+    )
+    has_a = np.array([True, True, False])
+    has_b = np.array([True, True, False])
+    return semantic, sim, has_a, has_b
+
+
+def test_place_gate_all_adds_every_keyframes_place_partners():
+    from mapweave.fusion.places import candidate_pairs
+
+    semantic, sim, has_a, has_b = _gating_case()
+    pairs = candidate_pairs(semantic, sim, has_a, has_b, gate="all", per_keyframe=2)
+    # semantic first; then place pairs >= 0.9 by similarity: (0,0) 0.99 (a repeat), (2,0) 0.97,
+    # (0,2) 0.95, (1,0) 0.94, (1,2) 0.91
+    assert pairs.tolist() == [[0, 0], [1, 1], [2, 0], [0, 2], [1, 0], [1, 2]]
+
+
+def test_place_gate_without_landmarks_pairs_only_keyframes_lacking_landmarks():
+    from mapweave.fusion.places import candidate_pairs
+
+    semantic, sim, has_a, has_b = _gating_case()
+    pairs = candidate_pairs(semantic, sim, has_a, has_b, gate="without_landmarks", per_keyframe=2)
+    # of the place pairs, (0,0) and (1,0) join two keyframes with landmarks: left to the
+    # semantic matcher; (2,0), (0,2), (1,2) each have a keyframe without one
+    assert pairs.tolist() == [[0, 0], [1, 1], [2, 0], [0, 2], [1, 2]]
+    # once b2 holds a landmark too, only a2's pair (2,0) is left to the place descriptor
+    has_b = np.array([True, True, True])
+    pairs = candidate_pairs(semantic, sim, has_a, has_b, gate="without_landmarks", per_keyframe=2)
+    assert pairs.tolist() == [[0, 0], [1, 1], [2, 0]]
+
+
+def test_place_gate_none_registers_the_semantic_pairs_only():
+    from mapweave.fusion.places import candidate_pairs
+
+    semantic, sim, has_a, has_b = _gating_case()
+    pairs = candidate_pairs(semantic, sim, has_a, has_b, gate="none", per_keyframe=2)
+    assert pairs.tolist() == [[0, 0], [1, 1]]
+    none = candidate_pairs(np.zeros((0, 2)), sim, has_a, has_b, gate="none")
+    assert none.shape == (0, 2)
+
+
+def test_place_gate_limit_keeps_the_first_pairs_and_rejects_unknown_gates():
+    import pytest
+
+    from mapweave.config import MissionConfig
+    from mapweave.fusion.places import candidate_pairs
+
+    semantic, sim, has_a, has_b = _gating_case()
+    pairs = candidate_pairs(semantic, sim, has_a, has_b, gate="all", per_keyframe=2, limit=3)
+    assert pairs.tolist() == [[0, 0], [1, 1], [2, 0]]
+    with pytest.raises(ValueError):
+        candidate_pairs(semantic, sim, has_a, has_b, gate="semantic")
+    with pytest.raises(Exception, match="place_gate"):
+        MissionConfig(place_gate="semantic")

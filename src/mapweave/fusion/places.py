@@ -11,6 +11,13 @@ two descriptors is a similarity in [-1, 1] (in [0, 1] here: every entry is >= 0)
 
 Plain arrays in, arrays out: the caller (:class:`mapweave.pipeline.mission.MissionPipeline`)
 passes each keyframe's cloud (in the keyframe frame) and its submap's occupied-voxel labels.
+
+:func:`candidate_pairs` joins the semantic matcher's pairs and the place-descriptor pairs under
+a gate (``mission.place_gate``, paper 000 §3.4: "only keyframes with matching semantic
+information proceed" to registration): ``"none"`` registers the semantic pairs only (the
+paper), ``"without_landmarks"`` adds a place pair only where one of its keyframes holds no
+landmark (the semantic matcher cannot pair it), ``"all"`` adds the place pairs of every
+keyframe.
 """
 
 from __future__ import annotations
@@ -63,6 +70,47 @@ def place_descriptors(
             hist = np.bincount(lab[lab >= 0], minlength=num_classes)[:num_classes]
         rows.append(np.concatenate([unit(ring), unit(hist.astype(float))]) / np.sqrt(2))
     return np.array(rows)
+
+
+PLACE_GATES = ("all", "without_landmarks", "none")
+
+
+def candidate_pairs(
+    semantic: np.ndarray,
+    sim: np.ndarray,
+    has_a: np.ndarray,
+    has_b: np.ndarray,
+    *,
+    gate: str = "all",
+    per_keyframe: int = 2,
+    min_similarity: float = 0.9,
+    limit: int | None = None,
+) -> np.ndarray:
+    """(M, 2) keyframe pairs (i of agent a, j of agent b) to register: the semantic pairs in
+    their order, then the place pairs the ``gate`` lets through, most similar first, without
+    repeats, at most ``limit``.
+
+    ``semantic``: the landmark matcher's (S, 2) pairs, best first; ``sim``: (Ka, Kb) place
+    descriptor similarities; ``has_a`` / ``has_b``: whether each keyframe holds a landmark.
+    A place pair is each keyframe i's ``per_keyframe`` most similar partners j with similarity
+    >= ``min_similarity``; ``gate`` (one of :data:`PLACE_GATES`) keeps all of them, only those
+    with ``not has_a[i] or not has_b[j]``, or none."""
+    if gate not in PLACE_GATES:
+        raise ValueError(f"place gate {gate!r} is not one of {PLACE_GATES}")
+    semantic = np.asarray(semantic, int).reshape(-1, 2)
+    place = np.zeros((0, 2), int)
+    k = min(per_keyframe, sim.shape[1]) if gate != "none" else 0
+    if k > 0 and sim.shape[0] > 0:
+        top = np.argsort(-sim, axis=1, kind="stable")[:, :k]
+        place = np.column_stack([np.repeat(np.arange(sim.shape[0]), k), top.ravel()])
+        place = place[sim[place[:, 0], place[:, 1]] >= min_similarity]
+        if gate == "without_landmarks":
+            has_a, has_b = np.asarray(has_a, bool), np.asarray(has_b, bool)
+            place = place[~has_a[place[:, 0]] | ~has_b[place[:, 1]]]
+        place = place[np.argsort(-sim[place[:, 0], place[:, 1]], kind="stable")]
+    allp = np.concatenate([semantic, place]).astype(int)
+    _, first = np.unique(allp, axis=0, return_index=True)
+    return allp[np.sort(first)][:limit]
 
 
 def unit(v: np.ndarray) -> np.ndarray:
