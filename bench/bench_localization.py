@@ -25,7 +25,10 @@ shared 2-core machine the wall time is inflated by the load, the CPU time much l
 Relocalization (paper 003 Table 7): drift (3 % scale, 0.4 deg yaw bias per scan, noise)
 injected into ground-truth odometry over ``RELOC_STEPS`` scans (quick mode too); every 10 s a
 tracking MCL (1000 particles, 3 scans) corrects it. Location/yaw RMSE of the corrected
-trajectory vs odometry alone.
+trajectory vs odometry alone. The ``*_global60`` rows: the paper's form (a global search,
+10 000 particles, up to 30 scans, every 60 s; ``localization.relocalize_search: global``) on the
+same walk against the default: RMSE, final position error, wrong fixes (accepted, > 1 m or
+> 5 deg from the truth) and the back-end's CPU time (scan simulation excluded).
 """
 
 from __future__ import annotations
@@ -241,7 +244,9 @@ def global_localization(world, starts: int, particles: int = 10000) -> dict[str,
     }
 
 
-def relocalization(world, steps: int, seed: int = 5) -> dict[str, float]:
+def relocalization(
+    world, steps: int, seed: int = 5, search: str = "local", period: float = 10.0
+) -> dict[str, float]:
     from mapweave.localization.mcl import MonteCarloLocalizer, compose, relative, wrap
     from mapweave.localization.relocalization import PeriodicRelocalizer, planar, planar_matrix
     from mapweave.perception.range_projection import ProjectionSpec
@@ -270,16 +275,57 @@ def relocalization(world, steps: int, seed: int = 5) -> dict[str, float]:
             seed=int(rng.integers(1 << 30)),
         )
 
-    res = PeriodicRelocalizer(make, period=10.0, scans_per_fix=3).run(
-        traj, image, initial_pose=gt[0]
+    def make_global():
+        return MonteCarloLocalizer(
+            grid,
+            ProjectionSpec(),
+            z_sensor=Z,
+            n_particles=10000,
+            ignore_labels=tuple(world[4]),
+            seed=int(rng.integers(1 << 30)),
+        )
+
+    sim = [0.0]
+
+    def timed_image(k):
+        c = time.process_time()
+        out = image(k)
+        sim[0] += time.process_time() - c
+        return out
+
+    reloc = PeriodicRelocalizer(
+        make, period=period, scans_per_fix=3, search=search, make_global=make_global
     )
+    c0 = time.process_time()
+    res = reloc.run(traj, timed_image, initial_pose=gt[0])
+    cpu = time.process_time() - c0 - sim[0]
+    # a wrong relocalization: an accepted fix more than 1 m or 5 deg from the truth
+    wrong = sum(
+        f.accepted
+        and (
+            np.hypot(*(f.estimate[:2] - gt[f.index][:2])) > 1.0
+            or abs(np.degrees(wrap(f.estimate[2] - gt[f.index][2]))) > 5.0
+        )
+        for f in res.fixes
+    )
+    final = planar(res.trajectory.poses[-1:])[0]
 
     def rmse(est):
         pos = np.sqrt(np.mean(np.sum((est[:, :2] - gt[:, :2]) ** 2, axis=1)))
         return float(pos), float(np.degrees(np.sqrt(np.mean(wrap(est[:, 2] - gt[:, 2]) ** 2))))
 
     (po, yo), (pc, yc) = rmse(compose(gt[0], odom)), rmse(planar(res.trajectory.poses))
-    return dict(odom_pos=po, odom_yaw=yo, corr_pos=pc, corr_yaw=yc, fixes=len(res.fixes))
+    return dict(
+        odom_pos=po,
+        odom_yaw=yo,
+        corr_pos=pc,
+        corr_yaw=yc,
+        fixes=len(res.fixes),
+        accepted=int(sum(bool(f.accepted) for f in res.fixes)),
+        wrong=int(wrong),
+        final_err=float(np.hypot(*(final[:2] - gt[-1][:2]))),
+        cpu=float(cpu),
+    )
 
 
 def _row(name, value, unit, reference, ref_value, machine):
@@ -298,9 +344,12 @@ def _row(name, value, unit, reference, ref_value, machine):
 def _scenario_rows(world, starts: int, machine: str) -> list[dict]:
     g = global_localization(world, starts)
     r = relocalization(world, RELOC_STEPS)
+    # paper 003 Table 7's form: a global search every minute (issue 24), same walk and drift
+    rg = relocalization(world, RELOC_STEPS, search="global", period=60.0)
     sem, rng_, lab = g["semantic"], g["range"], g["labels"]
     ref = "range-based MCL, same starts"
     ref_l = "semantic (labels + range) MCL, same starts"
+    ref_r = "local tracking relocalization every 10 s (default), same walk"
     specs = [
         ("global_success_labels", lab["success"], "%", ref_l, sem["success"]),
         ("global_median_time_labels", lab["median_wall"], "s", ref_l, sem["median_wall"]),
@@ -321,6 +370,11 @@ def _scenario_rows(world, starts: int, machine: str) -> list[dict]:
         ),
         ("reloc_location_rmse", r["corr_pos"], "m", "odometry alone", r["odom_pos"]),
         ("reloc_yaw_rmse", r["corr_yaw"], "deg", "odometry alone", r["odom_yaw"]),
+        ("reloc_location_rmse_global60", rg["corr_pos"], "m", ref_r, r["corr_pos"]),
+        ("reloc_yaw_rmse_global60", rg["corr_yaw"], "deg", ref_r, r["corr_yaw"]),
+        ("reloc_final_error_global60", rg["final_err"], "m", ref_r, r["final_err"]),
+        ("reloc_wrong_fixes_global60", rg["wrong"], "fixes", ref_r, r["wrong"]),
+        ("reloc_cpu_global60", rg["cpu"], "s", ref_r, r["cpu"]),
     ]
     return [
         _row(f"localization.{world[0]}.{name}", v, unit, ref_, rv, machine)

@@ -625,6 +625,16 @@ class LocalizationConfig(Section):
     tracking_particles: int = Field(
         1000, ge=10, le=100_000_000, description="particles of a relocalization"
     )
+    relocalize_search: Literal["local", "global"] = Field(
+        "local",
+        description="each relocalization: 'local' tracking MCL around the corrected pose "
+        "(scans_per_fix scans, tracking_particles); 'global' search over the whole map "
+        "(paper 003 Table 7, `particles`, up to relocalize_global_scans scans; "
+        "docs/localization.md)",
+    )
+    relocalize_global_scans: int = Field(
+        30, ge=1, le=1_000_000, description="most scans a global relocalization may use"
+    )
     seed: int = Field(0, ge=0, le=2**32 - 1, description="random seed")
 
 

@@ -2,13 +2,25 @@
 
 The odometry gives poses in its own drifting frame; the back-end keeps a planar correction
 ``T_map_odom`` (x, y, yaw) so that ``corrected_k = T_map_odom * odom_k``. Every ``period``
-seconds it relocalizes: a tracking MCL (:class:`~mapweave.localization.mcl.MonteCarloLocalizer`)
-is started around the currently corrected pose with spread ``init_std``, fed the next
-``scans_per_fix`` scans with the odometry increments between them, and, when its particles
-converge (spread under ``accept_xy`` / ``accept_yaw_deg``), the correction is replaced by
-``estimate * odom^-1`` at the last scan of the fix. Between fixes the correction is held
-(causal: a pose is corrected only with what was known at its time). The first correction comes
-from ``initial_pose`` or, without one, from global localization on the first scans.
+seconds it relocalizes, with one of two searches (``search``, ``localization.relocalize_search``):
+
+- ``"local"`` (default): a tracking MCL (:class:`~mapweave.localization.mcl.MonteCarloLocalizer`)
+  is started around the currently corrected pose with spread ``init_std`` (``tracking_particles``
+  particles), fed the next ``scans_per_fix`` scans with the odometry increments between them,
+  and, when its particles converge (spread under ``accept_xy`` / ``accept_yaw_deg``), the
+  correction is replaced by ``estimate * odom^-1`` at the last scan of the fix. It cannot
+  recover a pose error much larger than ``init_std``.
+- ``"global"`` (paper 003 Table 7: "periodically start (that is, every one minute) to perform a
+  global search"): a fresh MCL from ``make_global`` (default ``make_localizer``; from the
+  configuration ``localization.particles``) spread over the whole free space, fed scans with
+  odometry increments until it declares convergence or ``global_scans`` scans have passed;
+  converged fixes replace the correction, others are rejected. It ignores the current
+  correction, so it recovers any error but may lock onto a look-alike place.
+
+Between fixes the correction is held (causal: a pose is corrected only with what was known at
+its time; the scans of a fix keep the previous correction). The first correction comes from
+``initial_pose`` or, without one, from global localization on the first scans. Which search is
+the default and why: docs/localization.md, "Relocalization (paper 003 Table 7)".
 
 The correction is planar (rotation about z plus an xy shift); z, roll and pitch stay the
 odometry's.
@@ -19,6 +31,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -80,13 +93,21 @@ class PeriodicRelocalizer:
         accept_xy: float = 0.3,
         accept_yaw_deg: float = 2.0,
         global_scans: int = 30,
+        search: Literal["local", "global"] = "local",
+        make_global: Callable[[], MonteCarloLocalizer] | None = None,
     ):
         if period <= 0 or scans_per_fix < 1:
             raise InputError(
                 f"period must be > 0 and scans_per_fix >= 1 (got {period}, {scans_per_fix})",
                 field="relocalization",
             )
+        if search not in ("local", "global"):
+            raise InputError(
+                f"search must be 'local' or 'global' (got {search!r})", field="relocalize_search"
+            )
+        self.search = search
         self.make_localizer = make_localizer
+        self.make_global = make_global or make_localizer
         self.period, self.scans_per_fix = float(period), int(scans_per_fix)
         self.init_std = tuple(float(v) for v in init_std)
         self.tracking_particles = int(tracking_particles)
@@ -96,8 +117,9 @@ class PeriodicRelocalizer:
     @classmethod
     def from_config(cls, grid, cfg) -> PeriodicRelocalizer:
         """From a ``LocalizationConfig`` (or a whole ``MapweaveConfig``): fixes every
-        ``relocalize_period`` s with ``tracking_particles`` particles; the global fallback
-        uses ``particles``."""
+        ``relocalize_period`` s with the ``relocalize_search`` search (local: ``scans_per_fix``
+        scans, ``tracking_particles`` particles; global: up to ``relocalize_global_scans``
+        scans); global searches and the start without an initial pose use ``particles``."""
         c = getattr(cfg, "localization", cfg)
         seeds = iter(range(c.seed, c.seed + 1_000_000))
 
@@ -109,6 +131,8 @@ class PeriodicRelocalizer:
             period=c.relocalize_period,
             scans_per_fix=c.scans_per_fix,
             tracking_particles=c.tracking_particles,
+            global_scans=c.relocalize_global_scans,
+            search=c.relocalize_search,
         )
 
     def run(
@@ -133,14 +157,18 @@ class PeriodicRelocalizer:
         next_fix = odometry.stamps[0] + self.period
         k = 0
         while k < n:
-            if odometry.stamps[k] >= next_fix and k + self.scans_per_fix <= n:
-                fix = self._fix(odom, get, k, corr, odometry.stamps)
+            need = self.scans_per_fix if self.search == "local" else 1
+            if odometry.stamps[k] >= next_fix and k + need <= n:
+                if self.search == "local":
+                    fix = self._fix(odom, get, k, corr, odometry.stamps)
+                else:
+                    fix = self._global_fix(odom, get, k, corr, odometry.stamps)
                 fixes.append(fix)
-                for j in range(k, k + self.scans_per_fix):
+                for j in range(k, fix.index + 1):
                     out[j] = planar_matrix(corr) @ odometry.poses[j]
                 if fix.accepted:
                     corr = fix.correction
-                k += self.scans_per_fix
+                k = fix.index + 1
                 next_fix = odometry.stamps[k - 1] + self.period
                 continue
             out[k] = planar_matrix(corr) @ odometry.poses[k]
@@ -174,8 +202,39 @@ class PeriodicRelocalizer:
             est.spread_yaw,
         )
 
+    def _global_fix(self, odom: np.ndarray, get, k: int, corr: np.ndarray, stamps) -> Fix:
+        """Global search from scan ``k`` on (paper 003 Table 7): converged within
+        ``global_scans`` scans (or the end of the run) -> accepted."""
+        mcl = self.make_global()
+        mcl.init_global()
+        last = min(k + self.global_scans, len(odom)) - 1
+        for j in range(k, last + 1):
+            est = mcl.step(relative(odom[j - 1], odom[j]) if j > k else None, get(j))
+            if est.converged:
+                last = j
+                break
+        ok = bool(est.converged)
+        new = compose(est.pose, inverse(odom[last]))
+        log.debug(
+            "global relocalization at scans %d..%d: spread %.2f m %.2f deg, %s",
+            k,
+            last,
+            est.spread_xy,
+            np.degrees(est.spread_yaw),
+            "accepted" if ok else "rejected",
+        )
+        return Fix(
+            last,
+            float(stamps[last]),
+            est.pose,
+            new if ok else corr,
+            ok,
+            est.spread_xy,
+            est.spread_yaw,
+        )
+
     def _global(self, odom: np.ndarray, get) -> tuple[int, np.ndarray]:
-        mcl = self.make_localizer()
+        mcl = self.make_global()
         mcl.init_global()
         for k in range(min(self.global_scans, len(odom))):
             est = mcl.step(relative(odom[k - 1], odom[k]) if k else None, get(k))
