@@ -265,3 +265,101 @@ def test_fpfh_is_invariant_to_rotation_and_discriminates_shapes():
     ground = np.argmin(np.abs(pts[:, 2]) + np.abs(pts[:, 0]))
     tall = np.argmax(pts[:, 2])
     assert np.linalg.norm(f1[ground] - f1[tall]) > 10.0
+
+
+# ---------------------------------------------------------------- eq. (1) by LM (issue 24)
+def _weighted_umeyama_by_hand(p, q, w):
+    """Closed-form argmin of sum_k w_k |R p_k + t - q_k|^2 (weighted Kabsch), in numpy."""
+    w = w / w.sum()
+    mp, mq = w @ p, w @ q
+    H = ((q - mq) * w[:, None]).T @ (p - mp)
+    U, _, Vt = np.linalg.svd(H)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    R = U @ D @ Vt
+    return make_pose(R, mq - R @ mp)
+
+
+def _eq1_landmarks():
+    """Six landmarks, a known pose (rotation near 180 degrees) and unequal weights; the
+    target positions carry fixed offsets so the weighted optimum is not the true pose."""
+    p = np.array(
+        [[0, 0, 0], [4, 0, 0], [0, 3, 0], [0, 0, 2], [5, 5, 1], [-3, 2, 4]], dtype=np.float64
+    )
+    T_true = make_pose(so3_exp([0.1, -0.2, 3.0]), [2.0, -1.0, 0.5])
+    offsets = np.array(
+        [[0.05, 0, 0], [0, -0.04, 0.02], [0, 0, 0.06], [-0.03, 0.03, 0], [0, 0, 0], [0.8, 0, 0]]
+    )
+    q = transform_points(T_true, p) + offsets  # the last pair is 0.8 m off: a bad landmark
+    w = np.array([1.0, 0.9, 0.8, 0.95, 0.7, 0.6])
+    return p, q, w, T_true
+
+
+def test_lm_refine_reaches_the_weighted_umeyama_optimum_from_a_perturbed_start():
+    from mapweave.fusion.registration import lm_refine
+
+    p, q, w, T_true = _eq1_landmarks()
+    T_closed = _weighted_umeyama_by_hand(p, q, w)
+    # the closed form is the weighted optimum, not the true pose (the 0.8 m offset pulls it)
+    assert pose_distance(T_closed, T_true)[0] > 0.05
+    for T0 in (
+        T_closed,
+        make_pose(so3_exp([0.05, 0.08, -0.1]), [0.3, -0.2, 0.1]) @ T_closed,
+        make_pose(so3_exp([0.0, 0.0, 0.4]), [1.0, 0.5, -0.5]) @ T_closed,
+    ):
+        T = lm_refine(p, q, w, T0, solver="lm")
+        dt, dr = pose_distance(T, T_closed)
+        assert dt < 1e-6 and dr < 1e-6, (dt, dr)
+
+    def cost(T):
+        return float(w @ np.sum((transform_points(T, p) - q) ** 2, axis=1))
+
+    # the soft-L1 solver minimises another cost: it leans away from the 0.8 m pair
+    T_soft = lm_refine(p, q, w, T_closed, scale=1.0 / 3, solver="trf_soft_l1")
+    assert pose_distance(T_soft, T_closed)[0] > 1e-3
+    assert cost(T_soft) > cost(T_closed) + 1e-4
+    with pytest.raises(InputError, match="landmark_solver"):
+        lm_refine(p, q, w, T_closed, solver="gauss")
+
+
+def test_landmark_solver_and_pose_are_reachable_from_config():
+    rng = np.random.default_rng(3)
+    tgt = street_landmarks(rng)
+    src = observed_from(tgt, T_CASES[0], rng, keep=np.array([0, 1, 2, 3, 5, 6, 8, 9, 11]))
+    reg = SemanticRegistration.from_config(FusionConfig())
+    assert (reg.solver, reg.landmark_pose) == ("lm", "seed")
+    soft = SemanticRegistration.from_config(FusionConfig(landmark_solver="trf_soft_l1"))
+    assert soft.solver == "trf_soft_l1"
+    a, b = reg.register(src, tgt), soft.register(src, tgt)
+    assert a.accepted and b.accepted
+    assert_close(a.T_tgt_src, T_CASES[0])
+    # the lm result is the weighted Umeyama of the landmark inliers (here: every kept pair)
+    i, j, w = semantic_correspondences(src, tgt, 0.5)
+    res = transform_points(a.T_tgt_src, src.positions[i]) - tgt.positions[j]
+    inl = np.linalg.norm(res, axis=1) < 1.0
+    T_closed = _weighted_umeyama_by_hand(src.positions[i[inl]], tgt.positions[j[inl]], w[inl])
+    assert pose_distance(a.T_tgt_src, T_closed)[0] < 1e-6
+    with pytest.raises(InputError, match="landmark_pose"):
+        SemanticRegistration(landmark_pose="last")
+
+
+def test_final_landmark_pose_is_kept_and_the_clouds_only_accept_it():
+    from mapweave.fusion.keyframe_registration import SubmapRefinement
+
+    rng = np.random.default_rng(5)
+    T_true = T_CASES[0]
+    cloud = structured_cloud(rng)
+    tgt_cloud = cloud[rng.random(len(cloud)) < 0.7]
+    src_cloud = transform_points(inv(T_true), cloud[rng.random(len(cloud)) < 0.7])
+    tgt = street_landmarks(rng)
+    src = observed_from(tgt, T_true, rng, noise=0.05)
+    final = SemanticRegistration.from_config(FusionConfig(landmark_pose="final"))
+    res = final.register(src, tgt, src_cloud, tgt_cloud)
+    lm_only = final.register(src, tgt)  # no clouds: the eq. (1) pose itself
+    assert res.method == "landmarks" and res.accepted
+    assert np.allclose(res.T_tgt_src, lm_only.T_tgt_src)
+    assert_close(res.T_tgt_src, T_true, t_tol=0.2, r_tol_deg=1.0)
+    # the mission's submap refinement leaves a final landmark pose alone
+    kept = SubmapRefinement(final.refiner).refine(src_cloud, tgt_cloud, res)
+    assert kept is res and kept.info["refined"] is False
+    seeded = SemanticRegistration().register(src, tgt, src_cloud, tgt_cloud)
+    assert seeded.method == "landmarks+gicp"

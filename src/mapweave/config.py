@@ -81,6 +81,18 @@ class FusionConfig(Section):
     min_landmark_inliers: int = Field(
         3, ge=3, le=100_000, description="landmark inliers needed to accept"
     )
+    landmark_solver: Literal["lm", "trf_soft_l1"] = Field(
+        "lm",
+        description="eq. (1) of paper 000 on the RANSAC inliers: 'lm' Levenberg-Marquardt on "
+        "the semantically weighted squares (no robust loss); 'trf_soft_l1' the trust-region "
+        "solver with a soft-L1 loss (before issue 24; docs/fusion.md)",
+    )
+    landmark_pose: Literal["seed", "final"] = Field(
+        "seed",
+        description="the eq. (1) landmark pose: 'seed' starts the cloud GICP (and the mission's "
+        "submap refinement); 'final' is kept as the registration's result, the clouds only "
+        "accept it by their fitness (docs/fusion.md)",
+    )
     gicp_downsample_m: float = Field(0.25, gt=0, le=100, description="small_gicp downsampling (m)")
     gicp_max_corr_m: float = Field(
         1.0, gt=0, le=100, description="small_gicp max correspondence (m)"
@@ -476,6 +488,11 @@ class MissionConfig(Section):
     )
     place_min_similarity: float = Field(
         0.9, ge=-1, le=1, description="place descriptor cosine to pair"
+    )
+    place_gate: Literal["all", "without_landmarks", "none"] = Field(
+        "all",
+        description="keyframes paired by place descriptor: all, those without landmarks, "
+        "none (paper 000 §3.4: semantic pairs only)",
     )
     max_registrations: int = Field(
         24, ge=1, le=10_000_000, description="registrations per agent pair"

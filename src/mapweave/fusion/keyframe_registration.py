@@ -97,7 +97,11 @@ class SubmapRefinement:
     def refine(
         self, src_submap: np.ndarray, tgt_submap: np.ndarray, first: RegistrationResult
     ) -> RegistrationResult:
-        """The refined result, or ``first`` (with ``info["refined"] = False``) if rejected."""
+        """The refined result, or ``first`` (with ``info["refined"] = False``) if rejected or
+        if ``first`` is a landmark pose kept as final (``fusion.landmark_pose: final``)."""
+        if first.info.get("landmark_pose") == "final" and first.method == "landmarks":
+            first.info["refined"] = False
+            return first
         src = as_cloud(src_submap, "src_submap")
         tgt = as_cloud(tgt_submap, "tgt_submap")
         T, converged = multiscale_gicp(tgt, src, first.T_tgt_src, self.scales)

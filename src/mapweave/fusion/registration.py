@@ -5,11 +5,20 @@ Steps of :meth:`SemanticRegistration.register`:
 1. correspondences: every landmark pair of compatible kind/class whose descriptor cosine
    similarity (eq. 2) reaches ``min_similarity``; the similarity is the pair's weight. A text
    that repeats along a street gives several candidate pairs, hence the robust step;
-2. RANSAC over the weighted pairs, closed-form weighted Umeyama refit on the inliers (eq. 1);
-3. Levenberg-Marquardt (scipy ``least_squares``, robust ``soft_l1`` loss) on the weighted
-   residuals sqrt(w_k) (R p_k + t - q_k) of the inliers;
-4. with keyframe clouds: small_gicp GICP refinement, then nearest-neighbour fitness; accepted
-   when enough landmark inliers agree and the cloud fitness / RMSE pass their thresholds.
+2. RANSAC over the weighted pairs, closed-form weighted Umeyama refit on the inliers;
+3. eq. (1) on the inliers, E(R, t) = sum_k w_k |R p_k + t - q_k|^2, by :func:`lm_refine`:
+   ``solver="lm"`` (the default, ``fusion.landmark_solver``) is Levenberg-Marquardt (scipy
+   ``least_squares(method="lm")``, MINPACK) on the plain weighted squares, as the paper
+   writes it; ``"trf_soft_l1"`` is the trust-region solver with a robust soft-L1 loss (the
+   behaviour before issue 24; scipy's LM takes no robust loss);
+4. with keyframe clouds, ``landmark_pose="seed"`` (the default, ``fusion.landmark_pose``):
+   small_gicp GICP refinement from the eq. (1) pose, then nearest-neighbour fitness;
+   ``landmark_pose="final"``: the eq. (1) pose is kept as the result and the clouds only give
+   its fitness. Accepted when enough landmark inliers agree and the cloud fitness / RMSE pass
+   their thresholds (without clouds: the landmark RMSE within ``inlier_threshold``).
+
+docs/fusion.md "Landmark registration (paper 000 eq. 1)" has the measurements behind the
+defaults.
 """
 
 from __future__ import annotations
@@ -23,10 +32,12 @@ from scipy.optimize import least_squares
 from mapweave.errors import InputError
 from mapweave.fusion.cloud import (
     CloudRefiner,
+    alignment_fitness,
     as_cloud,
+    voxel_downsample,
 )
 from mapweave.fusion.robust import ransac_rigid
-from mapweave.geometry import make_pose, so3_exp, so3_log, transform_points
+from mapweave.geometry import make_pose, so3_exp, transform_points
 
 log = logging.getLogger(__name__)
 
@@ -105,18 +116,39 @@ def semantic_correspondences(
 
 
 def lm_refine(
-    src: np.ndarray, tgt: np.ndarray, w: np.ndarray, T0: np.ndarray, scale: float
+    src: np.ndarray,
+    tgt: np.ndarray,
+    w: np.ndarray,
+    T0: np.ndarray,
+    scale: float = 1.0,
+    solver: str = "lm",
 ) -> np.ndarray:
-    """Levenberg-Marquardt-style refinement of eq. (1) with a robust soft-L1 loss."""
+    """``T_tgt_src`` minimising eq. (1), sum_k w_k |R p_k + t - q_k|^2, started at ``T0``.
+
+    ``solver="lm"``: Levenberg-Marquardt (scipy ``least_squares(method="lm")``) on the
+    residuals sqrt(w_k) (R p_k + t - q_k), no robust loss: its minimum is the weighted
+    Umeyama solution. ``solver="trf_soft_l1"``: scipy's trust-region ``trf`` with a soft-L1
+    loss of scale ``scale`` (m), which down-weights residuals beyond it. The rotation is
+    parametrised about ``T0`` (R = exp(x) R0), so a start near 180 degrees is no singularity.
+    Needs at least 2 non-collinear pairs (lm: 3 pairs, 9 residuals for 6 unknowns).
+    """
+    if solver not in ("lm", "trf_soft_l1"):
+        raise InputError(f"unknown landmark solver {solver!r}", field="landmark_solver")
+    src = np.asarray(src, dtype=np.float64)
+    tgt = np.asarray(tgt, dtype=np.float64)
+    sw = np.sqrt(np.asarray(w, dtype=np.float64))[:, None]
+    R0 = np.asarray(T0, dtype=np.float64)[:3, :3]
 
     def residuals(x):
-        R = so3_exp(x[:3])
-        return (np.sqrt(w)[:, None] * (src @ R.T + x[3:] - tgt)).ravel()
+        R = so3_exp(x[:3]) @ R0
+        return (sw * (src @ R.T + x[3:] - tgt)).ravel()
 
-    x0 = np.concatenate([so3_log(T0[:3, :3]), T0[:3, 3]])
-    # 'trf' because scipy's 'lm' method does not accept a robust loss.
-    sol = least_squares(residuals, x0, loss="soft_l1", f_scale=scale, method="trf")
-    return make_pose(so3_exp(sol.x[:3]), sol.x[3:])
+    x0 = np.concatenate([np.zeros(3), np.asarray(T0, dtype=np.float64)[:3, 3]])
+    if solver == "lm":
+        sol = least_squares(residuals, x0, method="lm", xtol=1e-12, ftol=1e-12)
+    else:
+        sol = least_squares(residuals, x0, loss="soft_l1", f_scale=scale, method="trf")
+    return make_pose(so3_exp(sol.x[:3]) @ R0, sol.x[3:])
 
 
 class SemanticRegistration:
@@ -135,7 +167,13 @@ class SemanticRegistration:
         min_fitness: float = 0.3,
         max_rmse: float = 0.3,
         seed: int = 0,
+        solver: str = "lm",
+        landmark_pose: str = "seed",
     ) -> None:
+        if solver not in ("lm", "trf_soft_l1"):
+            raise InputError(f"unknown landmark solver {solver!r}", field="landmark_solver")
+        if landmark_pose not in ("seed", "final"):
+            raise InputError(f"unknown landmark pose {landmark_pose!r}", field="landmark_pose")
         self.min_similarity = min_similarity
         self.inlier_threshold = inlier_threshold
         self.ransac_iterations = ransac_iterations
@@ -144,6 +182,8 @@ class SemanticRegistration:
             gicp_downsample, gicp_max_correspondence, fitness_distance, min_fitness, max_rmse
         )
         self.seed = seed
+        self.solver = solver
+        self.landmark_pose = landmark_pose
 
     @classmethod
     def from_config(cls, cfg, accept=None) -> SemanticRegistration:
@@ -162,6 +202,8 @@ class SemanticRegistration:
             min_fitness=accept.min_fitness,
             max_rmse=cfg.max_rmse_m,
             seed=cfg.seed,
+            solver=cfg.landmark_solver,
+            landmark_pose=cfg.landmark_pose,
         )
 
     def register(
@@ -197,12 +239,26 @@ class SemanticRegistration:
         T, inl = ransac_rigid(p, q, w, self.inlier_threshold, self.ransac_iterations, rng)
         if T is None or inl.sum() < 3:
             return None, inl
-        T = lm_refine(p[inl], q[inl], w[inl], T, scale=self.inlier_threshold / 3)
+        T = lm_refine(
+            p[inl], q[inl], w[inl], T, scale=self.inlier_threshold / 3, solver=self.solver
+        )
         return T, inl
 
     def _refine_on_clouds(self, T0, src_cloud, tgt_cloud, n_lm, info) -> RegistrationResult:
-        T, fit, info["gicp_converged"] = self.refiner.refine(tgt_cloud, src_cloud, T0)
+        info["landmark_pose"] = self.landmark_pose
+        if self.landmark_pose == "final":  # eq. (1) is the result; the clouds only accept it
+            ds = self.refiner.downsample
+            fit = alignment_fitness(
+                voxel_downsample(tgt_cloud, ds),
+                voxel_downsample(src_cloud, ds),
+                T0,
+                self.refiner.fitness_distance,
+            )
+            T, method = T0, "landmarks"
+        else:
+            T, fit, info["gicp_converged"] = self.refiner.refine(tgt_cloud, src_cloud, T0)
+            method = "landmarks+gicp"
         ok = n_lm >= self.min_inliers and self.refiner.accepts(fit)
         return RegistrationResult(
-            T, fit.fitness, fit.inlier_rmse, fit.num_inliers, ok, "landmarks+gicp", info
+            T, fit.fitness, fit.inlier_rmse, fit.num_inliers, ok, method, info
         )
