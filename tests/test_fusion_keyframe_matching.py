@@ -123,3 +123,35 @@ def test_place_gate_limit_keeps_the_first_pairs_and_rejects_unknown_gates():
         candidate_pairs(semantic, sim, has_a, has_b, gate="semantic")
     with pytest.raises(Exception, match="place_gate"):
         MissionConfig(place_gate="semantic")
+
+
+def test_mission_place_gate_from_config(tmp_path):
+    """The mission's candidate pairs follow ``mission.place_gate``: a0 and b0 share two
+    landmarks (the semantic pair), b1 holds an unrelated one, a1 and b2 none."""
+    from types import SimpleNamespace
+
+    from mapweave.config import MapweaveConfig
+    from mapweave.pipeline.mission import MissionPipeline
+
+    eye = np.eye(4)
+    a0 = LandmarkSet(np.zeros((2, 3)), eye[:2], np.array(["text", "text"]))
+    b0 = LandmarkSet(np.ones((2, 3)), eye[:2], np.array(["text", "text"]))
+    b1 = LandmarkSet(np.zeros((1, 3)), eye[2:3], np.array(["text"]))
+    empty = LandmarkSet(np.zeros((0, 3)), np.zeros((0, 4)), np.zeros(0, dtype=str))
+    la, lb = [a0, empty], [b0, b1, empty]
+    # da @ db.T = [[0.95, 0.92, 0.10], [0.20, 0.30, 0.97]]: place pairs >= 0.9, two per
+    # keyframe of a: (1,2) 0.97, (0,0) 0.95, (0,1) 0.92
+    da = np.eye(2)
+    db = np.array([[0.95, 0.20], [0.92, 0.30], [0.10, 0.97]])
+    agent = SimpleNamespace(input_path=tmp_path / "bag", session=None)  # no ground truth
+    a, b = SimpleNamespace(agent="a", **vars(agent)), SimpleNamespace(agent="b", **vars(agent))
+    expected = {
+        "all": [[0, 0], [1, 2], [0, 1]],
+        "without_landmarks": [[0, 0], [1, 2]],  # (0,1): both hold landmarks, none shared
+        "none": [[0, 0]],
+    }
+    for gate, pairs in expected.items():
+        cfg = MapweaveConfig(mission={"place_gate": gate})
+        pm = MissionPipeline(cfg, perception=False)._match_pair(a, b, da, db, la, lb)
+        assert pm.pairs.tolist() == pairs, gate
+        assert pm.semantic == 1 and pm.exhaustive == 6 and pm.true_overlaps is None

@@ -9,13 +9,18 @@ message and fuse the messages into the :class:`GlobalMap` in arrival order (pape
 Every agent's map is a :class:`~mapweave.pipeline.local_map.LocalMap` loaded from its session
 (a sensor input is mapped into ``sessions_dir`` first).
 
-Candidate pairs (paper 000 §3.4): the semantic keyframe matcher pairs keyframes sharing
-landmarks; keyframes without landmarks are paired by a cheap place descriptor
+Candidate pairs (paper 000 §3.4, :func:`mapweave.fusion.places.candidate_pairs`): the semantic
+keyframe matcher pairs keyframes sharing landmarks; a cheap place descriptor
 (:func:`mapweave.fusion.places.place_descriptors`: a yaw-invariant ring key of the keyframe
 cloud's height per range ring, as in Scan Context, concatenated with the submap's class
-histogram): each keyframe keeps its ``place_candidates`` most similar partners, and at most
-``max_registrations`` pairs per agent pair go on to registration. The saving against
-exhaustive matching and, with ground truth, the true overlaps kept are reported.
+histogram) adds each keyframe's ``place_candidates`` most similar partners (similarity >=
+``place_min_similarity``), as ``mission.place_gate`` lets them: ``"all"`` (default) for every
+keyframe, ``"without_landmarks"`` only pairs in which a keyframe holds no landmark, ``"none"``
+no place pairs (the paper: only semantically matching keyframes are registered; the demo maps
+without perception, so it would register nothing: docs/fusion.md, "Keyframe gating"). Semantic
+pairs come first; at most ``max_registrations`` pairs per agent pair go on to registration.
+The saving against exhaustive matching and, with ground truth, the true overlaps kept are
+reported.
 Every accepted pair is refined on the local submaps around its two keyframes
 (:class:`mapweave.fusion.keyframe_registration.SubmapRefinement`, ``submap_neighbours``
 keyframes each side) and then enters the graph with the tighter ``refined_sigma_*`` noise.
@@ -37,7 +42,7 @@ import numpy as np
 
 from mapweave.config import MapweaveConfig
 from mapweave.errors import InputError
-from mapweave.fusion.places import place_descriptors
+from mapweave.fusion.places import candidate_pairs, place_descriptors
 from mapweave.geometry import inv, transform_points
 from mapweave.pipeline.agent import AgentPipeline, Evaluate, agent_name, pipeline_options
 from mapweave.pipeline.local_map import LocalMap
@@ -241,16 +246,16 @@ class MissionPipeline:
 
         m = self.cfg.mission
         sem = KeyframeMatcher.from_config(self.cfg.fusion).match(la, lb).pairs
-        sim = da @ db.T
-        k = min(m.place_candidates, sim.shape[1])
-        top = np.argsort(-sim, axis=1)[:, :k]
-        rows = np.repeat(np.arange(len(da)), k)
-        place = np.column_stack([rows, top.ravel()])
-        place = place[sim[place[:, 0], place[:, 1]] >= m.place_min_similarity]
-        place = place[np.argsort(-sim[place[:, 0], place[:, 1]], kind="stable")]
-        allp = np.concatenate([sem.reshape(-1, 2), place]).astype(int)
-        _, first = np.unique(allp, axis=0, return_index=True)
-        pairs = allp[np.sort(first)][: m.max_registrations]
+        pairs = candidate_pairs(
+            sem,
+            da @ db.T,
+            np.array([len(x) > 0 for x in la], bool),
+            np.array([len(x) > 0 for x in lb], bool),
+            gate=m.place_gate,
+            per_keyframe=m.place_candidates,
+            min_similarity=m.place_min_similarity,
+            limit=m.max_registrations,
+        )
         pm = PairMatching(a.agent, b.agent, pairs, len(da) * len(db), int(len(sem)))
         _count_overlaps(pm, a, b, m.overlap_m)
         return pm
