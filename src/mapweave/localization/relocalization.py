@@ -184,23 +184,7 @@ class PeriodicRelocalizer:
         for j in range(k + 1, last + 1):
             est = mcl.step(relative(odom[j - 1], odom[j]), get(j))
         ok = est.spread_xy < self.accept_xy and est.spread_yaw < self.accept_yaw
-        new = compose(est.pose, inverse(odom[last]))
-        log.debug(
-            "relocalization at scan %d: spread %.2f m %.2f deg, %s",
-            last,
-            est.spread_xy,
-            np.degrees(est.spread_yaw),
-            "accepted" if ok else "rejected",
-        )
-        return Fix(
-            last,
-            float(stamps[last]),
-            est.pose,
-            new if ok else corr,
-            ok,
-            est.spread_xy,
-            est.spread_yaw,
-        )
+        return _fix_from(est, ok, last, odom, corr, stamps, f"relocalization at scan {last}")
 
     def _global_fix(self, odom: np.ndarray, get, k: int, corr: np.ndarray, stamps) -> Fix:
         """Global search from scan ``k`` on (paper 003 Table 7): converged within
@@ -214,24 +198,8 @@ class PeriodicRelocalizer:
                 last = j
                 break
         ok = bool(est.converged)
-        new = compose(est.pose, inverse(odom[last]))
-        log.debug(
-            "global relocalization at scans %d..%d: spread %.2f m %.2f deg, %s",
-            k,
-            last,
-            est.spread_xy,
-            np.degrees(est.spread_yaw),
-            "accepted" if ok else "rejected",
-        )
-        return Fix(
-            last,
-            float(stamps[last]),
-            est.pose,
-            new if ok else corr,
-            ok,
-            est.spread_xy,
-            est.spread_yaw,
-        )
+        where = f"global relocalization at scans {k}..{last}"
+        return _fix_from(est, ok, last, odom, corr, stamps, where)
 
     def _global(self, odom: np.ndarray, get) -> tuple[int, np.ndarray]:
         mcl = self.make_global()
@@ -244,3 +212,25 @@ class PeriodicRelocalizer:
             f"global localization did not converge in {self.global_scans} "
             "scans; give an initial pose"
         )
+
+
+def _fix_from(est, ok: bool, last: int, odom: np.ndarray, corr: np.ndarray, stamps, where) -> Fix:
+    """The fix that a local or global search ending at scan ``last`` gives: the new map <- odom
+    correction when ``ok``, else the previous one kept; logged as ``where``."""
+    new = compose(est.pose, inverse(odom[last]))
+    log.debug(
+        "%s: spread %.2f m %.2f deg, %s",
+        where,
+        est.spread_xy,
+        np.degrees(est.spread_yaw),
+        "accepted" if ok else "rejected",
+    )
+    return Fix(
+        last,
+        float(stamps[last]),
+        est.pose,
+        new if ok else corr,
+        ok,
+        est.spread_xy,
+        est.spread_yaw,
+    )
