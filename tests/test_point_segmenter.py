@@ -108,6 +108,7 @@ def test_point_sources():
     cfg = MapweaveConfig()
     assert point_source_from_config(cfg) is None
     cfg.point_segmentation.source = "onnx"
+    cfg.point_segmentation.model = "garage"  # 'auto' needs the pipeline's scans
     src = point_source_from_config(cfg)
     scan = Scan(0.0, np.array([[3, 0, -1], [0, 5, 1]], np.float32), intensity=np.ones(2))
     assert src.probabilities(scan).shape == (2, 7) and src.class_ids == list(range(7))

@@ -8,9 +8,14 @@ pixel probabilities are back-projected to every point with a range-consistent ne
 vote (:func:`~mapweave.perception.range_projection.backproject`; fixes "bleeding" of a near
 object's class onto the points hidden behind it in the same pixel). No torch is imported.
 
-Shipped models (:func:`shipped_model`): ``garage`` (garage8, 7 classes) and ``urban``
-(cityscapes19), both for a 16-beam LiDAR (VLP-16, +-15 deg), trained on simulator scans
-(see docs/learning.md).
+Shipped models (:func:`shipped_models`): every ``mapweave/models/<name>_rangenet.onnx`` with
+its metadata, e.g. ``garage`` (garage8, 7 classes) and ``urban`` (cityscapes19), both for a
+16-beam LiDAR (VLP-16, +-15 deg), trained on simulator scans (see docs/learning.md). A model's
+metadata says which sensor it serves (``sensor``: pattern, rows, field of view; a model written
+before that field existed serves the spinning sensor of its ``input.projection``):
+:func:`choose_model` picks the shipped model that fits a scan's
+:class:`~mapweave.perception.sensor_geometry.SensorGeometry` and the label set in use
+(``model="auto"``), or says why a named model does not fit.
 
 Point-side segmentation sources mirror the camera-side registry of
 :mod:`mapweave.perception.segmentation_source`: a :class:`PointSegmentationSource` gives
@@ -25,6 +30,7 @@ from __future__ import annotations
 import logging
 from abc import ABC, abstractmethod
 from collections.abc import Callable
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
@@ -34,21 +40,45 @@ from mapweave.errors import ConfigError, InputError
 from mapweave.labels import LabelSet, load_labelset
 from mapweave.perception.onnx_session import load_model_json
 from mapweave.perception.range_projection import ProjectionSpec, backproject, project
+from mapweave.perception.sensor_geometry import SensorGeometry
 from mapweave.types import Scan
 
 log = logging.getLogger(__name__)
 FORMAT = "mapweave.segmodel"
 FORMAT_VERSION = 1  # the newest model metadata version this reader knows
-SHIPPED = {"garage": "garage_rangenet.onnx", "urban": "urban_rangenet.onnx"}
+#: Shipped model files are ``mapweave/models/<name><SUFFIX>`` (+ ``.json``).
+SUFFIX = "_rangenet.onnx"
+#: The ``point_segmentation.model`` value that picks the shipped model fitting the input.
+AUTO = "auto"
+
+
+def shipped_models() -> dict[str, Path]:
+    """Name -> path of every range-image model shipped in ``mapweave/models`` (the files that
+    are there, so a newly shipped model needs no code change)."""
+    folder = resources.files("mapweave") / "models"
+    names = sorted(p.name for p in folder.iterdir() if p.name.endswith(SUFFIX))
+    return {n[: -len(SUFFIX)]: Path(str(folder / n)) for n in names}
 
 
 def shipped_model(name: str) -> Path:
-    """Path of a model shipped in ``mapweave/models`` (``garage`` or ``urban``)."""
-    if name not in SHIPPED:
+    """Path of a model shipped in ``mapweave/models`` (e.g. ``garage`` or ``urban``)."""
+    models = shipped_models()
+    if name not in models:
         raise InputError(
-            f"unknown shipped model {name!r} (known: {', '.join(SHIPPED)})", field="model"
+            f"unknown shipped model {name!r} (known: {', '.join(models)})", field="model"
         )
-    return Path(str(resources.files("mapweave") / "models" / SHIPPED[name]))
+    return models[name]
+
+
+def model_sensor(meta: dict) -> SensorGeometry:
+    """The sensor a model serves: its metadata's ``sensor``, else (older models) a spinning
+    LiDAR with the rows and field of view of its ``input.projection``."""
+    if "sensor" in meta:
+        return SensorGeometry.from_dict({**meta["sensor"], "source": "model"})
+    spec = meta["input"]["projection"]
+    return SensorGeometry(
+        "spinning", int(spec["rows"]), spec["fov_up_deg"], spec["fov_down_deg"], "model"
+    )
 
 
 def read_metadata(model: Path) -> dict:
@@ -65,6 +95,75 @@ def read_metadata(model: Path) -> dict:
         if key not in meta:
             raise InputError(f"missing {key!r}", path=path, field=key)
     return meta
+
+
+@dataclass
+class ModelChoice:
+    """What :func:`choose_model` decided: ``model`` (a shipped name or a path; None: no shipped
+    model fits, the map gets camera classes only), ``info`` (what was chosen and why, for the
+    log) and ``warning`` (for the user, None when the model fits)."""
+
+    model: str | None
+    info: str
+    warning: str | None = None
+
+
+def _fitting(geometry: SensorGeometry, labelset: str | None) -> tuple[list[str], list[str]]:
+    """(names of the shipped models that fit, one 'name: why not' per other model)."""
+    fits, others = [], []
+    for name, path in shipped_models().items():
+        meta = read_metadata(path)
+        why = geometry.mismatch(model_sensor(meta))
+        if why is None and labelset is not None and meta["labelset"] != labelset:
+            why = f"label set {meta['labelset']}, not {labelset}"
+        if why is None:
+            fits.append(name)
+        else:
+            others.append(f"{name}: {why}")
+    return fits, others
+
+
+def choose_model(model: str, geometry: SensorGeometry, labelset: str | None = None) -> ModelChoice:
+    """The point segmentation model for a scan of ``geometry`` under the label set in use
+    (``labelset``; None = any).
+
+    ``model="auto"``: the one shipped model that fits (sensor and label set); none -> a choice
+    of None with a warning naming the geometry seen and why each shipped model does not fit;
+    several -> :class:`InputError` naming them (pick one by name, or set the label set). A
+    named model (shipped or a path) is kept; a warning says when its sensor is not the scan's
+    (different rows, field of view or pattern: its labels will be poor)."""
+    seen = f"the input's LiDAR: {geometry.describe()}"
+    fits, others = _fitting(geometry, labelset)
+    if model == AUTO:
+        if len(fits) == 1:
+            return ModelChoice(fits[0], f"point segmentation model {fits[0]!r} fits {seen}")
+        if not fits:
+            return ModelChoice(
+                None,
+                f"no shipped point segmentation model fits {seen}",
+                f"no shipped LiDAR segmentation model fits {seen} (" + "; ".join(others)
+                + "): no LiDAR classes (camera classes only); train one with mapweave "
+                "train-seg and pass --segmenter MODEL.onnx",
+            )  # fmt: skip
+        raise InputError(
+            f"several shipped LiDAR segmentation models fit {seen}: {', '.join(fits)}; "
+            "pick one (--segmenter NAME) or set the label set (point_segmentation.label_map)",
+            field="point_segmentation.model",
+        )
+    path = shipped_model(model) if model in shipped_models() else Path(model)
+    if not path.is_file():
+        raise InputError("model file not found", path=path, field="point_segmentation.model")
+    sensor = model_sensor(read_metadata(path))
+    why = geometry.mismatch(sensor)
+    if why is None:
+        return ModelChoice(model, f"point segmentation model {model!r} fits {seen}")
+    hint = f" (shipped models that fit: {', '.join(fits)})" if fits else ""
+    return ModelChoice(
+        model,
+        f"point segmentation model {model!r} does not fit {seen}",
+        f"point segmentation model {model!r} serves {sensor.describe()}, not {seen}: {why}; "
+        f"its LiDAR classes will be poor{hint}",
+    )
 
 
 class PointSegmenter:
@@ -84,7 +183,7 @@ class PointSegmenter:
         window: tuple[int, int] = (3, 5),
         range_sigma: float = 0.3,
     ):
-        path = shipped_model(str(model)) if str(model) in SHIPPED else Path(model)
+        path = shipped_model(str(model)) if str(model) in shipped_models() else Path(model)
         if not path.is_file():
             raise InputError("model file not found", path=path)
         self.path, self.meta = path, read_metadata(path)
@@ -97,6 +196,11 @@ class PointSegmenter:
     @property
     def num_classes(self) -> int:
         return len(self.class_ids)
+
+    @property
+    def sensor(self) -> SensorGeometry:
+        """The sensor geometry the model serves (:func:`model_sensor`)."""
+        return model_sensor(self.meta)
 
     def _check_labels(self, labelset) -> LabelSet:
         mine = load_labelset(self.meta["labelset"])
@@ -244,6 +348,12 @@ def register_point_source(
 
 
 def _onnx(section) -> PointSegmentationSource:
+    if section.model == AUTO:
+        raise InputError(
+            "point_segmentation.model 'auto' picks a model from the input's scans (the "
+            "pipeline does that); outside it, name a model (a shipped name or an .onnx path)",
+            field="point_segmentation.model",
+        )
     return OnnxPointSource(
         PointSegmenter(section.model, labelset=section.label_map, threads=section.threads)
     )

@@ -265,6 +265,8 @@ class AgentPipeline:
         """The LiDAR segmentation source, or None; its classes checked against the map's."""
         from mapweave.perception.point_segmenter import point_source_from_config
 
+        if not self._choose_point_model():
+            return None
         source = point_source_from_config(self.cfg)
         if source is None:
             return None
@@ -286,6 +288,35 @@ class AgentPipeline:
         self.labelset = cam or name
         self._point_columns = ids
         return source
+
+    def _choose_point_model(self) -> bool:
+        """The onnx point source's model for the input's LiDAR (its geometry estimated from
+        the first scan: :mod:`mapweave.perception.sensor_geometry`; the pick or the check:
+        :func:`mapweave.perception.point_segmenter.choose_model`), noted when it does not
+        fit; False when ``auto`` finds no shipped model that fits (camera classes only)."""
+        from mapweave.labels import load_labelset
+        from mapweave.perception.point_segmenter import choose_model
+        from mapweave.perception.sensor_geometry import estimate_geometry
+
+        section = self.cfg.point_segmentation
+        if section.source != "onnx":
+            return True
+        messages = self.reader.messages(("lidar",))
+        scan = next((m for m in messages if isinstance(m, Scan)), None)
+        del messages  # closes the reader's generator
+        if scan is None:
+            return True  # no scans: the run fails on that later, with its own message
+        labels = self.labelset or (section.label_map and load_labelset(section.label_map).name)
+        choice = choose_model(section.model, estimate_geometry(scan.points, scan.ring), labels)
+        if choice.warning:
+            self._note(choice.warning)
+        log.info("pipeline: %s", choice.info)
+        if choice.model is None:
+            return False
+        if choice.model != section.model:
+            self.cfg = self.cfg.model_copy(deep=True)
+            self.cfg.point_segmentation.model = choice.model
+        return True
 
     def _build_perception(self) -> bool:
         if self.perception is False or not self._has_camera_stream():
