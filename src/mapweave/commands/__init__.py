@@ -22,6 +22,7 @@ from mapweave.commands import (
     perceive,
     register,
     report,
+    segment,
     simulate,
     train_detector,
     train_imageseg,
@@ -49,5 +50,6 @@ COMMAND_MODULES = [
     eval_cmd,
     report,
     perceive,
+    segment,
     config_cmd,
 ]
