@@ -10,11 +10,40 @@ References: paper 003 Table 5, PolarSeg on real underground-garage data (RS-16):
 50.11 scans/s on an RTX 2080 Ti GPU — different data and hardware, so the ratio is indicative
 only. In the same run, the nearest-pixel back-projection (each point takes its own pixel's
 class, no range-consistent vote) is the baseline of the post-processing rows.
+
+Real data (issue 17; rows skipped, with the reason on stderr, when
+``../shared/data/semantickitti/sequences/00`` is absent): the three real HDL-64E scans with
+their SemanticKITTI labels, raw ids in cityscapes19 terms (:mod:`mapweave.eval.kitti_labels`),
+scored per point over the nine classes the scans hold (road, sidewalk, building, fence, pole,
+traffic sign, vegetation incl. trunk, terrain, car):
+
+* ``segmentation_kitti_<model>_miou`` / ``_iou_<class>``: (a) the simulator-trained model for
+  the HDL-64E (``urban_hdl64`` when shipped, else the VLP-16 ``urban``: the row's ``model``
+  says which) on all three scans, beside issue 17's targets (IoU >= 0.6 road, >= 0.4
+  building, >= 0.4 vegetation, >= 0.3 car; mIoU >= 0.35 stretch); classes without a target
+  are compared with the VLP-16 ``urban`` model in the same run;
+* ``segmentation_kitti_<model>_finetuned_miou``: (b) the same model fine-tuned on scan 0's
+  labels (``mapweave train-seg ROOT --init MODEL``) and tested on scans 1-2, beside (a) on
+  scans 1-2. Scans 1-2 lie 0.7 and 1.4 m from scan 0: a smoke figure for the label ->
+  fine-tune loop, not evidence of generalization. Skipped (stderr) while ``train-seg`` has no
+  ``--init`` or torch is missing;
+* ``segmentation_kitti_scans_per_second``: a 64-beam scan (~124 k points), 2 onnxruntime
+  threads; target 10 scans/s on 2 cores (issue 17);
+* ``segmentation_kitti_map_voxel_agreement``: ``mapweave map`` on the folder with the model
+  (every scan integrated), its voxels' classes against the scans' labels
+  (:func:`mapweave.eval.voxel_labels.map_label_agreement`), beside the same map built from
+  the scans' own labels (``--point-seg labels``: the ceiling, < 1 only where fused evidence
+  of three scans disagrees at class borders).
 """
 
 from __future__ import annotations
 
+import subprocess
+import sys
+import tempfile
 import time
+from importlib import resources
+from pathlib import Path
 
 import numpy as np
 
@@ -23,6 +52,17 @@ from bench.common import result
 SEED = 11  # held out: training used seeds 1-4, validation seed 5
 POLARSEG_MIOU, POLARSEG_FPS = 0.9443, 50.11
 PAPER = "PolarSeg, paper 003 Table 5 (real garage data, GPU)"
+KITTI = (
+    Path(__file__).resolve().parents[1].parent
+    / "shared"
+    / "data"
+    / "semantickitti"
+    / "sequences"
+    / "00"
+)
+#: issue 17's firm targets for (a) on real HDL-64E scans, and the stretch mIoU
+KITTI_TARGETS = {"road": 0.6, "building": 0.4, "vegetation": 0.4, "car": 0.3}
+KITTI_MIOU_STRETCH, KITTI_FPS_TARGET = 0.35, 10.0
 
 
 def held_out_scans(scenario: str, quick: bool) -> list[dict]:
@@ -127,4 +167,234 @@ def run(quick: bool) -> list[dict]:
                     points_per_scan=npts,
                 )
             )
+    return rows + kitti_rows(quick)
+
+
+def _skip(why: str) -> list[dict]:
+    print(f"bench_segmentation: {why}", file=sys.stderr)
+    return []
+
+
+def kitti_model() -> str | Path:
+    """The simulator-trained model for the HDL-64E when shipped, else the VLP-16 ``urban``."""
+    p = Path(str(resources.files("mapweave") / "models" / "urban_hdl64_rangenet.onnx"))
+    return p if p.is_file() else "urban"
+
+
+def kitti_scans() -> list[dict]:
+    """The real scans (points, remission, cityscapes19 truth), [] when absent."""
+    from mapweave.eval.kitti_labels import to_cityscapes
+    from mapweave.io.kitti import KittiSequenceReader
+
+    if not (KITTI / "labels").is_dir():
+        return []
+    r = KittiSequenceReader(KITTI)
+    out = []
+    for i in range(len(r)):
+        s = r[i]
+        out.append(
+            dict(
+                points=s.points,
+                intensity=s.intensity,
+                raw=s.labels,
+                truth=to_cityscapes(s.labels, "raw"),
+            )
+        )
+    return out
+
+
+def kitti_scores(seg, scans: list[dict]):
+    """Per-class scores (:func:`mapweave.eval.kitti_labels.score_classes`) of ``seg``."""
+    from mapweave.eval.kitti_labels import score_classes, to_cityscapes
+
+    space = seg.labelset.name  # cityscapes19, or semantickitti's training ids
+    pred = [to_cityscapes(seg.predict(s["points"], s["intensity"]), space) for s in scans]
+    return score_classes(np.concatenate([s["truth"] for s in scans]), np.concatenate(pred))
+
+
+def kitti_rows(quick: bool) -> list[dict]:
+    from mapweave.perception.point_segmenter import PointSegmenter
+
+    scans = kitti_scans()
+    if not scans:
+        return _skip(f"real-data rows skipped: no labelled scans in {KITTI}")
+    model = kitti_model()
+    name = Path(model).stem.removesuffix("_rangenet")
+    seg = PointSegmenter(model, threads=2)
+    base = kitti_scores(PointSegmenter("urban", threads=2), scans)
+    res = kitti_scores(seg, scans)
+    extra = dict(model=name, scans=len(scans), points=res.points, accuracy=res.accuracy)
+    rows = [
+        result(
+            f"segmentation_kitti_{name}_miou",
+            res.miou,
+            "fraction",
+            "issue 17 stretch target, 9 classes of real SemanticKITTI 00 (VLP-16 urban "
+            f"in this run: {base.miou:.3f})",
+            KITTI_MIOU_STRETCH,
+            iou=res.iou,
+            urban_vlp16_iou=base.iou,
+            **extra,
+        )
+    ]
+    for cls, v in res.iou.items():
+        tgt = KITTI_TARGETS.get(cls)
+        ref = "issue 17 firm target" if tgt else "VLP-16 urban model, same scans, same run"
+        rows.append(
+            result(
+                f"segmentation_kitti_{name}_iou_{cls.replace(' ', '_')}",
+                v,
+                "fraction",
+                ref,
+                tgt if tgt else base.iou[cls],
+                urban_vlp16=base.iou[cls],
+                **extra,
+            )
+        )
+    fps, cpu_fps = scans_per_second(seg, scans, 1 if quick else 3)
+    npts = int(np.mean([len(s["points"]) for s in scans]))
+    rows.append(
+        result(
+            "segmentation_kitti_scans_per_second",
+            fps,
+            "scans/s",
+            f"issue 17 target on 2 cores ({PAPER}: {POLARSEG_FPS})",
+            KITTI_FPS_TARGET,
+            threads=2,
+            points_per_scan=npts,
+            scans_per_cpu_second=cpu_fps,
+            model=name,
+        )
+    )
+    rows += finetune_rows(model, name, scans, quick)
+    rows += map_agreement_rows(model, name)
     return rows
+
+
+def _has_init() -> str | None:
+    """Why ``train-seg --init`` cannot run here, or None."""
+    try:
+        import torch  # noqa: F401
+    except Exception as e:  # noqa: BLE001 - a broken torch install is as good as none
+        return f"torch unavailable ({type(e).__name__}: {e})"
+    help_text = subprocess.run(
+        [sys.executable, "-m", "mapweave", "train-seg", "--help"],
+        capture_output=True,
+        text=True,
+        env=_env(),
+        check=False,
+    ).stdout
+    return None if "--init" in help_text else "mapweave train-seg has no --init option yet"
+
+
+def _env() -> dict:
+    import os
+
+    return {**os.environ, "COLUMNS": "200", "OMP_NUM_THREADS": "2"}
+
+
+def finetune_rows(model, name: str, scans: list[dict], quick: bool) -> list[dict]:
+    """(b): fine-tuned on scan 0's labels (its label set's ids), tested on scans 1-2."""
+    from mapweave.io.semantickitti import export_semantickitti
+    from mapweave.perception.point_segmenter import PointSegmenter
+
+    why = _has_init()
+    if why:
+        return _skip(f"fine-tune row skipped: {why}")
+    seg = PointSegmenter(model, threads=2)
+    s0 = scans[0]
+    train = seg.labelset.map_raw(s0["raw"]) if seg.labelset.learning_map else s0["truth"]
+    epochs = 5 if quick else 20
+    with tempfile.TemporaryDirectory(prefix="mapweave-ft-") as tmp:
+        root = Path(tmp) / "ds"
+        for seq in ("00", "01"):  # 01 = scan 0 again: the best epoch is picked on scan 0
+            export_semantickitti(
+                root / "sequences" / seq,
+                [s0["points"]],
+                [s0["intensity"]],
+                np.eye(4)[None],
+                [train],
+                np.zeros(1),
+                labelset=seg.labelset.name,
+            )
+        out = Path(tmp) / "ft.onnx"
+        cmd = [
+            sys.executable,
+            "-m",
+            "mapweave",
+            "train-seg",
+            str(root),
+            "--init",
+            str(model),
+            "--out",
+            str(out),
+            "--epochs",
+            str(epochs),
+            "--val",
+            "01",
+            "--threads",
+            "2",
+        ]
+        t0 = time.perf_counter()
+        done = subprocess.run(cmd, capture_output=True, text=True, env=_env(), check=False)
+        wall = time.perf_counter() - t0
+        if done.returncode != 0:
+            tail = (done.stderr or done.stdout).strip().splitlines()[-3:]
+            return _skip(f"fine-tune failed (exit {done.returncode}): {' | '.join(tail)}")
+        ft = kitti_scores(PointSegmenter(out, threads=2), scans[1:])
+    before = kitti_scores(seg, scans[1:])
+    return [
+        result(
+            f"segmentation_kitti_{name}_finetuned_miou",
+            ft.miou,
+            "fraction",
+            f"{name} before fine-tuning, scans 1-2, same run (smoke figure: scans 1-2 lie "
+            "0.7 and 1.4 m from scan 0)",
+            before.miou,
+            iou=ft.iou,
+            iou_before=before.iou,
+            epochs=epochs,
+            finetune_seconds=wall,
+            model=name,
+        )
+    ]
+
+
+def map_agreement_rows(model, name: str) -> list[dict]:
+    """``mapweave map`` on the real folder with ``model``, voxel labels against the scans'."""
+    from mapweave.config import MapweaveConfig
+    from mapweave.eval.kitti_labels import KITTI_SEQ00_CLASSES
+    from mapweave.eval.voxel_labels import map_label_agreement
+    from mapweave.pipeline.agent import AgentPipeline
+
+    out = {}
+    with tempfile.TemporaryDirectory(prefix="mapweave-map-") as tmp:
+        for key, section in (
+            ("model", {"source": "onnx", "model": str(model)}),
+            ("labels", {"source": "labels"}),
+        ):
+            cfg = MapweaveConfig()
+            cfg.odometry.use_imu, cfg.sync.expect_imu = False, False
+            for k, v in section.items():
+                setattr(cfg.point_segmentation, k, v)
+            pipe = AgentPipeline.from_config(cfg, mapping=True, every_frame=True, perception=False)
+            pipe.run(KITTI, out=Path(tmp) / key)
+            classes = KITTI_SEQ00_CLASSES if key == "model" else None
+            out[key] = map_label_agreement(Path(tmp) / key, classes=classes)
+    m, ceiling = out["model"], out["labels"]
+    return [
+        result(
+            "segmentation_kitti_map_voxel_agreement",
+            m.agreement,
+            "fraction",
+            "the same map from the scans' own labels (--point-seg labels), same run",
+            ceiling.agreement,
+            model=name,
+            voxels=m.voxels_compared,
+            coverage=m.coverage,
+            point_agreement=m.point_agreement,
+            voxel_iou=m.classes.iou if m.classes else None,
+            voxel_miou=m.classes.miou if m.classes else None,
+            per_class_agreement=m.per_class_agreement,
+        )
+    ]
