@@ -13,6 +13,7 @@ from scipy.spatial import cKDTree
 
 from mapweave.errors import InputError
 from mapweave.geometry import transform_points
+from mapweave.globalreg.robust import batch_kabsch  # noqa: F401  (moved there, issue 23)
 
 
 def as_cloud(points: np.ndarray, name: str) -> np.ndarray:
@@ -152,26 +153,3 @@ class CloudRefiner:
 
     def accepts(self, fit: Fitness) -> bool:
         return fit.fitness >= self.min_fitness and fit.inlier_rmse <= self.max_rmse
-
-
-def batch_kabsch(P: np.ndarray, Q: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
-    """Rigid transforms (K, 4, 4) with ``Q[k] ~ R P[k] + t`` for K sample sets (K, m, 3).
-
-    The vectorised (optionally weighted) Kabsch/Umeyama solution, used to score many RANSAC
-    hypotheses at once; :func:`mapweave.geometry.umeyama` is the single-set version.
-    """
-    K, m, _ = P.shape
-    w = np.ones((K, m)) if w is None else w
-    w = w / np.maximum(w.sum(axis=1, keepdims=True), 1e-12)
-    mp = np.einsum("km,kmi->ki", w, P)
-    mq = np.einsum("km,kmi->ki", w, Q)
-    H = np.einsum("km,kmi,kmj->kij", w, Q - mq[:, None], P - mp[:, None])
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(U @ Vt))
-    S = np.tile(np.eye(3), (K, 1, 1))
-    S[:, 2, 2] = d
-    R = U @ S @ Vt
-    T = np.tile(np.eye(4), (K, 1, 1))
-    T[:, :3, :3] = R
-    T[:, :3, 3] = mq - np.einsum("kij,kj->ki", R, mp)
-    return T

@@ -9,6 +9,9 @@ Steps of :meth:`GlobalRegistration.register`:
    the opposite direction are handled like any other);
 4. RANSAC + weighted Umeyama on the survivors, then small_gicp GICP refinement on the clouds;
 5. nearest-neighbour fitness / RMSE and the number of feature inliers decide acceptance.
+
+Steps 1-4 are :func:`mapweave.globalreg.coarse.fpfh_ransac`, shared with the odometry's
+recovery (issue 23); ``mutual_matches`` stays importable from here.
 """
 
 from __future__ import annotations
@@ -22,39 +25,10 @@ from mapweave.fusion.cloud import (
     as_cloud,
     voxel_downsample,
 )
-from mapweave.fusion.fpfh import compute_fpfh
 from mapweave.fusion.registration import RegistrationResult
-from mapweave.fusion.robust import consistent_subset, ransac_rigid
+from mapweave.globalreg.coarse import fpfh_ransac, mutual_matches  # noqa: F401  (issue 23)
 
 log = logging.getLogger(__name__)
-
-
-def mutual_matches(
-    f_src: np.ndarray, f_tgt: np.ndarray, chunk: int = 2048
-) -> tuple[np.ndarray, np.ndarray]:
-    """Index pairs (i, j) where f_src[i] and f_tgt[j] are each other's nearest feature.
-
-    Brute force in chunks (|a|^2 + |b|^2 - 2 a.b with BLAS): k-d trees are slow in 33-D.
-    """
-    if len(f_src) == 0 or len(f_tgt) == 0:
-        e = np.zeros(0, dtype=np.int64)
-        return e, e
-    a, b = f_src.astype(np.float32), f_tgt.astype(np.float32)
-    nb = np.einsum("ij,ij->i", b, b)
-    fwd = np.empty(len(a), dtype=np.int64)
-    col_best = np.full(len(b), np.inf, dtype=np.float32)
-    col_arg = np.zeros(len(b), dtype=np.int64)
-    for s in range(0, len(a), chunk):
-        blk = a[s : s + chunk]
-        d = np.einsum("ij,ij->i", blk, blk)[:, None] + nb[None] - 2.0 * blk @ b.T
-        fwd[s : s + chunk] = np.argmin(d, axis=1)
-        r = np.argmin(d, axis=0)
-        m = d[r, np.arange(len(b))]
-        better = m < col_best
-        col_best[better], col_arg[better] = m[better], r[better] + s
-    i = np.arange(len(a))
-    ok = col_arg[fwd] == i
-    return i[ok], fwd[ok]
 
 
 class GlobalRegistration:
@@ -104,24 +78,14 @@ class GlobalRegistration:
     def coarse(self, src: np.ndarray, tgt: np.ndarray) -> tuple[np.ndarray | None, dict]:
         """Coarse ``T_tgt_src`` from features alone (None when no consistent set is found)."""
         ps, pt = voxel_downsample(src, self.voxel), voxel_downsample(tgt, self.voxel)
-        radius = 5.0 * self.voxel
-        fs, ft = compute_fpfh(ps, radius), compute_fpfh(pt, radius)
-        i, j = mutual_matches(fs, ft)
-        info = {"src_keypoints": len(ps), "tgt_keypoints": len(pt), "matches": len(i)}
-        if len(i) > self.max_correspondences:
-            keep = np.random.default_rng(self.seed).choice(
-                len(i), self.max_correspondences, replace=False
-            )
-            i, j = i[keep], j[keep]
-        P, Q = ps[i], pt[j]
-        sel = consistent_subset(P, Q, epsilon=1.5 * self.voxel)
-        info["consistent"] = len(sel)
-        rng = np.random.default_rng(self.seed)
-        T, inl = ransac_rigid(
-            P[sel], Q[sel], np.ones(len(sel)), 1.5 * self.voxel, self.ransac_iterations, rng
+        return fpfh_ransac(
+            ps,
+            pt,
+            self.voxel,
+            iterations=self.ransac_iterations,
+            max_correspondences=self.max_correspondences,
+            seed=self.seed,
         )
-        info["ransac_inliers"] = int(inl.sum())
-        return T, info
 
     def register(self, src_cloud: np.ndarray, tgt_cloud: np.ndarray) -> RegistrationResult:
         """``T_tgt_src`` between two clouds with no initial guess."""
