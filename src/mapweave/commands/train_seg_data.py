@@ -1,7 +1,8 @@
 """``mapweave train-seg-data SCENARIO OUT``: labelled simulator LiDAR scans for ``train-seg``.
 
 Simulates ``--agents`` flights of each ``--seed``'s scene (LiDAR only, every ``--stride``-th
-sweep, the world's class of each point) into ``OUT/sequences/NN`` in the SemanticKITTI layout
+sweep, the world's class of each point; ``--randomize``: domain-randomized ground drives,
+:mod:`mapweave.learning.simrandom`) into ``OUT/sequences/NN`` in the SemanticKITTI layout
 (the training data of the shipped LiDAR segmenters; see docs/learning.md), plus
 ``OUT/mapweave_simdata.json`` naming each sequence's scenario, seed and agent. numpy only.
 """
@@ -21,7 +22,7 @@ def register(app: typer.Typer) -> None:
 
 
 def train_seg_data(
-    scenario: Annotated[str, typer.Argument(help="garage | urban-canyon | sparse.")],
+    scenario: Annotated[str, typer.Argument(help="garage | urban-canyon | sparse | residential.")],
     out: Annotated[Path, typer.Argument(help="Dataset folder to create.")],
     seed: Annotated[
         list[int] | None,
@@ -34,11 +35,21 @@ def train_seg_data(
     stride: Annotated[int, typer.Option(min=1, max=1000, help="Keep every n-th sweep.")] = 4,
     lidar: Annotated[str, typer.Option(help="vlp16 | hdl64 | os1-64 | mid360.")] = "vlp16",
     overwrite: Annotated[bool, typer.Option(help="Replace the sequences of OUT.")] = False,
+    randomize: Annotated[
+        bool,
+        typer.Option(
+            help="Domain randomization for real scanners: instead of the agents' flights, "
+            "duration*rate/stride sweeps per sequence from a car on the scene's streets "
+            "(residential, urban-canyon) with random mounting height/tilt, noise, dropout, "
+            "beam calibration and remission model (docs/learning.md)."
+        ),
+    ] = False,
 ) -> None:
     """Simulate labelled LiDAR training sequences; print the sequence table."""
     from mapweave.errors import InputError
     from mapweave.io.outputs import FOLDER, check_output
     from mapweave.learning.simdata import write_dataset
+    from mapweave.learning.simrandom import Randomization
     from mapweave.sim.lidar import lidar_model
     from mapweave.sim.scenarios import SCENARIOS
 
@@ -58,6 +69,7 @@ def train_seg_data(
         stride=stride,
         lidar=lidar,
         overwrite=overwrite,
+        randomize=Randomization() if randomize else None,
     )
     for row in table:
         typer.echo(

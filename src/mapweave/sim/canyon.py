@@ -130,7 +130,15 @@ def build(seed: int) -> Scene:
             4.0,
         ),
     ]
-    return Scene("urban-canyon", w, plans, lidar="mid360")
+    return Scene("urban-canyon", w, plans, lidar="mid360", routes={"drive": _drive()})
+
+
+def _drive() -> FlightPlan:
+    """The street centre lines as waypoint pairs (start, end): the randomized ground drives of
+    :mod:`mapweave.learning.simrandom`; no agent flies it."""
+    pairs = [((-45.0, y, 0.0), (185.0, y, 0.0)) for y in EW.values()]
+    pairs += [((x, -45.0, 0.0), (x, 115.0, 0.0)) for x in NS.values()]
+    return FlightPlan("drive", np.array([p for ab in pairs for p in ab], float), 6.0, tilt=False)
 
 
 def _buildings(b: Builder, x0, x1, y0, y1, nx: int = 2, ny: int = 2) -> None:

@@ -16,7 +16,16 @@ elevation) follow a Halton (2, 3) sequence over its field of view that continues
 Measurement model: Gaussian range noise, a base dropout probability plus the material's dropout
 (glass, foliage), grazing-incidence dropout, a maximum range that shrinks for dark surfaces, and
 intensity ``255 * reflectivity * (0.2 + 0.8 |cos incidence|)`` with 2 % noise (reflective tape
-reaches ~250, asphalt ~25).
+reaches ~250, asphalt ~25). The intensity model's constants are fields (``intensity_scale``
+255, ``intensity_gamma`` 1 on the reflectivity, ``intensity_floor`` 0.2, ``intensity_noise``
+0.02) and ``reflectivity_spread`` (0: off) multiplies each primitive's reflectivity by its own
+log-normal factor in a sweep; the defaults give the model above, the domain randomization of
+:mod:`mapweave.learning.simdata` draws them per sweep (real scanners report remission on
+different scales: KITTI's HDL-64E 0-1, a VLP-16 0-255, an Ouster in photon counts).
+
+``hdl64`` is the Velodyne HDL-64E as mounted on the KITTI car: two blocks of 32 lasers, the
+upper block +2.0 to -8.33 deg at 1/3 deg, the lower -8.83 to -24.8 deg at ~1/2 deg (the
+vertical field of view KITTI's devkit gives), 2083 firings per turn at 10 Hz.
 """
 
 from __future__ import annotations
@@ -45,6 +54,11 @@ class LidarModel:
     range_noise: float = 0.02
     dropout: float = 0.01
     jitter_deg: float = 0.02
+    intensity_scale: float = 255.0  # full-scale value of the reported intensity
+    intensity_gamma: float = 1.0  # intensity ~ reflectivity ** gamma
+    intensity_floor: float = 0.2  # intensity ~ floor + (1 - floor) |cos incidence|
+    intensity_noise: float = 0.02  # relative Gaussian noise of the intensity
+    reflectivity_spread: float = 0.0  # sigma of a per-primitive log-normal reflectivity factor
 
     @property
     def period(self) -> float:
@@ -103,8 +117,8 @@ PRESETS: dict[str, LidarModel] = {
     "hdl64": LidarModel(
         "hdl64",
         "spinning",
-        _linear(-24.9, 2.0, 64),
-        columns=2000,
+        _linear(-24.8, -8.83, 32) + _linear(-8.33, 2.0, 32),
+        columns=2083,
         max_range=120.0,
         range_noise=0.02,
     ),
@@ -156,16 +170,25 @@ def simulate_sweep(
     pw = origins[hit] + r[:, None] * dwh
     nrm = surface_normals(world, pid, pw, dwh)
     _, refl, drop = surface(world, pid, pw, nrm)
+    if model.reflectivity_spread > 0:
+        factor = np.exp(rng.normal(0, model.reflectivity_spread, len(world)))
+        refl = np.clip(refl * factor[pid], 0.0, 1.0)
     cos = np.abs((nrm * dwh).sum(1))
     reach = model.max_range * np.clip(np.sqrt(refl / 0.5), 0.35, 1.0)
     keep = (rng.random(len(hit)) >= model.dropout + drop) & (cos > 0.06) & (r <= reach)
     hit, r, pid, pw, refl, cos = hit[keep], r[keep], pid[keep], pw[keep], refl[keep], cos[keep]
     meas = np.maximum(r + rng.normal(0, model.range_noise, len(r)), model.min_range)
-    inten = 255.0 * refl * (0.2 + 0.8 * cos) * (1 + rng.normal(0, 0.02, len(r)))
+    lo = model.intensity_floor
+    inten = (
+        model.intensity_scale
+        * refl**model.intensity_gamma
+        * (lo + (1.0 - lo) * cos)
+        * (1 + rng.normal(0, model.intensity_noise, len(r)))
+    )
     a = world.finalize()
     return dict(
         points=(meas[:, None] * dirs[hit]).astype(np.float32),
-        intensity=np.clip(inten, 0, 255).astype(np.float32),
+        intensity=np.clip(inten, 0, model.intensity_scale).astype(np.float32),
         time_offsets=toff[hit],
         ring=ring[hit],
         labels=a["classes"][pid].astype(np.uint16),

@@ -3,7 +3,9 @@
 A scenario is a function ``build(seed) -> Scene``: the world (geometry, classes, markers, signs)
 and one flight plan per possible agent. The same seed always gives the same scene. Built-in
 scenarios: ``urban-canyon`` (default, :mod:`mapweave.sim.canyon`), ``sparse`` and ``garage``
-(:mod:`mapweave.sim.garage`); what they build and the object builders they share are in
+(:mod:`mapweave.sim.garage`), ``residential``
+(:mod:`mapweave.sim.residential`: randomized suburban streets driven by cars, the LiDAR
+segmenters' training world); what they build and the object builders they share are in
 :mod:`mapweave.sim.scene`.
 """
 
@@ -16,16 +18,17 @@ from mapweave.sim.scene import Scene
 
 
 def _registry() -> dict[str, Callable[[int], Scene]]:
-    from mapweave.sim import canyon, garage
+    from mapweave.sim import canyon, garage, residential
 
     return {
         "urban-canyon": canyon.build,
+        "residential": residential.build,
         "sparse": garage.build_sparse,
         "garage": garage.build_garage,
     }
 
 
-SCENARIOS = ("urban-canyon", "sparse", "garage")
+SCENARIOS = ("urban-canyon", "sparse", "garage", "residential")
 
 
 def build_scene(name: str, seed: int = 0) -> Scene:
