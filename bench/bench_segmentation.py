@@ -18,10 +18,11 @@ scored per point over the nine classes the scans hold (road, sidewalk, building,
 traffic sign, vegetation incl. trunk, terrain, car):
 
 * ``segmentation_kitti_<model>_miou`` / ``_iou_<class>``: (a) the simulator-trained model for
-  the HDL-64E (``urban_hdl64`` when shipped, else the VLP-16 ``urban``: the row's ``model``
-  says which) on all three scans, beside issue 17's targets (IoU >= 0.6 road, >= 0.4
-  building, >= 0.4 vegetation, >= 0.3 car; mIoU >= 0.35 stretch); classes without a target
-  are compared with the VLP-16 ``urban`` model in the same run;
+  the HDL-64E (the shipped model ``map`` picks for these scans, ``urban_hdl64``; the VLP-16
+  ``urban`` while none fits: the row's ``model`` and ``picked`` say which) on all three
+  scans, beside issue 17's targets (IoU >= 0.6 road, >= 0.4 building, >= 0.4 vegetation,
+  >= 0.3 car; mIoU >= 0.35 stretch); classes without a target are compared with the VLP-16
+  ``urban`` model in the same run;
 * ``segmentation_kitti_<model>_finetuned_miou``: (b) the same model fine-tuned on scan 0's
   labels (``mapweave train-seg ROOT --init MODEL``) and tested on scans 1-2, beside (a) on
   scans 1-2. Scans 1-2 lie 0.7 and 1.4 m from scan 0: a smoke figure for the label ->
@@ -42,7 +43,6 @@ import subprocess
 import sys
 import tempfile
 import time
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -175,10 +175,15 @@ def _skip(why: str) -> list[dict]:
     return []
 
 
-def kitti_model() -> str | Path:
-    """The simulator-trained model for the HDL-64E when shipped, else the VLP-16 ``urban``."""
-    p = Path(str(resources.files("mapweave") / "models" / "urban_hdl64_rangenet.onnx"))
-    return p if p.is_file() else "urban"
+def kitti_model(scan) -> tuple[str, str]:
+    """(model, how it was picked): the shipped model ``map`` picks for the scan's sensor and
+    cityscapes19 (:func:`~mapweave.perception.point_segmenter.choose_model`, ``auto``), else
+    the VLP-16 ``urban`` (the figure before a model for the sensor existed)."""
+    from mapweave.perception.point_segmenter import choose_model
+    from mapweave.perception.sensor_geometry import estimate_geometry
+
+    choice = choose_model("auto", estimate_geometry(scan["points"]), "cityscapes19")
+    return (choice.model, "auto") if choice.model else ("urban", "fallback: none fits")
 
 
 def kitti_scans() -> list[dict]:
@@ -218,12 +223,14 @@ def kitti_rows(quick: bool) -> list[dict]:
     scans = kitti_scans()
     if not scans:
         return _skip(f"real-data rows skipped: no labelled scans in {KITTI}")
-    model = kitti_model()
-    name = Path(model).stem.removesuffix("_rangenet")
+    model, picked = kitti_model(scans[0])
+    name = str(model)
     seg = PointSegmenter(model, threads=2)
     base = kitti_scores(PointSegmenter("urban", threads=2), scans)
     res = kitti_scores(seg, scans)
-    extra = dict(model=name, scans=len(scans), points=res.points, accuracy=res.accuracy)
+    extra = dict(
+        model=name, picked=picked, scans=len(scans), points=res.points, accuracy=res.accuracy
+    )
     rows = [
         result(
             f"segmentation_kitti_{name}_miou",

@@ -4,6 +4,7 @@ report.segment_overlay): hand-built cameras and folders, and the real KITTI obje
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -84,7 +85,9 @@ def test_segment_command_on_a_hand_built_folder(tmp_path, capsys):
     data = _object_folder(tmp_path / "frames", _calib(GOOD_P2))
     out = tmp_path / "pics"
     assert main(["segment", str(data), "--out", str(out), "--segmenter", "urban", "--json"]) == 0
-    doc = json.loads(capsys.readouterr().out)
+    text = capsys.readouterr().out  # the log (the model's sensor is not the wall's) goes first
+    doc = json.loads(text[re.search(r"^\{$", text, re.M).start() :])
+    assert doc == json.loads((out / "overlay.json").read_text())
     assert doc["format"] == "mapweave.segment_overlay" and doc["labelset"] == "cityscapes19"
     [frame] = doc["frames"]
     # the wall spans u = 99.5 +- 100 * 4 / 8 (50 px each side) and v = 59.5 +- 18.75: all of it

@@ -29,8 +29,9 @@ def segment(
         str | None,
         typer.Option(
             "--segmenter",
-            help="Point segmentation model: a shipped name (garage, urban, urban_hdl64, ...) "
-            "or MODEL.onnx (default: the config's point_segmentation.model).",
+            help="Point segmentation model: auto (the shipped model that fits the input's "
+            "LiDAR), a shipped name (garage, urban, urban_hdl64, ...) or MODEL.onnx (default: "
+            "the config's point_segmentation.model, auto).",
         ),
     ] = None,
     every: Annotated[int, typer.Option(min=1, help="Draw every N-th scan.")] = 1,

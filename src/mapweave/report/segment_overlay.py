@@ -57,7 +57,7 @@ def segment_to_images(
     input: str | Path,
     out: str | Path,
     *,
-    model: str | Path,
+    model: str | Path = "auto",
     every: int = 1,
     max_frames: int | None = None,
     threads: int = 2,
@@ -66,8 +66,10 @@ def segment_to_images(
     occlusion: bool = True,
     overwrite: bool = False,
 ) -> SegmentRun:
-    """Segment every ``every``-th scan that has a camera frame (at most ``max_frames``) and
-    write the pictures into the folder ``out`` (see the module docstring)."""
+    """Segment every ``every``-th scan that has a camera frame (at most ``max_frames``) with
+    ``model`` (``auto``: the shipped model that fits the first such scan's sensor,
+    :func:`pick_model`) and write the pictures into the folder ``out`` (see the module
+    docstring)."""
     from mapweave.io.atomic import atomic_dir, atomic_write_bytes, atomic_write_text
     from mapweave.io.outputs import FOLDER, check_output
     from mapweave.io.registry import open_input
@@ -77,10 +79,9 @@ def segment_to_images(
         raise InputError(f"every and max_frames must be >= 1 (got {every}, {max_frames})")
     check_output(out, FOLDER, inputs=[input], overwrite=overwrite)  # before any work
     t0 = time.perf_counter()
-    seg = PointSegmenter(model, threads=threads)
     reader = open_input(input)
     reader.require_lidar()
-    lut = seg.labelset.color_lut()
+    seg = None
     frames: list[FrameOverlay] = []
     skipped = 0
     with atomic_dir(out, kind=FOLDER, overwrite=overwrite) as tmp:
@@ -90,6 +91,10 @@ def segment_to_images(
                 continue
             if n % every or (max_frames is not None and len(frames) >= max_frames):
                 continue
+            if seg is None:
+                model = pick_model(model, scan)
+                seg = PointSegmenter(model, threads=threads)
+                lut = seg.labelset.color_lut()
             camera = image.camera if image.camera is not None else reader.camera_model()
             if camera is None or camera.T_cam_lidar is None:
                 raise InputError(
@@ -127,7 +132,7 @@ def segment_to_images(
             )
         run = SegmentRun(
             Path(out), str(model), seg.labelset.name, frames, time.perf_counter() - t0, skipped
-        )
+        )  # seg is set: frames is not empty
         doc = {
             "format": FORMAT,
             "format_version": FORMAT_VERSION,
@@ -138,6 +143,23 @@ def segment_to_images(
         }
         atomic_write_text(tmp / "overlay.json", json.dumps(doc, indent=1) + "\n")
     return run
+
+
+def pick_model(model: str | Path, scan) -> str | Path:
+    """``model``, or for ``auto`` the shipped model that fits the scan's sensor
+    (:func:`mapweave.perception.point_segmenter.choose_model`); a named model that does not
+    fit is kept with a warning; ``auto`` with no fitting model is an InputError."""
+    from mapweave.perception.point_segmenter import AUTO, choose_model
+    from mapweave.perception.sensor_geometry import estimate_geometry
+
+    choice = choose_model(str(model), estimate_geometry(scan.points, scan.ring))
+    if choice.model is None:
+        raise InputError(f"{choice.info}: pass --segmenter NAME or MODEL.onnx", field="--segmenter")
+    if choice.warning:
+        log.warning("segment: %s", choice.warning)
+    else:
+        log.info("segment: %s", choice.info)
+    return choice.model if str(model) == AUTO else model
 
 
 def _scans_with_images(reader):
