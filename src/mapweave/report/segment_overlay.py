@@ -212,7 +212,8 @@ def _with_legend(image: np.ndarray, ids: np.ndarray, labelset) -> np.ndarray:
 def _png(rgb: np.ndarray) -> bytes:
     import cv2
 
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[:, :, ::-1]))
+    bgr = np.ascontiguousarray(rgb[:, :, ::-1])
+    ok, buf = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, 9])
     if not ok:
         raise InputError("could not encode the picture as PNG", field="image")
     return buf.tobytes()
