@@ -10,10 +10,10 @@ PYTEST_ARGS ?=
 $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -c constraints.txt -e ".[dev]"
+	$(BIN)/pip install --quiet -c constraints.txt -e ".[dev,learn]"
 	touch $(STAMP)
 
-install: $(STAMP)  ## create ./.venv and install mapweave with its dev extras (pinned)
+install: $(STAMP)  ## create ./.venv and install mapweave with its dev and learn extras (pinned; learn = torch CPU, so the fine-tune tests run)
 
 demo: $(STAMP)  ## run the main job on the embedded default scenario
 	$(BIN)/mapweave demo
@@ -31,7 +31,7 @@ test-matrix: $(STAMP)  ## the mission tests under 1/2 threads x OPENBLAS_CORETYP
 	bash scripts/test-matrix.sh $(PYTEST_ARGS)
 
 bench: $(STAMP)  ## every benchmark, side by side with its reference system
-	$(BIN)/pip install --quiet -c constraints.txt -e ".[dev,peers]"
+	$(BIN)/pip install --quiet -c constraints.txt -e ".[dev,learn,peers]"
 	$(BIN)/python -m bench
 
 lint: $(STAMP)  ## ruff, the import-layer contracts (pyproject [tool.importlinter]) and their figures
@@ -56,6 +56,7 @@ models-lidar: $(STAMP)  ## retrain the shipped LiDAR segmenters (needs torch: th
 		$(BIN)/mapweave train-seg-data urban-canyon runs/segdata/urban --overwrite
 	$(BIN)/mapweave train-seg runs/segdata/urban --out src/mapweave/models/urban_rangenet.onnx \
 		--epochs 12 $(SEG_VAL)
+	$(BIN)/python scripts/make_lidar_models.py hdl64 os1-64 mid360 --work runs/segdata
 
 models-imageseg: $(STAMP)  ## retrain the shipped camera image segmenters (learn extra)
 	$(BIN)/mapweave train-imageseg --work runs/imagesegdata

@@ -3,7 +3,8 @@
 DATASET: SemanticKITTI-layout roots (``sequences/NN/{velodyne,labels}``). Training and
 validation are split by whole sequences (``--val``; by default the last sequence of each root).
 Writes the ONNX model and ``<model>.json`` (label set, input layout, training record). Needs
-the ``learn`` extra (torch).
+the ``learn`` extra (torch). ``--init NAME|MODEL.onnx`` fine-tunes that model (its projection,
+width and classes; docs/learning.md "Fine-tuning from your labels").
 """
 
 from __future__ import annotations
@@ -34,16 +35,34 @@ def train_seg(
         ),
     ] = None,
     width: Annotated[
-        int, typer.Option(min=1, max=512, help="Network width (channels of the first stage).")
-    ] = 8,
+        int | None,
+        typer.Option(min=1, max=512, help="Network width (channels of the first stage) [8]."),
+    ] = None,
     cols: Annotated[
-        int, typer.Option(min=8, max=16_384, help="Range-image columns (multiple of 8).")
-    ] = 1024,
-    rows: Annotated[int, typer.Option(min=2, max=1024, help="Range-image rows (beams).")] = 16,
-    fov_up: Annotated[float, typer.Option(help="Upper vertical FOV, degrees.")] = 15.0,
-    fov_down: Annotated[float, typer.Option(help="Lower vertical FOV, degrees.")] = -15.0,
+        int | None,
+        typer.Option(min=8, max=16_384, help="Range-image columns (multiple of 8) [1024]."),
+    ] = None,
+    rows: Annotated[
+        int | None, typer.Option(min=2, max=1024, help="Range-image rows (beams) [16].")
+    ] = None,
+    fov_up: Annotated[float | None, typer.Option(help="Upper vertical FOV, degrees [15].")] = None,
+    fov_down: Annotated[
+        float | None, typer.Option(help="Lower vertical FOV, degrees [-15].")
+    ] = None,
+    init: Annotated[
+        str | None,
+        typer.Option(
+            "--init",
+            help="Fine-tune this model: a shipped name (as map --segmenter takes) or MODEL.onnx "
+            "with its .json; projection, width and classes come from it (a single labelled "
+            "sequence is then allowed: it trains and validates).",
+        ),
+    ] = None,
     batch_size: Annotated[int, typer.Option(min=1, max=4096, help="Scans per batch.")] = 8,
-    lr: Annotated[float, typer.Option(help="Peak learning rate.")] = 4e-3,
+    lr: Annotated[
+        float,
+        typer.Option(help="Peak learning rate (also with --init: measured in docs/learning.md)."),
+    ] = 4e-3,
     seed: Annotated[int, typer.Option(min=0, max=2**32 - 1, help="Random seed.")] = 0,
     threads: Annotated[int, typer.Option(min=1, max=256, help="torch CPU threads.")] = 1,
 ) -> None:
@@ -61,22 +80,19 @@ def train_seg(
     from mapweave.errors import InputError
     from mapweave.io.outputs import FILE, check_output
     from mapweave.learning.run import train_from_datasets
-    from mapweave.perception.range_projection import ProjectionSpec
 
     check_output(out, FILE, inputs=datasets)  # before any work (and the model's .json)
     check_output(out.with_suffix(".json"), FILE, inputs=datasets)
+    fixed = {"--width": width, "--cols": cols, "--rows": rows, "--fov-up": fov_up,
+             "--fov-down": fov_down}  # fmt: skip
+    given = [k for k, v in fixed.items() if v is not None]
+    if init is not None and given:
+        raise InputError(
+            f"{', '.join(given)}: the --init model fixes the projection and width", field=given[0]
+        )
     if not 0 < lr <= 10:  # also NaN, which click's FloatRange lets through
         raise InputError(f"must be in (0, 10], got {lr}", field="--lr")
-    if not -90 <= fov_down < fov_up <= 90:
-        raise InputError(
-            f"need -90 <= fov-down < fov-up <= 90 degrees, got {fov_down}, {fov_up}",
-            field="--fov-down/--fov-up",
-        )
-    if cols % 8 or rows % 2:
-        raise InputError(
-            f"cols must be a multiple of 8 and rows even (got {rows}x{cols})", field="cols/rows"
-        )
-    spec = ProjectionSpec(rows=rows, cols=cols, fov_up_deg=fov_up, fov_down_deg=fov_down)
+    spec = None if init is not None else _spec(rows or 16, cols or 1024, fov_up, fov_down)
     steps = 1  # batches per epoch: set by on_plan, once the training frames are counted
     cols_ = (
         TextColumn("{task.description}"),
@@ -95,6 +111,7 @@ def train_seg(
                 f"label set {p.labelset.name}: train {len(p.train)} sequences "
                 f"({p.train_frames} scans), val {', '.join(s.key for s in p.val)} "
                 f"({p.val_frames} scans)"
+                + (" = the training scans (one sequence)" if p.val == p.train else "")
             )
             steps = -(-p.train_frames // batch_size)
             tasks["load"] = bar.add_task("loading", total=p.train_frames + p.val_frames, info="")
@@ -122,16 +139,34 @@ def train_seg(
             epochs=epochs,
             batch_size=batch_size,
             lr=lr,
-            width=width,
+            width=width or 8,
             seed=seed,
             threads=threads,
             on_plan=on_plan,
             on_load=lambda n: bar.advance(tasks["load"], n),
             on_step=on_step,
             on_epoch=on_epoch,
+            init=init,
         )
     best = record["val_miou"]
     typer.echo(
         f"{out}: val mIoU {100 * best:.1f}% after {record['seconds']:.0f} s "
         f"({record['train_frames']} training scans)"
     )
+
+
+def _spec(rows: int, cols: int, fov_up: float | None, fov_down: float | None):
+    from mapweave.errors import InputError
+    from mapweave.perception.range_projection import ProjectionSpec
+
+    fov_up, fov_down = 15.0 if fov_up is None else fov_up, -15.0 if fov_down is None else fov_down
+    if not -90 <= fov_down < fov_up <= 90:
+        raise InputError(
+            f"need -90 <= fov-down < fov-up <= 90 degrees, got {fov_down}, {fov_up}",
+            field="--fov-down/--fov-up",
+        )
+    if cols % 8 or rows % 2:
+        raise InputError(
+            f"cols must be a multiple of 8 and rows even (got {rows}x{cols})", field="cols/rows"
+        )
+    return ProjectionSpec(rows=rows, cols=cols, fov_up_deg=fov_up, fov_down_deg=fov_down)

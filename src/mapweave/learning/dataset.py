@@ -30,24 +30,30 @@ IGNORE = -1
 
 @dataclass(frozen=True)
 class SequenceRef:
-    """One sequence folder; ``key`` = ``root-name/NN`` identifies it across roots."""
+    """One sequence folder; ``key`` = ``root-name/NN`` identifies it across roots. ``bare``:
+    the folder itself was given (``root/name``, e.g. the browser app's export), key ``name``."""
 
     root: Path
     name: str
+    bare: bool = False
 
     @property
     def path(self) -> Path:
-        return self.root / "sequences" / self.name
+        return self.root / self.name if self.bare else self.root / "sequences" / self.name
 
     @property
     def key(self) -> str:
-        return f"{self.root.name}/{self.name}"
+        return self.name if self.bare else f"{self.root.name}/{self.name}"
 
 
 def find_sequences(roots: Sequence[str | Path]) -> list[SequenceRef]:
-    """All ``sequences/NN`` folders with scans and labels under the given roots."""
+    """All ``sequences/NN`` folders with scans and labels under the given roots; a root that
+    is itself a sequence (``velodyne/`` and ``labels/``: the browser app's export) is one."""
     out = []
     for root in map(Path, roots):
+        if (root / "velodyne").is_dir() and (root / "labels").is_dir():
+            out.append(SequenceRef(root.parent, root.name, bare=True))
+            continue
         seq_dir = root / "sequences"
         if not seq_dir.is_dir():
             raise InputError("not a SemanticKITTI-layout root (no sequences/ folder)", path=root)
@@ -132,9 +138,11 @@ def load_frames(
     *,
     keep_points: bool = False,
     progress: Callable[[int], None] | None = None,
+    convert: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> Frames:
     """Every labelled scan of ``seqs`` projected; ``keep_points`` keeps what evaluation on the
-    original points needs (the projection and the per-point training labels)."""
+    original points needs (the projection and the per-point training labels). ``convert``:
+    the files' label ids -> ``labelset``'s ids, when the files are in another label set."""
     inputs, targets, keys, pts = [], [], [], []
     for s in seqs:
         reader = KittiSequenceReader(s.path)
@@ -142,7 +150,8 @@ def load_frames(
             scan = reader[i]
             if scan.labels is None:
                 continue
-            lab = to_training(scan.labels, labelset)
+            raw = scan.labels if convert is None else convert(scan.labels)
+            lab = to_training(raw, labelset)
             proj = project(scan.points, scan.intensity, spec)
             inputs.append(proj.image)
             targets.append(pixel_labels(proj, lab, IGNORE))

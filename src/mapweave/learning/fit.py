@@ -37,7 +37,10 @@ log = logging.getLogger(__name__)
 @dataclass
 class FitOptions:
     """Epochs, batch size, peak learning rate, AdamW weight decay, the one-cycle schedule's
-    warm-up share ``pct_start``; ``drop_last`` leaves out an epoch's last partial batch."""
+    warm-up share ``pct_start``; ``drop_last`` leaves out an epoch's last partial batch;
+    ``frozen_norm`` keeps every batch norm in eval mode while training (its scale and shift
+    still learn, its statistics stay: fine-tuning from an exported model, whose statistics
+    are folded into the convolutions, :func:`mapweave.learning.export.load_onnx_weights`)."""
 
     epochs: int
     batch_size: int
@@ -45,6 +48,7 @@ class FitOptions:
     weight_decay: float = 1e-4
     pct_start: float = 0.15
     drop_last: bool = False
+    frozen_norm: bool = False
 
     def steps_per_epoch(self, n: int) -> int:
         return n // self.batch_size if self.drop_last else math.ceil(n / self.batch_size)
@@ -134,6 +138,10 @@ def fit(
         # 1. one pass over the shuffled training samples
         t0, steps = time.perf_counter(), []
         model.train()
+        if opts.frozen_norm:
+            for m in model.modules():
+                if isinstance(m, nn.modules.batchnorm._BatchNorm):
+                    m.eval()
         order = rng.permutation(n)
         for b, start in enumerate(range(0, end, opts.batch_size)):
             value, kept = loss(batch(order[start : start + opts.batch_size], rng))

@@ -109,12 +109,15 @@ def train(
     *,
     on_step: Callable[[int, int, float], None] | None = None,
     on_epoch: Callable[[dict], None] | None = None,
+    init: RangeSegNet | None = None,
 ) -> TrainResult:
-    """Train, validate each epoch, return the epoch with the best validation mIoU."""
+    """Train, validate each epoch, return the epoch with the best validation mIoU. ``init``:
+    a model to fine-tune (its batch norms kept frozen), else a fresh one of ``opts.width``."""
     torch.set_num_threads(opts.threads)
     torch.manual_seed(opts.seed)
     rng = np.random.default_rng(opts.seed)
-    model = RangeSegNet(num_classes, in_channels=train_frames.inputs.shape[1], width=opts.width)
+    channels = train_frames.inputs.shape[1]
+    model = RangeSegNet(num_classes, channels, width=opts.width) if init is None else init
     weights = class_weights(train_frames.targets, num_classes)
 
     def batch(idx: np.ndarray, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
@@ -133,7 +136,8 @@ def train(
     def record(e: Epoch) -> dict:
         return dict(epoch=e.number, loss=float(np.mean(e.steps)), miou=e.metric, seconds=e.seconds)
 
-    fit_opts = FitOptions(opts.epochs, opts.batch_size, opts.lr, opts.weight_decay, 0.15)
+    fit_opts = FitOptions(opts.epochs, opts.batch_size, opts.lr, opts.weight_decay, 0.15,
+                          frozen_norm=init is not None)  # fmt: skip
     res = fit(model, len(train_frames.inputs), batch, loss, score, record, fit_opts, rng,
               on_step=on_step, on_epoch=on_epoch)  # fmt: skip
     return TrainResult(model, res.history, res.best.scores, res.seconds)

@@ -1,0 +1,126 @@
+"""train-seg --init: ONNX weights back into torch (round trip), fine-tuning a shipped model on
+the real SemanticKITTI sample's labels, and the inputs it refuses."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch", reason="torch (the 'learn' extra) is not installed")
+ort = pytest.importorskip("onnxruntime")
+
+from mapweave.cli import main  # noqa: E402
+from mapweave.learning.export import export_model, load_onnx_weights  # noqa: E402
+from mapweave.learning.model import RangeSegNet  # noqa: E402
+from mapweave.perception.point_segmenter import PointSegmenter, shipped_model  # noqa: E402
+from mapweave.perception.range_projection import ProjectionSpec  # noqa: E402
+
+SEQ = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "semantickitti"
+SEQ = SEQ / "sequences" / "00"
+needs_kitti = pytest.mark.skipif(not SEQ.is_dir(), reason="../shared/data absent")
+
+
+def _eval(model, x):
+    with torch.no_grad():
+        return torch.softmax(model(torch.from_numpy(x)), 1).numpy()
+
+
+def test_onnx_weights_round_trip(tmp_path):
+    torch.manual_seed(0)
+    model = RangeSegNet(5, width=4)
+    with torch.no_grad():  # batch norms that are not the identity
+        for m in model.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.uniform_(-0.5, 0.5)
+                m.running_var.uniform_(0.5, 2.0)
+                m.weight.uniform_(0.5, 1.5)
+                m.bias.uniform_(-0.2, 0.2)
+    model.eval()
+    out = tmp_path / "m.onnx"
+    spec = ProjectionSpec(rows=16, cols=64)
+    meta = export_model(model, out, spec, labelset="garage8", class_ids=[0, 1, 2, 3, 4],
+                        class_names=list("abcde"), training={"command": "test"})  # fmt: skip
+    back = load_onnx_weights(out, json.loads(meta.read_text()))
+    x = np.random.default_rng(1).normal(size=(2, 6, 16, 64)).astype(np.float32)
+    np.testing.assert_allclose(_eval(back, x), _eval(model, x), atol=1e-5)
+    # exported again, the loaded model gives the same ONNX output
+    again = tmp_path / "again.onnx"
+    export_model(back, again, spec, labelset="garage8", class_ids=[0, 1, 2, 3, 4],
+                 class_names=list("abcde"), training={"command": "test"})  # fmt: skip
+    a = ort.InferenceSession(str(out)).run(["probs"], {"input": x})[0]
+    b = ort.InferenceSession(str(again)).run(["probs"], {"input": x})[0]
+    np.testing.assert_allclose(a, b, atol=1e-5)
+    assert json.loads(meta.read_text())["sensor"]["rows"] == 16
+
+
+def test_shipped_model_loads_into_torch():
+    path = shipped_model("urban")
+    model = load_onnx_weights(path, json.loads(path.with_suffix(".json").read_text()))
+    x = np.random.default_rng(2).normal(size=(1, 6, 16, 1024)).astype(np.float32)
+    ref = ort.InferenceSession(str(path)).run(["probs"], {"input": x})[0]
+    np.testing.assert_allclose(_eval(model, x), ref, atol=1e-5)
+
+
+def _accuracy(seg: PointSegmenter) -> float:
+    """Point accuracy on the sample's three scans against their real labels (cityscapes19)."""
+    from mapweave.eval.kitti_labels import to_cityscapes
+    from mapweave.io.kitti import KittiSequenceReader
+
+    hits = total = 0
+    reader = KittiSequenceReader(SEQ)
+    for i in range(len(reader)):
+        scan = reader[i]
+        truth = to_cityscapes(scan.labels, "raw")
+        keep = truth != 255
+        pred = seg.predict(scan.points, scan.intensity)
+        hits += int((pred[keep] == truth[keep]).sum())
+        total += int(keep.sum())
+    return hits / total
+
+
+@needs_kitti
+def test_fine_tune_a_shipped_model_on_real_labels(tmp_path, capsys):
+    """`train-seg SEQ --init urban` on the real sample (SemanticKITTI raw ids, converted to the
+    model's cityscapes19): the sequence folder alone trains and validates, the result keeps
+    the init model's projection and classes and labels the scans better than the init did."""
+    out = tmp_path / "ft.onnx"
+    argv = ["train-seg", str(SEQ), "--init", "urban", "--labelset", "semantickitti",
+            "--epochs", "8", "--batch-size", "1", "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0, capsys.readouterr().err
+    meta = json.loads(out.with_suffix(".json").read_text())
+    init = json.loads(shipped_model("urban").with_suffix(".json").read_text())
+    assert meta["labelset"] == "cityscapes19" and meta["class_ids"] == init["class_ids"]
+    assert meta["input"]["projection"] == init["input"]["projection"]
+    assert meta["training"]["init"] == "urban" and meta["training"]["val_is_train"]
+    assert "--init urban" in meta["training"]["command"]
+    before = _accuracy(PointSegmenter("urban", threads=1))
+    after = _accuracy(PointSegmenter(out, threads=1))
+    print(f"point accuracy on the 3 real scans: urban {before:.3f}, fine-tuned {after:.3f}")
+    assert after > before + 0.05  # measured 0.171 -> 0.299 (8 epochs, 1 thread)
+
+
+def test_init_input_errors(tmp_path, capsys):
+    from test_learning import write_fake
+
+    root = str(write_fake(tmp_path / "ds", n_seq=2, frames=1))  # garage8 labels
+    out = str(tmp_path / "m.onnx")
+    assert main(["train-seg", root, "--out", out, "--init", "urban"]) == 2
+    err = capsys.readouterr().err
+    assert "'garage8' is not the model's 'cityscapes19'" in err
+    assert main(["train-seg", root, "--out", out, "--init", "garage", "--rows", "64"]) == 2
+    assert "--rows: the --init model fixes" in capsys.readouterr().err
+    assert main(["train-seg", root, "--out", out, "--init", str(tmp_path / "x.onnx")]) == 2
+    assert "no such model" in capsys.readouterr().err
+    # a model file of another architecture
+    src = shipped_model("garage")
+    bad = tmp_path / "bad.onnx"
+    shutil.copy(src, bad)
+    meta = json.loads(src.with_suffix(".json").read_text())
+    meta["architecture"] = "PointNet(width=8)"
+    bad.with_suffix(".json").write_text(json.dumps(meta))
+    assert main(["train-seg", root, "--out", out, "--init", str(bad)]) == 2
+    assert "is not a RangeSegNet" in capsys.readouterr().err
