@@ -65,28 +65,23 @@ def test_shipped_model_loads_into_torch():
     np.testing.assert_allclose(_eval(model, x), ref, atol=1e-5)
 
 
-def _accuracy(seg: PointSegmenter) -> float:
-    """Point accuracy on the sample's three scans against their real labels (cityscapes19)."""
-    from mapweave.eval.kitti_labels import to_cityscapes
+def _miou(seg: PointSegmenter) -> float:
+    """mIoU over the nine classes of the sample's three scans against their real labels."""
+    from mapweave.eval.kitti_labels import score_classes, to_cityscapes
     from mapweave.io.kitti import KittiSequenceReader
 
-    hits = total = 0
     reader = KittiSequenceReader(SEQ)
-    for i in range(len(reader)):
-        scan = reader[i]
-        truth = to_cityscapes(scan.labels, "raw")
-        keep = truth != 255
-        pred = seg.predict(scan.points, scan.intensity)
-        hits += int((pred[keep] == truth[keep]).sum())
-        total += int(keep.sum())
-    return hits / total
+    scans = [reader[i] for i in range(len(reader))]
+    truth = np.concatenate([to_cityscapes(s.labels, "raw") for s in scans])
+    pred = np.concatenate([seg.predict(s.points, s.intensity) for s in scans])
+    return score_classes(truth, pred).miou
 
 
 @needs_kitti
 def test_fine_tune_a_shipped_model_on_real_labels(tmp_path, capsys):
     """`train-seg SEQ --init urban` on the real sample (SemanticKITTI raw ids, converted to the
     model's cityscapes19): the sequence folder alone trains and validates, the result keeps
-    the init model's projection and classes and labels the scans better than the init did."""
+    the init model's projection and classes and scores a higher mIoU on them than the init."""
     out = tmp_path / "ft.onnx"
     argv = ["train-seg", str(SEQ), "--init", "urban", "--labelset", "semantickitti",
             "--epochs", "8", "--batch-size", "1", "--out", str(out)]  # fmt: skip
@@ -97,10 +92,10 @@ def test_fine_tune_a_shipped_model_on_real_labels(tmp_path, capsys):
     assert meta["input"]["projection"] == init["input"]["projection"]
     assert meta["training"]["init"] == "urban" and meta["training"]["val_is_train"]
     assert "--init urban" in meta["training"]["command"]
-    before = _accuracy(PointSegmenter("urban", threads=1))
-    after = _accuracy(PointSegmenter(out, threads=1))
-    print(f"point accuracy on the 3 real scans: urban {before:.3f}, fine-tuned {after:.3f}")
-    assert after > before + 0.05  # measured 0.171 -> 0.299 (8 epochs, 1 thread)
+    before = _miou(PointSegmenter("urban", threads=1))
+    after = _miou(PointSegmenter(out, threads=1))
+    print(f"mIoU (9 classes) on the 3 real scans: urban {before:.3f}, fine-tuned {after:.3f}")
+    assert after > before + 0.03
 
 
 def test_init_input_errors(tmp_path, capsys):

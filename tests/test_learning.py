@@ -124,3 +124,18 @@ def test_train_seg_cli_input_errors(tmp_path, capsys):
     assert "validation sequences ['09'] not found" in capsys.readouterr().err
     assert main(["train-seg", root, "--out", out, "--cols", "100"]) == 2
     assert "multiple of 8" in capsys.readouterr().err
+
+
+def test_projection_rows_from_the_sensor_and_outside_points():
+    # three points at elevation 0 (eq. 1: row 8 of 16), one far below the FOV (-40 deg)
+    pts = np.array([[10, 0, 0], [0, 10, 0], [-10, 0, 0], [5, 0, -4.2]], np.float32)
+    p = project(pts, None, SPEC, rows=np.array([3, -1, 15, -1]))
+    assert p.row.tolist() == [3, 8, 15, -1]  # a beam row where given, else eq. (1)
+    assert p.winner[3, 32] == 0 and p.winner[15, 0] == 2
+    assert p.near_row.tolist() == [3, 8, 15, 15]  # the point below the FOV: the bottom row
+    probs = np.zeros((2, 16, 64), np.float32)
+    probs[0] = 1.0
+    probs[:, 15, 32] = [0.0, 1.0]  # the bottom row at azimuth 0 is class 1
+    assert backproject(probs, p).argmax(1)[3] == 1  # not the top row's class
+    with pytest.raises(InputError, match="rows for"):
+        project(pts, None, SPEC, rows=np.zeros(3))

@@ -200,3 +200,50 @@ def test_map_on_real_kitti_says_no_shipped_model_fits(models, monkeypatch):
     note = [n for n in res.notes if "no shipped LiDAR segmentation model fits" in n]
     assert note and "spinning, 64 rows" in note[0] and "from the scan order" in note[0]
     assert res.labelled_points == 0
+
+
+def test_ring_rows_follow_the_beam_table(sweeps):
+    """Row of each point = rank of its ring's elevation in the preset's table (top = row 0)."""
+    model, sw = sweeps["hdl64"]
+    g = estimate_geometry(sw["points"], sw["ring"])
+    rank = np.argsort(np.argsort(-np.asarray(model.elevations_deg)))
+    np.testing.assert_array_equal(g.rows_of(sw["points"], sw["ring"]), rank[sw["ring"]])
+    assert g.rows_of(sw["points"]) is None  # a ring geometry needs the ring field
+    livox = estimate_geometry(sweeps["mid360"][1]["points"])
+    assert livox.rows_of(sweeps["mid360"][1]["points"]) is None
+
+
+@needs_kitti
+def test_real_kitti_beam_rows():
+    """Scan 1's points on rows from scan 0's beam table (the scan order): 64 rows whose
+    elevations fall row by row, and a fuller image than eq. (1)'s evenly spaced rows."""
+    from mapweave.perception.range_projection import ProjectionSpec, project
+
+    g = estimate_geometry(_kitti(KITTI_SEQ / "velodyne" / "000000.bin"))
+    pts = _kitti(KITTI_SEQ / "velodyne" / "000001.bin")
+    rows = g.rows_of(pts)
+    assert set(np.unique(rows)) <= set(range(g.rows)) | {-1} and (rows >= 0).mean() > 0.99
+    el = np.degrees(np.arcsin(pts[:, 2] / np.linalg.norm(pts, axis=1)))
+    med = np.array([np.median(el[rows == k]) for k in range(g.rows)])
+    assert (np.diff(med) < 0).all()
+    spec = ProjectionSpec(64, 1024, 2.0, -24.8)
+    eq1, beams = project(pts, None, spec), project(pts, None, spec, rows)
+    assert (beams.winner >= 0).mean() > (eq1.winner >= 0).mean() + 0.05  # 0.91 vs 0.78
+
+
+def test_onnx_source_takes_the_sensor_rows():
+    from mapweave.perception.point_segmenter import OnnxPointSource, PointSegmenter
+    from mapweave.types import Scan
+
+    src = OnnxPointSource(PointSegmenter("garage", threads=1))
+    ring = np.repeat(np.arange(16), 50)
+    el = np.radians(np.linspace(-15, 15, 16))[ring]
+    az = np.tile(np.linspace(-np.pi, np.pi, 50, endpoint=False), 16)
+    pts = (8 * np.c_[np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)]).astype(
+        np.float32
+    )
+    g = estimate_geometry(pts, ring)
+    assert src.use_sensor(g) == "range-image rows from the sensor's 16 beams (ring)"
+    p = src.probabilities(Scan(0.0, pts, intensity=np.ones(len(pts)), ring=ring))
+    assert p.shape == (len(pts), 7) and np.allclose(p.sum(1), 1, atol=1e-4)
+    assert src.use_sensor(SensorGeometry("spinning", 64, 2, -24.8, "ring")) is None

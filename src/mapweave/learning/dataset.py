@@ -139,20 +139,32 @@ def load_frames(
     keep_points: bool = False,
     progress: Callable[[int], None] | None = None,
     convert: Callable[[np.ndarray], np.ndarray] | None = None,
+    sensor_rows: bool = False,
 ) -> Frames:
     """Every labelled scan of ``seqs`` projected; ``keep_points`` keeps what evaluation on the
     original points needs (the projection and the per-point training labels). ``convert``:
-    the files' label ids -> ``labelset``'s ids, when the files are in another label set."""
+    the files' label ids -> ``labelset``'s ids, when the files are in another label set.
+    ``sensor_rows``: image rows from the sensor's beams where its geometry (estimated from each
+    sequence's first scan) has the spec's rows, as inference does
+    (:meth:`mapweave.perception.sensor_geometry.SensorGeometry.rows_of`)."""
+    from mapweave.perception.sensor_geometry import estimate_geometry
+
     inputs, targets, keys, pts = [], [], [], []
     for s in seqs:
         reader = KittiSequenceReader(s.path)
+        geometry = None
         for i in range(len(reader)):
             scan = reader[i]
+            if sensor_rows and geometry is None:
+                geometry = estimate_geometry(scan.points, scan.ring)
             if scan.labels is None:
                 continue
             raw = scan.labels if convert is None else convert(scan.labels)
             lab = to_training(raw, labelset)
-            proj = project(scan.points, scan.intensity, spec)
+            rows = None
+            if geometry is not None and geometry.rows == spec.rows:
+                rows = geometry.rows_of(scan.points, scan.ring)
+            proj = project(scan.points, scan.intensity, spec, rows)
             inputs.append(proj.image)
             targets.append(pixel_labels(proj, lab, IGNORE))
             keys.append(f"{s.key}/{i}")

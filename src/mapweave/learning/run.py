@@ -171,8 +171,10 @@ def train_segmentation(
     ls = p.labelset if init is None else init.labelset
     ids = class_ids(ls)
     names = [ls.name_of(i) for i in ids]
-    tr = load_frames(p.train, ls, spec, progress=on_load, convert=convert)
-    va = load_frames(p.val, ls, spec, keep_points=True, progress=on_load, convert=convert)
+    rows = init is not None  # a real sensor's uneven beams: one row each, as map does
+    tr = load_frames(p.train, ls, spec, progress=on_load, convert=convert, sensor_rows=rows)
+    va = load_frames(p.val, ls, spec, keep_points=True, progress=on_load, convert=convert,
+                     sensor_rows=rows)  # fmt: skip
     start = None if init is None else load_onnx_weights(init.path, init.meta)
     res = train(tr, va, len(ids), names, opts, on_step=on_step, on_epoch=on_epoch, init=start)
     best = res.best

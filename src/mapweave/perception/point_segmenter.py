@@ -244,10 +244,16 @@ class PointSegmenter:
         self._in, self._out = inp.name, out.name
         return sess
 
-    def probabilities(self, points: np.ndarray, intensity: np.ndarray | None = None) -> np.ndarray:
+    def probabilities(
+        self,
+        points: np.ndarray,
+        intensity: np.ndarray | None = None,
+        rows: np.ndarray | None = None,
+    ) -> np.ndarray:
         """(N, C) float32 per-point class probabilities (rows sum to one); column ``k`` is
-        label-set id ``class_ids[k]``."""
-        proj = project(points, intensity, self.spec)
+        label-set id ``class_ids[k]``. ``rows``: each point's image row from the sensor's
+        beams (:meth:`.sensor_geometry.SensorGeometry.rows_of`), else eq. (1)'s."""
+        proj = project(points, intensity, self.spec, rows)
         if len(proj.row) == 0:
             return np.zeros((0, self.num_classes), np.float32)
         probs = self.session.run([self._out], {self._in: proj.image[None]})[0][0]
@@ -278,15 +284,31 @@ class PointSegmentationSource(ABC):
     def probabilities(self, scan: Scan) -> np.ndarray:
         """(N, C) float32, each row summing to one."""
 
+    def use_sensor(self, geometry: SensorGeometry) -> str | None:
+        """Told the input's sensor geometry (the pipeline's first-scan estimate); returns a
+        line for the log about what that changes, None when nothing (the default)."""
+        return None
+
 
 class OnnxPointSource(PointSegmentationSource):
-    """A :class:`PointSegmenter` on each scan's points and intensities."""
+    """A :class:`PointSegmenter` on each scan's points and intensities; after
+    :meth:`use_sensor` with a beam table of the model's rows, the image rows are the
+    sensor's beams (:meth:`.sensor_geometry.SensorGeometry.rows_of`)."""
 
     def __init__(self, segmenter: PointSegmenter):
         self.segmenter, self.class_ids = segmenter, segmenter.class_ids
+        self.sensor: SensorGeometry | None = None
+
+    def use_sensor(self, geometry: SensorGeometry) -> str | None:
+        if geometry.rows != self.segmenter.spec.rows or not geometry.ring_rows:
+            self.sensor = None
+            return None
+        self.sensor = geometry
+        return f"range-image rows from the sensor's {geometry.rows} beams ({geometry.source})"
 
     def probabilities(self, scan: Scan) -> np.ndarray:
-        return self.segmenter.probabilities(scan.points, scan.intensity)
+        rows = None if self.sensor is None else self.sensor.rows_of(scan.points, scan.ring)
+        return self.segmenter.probabilities(scan.points, scan.intensity, rows)
 
 
 class LabelPointSource(PointSegmentationSource):

@@ -87,6 +87,12 @@ class ProjectionSpec:
 
     def pixel_of(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(row, col, range) of sensor-frame points; row is -1 outside the vertical FOV."""
+        row, col, r, _ = self.pixels(points)
+        return row, col, r
+
+    def pixels(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`pixel_of` plus each point's nearest row (clipped to the image, also for the
+        points outside the vertical FOV or the range limits)."""
         p = np.asarray(points, dtype=np.float64)
         r = np.linalg.norm(p, axis=1)
         safe = np.maximum(r, 1e-9)
@@ -97,7 +103,8 @@ class ProjectionSpec:
             frac = np.full(len(p), 0.5)
         else:
             frac = 1.0 - (el - np.radians(self.fov_down_deg)) / self.fov
-        row = np.rint(frac * (self.rows - 1)).astype(np.int64)
+        row = np.rint(np.clip(frac, -1.0, 2.0) * (self.rows - 1)).astype(np.int64)
+        near = np.clip(row, 0, self.rows - 1)
         half = 0.5 / max(self.rows - 1, 1)
         outside = (
             (frac < -half)
@@ -107,7 +114,7 @@ class ProjectionSpec:
             | ~np.isfinite(r)
         )
         row[outside] = -1
-        return row, col, r
+        return row, col, r, near
 
 
 def check_points(points: np.ndarray, dtype=None) -> np.ndarray:
@@ -135,17 +142,30 @@ def nearest_points(
 @dataclass
 class Projection:
     """``image`` (6, rows, cols) float32; per point its ``row``/``col`` (-1 outside the FOV)
-    and ``range``; ``winner`` (rows, cols) the index of the point each pixel holds (-1 empty)."""
+    and ``range``; ``winner`` (rows, cols) the index of the point each pixel holds (-1 empty);
+    ``near_row`` the row a point outside the image is labelled from (its nearest row)."""
 
     image: np.ndarray
     row: np.ndarray
     col: np.ndarray
     range: np.ndarray
     winner: np.ndarray
+    near_row: np.ndarray | None = None
 
 
-def project(points: np.ndarray, intensity: np.ndarray | None, spec: ProjectionSpec) -> Projection:
-    """The network input of one scan (sensor-frame points (N, 3))."""
+def project(
+    points: np.ndarray,
+    intensity: np.ndarray | None,
+    spec: ProjectionSpec,
+    rows: np.ndarray | None = None,
+) -> Projection:
+    """The network input of one scan (sensor-frame points (N, 3)).
+
+    ``rows``: each point's row from the sensor's own beams (its ring or its place in the scan
+    order ranked by elevation, :meth:`mapweave.perception.sensor_geometry.SensorGeometry.rows_of`;
+    -1 = unknown) instead of eq. (1)'s rounding of its elevation: a real sensor's beams are not
+    evenly spaced (a KITTI HDL-64E scan puts its 64 beams on only 57 of 64 evenly spaced rows),
+    one row per beam is what a simulator-trained model saw. Points with -1 keep eq. (1)."""
     pts = check_points(points, np.float32)
     inten = (
         np.zeros(len(pts), np.float32)
@@ -154,7 +174,15 @@ def project(points: np.ndarray, intensity: np.ndarray | None, spec: ProjectionSp
     )
     if len(inten) != len(pts):
         raise InputError(f"{len(inten)} intensities for {len(pts)} points", field="intensity")
-    row, col, r = spec.pixel_of(pts)
+    row, col, r, near = spec.pixels(pts)
+    if rows is not None:
+        rows = np.asarray(rows, np.int64).reshape(-1)
+        if len(rows) != len(pts):
+            raise InputError(f"{len(rows)} rows for {len(pts)} points", field="rows")
+        beam = (rows >= 0) & (rows < spec.rows)
+        near = np.where(beam, rows, near)
+        ok = beam & (r >= spec.min_range) & (r <= spec.max_range) & np.isfinite(r)
+        row = np.where(beam, np.where(ok, rows, -1), row)
     winner = nearest_points(row, col, r, spec)
     image = np.zeros((len(CHANNELS), spec.rows, spec.cols), dtype=np.float32)
     occ = winner >= 0
@@ -162,7 +190,7 @@ def project(points: np.ndarray, intensity: np.ndarray | None, spec: ProjectionSp
     feats = np.column_stack([r[w], pts[w], inten[w]]).astype(np.float32) / _SCALE
     image[:5, occ] = feats.T
     image[5, occ] = 1.0
-    return Projection(image, row, col, r.astype(np.float32), winner)
+    return Projection(image, row, col, r.astype(np.float32), winner, near)
 
 
 def pixel_labels(proj: Projection, labels: np.ndarray, ignore_index: int = -1) -> np.ndarray:
@@ -191,7 +219,7 @@ def backproject(
     nearest row's pixel in their column. ``window=(1, 1)`` is the plain nearest-pixel lookup.
     """
     C, H, W = probs.shape
-    row = np.clip(proj.row, 0, H - 1)
+    row = np.clip(proj.row if proj.near_row is None else proj.near_row, 0, H - 1)
     col = proj.col % W
     flat = probs.reshape(C, -1).T  # (H*W, C)
     pix_range = (proj.image[0] * _SCALE[0]).reshape(-1)

@@ -69,6 +69,9 @@ class SensorGeometry:
     source: str
     points: int = 0
     beam_elevations_deg: tuple[float, ...] = field(default=(), repr=False)
+    #: ring: the row (0 = top beam) of each ring id; order: of each turn of the scan order;
+    #: -1 for a ring without points in the scan the geometry came from.
+    ring_rows: tuple[int, ...] = field(default=(), repr=False)
 
     def __post_init__(self) -> None:
         if self.pattern not in PATTERNS:
@@ -99,9 +102,29 @@ class SensorGeometry:
     def to_dict(self) -> dict:
         """The metadata form (no beam table)."""
         d = asdict(self)
-        d.pop("beam_elevations_deg")
-        d.pop("points")
+        for k in ("beam_elevations_deg", "points", "ring_rows"):
+            d.pop(k)
         return d
+
+    def rows_of(self, points: np.ndarray, ring: np.ndarray | None = None) -> np.ndarray | None:
+        """Each point's row from this sensor's beams (0 = the top beam, -1 unknown), for
+        :func:`mapweave.perception.range_projection.project`: through the ring field
+        (``source="ring"``) or the scan order's turns (``"order"``), ranked by the beams'
+        elevations in the scan this geometry came from. None when the geometry has no beam
+        table for the scan (histogram, metadata without a ring field, livox)."""
+        lut = np.asarray(self.ring_rows, np.int64)
+        if self.pattern != "spinning" or len(lut) == 0:
+            return None
+        if self.source == "ring":
+            if ring is None:
+                return None
+            ids = np.asarray(ring).astype(np.int64)
+        elif self.source == "order":
+            ids = _turns(check_points(points))
+        else:
+            return None
+        ok = (ids >= 0) & (ids < len(lut))
+        return np.where(ok, lut[np.clip(ids, 0, len(lut) - 1)], -1)
 
     @classmethod
     def from_dict(cls, d: dict) -> SensorGeometry:
@@ -167,10 +190,20 @@ def _livox_geometry(el: np.ndarray, n_points: int, source: str) -> SensorGeometr
     return SensorGeometry("livox", int(rows), float(up), float(down), source, n_points)
 
 
-def _spinning(elevations: np.ndarray, rows: int, source: str, n: int) -> SensorGeometry:
-    beams = np.sort(np.asarray(elevations, np.float64))[::-1]
+def _spinning(
+    elevations: np.ndarray, rows: int, source: str, n: int, ids: np.ndarray | None = None
+) -> SensorGeometry:
+    """``elevations`` of the beams (of ring ids ``ids`` when given: their row table)."""
+    el = np.asarray(elevations, np.float64)
+    order = np.argsort(-el, kind="stable")
+    beams = el[order]
+    ring_rows: tuple[int, ...] = ()
+    if ids is not None:
+        lut = np.full(int(np.max(ids)) + 1, -1, np.int64)
+        lut[np.asarray(ids)[order]] = np.arange(len(order))
+        ring_rows = tuple(int(v) for v in lut)
     return SensorGeometry("spinning", int(rows), float(beams[0]), float(beams[-1]), source, n,
-                          tuple(float(b) for b in beams))  # fmt: skip
+                          tuple(float(b) for b in beams), ring_rows)  # fmt: skip
 
 
 def geometry_from_metadata(meta: dict | str) -> SensorGeometry | None:
@@ -226,27 +259,34 @@ def _from_ring(el: np.ndarray, ok: np.ndarray, ring: np.ndarray) -> SensorGeomet
         spread.append(q3 - q1)
     if np.median(spread) > BEAM_SPREAD_DEG:
         return None
-    return _spinning(np.asarray(med), int(ids.max()) + 1, "ring", int(ok.sum()))
+    return _spinning(np.asarray(med), int(ids.max()) + 1, "ring", int(ok.sum()), ids)
 
 
 def _from_order(points: np.ndarray, el: np.ndarray, ok: np.ndarray) -> SensorGeometry | None:
     """Rings from the scan order, or None when the order shows none: the azimuth unwrapped
     along the scan counts the turns, ring k = the k-th turn from the first point's azimuth."""
-    p = np.asarray(points, np.float64)
-    if len(p) < 100:
+    if len(points) < 100:
         return None
-    turns = np.unwrap(np.arctan2(p[:, 1], p[:, 0]))
-    turns = (turns - turns[0]) / (2 * np.pi)
-    if abs(turns[-1]) < MIN_BEAMS - 1:
+    ring = _turns(points)
+    if ring.max() < MIN_BEAMS - 1:
         return None
-    ring = np.floor(np.abs(turns)).astype(np.int64)
     counts = np.bincount(ring[ok])
-    beams = np.flatnonzero(counts >= MIN_RUN_FRACTION * len(p))
+    beams = np.flatnonzero(counts >= MIN_RUN_FRACTION * len(points))
     g = _from_ring(el, ok & np.isin(ring, beams), ring)
     if g is None or len(beams) < MIN_BEAMS:
         return None
     return SensorGeometry("spinning", len(beams), g.fov_up_deg, g.fov_down_deg, "order",
-                          g.points, g.beam_elevations_deg)  # fmt: skip
+                          g.points, g.beam_elevations_deg, g.ring_rows)  # fmt: skip
+
+
+def _turns(points: np.ndarray) -> np.ndarray:
+    """The turn of each point along the scan order (its azimuth unwrapped from the first
+    point's): the ring of a driver that writes one ring after the other."""
+    p = np.asarray(points, np.float64)
+    if len(p) == 0:
+        return np.zeros(0, np.int64)
+    turns = np.unwrap(np.arctan2(p[:, 1], p[:, 0]))
+    return np.floor(np.abs(turns - turns[0]) / (2 * np.pi)).astype(np.int64)
 
 
 def _from_histogram(el: np.ndarray) -> SensorGeometry | None:
