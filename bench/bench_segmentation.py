@@ -310,7 +310,8 @@ def finetune_rows(model, name: str, scans: list[dict], quick: bool) -> list[dict
         return _skip(f"fine-tune row skipped: {why}")
     seg = PointSegmenter(model, threads=2)
     s0 = scans[0]
-    train = seg.labelset.map_raw(s0["raw"]) if seg.labelset.learning_map else s0["truth"]
+    # the scan's labels in the model's label set (raw ids for semantickitti, as the UI exports)
+    train = s0["raw"] if seg.labelset.learning_map else s0["truth"]
     epochs = 5 if quick else 20
     with tempfile.TemporaryDirectory(prefix="mapweave-ft-") as tmp:
         root = Path(tmp) / "ds"
