@@ -312,7 +312,7 @@ def finetune_rows(model, name: str, scans: list[dict], quick: bool) -> list[dict
     s0 = scans[0]
     # the scan's labels in the model's label set (raw ids for semantickitti, as the UI exports)
     train = s0["raw"] if seg.labelset.learning_map else s0["truth"]
-    epochs = 5 if quick else 20
+    epochs = 8 if quick else 24  # one scan: one step an epoch
     with tempfile.TemporaryDirectory(prefix="mapweave-ft-") as tmp:
         root = Path(tmp) / "ds"
         for seq in ("00", "01"):  # 01 = scan 0 again: the best epoch is picked on scan 0
@@ -338,6 +338,8 @@ def finetune_rows(model, name: str, scans: list[dict], quick: bool) -> list[dict
             str(out),
             "--epochs",
             str(epochs),
+            "--batch-size",
+            "1",
             "--val",
             "01",
             "--threads",
