@@ -6,10 +6,9 @@
 MODEL: a shipped name (``urban``, ``urban_hdl64``) or a path to an ``.onnx`` with its ``.json``.
 Every labelled scan of the sequence is segmented with
 :class:`mapweave.perception.point_segmenter.PointSegmenter`; ground truth is the SemanticKITTI raw
-ids mapped to the model's Cityscapes-19 classes by :data:`RAW_TO_CITYSCAPES` (the semantic-kitti
-learning map's classes under their Cityscapes names; trunk -> vegetation; parking, other-ground,
-other-structure, other-object, outliers and unlabelled are ignored). Prints per-class IoU over the
-classes present in the ground truth, mIoU over those, and point accuracy. ``--no-intensity``
+ids in Cityscapes-19 terms (:mod:`mapweave.eval.kitti_labels`: trunk -> vegetation, parking and
+other-ground ignored). Prints per-class IoU over the sample's nine classes, their mIoU and the
+point accuracy. ``--no-intensity``
 feeds zeros instead of the scan's remission. The scans are only measured, never trained on.
 :func:`measure` is the reusable part (arrays in, scores out).
 """
@@ -23,52 +22,18 @@ from pathlib import Path
 
 import numpy as np
 
-#: SemanticKITTI raw id -> Cityscapes-19 class name (None: ignored)
-RAW_TO_CITYSCAPES = {
-    10: "car", 11: "bicycle", 13: "bus", 15: "motorcycle", 16: "train", 18: "truck",
-    20: "truck", 30: "person", 31: "rider", 32: "rider", 40: "road", 60: "road",
-    48: "sidewalk", 50: "building", 51: "fence", 70: "vegetation", 71: "vegetation",
-    72: "terrain", 80: "pole", 81: "traffic sign",
-    252: "car", 253: "rider", 254: "person", 255: "rider", 256: "train", 257: "bus",
-    258: "truck", 259: "truck",
-}  # fmt: skip
-
-
-def gt_ids(raw: np.ndarray, class_names: list[str], class_ids: list[int]) -> np.ndarray:
-    """Label-set ids of the model's classes for SemanticKITTI raw ids; -1 = ignored."""
-    by_name = dict(zip(class_names, class_ids, strict=True))
-    lut = np.full(260, -1, np.int64)
-    for r, name in RAW_TO_CITYSCAPES.items():
-        lut[r] = by_name.get(name, -1)
-    sem = np.asarray(raw).astype(np.int64) & 0xFFFF
-    return np.where(sem < len(lut), lut[np.minimum(sem, len(lut) - 1)], -1)
-
 
 def measure(segmenter, scans, *, intensity: bool = True) -> dict:
-    """``scans``: iterable of (points, remission, raw labels). Returns per-class IoU (classes
-    present in the ground truth), mIoU over them, point accuracy and the points scored."""
-    names, ids = list(segmenter.meta["class_names"]), list(segmenter.class_ids)
-    inter, union, gt_n = {}, {}, {}
-    right = total = 0
+    """``scans``: iterable of (points, remission, raw labels). Scores of
+    :func:`mapweave.eval.kitti_labels.score_classes` over the nine classes of the sample (per-class
+    IoU, mIoU, point accuracy, points scored), all scans pooled."""
+    from mapweave.eval.kitti_labels import score_classes, to_cityscapes
+
+    truth, pred = [], []
     for pts, rem, raw in scans:
-        gt = gt_ids(raw, names, ids)
-        pred = np.asarray(segmenter.predict(pts, rem if intensity else None))
-        ok = gt >= 0
-        g, p = gt[ok], pred[ok]
-        right += int((g == p).sum())
-        total += int(ok.sum())
-        for cid, name in zip(ids, names, strict=True):
-            gi, pi = g == cid, p == cid
-            inter[name] = inter.get(name, 0) + int((gi & pi).sum())
-            union[name] = union.get(name, 0) + int((gi | pi).sum())
-            gt_n[name] = gt_n.get(name, 0) + int(gi.sum())
-    iou = {n: inter[n] / union[n] for n in names if gt_n[n] > 0}
-    return dict(
-        iou=iou,
-        miou=float(np.mean(list(iou.values()))) if iou else 0.0,
-        accuracy=right / max(total, 1),
-        points=total,
-    )
+        truth.append(to_cityscapes(raw, "raw"))
+        pred.append(np.asarray(segmenter.predict(pts, rem if intensity else None)))
+    return score_classes(np.concatenate(truth), np.concatenate(pred)).to_dict()
 
 
 def kitti_scans(root: Path, sequence: str):

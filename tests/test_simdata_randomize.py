@@ -228,3 +228,32 @@ def test_randomize_needs_street_routes(tmp_path):
             stride=1,
             randomize=Randomization(),
         )
+
+
+SHIPPED = {"urban_hdl64": 64, "urban_os1_64": 64, "urban_mid360": None}
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_shipped_sensor_models_record_their_recipe(name):
+    """Issue 16: no shipped model was trained on the bench's (11) or the tests' (23) seeds;
+    the metadata names the sensor it serves and the commands that made it."""
+    from mapweave.perception.point_segmenter import shipped_models
+
+    models = shipped_models()
+    if name not in models:
+        pytest.skip(f"{name} is not shipped")
+    meta = json.loads(models[name].with_suffix(".json").read_text())
+    tr = meta["training"]
+    assert tr["world_seeds"] and not {11, 23} & set(tr["world_seeds"])
+    assert "--randomize" in tr["data_command"] and "train-seg" in tr["command"]
+    spec, sensor = meta["input"]["projection"], meta["sensor"]
+    assert (spec["rows"], spec["fov_up_deg"], spec["fov_down_deg"]) == (
+        sensor["rows"],
+        sensor["fov_up_deg"],
+        sensor["fov_down_deg"],
+    )
+    if SHIPPED[name]:
+        assert sensor["pattern"] == "spinning" and sensor["rows"] == SHIPPED[name]
+    else:
+        assert sensor["pattern"] == "livox"
+    assert len(tr["history"]) == tr["epochs"] and tr["val_iou"]
