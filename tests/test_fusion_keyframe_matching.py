@@ -80,23 +80,32 @@ def test_place_gate_all_adds_every_keyframes_place_partners():
     from mapweave.fusion.places import candidate_pairs
 
     semantic, sim, has_a, has_b = _gating_case()
+    pairs = candidate_pairs(
+        semantic, sim, has_a, has_b, gate="all", per_keyframe=2, min_similarity=0.9
+    )
+    # semantic first; then place pairs >= 0.9, each keyframe's best partner first (issue 22):
+    # (0,0) 0.99 (a repeat), (2,0) 0.97, (1,0) 0.94; then the second best (0,2) 0.95, (1,2) 0.91
+    assert pairs.tolist() == [[0, 0], [1, 1], [2, 0], [1, 0], [0, 2], [1, 2]]
+    # rank only (the default min_similarity 0): a2's second partner (2,2) 0.85 joins last
     pairs = candidate_pairs(semantic, sim, has_a, has_b, gate="all", per_keyframe=2)
-    # semantic first; then place pairs >= 0.9 by similarity: (0,0) 0.99 (a repeat), (2,0) 0.97,
-    # (0,2) 0.95, (1,0) 0.94, (1,2) 0.91
-    assert pairs.tolist() == [[0, 0], [1, 1], [2, 0], [0, 2], [1, 0], [1, 2]]
+    assert pairs.tolist()[-1] == [2, 2] and len(pairs) == 7
 
 
 def test_place_gate_without_landmarks_pairs_only_keyframes_lacking_landmarks():
     from mapweave.fusion.places import candidate_pairs
 
     semantic, sim, has_a, has_b = _gating_case()
-    pairs = candidate_pairs(semantic, sim, has_a, has_b, gate="without_landmarks", per_keyframe=2)
+    pairs = candidate_pairs(
+        semantic, sim, has_a, has_b, gate="without_landmarks", per_keyframe=2, min_similarity=0.9
+    )
     # of the place pairs, (0,0) and (1,0) join two keyframes with landmarks: left to the
     # semantic matcher; (2,0), (0,2), (1,2) each have a keyframe without one
     assert pairs.tolist() == [[0, 0], [1, 1], [2, 0], [0, 2], [1, 2]]
     # once b2 holds a landmark too, only a2's pair (2,0) is left to the place descriptor
     has_b = np.array([True, True, True])
-    pairs = candidate_pairs(semantic, sim, has_a, has_b, gate="without_landmarks", per_keyframe=2)
+    pairs = candidate_pairs(
+        semantic, sim, has_a, has_b, gate="without_landmarks", per_keyframe=2, min_similarity=0.9
+    )
     assert pairs.tolist() == [[0, 0], [1, 1], [2, 0]]
 
 
@@ -141,8 +150,8 @@ def test_mission_place_gate_from_config(tmp_path):
     la, lb = [a0, empty], [b0, b1, empty]
     # da @ db.T = [[0.95, 0.92, 0.10], [0.20, 0.30, 0.97]]: place pairs >= 0.9, two per
     # keyframe of a: (1,2) 0.97, (0,0) 0.95, (0,1) 0.92
-    da = np.eye(2)
-    db = np.array([[0.95, 0.20], [0.92, 0.30], [0.10, 0.97]])
+    da = _Places(np.eye(2))
+    db = _Places(np.array([[0.95, 0.20], [0.92, 0.30], [0.10, 0.97]]))
     agent = SimpleNamespace(input_path=tmp_path / "bag", session=None)  # no ground truth
     a, b = SimpleNamespace(agent="a", **vars(agent)), SimpleNamespace(agent="b", **vars(agent))
     expected = {
@@ -151,7 +160,21 @@ def test_mission_place_gate_from_config(tmp_path):
         "none": [[0, 0]],
     }
     for gate, pairs in expected.items():
-        cfg = MapweaveConfig(mission={"place_gate": gate})
+        cfg = MapweaveConfig(mission={"place_gate": gate, "place_min_similarity": 0.9})
         pm = MissionPipeline(cfg, perception=False)._match_pair(a, b, da, db, la, lb)
         assert pm.pairs.tolist() == pairs, gate
         assert pm.semantic == 1 and pm.exhaustive == 6 and pm.true_overlaps is None
+
+
+class _Places:
+    """Stands for :class:`mapweave.fusion.places.PlaceDescriptors`: rows whose dot products
+    are the geometric similarity."""
+
+    def __init__(self, rows: np.ndarray) -> None:
+        self.rows = rows
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def similarity(self, other: _Places) -> dict[str, np.ndarray]:
+        return {"geometry": self.rows @ other.rows.T}

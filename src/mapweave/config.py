@@ -125,6 +125,13 @@ class FusionConfig(Section):
         description="EM fusion: the rigid alignment correction step before association "
         "(em_iterations hard-EM Umeyama steps; not in paper 004, docs/fusion.md)",
     )
+    class_fusion: Literal["model", "categorical", "binary"] = Field(
+        "model",
+        description="EM fusion, eq. (19) of paper 004: 'model' fuses class probabilities in the "
+        "local maps' class model (mapping.semantic_model: categorical = normalised product, "
+        "binary = per-class odds as printed); 'categorical' / 'binary' force one (mixing "
+        "models is what the code did before issue 24; docs/fusion.md)",
+    )
     top_k_classes: int = Field(3, ge=1, le=1000, description="classes kept per voxel in messages")
     seed: int = Field(0, ge=0, le=2**32 - 1, description="random seed for RANSAC")
 
@@ -380,6 +387,36 @@ class OdometryConfig(Section):
         description="16 row-major values; None = identity (or from the input's calibration)",
     )
     threads: int = Field(1, ge=1, le=256, description="small_gicp threads")
+    recovery: bool = Field(
+        True,
+        description="search a failed registration again from other initial guesses "
+        "(docs/odometry.md); false = detect and record only",
+    )
+    fail_relative: float = Field(
+        0.8,
+        gt=0,
+        le=1,
+        description="a scan fails when its fitness (fraction of points with a map "
+        "correspondence) is under this x the median of the last accepted scans",
+    )
+    fail_min_fitness: float = Field(
+        0.3, ge=0, le=1, description="... or under this fitness (the first scans)"
+    )
+    recovery_yaw_step_deg: float = Field(
+        20.0, gt=0, le=180, description="recovery: yaw search step around the prediction (deg)"
+    )
+    recovery_yaw_max_deg: float = Field(
+        100.0, ge=0, le=180, description="recovery: yaw search range each side (deg)"
+    )
+    recovery_tilt_deg: list[Annotated[float, Field(gt=0, le=90)]] = Field(
+        [20.0, 40.0],
+        max_length=10,
+        description="recovery: pitch and roll offsets tried each side (deg; [] = none)",
+    )
+    recovery_global: bool = Field(
+        True,
+        description="recovery: FPFH + RANSAC against the local map when no guess passes",
+    )
 
 
 class ProjectionConfig(Section):
@@ -425,7 +462,11 @@ class PointSegmentationConfig(Section):
     source: str = Field(
         "none", description="none | onnx | labels (scan labels through a confusion model)"
     )
-    model: str = Field("garage", description="onnx: a shipped model (garage | urban) or a path")
+    model: str = Field(
+        "auto",
+        description="onnx: auto (the shipped model that fits the input's LiDAR and label "
+        "set), a shipped model's name (garage, urban, ...) or an .onnx path",
+    )
     label_map: str | None = Field(
         None,
         description="label set checked against the model's "
@@ -487,7 +528,11 @@ class MissionConfig(Section):
         2, ge=0, le=1000, description="place-descriptor partners per keyframe"
     )
     place_min_similarity: float = Field(
-        0.9, ge=-1, le=1, description="place descriptor cosine to pair"
+        0.0,
+        ge=-1,
+        le=1,
+        description="place similarity (mean of the descriptor parts' cosines, 0-1) to pair; "
+        "0 = rank only (docs/fusion.md 'Candidate pairs')",
     )
     place_gate: Literal["all", "without_landmarks", "none"] = Field(
         "all",
@@ -506,6 +551,18 @@ class MissionConfig(Section):
     min_fitness: MinFitness = Field(0.45, description="inter-agent cloud fitness to accept")
     submap_neighbours: int = Field(
         1, ge=0, le=1000, description="keyframes each side merged to refine an edge on (0 = off)"
+    )
+    verify_agree_m: float = Field(
+        0.1, gt=0, le=1000, description="verified: a second edge agreeing within this (m)"
+    )
+    verify_agree_deg: float = Field(
+        1.0, gt=0, le=180, description="verified: a second edge agreeing within this (deg)"
+    )
+    verify_min_fitness: float = Field(
+        0.8, ge=0, le=1, description="verified alone: fitness at least this (docs/fusion.md)"
+    )
+    verify_min_inliers: int = Field(
+        30, ge=0, le=10_000_000, description="verified alone: feature inliers at least this"
     )
     refined_sigma_m: float = Field(0.02, gt=0, le=1000, description="submap-refined edge sigma (m)")
     refined_sigma_rad: float = Field(

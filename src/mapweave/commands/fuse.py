@@ -107,8 +107,18 @@ def print_table(res, ev: MissionEvaluation) -> None:
             f" {ed['refined']} refined on submaps"
         )
     for m in ev.matching:
-        Console().print(
-            f"{m['a']}-{m['b']}: {m['candidates']} of {m['exhaustive']} pairs "
-            f"registered (saved {100 * m['saved_fraction']:.0f} %), true overlaps "
-            f"kept {m['kept_overlaps']}/{m['true_overlaps']}"
+        by = m.get("candidates_by") or {}
+        src = ", ".join(f"{n} {k}" for k, n in by.items() if n)
+        kept = (
+            f", true overlaps kept {m['kept_overlaps']}/{m['true_overlaps']}"
+            if m.get("true_overlaps") is not None
+            else ""
         )
+        Console().print(
+            f"{m['a']}-{m['b']}: {m['candidates']} candidates of {m['exhaustive']} pairs"
+            f" ({src or 'none'}; saved {100 * m['saved_fraction']:.0f} %), "
+            f"{m.get('registered', 0)} registered, {m.get('accepted', 0)} accepted, "
+            f"{m.get('verified', 0)} verified{kept}"
+        )
+    for agent, why in (ev.unanchored_why or {}).items():
+        Console().print(f"{agent} unanchored: {why}")

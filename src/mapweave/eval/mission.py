@@ -45,6 +45,8 @@ class MissionEvaluation:
     global_map_voxels: int
     global_map_version: int
     exchange: dict
+    #: per unanchored agent, why it could not be placed (no candidates, none accepted, ...)
+    unanchored_why: dict[str, str] | None = None
     #: per agent: odometry and global ATE, relative-origin errors (with ground truth)
     agents: list[dict] | None = None
     #: accepted inter-agent edges against ground truth (:func:`edge_errors`)
@@ -75,6 +77,7 @@ class MissionEvaluation:
                 "outliers": len(res.solution.outlier_edges),
             },
             unanchored=res.unanchored,
+            unanchored_why=dict(res.unanchored_why),
             global_map_voxels=len(res.global_map),
             global_map_version=res.global_map.version,
             exchange=exchange,

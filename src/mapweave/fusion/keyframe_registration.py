@@ -121,3 +121,54 @@ class SubmapRefinement:
         return RegistrationResult(
             T, fit.fitness, fit.inlier_rmse, fit.num_inliers, True, first.method + "+submap", info
         )
+
+
+def feature_inliers(res: RegistrationResult) -> int:
+    """The registration's own consensus: FPFH RANSAC inliers, or the landmark inliers of a
+    semantic registration (0 when neither ran)."""
+    info = res.info
+    return int(info.get("ransac_inliers", info.get("landmark_inliers", 0)) or 0)
+
+
+def verify_edges(
+    edges: list[dict],
+    poses_a: np.ndarray,
+    poses_b: np.ndarray,
+    *,
+    agree_m: float = 0.1,
+    agree_rad: float = np.deg2rad(1.0),
+    min_fitness: float = 0.8,
+    min_inliers: int = 30,
+) -> int:
+    """Marks each accepted inter-agent edge of one agent pair as verified (sets
+    ``edge["verified"]``) and returns how many are; an edge is verified by
+
+    * ``"agreement"``: another edge of the pair places agent b's origin in agent a's frame
+      within ``agree_m`` / ``agree_rad`` of where it does, through the agents' odometry
+      (``poses_a`` / ``poses_b``: their keyframe poses ``T_origin_kf``); two independent
+      registrations of different keyframe pairs seldom agree by chance;
+    * ``"evidence"``: on its own, fitness >= ``min_fitness`` and feature inliers >=
+      ``min_inliers`` (the thresholds measured on real and simulated true and false pairs,
+      docs/fusion.md "Verified edges");
+
+    else ``None``. Edges are dicts with ``a`` = [agent, i], ``b`` = [agent, j], ``T_a_b``
+    (keyframe j of b in keyframe i of a), ``fitness`` and ``inliers``."""
+    props = [
+        poses_a[e["a"][1]] @ np.asarray(e["T_a_b"]) @ np.linalg.inv(poses_b[e["b"][1]])
+        for e in edges
+    ]
+    n = 0
+    for k, e in enumerate(edges):
+        agree = any(
+            (d := pose_distance(props[k], props[q]))[0] <= agree_m and d[1] <= agree_rad
+            for q in range(len(edges))
+            if q != k
+        )
+        if agree:
+            e["verified"] = "agreement"
+        elif e["fitness"] >= min_fitness and e["inliers"] >= min_inliers:
+            e["verified"] = "evidence"
+        else:
+            e["verified"] = None
+        n += e["verified"] is not None
+    return n

@@ -5,7 +5,11 @@ each other) and odometry edges between consecutive keyframes. Loop, inter-agent 
 edges carry measured relative poses ``T_a_b``. The first agent added fixes the global frame
 (one prior on its first keyframe). Other agents are attached through their inter-agent edges:
 each edge proposes a ``T_global_origin`` and the proposal with the most agreeing edges (at least
-``min_support``) initialises the agent, so one false match cannot place an agent. Agents that
+``min_support``) initialises the agent, so one false match cannot place an agent; an edge
+marked ``verified`` (it passed the mission's consistency test: a second keyframe pair agreeing
+within 10 cm / 1 deg, or fitness and feature inliers above thresholds measured on real and
+simulated pairs, :func:`mapweave.fusion.keyframe_registration.verify_edges`) counts as
+``min_support`` edges on its own. Agents that
 cannot be attached form their own components (each with its own prior) and are reported as
 unanchored; edges between components are not used.
 
@@ -57,6 +61,9 @@ class PoseEdge:
     sigma_r: float | None = None
     id: int = -1
     covariance: np.ndarray | None = None
+    #: passed the mission's consistency test (a second agreeing edge, or strong evidence on its
+    #: own): it counts as ``min_support`` agreeing edges when an agent is attached
+    verified: bool = False
 
 
 @dataclass
@@ -199,6 +206,7 @@ class MultiAgentPoseGraph:
                     "sigma_t": e.sigma_t,
                     "sigma_r": e.sigma_r,
                     "covariance": None if e.covariance is None else e.covariance.tolist(),
+                    "verified": e.verified,
                 }
                 for e in self.edges.values()
             ],
@@ -225,6 +233,7 @@ class MultiAgentPoseGraph:
                     e.get("sigma_t"),
                     e.get("sigma_r"),
                     covariance=_covariance(e.get("covariance")),
+                    verified=bool(e.get("verified", False)),
                 )
                 self.add_edge(edge)
                 del self.edges[edge.id]
@@ -287,7 +296,7 @@ class MultiAgentPoseGraph:
 
     def _consensus(self, agent: str, comp: list[str], T_init: dict) -> tuple[np.ndarray, int]:
         """Most-supported ``T_global_origin`` of ``agent`` proposed by edges into ``comp``."""
-        props = []
+        props, verified = [], []
         for e in self.edges.values():
             if e.a[0] == agent and e.b[0] in comp:
                 (_, ka), (b, kb), T_ab = e.a, e.b, inv(e.T_a_b)
@@ -297,9 +306,14 @@ class MultiAgentPoseGraph:
                 continue
             # T_g_origin = T_g_b @ T_b_agentkf @ inv(T_origin_agentkf)
             props.append(T_init[b] @ self.agents[b][kb] @ T_ab @ inv(self.agents[agent][ka]))
+            verified.append(e.verified)
         if not props:
             return np.eye(4), 0
-        support = [sum(self._agree(P, Q) for Q in props) for P in props]
+        bonus = max(self.min_support - 1, 0)
+        support = [
+            sum(self._agree(P, Q) * (1 + bonus * v) for Q, v in zip(props, verified, strict=True))
+            for P in props
+        ]
         best = int(np.argmax(support))
         return props[best], support[best]
 

@@ -9,25 +9,32 @@ message and fuse the messages into the :class:`GlobalMap` in arrival order (pape
 Every agent's map is a :class:`~mapweave.pipeline.local_map.LocalMap` loaded from its session
 (a sensor input is mapped into ``sessions_dir`` first).
 
-Candidate pairs (paper 000 §3.4, :func:`mapweave.fusion.places.candidate_pairs`): the semantic
-keyframe matcher pairs keyframes sharing landmarks; a cheap place descriptor
-(:func:`mapweave.fusion.places.place_descriptors`: a yaw-invariant ring key of the keyframe
-cloud's height per range ring, as in Scan Context, concatenated with the submap's class
-histogram) adds each keyframe's ``place_candidates`` most similar partners (similarity >=
-``place_min_similarity``), as ``mission.place_gate`` lets them: ``"all"`` (default) for every
-keyframe, ``"without_landmarks"`` only pairs in which a keyframe holds no landmark, ``"none"``
-no place pairs (the paper: only semantically matching keyframes are registered; the demo maps
-without perception, so it would register nothing: docs/fusion.md, "Keyframe gating"). Semantic
-pairs come first; at most ``max_registrations`` pairs per agent pair go on to registration.
-The saving against exhaustive matching and, with ground truth, the true overlaps kept are
-reported.
+Candidate pairs (paper 000 §3.4, :func:`mapweave.fusion.places.ranked_candidates`, docs/fusion.md
+"Candidate pairs"): the semantic keyframe matcher pairs keyframes sharing landmarks
+(``landmarks``); a place descriptor of each keyframe's local submap cloud
+(:func:`mapweave.fusion.places.place_descriptors`: ring keys and a Scan Context matrix of heights
+above the local ground, each part normalised on its own, plus the submap's class histogram when
+there are classes) adds each keyframe's ``place_candidates`` most similar partners by
+``semantics`` (geometry and classes) and by ``geometry`` alone, as ``mission.place_gate`` lets
+them: ``"all"`` (default) for every keyframe, ``"without_landmarks"`` only pairs in which a
+keyframe holds no landmark, ``"none"`` no place pairs (the paper: only semantically matching
+keyframes are registered). Landmark pairs come first, then the place pairs by rank; at most
+``max_registrations`` pairs per agent pair go on to registration. ``PairMatching`` keeps the
+count per source, how many were registered, accepted and verified, and, with ground truth, the
+true overlaps kept.
 Every accepted pair is refined on the local submaps around its two keyframes
 (:class:`mapweave.fusion.keyframe_registration.SubmapRefinement`, ``submap_neighbours``
 keyframes each side) and then enters the graph with the tighter ``refined_sigma_*`` noise.
 
-An agent whose map cannot be anchored to the first agent (too few agreeing inter-agent edges)
-is reported in ``MissionResult.unanchored`` and not fused. Evaluation against simulator ground
-truth is :mod:`mapweave.eval.mission` (it reads files; this module does not).
+An accepted edge is *verified* (:func:`mapweave.fusion.keyframe_registration.verify_edges`,
+docs/fusion.md "Verified edges") when a second edge of the same agent pair agrees with it within
+``verify_agree_m`` / ``verify_agree_deg``, or its own fitness and feature inliers reach
+``verify_min_fitness`` / ``verify_min_inliers``; in the pose graph a verified edge counts as
+``min_support`` agreeing edges, so one verified edge can place an agent and one unverified edge
+cannot. An agent whose map cannot be anchored to the first agent is reported in
+``MissionResult.unanchored`` with the reason (``unanchored_why``) and not fused. Evaluation
+against simulator ground truth is :mod:`mapweave.eval.mission` (it reads files; this module
+does not).
 """
 
 from __future__ import annotations
@@ -42,7 +49,8 @@ import numpy as np
 
 from mapweave.config import MapweaveConfig
 from mapweave.errors import InputError
-from mapweave.fusion.places import candidate_pairs, place_descriptors
+from mapweave.fusion.keyframe_registration import feature_inliers, verify_edges
+from mapweave.fusion.places import SOURCES, PlaceDescriptors, place_descriptors, ranked_candidates
 from mapweave.geometry import inv, transform_points
 from mapweave.pipeline.agent import AgentPipeline, Evaluate, agent_name, pipeline_options
 from mapweave.pipeline.local_map import LocalMap
@@ -56,26 +64,44 @@ Progress = Callable[[str, int, int | None], None]  # (step, done, total)
 
 @dataclass
 class PairMatching:
-    """Candidate keyframe pairs of two agents and how they compare with exhaustive matching."""
+    """Candidate keyframe pairs of two agents, where they came from, what became of them."""
 
     a: str
     b: str
     pairs: np.ndarray  # (M, 2) keyframe ids (a, b)
     exhaustive: int
     semantic: int  # of the pairs, those the landmark matcher proposed
+    sources: np.ndarray | None = None  # (M,) which source proposed each pair (places.SOURCES)
+    registered: int = 0
+    accepted: int = 0
+    verified: int = 0
     true_overlaps: int | None = None
     kept_overlaps: int | None = None
+    true_by: dict | None = None  # per source, the candidates that are true overlaps (with GT)
+    #: the accepted edges' keyframes and evidence: i, j, fitness, inliers, method, verified
+    edges: list[dict] = field(default_factory=list)
+
+    def candidates_by(self) -> dict[str, int]:
+        """``{"landmarks": n, "semantics": n, "geometry": n}``: the candidates per source."""
+        src = np.asarray(self.sources if self.sources is not None else [], dtype=object)
+        return {s: int(np.sum(src == s)) for s in SOURCES}
 
     def as_dict(self) -> dict:
         return {
             "a": self.a,
             "b": self.b,
             "candidates": int(len(self.pairs)),
+            "candidates_by": self.candidates_by(),
+            "registered": self.registered,
+            "accepted": self.accepted,
+            "verified": self.verified,
             "exhaustive": self.exhaustive,
             "semantic": self.semantic,
             "saved_fraction": 1 - len(self.pairs) / self.exhaustive if self.exhaustive else 0,
             "true_overlaps": self.true_overlaps,
             "kept_overlaps": self.kept_overlaps,
+            "true_by": self.true_by,
+            "edges": self.edges,
         }
 
 
@@ -95,6 +121,8 @@ class MissionResult:
     bytes_sent: dict[str, int]
     timings: dict[str, float]
     local_maps: dict[str, object] = field(default_factory=dict)  # VoxelMapArrays, origin frame
+    #: per unanchored agent, why it could not be placed (:func:`unanchored_reasons`)
+    unanchored_why: dict[str, str] = field(default_factory=dict)
 
     def keyframe_poses(self, agent: str) -> dict[int, np.ndarray]:
         return {k: T for (a, k), T in self.solution.poses.items() if a == agent}
@@ -175,6 +203,7 @@ class MissionPipeline:
             sent,
             dict(self.mtimer),
             local,
+            unanchored_reasons(sol.unanchored, matchings, edges, getattr(self, "_best", {})),
         )
 
     # ----------------------------------------------------------------- agents
@@ -232,7 +261,7 @@ class MissionPipeline:
     # ----------------------------------------------------------------- matching
     def _match(self, agents: list[LocalMap], n_old: int) -> list[PairMatching]:
         t0 = time.perf_counter()
-        desc = [_place_descriptors(a) for a in agents]
+        desc = [_place_descriptors(a, self.cfg.mission.submap_neighbours) for a in agents]
         lms = [keyframe_landmarks(a, self.cfg.mission.landmark_range_m) for a in agents]
         out = []
         for j in range(max(1, n_old), len(agents)):
@@ -245,10 +274,10 @@ class MissionPipeline:
         from mapweave.fusion.keyframe_matching import KeyframeMatcher
 
         m = self.cfg.mission
-        sem = KeyframeMatcher.from_config(self.cfg.fusion).match(la, lb).pairs
-        pairs = candidate_pairs(
-            sem,
-            da @ db.T,
+        lm = KeyframeMatcher.from_config(self.cfg.fusion).match(la, lb).pairs
+        cand = ranked_candidates(
+            lm,
+            da.similarity(db),
             np.array([len(x) > 0 for x in la], bool),
             np.array([len(x) > 0 for x in lb], bool),
             gate=m.place_gate,
@@ -256,7 +285,9 @@ class MissionPipeline:
             min_similarity=m.place_min_similarity,
             limit=m.max_registrations,
         )
-        pm = PairMatching(a.agent, b.agent, pairs, len(da) * len(db), int(len(sem)))
+        pm = PairMatching(
+            a.agent, b.agent, cand.pairs, len(da) * len(db), int(len(lm)), cand.sources
+        )
         _count_overlaps(pm, a, b, m.overlap_m)
         return pm
 
@@ -274,22 +305,51 @@ class MissionPipeline:
         }
         total = sum(len(m.pairs) for m in matchings)
         edges, done = [], 0
+        self._best: dict[tuple[str, str], dict] = {}
         for m in matchings:
             A, B = by[m.a], by[m.b]
+            found = []
             for i, j in m.pairs:
                 i, j = int(i), int(j)
                 res = reg.register(B.cloud(j)[0], A.cloud(i)[0], lm_cache[m.b][j], lm_cache[m.a][i])
                 done += 1
+                m.registered += 1
                 self._progress("register", done, total)
+                self._keep_best(m, res)
                 if not res.accepted:
                     continue
                 if self.cfg.mission.submap_neighbours > 0:
                     n = self.cfg.mission.submap_neighbours
                     res = refine.refine(B.local_cloud(j, n), A.local_cloud(i, n), res)
-                edges.append(self._edge(m.a, i, m.b, j, res))
+                found.append(self._edge(m.a, i, m.b, j, res))
+            m.accepted = len(found)
+            mc = self.cfg.mission
+            m.verified = verify_edges(
+                found,
+                A.poses,
+                B.poses,
+                agree_m=mc.verify_agree_m,
+                agree_rad=np.deg2rad(mc.verify_agree_deg),
+                min_fitness=mc.verify_min_fitness,
+                min_inliers=mc.verify_min_inliers,
+            )
+            m.edges = [
+                {"i": e["a"][1], "j": e["b"][1], "verified": e["verified"]}
+                | {k: e[k] for k in ("fitness", "rmse", "inliers", "method")}
+                for e in found
+            ]
+            edges += found
         self.mtimer["registration"] = time.perf_counter() - t0
         log.info("mission: %d of %d registrations accepted", len(edges), total)
         return edges, total
+
+    def _keep_best(self, m: PairMatching, res) -> None:
+        """The best rejected-or-accepted evidence of an agent pair (for the unanchored reason)."""
+        key = (m.a, m.b)
+        ev = {"fitness": float(res.fitness), "inliers": feature_inliers(res)}
+        old = self._best.get(key)
+        if old is None or (ev["fitness"], ev["inliers"]) > (old["fitness"], old["inliers"]):
+            self._best[key] = ev
 
     def _edge(self, a: str, i: int, b: str, j: int, res) -> dict:
         """An accepted registration as an inter-agent edge; a submap-refined one carries the
@@ -302,9 +362,11 @@ class MissionPipeline:
             "T_a_b": res.T_tgt_src,
             "fitness": float(res.fitness),
             "rmse": float(res.inlier_rmse),
+            "inliers": feature_inliers(res),
             "method": res.method,
             "sigma_t": m.refined_sigma_m if refined else None,
             "sigma_r": m.refined_sigma_rad if refined else None,
+            "verified": None,
         }
 
     # ----------------------------------------------------------------- pose graph
@@ -357,6 +419,7 @@ class MissionPipeline:
                     EdgeKind.INTER_AGENT,
                     e.get("sigma_t"),
                     e.get("sigma_r"),
+                    verified=e.get("verified") is not None,
                 )
             )
         sol = graph.optimize()
@@ -385,7 +448,7 @@ class MissionPipeline:
             T_go = sol.T_global_origin[a.agent]
             poses = {k: inv(T_go) @ sol.poses[(a.agent, k)] for k in range(len(a.poses))}
             r = a.submaps.render(poses)
-            snap = EMVoxelFusion(voxel=a.submaps.voxel_size)
+            snap = EMVoxelFusion(voxel=a.submaps.voxel_size, class_model=a.submaps.semantic_model)
             out[a.agent] = snap.to_lattice(
                 VoxelMapArrays(r.points, r.occupancy, r.probabilities), np.eye(4), combine=True
             )
@@ -404,7 +467,11 @@ class MissionPipeline:
         gmap = (
             previous.global_map
             if previous is not None
-            else GlobalMap(EMVoxelFusion.from_config(self.cfg.fusion, voxel=vs))
+            else GlobalMap(
+                EMVoxelFusion.from_config(
+                    self.cfg.fusion, voxel=vs, semantic_model=agents[0].submaps.semantic_model
+                )
+            )
         )
         outbox = []
         for a in agents:
@@ -433,10 +500,11 @@ class MissionPipeline:
         return gmap, sent
 
 
-def _place_descriptors(a: LocalMap) -> np.ndarray:
-    """The place descriptor of each of ``a``'s keyframes (:mod:`mapweave.fusion.places`)."""
+def _place_descriptors(a: LocalMap, neighbours: int) -> PlaceDescriptors:
+    """The place descriptor of each of ``a``'s keyframes (:mod:`mapweave.fusion.places`) on
+    its local submap cloud (``neighbours`` keyframes each side merged)."""
     sc, n = a.submaps, len(a.poses)
-    clouds = (a.cloud(k)[0] for k in range(n))
+    clouds = (a.local_cloud(k, neighbours) for k in range(n))
     labels = (sc.submaps[k].occupied().labels if k in sc else None for k in range(n))
     return place_descriptors(clouds, labels, sc.num_classes)
 
@@ -500,4 +568,37 @@ def _count_overlaps(pm: PairMatching, a: LocalMap, b: LocalMap, radius: float) -
     pb = gb.poses[np.minimum(np.asarray(b.keyframe_frames), len(gb) - 1), :3, 3]
     true = np.linalg.norm(pa[:, None] - pb[None], axis=2) < radius
     pm.true_overlaps = int(true.sum())
-    pm.kept_overlaps = int(true[pm.pairs[:, 0], pm.pairs[:, 1]].sum()) if len(pm.pairs) else 0
+    hit = true[pm.pairs[:, 0], pm.pairs[:, 1]] if len(pm.pairs) else np.zeros(0, bool)
+    pm.kept_overlaps = int(hit.sum())
+    src = np.asarray(pm.sources if pm.sources is not None else [], dtype=object)
+    pm.true_by = {s: int(np.sum(hit[src == s])) for s in SOURCES} if len(src) == len(hit) else None
+
+
+def unanchored_reasons(
+    unanchored, matchings: list[PairMatching], edges: list[dict], best: dict
+) -> dict[str, str]:
+    """Why each unanchored agent stayed so, from what became of its agent pairs: no candidate
+    pairs, none accepted (the best evidence seen), or accepted edges none of which is verified
+    (docs/fusion.md "Verified edges"), or only edges to agents that are unanchored too."""
+    out = {}
+    for agent in unanchored:
+        ms = [m for m in matchings if agent in (m.a, m.b)]
+        mine = [e for e in edges if agent in (e["a"][0], e["b"][0])]
+        if not ms or not any(len(m.pairs) for m in ms):
+            out[agent] = "no candidate keyframe pairs"
+        elif not mine:
+            ev = [best[(m.a, m.b)] for m in ms if (m.a, m.b) in best]
+            top = max(ev, key=lambda e: (e["fitness"], e["inliers"])) if ev else None
+            out[agent] = f"{sum(m.registered for m in ms)} registered, none accepted" + (
+                f" (best fitness {top['fitness']:.2f}, {top['inliers']} feature inliers)"
+                if top
+                else ""
+            )
+        elif not any(e.get("verified") for e in mine):
+            out[agent] = (
+                f"{len(mine)} accepted edges, none verified (no second edge agreeing, "
+                "evidence below the single-edge thresholds)"
+            )
+        else:
+            out[agent] = "its verified edges disagree or lead only to unanchored agents"
+    return out

@@ -67,17 +67,23 @@ def simulate_routes(
     duration: float,
     seed: int = 0,
     progress: Progress | None = None,
+    lidars: Sequence[str | None] | None = None,
 ) -> Path:
-    """A mission folder (``mapweave simulate``'s layout) of custom routes in the urban canyon."""
+    """A mission folder (``mapweave simulate``'s layout) of custom routes in the urban canyon;
+    ``lidars``: each agent's LiDAR preset (:data:`mapweave.sim.lidar.PRESETS`; None = the
+    scenario's)."""
+    from dataclasses import replace
+
     spec = MissionSpec(
         duration=duration, camera_width=320, camera_height=240, agents=len(routes), seed=seed
     )
+    lidars = list(lidars) if lidars is not None else [None] * len(routes)
     scene = build_scene("urban-canyon", seed)
     names = [f"uav{i}" for i in range(len(routes))]
     with atomic_dir(folder, kind=SIM_MISSION) as tmp:
         for i, (name, wp) in enumerate(zip(names, routes, strict=True)):
             traj = SplineTrajectory.from_route(np.array(wp, float), 3.0, duration)
-            sensors = sensors_for(scene, spec)
+            sensors = sensors_for(scene, replace(spec, lidar=lidars[i]))
             rec = AgentRecorder(scene.world, traj, sensors, seed=seed, index=i, t0=T0)
             with Ros2BagWriter(tmp / name / "bag", storage="mcap") as bag:
                 gt = rec.record(bag, None)
