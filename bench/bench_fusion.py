@@ -6,6 +6,11 @@
   plus a 1-NN query of all incoming voxels (no EM, no Bayes update). Target: 2 x 1 M in 5 s.
 * ``fusion_2x{N}_em_association_wall``: the same fusion with ``association="em"`` (eq. 14's
   argmin picks the pairs, issue 24) against ``"cell"`` (the default) on the same maps.
+* ``fusion_class_{variant}_accuracy`` / ``_log_loss`` / ``_broken``: the class model of eqs.
+  (9) and (19) (issue 24 item 6; ``mixed`` = before issue 24, ``categorical``, ``binary`` as
+  printed) on two agents' maps of a wall with known labels (:mod:`bench.fusion_class_model`):
+  fused voxel label accuracy and true-class log loss against the local maps', voxels whose
+  label fusion broke against those it corrected.
 * ``fusion_scaling_exponent``: slope of log(time) over log(N) for N = 1/8 .. 1 of the full
   size (N log N gives slightly above 1); reference 1.0.
 * ``pose_graph_1000_loop``: batch Levenberg-Marquardt of
@@ -114,6 +119,32 @@ def _message_size(n: int, rng) -> float:
     return len(encode_message(MapMessage("uav1", 0, 0.2, m))) / n
 
 
+def _class_model_rows(quick: bool) -> list[dict]:
+    from bench.fusion_class_model import VARIANTS, scores
+
+    rows = []
+    for v in VARIANTS:
+        s = scores(v, n_side=100 if quick else 200)
+        rows += [
+            result(
+                f"fusion_class_{v}_accuracy",
+                s["fused_accuracy"],
+                "",
+                "local maps",
+                s["local_accuracy"],
+            ),
+            result(
+                f"fusion_class_{v}_log_loss",
+                s["fused_log_loss"],
+                "nat",
+                "local maps",
+                s["local_log_loss"],
+            ),
+            result(f"fusion_class_{v}_broken", s["broken"], "voxels", "corrected", s["corrected"]),
+        ]
+    return rows
+
+
 def run(quick: bool) -> list[dict]:
     rng = np.random.default_rng(0)
     full = 200_000 if quick else 1_000_000
@@ -176,7 +207,7 @@ def run(quick: bool) -> list[dict]:
             "float32 arrays",
             92.0,
         ),
-    ]
+    ] + _class_model_rows(quick)
 
 
 if __name__ == "__main__":

@@ -89,7 +89,7 @@ def test_eq18_eq19_by_hand():
     # per class odds_a * odds_b / odds(1/3) with odds(1/3) = 0.5, then normalised
     odds = np.array([1.5 * (7 / 3) / 0.5, (3 / 7) * 0.25 / 0.5, (1 / 9) * (1 / 9) / 0.5])
     p = odds / (1 + odds)
-    assert fuse_class_probs(a, b)[0] == pytest.approx(p / p.sum(), rel=1e-5)
+    assert fuse_class_probs(a, b, model="binary")[0] == pytest.approx(p / p.sum(), rel=1e-5)
 
 
 def test_table_one_false_negative_is_corrected():
@@ -333,7 +333,7 @@ def test_disagreeing_own_cell_is_fused_not_dropped(association):
     as a duplicate; the cell is taken, so the own-cell voxel is the only place it can go."""
     g = _tiny([[0.1, 0.1, 0.1]], [0.97], [CAR])
     inc = _tiny([[0.1, 0.1, 0.1]], [0.12], [ROAD])
-    f = EMVoxelFusion(association=association, align=False)
+    f = EMVoxelFusion(association=association, align=False, class_model="binary")
     assert (0.85 / 0.3) ** 2 + 1 > f.d_out
     fused, s = f.fuse(g, inc, np.eye(4))
     assert len(fused) == 1 and s.matched == 1 and s.added == 0
@@ -350,12 +350,16 @@ def test_better_neighbour_takes_the_voxel_under_em_own_cell_under_cell():
     the own-cell cost to 0."""
     g = _tiny([[0.1, 0.1, 0.1], [0.3, 0.1, 0.1]], [0.97, 0.15], [CAR, ROAD])
     inc = _tiny([[0.19, 0.1, 0.1]], [0.12], [ROAD])
-    fused, s = EMVoxelFusion(association="em", align=False).fuse(g, inc, np.eye(4))
+    fused, s = EMVoxelFusion(association="em", align=False, class_model="binary").fuse(
+        g, inc, np.eye(4)
+    )
     assert len(fused) == 2 and s.pairs.tolist() == [[1, 0]]
     assert fused.occupancy.tolist() == pytest.approx([0.97, _eq18(0.15, 0.12)], rel=1e-4)
     assert fused.class_probs[0] == pytest.approx(CAR, rel=1e-6)
     assert fused.class_probs[1] == pytest.approx(_eq19(ROAD, ROAD), rel=1e-4)
-    fused, s = EMVoxelFusion(association="cell", align=False).fuse(g, inc, np.eye(4))
+    fused, s = EMVoxelFusion(association="cell", align=False, class_model="binary").fuse(
+        g, inc, np.eye(4)
+    )
     assert s.pairs.tolist() == [[0, 0]]
     assert fused.occupancy.tolist() == pytest.approx([_eq18(0.97, 0.12), 0.15], rel=1e-4)
     assert fused.class_probs[0] == pytest.approx(_eq19(CAR, ROAD), rel=1e-4)
@@ -379,7 +383,9 @@ def test_every_incoming_voxel_is_fused_or_added(association):
         [0.7, 0.8, 0.9, 0.6, 0.7],
         [ROAD, flat, CAR, CAR, ROAD],
     )
-    fused, s = EMVoxelFusion(association=association, align=False).fuse(g, inc, np.eye(4))
+    fused, s = EMVoxelFusion(association=association, align=False, class_model="binary").fuse(
+        g, inc, np.eye(4)
+    )
     cell0 = fused.class_probs[0]
     if association == "em":
         assert len(fused) == 2 and s.matched == 3 and s.added == 1

@@ -38,10 +38,21 @@ global octomap at a fixed resolution): one voxel per cell, centres at (k + 0.5) 
    Several incoming voxels of one target are all fused into it, one after another (labelled
    ones first, then by cost): eqs. (18)-(19) are products of odds, so this is the Bayes update
    by each of them; several new ones in one free cell make one new voxel. Occupancy by eq.
-   (18), class probabilities by eq. (19) and the label by eq. (20). Eq. (19) is applied per
-   class as a binary Bayes filter with prior 1/C; the C results are renormalised to a
-   distribution, which the paper leaves implicit. Which association is the default, and why,
-   is measured in docs/fusion.md.
+   (18), class probabilities by eq. (19) and the label by eq. (20). Which association is the
+   default, and why, is measured in docs/fusion.md.
+
+Eq. (19) uses the class model of the local maps' eq. (9) (``class_model``, from
+``mapping.semantic_model`` unless ``fusion.class_fusion`` names another; issue 24 item 6), so
+that fusing two maps is the same Bayes update as the one that built each of them:
+``categorical``, one categorical variable per voxel, fuses by the normalised product
+``q_a q_b / (1/C)``; ``binary``, eq. (19) as printed, fuses per class as a binary Bayes filter
+with prior 1/C and renormalises the C results to a distribution (the paper leaves that
+implicit). Approximation of the binary form: the maps carry renormalised distributions (the
+messages' top-k), not the per-class posteriors, so fusing two binary maps is not exactly the
+map one agent would have built from both maps' observations; under ``categorical`` it is
+(up to the eps clipping and the messages' quantisation). Two agents at 0.6 for one of 19
+classes give 0.976 categorically and 0.855 by the binary form; which one is the default, and
+why, is measured in docs/fusion.md ("Class model of eqs. (9) and (19)").
 
 Unlabelled voxels (a refinement of the paper, issue 6): most occupied voxels of a mission map
 were never seen by the camera; their class distribution is uniform, or nearly so after the top-k
@@ -165,19 +176,50 @@ def informative(q: np.ndarray, margin: float = UNLABELLED_MARGIN) -> np.ndarray:
     return (q.max(axis=1) - q.min(axis=1)) > margin
 
 
-def fuse_class_probs(q_a: np.ndarray, q_b: np.ndarray, eps: float = 1e-3) -> np.ndarray:
-    """Eq. (19) per class with prior 1/C, then renormalised over the classes.
+CLASS_MODELS = ("categorical", "binary")
+
+
+def class_terms(q: np.ndarray, model: str, eps: float = 1e-3) -> np.ndarray:
+    """Per-voxel log-space evidence (N, C) float32 of class distributions ``q`` clipped to
+    [eps, 1 - eps], in which independent observations add: ``log q`` (``categorical``, up to a
+    per-voxel constant) or ``logit q - logit(1/C)`` (``binary``: each class its own binary
+    variable with prior 1/C, the odds form of eqs. (9) and (19))."""
+    C = q.shape[1]
+    p = np.clip(np.asarray(q, dtype=np.float32), np.float32(eps), np.float32(1.0 - eps))
+    if model == "categorical":
+        return np.log(p)
+    return np.log(p / (np.float32(1.0) - p)) + np.float32(np.log(C - 1.0))
+
+
+def class_readout(s: np.ndarray, model: str) -> np.ndarray:
+    """Class distributions (N, C) float32 of summed :func:`class_terms` ``s``: the softmax
+    (``categorical``) or the per-class posteriors ``sigmoid(s + logit(1/C))`` renormalised over
+    the classes (``binary``; the paper leaves the renormalisation implicit)."""
+    s = np.asarray(s, dtype=np.float32)
+    if model == "categorical":
+        e = np.exp(s - s.max(axis=1, keepdims=True))
+    else:
+        e = np.float32(1.0) / (np.float32(1.0) + np.exp(np.float32(np.log(s.shape[1] - 1.0)) - s))
+    return (e / e.sum(axis=1, keepdims=True)).astype(np.float32)
+
+
+def fuse_class_probs(
+    q_a: np.ndarray, q_b: np.ndarray, eps: float = 1e-3, model: str = "categorical"
+) -> np.ndarray:
+    """Eq. (19), prior 1/C, in the class model of the local maps (``model``, issue 24 item 6).
+
+    ``binary``: eq. (19) as printed, per class in odds form, then renormalised over the classes
+    (two agents at 0.6 for one of 19 classes, the rest spread evenly: 0.855). ``categorical``:
+    the same Bayes update for one categorical variable per voxel, the normalised product
+    ``q_a q_b / (1/C)`` (0.976 there), which is what one map would hold had it made both maps'
+    observations under the categorical eq. (9). Inputs clipped to [eps, 1 - eps].
 
     A side without class evidence (:func:`informative` false) is the prior: the other side is
     kept unchanged, and two such sides give the exact uniform distribution (eq. (19) would give
     nearly the same, but the quantisation residue of the messages would pick a spurious label).
     """
     C = q_a.shape[1]
-    o = _odds(q_a, eps)
-    o *= _odds(q_b, eps)
-    o *= np.float32(C - 1)  # divide by odds(1/C) = 1 / (C - 1)
-    o /= 1.0 + o
-    o /= o.sum(axis=1, keepdims=True)
+    o = class_readout(class_terms(q_a, model, eps) + class_terms(q_b, model, eps), model)
     ia, ib = informative(q_a), informative(q_b)
     o[ia & ~ib] = q_a[ia & ~ib]
     o[~ia & ib] = q_b[~ia & ib]
@@ -204,21 +246,32 @@ class EMVoxelFusion:
         seed: int = 0,
         association: str = "cell",
         align: bool = True,
+        class_model: str = "categorical",
     ) -> None:
         if association not in ("cell", "em"):
             raise InputError(
                 f"association must be 'cell' or 'em', got {association!r}", field="association"
+            )
+        if class_model not in CLASS_MODELS:
+            raise InputError(
+                f"class_model must be one of {CLASS_MODELS}, got {class_model!r}",
+                field="class_model",
             )
         self.voxel, self.radius = voxel, radius
         self.sigma_pos, self.sigma_occ = sigma_pos, sigma_occ
         self.label_penalty, self.iterations = label_penalty, iterations
         self.sample, self.seed = sample, seed
         self.association, self.align = association, align
+        self.class_model = class_model
         self.d_out = (radius / sigma_pos) ** 2
 
     @classmethod
-    def from_config(cls, cfg, voxel: float = 0.2) -> EMVoxelFusion:
-        """From a :class:`mapweave.config.FusionConfig` and the maps' voxel size."""
+    def from_config(
+        cls, cfg, voxel: float = 0.2, semantic_model: str = "categorical"
+    ) -> EMVoxelFusion:
+        """From a :class:`mapweave.config.FusionConfig`, the maps' voxel size and the class
+        model of the local maps (``mapping.semantic_model``), which eq. (19) follows unless
+        ``cfg.class_fusion`` names another."""
         return cls(
             voxel=voxel,
             radius=cfg.em_radius_m,
@@ -229,16 +282,18 @@ class EMVoxelFusion:
             seed=cfg.seed,
             association=cfg.em_association,
             align=cfg.em_align,
+            class_model=semantic_model if cfg.class_fusion == "model" else cfg.class_fusion,
         )
 
     def to_lattice(self, m: VoxelMapArrays, T: np.ndarray, combine: bool = False) -> VoxelMapArrays:
         """Φ(m) snapped to the global lattice; of voxels sharing a cell the most occupied stays,
         and of equally occupied ones the most confident (a labelled voxel over an unlabelled).
 
-        ``combine``: the class probabilities of the voxels sharing a cell are multiplied and
-        renormalised instead (the categorical Bayes update of eq. (9), one factor per voxel),
-        for voxels that are independent observations of one cell, e.g. the submaps of one agent
-        (``MissionPipeline._render``); unlabelled ones contribute nothing.
+        ``combine``: the class probabilities of the voxels sharing a cell are combined instead
+        by the Bayes update of eq. (9) in ``class_model`` (one factor per voxel: the normalised
+        product, or per-class odds), for voxels that are independent observations of one cell,
+        e.g. the submaps of one agent (``MissionPipeline._render``); unlabelled ones contribute
+        nothing.
         """
         ijk = cell_index(transform_points(np.asarray(T, dtype=np.float64), m.centers), self.voxel)
         keys = encode(ijk)
@@ -247,7 +302,7 @@ class EMVoxelFusion:
         keep = order[first]
         probs = m.class_probs[keep]
         if combine:
-            probs = _combine_in_cells(m.class_probs[order], first)
+            probs = _combine_in_cells(m.class_probs[order], first, self.class_model)
         return VoxelMapArrays(centers_of(ijk[keep], self.voxel), m.occupancy[keep], probs)
 
     def fuse_sequence(
@@ -401,7 +456,8 @@ class EMVoxelFusion:
                 probs[t[init]] = inc.class_probs[sel[init]]
                 sel, t = sel[~init], t[~init]
             occ[t] = fuse_occupancy(occ[t], inc.occupancy[sel])  # eq. (18)
-            probs[t] = fuse_class_probs(probs[t], inc.class_probs[sel])  # eq. (19)
+            # eq. (19) in the local maps' class model
+            probs[t] = fuse_class_probs(probs[t], inc.class_probs[sel], model=self.class_model)
         fused = VoxelMapArrays(
             np.concatenate([gmap.centers, centers_of(new_ijk, self.voxel)]), occ, probs
         )
@@ -421,13 +477,12 @@ class EMVoxelFusion:
         return fused, stats
 
 
-def _combine_in_cells(q_sorted: np.ndarray, starts: np.ndarray, eps: float = 1e-3) -> np.ndarray:
-    """Per group of rows (``starts`` of each group in ``q_sorted``): the normalised product."""
-    logq = np.log(np.clip(q_sorted, eps, 1.0)).astype(np.float32)
-    s = np.add.reduceat(logq, starts, axis=0)
-    s -= s.max(axis=1, keepdims=True)
-    p = np.exp(s)
-    return (p / p.sum(axis=1, keepdims=True)).astype(np.float32)
+def _combine_in_cells(
+    q_sorted: np.ndarray, starts: np.ndarray, model: str, eps: float = 1e-3
+) -> np.ndarray:
+    """Per group of rows (``starts`` of each group in ``q_sorted``): the Bayes update by every
+    row of the group in the class model ``model`` (the normalised product, or per-class odds)."""
+    return class_readout(np.add.reduceat(class_terms(q_sorted, model, eps), starts, axis=0), model)
 
 
 def _evidence_labels(q: np.ndarray) -> np.ndarray:

@@ -63,6 +63,11 @@ class SubmapCollection:
     def voxel_size(self) -> float:
         return self._template.voxel_size
 
+    @property
+    def semantic_model(self) -> str:
+        """The class model of eq. (9) the submaps are built with (categorical | binary)."""
+        return self._template.semantic_model
+
     def __len__(self) -> int:
         return len(self.submaps)
 

@@ -177,7 +177,10 @@ def load_previous(out: Path, cfg):
     graph = MultiAgentPoseGraph.from_config(cfg.graph)
     graph.load_dict(read_json(out / "graph.json", what="pose graph file"))
     vs = agents[0].submaps.voxel_size
-    gmap = GlobalMap.load(out, EMVoxelFusion.from_config(cfg.fusion, voxel=vs))
+    model = agents[0].submaps.semantic_model
+    gmap = GlobalMap.load(
+        out, EMVoxelFusion.from_config(cfg.fusion, voxel=vs, semantic_model=model)
+    )
     return SimpleNamespace(agents=agents, graph=graph, global_map=gmap)
 
 
