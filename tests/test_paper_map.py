@@ -130,7 +130,7 @@ NAMES = sorted({n for r in ROWS for n in r.names + r.note_names})
 
 def test_every_row_is_well_formed_and_every_status_in_the_legend():
     statuses = legend(TEXT)
-    assert statuses == {"faithful", "deviation", "deviation (issue 24)", "not implemented"}
+    assert statuses == {"faithful", "deviation", "not implemented"}
     assert {r.paper for r in ROWS} == set(PAPERS)
     assert len(ROWS) >= 40
     for r in ROWS:

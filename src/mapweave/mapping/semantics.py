@@ -15,10 +15,11 @@ normalises ``sigmoid(l(k))`` over the classes.
 Fusion (``mapweave.fusion.em_fusion``, eq. 19) combines the local maps in the same model
 (``fusion.class_fusion: model``), so two agents' maps fuse into what one agent making both
 sets of observations would hold (exactly for ``categorical``; approximately for ``binary``,
-whose maps carry renormalised distributions). ``categorical`` is the default because it scored
-better on maps with known labels and on the demo (docs/fusion.md, "Class model of eqs. (9) and
-(19)"): it is the Bayes update of one class per voxel, where the printed per-class form treats
-the C classes as independent binary variables that the readout then renormalises.
+whose maps carry renormalised distributions). ``categorical`` is the default: it is the Bayes
+update of one class per voxel, where the printed per-class form treats the C classes as
+independent binary variables that the readout then renormalises, and it fused more accurately
+and with a lower true-class log loss on maps with known labels; on the demo the two differ on
+one or two voxels (docs/fusion.md, "Class model of eqs. (9) and (19)").
 
 Rows are stored as int16 fixed point (``SEM_SCALE`` steps per nat: 2 bytes per class, a
 rounding error below 5e-4 nats per update).
