@@ -119,3 +119,55 @@ def test_init_input_errors(tmp_path, capsys):
     bad.with_suffix(".json").write_text(json.dumps(meta))
     assert main(["train-seg", root, "--out", out, "--init", str(bad)]) == 2
     assert "is not a RangeSegNet" in capsys.readouterr().err
+
+
+def _sim_dataset(root: Path, lidar: str) -> Path:
+    """Two sequences of two labelled sweeps of a simulator preset (cityscapes19 labels)."""
+    from mapweave.io.semantickitti import export_semantickitti
+    from mapweave.sim.lidar import lidar_model, simulate_sweep
+    from mapweave.sim.scenarios import build_scene
+
+    world = build_scene("urban-canyon", 23).world
+    model, rng = lidar_model(lidar), np.random.default_rng(0)
+    for s in range(2):
+        T = np.eye(4)
+        T[:3, 3] = (-20.0 + 4 * s, 0.0, 1.8)
+        sw = [simulate_sweep(world, model, lambda t, T=T: np.repeat(T[None], len(t), 0), 0.1 * k, k,
+                             rng) for k in range(2)]  # fmt: skip
+        export_semantickitti(root / "sequences" / f"{s:02d}", [w["points"] for w in sw],
+                             [w["intensity"] for w in sw], np.repeat(np.eye(4)[None], 2, 0),
+                             [w["labels"] for w in sw], np.arange(2) * 0.1,
+                             labelset="cityscapes19")  # fmt: skip
+    return root
+
+
+@pytest.mark.parametrize("lidar", ["hdl64", "mid360"])
+def test_sensor_projection_from_the_data(tmp_path, lidar, capsys):
+    """--sensor-projection: the rows and field of view of the simulator preset the data came
+    from (its beam table: ground truth), a livox pattern's density-sized image, both recorded
+    as the model's sensor, which the model pick then matches."""
+    from mapweave.perception.point_segmenter import model_sensor
+    from mapweave.perception.sensor_geometry import estimate_geometry
+    from mapweave.sim.lidar import lidar_model
+
+    root = _sim_dataset(tmp_path / "ds", lidar)
+    out = tmp_path / "m.onnx"
+    argv = ["train-seg", str(root), "--out", str(out), "--sensor-projection", "--epochs", "1",
+            "--width", "4", "--cols", "256", "--val", "01"]  # fmt: skip
+    assert main(argv) == 0, capsys.readouterr().err
+    meta = json.loads(out.with_suffix(".json").read_text())
+    proj, sensor = meta["input"]["projection"], model_sensor(meta)
+    m = lidar_model(lidar)
+    if lidar == "hdl64":
+        assert sensor.pattern == "spinning" and proj["rows"] == len(m.elevations_deg)
+        assert abs(proj["fov_up_deg"] - max(m.elevations_deg)) < 0.5
+        assert abs(proj["fov_down_deg"] - min(m.elevations_deg)) < 0.5
+    else:
+        assert sensor.pattern == "livox" and proj["rows"] % 2 == 0 and proj["cols"] == 256
+        assert m.fov_deg[0] - 0.5 < proj["fov_down_deg"] and proj["fov_up_deg"] < m.fov_deg[1] + 0.5
+    assert "--rows" in meta["training"]["command"]  # the resolved projection, spelled out
+    pts = np.fromfile(root / "sequences" / "00" / "velodyne" / "000000.bin", np.float32)
+    assert estimate_geometry(pts.reshape(-1, 4)[:, :3]).mismatch(sensor) is None
+    argv[3] = str(tmp_path / "m2.onnx")
+    assert main([*argv, "--rows", "32"]) == 2
+    assert "--rows: --sensor-projection takes them from the data" in capsys.readouterr().err

@@ -49,6 +49,15 @@ def train_seg(
     fov_down: Annotated[
         float | None, typer.Option(help="Lower vertical FOV, degrees [-15].")
     ] = None,
+    sensor_projection: Annotated[
+        bool,
+        typer.Option(
+            "--sensor-projection",
+            help="Rows and vertical FOV from the first training scan's sensor (its ring field, "
+            "scan order or elevation histogram); a Livox-like pattern gets square pixels of "
+            "about one point each (docs/learning.md).",
+        ),
+    ] = False,
     init: Annotated[
         str | None,
         typer.Option(
@@ -86,13 +95,23 @@ def train_seg(
     fixed = {"--width": width, "--cols": cols, "--rows": rows, "--fov-up": fov_up,
              "--fov-down": fov_down}  # fmt: skip
     given = [k for k, v in fixed.items() if v is not None]
-    if init is not None and given:
+    if init is not None and (given or sensor_projection):
         raise InputError(
-            f"{', '.join(given)}: the --init model fixes the projection and width", field=given[0]
+            f"{', '.join(given) or '--sensor-projection'}: the --init model fixes the "
+            "projection and width",
+            field=(given or ["--sensor-projection"])[0],
         )
+    data = [g for g in given if g not in ("--width", "--cols")]
+    if sensor_projection and data:
+        raise InputError(
+            f"{', '.join(data)}: --sensor-projection takes them from the data", field=data[0]
+        )
+    if sensor_projection and cols is not None and cols % 8:
+        raise InputError(f"cols must be a multiple of 8 (got {cols})", field="--cols")
     if not 0 < lr <= 10:  # also NaN, which click's FloatRange lets through
         raise InputError(f"must be in (0, 10], got {lr}", field="--lr")
-    spec = None if init is not None else _spec(rows or 16, cols or 1024, fov_up, fov_down)
+    own = init is not None or sensor_projection  # the projection comes from the model / data
+    spec = None if own else _spec(rows or 16, cols or 1024, fov_up, fov_down)
     steps = 1  # batches per epoch: set by on_plan, once the training frames are counted
     cols_ = (
         TextColumn("{task.description}"),
@@ -147,6 +166,7 @@ def train_seg(
             on_step=on_step,
             on_epoch=on_epoch,
             init=init,
+            sensor_cols=cols if sensor_projection else None,
         )
     best = record["val_miou"]
     typer.echo(

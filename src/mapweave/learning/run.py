@@ -202,6 +202,27 @@ def train_segmentation(
     return record
 
 
+def sensor_spec(p: Plan, cols: int | None = None) -> ProjectionSpec:
+    """The projection that suits the sensor of the first training scan
+    (:meth:`mapweave.perception.sensor_geometry.SensorGeometry.projection`: one row per beam
+    over its field of view, 1024 columns; livox: ~one point a pixel), else InputError when the
+    network cannot take it (rows must be even)."""
+    from mapweave.io.kitti import KittiSequenceReader
+    from mapweave.perception.sensor_geometry import estimate_geometry
+
+    scan = KittiSequenceReader(p.train[0].path)[0]
+    g = estimate_geometry(scan.points, scan.ring)
+    spec = g.projection(cols)
+    log.info("train-seg: the sensor of %s: %s -> %s", p.train[0].key, g.describe(), spec)
+    if spec.rows % 2:
+        raise InputError(
+            f"the sensor of {p.train[0].key} has {spec.rows} rows ({g.describe()}); the network "
+            "needs an even number: pass --rows/--fov-up/--fov-down",
+            field="--sensor-projection",
+        )
+    return spec
+
+
 def _pattern(p: Plan, init: Init | None) -> str:
     """The scan pattern the model serves: the init model's, else the first training scan's
     (:func:`mapweave.perception.sensor_geometry.estimate_geometry`)."""
@@ -279,10 +300,13 @@ def train_from_datasets(
     on_step=None,
     on_epoch=None,
     init: str | None = None,
+    sensor_cols: int | None = None,
 ) -> dict:
     """Plan (the datasets' sequences and split: input errors before torch is asked for), then
     train and export; returns the metadata's training record. ``init``: fine-tune that model
-    (``spec`` and ``width`` then come from it: pass None)."""
+    (``spec`` and ``width`` then come from it: pass None); no ``init`` and ``spec`` None: the
+    projection that suits the first training scan's sensor (:func:`sensor_spec`, with
+    ``sensor_cols`` columns when given)."""
     start = None if init is None else resolve_init(init)
     p = plan(datasets, val, labelset, single_ok=start is not None)
     if start is not None:
@@ -290,6 +314,8 @@ def train_from_datasets(
 
         label_conversion(p.labelset, start)  # before any work
         spec, width = start.spec, architecture_width(start.meta, start.path)
+    elif spec is None:
+        spec = sensor_spec(p, sensor_cols)
     require_torch("train-seg")
     from mapweave.learning.train import TrainOptions
 
