@@ -68,6 +68,10 @@ def browser(tmp_path):
     ):
         opts.add_argument(a)
     drv = webdriver.Chrome(service=Service(DRIVER), options=opts)
+    # swiftshader renders the 3-D scene on the CPU: on a loaded 2-core machine one script call
+    # (scrollIntoView) took over selenium's default 30 s; the waits in the tests bound the rest
+    drv.set_script_timeout(180)
+    drv.set_page_load_timeout(180)
     yield drv
     drv.quit()
 
