@@ -98,15 +98,17 @@ def score(seg, scans: list[dict], *, window=(3, 5)) -> float:
 
 
 def scans_per_second(seg, scans: list[dict], repeat: int) -> tuple[float, float]:
-    """(scans per wall second, scans per CPU second of this process), best of ``repeat``.
+    """(scans per wall second, scans per CPU second of this process), best of ``repeat``;
+    ``seg``: a PointSegmenter, or a callable segmenting one scan dict.
 
     Wall time grows with other load on the shared cores; the CPU figure does not: on two
     idle cores the wall rate is at least the CPU rate (both threads' time is counted)."""
+    one = seg if callable(seg) else lambda s: seg.probabilities(s["points"], s["intensity"])
     wall = cpu = np.inf
     for _ in range(repeat):
         t0, c0 = time.perf_counter(), time.process_time()
         for s in scans:
-            seg.probabilities(s["points"], s["intensity"])
+            one(s)
         wall = min(wall, (time.perf_counter() - t0) / len(scans))
         cpu = min(cpu, (time.process_time() - c0) / len(scans))
     return 1.0 / wall, 1.0 / cpu
@@ -182,12 +184,13 @@ def kitti_model(scan) -> tuple[str, str]:
     from mapweave.perception.point_segmenter import choose_model
     from mapweave.perception.sensor_geometry import estimate_geometry
 
-    choice = choose_model("auto", estimate_geometry(scan["points"]), "cityscapes19")
+    choice = choose_model("auto", estimate_geometry(scan.points, scan.ring), "cityscapes19")
     return (choice.model, "auto") if choice.model else ("urban", "fallback: none fits")
 
 
 def kitti_scans() -> list[dict]:
-    """The real scans (points, remission, cityscapes19 truth), [] when absent."""
+    """The real scans (the Scan, its points and remission, cityscapes19 truth), [] when
+    absent."""
     from mapweave.eval.kitti_labels import to_cityscapes
     from mapweave.io.kitti import KittiSequenceReader
 
@@ -199,6 +202,7 @@ def kitti_scans() -> list[dict]:
         s = r[i]
         out.append(
             dict(
+                scan=s,
                 points=s.points,
                 intensity=s.intensity,
                 raw=s.labels,
@@ -208,26 +212,38 @@ def kitti_scans() -> list[dict]:
     return out
 
 
-def kitti_scores(seg, scans: list[dict]):
-    """Per-class scores (:func:`mapweave.eval.kitti_labels.score_classes`) of ``seg``."""
+def kitti_source(model, scans: list[dict]):
+    """The point source ``map`` runs for ``model`` on these scans: an OnnxPointSource told
+    the sensor geometry of the first scan (image rows from the sensor's beams when the model
+    has its rows; :meth:`~mapweave.perception.point_segmenter.OnnxPointSource.use_sensor`)."""
+    from mapweave.perception.point_segmenter import OnnxPointSource, PointSegmenter
+    from mapweave.perception.sensor_geometry import estimate_geometry
+
+    src = OnnxPointSource(PointSegmenter(model, threads=2))
+    first = scans[0]["scan"]
+    src.use_sensor(estimate_geometry(first.points, first.ring))
+    return src
+
+
+def kitti_scores(src, scans: list[dict]):
+    """Per-class scores (:func:`mapweave.eval.kitti_labels.score_classes`) of the source."""
     from mapweave.eval.kitti_labels import score_classes, to_cityscapes
 
-    space = seg.labelset.name  # cityscapes19, or semantickitti's training ids
-    pred = [to_cityscapes(seg.predict(s["points"], s["intensity"]), space) for s in scans]
+    space = src.segmenter.labelset.name  # cityscapes19, or semantickitti's training ids
+    ids = np.asarray(src.class_ids)
+    pred = [to_cityscapes(ids[src.probabilities(s["scan"]).argmax(1)], space) for s in scans]
     return score_classes(np.concatenate([s["truth"] for s in scans]), np.concatenate(pred))
 
 
 def kitti_rows(quick: bool) -> list[dict]:
-    from mapweave.perception.point_segmenter import PointSegmenter
-
     scans = kitti_scans()
     if not scans:
         return _skip(f"real-data rows skipped: no labelled scans in {KITTI}")
-    model, picked = kitti_model(scans[0])
+    model, picked = kitti_model(scans[0]["scan"])
     name = str(model)
-    seg = PointSegmenter(model, threads=2)
-    base = kitti_scores(PointSegmenter("urban", threads=2), scans)
-    res = kitti_scores(seg, scans)
+    src = kitti_source(model, scans)
+    base = kitti_scores(kitti_source("urban", scans), scans)
+    res = kitti_scores(src, scans)
     extra = dict(
         model=name, picked=picked, scans=len(scans), points=res.points, accuracy=res.accuracy
     )
@@ -258,7 +274,9 @@ def kitti_rows(quick: bool) -> list[dict]:
                 **extra,
             )
         )
-    fps, cpu_fps = scans_per_second(seg, scans, 1 if quick else 3)
+    fps, cpu_fps = scans_per_second(
+        lambda s: src.probabilities(s["scan"]), scans, 1 if quick else 3
+    )
     npts = int(np.mean([len(s["points"]) for s in scans]))
     rows.append(
         result(
@@ -351,8 +369,8 @@ def finetune_rows(model, name: str, scans: list[dict], quick: bool) -> list[dict
         if done.returncode != 0:
             tail = (done.stderr or done.stdout).strip().splitlines()[-3:]
             return _skip(f"fine-tune failed (exit {done.returncode}): {' | '.join(tail)}")
-        ft = kitti_scores(PointSegmenter(out, threads=2), scans[1:])
-    before = kitti_scores(seg, scans[1:])
+        ft = kitti_scores(kitti_source(out, scans), scans[1:])
+    before = kitti_scores(kitti_source(model, scans), scans[1:])
     return [
         result(
             f"segmentation_kitti_{name}_finetuned_miou",

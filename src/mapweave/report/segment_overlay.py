@@ -3,10 +3,12 @@
 :func:`segment_to_images` reads an input with LiDAR and camera (KITTI object frames:
 velodyne/ + image_2/ + calib/ with P2, R0_rect, Tr_velo_to_cam; a ROS bag or the simulator's
 bag with its camera info), pairs each scan with the camera frame nearest its mid-time
-(:class:`mapweave.sync.Synchronizer`, 0.05 s), segments the scan with a point segmenter
-(:class:`mapweave.perception.point_segmenter.PointSegmenter`), paints the classes of the points
-the camera sees into the image (:func:`mapweave.perception.lidar_overlay.overlay_classes`) with
-a legend of the classes drawn, and writes ``OUT/NNNNNN.png`` (NNNNNN = the scan's index) and
+(:class:`mapweave.sync.Synchronizer`, 0.05 s), segments the scan as ``map`` does (an
+:class:`~mapweave.perception.point_segmenter.OnnxPointSource` told the sensor geometry of the
+first scan: image rows from the sensor's beams when the model has their number), paints the
+classes of the points the camera sees into the image
+(:func:`mapweave.perception.lidar_overlay.overlay_classes`) with a legend of the classes drawn,
+and writes ``OUT/NNNNNN.png`` (NNNNNN = the scan's index) and
 ``OUT/overlay.json`` (format ``mapweave.segment_overlay``: the model, its label set, per frame
 the counts of points in view, drawn, per class) atomically: the folder is complete or absent.
 """
@@ -73,7 +75,8 @@ def segment_to_images(
     from mapweave.io.atomic import atomic_dir, atomic_write_bytes, atomic_write_text
     from mapweave.io.outputs import FOLDER, check_output
     from mapweave.io.registry import open_input
-    from mapweave.perception.point_segmenter import PointSegmenter
+    from mapweave.perception.point_segmenter import OnnxPointSource, PointSegmenter
+    from mapweave.perception.sensor_geometry import estimate_geometry
 
     if every < 1 or (max_frames is not None and max_frames < 1):
         raise InputError(f"every and max_frames must be >= 1 (got {every}, {max_frames})")
@@ -91,9 +94,12 @@ def segment_to_images(
                 continue
             if n % every or (max_frames is not None and len(frames) >= max_frames):
                 continue
-            if seg is None:
-                model = pick_model(model, scan)
-                seg = PointSegmenter(model, threads=threads)
+            if seg is None:  # the model, and the image rows from the sensor's beams
+                geometry = estimate_geometry(scan.points, scan.ring)
+                model = pick_model(model, geometry)
+                src = OnnxPointSource(PointSegmenter(model, threads=threads))
+                src.use_sensor(geometry)
+                seg, ids_of = src.segmenter, np.asarray(src.class_ids)
                 lut = seg.labelset.color_lut()
             camera = image.camera if image.camera is not None else reader.camera_model()
             if camera is None or camera.T_cam_lidar is None:
@@ -103,7 +109,7 @@ def segment_to_images(
                     path=reader.path,
                     field="camera",
                 )
-            ids = seg.predict(scan.points, scan.intensity)
+            ids = ids_of[src.probabilities(scan).argmax(1)]
             over = _overlay(image.image, camera, scan.points, ids, lut, radius, alpha, occlusion)
             painted = _with_legend(over.image, over.ids, seg.labelset)
             index = scan.index if scan.index >= 0 else n
@@ -145,14 +151,13 @@ def segment_to_images(
     return run
 
 
-def pick_model(model: str | Path, scan) -> str | Path:
-    """``model``, or for ``auto`` the shipped model that fits the scan's sensor
+def pick_model(model: str | Path, geometry) -> str | Path:
+    """``model``, or for ``auto`` the shipped model that fits the sensor ``geometry``
     (:func:`mapweave.perception.point_segmenter.choose_model`); a named model that does not
     fit is kept with a warning; ``auto`` with no fitting model is an InputError."""
     from mapweave.perception.point_segmenter import AUTO, choose_model
-    from mapweave.perception.sensor_geometry import estimate_geometry
 
-    choice = choose_model(str(model), estimate_geometry(scan.points, scan.ring))
+    choice = choose_model(str(model), geometry)
     if choice.model is None:
         raise InputError(f"{choice.info}: pass --segmenter NAME or MODEL.onnx", field="--segmenter")
     if choice.warning:
