@@ -140,6 +140,10 @@ def test_verify_edges_by_agreement_or_evidence():
     n = verify_edges(edges, pa, pb, min_fitness=0.9, min_inliers=40)
     assert [e["verified"] for e in edges] == ["agreement", "agreement", "evidence", None]
     assert n == 3
+    # an unverified edge 2 m off every verified one is a conflict (left out of the graph)
+    edges.append(_edge(0, 3, true_edge(0, 3, (2.0, 0, 0))))
+    assert verify_edges(edges, pa, pb, min_fitness=0.9, min_inliers=40) == 3
+    assert edges[-1]["verified"] == "conflict" and edges[3]["verified"] is None
     alone = [_edge(0, 0, true_edge(0, 0))]
     assert verify_edges(alone, pa, pb) == 0 and alone[0]["verified"] is None
 

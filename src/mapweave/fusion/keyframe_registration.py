@@ -139,6 +139,8 @@ def verify_edges(
     agree_rad: float = np.deg2rad(1.0),
     min_fitness: float = 0.8,
     min_inliers: int = 30,
+    conflict_m: float = 1.0,
+    conflict_rad: float = np.deg2rad(3.0),
 ) -> int:
     """Marks each accepted inter-agent edge of one agent pair as verified (sets
     ``edge["verified"]``) and returns how many are; an edge is verified by
@@ -151,24 +153,31 @@ def verify_edges(
       ``min_inliers`` (the thresholds measured on real and simulated true and false pairs,
       docs/fusion.md "Verified edges");
 
-    else ``None``. Edges are dicts with ``a`` = [agent, i], ``b`` = [agent, j], ``T_a_b``
-    (keyframe j of b in keyframe i of a), ``fitness`` and ``inliers``."""
+    else ``None``, or ``"conflict"`` when it is unverified and places b's origin more than
+    ``conflict_m`` / ``conflict_rad`` (the pose graph's consensus) from every verified edge:
+    the mission leaves such edges out of the graph (measured on the real BALM loop: a
+    corridor slip of 4.5 m with a good fit bent the other agent's trajectory by 16 degrees).
+    Edges are dicts with ``a`` = [agent, i], ``b`` = [agent, j], ``T_a_b`` (keyframe j of b in
+    keyframe i of a), ``fitness`` and ``inliers``."""
     props = [
         poses_a[e["a"][1]] @ np.asarray(e["T_a_b"]) @ np.linalg.inv(poses_b[e["b"][1]])
         for e in edges
     ]
-    n = 0
+
+    def close(k: int, q: int, tol_m: float, tol_rad: float) -> bool:
+        dt, dr = pose_distance(props[k], props[q])
+        return dt <= tol_m and dr <= tol_rad
+
     for k, e in enumerate(edges):
-        agree = any(
-            (d := pose_distance(props[k], props[q]))[0] <= agree_m and d[1] <= agree_rad
-            for q in range(len(edges))
-            if q != k
-        )
-        if agree:
+        if any(close(k, q, agree_m, agree_rad) for q in range(len(edges)) if q != k):
             e["verified"] = "agreement"
         elif e["fitness"] >= min_fitness and e["inliers"] >= min_inliers:
             e["verified"] = "evidence"
         else:
             e["verified"] = None
-        n += e["verified"] is not None
-    return n
+    good = [q for q, e in enumerate(edges) if e["verified"]]
+    for k, e in enumerate(edges):
+        if good and e["verified"] is None:
+            if not any(close(k, q, conflict_m, conflict_rad) for q in good):
+                e["verified"] = "conflict"
+    return len(good)

@@ -80,6 +80,11 @@ class PairMatching:
     true_by: dict | None = None  # per source, the candidates that are true overlaps (with GT)
     #: the accepted edges' keyframes and evidence: i, j, fitness, inliers, method, verified
     edges: list[dict] = field(default_factory=list)
+    #: the rest of the ranking (and its sources): registered in turn only while the pair has
+    #: no verified edge, within ``max_registrations``; those registered join ``pairs``
+    reserve: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), int))
+    reserve_sources: np.ndarray = field(default_factory=lambda: np.zeros(0, object))
+    _true: np.ndarray | None = None  # (Ka, Kb) true overlaps (with ground truth)
 
     def candidates_by(self) -> dict[str, int]:
         """``{"landmarks": n, "semantics": n, "geometry": n}``: the candidates per source."""
@@ -275,19 +280,21 @@ class MissionPipeline:
 
         m = self.cfg.mission
         lm = KeyframeMatcher.from_config(self.cfg.fusion).match(la, lb).pairs
+        sims = da.similarity(db)
+        has = (np.array([len(x) > 0 for x in la], bool), np.array([len(x) > 0 for x in lb], bool))
+        opts = dict(gate=m.place_gate, min_similarity=m.place_min_similarity)
         cand = ranked_candidates(
-            lm,
-            da.similarity(db),
-            np.array([len(x) > 0 for x in la], bool),
-            np.array([len(x) > 0 for x in lb], bool),
-            gate=m.place_gate,
-            per_keyframe=m.place_candidates,
-            min_similarity=m.place_min_similarity,
-            limit=m.max_registrations,
+            lm, sims, *has, per_keyframe=m.place_candidates, limit=m.max_registrations, **opts
         )
+        # the rest of the ranking, registered only while the pair has no verified edge
+        rest = ranked_candidates(lm, sims, *has, per_keyframe=max(len(da), len(db)), **opts)
+        first = {tuple(p) for p in cand.pairs.tolist()}
+        keep = [k for k, p in enumerate(rest.pairs.tolist()) if tuple(p) not in first]
+        keep = keep[: max(m.max_registrations - len(cand.pairs), 0)]
         pm = PairMatching(
             a.agent, b.agent, cand.pairs, len(da) * len(db), int(len(lm)), cand.sources
         )
+        pm.reserve, pm.reserve_sources = rest.pairs[keep], rest.sources[keep]
         _count_overlaps(pm, a, b, m.overlap_m)
         return pm
 
@@ -304,44 +311,66 @@ class MissionPipeline:
             a.agent: keyframe_landmarks(a, self.cfg.mission.landmark_range_m) for a in agents
         }
         total = sum(len(m.pairs) for m in matchings)
-        edges, done = [], 0
-        self._best: dict[tuple[str, str], dict] = {}
+        edges = []
+        self._done, self._total, self._best = 0, total, {}
         for m in matchings:
             A, B = by[m.a], by[m.b]
-            found = []
-            for i, j in m.pairs:
-                i, j = int(i), int(j)
-                res = reg.register(B.cloud(j)[0], A.cloud(i)[0], lm_cache[m.b][j], lm_cache[m.a][i])
-                done += 1
-                m.registered += 1
-                self._progress("register", done, total)
-                self._keep_best(m, res)
-                if not res.accepted:
-                    continue
-                if self.cfg.mission.submap_neighbours > 0:
-                    n = self.cfg.mission.submap_neighbours
-                    res = refine.refine(B.local_cloud(j, n), A.local_cloud(i, n), res)
-                found.append(self._edge(m.a, i, m.b, j, res))
-            m.accepted = len(found)
-            mc = self.cfg.mission
-            m.verified = verify_edges(
-                found,
-                A.poses,
-                B.poses,
-                agree_m=mc.verify_agree_m,
-                agree_rad=np.deg2rad(mc.verify_agree_deg),
-                min_fitness=mc.verify_min_fitness,
-                min_inliers=mc.verify_min_inliers,
-            )
+            found = [self._register_pair(reg, refine, m, A, B, i, j, lm_cache) for i, j in m.pairs]
+            found = [e for e in found if e is not None]
+            self._verify(m, found, A, B)
+            extra = []  # no verified edge yet: go on down the ranking, one pair at a time
+            for k, (i, j) in enumerate(m.reserve):
+                if m.verified:
+                    break
+                extra.append(k)
+                e = self._register_pair(reg, refine, m, A, B, i, j, lm_cache)
+                if e is not None:
+                    found.append(e)
+                    self._verify(m, found, A, B)
+            if extra:
+                m.pairs = np.concatenate([m.pairs, m.reserve[extra]])
+                m.sources = np.concatenate([m.sources, m.reserve_sources[extra]])
+                _recount_overlaps(m)
             m.edges = [
                 {"i": e["a"][1], "j": e["b"][1], "verified": e["verified"]}
                 | {k: e[k] for k in ("fitness", "rmse", "inliers", "method")}
                 for e in found
             ]
-            edges += found
+            edges += [e for e in found if e["verified"] != "conflict"]
+        n_reg = sum(m.registered for m in matchings)
         self.mtimer["registration"] = time.perf_counter() - t0
-        log.info("mission: %d of %d registrations accepted", len(edges), total)
-        return edges, total
+        log.info("mission: %d of %d registrations accepted", len(edges), n_reg)
+        return edges, n_reg
+
+    def _register_pair(self, reg, refine, m: PairMatching, A, B, i, j, lm_cache) -> dict | None:
+        """Register keyframe j of B into keyframe i of A; the edge if accepted (refined on the
+        local submaps), else None."""
+        i, j = int(i), int(j)
+        res = reg.register(B.cloud(j)[0], A.cloud(i)[0], lm_cache[m.b][j], lm_cache[m.a][i])
+        self._done += 1
+        m.registered += 1
+        self._progress("register", self._done, max(self._total, self._done))
+        self._keep_best(m, res)
+        if not res.accepted:
+            return None
+        if self.cfg.mission.submap_neighbours > 0:
+            n = self.cfg.mission.submap_neighbours
+            res = refine.refine(B.local_cloud(j, n), A.local_cloud(i, n), res)
+        return self._edge(m.a, i, m.b, j, res)
+
+    def _verify(self, m: PairMatching, found: list[dict], A, B) -> None:
+        """Mark ``found`` verified or not (:func:`verify_edges`); counts into ``m``."""
+        mc = self.cfg.mission
+        m.accepted = len(found)
+        m.verified = verify_edges(
+            found,
+            A.poses,
+            B.poses,
+            agree_m=mc.verify_agree_m,
+            agree_rad=np.deg2rad(mc.verify_agree_deg),
+            min_fitness=mc.verify_min_fitness,
+            min_inliers=mc.verify_min_inliers,
+        )
 
     def _keep_best(self, m: PairMatching, res) -> None:
         """The best rejected-or-accepted evidence of an agent pair (for the unanchored reason)."""
@@ -419,7 +448,7 @@ class MissionPipeline:
                     EdgeKind.INTER_AGENT,
                     e.get("sigma_t"),
                     e.get("sigma_r"),
-                    verified=e.get("verified") is not None,
+                    verified=e.get("verified") in ("agreement", "evidence"),
                 )
             )
         sol = graph.optimize()
@@ -568,7 +597,15 @@ def _count_overlaps(pm: PairMatching, a: LocalMap, b: LocalMap, radius: float) -
     pb = gb.poses[np.minimum(np.asarray(b.keyframe_frames), len(gb) - 1), :3, 3]
     true = np.linalg.norm(pa[:, None] - pb[None], axis=2) < radius
     pm.true_overlaps = int(true.sum())
-    hit = true[pm.pairs[:, 0], pm.pairs[:, 1]] if len(pm.pairs) else np.zeros(0, bool)
+    pm._true = true
+    _recount_overlaps(pm)
+
+
+def _recount_overlaps(pm: PairMatching) -> None:
+    """``kept_overlaps`` and ``true_by`` of ``pm``'s pairs (with ground truth only)."""
+    if pm._true is None:
+        return
+    hit = pm._true[pm.pairs[:, 0], pm.pairs[:, 1]] if len(pm.pairs) else np.zeros(0, bool)
     pm.kept_overlaps = int(hit.sum())
     src = np.asarray(pm.sources if pm.sources is not None else [], dtype=object)
     pm.true_by = {s: int(np.sum(hit[src == s])) for s in SOURCES} if len(src) == len(hit) else None
@@ -594,7 +631,7 @@ def unanchored_reasons(
                 if top
                 else ""
             )
-        elif not any(e.get("verified") for e in mine):
+        elif not any(e.get("verified") not in (None, "conflict") for e in mine):
             out[agent] = (
                 f"{len(mine)} accepted edges, none verified (no second edge agreeing, "
                 "evidence below the single-edge thresholds)"
