@@ -65,7 +65,8 @@ class Synchronizer:
     ``camera_tolerance``: largest |camera stamp - scan mid-time| accepted (s).
     ``imu_wait``: how long past a scan's end to wait for IMU before giving up (s).
     ``max_imu_gap``: a hole between consecutive IMU samples longer than this is a gap (s).
-    ``max_scan_gap``: a pause between scans longer than this is reported (s).
+    ``max_scan_gap``: a pause between scans longer than this, and than 2.5x the median of the
+    recent gaps, is reported (s): a 2 Hz recording does not pause at every scan.
     ``expect_imu``: warn when a scan has no IMU (set false for LiDAR-only inputs).
     """
 
@@ -88,6 +89,7 @@ class Synchronizer:
         self._cams: deque[CameraFrame] = deque()
         self._latest = -np.inf
         self._last_end: float | None = None
+        self._gaps: deque[float] = deque(maxlen=10)  # recent scan-to-scan gaps (s)
         self._seen_imu = False
 
     @classmethod
@@ -141,10 +143,13 @@ class Synchronizer:
         start, end = scan.stamp, scan_end(scan)
         gap = 0.0 if self._last_end is None else start - self._last_end
         out = SyncedScan(scan=scan, time_gap=max(gap, 0.0))
-        if self._last_end is not None and gap > self.max_scan_gap:
+        typical = float(np.median(self._gaps)) if self._gaps else 0.0
+        if self._last_end is not None and gap > max(self.max_scan_gap, 2.5 * typical):
             msg = f"time gap of {gap:.2f} s before the scan at t={start:.3f}"
             log.warning("sync: %s", msg)
             out.notes.append(msg)
+        if self._last_end is not None:
+            self._gaps.append(gap)
         out.imu = self._take_imu(end)
         out.imu_gap = self._check_imu(out, start, end)
         out.image = self._take_camera(0.5 * (start + end))

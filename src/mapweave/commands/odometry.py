@@ -25,6 +25,25 @@ NoImu = Annotated[bool, typer.Option("--no-imu", help="LiDAR-only odometry (igno
 MaxFrames = Annotated[
     int | None, typer.Option("--max-frames", min=1, help="Stop after this many scans.")
 ]
+Rate = Annotated[
+    float | None,
+    typer.Option(
+        "--rate",
+        min=1e-3,
+        help="Scans per second of a PCD/PLY folder without stamps (no times.txt, no stamps in "
+        "the names). Default: the stamps of a stamped poses file beside the scans (TUM, or "
+        "BALM's 4x4 rows), else 10 Hz.",
+    ),
+]
+PosesFile = Annotated[
+    Path | None,
+    typer.Option(
+        "--poses",
+        help="Poses file of a PCD/PLY folder (TUM, KITTI or 4x4 matrix rows with the stamp in "
+        "the last row): ground truth, and the scans' stamps when it has one per scan. "
+        "Default: poses.txt / poses.tum / poses.csv / alidarPose.csv beside the scans.",
+    ),
+]
 
 
 def register(app: typer.Typer) -> None:
@@ -39,8 +58,11 @@ def odometry(
     imu_topic: ImuTopic = None,
     no_imu: NoImu = False,
     max_frames: MaxFrames = None,
+    rate: Rate = None,
+    poses: PosesFile = None,
 ) -> None:
-    """LiDAR(-inertial) odometry: poses of every scan; a summary (ATE when ground truth known)."""
+    """LiDAR(-inertial) odometry: poses of every scan; a summary (ATE when ground truth known,
+    failed / recovered registrations)."""
     from mapweave.eval.local_map import add_ate
     from mapweave.io.outputs import FILE, check_output
     from mapweave.io.trajectory import write_trajectory
@@ -53,7 +75,12 @@ def odometry(
         mapping=False,
         perception=False,
         max_frames=max_frames,
-        reader_options={"lidar_topic": lidar_topic, "imu_topic": imu_topic},
+        reader_options={
+            "lidar_topic": lidar_topic,
+            "imu_topic": imu_topic,
+            "rate": rate,
+            "poses": poses,
+        },
         evaluate=add_ate,
     )
     result = run_with_progress(pipe, input)
@@ -106,6 +133,10 @@ def summary_rows(result) -> list[tuple[str, str]]:
         ("real-time factor", f"{result.realtime_factor:.2f}"),
         ("degenerate frames", str(len(result.degenerate_frames))),
         ("lost frames", str(sum(d.lost for d in result.diagnostics))),
+        (
+            "failed / recovered registrations",
+            f"{len(result.failed_frames)} / {len(result.recovered_frames)}",
+        ),
         ("mode", ", ".join(sorted({d.mode for d in result.diagnostics} - {"init"})) or "init"),
     ]
     if result.ate:

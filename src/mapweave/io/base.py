@@ -93,6 +93,9 @@ class Reader:
     #: Whether the reader takes the topic options (``lidar_topic``, ``imu_topic``,
     #: ``camera_topic``, ``camera_info_topic``): only bags have topics to choose.
     takes_topics: ClassVar[bool] = False
+    #: Whether the reader takes the stamp options (``rate``: scans per second, ``poses``: a
+    #: poses file whose stamps the scans take): only point-file folders lack stamps of their own.
+    takes_stamps: ClassVar[bool] = False
 
     def __init__(self, path: str | Path):
         self.path = Path(path)

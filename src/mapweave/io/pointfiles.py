@@ -3,9 +3,12 @@
 Fields: x, y, z are required; intensity (intensity/remission/reflectance/i), per-point time
 (t/time/timestamp/offset_time), ring (ring/channel/line), label and instance are mapped when
 present. Scan stamps come, in this order of preference, from a times file (``times=`` or
-times.txt in the folder), a timestamp in the file names, or ``index * 0.1`` s; ``info()``
-says which. Ground truth comes from a TUM or KITTI poses file (``poses=`` or poses.txt /
-poses.tum beside the data), the format detected from its first line.
+times.txt in the folder), a timestamp in the file names, a scan rate (``rate=`` Hz: ``index /
+rate`` s, from the poses file's first stamp when it has stamps), the stamps of a poses file
+with one stamped pose per scan (TUM, or the matrix rows of BALM's alidarPose.csv), or ``index *
+0.1`` s; ``info()`` says which. Ground truth comes from a TUM, KITTI or matrix-rows poses file
+(``poses=`` or poses.txt / poses.tum / poses.csv / alidarPose.csv beside the data), the format
+detected from its first line.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ log = logging.getLogger(__name__)
 
 SUFFIXES = (".pcd", ".ply")
 DEFAULT_SPACING = 0.1
-POSES_NAMES = ("poses.txt", "poses.tum")
+POSES_NAMES = ("poses.txt", "poses.tum", "poses.csv", "alidarPose.csv")
 INTENSITY_FIELDS = ("intensity", "remission", "reflectance", "i")
 TIME_FIELDS = ("t", "time", "timestamp", "offset_time")
 RING_FIELDS = ("ring", "channel", "line")
@@ -164,9 +167,14 @@ class PointFileReader(Reader):
     """A single PCD/PLY file or a folder of them (natural sort by name)."""
 
     kind = "point-files"
+    takes_stamps = True
 
     def __init__(
-        self, path: str | Path, poses: str | Path | None = None, times: str | Path | None = None
+        self,
+        path: str | Path,
+        poses: str | Path | None = None,
+        times: str | Path | None = None,
+        rate: float | None = None,
     ):
         super().__init__(path)
         if self.path.is_file():
@@ -181,16 +189,26 @@ class PointFileReader(Reader):
             )
         if not self.files:
             raise InputError(f"no point files ({'/'.join(SUFFIXES)})", path=self.path)
-        self.stamps, self.stamp_source = self._stamps(times, folder)
+        if rate is not None and not (np.isfinite(rate) and rate > 0):
+            raise InputError(f"scan rate must be > 0 Hz (got {rate})", field="--rate")
         self.poses_path = (
             Path(poses)
             if poses is not None
             else next((folder / n for n in POSES_NAMES if (folder / n).is_file()), None)
         )
         if self.poses_path is not None and not self.poses_path.is_file():
-            raise InputError("poses file not found", path=self.poses_path)
+            raise InputError("poses file not found", path=self.poses_path, field="--poses")
+        self.stamps, self.stamp_source = self._stamps(times, folder, rate)
 
-    def _stamps(self, times, folder: Path) -> tuple[np.ndarray, str]:
+    def _pose_stamps(self) -> np.ndarray | None:
+        """The stamps of a stamped poses file (TUM, matrix rows), None for KITTI / none."""
+        from mapweave.io.trajectory import detect_format, read_trajectory
+
+        if self.poses_path is None or detect_format(self.poses_path) == "kitti":
+            return None
+        return read_trajectory(self.poses_path).stamps
+
+    def _stamps(self, times, folder: Path, rate: float | None) -> tuple[np.ndarray, str]:
         times = (
             Path(times)
             if times is not None
@@ -213,9 +231,23 @@ class PointFileReader(Reader):
                 a, b = self.files[dup[0]], self.files[dup[0] + 1]
                 raise InputError(f"{a.name} and {b.name} carry the same timestamp", path=self.path)
             return stamps, "stamps from the file names"
+        pose_stamps = self._pose_stamps()
+        if rate is not None:
+            start = float(pose_stamps[0]) if pose_stamps is not None else 0.0
+            return start + np.arange(len(self.files)) / rate, f"stamps from the rate {rate:g} Hz"
+        if pose_stamps is not None:
+            if len(pose_stamps) == len(self.files):
+                return pose_stamps, f"stamps from {self.poses_path.name} (one pose per scan)"
+            log.warning(
+                "%s: %d stamped poses for %d scans: not used as scan stamps",
+                self.poses_path,
+                len(pose_stamps),
+                len(self.files),
+            )
         spacing = np.arange(len(self.files)) * DEFAULT_SPACING
         return spacing, (
-            f"no times file or timestamped names: stamps are index * {DEFAULT_SPACING} s"
+            f"no times file, timestamped names or stamped poses: stamps are index * "
+            f"{DEFAULT_SPACING} s (give the scan rate with --rate)"
         )
 
     def __len__(self) -> int:
@@ -238,14 +270,14 @@ class PointFileReader(Reader):
             yield self[i]
 
     def ground_truth(self) -> Trajectory | None:
-        """The poses file: TUM as stored; KITTI with the scans' stamps (index * 0.1 s when it
-        holds more poses than there are scans)."""
-        from mapweave.io.trajectory import detect_format, read_kitti_poses, read_tum
+        """The poses file: TUM and matrix rows as stored; KITTI with the scans' stamps (index *
+        0.1 s when it holds more poses than there are scans)."""
+        from mapweave.io.trajectory import detect_format, read_kitti_poses, read_trajectory
 
         if self.poses_path is None:
             return None
-        if detect_format(self.poses_path) == "tum":
-            return read_tum(self.poses_path)
+        if detect_format(self.poses_path) != "kitti":
+            return read_trajectory(self.poses_path)
         poses = read_kitti_poses(self.poses_path)
         stamps = self.stamps[: len(poses)]
         if len(poses) > len(self.stamps):

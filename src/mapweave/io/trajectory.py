@@ -3,6 +3,8 @@
 TUM: one pose per line, ``t x y z qx qy qz qw`` (quaternion in ROS/scipy order, w last).
 KITTI: one pose per line, the 12 numbers of the 3x4 matrix ``[R | t]`` row-major; the format has
 no stamps, so the caller supplies them (``stamps=``) or they are ``index * 0.1`` s.
+Matrix (read only): four lines of 4 numbers per pose, the 4x4 ``T_world_sensor`` row-major with
+the pose's stamp in place of the last row's 1 (``0 0 0 stamp``; BALM's ``alidarPose.csv``).
 
 Both readers skip blank lines and ``#`` comments, and name the file and line of any malformed
 entry. Writers go through :mod:`mapweave.io.atomic`, start with a ``#`` comment carrying the
@@ -24,7 +26,7 @@ from mapweave.types import Trajectory
 
 FORMAT_VERSION = 1
 FORMATS = ("tum", "kitti")
-_NUMBERS = {"tum": 8, "kitti": 12}
+_NUMBERS = {"tum": 8, "kitti": 12, "matrix": 4}
 DEFAULT_SPACING = 0.1  # s, between KITTI poses when no stamps are given
 _ROTATION_TOL = 1e-3  # max |R^T R - I| accepted in a KITTI line
 
@@ -55,15 +57,15 @@ def _parse_numbers(path: Path, n: int, tokens: list[str], expected: int, fmt: st
 
 
 def detect_format(path: str | Path) -> str:
-    """'tum' (8 numbers a line) or 'kitti' (12 numbers), from the first data line."""
+    """'tum' (8 numbers a line), 'kitti' (12) or 'matrix' (4), from the first data line."""
     path = Path(path)
     for n, tokens in _data_lines(path):
         for fmt, count in _NUMBERS.items():
             if len(tokens) == count:
                 return fmt
         raise InputError(
-            f"{len(tokens)} values; expected 8 (TUM: t x y z qx qy qz qw) or 12 "
-            "(KITTI: 3x4 row-major)",
+            f"{len(tokens)} values; expected 8 (TUM: t x y z qx qy qz qw), 12 "
+            "(KITTI: 3x4 row-major) or 4 (4x4 matrix rows, the stamp in the last row)",
             path=path,
             field=f"line {n}",
         )
@@ -111,6 +113,44 @@ def read_kitti_poses(path: str | Path) -> np.ndarray:
     return np.array(poses)
 
 
+def read_matrix(path: str | Path) -> Trajectory:
+    """A matrix-rows file: 4 lines per pose, the last ``0 0 0 stamp``; stamps must increase."""
+    path = Path(path)
+    rows = [
+        (n, _parse_numbers(path, n, tokens, 4, "matrix: 4 numbers a line"))
+        for n, tokens in _data_lines(path)
+    ]
+    if not rows:
+        raise InputError("trajectory file holds no poses", path=path)
+    if len(rows) % 4:
+        raise InputError(
+            f"{len(rows)} rows: expected 4 per pose (a 4x4 matrix, the stamp in the last row)",
+            path=path,
+            field=f"line {rows[-1][0]}",
+        )
+    poses, stamps = [], []
+    for k in range(0, len(rows), 4):
+        T = np.array([r for _, r in rows[k : k + 4]])
+        n = rows[k][0]
+        if np.abs(T[3, :3]).max() > 1e-9:
+            raise InputError(
+                "the last row must be 0 0 0 stamp", path=path, field=f"line {rows[k + 3][0]}"
+            )
+        R = T[:3, :3]
+        if np.abs(R.T @ R - np.eye(3)).max() > _ROTATION_TOL or np.linalg.det(R) < 0:
+            raise InputError("the 3x3 part is not a rotation matrix", path=path, field=f"line {n}")
+        if stamps and T[3, 3] <= stamps[-1]:
+            raise InputError(
+                f"timestamp {float(T[3, 3])} does not increase (previous {stamps[-1]})",
+                path=path,
+                field=f"line {rows[k + 3][0]}",
+            )
+        stamps.append(float(T[3, 3]))
+        T[3] = (0.0, 0.0, 0.0, 1.0)
+        poses.append(T)
+    return Trajectory(np.array(stamps), np.array(poses))
+
+
 def read_kitti(path: str | Path, stamps: np.ndarray | None = None) -> Trajectory:
     """A KITTI trajectory with ``stamps`` (default ``index * 0.1`` s)."""
     poses = read_kitti_poses(path)
@@ -125,10 +165,13 @@ def read_kitti(path: str | Path, stamps: np.ndarray | None = None) -> Trajectory
 def read_trajectory(
     path: str | Path, fmt: str | None = None, stamps: np.ndarray | None = None
 ) -> Trajectory:
-    """A TUM or KITTI trajectory; ``fmt`` is detected from the first line when omitted."""
+    """A TUM, KITTI or matrix trajectory; ``fmt`` is detected from the first line when
+    omitted."""
     fmt = fmt or detect_format(path)
     if fmt == "tum":
         return read_tum(path)
+    if fmt == "matrix":
+        return read_matrix(path)
     if fmt == "kitti":
         return read_kitti(path, stamps)
     raise InputError(f"unknown trajectory format {fmt!r} (expected one of {FORMATS})", path=path)

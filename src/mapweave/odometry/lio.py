@@ -32,7 +32,7 @@ from collections.abc import Iterable
 import numpy as np
 import small_gicp
 
-from mapweave.geometry import inv, make_pose, se3_exp, se3_log
+from mapweave.geometry import inv, make_pose, se3_exp, se3_log, so3_log
 from mapweave.odometry.degeneracy import degeneracy
 from mapweave.odometry.deskew import deskew
 from mapweave.odometry.eskf import Linearization, iterated_update
@@ -45,7 +45,8 @@ from mapweave.odometry.imu import (
     rotation_between,
 )
 from mapweave.odometry.local_map import LocalMap
-from mapweave.odometry.motion import level, mid_knots, start_knots
+from mapweave.odometry.motion import cv_knots, level, mid_knots, start_knots
+from mapweave.odometry.recovery import Attempt, FailureDetector, Recovery, fitness
 from mapweave.odometry.result import FrameDiagnostics, FrameResult, OdometryResult
 from mapweave.types import ImuBatch, Scan, Trajectory
 
@@ -81,6 +82,13 @@ class LidarInertialOdometry:
         threads: int = 1,
         min_inliers: int = 50,
         registration_cost: str = "gicp",
+        recovery: bool = True,
+        fail_relative: float = 0.8,
+        fail_min_fitness: float = 0.3,
+        recovery_yaw_step_deg: float = 20.0,
+        recovery_yaw_max_deg: float = 100.0,
+        recovery_tilt_deg: tuple[float, ...] = (20.0, 40.0),
+        recovery_global: bool = True,
     ) -> None:
         self.use_imu = use_imu
         self.min_range, self.max_range = min_range, max_range
@@ -97,6 +105,21 @@ class LidarInertialOdometry:
         self.threads = threads
         self.min_inliers = min_inliers
         self.cost = registration_cost
+        self.detector = FailureDetector(
+            relative=fail_relative, min_fitness=fail_min_fitness, min_inliers=min_inliers
+        )
+        self.recovery = (
+            Recovery(
+                yaw_step_deg=recovery_yaw_step_deg,
+                yaw_max_deg=recovery_yaw_max_deg,
+                tilt_deg=tuple(recovery_tilt_deg),
+            )
+            if recovery
+            else None
+        )
+        self.recovery_global = recovery_global
+        self._sweep_twist: np.ndarray | None = None  # LiDAR-only: this sweep's own twist
+        self._intervals: list[float] = []  # recent scan-to-scan intervals (s)
         self._coarse_factor, self._horizon = coarse_factor, map_horizon
         self.map = self._new_map(map_voxel, max_correspondence)
         self._first: Scan | None = None
@@ -140,6 +163,13 @@ class LidarInertialOdometry:
             T_imu_lidar=T_imu_lidar,
             threads=o.threads,
             registration_cost=o.registration_cost,
+            recovery=o.recovery,
+            fail_relative=o.fail_relative,
+            fail_min_fitness=o.fail_min_fitness,
+            recovery_yaw_step_deg=o.recovery_yaw_step_deg,
+            recovery_yaw_max_deg=o.recovery_yaw_max_deg,
+            recovery_tilt_deg=tuple(o.recovery_tilt_deg),
+            recovery_global=o.recovery_global,
         )
 
     # ----------------------------------------------------------------- public API
@@ -202,8 +232,9 @@ class LidarInertialOdometry:
         # 5. Downsample and estimate per-point covariances
         cloud = self._preprocess(scan)
         diag.n_source = cloud.size()
-        # 6. Register to the local map and fuse in the iterated ESKF update
-        lin = self._update(cloud, prior, P, diag)
+        # 6. Register to the local map (a failed registration is searched again from other
+        #    guesses, see odometry.recovery) and fuse in the iterated ESKF update
+        lin, cloud, scan = self._update(cloud, scan, raw, prior, P, diag)
         # 7. Report degeneracy from the registration Hessian
         self._check_degeneracy(lin, diag)
         # 8. Add the scan to the local map at its new pose; record the pose
@@ -327,6 +358,8 @@ class LidarInertialOdometry:
         dt = t_ref - self._ref_t
         if dt > 1e-6:
             self._twist = se3_log(inv(self._last_ref) @ T_ref) / dt
+        if self._sweep_twist is not None:  # measured on the sweep itself: the latest motion
+            self._twist, self._sweep_twist = self._sweep_twist, None
         self._last_ref, self._ref_t = T_ref, t_ref
         shift = se3_exp(-self._twist * scan.duration / 2)  # T_ref_stamp
         if scan.duration > 0:
@@ -341,7 +374,9 @@ class LidarInertialOdometry:
     def _predict(self, scan: Scan, diag: FrameDiagnostics):
         """Prior state and covariance at the stamp, and the sweep's knots (times, T_ref)."""
         dt = scan.stamp - self.state.t
-        if dt > self.max_frame_gap:
+        long_gap = self._long_gap(dt)
+        self._intervals = [*self._intervals[-9:], dt]
+        if long_gap:
             msg = f"{dt:.2f} s since the previous scan"
             log.warning("odometry: scan %d: %s", diag.index, msg)
             diag.notes.append(msg)
@@ -356,12 +391,17 @@ class LidarInertialOdometry:
             sweep_knots = self._sweep_knots(x, scan)
             self._drop_imu_before(scan.stamp)
             return x, P, sweep_knots
-        return self._predict_constant_velocity(scan, dt)
+        return self._predict_constant_velocity(scan, dt, long_gap)
 
-    def _predict_constant_velocity(self, scan: Scan, dt: float):
+    def _long_gap(self, dt: float) -> bool:
+        """A pause: longer than ``max_frame_gap`` and than 2.5x the recent scan interval (a
+        2 Hz or 0.5 Hz recording is not a pause at every scan)."""
+        typical = float(np.median(self._intervals)) if self._intervals else 0.0
+        return dt > max(self.max_frame_gap, 2.5 * typical)
+
+    def _predict_constant_velocity(self, scan: Scan, dt: float, long_gap: bool):
         """Constant-velocity prior at the sweep's mid-time (see :meth:`_to_stamp`)."""
         x = self.state.copy()
-        long_gap = dt > self.max_frame_gap
         dt_ref = scan.stamp + scan.duration / 2 - self._ref_t
         T_wi = self._last_ref @ se3_exp(self._twist * dt_ref) @ inv(self.T_il)
         x.R, x.p, x.t = T_wi[:3, :3], T_wi[:3, 3], scan.stamp
@@ -389,13 +429,16 @@ class LidarInertialOdometry:
         return cloud
 
     def _update(
-        self, cloud, prior: NavState, P: np.ndarray, diag: FrameDiagnostics
-    ) -> Linearization | None:
+        self, cloud, scan: Scan, raw: Scan, prior: NavState, P: np.ndarray, diag: FrameDiagnostics
+    ):
+        """Registration, failure check (and recovery), iterated ESKF update: the update's
+        linearisation (None when lost) and the cloud and scan kept (a LiDAR-only recovery may
+        deskew the sweep again)."""
         T_pred = prior.T_world_imu @ self.T_il
         pos_sigma = float(np.sqrt(np.linalg.eigvalsh(P[3:6, 3:6])[-1]))
         coarse = pos_sigma > 0.3 * self.map.voxel or len(self._poses) < 2
         reg = self.map.register(cloud, T_pred, coarse=coarse)
-        if not self._imu_mode and prior.t - self._stamps[-1] > self.max_frame_gap:
+        if not self._imu_mode and self._long_gap(prior.t - self._stamps[-1]):
             # after a long pause without IMU the motion model is a guess: also try "stood still"
             alt = self.map.register(cloud, self._last_ref, coarse=True)
             if alt.num_inliers > reg.num_inliers:
@@ -403,16 +446,34 @@ class LidarInertialOdometry:
                 prior = prior.copy()
                 T_wi = self._last_ref @ inv(self.T_il)
                 prior.R, prior.p = T_wi[:3, :3], T_wi[:3, 3]
-        diag.inliers = int(reg.num_inliers)
-        if reg.num_inliers < self.min_inliers:
+        T_reg, inliers = np.asarray(reg.T_target_source), int(reg.num_inliers)
+        diag.fitness_before = diag.fitness = fitness(reg, cloud)
+        reason = self.detector.reason(diag.fitness, inliers)
+        if reason is not None:
+            found = self._recover(cloud, raw, prior, T_pred, reason, diag)
+            if found is not None and found.fitness > diag.fitness:
+                T_reg, inliers, diag.fitness = found.T, found.inliers, found.fitness
+                if found.cloud is not None:
+                    cloud, scan = found.cloud, found.scan
+                prior, P = self._recentred(prior, P, T_reg)
+                if diag.recovered and not self._imu_mode:
+                    self._sweep_twist = found.twist
+        if self._thinned(raw) and inliers >= self.min_inliers:
+            T_reg, cloud, scan, inliers = self._sweep_motion(raw, T_reg, cloud, scan, inliers)
+            diag.fitness = inliers / max(cloud.size(), 1)
+        diag.jump_deg = float(np.degrees(np.linalg.norm(so3_log(T_pred[:3, :3].T @ T_reg[:3, :3]))))
+        diag.inliers = inliers
+        if inliers < self.min_inliers:
             diag.lost = True
-            msg = f"only {reg.num_inliers} registration inliers: keeping the prediction"
+            msg = f"only {inliers} registration inliers: keeping the prediction"
             log.warning("odometry: scan %d: %s", diag.index, msg)
             diag.notes.append(msg)
             self.state, self.P = prior, P
-            return None
+            return None, cloud, scan
+        if not diag.failed or diag.recovered:
+            self.detector.accept(diag.fitness)
         start = prior.copy()
-        T_wi = reg.T_target_source @ inv(self.T_il)
+        T_wi = T_reg @ inv(self.T_il)
         start.R, start.p = T_wi[:3, :3], T_wi[:3, 3]
         x, P_post, lin, it = iterated_update(
             prior,
@@ -426,7 +487,127 @@ class LidarInertialOdometry:
         diag.iterations = it
         diag.inliers = lin.inliers
         self.state, self.P = x, P_post
-        return lin
+        return lin, cloud, scan
+
+    def _recover(
+        self, cloud, raw: Scan, prior: NavState, T_pred: np.ndarray, reason: str, diag
+    ) -> Attempt | None:
+        """Failure: search other initial guesses (odometry.recovery); the attempt that passes
+        the acceptance test, or the best one when none does (``diag`` says which).
+
+        LiDAR-only with per-point times, the sweep was deskewed with the failed prediction's
+        twist: the search runs on the raw sweep (no motion assumed), and the pose found is
+        refined over a few sweep twists (the implied one, zero, +-yaw rates), keeping the
+        deskew that fits best -- and its twist as the new velocity estimate."""
+        diag.failed = True
+        if self.recovery is None:
+            diag.notes.append(f"registration failed ({reason}); recovery off")
+            log.warning("odometry: scan %d: registration failed (%s)", diag.index, reason)
+            return None
+        T_prev = self._poses[-1] if self._imu_mode else self._last_ref
+        R_gyro = T_pred[:3, :3] if self._imu_mode else None
+        up = -self.state.g / np.linalg.norm(self.state.g) if self._imu_mode else None
+        reskew = not self._imu_mode and raw.time_offsets is not None and raw.duration > 0
+        search_cloud = self._preprocess(raw) if reskew else cloud
+        guesses = self.recovery.guesses(T_pred, T_prev, up, R_gyro)
+        pts = np.asarray(search_cloud.points())[:, :3] if self.recovery_global else None
+        found, tried = self.recovery.search(
+            self.map, search_cloud, T_pred, guesses, self.detector, scan_points=pts
+        )
+        if found is not None and not self._imu_mode:
+            dt = max(prior.t + raw.duration / 2 - self._ref_t, 1e-3)
+            found.twist = se3_log(inv(self._last_ref) @ found.T) / dt
+            if reskew:
+                found = self._best_deskew(raw, found, T_pred, dt)
+        diag.recovery_tries = abs(tried)
+        diag.recovered = (
+            found is not None and self.detector.reason(found.fitness, found.inliers) is None
+        )
+        if diag.recovered:
+            diag.recovery_method = found.method
+            msg = (
+                f"registration failed ({reason}); recovered by {found.method} "
+                f"(fitness {found.fitness:.2f}, {diag.recovery_tries} guesses)"
+            )
+            log.info("odometry: scan %d: %s", diag.index, msg)
+        else:
+            msg = f"registration failed ({reason}); no guess passed ({diag.recovery_tries} tried)"
+            log.warning("odometry: scan %d: %s", diag.index, msg)
+        diag.notes.append(msg)
+        return found
+
+    def _thinned(self, raw: Scan) -> bool:
+        """LiDAR-only with per-point times, scans further apart than 1.5 sweeps (a thinned
+        recording): the motion between scans says little about the motion within one."""
+        return (
+            not self._imu_mode
+            and raw.time_offsets is not None
+            and raw.duration > 0
+            and bool(self._intervals)
+            and self._intervals[-1] > 1.5 * raw.duration
+        )
+
+    def _sweep_motion(self, raw: Scan, T_mid: np.ndarray, cloud, scan: Scan, inliers: int):
+        """A thinned LiDAR-only sweep's own rotation rate: its first and second halves
+        registered apart (each deskewed to its own mid-time), the rotation between them; the
+        sweep is then deskewed with it (and the velocity between scans) and registered
+        again. The twist also places the pose at the stamp and predicts the next scan.
+        Returns (T_mid, cloud, scan, inliers)."""
+        d = raw.duration
+        twist = self._twist if self._sweep_twist is None else self._sweep_twist
+        poses = []
+        for part, ref in ((raw.time_offsets < d / 2, 0.25), (raw.time_offsets >= d / 2, 0.75)):
+            if part.sum() < 4 * self.min_inliers:
+                return T_mid, cloud, scan, inliers
+            half = raw.select(np.flatnonzero(part))
+            pts = self._deskew(half, cv_knots(twist, raw, ref))
+            T0 = T_mid @ se3_exp(twist * (ref - 0.5) * d)
+            poses.append(self.map.register(self._preprocess(pts), T0).T_target_source)
+        # the rotation rate from the halves; their translation difference is too short a
+        # baseline (noisy, and degenerate along a street): the velocity is the world-frame
+        # one between the scans (a rig turning on the spot keeps its course), in this frame
+        sweep = np.empty(6)
+        sweep[3:] = so3_log(poses[0][:3, :3].T @ poses[1][:3, :3]) / (d / 2)
+        dt = raw.stamp + d / 2 - self._ref_t
+        v_world = (T_mid[:3, 3] - self._last_ref[:3, 3]) / max(dt, 1e-3)
+        sweep[:3] = T_mid[:3, :3].T @ v_world
+        scan2 = self._deskew(raw, mid_knots(sweep, raw))
+        cloud2 = self._preprocess(scan2)
+        r = self.map.register(cloud2, T_mid)
+        if r.num_inliers < inliers * 0.98:  # the sweep's own twist fits worse: keep the first
+            return T_mid, cloud, scan, inliers
+        self._sweep_twist = sweep
+        return np.asarray(r.T_target_source), cloud2, scan2, int(r.num_inliers)
+
+    def _best_deskew(self, raw: Scan, found: Attempt, T_pred: np.ndarray, dt: float) -> Attempt:
+        """LiDAR-only recovery: the sweep deskewed with each candidate twist and registered from
+        the pose found; the best fit (its cloud, scan and twist)."""
+        best = found
+        for twist in self.recovery.sweep_twists(found.twist):
+            scan = self._deskew(raw, mid_knots(twist, raw))
+            cloud = self._preprocess(scan)
+            a = self.recovery.refine(self.map, cloud, T_pred, found.method, found.T)
+            if best.cloud is None or a.fitness > best.fitness:
+                a.cloud, a.scan, a.twist = cloud, scan, twist
+                best = a
+        return best
+
+    def _recentred(self, prior: NavState, P: np.ndarray, T_world_lidar: np.ndarray):
+        """The prior moved onto a recovered pose, with a wide pose covariance (the prediction
+        was wrong) and, with an IMU, the velocity reset to the displacement since the last
+        scan."""
+        x = prior.copy()
+        T_wi = T_world_lidar @ inv(self.T_il)
+        x.R, x.p = T_wi[:3, :3], T_wi[:3, 3]
+        P = P.copy()
+        st, sr = self.cv_sigma
+        P[:3, :3] = np.maximum(P[:3, :3], np.eye(3) * sr**2)
+        P[3:6, 3:6] = np.maximum(P[3:6, 3:6], np.eye(3) * st**2)
+        if self._imu_mode and len(self._poses):
+            dt = max(x.t - self.state.t, 1e-3)
+            x.v = (x.p - self.state.p) / dt
+            P[6:9, 6:9] = np.maximum(P[6:9, 6:9], np.eye(3) * st**2)
+        return x, P
 
     def _check_degeneracy(self, lin: Linearization | None, diag: FrameDiagnostics) -> None:
         if lin is None:

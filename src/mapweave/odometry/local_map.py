@@ -89,6 +89,20 @@ class LocalMap:
             max_iterations=max_iterations,
         )
 
+    def register_coarse(
+        self, cloud: small_gicp.PointCloud, T_init: np.ndarray, *, max_iterations: int = 10
+    ) -> small_gicp.RegistrationResult:
+        """VGICP registration on the coarse map only (``3 * max_correspondence``): cheap
+        scoring of many initial guesses (failure recovery)."""
+        return small_gicp.align(
+            self.coarse,
+            cloud,
+            np.asarray(T_init, dtype=np.float64),
+            max_correspondence_distance=3 * self.max_correspondence,
+            num_threads=self.threads,
+            max_iterations=max_iterations,
+        )
+
     def linearize(self, cloud: small_gicp.PointCloud, T: np.ndarray) -> Linearization:
         """The registration cost's Hessian and gradient at ``T``: one small_gicp VGICP
         iteration, or :func:`mapweave.odometry.plane_cost.linearize` (``cost="plane"``)."""

@@ -27,6 +27,13 @@ class FrameDiagnostics:
     weak_direction: np.ndarray | None = None  # least-constrained translation axis (world)
     imu_gap: bool = False
     lost: bool = False  # too few inliers: the pose is the prediction only
+    fitness_before: float = 0.0  # fraction of points with a map correspondence, first try
+    fitness: float = 0.0  # the same for the registration kept (after any recovery)
+    failed: bool = False  # the first registration failed the acceptance test
+    recovered: bool = False  # ... and a recovery guess passed it
+    recovery_method: str = ""  # gyro | still | yaw | tilt | fpfh (the guess that won)
+    recovery_tries: int = 0  # initial guesses registered in the recovery search
+    jump_deg: float = 0.0  # rotation between the prediction and the registered pose
     time_s: float = 0.0
     notes: list[str] = field(default_factory=list)
 
@@ -55,3 +62,13 @@ class OdometryResult:
     @property
     def degenerate_frames(self) -> list[int]:
         return [d.index for d in self.diagnostics if d.degenerate]
+
+    @property
+    def failed_frames(self) -> list[int]:
+        """Scans whose first registration failed the acceptance test."""
+        return [d.index for d in self.diagnostics if d.failed]
+
+    @property
+    def recovered_frames(self) -> list[int]:
+        """Failed scans a recovery guess brought back."""
+        return [d.index for d in self.diagnostics if d.recovered]

@@ -40,6 +40,13 @@ DIAGNOSTIC_KEYS = (
     "rot_ratio",
     "imu_gap",
     "lost",
+    "fitness_before",
+    "fitness",
+    "failed",
+    "recovered",
+    "recovery_method",
+    "recovery_tries",
+    "jump_deg",
     "time_s",
     "notes",
 )
@@ -108,6 +115,16 @@ class LocalMap:
     @property
     def degenerate_frames(self) -> list[int]:
         return [d.index for d in self.diagnostics if d.degenerate]
+
+    @property
+    def failed_frames(self) -> list[int]:
+        """Scans whose first registration failed the odometry's acceptance test."""
+        return [d.index for d in self.diagnostics if d.failed]
+
+    @property
+    def recovered_frames(self) -> list[int]:
+        """Failed scans the odometry's recovery brought back."""
+        return [d.index for d in self.diagnostics if d.recovered]
 
     def note(self, msg: str, once: bool = False) -> None:
         """Log ``msg`` as a warning and keep it in ``notes`` (the manifest's); ``once``: not

@@ -178,6 +178,8 @@ def _manifest(result: LocalMap, table: list[dict]) -> dict:
             "label_only_frames": result.label_only_frames,
             "labelled_points": result.labelled_points,
             "degenerate_frames": len(result.degenerate_frames),
+            "failed_frames": len(result.failed_frames),
+            "recovered_frames": len(result.recovered_frames),
         },
         "duration_s": result.duration,
         "wall_s": result.wall_s,
