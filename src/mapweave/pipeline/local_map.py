@@ -157,25 +157,29 @@ class LocalMap:
                 raise InputError(f"keyframe {k} has no cloud", field="keyframes")
         return self._clouds[k]
 
-    def local_cloud(self, k: int, neighbours: int) -> np.ndarray:
+    def local_cloud(self, k: int, neighbours: int, *, cache: bool = True) -> np.ndarray:
         """Keyframe ``k``'s cloud merged with the clouds of up to ``neighbours`` keyframes on
         each side, placed in ``k``'s frame by this agent's odometry poses (so only as exact as
         the odometry over that stretch: millimetres to a few centimetres on the simulator).
+        ``cache=False``: not kept (a pass over every keyframe, e.g. the place descriptors).
 
         Keyframe 0 is never merged with the others: the odometry's first pose carries its
         start-up levelling, measured 0.3-0.4 degrees off the following poses on the simulator
         (against 0.01 degrees between later keyframes), which would tilt the merged cloud."""
         key = ("local", k, neighbours)
-        if key not in self._clouds:
-            poses = self.poses
-            lo, hi = max(1, k - neighbours), min(len(poses), k + neighbours + 1)
-            if k == 0:
-                lo, hi = 0, 1
-            T_k = inv(poses[k])
-            self._clouds[key] = np.concatenate(
-                [transform_points(T_k @ poses[j], self.cloud(j)[0]) for j in range(lo, hi)]
-            )
-        return self._clouds[key]
+        if key in self._clouds:
+            return self._clouds[key]
+        poses = self.poses
+        lo, hi = max(1, k - neighbours), min(len(poses), k + neighbours + 1)
+        if k == 0:
+            lo, hi = 0, 1
+        T_k = inv(poses[k])
+        merged = np.concatenate(
+            [transform_points(T_k @ poses[j], self.cloud(j)[0]) for j in range(lo, hi)]
+        )
+        if cache:
+            self._clouds[key] = merged
+        return merged
 
     # ----------------------------------------------------------------- diagnostics
     def diagnostic_rows(self) -> list[dict] | None:

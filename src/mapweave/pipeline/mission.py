@@ -533,7 +533,7 @@ def _place_descriptors(a: LocalMap, neighbours: int) -> PlaceDescriptors:
     """The place descriptor of each of ``a``'s keyframes (:mod:`mapweave.fusion.places`) on
     its local submap cloud (``neighbours`` keyframes each side merged)."""
     sc, n = a.submaps, len(a.poses)
-    clouds = (a.local_cloud(k, neighbours) for k in range(n))
+    clouds = (a.local_cloud(k, neighbours, cache=False) for k in range(n))
     labels = (sc.submaps[k].occupied().labels if k in sc else None for k in range(n))
     return place_descriptors(clouds, labels, sc.num_classes)
 
