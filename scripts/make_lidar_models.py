@@ -33,18 +33,19 @@ SCENARIO = "residential"
 #: sensor -> model name, range image (rows, cols, fov up, fov down), pattern, epochs
 RECIPES = {
     "hdl64": dict(name="urban_hdl64", rows=64, cols=512, up=2.0, down=-24.8, pattern="spinning",
-                  epochs=6),
+                  epochs=3),
     "os1-64": dict(name="urban_os1_64", rows=64, cols=512, up=16.6, down=-16.6,
-                   pattern="spinning", epochs=6),
+                   pattern="spinning", epochs=3),
     "mid360": dict(name="urban_mid360", rows=58, cols=344, up=52.0, down=-7.0, pattern="livox",
-                   epochs=6),
+                   epochs=3),
     "vlp16": dict(name="urban_vlp16", rows=16, cols=1024, up=15.0, down=-15.0,
-                  pattern="spinning", epochs=6),
+                  pattern="spinning", epochs=3),
 }  # fmt: skip
 
 
 def run(cmd: list[str]) -> str:
-    text = shlex.join(cmd)
+    """Run a command; its text as recorded (``mapweave ...``, without the venv's path)."""
+    text = shlex.join(["mapweave", *cmd[1:]])
     print(text, flush=True)
     subprocess.run(cmd, check=True, cwd=ROOT)
     return text
@@ -60,7 +61,7 @@ def make(sensor: str, work: Path, threads: int, epochs: int | None) -> Path:
     for s in seeds:
         data_cmd += ["--seed", str(s)]
     if (data / "mapweave_simdata.json").is_file():
-        data_text = shlex.join(data_cmd)  # written before by this very command
+        data_text = shlex.join(["mapweave", *data_cmd[1:]])  # written before by this command
     else:
         data_text = run(data_cmd)
     out = work / f"{r['name']}_rangenet.onnx"

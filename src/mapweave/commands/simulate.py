@@ -17,7 +17,7 @@ def register(app: typer.Typer) -> None:
 def simulate(
     out: Annotated[Path, typer.Option("--out", "-o", help="Mission folder to create.")],
     scenario: Annotated[
-        str | None, typer.Option(help="urban-canyon (default) | sparse | garage.")
+        str | None, typer.Option(help="urban-canyon (default) | sparse | garage | residential.")
     ] = None,
     agents: Annotated[int | None, typer.Option(help="Number of agents (default 3).")] = None,
     seed: Annotated[int | None, typer.Option(help="World and noise seed (default 0).")] = None,
