@@ -30,10 +30,11 @@ TRAIN_SEEDS = (1, 2, 3, 4, 5, 6, 7, 8, 9, 10)
 VAL_SEED = 12  # 11 (bench) and 23 (tests) are never trained on
 SCENARIO = "residential"
 
-#: sensor -> model name, range image (rows, cols, fov up, fov down), pattern, epochs
+#: sensor -> model name, range image (rows, cols, fov up, fov down), pattern, epochs, extra
+#: train-seg-data options
 RECIPES = {
     "hdl64": dict(name="urban_hdl64", rows=64, cols=512, up=2.0, down=-24.8, pattern="spinning",
-                  epochs=3),
+                  epochs=6, data=["--foliage-depth", "0.6"]),
     "os1-64": dict(name="urban_os1_64", rows=64, cols=512, up=16.6, down=-16.6,
                    pattern="spinning", epochs=3),
     "mid360": dict(name="urban_mid360", rows=58, cols=344, up=52.0, down=-7.0, pattern="livox",
@@ -60,6 +61,7 @@ def make(sensor: str, work: Path, threads: int, epochs: int | None) -> Path:
                 "--agents", "1", "--duration", "20", "--stride", "4", "--overwrite"]  # fmt: skip
     for s in seeds:
         data_cmd += ["--seed", str(s)]
+    data_cmd += r.get("data", [])
     if (data / "mapweave_simdata.json").is_file():
         data_text = shlex.join(["mapweave", *data_cmd[1:]])  # written before by this command
     else:

@@ -257,3 +257,21 @@ def test_shipped_sensor_models_record_their_recipe(name):
     else:
         assert sensor["pattern"] == "livox"
     assert len(tr["history"]) == tr["epochs"] and tr["val_iou"]
+
+
+def test_foliage_depth_moves_leaf_returns_inside_the_crown():
+    """A leaves sphere of radius 2 m, 10 m ahead: hull returns at 8 m; with foliage_depth 0.4
+    the returns lie on average 0.4 m deeper (exponential), the trunk-free hull rays only."""
+    w = World()
+    w.add_sphere((10.0, 0.0, 0.0), 2.0, 8, "leaves")
+    w.finalize()
+    m = lidar_model("vlp16", range_noise=0.0, dropout=0.0)
+    T = np.eye(4)
+    a = simulate_sweep(w, m, _static(T), 0.0, 0, np.random.default_rng(0))
+    b = simulate_sweep(
+        w, replace(m, foliage_depth=0.4), _static(T), 0.0, 0, np.random.default_rng(0)
+    )
+    ra, rb = np.linalg.norm(a["points"], axis=1), np.linalg.norm(b["points"], axis=1)
+    assert len(ra) == len(rb) > 50 and ra.min() > 7.9
+    extra = rb - ra
+    assert extra.min() >= -1e-4 and 0.3 < extra.mean() < 0.5

@@ -44,6 +44,15 @@ def train_seg_data(
             "beam calibration and remission model (docs/learning.md)."
         ),
     ] = False,
+    foliage_depth: Annotated[
+        float,
+        typer.Option(
+            min=0.0,
+            max=3.0,
+            help="With --randomize: returns from foliage lie up to this mean depth (m, "
+            "exponential, drawn per sweep in [0, VALUE]) inside the crown (0: on its hull).",
+        ),
+    ] = 0.0,
 ) -> None:
     """Simulate labelled LiDAR training sequences; print the sequence table."""
     from mapweave.errors import InputError
@@ -69,7 +78,7 @@ def train_seg_data(
         stride=stride,
         lidar=lidar,
         overwrite=overwrite,
-        randomize=Randomization() if randomize else None,
+        randomize=Randomization(foliage_depth=(0.0, foliage_depth)) if randomize else None,
     )
     for row in table:
         typer.echo(

@@ -47,6 +47,7 @@ class Randomization:
     floor: tuple[float, float] = (0.0, 0.5)
     intensity_noise: tuple[float, float] = (0.01, 0.1)
     reflectivity_spread: tuple[float, float] = (0.0, 0.6)
+    foliage_depth: tuple[float, float] = (0.0, 0.0)  # mean depth of foliage returns, m
     columns: int | None = 1024  # spinning sensors' firings per turn (None: the preset's)
 
 
@@ -92,6 +93,7 @@ def sensor_model(name: str, rng: np.random.Generator, opts: Randomization) -> Li
         intensity_floor=float(rng.uniform(*opts.floor)),
         intensity_noise=float(rng.uniform(*opts.intensity_noise)),
         reflectivity_spread=float(rng.uniform(*opts.reflectivity_spread)),
+        foliage_depth=float(rng.uniform(*opts.foliage_depth)),
     )
     if base.pattern == "spinning":
         el = np.asarray(base.elevations_deg)

@@ -19,7 +19,9 @@ intensity ``255 * reflectivity * (0.2 + 0.8 |cos incidence|)`` with 2 % noise (r
 reaches ~250, asphalt ~25). The intensity model's constants are fields (``intensity_scale``
 255, ``intensity_gamma`` 1 on the reflectivity, ``intensity_floor`` 0.2, ``intensity_noise``
 0.02) and ``reflectivity_spread`` (0: off) multiplies each primitive's reflectivity by its own
-log-normal factor in a sweep; the defaults give the model above, the domain randomization of
+log-normal factor in a sweep; ``foliage_depth`` (0: off) moves returns from leaves an
+exponentially distributed distance deeper (a real crown returns from inside its hull, the
+simulator's spheres from the hull); the defaults give the model above, the domain randomization of
 :mod:`mapweave.learning.simdata` draws them per sweep (real scanners report remission on
 different scales: KITTI's HDL-64E 0-1, a VLP-16 0-255, an Ouster in photon counts).
 
@@ -37,7 +39,7 @@ import numpy as np
 from mapweave.errors import InputError
 from mapweave.sim.raycast import cast_rays, surface_normals
 from mapweave.sim.shading import surface
-from mapweave.sim.world import World
+from mapweave.sim.world import MATERIAL_INDEX, World
 
 
 @dataclass(frozen=True)
@@ -59,6 +61,7 @@ class LidarModel:
     intensity_floor: float = 0.2  # intensity ~ floor + (1 - floor) |cos incidence|
     intensity_noise: float = 0.02  # relative Gaussian noise of the intensity
     reflectivity_spread: float = 0.0  # sigma of a per-primitive log-normal reflectivity factor
+    foliage_depth: float = 0.0  # mean extra range (exponential) of returns from foliage, m
 
     @property
     def period(self) -> float:
@@ -178,6 +181,9 @@ def simulate_sweep(
     keep = (rng.random(len(hit)) >= model.dropout + drop) & (cos > 0.06) & (r <= reach)
     hit, r, pid, pw, refl, cos = hit[keep], r[keep], pid[keep], pw[keep], refl[keep], cos[keep]
     meas = np.maximum(r + rng.normal(0, model.range_noise, len(r)), model.min_range)
+    if model.foliage_depth > 0:  # returns from inside a crown, not from its hull
+        leafy = np.asarray(world.materials)[pid] == MATERIAL_INDEX["leaves"]
+        meas[leafy] += rng.exponential(model.foliage_depth, int(leafy.sum()))
     lo = model.intensity_floor
     inten = (
         model.intensity_scale
