@@ -156,3 +156,30 @@ def test_real_kitti_frames(kitti_object, tmp_path):
         assert (o.uv[:, 1] < cam.height - 0.5).all() and (o.depth >= 0.5).all()
     doc = json.loads((tmp_path / "pics" / "overlay.json").read_text())
     assert [f["drawn"] for f in doc["frames"]] == [f.drawn for f in run.frames]
+
+
+def test_simulated_bag_points_land_on_their_class(sim_bag, tmp_path):
+    """A simulated bag (camera info + tf from the bag): each visible LiDAR point, painted
+    with its simulator label, falls on a pixel of the same class in the simulator's label
+    image (ground truth neither the projection nor the calibration produced). Measured 97.5 %
+    of ~510 drawn points a frame (the scan's mid-time and the image are 23 ms apart)."""
+    from mapweave.io.registry import open_input
+    from mapweave.report.segment_overlay import _scans_with_images, segment_to_images
+
+    reader = open_input(sim_bag)
+    truth = reader.label_images()
+    lut = np.zeros((256, 3), np.uint8)
+    agree = drawn = pairs = 0
+    for scan, image in _scans_with_images(reader):
+        if image is None:
+            continue
+        pairs += 1
+        ov = overlay_classes(image.image, image.camera, scan.points, scan.labels, lut)
+        u, v = (np.floor(ov.uv + 0.5).astype(int)).T
+        agree += int((truth.at(image.stamp)[v, u] == ov.ids).sum())
+        drawn += len(ov.ids)
+    assert pairs >= 10 and drawn > 100 * pairs
+    assert agree / drawn > 0.85
+    run = segment_to_images(sim_bag, tmp_path / "pics", model="urban", every=5)
+    assert len(run.frames) == len(range(0, pairs, 5)) and run.labelset == "cityscapes19"
+    assert all((tmp_path / "pics" / f.file).is_file() and f.drawn > 100 for f in run.frames)
