@@ -160,3 +160,26 @@ def test_balm_loop_split_in_two_is_fused_within_5cm_at_the_meeting(tmp_path):
     origins = inv(ref[0]) @ ref[38] @ inv(T_MOVE)
     dt, dr = pose_distance(inv(Pa[0]) @ Pb[0], origins)
     assert dt < 0.15 and np.degrees(dr) < 0.5, (dt, np.degrees(dr))
+
+
+def test_different_real_places_are_neither_accepted_nor_verified():
+    """Real scans of different streets from the same sensor (KITTI object frames 0-2 and
+    SemanticKITTI seq 00 scan 0): the mission's registration accepts none of the 6 pairs and
+    none reaches the single-edge bar (measured: best fitness 0.30, 8 FPFH inliers; the
+    unmoved seq 00 scans 0 and 2, the same street, reach 0.92 / 365)."""
+    from mapweave.config import MapweaveConfig
+    from mapweave.fusion.keyframe_registration import KeyframeRegistration, feature_inliers
+
+    obj = shared_path("kitti_object", "training", "velodyne")
+    seq = shared_path("semantickitti", "sequences", "00", "velodyne")
+    scans = [np.fromfile(obj / f"{k:06d}.bin", np.float32) for k in range(3)]
+    scans.append(np.fromfile(seq / "000000.bin", np.float32))
+    scans = [s.reshape(-1, 4)[:, :3].astype(float) for s in scans]
+    cfg = MapweaveConfig()
+    reg = KeyframeRegistration.from_config(cfg.fusion, accept=cfg.mission)
+    for a in range(4):
+        for b in range(a + 1, 4):
+            res = reg.register(scans[b], scans[a])
+            assert not res.accepted, (a, b, res.fitness)
+            assert res.fitness < cfg.mission.verify_min_fitness
+            assert feature_inliers(res) < cfg.mission.verify_min_inliers
