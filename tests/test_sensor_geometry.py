@@ -242,8 +242,16 @@ def test_onnx_source_takes_the_sensor_rows():
     pts = (8 * np.c_[np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)]).astype(
         np.float32
     )
+    scan = Scan(0.0, pts, intensity=np.ones(len(pts)), ring=ring)
+    p = src.probabilities(scan)  # the first scan tells the source its sensor
+    assert p.shape == (len(pts), 7) and np.allclose(p.sum(1), 1, atol=1e-4)
+    assert (src.sensor.source, src.sensor.rows) == ("ring", 16)
+    # ring 0 is the lowest beam (-15 deg): the bottom row
+    assert src.sensor.rows_of(pts, ring)[:50].tolist() == [15] * 50
     g = estimate_geometry(pts, ring)
     assert src.use_sensor(g) == "range-image rows from the sensor's 16 beams (ring)"
-    p = src.probabilities(Scan(0.0, pts, intensity=np.ones(len(pts)), ring=ring))
-    assert p.shape == (len(pts), 7) and np.allclose(p.sum(1), 1, atol=1e-4)
     assert src.use_sensor(SensorGeometry("spinning", 64, 2, -24.8, "ring")) is None
+    assert src.sensor is None  # another sensor's rows: eq. (1)
+    off = OnnxPointSource(PointSegmenter("garage", threads=1), sensor_rows=False)
+    off.probabilities(scan)
+    assert off.sensor is None

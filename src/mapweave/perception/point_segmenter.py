@@ -291,15 +291,18 @@ class PointSegmentationSource(ABC):
 
 
 class OnnxPointSource(PointSegmentationSource):
-    """A :class:`PointSegmenter` on each scan's points and intensities; after
-    :meth:`use_sensor` with a beam table of the model's rows, the image rows are the
-    sensor's beams (:meth:`.sensor_geometry.SensorGeometry.rows_of`)."""
+    """A :class:`PointSegmenter` on each scan's points and intensities. The sensor's geometry
+    is estimated from the first scan (unless ``sensor_rows`` is False or :meth:`use_sensor`
+    was told one); when it has a beam table with the model's rows, the image rows are the
+    sensor's beams (:meth:`.sensor_geometry.SensorGeometry.rows_of`), else eq. (1)'s."""
 
-    def __init__(self, segmenter: PointSegmenter):
+    def __init__(self, segmenter: PointSegmenter, *, sensor_rows: bool = True):
         self.segmenter, self.class_ids = segmenter, segmenter.class_ids
         self.sensor: SensorGeometry | None = None
+        self._estimate = sensor_rows
 
     def use_sensor(self, geometry: SensorGeometry) -> str | None:
+        self._estimate = False
         if geometry.rows != self.segmenter.spec.rows or not geometry.ring_rows:
             self.sensor = None
             return None
@@ -307,6 +310,12 @@ class OnnxPointSource(PointSegmentationSource):
         return f"range-image rows from the sensor's {geometry.rows} beams ({geometry.source})"
 
     def probabilities(self, scan: Scan) -> np.ndarray:
+        if self._estimate:
+            from mapweave.perception.sensor_geometry import estimate_geometry
+
+            line = self.use_sensor(estimate_geometry(scan.points, scan.ring))
+            if line:
+                log.info("point segmentation: %s", line)
         rows = None if self.sensor is None else self.sensor.rows_of(scan.points, scan.ring)
         return self.segmenter.probabilities(scan.points, scan.intensity, rows)
 
