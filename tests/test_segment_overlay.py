@@ -183,3 +183,15 @@ def test_simulated_bag_points_land_on_their_class(sim_bag, tmp_path):
     run = segment_to_images(sim_bag, tmp_path / "pics", model="urban", every=5)
     assert len(run.frames) == len(range(0, pairs, 5)) and run.labelset == "cityscapes19"
     assert all((tmp_path / "pics" / f.file).is_file() and f.drawn > 100 for f in run.frames)
+
+
+def test_input_without_camera_images(tmp_path, capsys):
+    import shutil
+
+    data = _object_folder(tmp_path / "frames", _calib(GOOD_P2))
+    shutil.rmtree(data / "image_2")
+    assert (
+        main(["segment", str(data), "--out", str(tmp_path / "pics"), "--segmenter", "urban"]) == 2
+    )
+    assert "no scan has a camera frame" in capsys.readouterr().err
+    assert not (tmp_path / "pics").exists()
