@@ -143,7 +143,8 @@ def test_real_kitti_frames(kitti_object, tmp_path):
     np.testing.assert_allclose(ov.uv[0], [606.64, 245.22], atol=0.05)
     np.testing.assert_allclose(ov.depth[0], 9.6776, atol=1e-3)  # z in camera 2 (P2's b_z)
 
-    run = segment_to_images(kitti_object, tmp_path / "pics", model="urban")
+    run = segment_to_images(kitti_object, tmp_path / "pics")  # auto: the HDL-64E's model
+    assert run.model == "urban_hdl64" and run.labelset == "cityscapes19"
     assert [f.file for f in run.frames] == ["000000.png", "000001.png", "000002.png"]
     for i, f in enumerate(run.frames):
         scan, cam = reader[i], reader.camera_model(i)  # the frames differ in size
@@ -195,3 +196,14 @@ def test_input_without_camera_images(tmp_path, capsys):
     )
     assert "no scan has a camera frame" in capsys.readouterr().err
     assert not (tmp_path / "pics").exists()
+
+
+def test_auto_with_no_fitting_model(tmp_path):
+    """The hand-built wall is no sensor a shipped model serves: auto refuses, naming what it
+    saw, before writing anything."""
+    from mapweave.report.segment_overlay import segment_to_images
+
+    data = _object_folder(tmp_path / "frames", _calib(GOOD_P2))
+    with pytest.raises(InputError, match="no shipped point segmentation model fits") as e:
+        segment_to_images(data, tmp_path / "pics")
+    assert e.value.field == "--segmenter" and not (tmp_path / "pics").exists()
