@@ -12,6 +12,21 @@ Measured (2 shared cores, full run, 2026-12-13, routes at 6-7 m): simulated cany
 20 s -- with IMU ATE 0.0093 m vs KISS-ICP 0.174 m (0.053x), 0.27x its per-frame time; LiDAR-only
 0.0173 m (0.099x), 0.29x; box hall 0.0010 m (0.015x) / 0.0042 m (0.063x), 0.59x / 0.57x. (With
 uav0 at 8-10 m, before, the canyon row was 0.031 m vs 0.151 m, 0.21x.)
+
+Issue 23 adds, in the same run:
+
+- ``*_frame_time`` rows of the runs above also carry ``before_s``: the same scans with the
+  failure recovery off (the code path before issue 23), so the cost of detection on normal
+  scans is a ratio measured side by side (``ratio_to_before``);
+- ``odometry_balm_*``: the real BALM sequence (../shared/data/balm/realworld_100_176, 77 scans
+  at 2 Hz, up to 41 deg apart, LiDAR only, its reference poses and stamps), ours against
+  KISS-ICP (defaults, no per-point times so no deskew), ATE and time per frame; skipped when
+  the folder is absent;
+- ``odometry_aggr_*``: :mod:`mapweave.sim.aggressive` -- a handheld rig (garage) and a UAV
+  (urban canyon) yawing at 90 deg/s with abrupt reversals, at 2, 5 and 10 Hz, Livox-like and
+  spinning, with and without IMU, ~100 m (quick: handheld Livox at 2 Hz, 30 m): ATE (KISS-ICP
+  on the same scans as the reference where LiDAR-only), the scans whose registration failed
+  and were recovered, and the time per normal (not failed) scan.
 """
 
 from __future__ import annotations
@@ -29,7 +44,8 @@ def _kiss(scans, voxel: float):
 
     cfg = KISSConfig()
     cfg.mapping.voxel_size = voxel
-    cfg.data.deskew = True
+    # deskew needs per-point times (all-zero times make KISS-ICP's normalisation NaN)
+    cfg.data.deskew = all(s.time_offsets is not None for s in scans)
     cfg.data.max_range = 100.0
     cfg.data.min_range = 1.0
     cfg.registration.max_num_threads = 1  # like ours (small_gicp threads=1): same footing
@@ -48,13 +64,40 @@ def _kiss(scans, voxel: float):
     return np.array(poses), times[1:]
 
 
-def _ours(msgs, use_imu: bool, T_imu_lidar=None):
+def _kiss_guarded(scans, voxel: float):
+    """:func:`_kiss` in a child process: KISS-ICP aborts the interpreter (Sophus
+    ``SO3::exp failed``) when it loses track on the aggressive runs. None when it did."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork")
+    parent, child = ctx.Pipe(duplex=False)
+
+    def work():
+        child.send(_kiss(scans, voxel))
+        child.close()
+
+    p = ctx.Process(target=work)
+    p.start()
+    out = parent.recv() if parent.poll(3600) else None
+    p.join()
+    return out if p.exitcode == 0 else None
+
+
+def _ours(msgs, use_imu: bool, T_imu_lidar=None, **kw):
+    from mapweave.odometry import LidarInertialOdometry
+    from mapweave.sync import Synchronizer
+
+    odo = LidarInertialOdometry(use_imu=use_imu, T_imu_lidar=T_imu_lidar, **kw)
+    res = odo.run(Synchronizer(expect_imu=use_imu).run(msgs))
+    return res.trajectory, [d.time_s for d in res.diagnostics[1:]]
+
+
+def _ours_result(msgs, use_imu: bool, T_imu_lidar=None):
     from mapweave.odometry import LidarInertialOdometry
     from mapweave.sync import Synchronizer
 
     odo = LidarInertialOdometry(use_imu=use_imu, T_imu_lidar=T_imu_lidar)
-    res = odo.run(Synchronizer(expect_imu=use_imu).run(msgs))
-    return res.trajectory, [d.time_s for d in res.diagnostics[1:]]
+    return odo.run(Synchronizer(expect_imu=use_imu).run(msgs))
 
 
 def _errors(gt, est) -> np.ndarray:
@@ -113,9 +156,8 @@ def run(quick: bool) -> list[dict]:
         scans = [m for m in msgs if isinstance(m, Scan)]
         if gt_mid is None:
             gt_mid = _sim_mid_gt(gt, scans)
-        d = acc.setdefault(
-            label, {k: [] for k in ("kiss_e", "kiss_t", "lio_e", "lio_t", "lidar_e", "lidar_t")}
-        )
+        keys = ("kiss_e", "kiss_t", "lio_e", "lio_t", "lidar_e", "lidar_t", "lio_b", "lidar_b")
+        d = acc.setdefault(label, {k: [] for k in keys})
         kp, kt = _kiss(scans, voxel=1.0)
         d["kiss_e"].append(_errors(gt_mid, Trajectory(gt_mid.stamps, kp)))
         d["kiss_t"] += kt
@@ -123,6 +165,7 @@ def run(quick: bool) -> list[dict]:
             traj, t = _ours(msgs, use_imu, T_il)
             d[f"{key}_e"].append(_errors(gt, traj))
             d[f"{key}_t"] += t
+            d[f"{key}_b"] += _ours(msgs, use_imu, T_il, recovery=False)[1]  # before issue 23
     out = []
     for label, d in acc.items():
         k_ate = float(np.sqrt(np.mean(np.concatenate(d["kiss_e"]) ** 2)))
@@ -130,6 +173,7 @@ def run(quick: bool) -> list[dict]:
         for key, name in (("lio", "lio"), ("lidar", "lidar_only")):
             a = float(np.sqrt(np.mean(np.concatenate(d[f"{key}_e"]) ** 2)))
             t = float(np.mean(d[f"{key}_t"]))
+            before = float(np.mean(d[f"{key}_b"]))
             out.append(
                 result(
                     f"odometry_{label}_{name}_ate",
@@ -146,8 +190,87 @@ def run(quick: bool) -> list[dict]:
                     "s",
                     "kiss-icp",
                     k_t,
+                    before_s=before,
+                    ratio_to_before=t / before,
                 )
             )
+    out += _balm_rows()
+    out += _aggressive_rows(quick)
+    return out
+
+
+def _balm_rows() -> list[dict]:
+    """The real BALM sequence: ours (LiDAR only, its stamps) vs KISS-ICP, ATE and time."""
+    from pathlib import Path
+
+    from mapweave.io.pointfiles import PointFileReader
+    from mapweave.types import Trajectory
+
+    folder = Path(__file__).resolve().parents[1].parent / "shared/data/balm/realworld_100_176"
+    if not folder.is_dir():
+        return []
+    reader = PointFileReader(folder)
+    scans, gt = [reader[i] for i in range(len(reader))], reader.ground_truth()
+    kp, kt = _kiss_guarded(scans, voxel=1.0)
+    k_ate = float(np.sqrt(np.mean(_errors(gt, Trajectory(gt.stamps, kp)) ** 2)))
+    res = _ours_result(scans, use_imu=False)
+    a = float(np.sqrt(np.mean(_errors(gt, res.trajectory) ** 2)))
+    t = float(np.mean([d.time_s for d in res.diagnostics[1:]]))
+    fails = dict(failed=len(res.failed_frames), recovered=len(res.recovered_frames))
+    return [
+        result("odometry_balm_lidar_only_ate", a, "m", "kiss-icp", k_ate, **fails),
+        result("odometry_balm_lidar_only_frame_time", t, "s", "kiss-icp", float(np.mean(kt))),
+    ]
+
+
+def _aggressive_cases(quick: bool):
+    from mapweave.sim.aggressive import AggressiveSpec
+
+    if quick:
+        yield "handheld", AggressiveSpec("handheld", 2.0, "livox", False, 30.0, scenario="garage")
+        return
+    for kind, scenario in (("handheld", "garage"), ("uav", "urban-canyon")):
+        for sensor in ("livox", "spinning"):
+            for rate in (2.0, 5.0, 10.0):
+                for imu in (True, False):
+                    yield kind, AggressiveSpec(kind, rate, sensor, imu, scenario=scenario)
+
+
+def _aggressive_rows(quick: bool) -> list[dict]:
+    """Aggressive yaw with reversals: ATE, failed / recovered scans, time per normal scan."""
+    from mapweave.sim.aggressive import aggressive_run, lidar_truth
+    from mapweave.types import Scan, Trajectory
+
+    out = []
+    for kind, spec in _aggressive_cases(quick):
+        msgs, gt, T_il = aggressive_run(spec)
+        res = _ours_result(msgs, spec.imu, T_il)
+        a = float(np.sqrt(np.mean(_errors(gt, res.trajectory) ** 2)))
+        normal = [d.time_s for d in res.diagnostics[1:] if not d.failed]
+        mode = "lio" if spec.imu else "lidar_only"
+        name = f"odometry_aggr_{kind}_{spec.sensor}_{spec.rate:g}hz_{mode}"
+        extra = dict(
+            failed=len(res.failed_frames),
+            recovered=len(res.recovered_frames),
+            lost=sum(d.lost for d in res.diagnostics),
+            scans=len(gt),
+        )
+        if spec.imu:
+            out.append(result(f"{name}_ate", a, "m", "none", float("nan"), **extra))
+        else:
+            scans = [m for m in msgs if isinstance(m, Scan)]
+            kiss = _kiss_guarded(scans, voxel=1.0)
+            mid = gt.stamps + 0.5 * np.array([m.duration for m in scans])
+            gt_mid = Trajectory(mid, lidar_truth(spec, mid))
+            k_ate = (  # inf: KISS-ICP lost track and aborted
+                float(np.sqrt(np.mean(_errors(gt_mid, Trajectory(mid, kiss[0])) ** 2)))
+                if kiss is not None and np.all(np.isfinite(kiss[0]))
+                else float("inf")
+            )
+            out.append(result(f"{name}_ate", a, "m", "kiss-icp", k_ate, **extra))
+        out.append(
+            result(f"{name}_normal_frame_time", float(np.mean(normal)), "s", "none", float("nan"))
+        )
     return out
 
 

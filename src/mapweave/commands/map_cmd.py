@@ -7,7 +7,15 @@ from typing import Annotated
 
 import typer
 
-from mapweave.commands.odometry import CameraTopic, ImuTopic, LidarTopic, MaxFrames, NoImu
+from mapweave.commands.odometry import (
+    CameraTopic,
+    ImuTopic,
+    LidarTopic,
+    MaxFrames,
+    NoImu,
+    PosesFile,
+    Rate,
+)
 
 
 def register(app: typer.Typer) -> None:
@@ -54,6 +62,8 @@ def map_command(
     ] = None,
     no_imu: NoImu = False,
     max_frames: MaxFrames = None,
+    rate: Rate = None,
+    poses: PosesFile = None,
     point_seg: Annotated[
         str | None,
         typer.Option(
@@ -66,8 +76,10 @@ def map_command(
         str | None,
         typer.Option(
             "--segmenter",
-            help="Point segmentation model: garage | urban | MODEL.onnx (implies --point-seg "
-            "onnx; default: the config's point_segmentation.model).",
+            help="Point segmentation model: auto (the shipped model that fits the input's "
+            "LiDAR, found from its first scan, and the label set; none fits: camera classes "
+            "only, with a warning) | a shipped name (garage, urban, ...) | MODEL.onnx (implies "
+            "--point-seg onnx; default: the config's point_segmentation.model).",
         ),
     ] = None,
     image_seg: Annotated[
@@ -113,6 +125,8 @@ def map_command(
             "imu_topic": imu_topic,
             "camera_topic": camera_topic,
             "camera_info_topic": camera_info_topic,
+            "rate": rate,
+            "poses": poses,
         },
         evaluate=add_ate,
     )

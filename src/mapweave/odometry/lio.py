@@ -46,11 +46,13 @@ from mapweave.odometry.imu import (
 )
 from mapweave.odometry.local_map import LocalMap
 from mapweave.odometry.motion import cv_knots, level, mid_knots, start_knots
-from mapweave.odometry.recovery import Attempt, FailureDetector, Recovery, fitness
+from mapweave.odometry.recovery import Attempt, FailureDetector, Recovery
 from mapweave.odometry.result import FrameDiagnostics, FrameResult, OdometryResult
 from mapweave.types import ImuBatch, Scan, Trajectory
 
 log = logging.getLogger(__name__)
+
+SWEEP_ITERATIONS = 2  # passes of the sweep-motion estimate (thinned LiDAR-only recordings)
 
 
 class LidarInertialOdometry:
@@ -447,7 +449,9 @@ class LidarInertialOdometry:
                 T_wi = self._last_ref @ inv(self.T_il)
                 prior.R, prior.p = T_wi[:3, :3], T_wi[:3, 3]
         T_reg, inliers = np.asarray(reg.T_target_source), int(reg.num_inliers)
-        diag.fitness_before = diag.fitness = fitness(reg, cloud)
+        if self._thinned(raw) and inliers >= self.min_inliers:  # the sweep's own motion first
+            T_reg, cloud, scan, inliers = self._sweep_motion(raw, T_reg, cloud, scan, inliers)
+        diag.fitness_before = diag.fitness = inliers / max(cloud.size(), 1)
         reason = self.detector.reason(diag.fitness, inliers)
         if reason is not None:
             found = self._recover(cloud, raw, prior, T_pred, reason, diag)
@@ -458,9 +462,11 @@ class LidarInertialOdometry:
                 prior, P = self._recentred(prior, P, T_reg)
                 if diag.recovered and not self._imu_mode:
                     self._sweep_twist = found.twist
-        if self._thinned(raw) and inliers >= self.min_inliers:
-            T_reg, cloud, scan, inliers = self._sweep_motion(raw, T_reg, cloud, scan, inliers)
-            diag.fitness = inliers / max(cloud.size(), 1)
+                if diag.recovered and self._thinned(raw):
+                    T_reg, cloud, scan, inliers = self._sweep_motion(
+                        raw, T_reg, cloud, scan, inliers
+                    )
+                    diag.fitness = inliers / max(cloud.size(), 1)
         diag.jump_deg = float(np.degrees(np.linalg.norm(so3_log(T_pred[:3, :3].T @ T_reg[:3, :3]))))
         diag.inliers = inliers
         if inliers < self.min_inliers:
@@ -553,12 +559,24 @@ class LidarInertialOdometry:
         sweep is then deskewed with it (and the velocity between scans) and registered
         again. The twist also places the pose at the stamp and predicts the next scan.
         Returns (T_mid, cloud, scan, inliers)."""
-        d = raw.duration
         twist = self._twist if self._sweep_twist is None else self._sweep_twist
+        for _ in range(SWEEP_ITERATIONS):
+            found = self._sweep_step(raw, T_mid, twist)
+            if found is None or found[3] < inliers * 0.98:  # fits worse: keep what we have
+                break
+            T_mid, cloud, scan, inliers, twist = found
+            self._sweep_twist = twist
+        return T_mid, cloud, scan, inliers
+
+    def _sweep_step(self, raw: Scan, T_mid: np.ndarray, twist: np.ndarray):
+        """One pass of :meth:`_sweep_motion` from ``twist``: (T_mid, cloud, scan, inliers,
+        twist) of the sweep deskewed with its halves' rotation rate, None when a half is too
+        small."""
+        d = raw.duration
         poses = []
         for part, ref in ((raw.time_offsets < d / 2, 0.25), (raw.time_offsets >= d / 2, 0.75)):
             if part.sum() < 4 * self.min_inliers:
-                return T_mid, cloud, scan, inliers
+                return None
             half = raw.select(np.flatnonzero(part))
             pts = self._deskew(half, cv_knots(twist, raw, ref))
             T0 = T_mid @ se3_exp(twist * (ref - 0.5) * d)
@@ -574,10 +592,7 @@ class LidarInertialOdometry:
         scan2 = self._deskew(raw, mid_knots(sweep, raw))
         cloud2 = self._preprocess(scan2)
         r = self.map.register(cloud2, T_mid)
-        if r.num_inliers < inliers * 0.98:  # the sweep's own twist fits worse: keep the first
-            return T_mid, cloud, scan, inliers
-        self._sweep_twist = sweep
-        return np.asarray(r.T_target_source), cloud2, scan2, int(r.num_inliers)
+        return np.asarray(r.T_target_source), cloud2, scan2, int(r.num_inliers), sweep
 
     def _best_deskew(self, raw: Scan, found: Attempt, T_pred: np.ndarray, dt: float) -> Attempt:
         """LiDAR-only recovery: the sweep deskewed with each candidate twist and registered from

@@ -160,7 +160,22 @@ class AgentPipeline:
         from mapweave.io.registry import detect
 
         opts = dict(self.reader_options)
-        if detect(self.input_path).load().takes_topics:
+        entry = detect(self.input_path)
+        reader = entry.load()
+        stamp_opts = {k: opts.pop(k) for k in STAMP_OPTIONS if opts.get(k) is not None}
+        if stamp_opts and not reader.takes_stamps:
+            raise InputError(
+                f"{', '.join('--' + k for k in stamp_opts)}: only for a PCD/PLY folder "
+                f"(this input is {entry.kind}, which carries its own stamps)",
+                path=self.input_path,
+                field="--" + next(iter(stamp_opts)),
+            )
+        opts = {k: v for k, v in opts.items() if k not in STAMP_OPTIONS}
+        if reader.takes_stamps:
+            if any(v is not None for v in opts.values()):
+                log.warning("pipeline: topic options ignored: %s is not a bag", self.input_path)
+            return stamp_opts
+        if reader.takes_topics:
             io = self.cfg.io  # the configured topics, where no option names one
             configured = {
                 "lidar_topic": io.lidar_topic,
@@ -528,6 +543,10 @@ class AgentPipeline:
         t0 = time.perf_counter()
         write_session(out, result, self.cfg, overwrite=overwrite)
         result.timings["write"] = time.perf_counter() - t0
+
+
+#: Reader options for inputs without stamps of their own (io.base.Reader.takes_stamps).
+STAMP_OPTIONS = ("rate", "poses")
 
 
 def pipeline_options(cfg: MapweaveConfig, kwargs: dict) -> dict:

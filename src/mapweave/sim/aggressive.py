@@ -163,6 +163,14 @@ def aggressive_run(spec: AggressiveSpec):
     return msgs, gt, T_BASE_LIDAR.copy()
 
 
+def lidar_truth(spec: AggressiveSpec, times: np.ndarray) -> np.ndarray:
+    """``T_world_lidar`` (N, 4, 4) of ``spec``'s run at any ``times`` (e.g. mid-sweep)."""
+    from mapweave.sim.scenarios import build_scene
+
+    traj = aggressive_trajectory(spec, build_scene(spec.scenario, spec.seed))
+    return traj.poses(np.asarray(times, float)) @ T_BASE_LIDAR
+
+
 def rotation_steps_deg(gt: Trajectory) -> np.ndarray:
     """Rotation between consecutive ground-truth poses (deg)."""
     from mapweave.geometry import so3_log
