@@ -128,3 +128,22 @@ def test_thinned_reversals_fail_and_recover(thinned_run):
     off = _odometry(scans, recovery=False)
     assert len(off.failed_frames) >= len(failed) and not off.recovered_frames
     assert ate(gt, off.trajectory).stats.rmse > 1.0
+
+
+@pytest.mark.slow
+def test_aggressive_handheld_mission_at_2hz_without_imu():
+    """The mission simulator's garage, a Mid-360-like LiDAR (real motion distortion), a
+    handheld rig yawing at 90 deg/s with reversals, thinned to 2 Hz, no IMU."""
+    pytest.importorskip("mapweave.sim.mission")
+    from mapweave.sim.aggressive import AggressiveSpec, aggressive_run, rotation_steps_deg
+    from mapweave.sync import Synchronizer
+
+    spec = AggressiveSpec("handheld", 2.0, "livox", False, 30.0, scenario="garage")
+    msgs, gt, T_il = aggressive_run(spec)
+    assert 40.0 < rotation_steps_deg(gt).max() <= 47.0
+    odo = LidarInertialOdometry(use_imu=False, T_imu_lidar=T_il)
+    res = odo.run(Synchronizer(expect_imu=False).run(msgs))
+    assert len(res.trajectory) == len(gt)
+    assert len(res.failed_frames) >= 4 and res.recovered_frames == res.failed_frames
+    assert not any(d.lost for d in res.diagnostics)
+    assert ate(gt, res.trajectory).stats.rmse < 0.1  # 0.035 m measured
