@@ -9,7 +9,9 @@ Every labelled scan of the sequence is segmented with
 ids in Cityscapes-19 terms (:mod:`mapweave.eval.kitti_labels`: trunk -> vegetation, parking and
 other-ground ignored). Prints per-class IoU over the sample's nine classes, their mIoU and the
 point accuracy. ``--no-intensity``
-feeds zeros instead of the scan's remission. The scans are only measured, never trained on.
+feeds zeros instead of the scan's remission; ``--beam-rows`` puts each beam on its own row
+(what the pipeline's ONNX point source does when the scan's beams match the model's rows)
+instead of eq. (1)'s elevation rows. The scans are only measured, never trained on.
 :func:`measure` is the reusable part (arrays in, scores out).
 """
 
@@ -23,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 
-def measure(segmenter, scans, *, intensity: bool = True) -> dict:
+def measure(segmenter, scans, *, intensity: bool = True, beam_rows: bool = False) -> dict:
     """``scans``: iterable of (points, remission, raw labels). Scores of
     :func:`mapweave.eval.kitti_labels.score_classes` over the nine classes of the sample (per-class
     IoU, mIoU, point accuracy, points scored), all scans pooled."""
@@ -32,8 +34,20 @@ def measure(segmenter, scans, *, intensity: bool = True) -> dict:
     truth, pred = [], []
     for pts, rem, raw in scans:
         truth.append(to_cityscapes(raw, "raw"))
-        pred.append(np.asarray(segmenter.predict(pts, rem if intensity else None)))
+        rows = _beam_rows(segmenter, pts) if beam_rows else None
+        probs = segmenter.probabilities(pts, rem if intensity else None, rows)
+        pred.append(np.asarray(segmenter.class_ids)[probs.argmax(1)])
     return score_classes(np.concatenate(truth), np.concatenate(pred)).to_dict()
+
+
+def _beam_rows(segmenter, pts):
+    """Image rows from the scan's own beams (as the pipeline's ONNX point source takes them
+    when the beam count is the model's), else None (eq. 1)."""
+    from mapweave.perception.sensor_geometry import estimate_geometry
+
+    g = estimate_geometry(pts)
+    ok = g.rows == segmenter.spec.rows and g.ring_rows
+    return g.rows_of(pts, None) if ok else None
 
 
 def kitti_scans(root: Path, sequence: str):
@@ -52,6 +66,7 @@ def main(argv=None) -> int:
     ap.add_argument("--data", type=Path, default=Path("../shared/data/semantickitti"))
     ap.add_argument("--sequence", default="00")
     ap.add_argument("--no-intensity", action="store_true")
+    ap.add_argument("--beam-rows", action="store_true", help="rows from the scan's beams")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", type=Path)
     a = ap.parse_args(argv)
@@ -63,7 +78,12 @@ def main(argv=None) -> int:
     out = {}
     for m in a.models:
         seg = PointSegmenter(m, threads=a.threads)
-        r = measure(seg, kitti_scans(a.data, a.sequence), intensity=not a.no_intensity)
+        r = measure(
+            seg,
+            kitti_scans(a.data, a.sequence),
+            intensity=not a.no_intensity,
+            beam_rows=a.beam_rows,
+        )
         out[m] = r
         per = " ".join(f"{n} {100 * v:.1f}" for n, v in r["iou"].items())
         print(f"{m}: mIoU {100 * r['miou']:.1f} %  acc {100 * r['accuracy']:.1f} %  | {per}")
