@@ -35,6 +35,10 @@ def open_onnx(path: Path, threads: int):
     opts = ort.SessionOptions()
     opts.intra_op_num_threads, opts.inter_op_num_threads = int(threads), 1
     opts.log_severity_level = 3
+    # No busy-waiting between ops: the spinning threads burned as much CPU as the network
+    # itself (urban_hdl64 on 64 x 512, 2 threads: 93 -> 50 ms of CPU a run, wall no slower
+    # on the shared 2 cores; issue 17).
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
     try:
         return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
     except Exception as e:

@@ -96,9 +96,8 @@ class ProjectionSpec:
         p = np.asarray(points, dtype=np.float64)
         r = np.linalg.norm(p, axis=1)
         safe = np.maximum(r, 1e-9)
-        az = np.arctan2(p[:, 1], p[:, 0])
         el = np.arcsin(np.clip(p[:, 2] / safe, -1.0, 1.0))
-        col = np.floor(0.5 * (1.0 - az / np.pi) * self.cols).astype(np.int64) % self.cols
+        col = self._cols(p)
         if self.rows == 1:
             frac = np.full(len(p), 0.5)
         else:
@@ -116,6 +115,11 @@ class ProjectionSpec:
         row[outside] = -1
         return row, col, r, near
 
+    def _cols(self, p: np.ndarray) -> np.ndarray:
+        """Eq. (1)'s column of float64 points (N, 3)."""
+        az = np.arctan2(p[:, 1], p[:, 0])
+        return np.floor(0.5 * (1.0 - az / np.pi) * self.cols).astype(np.int64) % self.cols
+
 
 def check_points(points: np.ndarray, dtype=None) -> np.ndarray:
     """``points`` as an (N, 3) array, else :class:`InputError` (field ``points``)."""
@@ -131,12 +135,20 @@ def nearest_points(
     """(rows, cols) int64 z-buffer: the index of the nearest point in each pixel, -1 empty.
 
     ``row``/``col``/``r`` come from :meth:`ProjectionSpec.pixel_of` (points with row -1 are
-    left out)."""
+    left out). Of equally near points the last in the scan wins.
+
+    No sort: each pixel's least range by ``np.minimum.at``, then the points at it are written
+    (a fancy assignment keeps the last of repeated indices); an argsort of the ~120 k points of
+    a 64-beam scan cost 4x more."""
     ok = np.flatnonzero(row >= 0)
-    order = ok[np.argsort(-r[ok], kind="stable")]  # far first: the nearest is written last
-    winner = np.full((spec.rows, spec.cols), -1, dtype=np.int64)
-    winner[row[order], col[order]] = order
-    return winner
+    pix = row[ok] * spec.cols + col[ok]
+    rk = r[ok]
+    best = np.full(spec.rows * spec.cols, np.inf, dtype=rk.dtype)
+    np.minimum.at(best, pix, rk)
+    win = rk == best[pix]
+    winner = np.full(spec.rows * spec.cols, -1, dtype=np.int64)
+    winner[pix[win]] = ok[win]
+    return winner.reshape(spec.rows, spec.cols)
 
 
 @dataclass
@@ -174,15 +186,10 @@ def project(
     )
     if len(inten) != len(pts):
         raise InputError(f"{len(inten)} intensities for {len(pts)} points", field="intensity")
-    row, col, r, near = spec.pixels(pts)
-    if rows is not None:
-        rows = np.asarray(rows, np.int64).reshape(-1)
-        if len(rows) != len(pts):
-            raise InputError(f"{len(rows)} rows for {len(pts)} points", field="rows")
-        beam = (rows >= 0) & (rows < spec.rows)
-        near = np.where(beam, rows, near)
-        ok = beam & (r >= spec.min_range) & (r <= spec.max_range) & np.isfinite(r)
-        row = np.where(beam, np.where(ok, rows, -1), row)
+    if rows is None:
+        row, col, r, near = spec.pixels(pts)
+    else:
+        row, col, r, near = _beam_pixels(pts, spec, rows)
     winner = nearest_points(row, col, r, spec)
     image = np.zeros((len(CHANNELS), spec.rows, spec.cols), dtype=np.float32)
     occ = winner >= 0
@@ -191,6 +198,26 @@ def project(
     image[:5, occ] = feats.T
     image[5, occ] = 1.0
     return Projection(image, row, col, r.astype(np.float32), winner, near)
+
+
+def _beam_pixels(pts: np.ndarray, spec: ProjectionSpec, rows) -> tuple:
+    """:meth:`ProjectionSpec.pixels` with the given rows: the elevation (eq. 1's row) only for
+    the points without a beam row, the same values as computing it for all."""
+    rows = np.asarray(rows, np.int64).reshape(-1)
+    if len(rows) != len(pts):
+        raise InputError(f"{len(rows)} rows for {len(pts)} points", field="rows")
+    beam = (rows >= 0) & (rows < spec.rows)
+    p = np.asarray(pts, dtype=np.float64)
+    r = np.linalg.norm(p, axis=1)
+    col = spec._cols(p)
+    ok = beam & (r >= spec.min_range) & (r <= spec.max_range) & np.isfinite(r)
+    row = np.where(ok, rows, -1)
+    near = rows.copy()
+    rest = np.flatnonzero(~beam)
+    if len(rest):
+        row_rest, _, _, near_rest = spec.pixels(p[rest])
+        row[rest], near[rest] = row_rest, near_rest
+    return row, col, r, near
 
 
 def pixel_labels(proj: Projection, labels: np.ndarray, ignore_index: int = -1) -> np.ndarray:
@@ -221,10 +248,11 @@ def backproject(
     C, H, W = probs.shape
     row = np.clip(proj.row if proj.near_row is None else proj.near_row, 0, H - 1)
     col = proj.col % W
-    flat = probs.reshape(C, -1).T  # (H*W, C)
+    # (H*W, C) made contiguous once (~1 MB): a gather of whole rows, not of C strided values
+    flat = np.ascontiguousarray(probs.reshape(C, -1).T, dtype=np.float32)
     pix_range = (proj.image[0] * _SCALE[0]).reshape(-1)
     own = row * W + col
-    out = flat[own].astype(np.float32)
+    out = flat.take(own, axis=0)
     far = np.flatnonzero(np.abs(proj.range - pix_range[own]) > 2 * range_sigma)
     if len(far) and window != (1, 1):
         out[far] = _vote(
