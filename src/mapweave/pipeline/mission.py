@@ -24,7 +24,10 @@ count per source, how many were registered, accepted and verified, and, with gro
 true overlaps kept.
 Every accepted pair is refined on the local submaps around its two keyframes
 (:class:`mapweave.fusion.keyframe_registration.SubmapRefinement`, ``submap_neighbours``
-keyframes each side) and then enters the graph with the tighter ``refined_sigma_*`` noise.
+keyframes each side) and then enters the graph with the tighter ``refined_sigma_*`` noise; a
+pair rejected only for its single scans' fitness but with the feature consensus
+(``min_feature_inliers``) is judged on those submaps instead (two sensors' single scans overlap
+little).
 
 An accepted edge is *verified* (:func:`mapweave.fusion.keyframe_registration.verify_edges`,
 docs/fusion.md "Verified edges") when a second edge of the same agent pair agrees with it within
@@ -351,11 +354,13 @@ class MissionPipeline:
         m.registered += 1
         self._progress("register", self._done, max(self._total, self._done))
         self._keep_best(m, res)
+        n = self.cfg.mission.submap_neighbours
+        if n > 0 and (res.accepted or feature_inliers(res) >= self.cfg.mission.min_feature_inliers):
+            # a pose with the feature consensus whose single scans overlap too little for the
+            # fitness test (two sensors of different patterns) is judged on the local submaps
+            res = refine.refine(B.local_cloud(j, n), A.local_cloud(i, n), res)
         if not res.accepted:
             return None
-        if self.cfg.mission.submap_neighbours > 0:
-            n = self.cfg.mission.submap_neighbours
-            res = refine.refine(B.local_cloud(j, n), A.local_cloud(i, n), res)
         return self._edge(m.a, i, m.b, j, res)
 
     def _verify(self, m: PairMatching, found: list[dict], A, B) -> None:
