@@ -94,7 +94,7 @@ class ProjectionSpec:
         """:meth:`pixel_of` plus each point's nearest row (clipped to the image, also for the
         points outside the vertical FOV or the range limits)."""
         p = np.asarray(points, dtype=np.float64)
-        r = np.linalg.norm(p, axis=1)
+        r = _norm(p)
         safe = np.maximum(r, 1e-9)
         el = np.arcsin(np.clip(p[:, 2] / safe, -1.0, 1.0))
         col = self._cols(p)
@@ -119,6 +119,13 @@ class ProjectionSpec:
         """Eq. (1)'s column of float64 points (N, 3)."""
         az = np.arctan2(p[:, 1], p[:, 0])
         return np.floor(0.5 * (1.0 - az / np.pi) * self.cols).astype(np.int64) % self.cols
+
+
+def _norm(p: np.ndarray) -> np.ndarray:
+    """Row norms of (N, 3) points: ``np.linalg.norm(p, axis=1)``'s values (the same sums in
+    the same order) at a third of its cost (its reduction over a length-3 axis is slow)."""
+    q = p * p
+    return np.sqrt(q[:, 0] + q[:, 1] + q[:, 2])
 
 
 def check_points(points: np.ndarray, dtype=None) -> np.ndarray:
@@ -208,7 +215,7 @@ def _beam_pixels(pts: np.ndarray, spec: ProjectionSpec, rows) -> tuple:
         raise InputError(f"{len(rows)} rows for {len(pts)} points", field="rows")
     beam = (rows >= 0) & (rows < spec.rows)
     p = np.asarray(pts, dtype=np.float64)
-    r = np.linalg.norm(p, axis=1)
+    r = _norm(p)
     col = spec._cols(p)
     ok = beam & (r >= spec.min_range) & (r <= spec.max_range) & np.isfinite(r)
     row = np.where(ok, rows, -1)
@@ -271,18 +278,30 @@ def backproject(
 
 
 def _vote(flat, pix_range, occupied, row, col, rng, shape, window, sigma, fallback) -> np.ndarray:
+    """The range-weighted vote of :func:`backproject` for the points ``row``/``col``/``rng``:
+    all window offsets at once ((offsets, n) weights and (offsets, n, C) gathered pixels),
+    summed over the offsets in the window's row-major order."""
+    from scipy.sparse import csr_matrix
+
     H, W = shape
-    acc = np.zeros_like(fallback)
-    wsum = np.zeros(len(row), dtype=np.float32)
-    for dr in range(-(window[0] // 2), window[0] // 2 + 1):
-        rr = row + dr
-        inside = (rr >= 0) & (rr < H)
-        rr = np.clip(rr, 0, H - 1)
-        for dc in range(-(window[1] // 2), window[1] // 2 + 1):
-            idx = rr * W + (col + dc) % W
-            wgt = np.exp(-np.abs(rng - pix_range[idx]) / sigma) * (inside & occupied[idx])
-            acc += wgt[:, None].astype(np.float32) * flat[idx]
-            wsum += wgt
+    dr = np.arange(-(window[0] // 2), window[0] // 2 + 1)
+    dc = np.arange(-(window[1] // 2), window[1] // 2 + 1)
+    rr = row[None, :] + dr[:, None]  # (rows of the window, n)
+    inside = np.repeat((rr >= 0) & (rr < H), len(dc), axis=0)
+    rr = np.clip(rr, 0, H - 1)
+    idx = (rr[:, None, :] * W + (col[None, None, :] + dc[None, :, None]) % W).reshape(
+        len(dr) * len(dc), -1
+    )
+    wgt = np.exp(-np.abs(rng - pix_range[idx]) / sigma) * (inside & occupied[idx])
+    wgt = wgt.astype(np.float32, copy=False)
+    # acc = sum over offsets of wgt * flat[idx]: a sparse (n, H*W) matrix with one entry per
+    # offset, kept in the window's order, times the pixel probabilities (scipy's loop in C)
+    n, k = len(row), len(wgt)
+    mat = csr_matrix(
+        (wgt.T.reshape(-1), idx.T.reshape(-1), np.arange(0, n * k + 1, k)), shape=(n, H * W)
+    )
+    acc = np.asarray(mat @ flat, dtype=np.float32)
+    wsum = wgt.sum(0)
     empty = wsum < 1e-6
     acc[empty], wsum[empty] = fallback[empty], 1.0
     acc /= wsum[:, None]
