@@ -235,6 +235,38 @@ def kitti_scores(src, scans: list[dict]):
     return score_classes(np.concatenate([s["truth"] for s in scans]), np.concatenate(pred))
 
 
+def kitti_speed_row(src, scans: list[dict], name: str, repeat: int) -> dict:
+    """``segmentation_kitti_scans_per_second`` of the point source ``map`` runs, with the
+    CPU rate, the load average and the CPU ms a scan of each step (``rows``: each point's beam
+    row; ``projection``; ``network``: onnxruntime, both threads; ``backprojection`` with its
+    3 x 5 range vote; the sensor-geometry estimate is made once, before), from the fastest of
+    ``repeat`` passes."""
+    import os
+
+    fps, cpu_fps = scans_per_second(lambda s: src.probabilities(s["scan"]), scans, repeat)
+    best: dict[str, float] = {}
+    for _ in range(repeat):
+        times: dict[str, float] = {}
+        for s in scans:
+            src.probabilities(s["scan"], times=times)
+        if not best or sum(times.values()) < sum(best.values()):
+            best = times
+    steps = {k: round(1e3 * v / len(scans), 1) for k, v in best.items() if k != "sensor_geometry"}
+    return result(
+        "segmentation_kitti_scans_per_second",
+        fps,
+        "scans/s",
+        f"issue 17 target on 2 cores ({PAPER}: {POLARSEG_FPS})",
+        KITTI_FPS_TARGET,
+        threads=2,
+        points_per_scan=int(np.mean([len(s["points"]) for s in scans])),
+        scans_per_cpu_second=cpu_fps,
+        cpu_ms_per_step=steps,
+        load_average=round(os.getloadavg()[0], 2),
+        model=name,
+    )
+
+
 def kitti_rows(quick: bool) -> list[dict]:
     scans = kitti_scans()
     if not scans:
@@ -274,23 +306,7 @@ def kitti_rows(quick: bool) -> list[dict]:
                 **extra,
             )
         )
-    fps, cpu_fps = scans_per_second(
-        lambda s: src.probabilities(s["scan"]), scans, 1 if quick else 3
-    )
-    npts = int(np.mean([len(s["points"]) for s in scans]))
-    rows.append(
-        result(
-            "segmentation_kitti_scans_per_second",
-            fps,
-            "scans/s",
-            f"issue 17 target on 2 cores ({PAPER}: {POLARSEG_FPS})",
-            KITTI_FPS_TARGET,
-            threads=2,
-            points_per_scan=npts,
-            scans_per_cpu_second=cpu_fps,
-            model=name,
-        )
-    )
+    rows.append(kitti_speed_row(src, scans, name, 1 if quick else 3))
     rows += finetune_rows(model, name, scans, quick)
     rows += map_agreement_rows(model, name)
     return rows

@@ -6,6 +6,7 @@ import json
 import shutil
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -112,6 +113,14 @@ def test_point_sources():
     src = point_source_from_config(cfg)
     scan = Scan(0.0, np.array([[3, 0, -1], [0, 5, 1]], np.float32), intensity=np.ones(2))
     assert src.probabilities(scan).shape == (2, 7) and src.class_ids == list(range(7))
+    times: dict[str, float] = {}
+    c0 = time.process_time()
+    same = src.probabilities(scan, times=times)
+    spent = time.process_time() - c0
+    np.testing.assert_array_equal(same, src.probabilities(scan))
+    steps = {"sensor_geometry", "rows", "projection", "network", "backprojection"}
+    assert set(times) == steps and all(v >= 0 for v in times.values())
+    assert sum(times.values()) <= spent + 1e-3
     cfg.point_segmentation.source = "nope"
     with pytest.raises(ConfigError, match="unknown source"):
         point_source_from_config(cfg)

@@ -28,6 +28,7 @@ labels through a confusion model, for tests and the simulator; ``none``: no poin
 from __future__ import annotations
 
 import logging
+import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -249,21 +250,33 @@ class PointSegmenter:
         points: np.ndarray,
         intensity: np.ndarray | None = None,
         rows: np.ndarray | None = None,
+        *,
+        times: dict[str, float] | None = None,
     ) -> np.ndarray:
         """(N, C) float32 per-point class probabilities (rows sum to one); column ``k`` is
         label-set id ``class_ids[k]``. ``rows``: each point's image row from the sensor's
-        beams (:meth:`.sensor_geometry.SensorGeometry.rows_of`), else eq. (1)'s."""
+        beams (:meth:`.sensor_geometry.SensorGeometry.rows_of`), else eq. (1)'s. ``times``:
+        a dict that gets the CPU seconds (``time.process_time``, all threads) of each step
+        added: ``projection``, ``network``, ``backprojection``."""
+        c0 = time.process_time()
         proj = project(points, intensity, self.spec, rows)
         if len(proj.row) == 0:
             return np.zeros((0, self.num_classes), np.float32)
+        c1 = time.process_time()
         probs = self.session.run([self._out], {self._in: proj.image[None]})[0][0]
+        c2 = time.process_time()
         if probs.shape[0] != self.num_classes:
             raise InputError(
                 f"model returned {probs.shape[0]} classes, expected {self.num_classes}",
                 path=self.path,
                 field="probs",
             )
-        return backproject(probs, proj, window=self.window, range_sigma=self.range_sigma)
+        out = backproject(probs, proj, window=self.window, range_sigma=self.range_sigma)
+        if times is not None:
+            for k, v in (("projection", c1 - c0), ("network", c2 - c1)):
+                times[k] = times.get(k, 0.0) + v
+            times["backprojection"] = times.get("backprojection", 0.0) + time.process_time() - c2
+        return out
 
     def predict(self, points: np.ndarray, intensity: np.ndarray | None = None) -> np.ndarray:
         """(N,) int64 label-set ids of the most probable class."""
@@ -309,15 +322,22 @@ class OnnxPointSource(PointSegmentationSource):
         self.sensor = geometry
         return f"range-image rows from the sensor's {geometry.rows} beams ({geometry.source})"
 
-    def probabilities(self, scan: Scan) -> np.ndarray:
+    def probabilities(self, scan: Scan, *, times: dict[str, float] | None = None) -> np.ndarray:
+        """``times``: as :meth:`PointSegmenter.probabilities`'s, plus ``sensor_geometry``
+        (the estimate, first scan only) and ``rows`` (each point's beam row)."""
+        c0 = time.process_time()
         if self._estimate:
             from mapweave.perception.sensor_geometry import estimate_geometry
 
             line = self.use_sensor(estimate_geometry(scan.points, scan.ring))
             if line:
                 log.info("point segmentation: %s", line)
+        c1 = time.process_time()
         rows = None if self.sensor is None else self.sensor.rows_of(scan.points, scan.ring)
-        return self.segmenter.probabilities(scan.points, scan.intensity, rows)
+        if times is not None:
+            times["sensor_geometry"] = times.get("sensor_geometry", 0.0) + c1 - c0
+            times["rows"] = times.get("rows", 0.0) + time.process_time() - c1
+        return self.segmenter.probabilities(scan.points, scan.intensity, rows, times=times)
 
 
 class LabelPointSource(PointSegmentationSource):
