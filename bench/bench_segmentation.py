@@ -29,7 +29,9 @@ traffic sign, vegetation incl. trunk, terrain, car):
   fine-tune loop, not evidence of generalization. Skipped (stderr) while ``train-seg`` has no
   ``--init`` or torch is missing;
 * ``segmentation_kitti_scans_per_second``: a 64-beam scan (~124 k points), 2 onnxruntime
-  threads; target 10 scans/s on 2 cores (issue 17);
+  threads; target 10 scans/s on 2 cores (issue 17); with ``scans_per_cpu_second`` (the
+  load-independent figure), ``load_average`` and ``cpu_ms_per_step`` (rows, projection,
+  network, backprojection: CPU ms a scan);
 * ``segmentation_kitti_map_voxel_agreement``: ``mapweave map`` on the folder with the model
   (every scan integrated), its voxels' classes against the scans' labels
   (:func:`mapweave.eval.voxel_labels.map_label_agreement`), beside the same map built from
