@@ -7,13 +7,14 @@ import pytest
 
 from mapweave.config import FusionConfig
 from mapweave.errors import InputError
-from mapweave.fusion.global_registration import GlobalRegistration, mutual_matches
+from mapweave.fusion.global_registration import GlobalRegistration
 from mapweave.fusion.registration import (
     LandmarkSet,
     SemanticRegistration,
     semantic_correspondences,
 )
 from mapweave.geometry import inv, make_pose, pose_distance, so3_exp, transform_points
+from mapweave.globalreg.coarse import mutual_matches
 
 T_CASES = [
     make_pose(so3_exp([0.0, 0.0, np.pi]), [4.0, -2.0, 0.2]),  # revisit from the opposite way
@@ -238,7 +239,7 @@ def test_low_similarity_threshold_still_works():
 
 
 def test_ransac_with_weight_on_two_pairs_terminates():
-    from mapweave.fusion.robust import ransac_rigid
+    from mapweave.globalreg.robust import ransac_rigid
 
     rng = np.random.default_rng(0)
     p = rng.normal(size=(6, 3))
@@ -249,7 +250,7 @@ def test_ransac_with_weight_on_two_pairs_terminates():
 
 def test_fpfh_is_invariant_to_rotation_and_discriminates_shapes():
     from mapweave.fusion.cloud import voxel_downsample
-    from mapweave.fusion.fpfh import compute_fpfh
+    from mapweave.globalreg.fpfh import compute_fpfh
 
     rng = np.random.default_rng(6)
     pts = voxel_downsample(structured_cloud(rng), 0.5)

@@ -13,7 +13,6 @@ from scipy.spatial import cKDTree
 
 from mapweave.errors import InputError
 from mapweave.geometry import transform_points
-from mapweave.globalreg.robust import batch_kabsch  # noqa: F401  (moved there, issue 23)
 
 
 def as_cloud(points: np.ndarray, name: str) -> np.ndarray:

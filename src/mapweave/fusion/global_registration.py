@@ -11,7 +11,7 @@ Steps of :meth:`GlobalRegistration.register`:
 5. nearest-neighbour fitness / RMSE and the number of feature inliers decide acceptance.
 
 Steps 1-4 are :func:`mapweave.globalreg.coarse.fpfh_ransac`, shared with the odometry's
-recovery (issue 23); ``mutual_matches`` stays importable from here.
+recovery (issue 23).
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from mapweave.fusion.cloud import (
     voxel_downsample,
 )
 from mapweave.fusion.registration import RegistrationResult
-from mapweave.globalreg.coarse import fpfh_ransac, mutual_matches  # noqa: F401  (issue 23)
+from mapweave.globalreg.coarse import fpfh_ransac
 
 log = logging.getLogger(__name__)
 

@@ -36,8 +36,8 @@ from mapweave.fusion.cloud import (
     as_cloud,
     voxel_downsample,
 )
-from mapweave.fusion.robust import ransac_rigid
 from mapweave.geometry import make_pose, so3_exp, transform_points
+from mapweave.globalreg.robust import ransac_rigid
 
 log = logging.getLogger(__name__)
 
