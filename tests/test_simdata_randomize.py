@@ -275,3 +275,54 @@ def test_foliage_depth_moves_leaf_returns_inside_the_crown():
     assert len(ra) == len(rb) > 50 and ra.min() > 7.9
     extra = rb - ra
     assert extra.min() >= -1e-4 and 0.3 < extra.mean() < 0.5
+
+
+def test_randomized_sweeps_are_written_ring_after_ring(tmp_path):
+    """The SemanticKITTI files carry no ring field: the randomized HDL-64E sweeps are written one
+    ring after the other (as KITTI's driver does), so the scan order gives training the beam rows
+    inference takes; each point's row is its laser's elevation rank in the hdl64 preset (the
+    simulator's ring), and the training loader puts it there."""
+    from mapweave.io.kitti import KittiSequenceReader
+    from mapweave.labels import builtin
+    from mapweave.learning.dataset import find_sequences, load_frames
+    from mapweave.learning.simdata import write_dataset
+    from mapweave.perception.range_projection import ProjectionSpec
+    from mapweave.perception.sensor_geometry import estimate_geometry
+    from mapweave.sim.scenarios import build_scene
+
+    opts = Randomization(elevation_jitter_deg=0.0, height=(1.73, 1.73))
+    rng = np.random.default_rng([SEED, 0, 7])
+    d = randomized_sweeps(build_scene("residential", SEED), "hdl64", 1, rng, opts)
+    pts = d["points"][0]
+    el = np.asarray(PRESETS["hdl64"].elevations_deg)
+    rank = np.argsort(np.argsort(-el, kind="stable"), kind="stable")  # ring -> row, 0 = top
+    pel = np.degrees(np.arctan2(pts[:, 2], np.linalg.norm(pts[:, :2], axis=1)))
+    ring = np.abs(pel[:, None] - el[None]).argmin(1)  # the laser of each point (no noise on el)
+    g = estimate_geometry(pts, None)
+    assert g.source == "order" and g.rows == 64
+    assert np.mean(g.rows_of(pts) == rank[ring]) > 0.99
+    write_dataset(tmp_path / "d", "residential", [SEED], agents=1, duration=0.2, stride=1,
+                  lidar="hdl64", randomize=opts)  # fmt: skip
+    scan = KittiSequenceReader(tmp_path / "d" / "sequences" / "00")[0]
+    spec = ProjectionSpec(rows=64, cols=512, fov_up_deg=2.0, fov_down_deg=-24.8)
+    fr = load_frames(find_sequences([tmp_path / "d"]), builtin("cityscapes19"), spec,
+                     keep_points=True, sensor_rows=True)  # fmt: skip
+    rows = fr.points[0]["proj"].row
+    sel = np.linalg.norm(scan.points, axis=1) > 0.3
+    el2 = np.degrees(np.arctan2(scan.points[:, 2], np.linalg.norm(scan.points[:, :2], axis=1)))
+    want = rank[np.abs(el2[:, None] - el[None]).argmin(1)]
+    assert np.mean(rows[sel] == want[sel]) > 0.99
+
+
+def test_train_seg_data_mount_height(tmp_path, capsys):
+    from mapweave.cli import main
+
+    out = tmp_path / "d"
+    argv = ["train-seg-data", "residential", str(out), "--lidar", "vlp16", "--randomize"]
+    argv += ["--agents", "1", "--duration", "0.5", "--stride", "5", "--seed", str(SEED)]
+    assert main([*argv, "--mount-height", "1.9", "1.6"]) == 2
+    assert "--mount-height 1.9 1.6: expected LO <= HI" in capsys.readouterr().err
+    assert not out.exists()
+    assert main([*argv, "--mount-height", "1.6", "1.95"]) == 0
+    meta = json.loads((out / "mapweave_simdata.json").read_text())
+    assert meta["randomization"]["height"] == [1.6, 1.95]

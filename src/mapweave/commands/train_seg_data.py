@@ -53,6 +53,15 @@ def train_seg_data(
             "exponential, drawn per sweep in [0, VALUE]) inside the crown (0: on its hull).",
         ),
     ] = 0.0,
+    mount_height: Annotated[
+        tuple[float, float],
+        typer.Option(
+            min=0.2,
+            max=10.0,
+            help="With --randomize: the LiDAR's height above the road is drawn uniformly in "
+            "[LO, HI] m per sweep (a car-mounted HDL-64E: 1.6 1.95; KITTI's is 1.73).",
+        ),
+    ] = (1.4, 2.1),
 ) -> None:
     """Simulate labelled LiDAR training sequences; print the sequence table."""
     from mapweave.errors import InputError
@@ -67,6 +76,12 @@ def train_seg_data(
             f"unknown scenario {scenario!r} (known: {', '.join(SCENARIOS)})", field="scenario"
         )
     lidar_model(lidar)  # an unknown name is refused here, before any work
+    lo, hi = (float(v) for v in mount_height)
+    if lo > hi:
+        raise InputError(
+            f"--mount-height {lo} {hi}: expected LO <= HI (m above the road)",
+            field="--mount-height",
+        )
     if out.exists() and not (overwrite and out.is_dir()):
         check_output(out, FOLDER)  # a file, or a folder without --overwrite: before any work
     table = write_dataset(
@@ -78,7 +93,9 @@ def train_seg_data(
         stride=stride,
         lidar=lidar,
         overwrite=overwrite,
-        randomize=Randomization(foliage_depth=(0.0, foliage_depth)) if randomize else None,
+        randomize=Randomization(foliage_depth=(0.0, foliage_depth), height=(lo, hi))
+        if randomize
+        else None,
     )
     for row in table:
         typer.echo(

@@ -171,7 +171,7 @@ def train_segmentation(
     ls = p.labelset if init is None else init.labelset
     ids = class_ids(ls)
     names = [ls.name_of(i) for i in ids]
-    rows = init is not None  # a real sensor's uneven beams: one row each, as map does
+    rows = True  # a sensor's beams (ring field) give the rows, as map infers; else eq. 1
     tr = load_frames(p.train, ls, spec, progress=on_load, convert=convert, sensor_rows=rows)
     va = load_frames(p.val, ls, spec, keep_points=True, progress=on_load, convert=convert,
                      sensor_rows=rows)  # fmt: skip

@@ -121,9 +121,13 @@ def randomized_sweeps(
         sw = simulate_sweep(
             world, model, lambda t, T=T: np.repeat(T[None], len(t), 0), 0.0, k, noise
         )
-        out["points"].append(sw["points"])
-        out["intensity"].append(sw["intensity"])
-        out["labels"].append(sw["labels"].astype(np.int64))
+        # one ring after the other, each in firing order, as a spinning sensor's driver writes
+        # its scans (KITTI's .bin files): the files carry no ring field, so the scan order is
+        # what gives training the beam rows that inference takes (sensor_geometry)
+        order = np.argsort(sw["ring"], kind="stable")
+        out["points"].append(sw["points"][order])
+        out["intensity"].append(sw["intensity"][order])
+        out["labels"].append(sw["labels"][order].astype(np.int64))
         out["poses"].append(T)
     out["poses"] = np.asarray(out["poses"]).reshape(-1, 4, 4)
     out["stamps"] = 0.1 * np.arange(count)
