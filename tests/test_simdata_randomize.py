@@ -301,6 +301,8 @@ def test_randomized_sweeps_are_written_ring_after_ring(tmp_path):
     g = estimate_geometry(pts, None)
     assert g.source == "order" and g.rows == 64
     assert np.mean(g.rows_of(pts) == rank[ring]) > 0.99
+    livox = randomized_sweeps(build_scene("residential", SEED), "mid360", 1, rng, opts)
+    assert estimate_geometry(livox["points"][0], None).pattern == "livox"  # kept its order
     write_dataset(tmp_path / "d", "residential", [SEED], agents=1, duration=0.2, stride=1,
                   lidar="hdl64", randomize=opts)  # fmt: skip
     scan = KittiSequenceReader(tmp_path / "d" / "sequences" / "00")[0]

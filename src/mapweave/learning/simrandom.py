@@ -121,10 +121,12 @@ def randomized_sweeps(
         sw = simulate_sweep(
             world, model, lambda t, T=T: np.repeat(T[None], len(t), 0), 0.0, k, noise
         )
-        # one ring after the other, each in firing order, as a spinning sensor's driver writes
-        # its scans (KITTI's .bin files): the files carry no ring field, so the scan order is
-        # what gives training the beam rows that inference takes (sensor_geometry)
-        order = np.argsort(sw["ring"], kind="stable")
+        # a spinning sensor's sweep one ring after the other, each in firing order, as its
+        # driver writes them (KITTI's .bin files): the files carry no ring field, so the scan
+        # order is what gives training the beam rows inference takes (sensor_geometry); a
+        # Livox keeps its firing order (its "rings" are its 4 heads, not rows)
+        spinning = model.pattern == "spinning"
+        order = np.argsort(sw["ring"], kind="stable") if spinning else slice(None)
         out["points"].append(sw["points"][order])
         out["intensity"].append(sw["intensity"][order])
         out["labels"].append(sw["labels"][order].astype(np.int64))
