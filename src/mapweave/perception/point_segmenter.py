@@ -153,7 +153,12 @@ def choose_model(model: str, geometry: SensorGeometry, labelset: str | None = No
         )
     path = shipped_model(model) if model in shipped_models() else Path(model)
     if not path.is_file():
-        raise InputError("model file not found", path=path, field="point_segmentation.model")
+        raise InputError(
+            "model file not found: expected an .onnx path or a shipped model name "
+            f"({', '.join([AUTO, *shipped_models()])})",
+            path=path,
+            field="point_segmentation.model",
+        )
     sensor = model_sensor(read_metadata(path))
     why = geometry.mismatch(sensor)
     if why is None:
@@ -186,7 +191,11 @@ class PointSegmenter:
     ):
         path = shipped_model(str(model)) if str(model) in shipped_models() else Path(model)
         if not path.is_file():
-            raise InputError("model file not found", path=path)
+            raise InputError(
+                "model file not found: expected an .onnx path or a shipped model name "
+                f"({', '.join(shipped_models())})",
+                path=path,
+            )
         self.path, self.meta = path, read_metadata(path)
         self.spec = ProjectionSpec(**self.meta["input"]["projection"])
         self.class_ids = [int(i) for i in self.meta["class_ids"]]
