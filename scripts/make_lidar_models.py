@@ -71,6 +71,7 @@ def make(sensor: str, work: Path, threads: int, epochs: int | None) -> Path:
     train_cmd = [mapweave, "train-seg", str(data), "--val", val,
                  "--epochs", str(epochs or r["epochs"]), "--rows", str(r["rows"]),
                  "--cols", str(r["cols"]), "--fov-up", str(r["up"]), "--fov-down", str(r["down"]),
+                 "--elevation-rows",  # eq. 1's rows: transfer better than beam rows (measured)
                  "--threads", str(threads), "--out", str(out)]  # fmt: skip
     run(train_cmd)
     meta_path = out.with_suffix(".json")

@@ -2,9 +2,8 @@
 
 DATASET: SemanticKITTI-layout roots (``sequences/NN/{velodyne,labels}``). Training and
 validation are split by whole sequences (``--val``; by default the last sequence of each root).
-Writes the ONNX model and ``<model>.json`` (label set, input layout, training record). Needs
-the ``learn`` extra (torch). ``--init NAME|MODEL.onnx`` fine-tunes that model (its projection,
-width and classes; docs/learning.md "Fine-tuning from your labels").
+Writes the ONNX model and ``<model>.json``; needs the ``learn`` extra (torch). ``--init``
+fine-tunes a model (its projection, width, classes; docs/learning.md "Fine-tuning").
 """
 
 from __future__ import annotations
@@ -67,6 +66,13 @@ def train_seg(
             "sequence is then allowed: it trains and validates).",
         ),
     ] = None,
+    beam_rows: Annotated[
+        bool | None,
+        typer.Option(
+            "--beam-rows/--elevation-rows", help="Rows from the beams or eq. 1 [beams iff --init]."
+        ),
+    ] = None,
+    # fmt: skip
     batch_size: Annotated[int, typer.Option(min=1, max=4096, help="Scans per batch.")] = 8,
     lr: Annotated[
         float,
@@ -167,6 +173,7 @@ def train_seg(
             on_epoch=on_epoch,
             init=init,
             sensor_cols=cols if sensor_projection else None,
+            beam_rows=beam_rows,
         )
     best = record["val_miou"]
     typer.echo(

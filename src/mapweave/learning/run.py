@@ -160,9 +160,13 @@ def train_segmentation(
     on_step=None,
     on_epoch=None,
     init: Init | None = None,
+    beam_rows: bool | None = None,
 ) -> dict:
     """Train on ``p`` (from ``init``'s weights, in its label set, when given) and export to
-    ``out``; returns the metadata's training record."""
+    ``out``; returns the metadata's training record. ``beam_rows``: image rows from each
+    sequence's beams (as ``map`` infers) instead of eq. (1)'s elevation rows; None = beam rows
+    only when fine-tuning (``init``): fresh sim-trained models transfer better on eq. (1)'s rows
+    (measured, docs/learning.md "Trained on the rows it is run on")."""
     from mapweave.learning.export import export_model, load_onnx_weights
     from mapweave.learning.train import train
 
@@ -171,7 +175,7 @@ def train_segmentation(
     ls = p.labelset if init is None else init.labelset
     ids = class_ids(ls)
     names = [ls.name_of(i) for i in ids]
-    rows = True  # a sensor's beams (ring field) give the rows, as map infers; else eq. 1
+    rows = init is not None if beam_rows is None else bool(beam_rows)
     tr = load_frames(p.train, ls, spec, progress=on_load, convert=convert, sensor_rows=rows)
     va = load_frames(p.val, ls, spec, keep_points=True, progress=on_load, convert=convert,
                      sensor_rows=rows)  # fmt: skip
@@ -301,6 +305,7 @@ def train_from_datasets(
     on_epoch=None,
     init: str | None = None,
     sensor_cols: int | None = None,
+    beam_rows: bool | None = None,
 ) -> dict:
     """Plan (the datasets' sequences and split: input errors before torch is asked for), then
     train and export; returns the metadata's training record. ``init``: fine-tune that model
@@ -326,4 +331,5 @@ def train_from_datasets(
     )
     command = seg_command(datasets, out, val, p.labelset.name, spec, opts, init)
     return train_segmentation(p, out, opts, spec, command=command, on_load=on_load,
-                              on_step=on_step, on_epoch=on_epoch, init=start)  # fmt: skip
+                              on_step=on_step, on_epoch=on_epoch, init=start,
+                              beam_rows=beam_rows)  # fmt: skip
