@@ -34,7 +34,10 @@ def test_agents_do_not_fly_the_optional_routes():
     names = [p.name for p in agent_plans(scene, 4)]
     assert names == ["ugv0", "ugv1", "ugv2", "ugv3"]
     assert all(p.name != "ugv-loop" for p in agent_plans(scene, MissionSpec(agents=6).agents))
-    assert build_scene("urban-canyon", 0).routes == {}
+    canyon = build_scene("urban-canyon", 0)
+    assert set(canyon.routes) == {"drive"}  # the randomized training drives' street lines
+    plans = agent_plans(canyon, MissionSpec(agents=6).agents)
+    assert all(p.name != "drive" for p in plans) and len(plans) == 6
 
 
 def test_drift_is_the_injected_one():

@@ -1,5 +1,5 @@
-"""Cases of ``train-seg``, ``train-seg-data``, ``train-imageseg``, ``train-detector`` and
-``perceive``."""
+"""Cases of ``train-seg``, ``train-seg-data``, ``train-imageseg``, ``train-detector``,
+``perceive`` and ``segment``."""
 
 from __future__ import annotations
 
@@ -235,6 +235,22 @@ def perceive_cases() -> list[Case]:
             "perceive {ws}/a.png --no-ocr",
             text("a.png", "hello"),
             expect="a.png",
+        ),
+    ]
+    return cases
+
+
+# -- segment --------------------------------------------------------------------------------------
+def segment_cases() -> list[Case]:
+    """``segment INPUT --out DIR``: the input missing, empty, garbage or a folder of no frames;
+    nothing may be left in ``--out``."""
+    cases = common_path_cases("segment", "--out {ws}/seg", what=".bag")
+    cases += [
+        C(
+            "segment-empty-folder",
+            "segment {ws}/frames --out {ws}/seg",
+            mkdir("frames"),
+            expect="frames",
         ),
     ]
     return cases

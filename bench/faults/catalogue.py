@@ -10,7 +10,7 @@ from bench.faults.cases_eval_maps import map_quality_cases, miou_cases, report_c
 from bench.faults.cases_fuse import fuse_cases, landmarks_cases
 from bench.faults.cases_info import bag_cases, info_cases, pcd_folder_cases
 from bench.faults.cases_mapping import map_cases, odometry_cases
-from bench.faults.cases_perception import perceive_cases, train_cases
+from bench.faults.cases_perception import perceive_cases, segment_cases, train_cases
 from bench.faults.cases_ui import ui_cases
 
 
@@ -32,6 +32,7 @@ def catalogue() -> list[Case]:
         *miou_cases(),
         *report_cases(),
         *perceive_cases(),
+        *segment_cases(),
         *config_cases(),
         *simulate_cases(),
         *demo_cases(),
