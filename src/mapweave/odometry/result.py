@@ -48,6 +48,12 @@ class FrameResult:
     diagnostics: FrameDiagnostics
 
 
+def flagged_frames(diagnostics, flag: str) -> list[int]:
+    """Indices of the frames whose diagnostics have ``flag`` set (``degenerate``, ``failed``,
+    ``recovered``); shared by :class:`OdometryResult` and the pipeline's local map."""
+    return [d.index for d in diagnostics if getattr(d, flag)]
+
+
 @dataclass
 class OdometryResult:
     """Trajectory (T_world_lidar), per-frame diagnostics, and ``T_level_world``: the rotation
@@ -61,14 +67,14 @@ class OdometryResult:
 
     @property
     def degenerate_frames(self) -> list[int]:
-        return [d.index for d in self.diagnostics if d.degenerate]
+        return flagged_frames(self.diagnostics, "degenerate")
 
     @property
     def failed_frames(self) -> list[int]:
         """Scans whose first registration failed the acceptance test."""
-        return [d.index for d in self.diagnostics if d.failed]
+        return flagged_frames(self.diagnostics, "failed")
 
     @property
     def recovered_frames(self) -> list[int]:
         """Failed scans a recovery guess brought back."""
-        return [d.index for d in self.diagnostics if d.recovered]
+        return flagged_frames(self.diagnostics, "recovered")

@@ -21,6 +21,7 @@ import numpy as np
 
 from mapweave.errors import InputError
 from mapweave.geometry import inv, transform_points
+from mapweave.odometry.result import flagged_frames
 from mapweave.types import Keyframe, Landmark, Trajectory
 
 log = logging.getLogger(__name__)
@@ -114,17 +115,17 @@ class LocalMap:
 
     @property
     def degenerate_frames(self) -> list[int]:
-        return [d.index for d in self.diagnostics if d.degenerate]
+        return flagged_frames(self.diagnostics, "degenerate")
 
     @property
     def failed_frames(self) -> list[int]:
         """Scans whose first registration failed the odometry's acceptance test."""
-        return [d.index for d in self.diagnostics if d.failed]
+        return flagged_frames(self.diagnostics, "failed")
 
     @property
     def recovered_frames(self) -> list[int]:
         """Failed scans the odometry's recovery brought back."""
-        return [d.index for d in self.diagnostics if d.recovered]
+        return flagged_frames(self.diagnostics, "recovered")
 
     def note(self, msg: str, once: bool = False) -> None:
         """Log ``msg`` as a warning and keep it in ``notes`` (the manifest's); ``once``: not
