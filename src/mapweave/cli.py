@@ -66,15 +66,11 @@ def _root(
 
 
 def setup_logging(level: int) -> None:
-    from rich.console import Console
     from rich.logging import RichHandler
 
     root = logging.getLogger("mapweave")
     root.handlers.clear()
-    # log lines go to stderr, so a command's stdout (``--json``, a piped trajectory) stays clean
-    handler = RichHandler(
-        console=Console(stderr=True), show_path=False, show_time=False, markup=False
-    )
+    handler = RichHandler(show_path=False, show_time=False, markup=False)
     handler.setFormatter(logging.Formatter("%(message)s"))
     root.addHandler(handler)
     root.setLevel(level)
