@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 
 import pytest
 
@@ -67,3 +68,45 @@ def test_npz_round_trip_and_failed_write_keeps_old_file(tmp_path):
         atomic_write_npz(f, keys=keys, bad=np.array([{"a": 1}], dtype=object))
     assert f.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["m.npz"]
+
+
+def test_a_swallowed_interrupt_commits_nothing(tmp_path):
+    """A stop signal whose KeyboardInterrupt was lost (raised inside a C callback, which
+    prints and drops it) still stops the command at its commit: no file, no folder, no temp."""
+    from mapweave.errors import clear_stop, request_stop
+
+    request_stop(signal.SIGINT)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            atomic_write_text(tmp_path / "a.txt", "x")
+        with pytest.raises(KeyboardInterrupt), atomic_dir(tmp_path / "out") as d:
+            (d / "f").write_text("x")
+    finally:
+        clear_stop()
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+    atomic_write_text(tmp_path / "a.txt", "x")  # cleared: writes again
+    assert (tmp_path / "a.txt").read_text() == "x"
+
+
+def test_stop_handler_defers_inside_llvmlite_callbacks():
+    """In llvmlite's JIT-cache callback the handler only records the signal (raising there
+    would print a traceback and be dropped); anywhere else it raises."""
+    import types
+
+    from mapweave import cli
+    from mapweave.errors import clear_stop, stop_requested
+
+    received: list[int] = []
+    previous = cli._install_stop_handlers(received)
+    try:
+        handler = signal.getsignal(signal.SIGINT)
+        code = compile("0", "/v/site-packages/llvmlite/binding/executionengine.py", "eval")
+        frame = types.SimpleNamespace(f_code=code)
+        handler(signal.SIGINT, frame)  # no raise
+        assert stop_requested() == signal.SIGINT
+        with pytest.raises(KeyboardInterrupt):
+            handler(signal.SIGINT, types.SimpleNamespace(f_code=compile("0", "/v/x.py", "eval")))
+    finally:
+        cli._restore_handlers(previous)
+        clear_stop()
+    assert received == [signal.SIGINT, signal.SIGINT]

@@ -10,6 +10,7 @@ becomes a one-line message and its exit code here, in :func:`main`, and nowhere 
 from __future__ import annotations
 
 import logging
+import re
 import signal
 import sys
 import threading
@@ -21,6 +22,7 @@ import typer
 from mapweave import __version__
 from mapweave.commands import COMMAND_MODULES
 from mapweave.commands._common import state
+from mapweave.errors import clear_stop, request_stop
 
 app = typer.Typer(
     name="mapweave",
@@ -85,6 +87,12 @@ for _module in COMMAND_MODULES:
 STOP_SIGNALS = {signal.SIGINT: "interrupted", signal.SIGTERM: "terminated"}
 
 
+#: Python code that C calls back into (llvmlite's JIT cache hooks, run while numba compiles):
+#: an exception raised there is printed with a traceback and dropped, so the stop handler only
+#: records the signal, and the next progress update or atomic commit raises it.
+_IN_C_CALLBACK = re.compile(r"[/\\]llvmlite[/\\]binding[/\\]")
+
+
 def _install_stop_handlers(received: list[int]) -> dict:
     """Make SIGINT and SIGTERM raise KeyboardInterrupt and remember which one came first.
 
@@ -95,8 +103,11 @@ def _install_stop_handlers(received: list[int]) -> dict:
     if threading.current_thread() is not threading.main_thread():
         return {}
 
-    def on_signal(signum, _frame):
+    def on_signal(signum, frame):
         received.append(signum)
+        request_stop(signum)  # raised again at progress updates and commits
+        if frame is not None and _IN_C_CALLBACK.search(frame.f_code.co_filename):
+            return  # raised here it would be printed as a traceback and swallowed
         raise KeyboardInterrupt
 
     previous = {}
@@ -161,6 +172,7 @@ def main(argv: list[str] | None = None) -> int:
     still exits 130.
     """
     received: list[int] = []
+    clear_stop()
     previous = _install_stop_handlers(received)
     try:
         rc = _run(argv)
@@ -169,6 +181,7 @@ def main(argv: list[str] | None = None) -> int:
         received.append(received[0] if received else signal.SIGINT)
     finally:
         _restore_handlers(previous)
+        clear_stop()
     if received:
         sig = signal.Signals(received[0])
         typer.secho(STOP_SIGNALS.get(sig, sig.name), err=True)

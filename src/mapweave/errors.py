@@ -78,3 +78,34 @@ class ProcessingError(MapweaveError):
     """A stage could not produce a trustworthy result (e.g. registration diverged)."""
 
     exit_code = 3
+
+
+#: The stop signal (SIGINT / SIGTERM number) the CLI received, if any (:func:`request_stop`).
+_stop: list[int] = []
+
+
+def request_stop(signum: int) -> None:
+    """Remember that the process was asked to stop (the CLI's signal handler calls this).
+
+    The handler also raises KeyboardInterrupt, but a signal that lands inside a C callback
+    (numba's JIT cache hook, a ctypes callback, a ``__del__``) has that exception printed and
+    swallowed there, and the command would run on to the end. :func:`raise_if_stopped` at
+    the progress updates and before every atomic commit stops it after all."""
+    if not _stop:
+        _stop.append(int(signum))
+
+
+def stop_requested() -> int | None:
+    """The stop signal received since :func:`clear_stop`, else None."""
+    return _stop[0] if _stop else None
+
+
+def raise_if_stopped() -> None:
+    """Raise KeyboardInterrupt when a stop was requested: an interrupted command commits no
+    output, even when the first KeyboardInterrupt was swallowed."""
+    if _stop:
+        raise KeyboardInterrupt
+
+
+def clear_stop() -> None:
+    _stop.clear()

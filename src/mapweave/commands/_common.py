@@ -36,6 +36,8 @@ def progress_bar():
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
+    from mapweave.errors import raise_if_stopped
+
     @contextmanager
     def bar():
         with Progress(
@@ -47,6 +49,7 @@ def progress_bar():
             tasks: dict[str, int] = {}
 
             def prog(step, done, total):
+                raise_if_stopped()  # a Ctrl-C that a C callback swallowed stops here
                 if step not in tasks:
                     tasks[step] = p.add_task(step, total=total)
                 p.update(tasks[step], completed=done, total=total)

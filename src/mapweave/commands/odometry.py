@@ -108,6 +108,8 @@ def run_with_progress(pipe, input: Path, **kwargs):
         TimeElapsedColumn,
     )
 
+    from mapweave.errors import raise_if_stopped
+
     cols = (
         TextColumn("[bold]{task.description}"),
         BarColumn(),
@@ -118,6 +120,7 @@ def run_with_progress(pipe, input: Path, **kwargs):
         task = bar.add_task("scans", total=None)
 
         def progress(done: int, total: int | None) -> None:
+            raise_if_stopped()  # a Ctrl-C that a C callback swallowed stops here
             bar.update(task, completed=done, total=total)
 
         return pipe.run(input, progress=progress, **kwargs)

@@ -17,6 +17,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
 
+from mapweave.errors import raise_if_stopped
 from mapweave.io.outputs import (
     FOLDER,
     MARKER,
@@ -49,6 +50,7 @@ def atomic_open(path: str | Path, mode: str = "wb") -> Iterator[IO]:
             yield f
             f.flush()
             os.fsync(f.fileno())
+        raise_if_stopped()  # an interrupt a C callback swallowed: commit nothing
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -123,6 +125,7 @@ def atomic_dir(
     try:
         write_marker(tmp, kind)
         yield tmp
+        raise_if_stopped()  # an interrupt a C callback swallowed: commit nothing
         if path.exists():
             old = old_name(path)
             os.replace(path, old)
