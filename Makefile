@@ -10,10 +10,10 @@ PYTEST_ARGS ?=
 $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -c constraints.txt -e ".[dev,learn]"
+	$(BIN)/pip install --quiet -c constraints.txt -e ".[dev,learn,cluster]"
 	touch $(STAMP)
 
-install: $(STAMP)  ## create ./.venv and install mapweave with its dev and learn extras (pinned; learn = torch CPU, so the fine-tune tests run)
+install: $(STAMP)  ## create ./.venv and install mapweave with its dev, learn and cluster extras (pinned; learn = torch CPU, so the fine-tune tests run; cluster = zenoh + dask, the live and dask tests)
 
 demo: $(STAMP)  ## run the main job on the embedded default scenario
 	$(BIN)/mapweave demo
@@ -31,7 +31,7 @@ test-matrix: $(STAMP)  ## the mission tests under 1/2 threads x OPENBLAS_CORETYP
 	bash scripts/test-matrix.sh $(PYTEST_ARGS)
 
 bench: $(STAMP)  ## every benchmark, side by side with its reference system
-	$(BIN)/pip install --quiet -c constraints.txt -e ".[dev,learn,peers]"
+	$(BIN)/pip install --quiet -c constraints.txt -e ".[dev,learn,cluster,peers]"
 	$(BIN)/python -m bench
 
 lint: $(STAMP)  ## ruff, the import-layer contracts (pyproject [tool.importlinter]) and their figures
