@@ -17,6 +17,12 @@
   :class:`mapweave.graph.pose_graph.MultiAgentPoseGraph` on 1000 odometry poses plus one loop
   closure (Cauchy kernel), against gtsam ISAM2 adding the same loop to a 1000-pose graph;
   the design notes' reference figure is 40 ms.
+* ``pose_graph_1000_loop_incremental_one_update``: the same loop added to the solved chain
+  through :class:`mapweave.graph.incremental.IncrementalPoseGraph` with one ISAM2 update
+  (Gaussian loop), against gtsam's own ISAM2 update of the same kind in the same run (target:
+  within 2x). ``pose_graph_1000_loop_incremental``: converged (default ``max_updates``, Cauchy
+  kernel: equal to batch LM within tolerance) against 40 ms; ``_vs_batch``: against the batch
+  LM of the same graph.
 * ``map_message_bytes_per_voxel``: encoded size of a 1/8-size map against float32 raw arrays.
 """
 
@@ -112,6 +118,51 @@ def _time_pose_graph(n: int, rng) -> tuple[float, float, float]:
     return ours, ours_cpu, time.perf_counter() - t0
 
 
+def _time_incremental(n: int, rng) -> dict[str, float]:
+    """Wall s of adding one loop to an n-pose chain already solved: gtsam's own ISAM2 update
+    (Gaussian loop, one update call), mapweave's :class:`IncrementalPoseGraph` with one update
+    (Gaussian, the same work plus its bookkeeping) and converged to the batch solution
+    (Cauchy kernel, the default), and the batch LM of the same graph (Cauchy)."""
+    import gtsam
+
+    from mapweave.graph.incremental import IncrementalPoseGraph
+    from mapweave.graph.pose_graph import EdgeKind, PoseEdge
+
+    poses, loop_T = _odometry_chain(n, rng)
+    out = {}
+    for name, robust, updates in (("one", "none", 1), ("converged", "cauchy", 30)):
+        g = IncrementalPoseGraph(robust=robust, max_updates=updates)
+        g.add_agent("a", poses)
+        g.optimize()
+        g.add_edge(PoseEdge(("a", n - 1), ("a", 0), loop_T, EdgeKind.LOOP))
+        t0 = time.perf_counter()
+        g.optimize()
+        out[name], out[name + "_updates"] = time.perf_counter() - t0, g.last_updates
+        t0 = time.perf_counter()
+        g.optimize_batch()
+        out[name + "_batch"] = time.perf_counter() - t0
+    isam = gtsam.ISAM2()
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    graph.add(
+        gtsam.PriorFactorPose3(0, gtsam.Pose3(poses[0]), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6))
+    )
+    odo = gtsam.noiseModel.Diagonal.Sigmas(np.array([0.005] * 3 + [0.05] * 3))
+    for k in range(n):
+        values.insert(k, gtsam.Pose3(poses[k]))
+        if k:
+            T = gtsam.Pose3(np.linalg.inv(poses[k - 1]) @ poses[k])
+            graph.add(gtsam.BetweenFactorPose3(k - 1, k, T, odo))
+    isam.update(graph, values)
+    loop = gtsam.NonlinearFactorGraph()
+    loop_noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([0.01] * 3 + [0.1] * 3))
+    loop.add(gtsam.BetweenFactorPose3(n - 1, 0, gtsam.Pose3(loop_T), loop_noise))
+    t0 = time.perf_counter()
+    isam.update(loop, gtsam.Values())
+    isam.calculateEstimate()
+    out["gtsam"] = time.perf_counter() - t0
+    return out
+
+
 def _message_size(n: int, rng) -> float:
     from mapweave.fusion.messages import MapMessage, encode_message
 
@@ -155,6 +206,7 @@ def run(quick: bool) -> list[dict]:
     cell_wall = _time_fusion(full, np.random.default_rng(1), "cell")[0]
     em_wall = _time_fusion(full, np.random.default_rng(1), "em")[0]
     ours, ours_cpu, isam = _time_pose_graph(1000, rng)
+    inc = _time_incremental(1000, np.random.default_rng(2))
     bpv = _message_size(full // 8, rng)
     tag = f"2x{full // 1000}k"
     return [
@@ -199,6 +251,28 @@ def run(quick: bool) -> list[dict]:
             "s",
             "design notes (40 ms)",
             0.040,
+        ),
+        result(
+            "pose_graph_1000_loop_incremental_one_update",
+            inc["one"],
+            "s",
+            "gtsam ISAM2 update (target 2x)",
+            inc["gtsam"],
+        ),
+        result(
+            "pose_graph_1000_loop_incremental",
+            inc["converged"],
+            "s",
+            "design notes (40 ms)",
+            0.040,
+            updates=inc["converged_updates"],
+        ),
+        result(
+            "pose_graph_1000_loop_incremental_vs_batch",
+            inc["converged"],
+            "s",
+            "batch LM, same graph",
+            inc["converged_batch"],
         ),
         result(
             "map_message_bytes_per_voxel",

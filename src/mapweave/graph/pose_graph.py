@@ -254,7 +254,13 @@ class MultiAgentPoseGraph:
         values = self._initial_values(T_init, frame_of)
         graph, robust_ids, known_inliers = self._build_graph(components, used)
         result_values = self._solve(graph, values, known_inliers)
-        poses = {node: result_values.atPose3(self._key(node)).matrix() for node in self._nodes()}
+        res = self._result(graph, result_values, components, frame_of, used, unused, robust_ids)
+        self._solved(graph, result_values, components, frame_of, used)
+        return res
+
+    def _result(self, graph, values, components, frame_of, used, unused, robust_ids):
+        """The :class:`PoseGraphResult` of solved ``values``; keeps them as the warm start."""
+        poses = self._poses(values)
         self._estimate, self._frame_of = poses, frame_of
         T_go = {a: poses[(a, 0)] @ inv(p[0]) for a, p in self.agents.items()}
         return PoseGraphResult(
@@ -264,8 +270,23 @@ class MultiAgentPoseGraph:
             unanchored=[a for c in components[1:] for a in c],
             outlier_edges=self._outliers([e for e in used if e.id in robust_ids], poses),
             unused_edges=unused,
-            error=float(graph.error(result_values)),
+            error=float(graph.error(values)),
         )
+
+    def _solved(self, graph, values, components, frame_of, used) -> None:
+        """Called after each batch solve (the incremental solver starts from it)."""
+
+    def _poses(self, values) -> dict[NodeId, np.ndarray]:
+        """Every node's pose (4, 4) from gtsam ``values`` holding exactly the graph's nodes
+        (their keys sort as :meth:`_nodes` lists them: agent index, then keyframe)."""
+        import gtsam
+
+        flat = gtsam.utilities.extractPose3(values)  # rows: R row-major (9), t (3)
+        T = np.zeros((len(flat), 4, 4))
+        T[:, :3, :3] = flat[:, :9].reshape(-1, 3, 3)
+        T[:, :3, 3] = flat[:, 9:]
+        T[:, 3, 3] = 1.0
+        return dict(zip(self._nodes(), T, strict=True))
 
     def _nodes(self):
         return [(a, k) for a, p in self.agents.items() for k in range(len(p))]
