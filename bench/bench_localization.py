@@ -33,7 +33,9 @@ same walk against the default: RMSE, final position error, wrong fixes (accepted
 
 from __future__ import annotations
 
+import functools
 import time
+from typing import NamedTuple
 
 import numpy as np
 
@@ -42,13 +44,35 @@ from bench.common import result
 
 Z = 0.45
 SCENARIOS = ("garage", "urban-canyon")
-#: observation models compared on the same starts: today's semantic (labels + range), the
-#: range-only baseline, and paper 003 eq. (2) as printed (labels only, every pixel; issue 24)
-MODES = ("semantic", "range", "labels")
+#: observation models compared on the same starts: ``learned`` (semantic mode, map and query
+#: labels from the shipped LiDAR segmenter; issue 16), the range-only baseline, and on the
+#: simulator's ground-truth labels (the upper bound) semantic (labels + range) and paper 003
+#: eq. (2) as printed (labels only, every pixel; issue 24)
+MODES = ("learned", "semantic", "range", "labels")
+#: the shipped LiDAR segmenter of each scenario's label set (VLP-16, trained on seeds 1-5)
+SEGMENTERS = {"garage": "garage", "urban-canyon": "urban"}
+#: the world seed of every row: no shipped model was trained on it (checked in ``_sim_world``)
+SEED = 0
 #: relocalization run length in both modes: the odometry error grows with the distance driven
 #: while the corrected error stays bounded by the drift of one period, so a short run would
 #: understate the correction (only the fix scans are simulated, so a long run is cheap)
 RELOC_STEPS = 150
+
+
+class _World(NamedTuple):
+    """A bench world: ``scan(pose, rng, k)`` gives the ground-truth-labelled range image;
+    ``learned_grid`` / ``learned_scan`` the same map and sweep labelled by ``segmenter``
+    (None without the simulator); ``seg_time`` the segmenter's wall seconds per query scan."""
+
+    name: str
+    grid: object
+    space: object
+    scan: object
+    ignore: tuple
+    learned_grid: object = None
+    learned_scan: object = None
+    segmenter: str | None = None
+    seg_time: list | None = None
 
 
 class _GridFreeSpace:
@@ -99,13 +123,25 @@ _MAPS = {
 _SHORT = {"garage": "sim-garage", "urban-canyon": "sim-urban"}
 
 
-def _sim_world(seed: int, scenario: str = "garage"):
-    """(name, grid, free space, scan(pose, rng, k) -> RangeImage, ignored labels) of a
-    simulator scenario: the prior map is the labelled world points of the sweeps of
-    ``_MAPS[scenario]``, the scans fresh sweeps (ground-truth labels) at the walk's poses."""
+def _training_seeds(meta: dict) -> set[int]:
+    """World seeds a model's training data was simulated from: its ``training.world_seeds``,
+    else (the VLP-16 models, written before the field) ``train-seg-data``'s default seeds."""
+    from mapweave.commands.train_seg_data import SEEDS
+
+    return set(meta.get("training", {}).get("world_seeds", SEEDS))
+
+
+def _sim_world(seed: int, scenario: str = "garage") -> _World:
+    """A simulator scenario: the prior map is the world points of the sweeps of
+    ``_MAPS[scenario]`` (at their true poses), labelled twice: by the simulator's ground truth,
+    and by the shipped LiDAR segmenter of the scenario (``SEGMENTERS``) on each sweep (most
+    probable class per point; an approximation of ``mapweave map``'s learned map, which
+    fuses the probabilities per voxel by eq. 9 and places the sweeps by its odometry). The
+    scans are fresh sweeps at the walk's poses, labelled the same two ways."""
     from mapweave.localization.range_image import project_scan
     from mapweave.localization.relocalization import planar_matrix
     from mapweave.localization.render import MapGrid
+    from mapweave.perception.point_segmenter import PointSegmenter
     from mapweave.perception.range_projection import ProjectionSpec
     from mapweave.sim.lidar import lidar_model, simulate_sweep
     from mapweave.sim.scenarios import build_scene
@@ -114,32 +150,62 @@ def _sim_world(seed: int, scenario: str = "garage"):
     model = lidar_model("vlp16")
     rng = np.random.default_rng(seed)
     spec = _MAPS[scenario]
+    seg = PointSegmenter(SEGMENTERS[scenario], threads=1)
+    if seed in _training_seeds(seg.meta):
+        raise ValueError(f"model {SEGMENTERS[scenario]} was trained on world seed {seed}")
 
     def sweep(p, k, r):
         T = planar_matrix(p, Z)
         return simulate_sweep(world, model, lambda t: np.broadcast_to(T, (len(t), 4, 4)), 0.0, k, r)
 
-    pts, labs = [], []
+    pts, labs, learned = [], [], []
     for x, y in spec["sweeps"]:
         s = sweep(np.array([x, y, rng.uniform(-np.pi, np.pi)]), len(pts), rng)
         pts.append(s["world_points"])
         labs.append(s["labels"])
-    pts, labs = np.concatenate(pts), np.concatenate(labs)
+        learned.append(seg.predict(s["points"], s["intensity"]))
+    pts, labs, learned = np.concatenate(pts), np.concatenate(labs), np.concatenate(learned)
     if spec["crop"] is not None:
         x0, y0, x1, y1 = spec["crop"]
         keep = (pts[:, 0] >= x0) & (pts[:, 0] <= x1) & (pts[:, 1] >= y0) & (pts[:, 1] <= y1)
-        pts, labs = pts[keep], labs[keep]
+        pts, labs, learned = pts[keep], labs[keep], learned[keep]
     grid = MapGrid.from_points(pts, labs)
+    seg_time: list[float] = []
+    sweeps: dict[tuple, dict] = {}
+
+    def _sweep(p, r, k):  # the last sweep, simulated once for both label sources
+        key = (k, np.asarray(p, float).tobytes())
+        if key not in sweeps:
+            sweeps.clear()
+            sweeps[key] = sweep(p, k, r)
+        return sweeps[key]
 
     def scan(p, r, k):
-        s = sweep(p, k, r)
+        s = _sweep(p, r, k)
         return project_scan(s["points"], s["labels"], ProjectionSpec())
+
+    def learned_scan(p, r, k):
+        s = _sweep(p, r, k)
+        t = time.perf_counter()
+        lab = seg.predict(s["points"], s["intensity"])
+        seg_time.append(time.perf_counter() - t)
+        return project_scan(s["points"], lab, ProjectionSpec())
 
     from mapweave.labels import builtin
     from mapweave.localization.mcl import noise_labels
 
     ignore = noise_labels(builtin(spec["labelset"]))
-    return _SHORT[scenario], grid, _GridFreeSpace(grid), scan, ignore
+    return _World(
+        _SHORT[scenario],
+        grid,
+        _GridFreeSpace(grid),
+        scan,
+        ignore,
+        MapGrid.from_points(pts, learned),
+        learned_scan,
+        SEGMENTERS[scenario],
+        seg_time,
+    )
 
 
 def _box_world(seed: int):
@@ -155,7 +221,7 @@ def _box_world(seed: int):
         q, lab = S.simulate_scan(scene, p, Z, r)
         return project_scan(q, lab, ProjectionSpec())
 
-    return "box-garage", MapGrid.from_points(pts, labels), scene, scan, (S.NOISE,)
+    return _World("box-garage", MapGrid.from_points(pts, labels), scene, scan, (S.NOISE,))
 
 
 def _world(seed: int = 0, scenario: str = "garage"):
@@ -171,23 +237,30 @@ def _walk_scans(world, seed: int, steps: int):
     from mapweave.localization.mcl import relative
     from mapweave.sim import analytic_garage as S
 
-    _, _, space, scan, _ = world
+    space, scan = world.space, world.scan
     rng = np.random.default_rng(1000 + seed)
     gt = S.random_walk(space, S.random_free_pose(space, rng, Z), steps, rng, Z)
     deltas = [None] + [
         relative(gt[k - 1], gt[k]) + rng.normal(0, [0.02, 0.02, 0.005]) for k in range(1, len(gt))
     ]
-    cache: dict[int, object] = {}
+    cache: dict[tuple[bool, int], object] = {}
 
-    def image(k: int):
-        if k not in cache:
-            cache[k] = scan(gt[k], np.random.default_rng(seed * 97 + k), k)
-        return cache[k]
+    def image(k: int, learned: bool = False):
+        """Scan k's range image, labelled by the segmenter when ``learned``, else by the
+        ground truth (both from one sweep: the same rng seed)."""
+        if (learned, k) not in cache:
+            fn = world.learned_scan if learned else scan
+            cache[learned, k] = fn(gt[k], np.random.default_rng(seed * 97 + k), k)
+        return cache[learned, k]
 
     return gt, deltas, image
 
 
-def _global_trial(grid, mode: str, gt, deltas, image, seed: int, particles: int, ignore=(7,)):
+def _global_trial(
+    grid, mode: str, gt, deltas, image, seed: int, particles: int, ignore=(7,), seg_time=None
+):
+    """One start; ``seg_time``: the segmenter's list of per-scan wall times, whose new
+    entries (the query scans labelled for this trial) are added to the trial's wall time."""
     from mapweave.localization.mcl import MonteCarloLocalizer, wrap
     from mapweave.perception.range_projection import ProjectionSpec
 
@@ -201,9 +274,12 @@ def _global_trial(grid, mode: str, gt, deltas, image, seed: int, particles: int,
         seed=seed,
     )
     mcl.init_global()
-    wall = cpu = 0.0
+    wall = cpu = seg = 0.0
     for k in range(len(gt)):
+        n0 = len(seg_time) if seg_time is not None else 0
         img = image(k)
+        if seg_time is not None:
+            seg += float(sum(seg_time[n0:]))
         t, c = time.perf_counter(), time.process_time()
         est = mcl.step(deltas[k], img)
         wall += time.perf_counter() - t
@@ -217,20 +293,35 @@ def _global_trial(grid, mode: str, gt, deltas, image, seed: int, particles: int,
         err=e,
         yaw=ey,
         scans=k + 1,
-        wall=wall,
+        wall=wall + seg,
+        seg=seg,
         cpu=cpu,
     )
 
 
 def global_localization(world, starts: int, particles: int = 10000) -> dict[str, dict]:
-    grid = world[1]
-    out = {m: [] for m in MODES}
+    """Every mode of ``MODES`` on the same starts; ``learned`` (semantic mode on the learned
+    map and query labels, its wall time including the segmenter's) only with the simulator."""
+    modes = [m for m in MODES if m != "learned" or world.learned_grid is not None]
+    out = {m: [] for m in modes}
     for s in range(starts):
         gt, deltas, image = _walk_scans(world, s, 40)
         for mode in out:
-            out[mode].append(
-                _global_trial(grid, mode, gt, deltas, image, s, particles, ignore=world[4])
-            )
+            if mode == "learned":
+                r = _global_trial(
+                    world.learned_grid,
+                    "semantic",
+                    gt,
+                    deltas,
+                    functools.partial(image, learned=True),
+                    s,
+                    particles,
+                    ignore=world.ignore,
+                    seg_time=world.seg_time,
+                )
+            else:
+                r = _global_trial(world.grid, mode, gt, deltas, image, s, particles, world.ignore)
+            out[mode].append(r)
     return {
         m: dict(
             success=100.0 * np.mean([r["ok"] for r in rs]),
@@ -238,6 +329,7 @@ def global_localization(world, starts: int, particles: int = 10000) -> dict[str,
             median_cpu=float(np.median([r["cpu"] for r in rs])),
             median_scans=float(np.median([r["scans"] for r in rs])),
             median_err=float(np.median([r["err"] for r in rs])),
+            median_seg=float(np.median([r.get("seg", 0.0) for r in rs])),
             trials=rs,
         )
         for m, rs in out.items()
@@ -376,6 +468,51 @@ def _scenario_rows(world, starts: int, machine: str) -> list[dict]:
         ("reloc_wrong_fixes_global60", rg["wrong"], "fixes", ref_r, r["wrong"]),
         ("reloc_cpu_global60", rg["cpu"], "s", ref_r, r["cpu"]),
     ]
+    if "learned" in g:  # issue 16: learned map and query labels against range-only MCL
+        lrn = g["learned"]
+        ref_t = "semantic MCL on the simulator's ground-truth labels (upper bound), same starts"
+        specs += [
+            ("global_success_learned", lrn["success"], "%", ref, rng_["success"]),
+            ("global_median_time_learned", lrn["median_wall"], "s", ref, rng_["median_wall"]),
+            (
+                "global_median_scans_learned",
+                lrn["median_scans"],
+                "scans",
+                ref,
+                rng_["median_scans"],
+            ),
+            ("global_median_error_learned", lrn["median_err"], "m", ref, rng_["median_err"]),
+            ("global_median_cpu_learned", lrn["median_cpu"], "s", ref, rng_["median_cpu"]),
+            (
+                "global_median_segmenter_time_learned",
+                lrn["median_seg"],
+                "s",
+                "learned MCL's whole median time (filter + segmenter)",
+                lrn["median_wall"],
+            ),
+            ("global_success_learned_vs_truth", lrn["success"], "%", ref_t, sem["success"]),
+            (
+                "global_median_time_learned_vs_truth",
+                lrn["median_wall"],
+                "s",
+                ref_t,
+                sem["median_wall"],
+            ),
+            (
+                "global_success_learned_target",
+                lrn["success"],
+                "%",
+                "issue 16 target (>= 90 %)",
+                90.0,
+            ),
+            (
+                "global_median_time_learned_target",
+                lrn["median_wall"],
+                "s",
+                "issue 16 target (<= 1 s)",
+                1.0,
+            ),
+        ]
     return [
         _row(f"localization.{world[0]}.{name}", v, unit, ref_, rv, machine)
         for name, v, unit, ref_, rv in specs
@@ -387,7 +524,7 @@ def run(quick: bool) -> list[dict]:
 
     rows = []
     for scenario in SCENARIOS:
-        world = _world(0, scenario)
+        world = _world(SEED, scenario)
         if world is None:
             continue
         load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")

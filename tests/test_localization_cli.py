@@ -79,6 +79,8 @@ def test_localize_command(files, capsys):
             str(root / "scans"),
             "--odometry",
             str(root / "odom.tum"),
+            "--segmenter",
+            "labels",
             "--particles",
             "10000",
             "--out",
@@ -88,6 +90,7 @@ def test_localize_command(files, capsys):
     err = capsys.readouterr().err
     assert rc == 0, err
     assert "converged at scan" in err
+    assert "ground-truth semantics" in err  # the scans' own labels: said so
     traj = read_tum(out)
     assert len(traj) >= 3
     k = np.searchsorted(stamps, traj.stamps)

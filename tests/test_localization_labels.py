@@ -132,17 +132,21 @@ def test_localize_files_takes_the_inputs_label_set(monkeypatch, tmp_path):
     import mapweave.io
     import mapweave.localization.prior as prior
     from mapweave.localization import files
+    from mapweave.types import Scan
 
     class Reader:
         point_labelset = "semantickitti"
+
+        def scans(self):
+            yield Scan(0.0, np.zeros((3, 3), np.float32), labels=np.zeros(3, np.int64))
 
     seen = {}
 
     class Stop(Exception):
         pass
 
-    def fake_scan_frames(reader, spec, odo, need_labels, cfg):
-        seen["need_labels"] = need_labels
+    def fake_scan_frames(reader, spec, odo, labeller, cfg, *, scans):
+        seen["oracle"] = labeller.oracle
         raise Stop
 
     real = MonteCarloLocalizer.from_config
@@ -158,5 +162,5 @@ def test_localize_files_takes_the_inputs_label_set(monkeypatch, tmp_path):
     monkeypatch.setattr(files, "scan_frames", fake_scan_frames)
     monkeypatch.setattr(files.MonteCarloLocalizer, "from_config", staticmethod(spy))
     with pytest.raises(Stop):
-        files.localize_files(tmp_path / "m.ply", tmp_path, _cfg(mode="labels"))
-    assert seen == {"ignore": [0, 1, 52, 99], "need_labels": True}
+        files.localize_files(tmp_path / "m.ply", tmp_path, _cfg(mode="labels"), segmenter="labels")
+    assert seen == {"ignore": [0, 1, 52, 99], "oracle": True}

@@ -1,8 +1,10 @@
 """``mapweave localize MAP INPUT``: semantic Monte-Carlo localization against a prior map.
 
-MAP is a labelled PLY/PCD point cloud; INPUT any reader input (mapweave.io.open_input) whose
-scans carry per-point labels (a SemanticKITTI-layout folder does; range mode needs none), in
-the same id space as the map's labels (compared as they are).
+MAP is a labelled PLY/PCD point cloud or a session folder of ``mapweave map``; INPUT any reader
+input (mapweave.io.open_input). In the semantic modes the query scans are labelled by the LiDAR
+segmenter (``--segmenter``: auto, a shipped name or an .onnx model, in the map's label set), or
+with ``--segmenter labels`` by their own labels (ground truth: the output says so); range mode
+needs no labels.
 Odometry between scans comes from ``--odometry FILE`` (TUM/KITTI trajectory) or, by default,
 from mapweave's LiDAR odometry run on the same scans. Output: the trajectory from convergence
 on (TUM, ``--out``) and a summary of the convergence.
@@ -34,6 +36,22 @@ def localize(
         int | None, typer.Option(help="Particles for global localization.")
     ] = None,
     mode: Annotated[ModeChoice | None, typer.Option(help="Observation model.")] = None,
+    segmenter: Annotated[
+        str,
+        typer.Option(
+            metavar="NAME|MODEL.onnx",
+            help="Labels the query scans (semantic modes): auto (the shipped LiDAR model that "
+            "fits the input and the map's label set), a shipped name (garage, urban, ...), an "
+            ".onnx model, or 'labels' (the scans' own labels: ground truth).",
+        ),
+    ] = "auto",
+    labelset: Annotated[
+        str | None,
+        typer.Option(
+            help="Label set of the map's labels (default: a session's own; needed by "
+            "--segmenter auto with a PLY/PCD map)."
+        ),
+    ] = None,
     rows: Annotated[int | None, typer.Option(help="Range-image rows.")] = None,
     cols: Annotated[int | None, typer.Option(help="Range-image columns.")] = None,
     sensor_height: Annotated[
@@ -72,9 +90,12 @@ def localize(
             rows=rows,
             cols=cols,
             sensor_height=sensor_height,
+            labelset=labelset,
         ).items()
         if v is not None
     }
+    if sensor_height is None and map_path.is_dir():  # a session's frame: its first LiDAR pose
+        over.setdefault("sensor_height", _session_height(get_config().localization))
     cfg = get_config({"localization": over} if over else None)
     c = cfg.localization
     console = Console(stderr=True)
@@ -97,7 +118,13 @@ def localize(
             bar.update(task, advance=1, state=state)
 
         run = localize_files(
-            map_path, input_path, cfg, odometry=odometry, max_scans=max_scans, on_frame=tick
+            map_path,
+            input_path,
+            cfg,
+            segmenter=segmenter,
+            odometry=odometry,
+            max_scans=max_scans,
+            on_frame=tick,
         )
     _summary(console, run, c)
     if out is not None:
@@ -105,7 +132,18 @@ def localize(
         console.print(f"wrote {out}")
 
 
+def _session_height(c) -> float:
+    """The query LiDAR's height above a session map's frame (the mapping LiDAR's first pose):
+    0, unless the configuration sets another than the default."""
+    default = type(c).model_fields["sensor_height"].default
+    return c.sensor_height if c.sensor_height != default else 0.0
+
+
 def _summary(console, run, c) -> None:
+    if run.oracle:
+        console.print("[bold yellow]ground-truth semantics[/bold yellow]: " + run.semantics)
+    else:
+        console.print(f"semantics: {run.semantics}")
     n = len(run.stamps)
     if run.converged_at is None:
         console.print(

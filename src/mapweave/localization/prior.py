@@ -1,7 +1,9 @@
-"""Prior maps for localization: labelled point clouds (PLY / PCD) into a :class:`MapGrid`."""
+"""Prior maps for localization: labelled point clouds (PLY / PCD) or the map of a session folder
+(``mapweave map``'s ``map.npz``) into a :class:`MapGrid`."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -68,6 +70,56 @@ def read_labelled_cloud(
     if np.any(lab[packed] >> 16):
         lab[packed] &= 0xFFFF
     return pts, lab
+
+
+@dataclass
+class PriorMap:
+    """A prior map's points (M, 3) float64 and labels (M,) int64 (:data:`UNLABELLED` = no
+    class), the label set its labels are in (None when the file does not say: PLY / PCD), and
+    ``session``: True for a session folder's map, whose frame is the mapping LiDAR's first
+    pose (so its sensor height is 0 for a query LiDAR mounted as the mapping one)."""
+
+    points: np.ndarray
+    labels: np.ndarray
+    labelset: str | None = None
+    session: bool = False
+
+
+def read_prior_map(path: str | Path, *, need_labels: bool = True) -> PriorMap:
+    """A PLY/PCD file (:func:`read_labelled_cloud`) or a session folder of ``mapweave map``
+    (its ``map.npz``: voxel centres with their most probable class, -1 for none; the label set
+    from its ``manifest.json``)."""
+    path = Path(path)
+    if not path.is_dir():
+        return PriorMap(*read_labelled_cloud(path, need_labels=need_labels))
+    from mapweave.io.kitti import require_finite
+    from mapweave.io.npzfile import load_npz
+    from mapweave.pipeline.session import read_manifest
+
+    manifest = read_manifest(path)
+    z = load_npz(
+        path / "map.npz",
+        required=("points", "label"),
+        dtypes={"points": "float", "label": "int"},
+        what="session map",
+    )
+    pts = np.asarray(z["points"], np.float64).reshape(-1, 3)
+    require_finite(pts, path=path / "map.npz", field="points", what="map points")
+    lab = np.asarray(z["label"], np.int64).reshape(-1)
+    if len(lab) != len(pts):
+        raise InputError(
+            f"{len(lab)} labels for {len(pts)} points", path=path / "map.npz", field="label"
+        )
+    if need_labels and not np.any(lab >= 0):
+        raise InputError(
+            "the session's map has no labelled voxel (mapped without semantics?); semantic "
+            "localization needs a labelled map (or use --mode range)",
+            path=path / "map.npz",
+            field="label",
+        )
+    if not need_labels:
+        lab = np.zeros(len(pts), np.int64)
+    return PriorMap(pts, lab, manifest.get("labelset"), session=True)
 
 
 def prior_grid(

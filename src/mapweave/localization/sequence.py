@@ -28,6 +28,10 @@ class LocalizationRun:
     time_to_converge: float | None = None  # filter compute time until then (s)
     scans_to_converge: int | None = None
     compute_time: float = 0.0
+    #: where the query scans' labels came from (set by ``localize_files``)
+    semantics: str = ""
+    #: True when they were the ground truth (``--segmenter labels``)
+    oracle: bool = False
 
     def trajectory(self, z: float) -> Trajectory:
         """Poses from convergence on (empty before)."""
