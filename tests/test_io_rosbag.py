@@ -418,12 +418,15 @@ def test_cut_off_ros1_and_sqlite_give_clean_errors(tmp_path, ouster_bag):
         list(RosbagReader(tmp_path / "sq").scans())
 
 
-def test_ouster_bag_vendor_topics(ouster_bag):
+def test_ouster_bag_vendor_topics(ouster_bag, monkeypatch):
+    """Without ouster-sdk the packet topics are listed and say how to read them (with it they
+    are decoded: tests/test_ouster.py)."""
+    from mapweave.io import ouster
+
+    monkeypatch.setattr(ouster, "sdk", lambda: None)
     with open_input(ouster_bag) as r:
         info = r.info()
-        with pytest.raises(InputError, match="no usable LiDAR topic.*lidar_packets"):
-            r.require_lidar()
-        with pytest.raises(InputError, match="no usable LiDAR topic"):
+        with pytest.raises(InputError, match="ouster-sdk"):
             next(r.scans())
     streams = {s.name: s for s in info.streams}
     assert info.kind == "ros1-bag"
@@ -431,8 +434,8 @@ def test_ouster_bag_vendor_topics(ouster_bag):
     assert streams["/os_node0/imu_packets"].count == 10
     assert streams["/os_node0/metadata"].msgtype == "std_msgs/msg/String"
     assert streams["/os_node0/lidar_packets"].msgtype == "ouster_ros/msg/PacketMsg"
-    assert not any(s.usable for s in info.streams)
-    assert any("no usable LiDAR topic" in n for n in info.notes)
+    assert not streams["/os_node0/lidar_packets"].usable
+    assert "ouster-sdk" in streams["/os_node0/lidar_packets"].note
 
 
 def test_topic_choice(tmp_path):
@@ -510,7 +513,6 @@ def test_cli_info(tmp_path, ouster_bag):
     res = runner.invoke(app, ["info", str(ouster_bag)], env={"COLUMNS": "200"})
     assert res.exit_code == 0, res.output
     assert "/os_node0/lidar_packets" in res.output and "ouster_ros/msg/PacketMsg" in res.output
-    assert "no usable LiDAR topic" in res.output
 
 
 def test_compressed_twin_of_a_raw_image_topic_is_not_ambiguous(tmp_path):

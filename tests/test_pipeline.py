@@ -161,9 +161,10 @@ def test_missing_input(tmp_path, capsys):
     assert "no such file" in capsys.readouterr().err
 
 
-def test_ouster_bag_has_no_usable_lidar(ouster_bag, tmp_path, capsys):
-    assert main(["odometry", str(ouster_bag), "--out", str(tmp_path / "t.tum")]) == 2
-    assert "no usable LiDAR topic" in capsys.readouterr().err
+def test_ouster_bag_with_unreadable_metadata(ouster_bag, tmp_path, capsys):
+    args = ["odometry", str(ouster_bag), "--out", str(tmp_path / "t.tum")]
+    assert main([*args, "--metadata", str(tmp_path / "none.json")]) == 2
+    assert "none.json" in capsys.readouterr().err
     assert not (tmp_path / "t.tum").exists()
 
 

@@ -16,6 +16,14 @@ def register(app: typer.Typer) -> None:
 def info(
     input: Annotated[Path, typer.Argument(help="Bag, .mcap, KITTI folder, PCD/PLY folder.")],
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
+    metadata: Annotated[
+        Path | None,
+        typer.Option(
+            "--metadata",
+            help="Ouster sensor metadata JSON for a bag of Ouster packets without its metadata "
+            "topic (docs/ouster.md).",
+        ),
+    ] = None,
 ) -> None:
     """Kind of input, streams with types, counts, rates, duration, fields, frames, calibration."""
     from mapweave.io import open_input
@@ -24,7 +32,7 @@ def info(
     if is_session(input):
         _session_info(input, as_json)
         return
-    with open_input(input) as reader:
+    with open_input(input, **({"metadata": metadata} if metadata else {})) as reader:
         summary = reader.info()
     if as_json:
         typer.echo(json.dumps(summary.to_dict(), indent=2, default=str))

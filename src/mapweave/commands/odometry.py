@@ -21,6 +21,14 @@ class TrajFormat(StrEnum):
 LidarTopic = Annotated[str | None, typer.Option("--lidar-topic", help="PointCloud2 topic.")]
 ImuTopic = Annotated[str | None, typer.Option("--imu-topic", help="Imu topic.")]
 CameraTopic = Annotated[str | None, typer.Option("--camera-topic", help="Image topic.")]
+MetadataFile = Annotated[
+    Path | None,
+    typer.Option(
+        "--metadata",
+        help="Ouster sensor metadata JSON for a bag of Ouster packets without its metadata "
+        "topic (docs/ouster.md). Default: the bag's metadata topic.",
+    ),
+]
 NoImu = Annotated[bool, typer.Option("--no-imu", help="LiDAR-only odometry (ignore any IMU).")]
 MaxFrames = Annotated[
     int | None, typer.Option("--max-frames", min=1, help="Stop after this many scans.")
@@ -60,6 +68,7 @@ def odometry(
     max_frames: MaxFrames = None,
     rate: Rate = None,
     poses: PosesFile = None,
+    metadata: MetadataFile = None,
 ) -> None:
     """LiDAR(-inertial) odometry: poses of every scan; a summary (ATE when ground truth known,
     failed / recovered registrations)."""
@@ -80,6 +89,7 @@ def odometry(
             "imu_topic": imu_topic,
             "rate": rate,
             "poses": poses,
+            "metadata": metadata,
         },
         evaluate=add_ate,
     )

@@ -161,6 +161,11 @@ class Ros2BagWriter:
         msg = rm.typestore().types["tf2_msgs/msg/TFMessage"](transforms=msgs)
         self._write(topic, "tf2_msgs/msg/TFMessage", ns, msg)
 
+    def add_message(self, topic: str, msgtype: str, ns: int, msg) -> None:
+        """Any message of a type the typestore holds (Ouster PacketMsg, std_msgs/String, ...),
+        stored with receive time ``ns``."""
+        self._write(topic, msgtype, ns, msg)
+
     # -- internals ------------------------------------------------------------------------
     def _write(self, topic: str, msgtype: str, ns: int, msg) -> None:
         if self._writer is None:

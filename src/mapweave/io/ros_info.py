@@ -12,6 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from mapweave.errors import InputError
+from mapweave.io import ouster
 from mapweave.io import ros_msgs as rm
 from mapweave.io.base import InputInfo, StreamInfo
 from mapweave.io.ros_msgs import POINTFIELD_DTYPES
@@ -120,9 +121,13 @@ def _streams(reader, times, firsts, approximate: bool) -> list[StreamInfo]:
             start=rm.ns_to_seconds(span[0]) if span else None,
             end=rm.ns_to_seconds(span[1]) if span else None,
         )
-        if kind == "other":
+        if typ in ouster.PACKET_TYPES or typ == ouster.METADATA_TYPE:
+            _ouster_stream(reader, s)
+        if s.kind == "other" and s.usable:
             s.usable = False
             s.note = VENDOR_NOTES.get(typ, "type not read by mapweave")
+        elif s.kind in ("lidar", "imu", "metadata") and typ not in KIND_OF_TYPE:
+            pass
         elif firsts.get(topic) is not None:
             _describe(s, firsts[topic])
             _clock_note(s, firsts[topic], times.get(topic))
@@ -130,6 +135,31 @@ def _streams(reader, times, firsts, approximate: bool) -> list[StreamInfo]:
             s.usable, s.note = False, "messages cannot be decoded"
         streams.append(s)
     return streams
+
+
+def _ouster_stream(reader, s: StreamInfo) -> None:
+    """Kind, count and note of an Ouster packet or metadata topic (decoded with ouster-sdk)."""
+    lidar = next(iter(t for t in reader.topics_of("lidar") if reader.topics[t][0] != s.msgtype), "")
+    if s.msgtype == ouster.METADATA_TYPE:
+        packets = any(typ in ouster.PACKET_TYPES for typ, _ in reader.topics.values())
+        if packets and ouster.metadata_topic(reader.topics, lidar or s.name) == s.name:
+            s.kind, s.note = "metadata", "Ouster sensor metadata (JSON)"
+        return
+    s.kind = ouster.packet_kind(s.name, s.msgtype) or "other"
+    if s.kind == "other":
+        s.usable, s.note = False, "Ouster packets of an unknown stream"
+        return
+    try:
+        decoder = reader.ouster_decoder()
+    except InputError as err:
+        s.usable, s.note = False, f"raw Ouster packets: {err.bare_message}"
+        return
+    s.frame_id = "os_sensor" if s.kind == "lidar" else "os_imu"
+    if s.kind == "lidar":
+        packets, s.count = s.count, s.count // decoder.packets_per_scan
+        s.note = f"{decoder.describe()}; {packets} packets"
+    else:
+        s.note = "Ouster IMU packets"
 
 
 def _calibration(reader, firsts) -> list[str]:

@@ -38,7 +38,11 @@ def typestore():
     """The ROS 2 Humble typestore used for writing (standard message definitions)."""
     from rosbags.typesys import Stores, get_typestore
 
-    return get_typestore(Stores.ROS2_HUMBLE)
+    from mapweave.io.ouster import register_types
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    register_types(store)  # Ouster PacketMsg (ROS 2 bags carry no usable definitions)
+    return store
 
 
 # -- stamps ---------------------------------------------------------------------------------

@@ -30,6 +30,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from mapweave.errors import InputError
+from mapweave.io import ouster
 from mapweave.io import ros_msgs as rm
 from mapweave.io.base import InputInfo, Reader
 from mapweave.io.images import MAX_IMAGE_PIXELS, image_size
@@ -77,6 +78,7 @@ class RosbagReader(Reader):
         *,
         reorder_window: float = 1.0,
         max_imu_batch: int = 2000,
+        metadata: str | Path | None = None,
     ):
         super().__init__(path)
         self.kind = "ros1-bag" if self.path.suffix == ".bag" else "ros2-bag"
@@ -98,10 +100,16 @@ class RosbagReader(Reader):
                 self._check_requested(kind, topic)
         self._tree: TransformTree | None = None
         self._camera: CameraModel | None | bool = False  # False: not looked up yet
+        self._metadata = None if metadata is None else Path(metadata)
+        self._ouster: ouster.OusterDecoder | None = None
 
     # -- topic choice ---------------------------------------------------------------------
     def topics_of(self, kind: str) -> list[str]:
-        return sorted(t for t, (typ, _) in self.topics.items() if KIND_OF_TYPE.get(typ) == kind)
+        return sorted(
+            t
+            for t, (typ, _) in self.topics.items()
+            if (KIND_OF_TYPE.get(typ) or ouster.packet_kind(t, typ)) == kind
+        )
 
     def _listing(self) -> str:
         return ", ".join(f"{t} ({typ}, {n})" for t, (typ, n) in sorted(self.topics.items()))
@@ -151,7 +159,7 @@ class RosbagReader(Reader):
         topic = self.topic("lidar")
         if topic is None:
             raise InputError(
-                "no usable LiDAR topic (sensor_msgs/PointCloud2); topics: "
+                "no usable LiDAR topic (sensor_msgs/PointCloud2 or Ouster packets); topics: "
                 f"{self._listing() or 'none'}",
                 path=self.path,
             )
@@ -216,9 +224,14 @@ class RosbagReader(Reader):
         """(stamp s, bag s, kind, topic, payload) for each message of the chosen topics."""
         lidar = self.topic("lidar") if "lidar" in kind_of.values() else None
         max_sweep = self._sweep_bound(lidar) if lidar else 1.0
+        packets = {t for t in kind_of if self.topics[t][0] in ouster.PACKET_TYPES}
+        decoder = self.ouster_decoder() if packets else None
         empty = 0
         for conn, ts, raw in self.raw(set(kind_of)):
             kind, bag_s = kind_of[conn.topic], rm.ns_to_seconds(ts)
+            if conn.topic in packets:
+                yield from self._packet(decoder, conn, ts, raw, kind)
+                continue
             try:
                 msg = self._bag.deserialize(raw, conn.msgtype)
             except Exception as err:  # a corrupt message: skip it, keep the stream
@@ -252,6 +265,52 @@ class RosbagReader(Reader):
                     yield frame.stamp, bag_s, kind, conn.topic, frame
         if empty:
             log.warning("%s: skipped %d empty PointCloud2 messages on %s", self.path, empty, lidar)
+
+    def _packet(self, decoder, conn, ts: int, raw, kind: str):
+        """The Scan (when a packet completes one) or IMU sample of one Ouster packet."""
+        try:
+            buf = self._bag.deserialize(raw, conn.msgtype).buf
+        except Exception as err:  # a corrupt message: skip it, keep the stream
+            log.warning(
+                "%s: %s: packet at %d cannot be decoded (%s)", self.path, conn.topic, ts, err
+            )
+            return
+        if kind == "lidar":
+            scan = decoder.lidar(buf, ts)
+            if scan is not None:
+                yield scan.stamp, rm.ns_to_seconds(ts), kind, conn.topic, scan
+        elif (sample := decoder.imu(buf, ts)) is not None:
+            stamp, w, a = sample
+            yield stamp, rm.ns_to_seconds(ts), kind, conn.topic, (w, a, "os_imu")
+
+    def ouster_decoder(self) -> ouster.OusterDecoder:
+        """The Ouster packet decoder, built once from ``metadata`` (a file) or the bag's
+        metadata topic; an InputError when there is neither or ouster-sdk is missing."""
+        if self._ouster is not None:
+            return self._ouster
+        lidar = self._topic_or_none("lidar") or next(iter(self.topics_of("lidar")), "")
+        if self._metadata is not None:
+            text, source = ouster.read_metadata_file(self._metadata), self._metadata
+            field = "--metadata"
+        else:
+            topic = ouster.metadata_topic(self.topics, lidar)
+            msg = first_message(self._bag, self.raw, topic) if topic else None
+            if msg is None:
+                raise InputError(
+                    "Ouster packets need the sensor's metadata JSON, and this bag has no "
+                    f"metadata topic (std_msgs/String); pass it with --metadata FILE "
+                    f"(topics: {self._listing()})",
+                    path=self.path,
+                    field="metadata",
+                )
+            text, source, field = msg.data, self.path, topic
+        ouster.require_sdk(self.path)
+        self._ouster = ouster.OusterDecoder(text, source, field=field)
+        if lidar and self.topics[lidar][0] in ouster.PACKET_TYPES:
+            for conn, ts, raw in self.raw({lidar}):
+                self._ouster.prime_clock(self._bag.deserialize(raw, conn.msgtype).buf, ts)
+                break
+        return self._ouster
 
     def _sweep_bound(self, topic: str) -> float:
         """1.5 x the topic's message period (count over bag duration), clamped to [0.01, 1.5]."""
@@ -358,8 +417,16 @@ class RosbagReader(Reader):
         return self._tree
 
     def static_transform(self, parent: str, child: str):
-        """4x4 ``T_parent_child`` from tf_static (chained through the tree), or None."""
-        return self.transform_tree().lookup(parent, child)
+        """4x4 ``T_parent_child`` from tf_static (chained through the tree), or None; for
+        Ouster packets without tf, ``T_imu_lidar`` comes from the sensor metadata."""
+        T = self.transform_tree().lookup(parent, child)
+        if T is None and (parent, child) == ("imu", "lidar") and self._packet_lidar():
+            T = self.ouster_decoder().T_imu_lidar()
+        return T
+
+    def _packet_lidar(self) -> bool:
+        lidar = self._topic_or_none("lidar")
+        return lidar is not None and self.topics[lidar][0] in ouster.PACKET_TYPES
 
     def transforms(self):
         """(stamp s, parent, child, T_parent_child) of each /tf and /tf_static entry, bag order."""
@@ -393,7 +460,7 @@ class RosbagReader(Reader):
             msg = first_message(self._bag, self.raw, topic) if topic else None
             if msg is not None:
                 cam = rm.camera_model_from_info(msg, topic)
-                lidar = self._topic_or_none("lidar")
+                lidar = None if self._packet_lidar() else self._topic_or_none("lidar")
                 cloud = first_message(self._bag, self.raw, lidar) if lidar else None
                 if cloud is not None and cloud.header.frame_id:
                     cam.T_cam_lidar = self.static_transform(cam.frame_id, cloud.header.frame_id)

@@ -155,17 +155,30 @@ def lidar_model(name: str, **overrides) -> LidarModel:
 
 
 def simulate_sweep(
-    world: World, model: LidarModel, poses_fn, t0: float, sweep: int, rng: np.random.Generator
+    world: World,
+    model: LidarModel,
+    poses_fn,
+    t0: float,
+    sweep: int,
+    rng: np.random.Generator,
+    rays: tuple | None = None,
 ) -> dict:
     """One sweep starting at trajectory time ``t0``.
 
     ``poses_fn(times) -> (N, 4, 4)`` gives ``T_world_lidar`` at each time. Returns a dict of
     points (float32, sensor frame), intensity, time_offsets, ring, labels, instances, and the
     world-frame hit points (``world_points``) for checks.
+
+    ``rays`` replaces the model's ray pattern: (unit directions (N, 3), time offsets (N,), ring
+    (N,), ray origins (N, 3)), all in the sensor frame (an Ouster's beams,
+    :mod:`mapweave.sim.ouster_bag`); ``ray_index`` and ``ranges`` then say which rays returned
+    and their measured range from the ray origin.
     """
-    dirs, toff, ring = model.rays(sweep, rng)
+    dirs, toff, ring, start = (*model.rays(sweep, rng), None) if rays is None else rays
     T = poses_fn(t0 + toff)
     origins = T[:, :3, 3]
+    if start is not None:
+        origins = origins + np.einsum("nij,nj->ni", T[:, :3, :3], start)
     dw = np.einsum("nij,nj->ni", T[:, :3, :3], dirs)
     rng_t, ids = cast_rays(world, origins, dw, model.max_range)
     hit = np.flatnonzero((ids >= 0) & (rng_t >= model.min_range))
@@ -192,12 +205,15 @@ def simulate_sweep(
         * (1 + rng.normal(0, model.intensity_noise, len(r)))
     )
     a = world.finalize()
+    points = meas[:, None] * dirs[hit] + (0.0 if start is None else start[hit])
     return dict(
-        points=(meas[:, None] * dirs[hit]).astype(np.float32),
+        points=points.astype(np.float32),
         intensity=np.clip(inten, 0, model.intensity_scale).astype(np.float32),
         time_offsets=toff[hit],
         ring=ring[hit],
         labels=a["classes"][pid].astype(np.uint16),
         instances=a["instances"][pid],
         world_points=pw,
+        ray_index=hit,
+        ranges=meas,
     )
