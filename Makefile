@@ -5,15 +5,19 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: install demo test test-quick test-matrix test-deps bench lint format clean constraints models-lidar models-imageseg models-detector
+.PHONY: install install-ouster demo test test-quick test-matrix test-deps bench lint format clean constraints models-lidar models-imageseg models-detector
 
 $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -c constraints.txt -e ".[dev,learn,cluster]"
+	$(MAKE) --no-print-directory install-ouster
 	touch $(STAMP)
 
 install: $(STAMP)  ## create ./.venv and install mapweave with its dev, learn and cluster extras (pinned; learn = torch CPU, so the fine-tune tests run; cluster = zenoh + dask, the live and dask tests)
+
+install-ouster:  ## ouster-sdk for Ouster packet bags, --no-deps: its declared rosbags==0.9.23 / click<8.1.8 would downgrade ours, and its packet decoding needs only numpy + rosbags (docs/ouster.md)
+	$(BIN)/pip install --quiet --no-deps -c constraints.txt ouster-sdk
 
 demo: $(STAMP)  ## run the main job on the embedded default scenario
 	$(BIN)/mapweave demo
@@ -32,6 +36,7 @@ test-matrix: $(STAMP)  ## the mission tests under 1/2 threads x OPENBLAS_CORETYP
 
 bench: $(STAMP)  ## every benchmark, side by side with its reference system
 	$(BIN)/pip install --quiet -c constraints.txt -e ".[dev,learn,cluster,peers]"
+	$(BIN)/pip install --quiet --no-deps -c constraints.txt rko-lio  # declares typer<0.28; its LIO class needs numpy only
 	$(BIN)/python -m bench
 
 lint: $(STAMP)  ## ruff, the import-layer contracts (pyproject [tool.importlinter]) and their figures

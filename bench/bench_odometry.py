@@ -27,6 +27,17 @@ Issue 23 adds, in the same run:
   spinning, with and without IMU, ~100 m (quick: handheld Livox at 2 Hz, 30 m): ATE (KISS-ICP
   on the same scans as the reference where LiDAR-only), the scans whose registration failed
   and were recovered, and the time per normal (not failed) scan.
+
+Issue 20 adds RKO-LIO (PRBonn's LiDAR-inertial odometry, rko-lio 0.4.0, Python API; one thread,
+default config; :func:`_rko`), run on the same messages in the same run as KISS-ICP and ours:
+``odometry_{sim,hall}_lio_ate_vs_rko`` and ``..._lio_frame_time_vs_rko`` (ours with IMU against
+RKO-LIO), each carrying the issue's goal against the better peer (the lower ATE of KISS-ICP and
+RKO-LIO): ``ate_ratio`` <= 0.8 at ``time_ratio`` <= 1.5 (``goal_met``). RKO-LIO runs in a child
+process (it prints profiler tables on exit). rko-lio declares typer<0.28 (ours: 0.29), so
+``make bench`` installs it with --no-deps; the LIO class needs numpy, pyyaml and rich only.
+Quick run (4 s x 3 agents + 40 hall frames, 2 shared cores under load 14, 2026-12-21): sim ours
+0.0013 m vs RKO-LIO 0.063 m / KISS-ICP 0.092 m, 2.2x RKO-LIO's time per scan; hall 0.0014 m vs
+0.084 m, 4.4x; full-run figures and the profile of our odometry: docs/odometry.md.
 """
 
 from __future__ import annotations
@@ -64,16 +75,22 @@ def _kiss(scans, voxel: float):
     return np.array(poses), times[1:]
 
 
-def _kiss_guarded(scans, voxel: float):
-    """:func:`_kiss` in a child process: KISS-ICP aborts the interpreter (Sophus
-    ``SO3::exp failed``) when it loses track on the aggressive runs. None when it did."""
+def _guarded(fn, *args, quiet: bool = False):
+    """``fn(*args)`` in a child process (None when it died): KISS-ICP aborts the interpreter
+    (Sophus ``SO3::exp failed``) when it loses track on the aggressive runs. ``quiet`` sends
+    the child's stdout/stderr to /dev/null (RKO-LIO prints its profiler tables on exit)."""
     import multiprocessing as mp
+    import os
 
     ctx = mp.get_context("fork")
     parent, child = ctx.Pipe(duplex=False)
 
     def work():
-        child.send(_kiss(scans, voxel))
+        if quiet:
+            null = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(null, 1)
+            os.dup2(null, 2)
+        child.send(fn(*args))
         child.close()
 
     p = ctx.Process(target=work)
@@ -81,6 +98,80 @@ def _kiss_guarded(scans, voxel: float):
     out = parent.recv() if parent.poll(3600) else None
     p.join()
     return out if p.exitcode == 0 else None
+
+
+def _kiss_guarded(scans, voxel: float):
+    """:func:`_kiss` in a child process (:func:`_guarded`); None when KISS-ICP aborted."""
+    return _guarded(_kiss, scans, voxel)
+
+
+RKO_EPOCH_NS = 1_700_000_000 * 10**9  # RKO-LIO takes absolute ns stamps; the runs start at 0
+
+
+def _rko(msgs, T_imu_lidar):
+    """RKO-LIO (rko-lio 0.4.0, ``rko_lio.lio.LIO``; the `peers` extra, installed --no-deps
+    by ``make bench``) on the same messages: default LIOConfig but one thread (like ours and
+    KISS-ICP here), the LiDAR as its base frame (so its poses are ``T_world_lidar``), the IMU
+    extrinsic ``inv(T_imu_lidar)``. Events in time order, a scan at its end time (as RKO-LIO's
+    Sequencer feeds it: the IMU up to the scan's end first). Returns (pose stamps s, poses
+    (N, 4, 4), time per scan s: its registration plus the IMU samples added since the last)."""
+    from rko_lio.config import LIOConfig
+    from rko_lio.lio import LIO
+
+    from mapweave.geometry import inv, quat_to_matrix
+    from mapweave.types import ImuBatch, Scan
+
+    def ns(t: float) -> int:
+        return RKO_EPOCH_NS + int(round(t * 1e9))
+
+    lio = LIO(LIOConfig(max_num_threads=1))
+    T_base_imu = np.eye(4) if T_imu_lidar is None else inv(T_imu_lidar)
+    events = []
+    for m in msgs:
+        if isinstance(m, Scan):
+            events.append((m.stamp + m.duration, 1, m))
+        elif isinstance(m, ImuBatch):
+            events += [(t, 0, (a, w, t)) for t, w, a in zip(m.stamps, m.gyro, m.accel, strict=True)]
+    events.sort(key=lambda e: (e[0], e[1]))
+    times, imu_s = [], 0.0
+    for _, kind, x in events:
+        t0 = time.perf_counter()
+        if kind == 0:
+            a, w, t = x
+            lio.add_imu_measurement(a, w, ns(t), T_base_imu)
+            imu_s += time.perf_counter() - t0
+            continue
+        stamps = RKO_EPOCH_NS + np.round((x.stamp + x.time_offsets) * 1e9).astype(np.int64)
+        end = ns(x.stamp + x.duration)
+        lio.register_scan(x.points.astype(np.float64), stamps, np.eye(4), ns(x.stamp), end)
+        times.append(time.perf_counter() - t0 + imu_s)
+        imu_s = 0.0
+    st, p = lio.poses_with_timestamps()
+    p = np.asarray(p, dtype=np.float64).reshape(-1, 7)  # x y z qx qy qz qw
+    poses = np.repeat(np.eye(4)[None], len(p), axis=0)
+    poses[:, :3, 3], poses[:, :3, :3] = p[:, :3], quat_to_matrix(p[:, 3:])
+    return (np.asarray(st, dtype=np.int64) - RKO_EPOCH_NS) * 1e-9, poses, times[1:]
+
+
+def _rko_errors(gt, out) -> np.ndarray | None:
+    """ATE errors of an :func:`_rko` result against the ground truth interpolated at its pose
+    stamps (scan ends: RKO-LIO deskews to the end of a sweep); None when it failed."""
+    from mapweave.types import Trajectory
+
+    if out is None or not np.all(np.isfinite(out[1])):
+        return None
+    stamps, poses, _ = out
+    keep = (stamps >= gt.stamps[0]) & (stamps <= gt.stamps[-1])
+    ref = Trajectory(stamps[keep], gt.interpolate(stamps[keep]))
+    return _errors(ref, Trajectory(stamps[keep], poses[keep]))
+
+
+def _have_rko() -> bool:
+    try:
+        import rko_lio.lio  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 def _ours(msgs, use_imu: bool, T_imu_lidar=None, **kw):
@@ -152,15 +243,23 @@ def run(quick: bool) -> list[dict]:
     from mapweave.types import Scan, Trajectory
 
     acc: dict[str, dict[str, list]] = {}
+    rko = _have_rko()
     for label, msgs, gt, gt_mid, T_il in _runs(quick):
         scans = [m for m in msgs if isinstance(m, Scan)]
         if gt_mid is None:
             gt_mid = _sim_mid_gt(gt, scans)
         keys = ("kiss_e", "kiss_t", "lio_e", "lio_t", "lidar_e", "lidar_t", "lio_b", "lidar_b")
-        d = acc.setdefault(label, {k: [] for k in keys})
+        d = acc.setdefault(label, {k: [] for k in (*keys, "rko_e", "rko_t", "rko_fail")})
         kp, kt = _kiss(scans, voxel=1.0)
         d["kiss_e"].append(_errors(gt_mid, Trajectory(gt_mid.stamps, kp)))
         d["kiss_t"] += kt
+        if rko:  # every run here has an IMU
+            peer = _guarded(_rko, msgs, T_il, quiet=True)
+            if (e := _rko_errors(gt, peer)) is None:
+                d["rko_fail"].append(1)
+            else:
+                d["rko_e"].append(e)
+                d["rko_t"] += peer[2]
         for use_imu, key in ((True, "lio"), (False, "lidar")):
             traj, t = _ours(msgs, use_imu, T_il)
             d[f"{key}_e"].append(_errors(gt, traj))
@@ -194,9 +293,34 @@ def run(quick: bool) -> list[dict]:
                     ratio_to_before=t / before,
                 )
             )
+        if d["rko_e"]:
+            out += _peer_rows(label, d, k_ate, k_t)
     out += _balm_rows()
     out += _aggressive_rows(quick)
     return out
+
+
+def _rmse(parts) -> float:
+    return float(np.sqrt(np.mean(np.concatenate(parts) ** 2)))
+
+
+def _peer_rows(label: str, d: dict, k_ate: float, k_t: float) -> list[dict]:
+    """Ours (with IMU) against RKO-LIO, and issue 20's goal against the better peer (lower
+    ATE of KISS-ICP and RKO-LIO): ATE <= 0.8x its ATE at <= 1.5x its time per scan."""
+    a, t = _rmse(d["lio_e"]), float(np.mean(d["lio_t"]))
+    r_ate, r_t = _rmse(d["rko_e"]), float(np.mean(d["rko_t"]))
+    peer, p_ate, p_t = min((("rko-lio", r_ate, r_t), ("kiss-icp", k_ate, k_t)), key=lambda x: x[1])
+    goal = dict(
+        better_peer=peer,
+        ate_ratio=a / p_ate,
+        time_ratio=t / p_t,
+        goal_met=bool(a / p_ate <= 0.8 and t / p_t <= 1.5),
+        rko_failed_runs=len(d["rko_fail"]),
+    )
+    return [
+        result(f"odometry_{label}_lio_ate_vs_rko", a, "m", "rko-lio", r_ate, **goal),
+        result(f"odometry_{label}_lio_frame_time_vs_rko", t, "s", "rko-lio", r_t, **goal),
+    ]
 
 
 def _balm_rows() -> list[dict]:
