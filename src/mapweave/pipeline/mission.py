@@ -165,9 +165,17 @@ class MissionPipeline:
         *,
         transport: Transport | None = None,
         evaluate: Evaluate | None = None,
+        registrations: dict | None = None,
+        fusion_wrapper: Callable | None = None,
         **kwargs,
     ) -> None:
         self.cfg = cfg or MapweaveConfig()
+        #: ``fusion -> fusion``: where the global map's EM fusion runs (identity: here; e.g.
+        #: :func:`mapweave.pipeline.dask_fusion.wrapper`: tile by tile on a dask cluster)
+        self.fusion_wrapper = fusion_wrapper or (lambda fusion: fusion)
+        #: keyframe registrations kept across runs (the live server's: a pair whose clouds,
+        #: local clouds and landmarks are unchanged is not registered again), or None
+        self.registrations = registrations
         #: The one agent pipeline that maps each sensor input in turn (named per agent).
         self.agent_pipeline = AgentPipeline(
             self.cfg, evaluate=evaluate, **pipeline_options(self.cfg, kwargs)
@@ -349,16 +357,26 @@ class MissionPipeline:
         """Register keyframe j of B into keyframe i of A; the edge if accepted (refined on the
         local submaps), else None."""
         i, j = int(i), int(j)
-        res = reg.register(B.cloud(j)[0], A.cloud(i)[0], lm_cache[m.b][j], lm_cache[m.a][i])
+        n = self.cfg.mission.submap_neighbours
+        key = None if self.registrations is None else _pair_key(m, A, B, i, j, n, lm_cache)
+        if key is not None and key in self.registrations:
+            first, res = self.registrations[key]
+        else:
+            first = reg.register(B.cloud(j)[0], A.cloud(i)[0], lm_cache[m.b][j], lm_cache[m.a][i])
+            res = first
+            if n > 0 and (
+                res.accepted or feature_inliers(res) >= self.cfg.mission.min_feature_inliers
+            ):
+                # a pose with the feature consensus whose single scans overlap too little for
+                # the fitness test (two sensors of different patterns) is judged on the local
+                # submaps
+                res = refine.refine(B.local_cloud(j, n), A.local_cloud(i, n), res)
+            if key is not None:
+                self.registrations[key] = (first, res)
         self._done += 1
         m.registered += 1
         self._progress("register", self._done, max(self._total, self._done))
-        self._keep_best(m, res)
-        n = self.cfg.mission.submap_neighbours
-        if n > 0 and (res.accepted or feature_inliers(res) >= self.cfg.mission.min_feature_inliers):
-            # a pose with the feature consensus whose single scans overlap too little for the
-            # fitness test (two sensors of different patterns) is judged on the local submaps
-            res = refine.refine(B.local_cloud(j, n), A.local_cloud(i, n), res)
+        self._keep_best(m, first)
         if not res.accepted:
             return None
         return self._edge(m.a, i, m.b, j, res)
@@ -507,6 +525,7 @@ class MissionPipeline:
                 )
             )
         )
+        gmap.fusion = self.fusion_wrapper(gmap.fusion)
         outbox = []
         for a in agents:
             if a.agent in sol.unanchored or a.agent in gmap.messages:
@@ -532,6 +551,24 @@ class MissionPipeline:
         gmap.replace_transforms(fused)
         self.mtimer["fusion"] = time.perf_counter() - t0
         return gmap, sent
+
+
+def _pair_key(m: PairMatching, A, B, i: int, j: int, n: int, lm_cache) -> tuple:
+    """What a keyframe pair's registration depends on: the agents, keyframes and a digest of
+    both clouds, both local clouds (``n`` neighbours) and both landmark sets."""
+    import hashlib
+
+    h = hashlib.blake2b(digest_size=16)
+    arrays = [B.cloud(j)[0], A.cloud(i)[0]]
+    if n > 0:
+        arrays += [B.local_cloud(j, n), A.local_cloud(i, n)]
+    for lm in (lm_cache[m.b][j], lm_cache[m.a][i]):
+        arrays += [lm.positions, lm.descriptors]
+    for x in arrays:
+        h.update(np.ascontiguousarray(x).tobytes())
+    for lm in (lm_cache[m.b][j], lm_cache[m.a][i]):
+        h.update("\n".join(map(str, lm.classes)).encode())
+    return (m.a, i, m.b, j, h.hexdigest())
 
 
 def _place_descriptors(a: LocalMap, neighbours: int) -> PlaceDescriptors:
