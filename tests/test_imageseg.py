@@ -117,7 +117,9 @@ def test_user_model_with_a_yaml_label_map_matches_the_shipped_model(tmp_path):
     )
     user = OnnxImageSegmenter(onnx_path, label_map=lm, num_classes=19, threads=1)
     img = held_out()["images"][1]
-    np.testing.assert_allclose(user.segment(img), urban().segment(img), atol=1e-5)
+    # the user's model has no calibration: the shipped one's raw softmax (T = 1)
+    raw = OnnxImageSegmenter("urban", num_classes=19, threads=1, temperature=1.0)
+    np.testing.assert_allclose(user.segment(img), raw.segment(img), atol=1e-5)
 
 
 def test_user_label_map_order_and_dropped_channels(tmp_path):
@@ -133,7 +135,7 @@ def test_user_label_map_order_and_dropped_channels(tmp_path):
     )
     user = OnnxImageSegmenter(onnx_path, label_map=lm, threads=1)
     img = held_out()["images"][1]
-    q = urban().segment(img)
+    q = OnnxImageSegmenter("urban", num_classes=19, threads=1, temperature=1.0).segment(img)
     p = user.segment(img)
     np.testing.assert_allclose(p.sum(axis=2), 1.0, atol=1e-4)
     assert np.all(p[..., 10] == 0)

@@ -24,6 +24,12 @@ Where the model's description comes from:
 
 The frame is resized (area averaging) to the model's input size when that is fixed; a model
 with dynamic height and width gets the frame at its own size.
+
+Calibration: a model whose metadata holds ``calibration: {temperature, ece_before, ece_after,
+world_seeds}`` (written by ``scripts/calibrate_segmenters.py``, fitted on simulator worlds the
+model was not trained on) has its probabilities tempered at inference,
+``softmax(logits / T)`` (:func:`mapweave.perception.temperature.apply_temperature`); a user
+model's label map may give ``temperature`` likewise (default 1: as the model outputs them).
 """
 
 from __future__ import annotations
@@ -39,6 +45,7 @@ from mapweave.errors import InputError
 from mapweave.labels import LabelSet, load_labelset
 from mapweave.perception.onnx_session import load_model_json
 from mapweave.perception.segmentation_source import SegmentationSource
+from mapweave.perception.temperature import apply_temperature, temperature_of
 from mapweave.types import CameraFrame
 
 log = logging.getLogger(__name__)
@@ -57,6 +64,7 @@ class ImageModelSpec:
     std: np.ndarray
     softmax: str = "auto"  # "true" | "false" | "auto"
     size: tuple[int, int] | None = None  # (h, w) from the metadata, None: from the graph
+    temperature: float = 1.0  # calibration: probabilities are softmax(logits / temperature)
 
     @property
     def names(self) -> list[str | None]:
@@ -133,6 +141,7 @@ def read_model_metadata(model: Path) -> ImageModelSpec | None:
         _vec3(inp.get("std"), path, "std", 1.0),
         "false" if meta.get("output", {}).get("softmax") else "true",
         size,
+        temperature_of(meta, path),
     )
 
 
@@ -170,6 +179,7 @@ def read_label_map(path: str | Path) -> ImageModelSpec:
         _vec3(extra.get("mean"), path, "mean", 0.0),
         _vec3(extra.get("std"), path, "std", 1.0),
         softmax,
+        temperature=temperature_of({"calibration": extra} if "temperature" in extra else {}, path),
     )
 
 
@@ -183,6 +193,8 @@ class OnnxImageSegmenter(SegmentationSource):
 
     ``num_classes``: columns of the probability map (label-set ids 0..num_classes-1; default:
     the label set's largest valid id + 1). ``threads``: onnxruntime's intra-op threads.
+    ``temperature``: replaces the metadata's calibration temperature (1.0 = the raw softmax,
+    what the calibration script fits on); None keeps the metadata's.
     """
 
     def __init__(
@@ -192,12 +204,15 @@ class OnnxImageSegmenter(SegmentationSource):
         label_map: str | Path | None = None,
         num_classes: int | None = None,
         threads: int = 2,
+        temperature: float | None = None,
     ):
         path = shipped_image_model(str(model)) if str(model) in SHIPPED else Path(model)
         if not path.is_file():
             raise InputError("model file not found", path=path, field="model")
         self.path = path
         self.spec = self._spec(path, label_map)
+        if temperature is not None:
+            self.spec.temperature = temperature_of({"calibration": {"temperature": temperature}})
         self.labelset = self.spec.labelset
         ids = [i for i in self.spec.channel_ids if i is not None]
         self.num_classes = int(num_classes or max(self.labelset.valid_ids) + 1)
@@ -284,8 +299,11 @@ class OnnxImageSegmenter(SegmentationSource):
                 field="probs",
             )
         p = out[0].transpose(1, 2, 0).astype(np.float32)
+        T = self.spec.temperature
         if self._needs_softmax(p):
-            p = _softmax(p, axis=2)
+            p = _softmax(p * np.float32(1.0 / T), axis=2)
+        elif T != 1.0:
+            p = apply_temperature(p, T, axis=2)
         p = p @ self._mix
         if self._dropped:
             s = p.sum(axis=2, keepdims=True)

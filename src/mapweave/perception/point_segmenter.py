@@ -17,6 +17,13 @@ before that field existed serves the spinning sensor of its ``input.projection``
 :class:`~mapweave.perception.sensor_geometry.SensorGeometry` and the label set in use
 (``model="auto"``), or says why a named model does not fit.
 
+Calibration: a model whose metadata holds ``calibration: {temperature, ece_before, ece_after,
+world_seeds}`` (``scripts/calibrate_segmenters.py``: fitted on simulator worlds the model was
+not trained on, on the per-point output) has its per-point probabilities tempered,
+``softmax(log p / T)`` after the back-projection
+(:func:`mapweave.perception.temperature.apply_temperature`): what is calibrated is what
+mapping's eq. (9) receives.
+
 Point-side segmentation sources mirror the camera-side registry of
 :mod:`mapweave.perception.segmentation_source`: a :class:`PointSegmentationSource` gives
 ``probabilities(scan) -> (N, C)`` in the label set's id order ``class_ids``;
@@ -42,6 +49,7 @@ from mapweave.labels import LabelSet, load_labelset
 from mapweave.perception.onnx_session import load_model_json
 from mapweave.perception.range_projection import ProjectionSpec, backproject, project
 from mapweave.perception.sensor_geometry import SensorGeometry
+from mapweave.perception.temperature import apply_temperature, temperature_of
 from mapweave.types import Scan
 
 log = logging.getLogger(__name__)
@@ -177,7 +185,8 @@ class PointSegmenter:
 
     ``labelset`` (a name, YAML path or LabelSet) is checked against the model's: the class
     names of the output channels must match, otherwise :class:`InputError`. ``threads`` is
-    onnxruntime's intra-op thread count.
+    onnxruntime's intra-op thread count. ``temperature`` replaces the metadata's calibration
+    temperature (1.0: the network's own probabilities, what calibration fits on); None keeps it.
     """
 
     def __init__(
@@ -188,6 +197,7 @@ class PointSegmenter:
         threads: int = 2,
         window: tuple[int, int] = (3, 5),
         range_sigma: float = 0.3,
+        temperature: float | None = None,
     ):
         path = shipped_model(str(model)) if str(model) in shipped_models() else Path(model)
         if not path.is_file():
@@ -201,6 +211,8 @@ class PointSegmenter:
         self.class_ids = [int(i) for i in self.meta["class_ids"]]
         self.labelset = self._check_labels(labelset)
         self.window, self.range_sigma = tuple(window), float(range_sigma)
+        meta_t = {"calibration": {"temperature": temperature}} if temperature is not None else None
+        self.temperature = temperature_of(meta_t or self.meta, self.path.with_suffix(".json"))
         self.session = self._open(threads)
 
     @property
@@ -281,6 +293,7 @@ class PointSegmenter:
                 field="probs",
             )
         out = backproject(probs, proj, window=self.window, range_sigma=self.range_sigma)
+        out = apply_temperature(out, self.temperature, axis=1)
         if times is not None:
             for k, v in (("projection", c1 - c0), ("network", c2 - c1)):
                 times[k] = times.get(k, 0.0) + v
