@@ -32,12 +32,23 @@ def info(
     if is_session(input):
         _session_info(input, as_json)
         return
-    with open_input(input, **({"metadata": metadata} if metadata else {})) as reader:
+    with open_input(input, **_metadata_option(input, metadata)) as reader:
         summary = reader.info()
     if as_json:
         typer.echo(json.dumps(summary.to_dict(), indent=2, default=str))
         return
     _print_info(summary)
+
+
+def _metadata_option(input: Path, metadata: Path | None) -> dict:
+    from mapweave.errors import InputError
+    from mapweave.io import detect
+
+    if metadata is None:
+        return {}
+    if not detect(input).load().takes_topics:
+        raise InputError("only a bag of Ouster packets takes it", path=input, field="--metadata")
+    return {"metadata": metadata}
 
 
 def _print_info(summary) -> None:
