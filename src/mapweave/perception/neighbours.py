@@ -87,20 +87,28 @@ class NeighbourViews:
         while self.frames and self.frames[0][0] < float(stamp) - self.horizon:
             self.frames.popleft()
 
-    def _frame_near(self, t: float, stamp: float):
-        cands = [f for f in self.frames if f[0] < stamp - 1e-6]
+    def snapshot(self) -> tuple:
+        """The buffered frames as they are now (for :meth:`crops_for` in another thread)."""
+        return tuple(self.frames)
+
+    def _frame_near(self, t: float, stamp: float, frames):
+        cands = [f for f in frames if f[0] < stamp - 1e-6]
         if not cands:
             return None
         best = min(cands, key=lambda f: abs(f[0] - t))
         return best if abs(best[0] - t) <= 0.5 * min(self.offsets) else None
 
-    def crops_for(self, box, stamp: float, camera, T_world_lidarcam) -> list[Crop]:
+    def crops_for(
+        self, box, stamp: float, camera, T_world_lidarcam, frames: tuple | None = None
+    ) -> list[Crop]:
         """Crops of the frames ``offsets`` seconds before ``stamp`` around the epipolar segment
         of the keyframe line in ``box`` (none where the segment leaves the frame); first, when
-        the keyframe image itself is buffered, its own crop around the box (see :meth:`read`)."""
+        the keyframe image itself is buffered, its own crop around the box (see :meth:`read`).
+        ``frames``: a :meth:`snapshot` to cut from (default: the buffer now)."""
         if camera is None or camera.T_cam_lidar is None:
             return []
-        own = [f for f in self.frames if abs(f[0] - stamp) <= 1e-6]
+        frames = self.snapshot() if frames is None else frames
+        own = [f for f in frames if abs(f[0] - stamp) <= 1e-6]
         T_wc = camera_pose(camera, T_world_lidarcam)
         x0, y0, x1, y1 = (float(v) for v in box)
         if not np.all(np.isfinite([x0, y0, x1, y1])) or not np.all(np.isfinite(T_wc)):
@@ -114,7 +122,7 @@ class NeighbourViews:
             c = self._crop_px(own[0], centre[None], (x1 - x0, y1 - y0))
             out += [c] if c is not None else []
         for off in self.offsets:
-            f = self._frame_near(stamp - off, stamp)
+            f = self._frame_near(stamp - off, stamp, frames)
             if f is None or f[0] in seen:
                 continue
             seen.add(f[0])

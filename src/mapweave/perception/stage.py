@@ -5,10 +5,24 @@ per agent. :class:`mapweave.pipeline.agent.AgentPipeline` feeds it every scan an
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from mapweave.types import CameraFrame, Landmark
+
+
+@dataclass
+class Reading:
+    """What one keyframe image gave: text lines, detections, the neighbour crops of each text
+    line (by box), and the wall seconds per stage."""
+
+    texts: list
+    detections: list
+    crops: dict = field(default_factory=dict)
+    wall: dict = field(default_factory=dict)
+    cpu: dict = field(default_factory=dict)  # CPU seconds (worker thread's, or process in line)
 
 
 class LandmarkStage:
@@ -26,9 +40,19 @@ class LandmarkStage:
     keyframes (:mod:`mapweave.perception.text_triangulator`). Wall and process-CPU seconds are
     summed per stage (preprocess, ocr, each detector's stage name, support: buffering every
     scan, localize, merge, triangulate) in ``stage_wall`` / ``stage_cpu``; ``images`` counts
-    the keyframe images."""
+    the keyframe images.
 
-    def __init__(self, cfg) -> None:
+    **Worker** (``worker=True``, the default): preprocessing, OCR, the neighbour crops and the
+    detectors of a keyframe image run in one worker thread beside mapping (onnxruntime and
+    OpenCV release the GIL), and their result is taken when the image's LiDAR support window
+    closes, ``support_after`` seconds of scans later, so mapping waits for OCR only where OCR
+    is slower than the sensor (``stage_wall["wait"]``). The result is the same as in line (the
+    worker reads the same images with the same engines, one image at a time, in order). The
+    worker's stages count the worker thread's CPU seconds (``time.thread_time``): all of their
+    CPU when onnxruntime runs on the calling thread (``landmarks.ocr.threads`` 1, the demo's),
+    less than all with more threads; in line (``worker=False``) they count process CPU."""
+
+    def __init__(self, cfg, *, worker: bool = True) -> None:
         from mapweave.perception.descriptor import DescriptorEncoder
         from mapweave.perception.detectors import detectors_from_config
         from mapweave.perception.landmarks import LandmarkBuilder, LandmarkMerger
@@ -58,6 +82,9 @@ class LandmarkStage:
         self.images = 0
         self.stage_wall: dict[str, float] = {}  # seconds summed per stage over all images
         self.stage_cpu: dict[str, float] = {}  # process CPU seconds (all threads) per stage
+        self._worker = (
+            ThreadPoolExecutor(max_workers=1, thread_name_prefix="mapweave-ocr") if worker else None
+        )
 
     def _lap(self, stage: str, t: tuple[float, float]) -> tuple[float, float]:
         now = (time.perf_counter(), time.process_time())
@@ -82,38 +109,74 @@ class LandmarkStage:
     def detect(
         self, frame: CameraFrame, camera, keyframe: int, T_world_lidarcam: np.ndarray, sink: list
     ) -> None:
-        """Read one keyframe image; its landmarks go to ``sink`` (the keyframe's list) when
-        placed. ``T_world_lidarcam``: the LiDAR frame at the image time in the map."""
-        from mapweave.perception.landmarks import complete_texts, meaningful_texts
+        """Read one keyframe image (in the worker, or in line); its landmarks go to ``sink``
+        (the keyframe's list) when placed. ``T_world_lidarcam``: the LiDAR frame at the image
+        time in the map."""
         from mapweave.perception.support import PendingImage
 
         self.images += 1
-        t = (time.perf_counter(), time.process_time())
+        frames = self.neighbours.snapshot() if self.neighbours is not None else ()
+        item = PendingImage(frame.stamp, T_world_lidarcam, camera, [], [], keyframe, sink)
+        if self._worker is not None:
+            item.job = self._worker.submit(
+                self._read, frame, camera, keyframe, T_world_lidarcam, frames
+            )
+        else:
+            reading = self._read(frame, camera, keyframe, T_world_lidarcam, frames)
+            self._take(item, reading)
+        self.support.defer(item)
+
+    def _read(self, frame, camera, keyframe: int, T_world_lidarcam, frames) -> Reading:
+        """Preprocessing, OCR (text lines filtered), neighbour crops and detectors of one
+        image; touches nothing the main thread uses (``frames`` is a snapshot)."""
+        from mapweave.perception.landmarks import complete_texts, meaningful_texts
+
+        out = Reading([], [])
+        cpu_clock = time.process_time if self._worker is None else time.thread_time
+
+        def lap(stage: str, t0: tuple[float, float]) -> tuple[float, float]:
+            now = (time.perf_counter(), cpu_clock())
+            out.wall[stage] = out.wall.get(stage, 0.0) + now[0] - t0[0]
+            out.cpu[stage] = out.cpu.get(stage, 0.0) + now[1] - t0[1]
+            return now
+
+        t = (time.perf_counter(), cpu_clock())
         img = self.pre(frame.image)
-        t = self._lap("preprocess", t)
+        t = lap("preprocess", t)
         texts = self.ocr.read(img, stamp=frame.stamp)
         texts = complete_texts(texts, img.shape[1], img.shape[0], self.text_border)
         texts = [r for r in meaningful_texts(texts) if r.confidence >= self.text_min_confidence]
-        t = self._lap("ocr", t)
+        t = lap("ocr", t)
+        out.texts = texts
         if self.neighbours is not None:
             for r in texts:
-                key = (keyframe, tuple(float(v) for v in r.box))
-                self._crops[key] = self.neighbours.crops_for(
-                    r.box, frame.stamp, camera, T_world_lidarcam
+                out.crops[_box_key(r.box)] = self.neighbours.crops_for(
+                    r.box, frame.stamp, camera, T_world_lidarcam, frames
                 )
-            t = self._lap("neighbours", t)
-        dets = []
+            t = lap("neighbours", t)
         for stage, det in self.detectors:
-            dets += det.detect(img)
-            t = self._lap(stage, t)
-        if texts or dets:
-            self.support.defer(
-                PendingImage(frame.stamp, T_world_lidarcam, camera, texts, dets, keyframe, sink)
-            )
+            out.detections += det.detect(img)
+            t = lap(stage, t)
+        return out
+
+    def _take(self, item, reading: Reading) -> None:
+        """Fill ``item`` from its reading; its crops and stage times are kept."""
+        item.texts, item.detections, item.job = reading.texts, reading.detections, None
+        for key, crops in reading.crops.items():
+            self._crops[(item.keyframe, key)] = crops
+        for stage, w in reading.wall.items():
+            self.stage_wall[stage] = self.stage_wall.get(stage, 0.0) + w
+            self.stage_cpu[stage] = self.stage_cpu.get(stage, 0.0) + reading.cpu[stage]
 
     def _place(self, item) -> None:
         from mapweave.perception.triangulation import sighting_from_box
 
+        if item.job is not None:  # waits only if the worker is behind (wall time only)
+            t0 = time.perf_counter()
+            self._take(item, item.job.result())
+            self.stage_wall["wait"] = self.stage_wall.get("wait", 0.0) + time.perf_counter() - t0
+        if not item.texts and not item.detections:
+            return
         t = (time.perf_counter(), time.process_time())
         unplaced: list = []
         found = self.support.place(item, self.builder, unplaced)
@@ -127,7 +190,7 @@ class LandmarkStage:
             s = sighting_from_box(
                 r, desc, item.keyframe, item.stamp, item.camera, item.T_world_lidarcam, item.sink
             )
-            crops = self._crops.pop((item.keyframe, tuple(float(v) for v in r.box)), [])
+            crops = self._crops.pop((item.keyframe, _box_key(r.box)), [])
             if crops and self._known(s):
                 crops = []  # its ray meets a LiDAR landmark of its text: no second view needed
             if not crops:
@@ -167,9 +230,16 @@ class LandmarkStage:
 
         for item in self.support.flush():
             self._place(item)
+        self.close()
         if self.triangulator is not None and self.unsupported:
             self._triangulate()
         return confirmed(self.merger.landmarks)
+
+    def close(self) -> None:
+        """Stop the worker (images not yet read are dropped); the stage reads no more."""
+        if self._worker is not None:
+            self._worker.shutdown(wait=True, cancel_futures=True)
+            self._worker = None
 
     def _triangulate(self) -> None:
         """Unsupported sightings: extra observations of LiDAR landmarks, or new landmarks."""
@@ -183,3 +253,7 @@ class LandmarkStage:
                 views[0].sink.append(lm)
         self.unsupported = []
         self._lap("triangulate", t)
+
+
+def _box_key(box) -> tuple[float, ...]:
+    return tuple(float(v) for v in box)

@@ -106,6 +106,9 @@ class PendingImage:
     detections: list
     keyframe: int
     sink: list  # the keyframe's landmark list, extended when placed
+    #: while the image is still being read in the landmark stage's worker: the future that
+    #: gives its reading (texts and detections are filled in from it before placing)
+    job: object = None
 
 
 @dataclass
