@@ -183,3 +183,41 @@ def test_gnc_always_batch(lap):
     g.add_edge(loops[0])
     g.optimize()
     assert g.last_solver == "batch"
+
+
+def test_node_without_constraints_falls_back_to_batch(lap):
+    """The app may remove an odometry edge: the nodes after it lose their only link, which
+    batch LM's damping solves and Gauss-Newton (ISAM2) cannot; the solve is then batch."""
+    _, odom, loops = lap
+    g = IncrementalPoseGraph()
+    ids = g.add_agent("a", odom[:30])
+    g.optimize()
+    g.remove_edge(ids[-1])  # the last keyframe is now unconstrained
+    res = g.optimize()
+    assert g.last_solver == "batch"
+    assert len(res.poses) == 30
+    g.add_edge(PoseEdge(("a", 28), ("a", 29), inv(odom[28]) @ odom[29], EdgeKind.ODOMETRY))
+    res = g.optimize()  # constrained again: ISAM2 restarts from the next batch solve
+    dt, _ = max_diff(res.poses, batch_of(g))
+    assert dt < TOL_T
+
+
+def test_pickled_graph_solves_by_batch_then_incrementally(lap):
+    """A mission result holding the graph is pickled (test fixtures, the live server's
+    state): the ISAM2 state stays behind, the copy re-solves by batch, then goes on."""
+    import pickle
+
+    _, odom, loops = lap
+    g = IncrementalPoseGraph()
+    g.add_agent("a", odom)
+    g.add_edge(loops[0])
+    g.optimize()
+    h = pickle.loads(pickle.dumps(g))
+    h.add_edge(loops[1])
+    h.optimize()
+    assert h.last_solver == "batch"
+    h.add_edge(loops[2])
+    res = h.optimize()
+    assert h.last_solver == "incremental"
+    dt, _ = max_diff(res.poses, batch_of(h))
+    assert dt < TOL_T

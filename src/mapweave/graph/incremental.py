@@ -26,6 +26,8 @@ The batch LM solve is kept, and used, where the incremental one cannot follow th
 * ``robust="gnc"`` (graduated non-convexity re-weights the whole graph: always batch);
 * an agent already solved changes its component's frame (an unanchored component joins the
   anchored one, or removing an edge detaches an agent): its poses must be re-initialised;
+* a graph Gauss-Newton cannot solve (a node left without constraints, e.g. the app removed an
+  odometry edge: LM's damping copes, ISAM2 reports an indeterminate system);
 * :meth:`~IncrementalPoseGraph.optimize_batch`, a full solve on request.
 
 ``last_solver`` says which one the last :meth:`optimize` used.
@@ -87,6 +89,13 @@ class IncrementalPoseGraph(MultiAgentPoseGraph):
             **kwargs,
         )
 
+    def __getstate__(self) -> dict:
+        """Picklable (a mission result is cached, sent to workers): without the ISAM2 state,
+        so the next solve after unpickling is a batch solve."""
+        state = self.__dict__.copy()
+        state.update(_isam=None, _factor_of={}, _removed=[], _in_isam=set(), _noise_cache={})
+        return state
+
     def remove_edge(self, edge_id: int) -> None:
         super().remove_edge(edge_id)
         if edge_id in self._factor_of:
@@ -113,7 +122,12 @@ class IncrementalPoseGraph(MultiAgentPoseGraph):
         used = [e for e in self.edges.values() if comp_of[e.a[0]] == comp_of[e.b[0]]]
         unused = [e.id for e in self.edges.values() if comp_of[e.a[0]] != comp_of[e.b[0]]]
         graph, values, new_edges, robust_ids = self._changes(components, T_init, used)
-        values = self._update(graph, values, new_edges)
+        try:
+            values = self._update(graph, values, new_edges)
+        except RuntimeError as e:  # gtsam: an indeterminate system (GN has no damping)
+            log.info("pose graph: ISAM2 update failed, batch solve: %s", e)
+            self._isam = None
+            return self.optimize_batch()
         self.last_solver = "incremental"
         return self._result(
             self._isam.getFactorsUnsafe(), values, components, frame_of, used, unused, robust_ids
@@ -171,6 +185,8 @@ class IncrementalPoseGraph(MultiAgentPoseGraph):
             if relinearized == 0 or before - error < self.rel_tol * before:
                 break
         self.last_updates = n
+        if estimate.size() != len(self._in_isam):  # ISAM2 dropped an unconstrained node
+            raise RuntimeError("a node without constraints left the ISAM2 estimate")
         return estimate
 
     def _solved(self, graph, values, components, frame_of, used) -> None:
@@ -184,7 +200,11 @@ class IncrementalPoseGraph(MultiAgentPoseGraph):
         params.setRelinearizeThreshold(self.relinearize_threshold)
         params.relinearizeSkip = 1
         self._isam = gtsam.ISAM2(params)
-        indices = self._isam.update(graph, values).getNewFactorsIndices()
+        try:
+            indices = self._isam.update(graph, values).getNewFactorsIndices()
+        except RuntimeError:  # an under-constrained node (batch LM's damping solved it):
+            self._isam = None  # the next solve is batch again
+            return
         self._factor_of = {e.id: int(indices[len(components) + i]) for i, e in enumerate(used)}
         self._removed = []
         self._in_isam = set(self._nodes())

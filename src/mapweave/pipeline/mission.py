@@ -451,13 +451,14 @@ class MissionPipeline:
         )
 
     def _optimise(self, agents, edges, previous):
-        from mapweave.graph.pose_graph import EdgeKind, MultiAgentPoseGraph, PoseEdge
+        from mapweave.graph.incremental import IncrementalPoseGraph
+        from mapweave.graph.pose_graph import EdgeKind, PoseEdge
 
         t0 = time.perf_counter()
         graph = (
             previous.graph
             if previous is not None
-            else MultiAgentPoseGraph.from_config(self.cfg.graph)
+            else IncrementalPoseGraph.from_config(self.cfg.graph)
         )
         for a in agents:
             if a.agent not in graph.agents:

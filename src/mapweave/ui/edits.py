@@ -2,7 +2,8 @@
 
 Every user action is a :class:`Edit` (add/remove edge, set labels) applied through
 :meth:`EditModel.apply`; :meth:`undo`/:meth:`redo` walk the history. Pose edits re-optimise the
-graph (gtsam, :class:`mapweave.graph.pose_graph.MultiAgentPoseGraph`) and update
+graph (gtsam; :class:`mapweave.graph.incremental.IncrementalPoseGraph`: an ISAM2 update with
+the one edge added or removed, not a batch solve) and update
 :attr:`EditModel.poses`; labels are stored per frame point (:mod:`.labels_store`), so they
 follow the poses. A loop closure is proposed by refining the current relative pose of two
 frames with small_gicp on their clouds (:meth:`propose_loop`) and becomes a ``manual`` edge
@@ -18,6 +19,7 @@ import numpy as np
 
 from mapweave.errors import InputError
 from mapweave.geometry import inv, pose_distance
+from mapweave.graph.incremental import IncrementalPoseGraph
 from mapweave.graph.pose_graph import EdgeKind, MultiAgentPoseGraph, PoseEdge
 from mapweave.ui.frames import FrameSet
 from mapweave.ui.labels_store import LabelChange, LabelStore
@@ -74,7 +76,7 @@ class EditModel:
         self.frames = frames
         self.reg = registration or RegistrationParams()
         # min_support=1: one accepted inter-agent edge is enough to attach an agent
-        self.graph = graph or MultiAgentPoseGraph(robust="none", min_support=1)
+        self.graph = graph or IncrementalPoseGraph(robust="none", min_support=1)
         for agent in frames.agents:
             if agent not in self.graph.agents:
                 self.graph.add_agent(agent, frames.poses[frames.frames_of(agent)])
@@ -98,7 +100,7 @@ class EditModel:
         """A model resumed from :func:`mapweave.ui.export.load_edits` output."""
         graph = None
         if doc is not None:
-            graph = MultiAgentPoseGraph(robust="none", min_support=1)
+            graph = IncrementalPoseGraph(robust="none", min_support=1)
             graph.load_dict(doc["graph"])
         if labels is not None:
             frames.labels = labels
