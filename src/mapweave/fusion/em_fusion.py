@@ -428,6 +428,12 @@ class EMVoxelFusion:
                 np.where(best_row >= 0, best_row, own),
                 np.where(best_cost < self.d_out, best_row, -1),
             )
+        return self.fuse_targets(gmap, inc, ijk, keys, target, best_cost, T_corr)
+
+    def fuse_targets(self, gmap, inc, ijk, keys, target, best_cost, T_corr):
+        """Eqs. (18)-(20) of each incoming voxel into its ``target`` row of ``gmap`` (-1: a new
+        voxel of its own cell, ``ijk`` / ``keys``); the fused map and the stats. The second half
+        of the M-step, also run per spatial tile (:mod:`mapweave.fusion.tiles`)."""
         n_g = len(gmap)
         new_mask = target < 0
         new_keys, first, inv_new = np.unique(keys[new_mask], return_index=True, return_inverse=True)
