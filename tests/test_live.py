@@ -2,7 +2,7 @@
 end to end on loopback with faults injected between agent and server.
 
 Ground truth: the tiny mission's sessions (tests/missions.py) and their offline fusion (the
-``fused`` fixture, MissionPipeline run in-process, not through the live code); the byte
+module's ``fused`` fixture, MissionPipeline run in-process, not through the live code); the byte
 budget is checked on the server's arrival log (what crossed the link), not the agent's own
 count. zenoh runs with multicast scouting off on free ports chosen at run time.
 """
@@ -221,16 +221,22 @@ def stream(endpoint, session, budget=2e6, **kw) -> dict:
     )
 
 
+@pytest.fixture(scope="module")
+def fused(sessions, tmp_path_factory):
+    """(folder, voxel size): the tiny mission's sessions fused offline, in-process by the
+    mission pipeline (uav0 first, as the tests stream them), the global map saved."""
+    from mapweave.pipeline.mission import MissionPipeline
+
+    g = MissionPipeline(missions.mission_config()).run_mission(sessions).global_map
+    folder = tmp_path_factory.mktemp("offline")
+    g.save(folder)
+    return folder, float(g.fusion.voxel)
+
+
 def assert_equals_offline(out: Path, fused) -> None:
     from mapweave.live.compare import compare_global_maps
 
-    with_offline = out.parent / "offline.npz"
-    g = fused.global_map
-    np.savez(
-        with_offline, centers=g.voxels.centers, occupancy=g.voxels.occupancy,
-        class_probs=g.voxels.class_probs,
-    )  # fmt: skip
-    c = compare_global_maps(out, with_offline, g.fusion.voxel)
+    c = compare_global_maps(out, fused[0], fused[1])
     assert c["common_share"] >= 0.999, c
     assert c["label_agreement"] >= 0.999, c
     assert c["max_prob_diff"] <= PROB_STEP + 1e-6, c

@@ -187,6 +187,7 @@ class LiveServer:
         from mapweave.report.run_folder import write_run
 
         metrics["live"] = {"version": self.version, "provisional_clouds": provisional}
+        metrics["live"] |= {k: self.summary()[k] for k in ("order", "fused_parts", "dropped")}
         write_run(self.out, res, metrics, name=self.out.name)
         done = time.time()
         self.latency += [done - t for t in arrivals]
