@@ -175,3 +175,44 @@ def test_report_section_shows_the_models_used():
     assert "point:urban_mid360" in html and "data:image/png;base64," in html
     assert "point:garage" not in html
     assert calibration_section({"image": "labels", "lidar": "none", "oracle": True}) == ""
+
+
+def test_soft_confusion_and_likelihood_by_hand():
+    from mapweave.perception.temperature import confusion_likelihood, soft_confusion
+
+    # a segmenter that calls every true class-0 sample "1" with 0.9, and class 1 "1" with 0.6
+    p = np.array([[0.1, 0.9]] * 3 + [[0.4, 0.6]] * 2, np.float32)
+    y = np.array([0, 0, 0, 1, 1])
+    m = soft_confusion(p, y, prior=0.0)
+    np.testing.assert_allclose(m, [[0.1, 0.9], [0.4, 0.6]], atol=1e-6)
+    m1 = soft_confusion(p, y, prior=1.0)  # one uniform pseudo-sample per row
+    np.testing.assert_allclose(m1[0], [(0.3 + 0.5) / 4, (2.7 + 0.5) / 4], atol=1e-6)
+    # output "1 at 0.9": L(0) = 0.1*0.1 + 0.9*0.9 = 0.82, L(1) = 0.1*0.4 + 0.9*0.6 = 0.58
+    lik = confusion_likelihood(np.array([[0.1, 0.9]], np.float32), m)
+    np.testing.assert_allclose(lik, [[0.82 / 1.4, 0.58 / 1.4]], atol=1e-6)
+    # the confident "1" now reads as class 0, which is what it meant on the held-out data
+    assert lik.argmax() == 0
+
+
+def test_point_segmenter_applies_the_metadata_confusion(tmp_path):
+    from mapweave.perception.point_segmenter import PointSegmenter, shipped_model
+    from mapweave.perception.temperature import confusion_likelihood
+
+    src = shipped_model("urban")
+    rng = np.random.default_rng(4)
+    pts = rng.uniform(-20, 20, (2000, 3)).astype(np.float32)
+    pts[:, 2] *= 0.1
+    raw = PointSegmenter("urban", temperature=1.0, threads=1).probabilities(pts)
+    C = raw.shape[1]
+    m = rng.random((C, C))
+    m /= m.sum(1, keepdims=True)
+    shutil.copy(src, tmp_path / "m.onnx")
+    meta = json.loads(src.with_suffix(".json").read_text())
+    meta["calibration"] = {"temperature": 1.0, "confusion": m.tolist()}
+    (tmp_path / "m.json").write_text(json.dumps(meta))
+    got = PointSegmenter(tmp_path / "m.onnx", threads=1).probabilities(pts)
+    np.testing.assert_allclose(got, confusion_likelihood(raw, m), atol=2e-5)
+    meta["calibration"]["confusion"] = m[:3].tolist()
+    (tmp_path / "m.json").write_text(json.dumps(meta))
+    with pytest.raises(InputError, match="calibration.confusion"):
+        PointSegmenter(tmp_path / "m.onnx", threads=1)

@@ -31,13 +31,26 @@ import numpy as np
 
 from mapweave.errors import InputError
 from mapweave.io.atomic import atomic_write_text
-from mapweave.perception.temperature import fit_temperature, nll, reliability
+from mapweave.perception.temperature import (
+    CONFUSION_PRIOR,
+    apply_temperature,
+    confusion_likelihood,
+    fit_temperature,
+    nll,
+    reliability,
+    soft_confusion,
+)
 
 log = logging.getLogger(__name__)
 #: World seeds no shipped model trained or validated on, and not the demo's, bench's or tests'.
 DEFAULT_SEEDS = (13, 14)
 RESERVED_SEEDS = {0: "the demo", 11: "the benchmarks", 23: "the tests"}
 MAX_SAMPLES = 400_000  # subsampled beyond this (seeded), the fit needs far fewer
+#: A LiDAR model's measurement model is kept (and applied) only when its likelihood's argmax
+#: beats the tempered outputs' on held-out samples by more than this: a model used off its
+#: training domain (urban_mid360 on the demo's UAV flights: +0.26); on its own domain it
+#: changes nothing worth the risk of carrying simulator confusions onto real scans.
+CONFUSION_MIN_GAIN = 0.02
 
 
 @dataclass
@@ -188,10 +201,22 @@ def calibrate(kind: str, name: str, seeds: Sequence[int] = DEFAULT_SEEDS) -> dic
     sampler = image_samples if kind == "image" else point_samples
     p, y = sampler(name, seeds)
     t = fit_temperature(p, y)
-    from mapweave.perception.temperature import apply_temperature
-
-    before, after = reliability(p, y), reliability(apply_temperature(p, t), y)
+    q = apply_temperature(p, t)
+    before, after = reliability(p, y), reliability(q, y)
     log.info("%s %s: T = %.3f, ECE %.4f -> %.4f", kind, name, t, before.ece, after.ece)
+    extra = {}
+    if kind == "point":  # the LiDAR models: their measurement model as well
+        half = np.arange(len(y)) % 2 == 0  # fitted on one half, scored on the other
+        lik = confusion_likelihood(q[~half], soft_confusion(q[half], y[half]))
+        gain = float(np.mean(lik.argmax(1) == y[~half]) - np.mean(q[~half].argmax(1) == y[~half]))
+        extra = {
+            "confusion": np.round(soft_confusion(q, y), 6).tolist()
+            if gain > CONFUSION_MIN_GAIN
+            else None,
+            "confusion_accuracy_gain": round(gain, 5),
+            "confusion_prior": CONFUSION_PRIOR,
+        }
+        log.info("%s: likelihood argmax accuracy gain %+.4f", name, gain)
     return {
         "temperature": round(t, 4),
         "ece_before": round(before.ece, 5),
@@ -206,6 +231,7 @@ def calibrate(kind: str, name: str, seeds: Sequence[int] = DEFAULT_SEEDS) -> dic
         "data": "randomized drives" if pl.randomized else "mission flights",
         "reliability_before": before.to_dict(),
         "reliability_after": after.to_dict(),
+        **extra,
     }
 
 

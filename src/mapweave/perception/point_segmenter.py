@@ -22,7 +22,12 @@ world_seeds}`` (``scripts/calibrate_segmenters.py``: fitted on simulator worlds 
 not trained on, on the per-point output) has its per-point probabilities tempered,
 ``softmax(log p / T)`` after the back-projection
 (:func:`mapweave.perception.temperature.apply_temperature`): what is calibrated is what
-mapping's eq. (9) receives.
+mapping's eq. (9) receives. Where the calibration also holds ``confusion`` (the soft confusion
+matrix on the held-out data: p(output k | true class j), :func:`.temperature.soft_confusion`),
+the rows are turned into class likelihoods under that measurement model
+(:func:`.temperature.confusion_likelihood`): a LiDAR model used off its training domain (the
+demo's UAV Mid-360 with a model trained on street-level drives calls 81 % of the road "car")
+then reports what its outputs mean on held-out worlds, and how weakly they discriminate.
 
 Point-side segmentation sources mirror the camera-side registry of
 :mod:`mapweave.perception.segmentation_source`: a :class:`PointSegmentationSource` gives
@@ -49,7 +54,12 @@ from mapweave.labels import LabelSet, load_labelset
 from mapweave.perception.onnx_session import load_model_json
 from mapweave.perception.range_projection import ProjectionSpec, backproject, project
 from mapweave.perception.sensor_geometry import SensorGeometry
-from mapweave.perception.temperature import apply_temperature, temperature_of
+from mapweave.perception.temperature import (
+    apply_temperature,
+    confusion_likelihood,
+    confusion_of,
+    temperature_of,
+)
 from mapweave.types import Scan
 
 log = logging.getLogger(__name__)
@@ -186,7 +196,8 @@ class PointSegmenter:
     ``labelset`` (a name, YAML path or LabelSet) is checked against the model's: the class
     names of the output channels must match, otherwise :class:`InputError`. ``threads`` is
     onnxruntime's intra-op thread count. ``temperature`` replaces the metadata's calibration
-    temperature (1.0: the network's own probabilities, what calibration fits on); None keeps it.
+    temperature (1.0: the network's own probabilities, what calibration fits on) and drops its
+    ``confusion`` measurement model; None keeps both.
     """
 
     def __init__(
@@ -213,6 +224,11 @@ class PointSegmenter:
         self.window, self.range_sigma = tuple(window), float(range_sigma)
         meta_t = {"calibration": {"temperature": temperature}} if temperature is not None else None
         self.temperature = temperature_of(meta_t or self.meta, self.path.with_suffix(".json"))
+        self.confusion = (
+            None
+            if temperature is not None  # an explicit temperature: the network's own rows
+            else confusion_of(self.meta, len(self.class_ids), self.path.with_suffix(".json"))
+        )
         self.session = self._open(threads)
 
     @property
@@ -294,6 +310,8 @@ class PointSegmenter:
             )
         out = backproject(probs, proj, window=self.window, range_sigma=self.range_sigma)
         out = apply_temperature(out, self.temperature, axis=1)
+        if self.confusion is not None:
+            out = confusion_likelihood(out, self.confusion)
         if times is not None:
             for k, v in (("projection", c1 - c0), ("network", c2 - c1)):
                 times[k] = times.get(k, 0.0) + v

@@ -154,3 +154,54 @@ def temperature_of(meta: dict, path=None) -> float:
             field="calibration.temperature",
         )
     return t
+
+
+# -- the segmenter as a sensor: its measurement model on held-out data ----------------------
+#: Pseudo-count spread over each true class's row of :func:`soft_confusion` (a class seldom
+#: seen in the calibration data gets a nearly flat, i.e. uninformative, row).
+CONFUSION_PRIOR = 1.0
+
+
+def soft_confusion(
+    probs: np.ndarray, labels: np.ndarray, prior: float = CONFUSION_PRIOR
+) -> np.ndarray:
+    """``M`` (C, C) float64, ``M[j, k]`` = the segmenter's mean probability of class ``k`` on
+    the held-out samples of true class ``j`` (a soft confusion matrix: each row sums to one),
+    with ``prior`` pseudo-samples of a uniform output in every row: the measurement model
+    p(output k | true class j) of the segmenter as a sensor."""
+    p, y = _check(probs, labels)
+    C = p.shape[1]
+    m = np.zeros((C, C))
+    np.add.at(m, y, p.astype(np.float64))
+    return (m + prior / C) / (m.sum(axis=1, keepdims=True) + prior)
+
+
+def confusion_likelihood(probs: np.ndarray, confusion: np.ndarray) -> np.ndarray:
+    """The likelihood of each true class given the segmenter's output rows ``probs`` (N, C)
+    under its measurement model ``confusion`` (:func:`soft_confusion`):
+    ``L[j] = sum_k p_k M[j, k]`` (the output read as a soft observation), normalised over the
+    classes (float32). What eq. (9)'s Bayes update multiplies in: a likelihood, so the class
+    frequencies of the calibration data are not taken as a prior at every observation."""
+    p = np.asarray(probs, dtype=np.float32)
+    L = p @ np.asarray(confusion, dtype=np.float32).T
+    s = L.sum(axis=1, keepdims=True)
+    return (L / np.maximum(s, np.float32(1e-12))).astype(np.float32)
+
+
+def confusion_of(meta: dict, num_classes: int, path=None) -> np.ndarray | None:
+    """The ``calibration.confusion`` (C, C) of a model's metadata, None when it has none; one
+    of the wrong shape or with negative / non-finite entries is an InputError."""
+    cal = meta.get("calibration") or {}
+    if cal.get("confusion") is None:
+        return None
+    try:
+        m = np.asarray(cal["confusion"], dtype=np.float64)
+    except (TypeError, ValueError):
+        m = np.full((0,), np.nan)
+    if m.shape != (num_classes, num_classes) or not np.all(np.isfinite(m)) or np.any(m < 0):
+        raise InputError(
+            f"expected a {num_classes} x {num_classes} matrix of non-negative numbers",
+            path=path,
+            field="calibration.confusion",
+        )
+    return m
