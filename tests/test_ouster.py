@@ -181,7 +181,8 @@ def test_simulated_packet_bag_odometry(tmp_path):
     counts = np.load(tmp_path / files["labels"])["counts"]
     with open_input(tmp_path / "bag") as r:
         info = {s.kind: s for s in r.info().streams}
-        scans, imu = _split(r)
+        next(r.scans())  # a first, partial pass (the pipeline peeks at the first scan)
+        scans, imu = _split(r)  # the next pass still yields every scan
     assert info["lidar"].count == files["scans"] == 40 and info["imu"].usable
     # every return of the simulator is one decoded point, at its sweep's stamp (the ~0.2 ms
     # receive latency is the only error the clock mapping keeps)
@@ -197,3 +198,8 @@ def test_simulated_packet_bag_odometry(tmp_path):
     assert main(["odometry", str(tmp_path / "bag"), "--out", str(out)]) == 0
     err = ate(gt, read_trajectory(out), max_diff=0.01)
     assert err.stats.rmse < 0.05  # measured 0.003 m
+    # and a map: the session holds every scan's pose and a submap
+    session = tmp_path / "session"
+    assert main(["map", str(tmp_path / "bag"), "--out", str(session)]) == 0
+    poses = read_trajectory(session / "trajectory.tum")
+    assert len(poses) == 40 and ate(gt, poses, max_diff=0.01).stats.rmse < 0.05

@@ -127,8 +127,6 @@ class OusterDecoder:
             ) from None
         self._core = core
         self._lut = core.XYZLut(self.info)
-        self._batcher = core.FrameBatcher(self.info)
-        self._frame = core.LidarFrame(self.info)
         self.offset_ns: int | None = None  # bag time - sensor time, set by the first LiDAR packet
         self.bad_packets = 0
 
@@ -188,8 +186,15 @@ class OusterDecoder:
         packet.buf[:] = data
         return packet
 
-    def lidar(self, buf, record_ns: int, topic: str = "lidar") -> Scan | None:
-        """Feed one LiDAR packet; the finished Scan when it completes a frame, else None."""
+    def assembler(self):
+        """A fresh (FrameBatcher, LidarFrame) pair, one per pass over a bag: a batcher that has
+        seen later frames drops the earlier ones a second pass brings."""
+        return self._core.FrameBatcher(self.info), self._core.LidarFrame(self.info)
+
+    def lidar(self, buf, record_ns: int, assembler) -> Scan | None:
+        """Feed one LiDAR packet to ``assembler`` (:meth:`assembler`); the finished Scan when
+        it completes a frame, else None."""
+        batcher, frame = assembler
         packet = self._lidar_packet(buf)
         if packet is None:
             self.bad_packets += 1
@@ -197,9 +202,9 @@ class OusterDecoder:
         packet.host_timestamp = int(record_ns)
         if self.offset_ns is None:
             self.set_clock(int(record_ns), self._packet_time(packet))
-        if not self._batcher.batch(packet, self._frame):
+        if not batcher.batch(packet, frame):
             return None
-        return self._scan(self._frame, record_ns)
+        return self._scan(frame, record_ns)
 
     def _scan(self, frame, record_ns: int) -> Scan | None:
         ranges = np.asarray(frame.field("RANGE"))

@@ -226,11 +226,12 @@ class RosbagReader(Reader):
         max_sweep = self._sweep_bound(lidar) if lidar else 1.0
         packets = {t for t in kind_of if self.topics[t][0] in ouster.PACKET_TYPES}
         decoder = self.ouster_decoder() if packets else None
+        frames = decoder.assembler() if packets else None  # this pass's own frame assembly
         empty = 0
         for conn, ts, raw in self.raw(set(kind_of)):
             kind, bag_s = kind_of[conn.topic], rm.ns_to_seconds(ts)
             if conn.topic in packets:
-                yield from self._packet(decoder, conn, ts, raw, kind)
+                yield from self._packet(decoder, frames, conn, ts, raw, kind)
                 continue
             try:
                 msg = self._bag.deserialize(raw, conn.msgtype)
@@ -266,7 +267,7 @@ class RosbagReader(Reader):
         if empty:
             log.warning("%s: skipped %d empty PointCloud2 messages on %s", self.path, empty, lidar)
 
-    def _packet(self, decoder, conn, ts: int, raw, kind: str):
+    def _packet(self, decoder, frames, conn, ts: int, raw, kind: str):
         """The Scan (when a packet completes one) or IMU sample of one Ouster packet."""
         try:
             buf = self._bag.deserialize(raw, conn.msgtype).buf
@@ -276,7 +277,7 @@ class RosbagReader(Reader):
             )
             return
         if kind == "lidar":
-            scan = decoder.lidar(buf, ts)
+            scan = decoder.lidar(buf, ts, frames)
             if scan is not None:
                 yield scan.stamp, rm.ns_to_seconds(ts), kind, conn.topic, scan
         elif (sample := decoder.imu(buf, ts)) is not None:
