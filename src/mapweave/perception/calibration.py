@@ -109,6 +109,7 @@ def lidar_edges(
     min_jump_m: float = 0.3,
     smooth_share: float = 0.02,
     min_smooth: int = 3,
+    background: bool = True,
     intensity_weight: float = 0.5,
     min_intensity_step: float = 0.4,
     max_points: int = 6000,
@@ -145,7 +146,10 @@ def lidar_edges(
     ri, rn = r[sel][:, None], r[nb]
     surface = near & (np.abs(rn - ri) < smooth_share * ri)
     continuous = surface.sum(axis=1) >= min_smooth
-    jump = np.where(near, rn - ri, 0.0).max(axis=1).clip(0.0, 3.0)
+    jump = np.where(near, rn - ri, 0.0).max(axis=1)
+    if background:  # also the far side of a jump: its points lie just outside the silhouette
+        jump = np.maximum(jump, np.where(near, ri - rn, 0.0).max(axis=1))
+    jump = jump.clip(0.0, 3.0)
     depth = continuous & (jump >= min_jump_m)
     w = np.where(depth, np.sqrt(jump), 0.0)
     if intensity is not None and intensity_weight > 0:
@@ -353,7 +357,11 @@ class EdgeCalibrator:
         return float(d[o][np.searchsorted(c, 0.5 * c[-1])])
 
     def refine(
-        self, T_init: np.ndarray, time_offset: float = 0.0, estimate_time: bool = True
+        self,
+        T_init: np.ndarray,
+        time_offset: float = 0.0,
+        estimate_time: bool = True,
+        estimate_translation: bool = False,
     ) -> CalibrationResult:
         """Coarse rotation grid, then bounded Powell level by level (see the module's notes)."""
         if not self._frames:
@@ -363,7 +371,7 @@ class EdgeCalibrator:
         T_init = np.asarray(T_init, np.float64)
         timed = bool(estimate_time and self.has_motion)
         dt0 = float(time_offset)
-        problem = _Problem(self, T_init, dt0, timed)
+        problem = _Problem(self, T_init, dt0, timed, estimate_translation)
         stages: list[dict] = []
         # 1. the rotation grid on the widest transform: its best few starting points
         starts = self._grid(problem)
@@ -405,15 +413,19 @@ class EdgeCalibrator:
         )
 
     def _grid(self, problem: _Problem) -> list[np.ndarray]:
-        """The rotations of the ``grid_starts`` grid points scoring best on the widest
-        transform (the initial guess always among them)."""
+        """The initial guess and the rotations of the ``grid_starts`` grid points scoring best
+        on the widest transform, each at least two grid steps from the others."""
         r, s = self.max_rotation_deg, self.grid_step_deg
         k = int(np.floor(r / s + 1e-9))
         axis = np.arange(-k, k + 1) * s
         cands = np.array(list(itertools.product(axis, axis, axis)))
         scores = np.array([problem.score(problem.x0(rot), 0) for rot in cands])
-        order = np.argsort(-scores, kind="stable")[: self.grid_starts]
-        starts = [problem.x0(np.zeros(3))] + [problem.x0(cands[i]) for i in order]
+        starts = [problem.x0(np.zeros(3))]
+        for i in np.argsort(-scores, kind="stable"):  # the best, at least 2 steps apart
+            if len(starts) > self.grid_starts:
+                break
+            if all(np.abs(cands[i] - x[:3]).max() >= 2 * s - 1e-9 for x in starts[1:]):
+                starts.append(problem.x0(cands[i]))
         return starts
 
 
@@ -421,8 +433,11 @@ class _Problem:
     """The parameter vector of one refinement: rotation (deg), translation (cm) and, when
     timed, the time offset (10 ms) relative to the initial guess; bounds; Powell steps."""
 
-    def __init__(self, cal: EdgeCalibrator, T_init: np.ndarray, dt0: float, timed: bool):
+    def __init__(
+        self, cal: EdgeCalibrator, T_init: np.ndarray, dt0: float, timed: bool, translate: bool
+    ):
         self.cal, self.T_init, self.dt0, self.timed = cal, T_init, dt0, timed
+        self.all_free = [0, 1, 2] + ([3, 4, 5] if translate else []) + ([6] if timed else [])
         r, t = cal.max_rotation_deg, cal.max_translation_m / _T_UNIT
         self.bounds = [(-r, r)] * 3 + [(-t, t)] * 3
         if timed:
@@ -446,7 +461,7 @@ class _Problem:
         ``rotation_only``)."""
         from scipy.optimize import minimize
 
-        free = slice(0, 3) if rotation_only else slice(0, len(x))
+        free = [0, 1, 2] if rotation_only else self.all_free
 
         def cost(v):
             y = x.copy()
@@ -457,7 +472,7 @@ class _Problem:
             cost,
             x[free],
             method="Powell",
-            bounds=self.bounds[free],
+            bounds=[self.bounds[i] for i in free],
             options=dict(xtol=1e-3, ftol=1e-7, maxfev=3000),
         )
         y = x.copy()
