@@ -131,13 +131,14 @@ def _training_seeds(meta: dict) -> set[int]:
     return set(meta.get("training", {}).get("world_seeds", SEEDS))
 
 
-def _sim_world(seed: int, scenario: str = "garage") -> _World:
+def _sim_world(seed: int, scenario: str = "garage", layout: dict | None = None) -> _World:
     """A simulator scenario: the prior map is the world points of the sweeps of
     ``_MAPS[scenario]`` (at their true poses), labelled twice: by the simulator's ground truth,
     and by the shipped LiDAR segmenter of the scenario (``SEGMENTERS``) on each sweep (most
     probable class per point; an approximation of ``mapweave map``'s learned map, which
     fuses the probabilities per voxel by eq. 9 and places the sweeps by its odometry). The
-    scans are fresh sweeps at the walk's poses, labelled the same two ways."""
+    scans are fresh sweeps at the walk's poses, labelled the same two ways. ``layout``: another
+    entry of ``_MAPS``' form (the tests' smaller maps)."""
     from mapweave.localization.range_image import project_scan
     from mapweave.localization.relocalization import planar_matrix
     from mapweave.localization.render import MapGrid
@@ -149,7 +150,7 @@ def _sim_world(seed: int, scenario: str = "garage") -> _World:
     world = build_scene(scenario, seed).world
     model = lidar_model("vlp16")
     rng = np.random.default_rng(seed)
-    spec = _MAPS[scenario]
+    spec = layout or _MAPS[scenario]
     seg = PointSegmenter(SEGMENTERS[scenario], threads=1)
     if seed in _training_seeds(seg.meta):
         raise ValueError(f"model {SEGMENTERS[scenario]} was trained on world seed {seed}")

@@ -93,8 +93,8 @@ def scan_frames(
 ) -> Iterator[tuple[float, np.ndarray, RangeImage]]:
     """(stamp, T_odom_lidar, RangeImage) per scan of ``reader`` (or of ``scans``): the
     odometry pose interpolated in ``odometry``, or else registered by LiDAR odometry
-    (``odo_cfg.odometry``, IMU off); the image's labels from ``labeller`` (None: range mode,
-    all label 0)."""
+    (``odo_cfg.odometry``, IMU off), whose deskewed cloud (at the pose's stamp) is then the
+    one projected; the image's labels from ``labeller`` (None: range mode, all label 0)."""
     lio = None
     if odometry is None:
         from mapweave.odometry import LidarInertialOdometry
@@ -103,10 +103,10 @@ def scan_frames(
             odo_cfg.odometry.model_copy(update={"use_imu": False})
         )
     for scan in reader.scans() if scans is None else scans:
+        if odometry is not None:
+            T = odometry.interpolate(scan.stamp)
+        else:  # the odometry's cloud: deskewed to the stamp the pose is at
+            frame = lio.register_frame(scan)
+            T, scan = frame.T_world_lidar, frame.scan
         labels = None if labeller is None else labeller(scan, path=reader.path)
-        T = (
-            odometry.interpolate(scan.stamp)
-            if odometry is not None
-            else lio.register_frame(scan).T_world_lidar
-        )
         yield scan.stamp, T, project_scan(scan.points, labels, spec)
