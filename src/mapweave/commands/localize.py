@@ -30,7 +30,13 @@ def register(app: typer.Typer) -> None:
 
 
 def localize(
-    map_path: Annotated[Path, typer.Argument(metavar="MAP", help="Labelled PLY/PCD prior map.")],
+    map_path: Annotated[
+        Path,
+        typer.Argument(
+            metavar="MAP",
+            help="Prior map: a session folder of mapweave map, or a labelled PLY/PCD.",
+        ),
+    ],
     input_path: Annotated[Path, typer.Argument(metavar="INPUT", help="Scans (any reader).")],
     particles: Annotated[
         int | None, typer.Option(help="Particles for global localization.")
@@ -55,7 +61,11 @@ def localize(
     rows: Annotated[int | None, typer.Option(help="Range-image rows.")] = None,
     cols: Annotated[int | None, typer.Option(help="Range-image columns.")] = None,
     sensor_height: Annotated[
-        float | None, typer.Option(help="LiDAR height above the map frame (m).")
+        float | None,
+        typer.Option(
+            help="LiDAR height above the map frame (m); default 0 for a session map (its "
+            "first LiDAR pose), else localization.sensor_height."
+        ),
     ] = None,
     odometry: Annotated[
         Path | None,
@@ -66,7 +76,8 @@ def localize(
     out: Annotated[Path | None, typer.Option(help="Write the trajectory here (TUM).")] = None,
     max_scans: Annotated[int | None, typer.Option(help="Stop after this many scans.")] = None,
 ) -> None:
-    """Localize a scan sequence in a prior semantic map (global, then tracking)."""
+    """Localize a scan sequence in a prior semantic map (global, then tracking); the query
+    scans are labelled by the LiDAR segmenter unless --segmenter labels (ground truth)."""
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
