@@ -317,3 +317,30 @@ def test_server_killed_and_restarted_loses_nothing(sessions, fused, tmp_path):
     state = json.loads((out / "live" / "state.json").read_text())
     assert state["restarts"] >= 1 and state["complete_agents"] == 2
     assert_equals_offline(out, fused)
+
+
+# ------------------------------------------------------------------ bad input at the CLI
+
+
+def test_serve_and_agent_refuse_bad_input(tmp_path, capsys):
+    from mapweave.cli import main
+
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("keep me")
+    (tmp_path / "plain").mkdir()
+    cases = [
+        (["agent", str(tmp_path / "nothing")], "nothing"),  # missing input, named
+        (["agent", str(tmp_path / "plain")], "plain"),  # a folder that is no session or bag
+        (["agent", str(tmp_path), "--budget", "fast"], "--budget"),
+        (["agent", str(tmp_path), "--connect", "localhost"], "--connect"),
+        (["agent", str(tmp_path), "--inject", "lose=3"], "--inject"),
+        (["agent", str(tmp_path), "--agent", "../x"], "--agent"),
+        (["serve", "--out", str(tmp_path / "o"), "--listen", "7447"], "--listen"),
+        (["serve", "--out", str(tmp_path / "mine")], "mine"),  # not a folder mapweave wrote
+    ]
+    for argv, named in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert named in err and "Traceback" not in err, (argv, err)
+    assert (tmp_path / "mine" / "notes.txt").read_text() == "keep me"
+    assert not (tmp_path / "o").exists()

@@ -58,6 +58,7 @@ class LiveAgent:
     ) -> None:
         self.agent, self.budget, self.realtime = agent, float(budget), realtime
         self.ack_timeout, self.link, self.interval = ack_timeout, link, interval
+        self._wait = ack_timeout  # the current ack wait (backs off while none come)
         self.bucket = TokenBucket(self.budget)
         self.chunk_size = int(max(512, min(64 * 1024, self.bucket.capacity / 2)))
         self.stats = AgentStats()
@@ -135,8 +136,12 @@ class LiveAgent:
                 log.info("agent %s: %d B in the last interval", self.agent, per[-1] if per else 0)
 
     def _send(self, z, frame: bytes, acked) -> None:
+        """One chunk as a query; its ack marks it (or its part) done. No reply doubles the
+        wait for the next one (up to 16x ``ack_timeout``: a server busy fusing or restarting
+        is not flooded with copies); a reply brings it back to ``ack_timeout``."""
         got = False
-        for r in z.get(INGEST.format(agent=self.agent), payload=frame, timeout=self.ack_timeout):
+        wait = self._wait
+        for r in z.get(INGEST.format(agent=self.agent), payload=frame, timeout=wait):
             if r.ok is None:
                 continue
             got = True
@@ -152,6 +157,7 @@ class LiveAgent:
                     acked[seq] = set()
         if not got:
             self.stats.unanswered += 1
+        self._wait = self.ack_timeout if got else min(2 * wait, 16 * self.ack_timeout)
 
     def summary(self, parts, acked, session_path: Path) -> dict:
         lg = self.stats.log

@@ -89,7 +89,7 @@ def run_live_demo(
             server.kill()
             raise ProcessingError(f"live demo: not fused within {timeout:.0f} s")
         time.sleep(1.0)
-    summaries = {a: json.loads(p.stdout.read() or "{}") for a, p in procs.items()}
+    summaries = {a: _summary(p.stdout.read()) for a, p in procs.items()}
     for p in procs.values():
         p.wait()
     if server.returncode != 0 or any(p.returncode for p in procs.values()):
@@ -105,6 +105,15 @@ def run_live_demo(
     doc["latency_s"] = state.get("latency_summary")
     atomic_write_text(out / "live" / "compare.json", json.dumps(doc, indent=1))
     return doc
+
+
+def _summary(text: str) -> dict:
+    """The JSON summary an agent printed last (log lines may come before it on stdout)."""
+    at = text.rfind("\n{\n")
+    try:
+        return json.loads(text[at + 1 :] if at >= 0 else text)
+    except json.JSONDecodeError:
+        return {}
 
 
 def _follow(proc, name: str, status: dict) -> None:
