@@ -72,6 +72,8 @@ def browser(tmp_path):
     # (scrollIntoView) took over selenium's default 30 s; the waits in the tests bound the rest
     drv.set_script_timeout(180)
     drv.set_page_load_timeout(180)
+    # and one click's HTTP round trip to chromedriver took over selenium's 120 s at load 21
+    drv.command_executor.client_config.timeout = 300
     yield drv
     drv.quit()
 
