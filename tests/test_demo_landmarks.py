@@ -78,3 +78,37 @@ def test_quick_demo_landmark_candidates_are_true_overlaps(tmp_path):
     texts = {s["text"].replace(" ", "") for s in signs["signs"]}
     read = [lm["text"].replace(" ", "") for d in lms for lm in d["landmarks"]]
     assert read and all(t in texts for t in read), read  # every landmark names a real sign
+
+
+def test_text_tracks_reuse_a_reading_near_its_line_only():
+    """Hand-made tracks: a proposal within ``radius`` takes the reading, one farther away or
+    much larger than the view it was read from does not; a new reading renews its track."""
+    from mapweave.perception.text_tracks import TextTracks
+
+    tr = TextTracks(radius=0.3, max_growth=1.5)
+    assert tr.reading(np.zeros(3), 20.0) is None
+    tr.add(np.array([10.0, 2.0, 3.0]), "MAIN ST", 0.97, 20.0)
+    tr.add(np.array([10.0, 2.0, 3.5]), "1ST AVE", 0.95, 20.0)  # the other plate on the pole
+    assert tr.reading(np.array([10.1, 2.0, 3.05]), 25.0) == ("MAIN ST", 0.97)
+    assert tr.reading(np.array([10.0, 2.0, 3.45]), 25.0) == ("1ST AVE", 0.95)
+    assert tr.reading(np.array([10.0, 2.5, 3.0]), 20.0) is None  # 0.5 m off
+    assert tr.reading(np.array([10.0, 2.0, 3.0]), 31.0) is None  # 1.55x the height read at
+    tr.add(np.array([10.05, 2.0, 3.0]), "MAIN ST.", 0.99, 31.0)
+    assert len(tr.positions) == 2 and tr.reading(np.array([10.0, 2.0, 3.0]), 31.0)[0] == "MAIN ST."
+
+
+def test_known_readings_replace_recognition_of_their_proposals():
+    """rapidocr's detect-then-recognise path: with no known reading it reads the sign as the
+    one-call pipeline does; a proposal with a known reading is not recognised again."""
+    from mapweave.perception.ocr import RapidOcrRecognizer
+
+    frame = _sign_view("CAFE LUNA")[0]
+    ocr = RapidOcrRecognizer(det_min_side=480, threads=1, min_confidence=0.9)
+    full = [r.text for r in ocr.read(frame.image)]
+    split = [r.text for r in ocr.read(frame.image, known=lambda poly: None)]
+    assert "CAFE LUNA" in full and sorted(split) == sorted(full)
+    n = ocr.recognised
+    assert n >= 1 and ocr.reused == 0
+    given = ocr.read(frame.image, known=lambda poly: ("SEEN", 0.99))
+    assert given and {r.text for r in given} == {"SEEN"}
+    assert ocr.recognised == n and ocr.reused == len(given)

@@ -26,6 +26,7 @@ from __future__ import annotations
 import logging
 import unicodedata
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -81,6 +82,10 @@ def is_latin(text: str) -> bool:
     return True
 
 
+#: ``known(polygon) -> (text, confidence) | None`` (see :meth:`TextRecognizer.read`)
+Known = Callable[[np.ndarray], "tuple[str, float] | None"]
+
+
 def polygon_box(polygon: np.ndarray) -> tuple[float, float, float, float]:
     p = np.asarray(polygon, dtype=np.float64).reshape(-1, 2)
     return (float(p[:, 0].min()), float(p[:, 1].min()), float(p[:, 0].max()), float(p[:, 1].max()))
@@ -101,16 +106,27 @@ class TextRecognizer(ABC):
         self.recording_start: float | None = None
 
     def read(
-        self, image: np.ndarray, *, stamp: float = 0.0, start: float | None = None
+        self,
+        image: np.ndarray,
+        *,
+        stamp: float = 0.0,
+        start: float | None = None,
+        known: Known | None = None,
     ) -> list[TextRecord]:
-        """Text lines read in ``image`` (RGB or grey) above the confidence threshold."""
+        """Text lines read in ``image`` (RGB or grey) above the confidence threshold.
+
+        ``known(polygon)``: for a line the text detector found, a reading already made
+        elsewhere, ``(text, confidence)``, which is used instead of recognising the line, or
+        None (recognise it). Only engines that detect and recognise apart (rapidocr) ask; the
+        others recognise every line."""
         img = check_image(image)
         if start is None:
             if self.recording_start is None:
                 self.recording_start = float(stamp)
             start = self.recording_start
         out = []
-        for text, conf, poly in self._read_lines(img):
+        lines = self._read_lines(img) if known is None else self._read_lines(img, known)
+        for text, conf, poly in lines:
             text = text.strip()
             if not text or conf < self.min_confidence:
                 continue
@@ -127,7 +143,9 @@ class TextRecognizer(ABC):
         return out
 
     @abstractmethod
-    def _read_lines(self, image: np.ndarray) -> list[tuple[str, float, np.ndarray]]:
+    def _read_lines(
+        self, image: np.ndarray, known: Known | None = None
+    ) -> list[tuple[str, float, np.ndarray]]:
         """(text, confidence in [0, 1], (4, 2) polygon) for every line the engine found."""
 
 
@@ -179,22 +197,52 @@ class RapidOcrRecognizer(TextRecognizer):
                 )
             params[f"{stage}.model_path"] = str(path)
         self._engine = rapidocr.RapidOCR(params=params)
+        self.use_cls = bool(use_angle_cls)
+        self.recognised = 0  # lines recognised / readings reused (detect_then_recognise)
+        self.reused = 0
         # rapidocr loads its models on first use; load them now so the first read is not slower
         # than the others (private loaders: skipped if a future rapidocr renames them)
         for loader in ("_load_det_model", "_load_cls_model", "_load_rec_model"):
             getattr(self._engine, loader, lambda: None)()
 
-    def _read_lines(self, image):
+    def _read_lines(self, image, known=None):
         import cv2
 
         bgr = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR if image.ndim == 2 else cv2.COLOR_RGB2BGR)
-        res = self._engine(bgr)
+        if known is not None:
+            return self._detect_then_recognise(bgr, known)
+        # flags always explicit: rapidocr keeps the last call's flags as its defaults
+        res = self._engine(bgr, use_det=True, use_cls=self.use_cls, use_rec=True)
         if getattr(res, "txts", None) is None or getattr(res, "boxes", None) is None:
             return []
         return [
             (t, float(s), np.asarray(b))
             for t, s, b in zip(res.txts, res.scores, res.boxes, strict=True)
         ]
+
+    def _detect_then_recognise(self, bgr, known):
+        """Text detection on the whole image, then recognition of each proposal that
+        ``known`` has no reading for (cut out as rapidocr cuts it: the rotated box)."""
+        from rapidocr.utils.process_img import get_rotate_crop_image
+
+        det = self._engine(bgr, use_det=True, use_cls=False, use_rec=False)
+        if getattr(det, "boxes", None) is None:
+            return []
+        out = []
+        for box in det.boxes:
+            poly = np.asarray(box, dtype=np.float32).reshape(4, 2)
+            reading = known(poly)
+            if reading is None:
+                crop = get_rotate_crop_image(bgr, poly.copy())
+                rec = self._engine(crop, use_det=False, use_cls=self.use_cls, use_rec=True)
+                if getattr(rec, "txts", None) is None or not len(rec.txts):
+                    continue
+                reading = (rec.txts[0], float(rec.scores[0]))
+                self.recognised += 1
+            else:
+                self.reused += 1
+            out.append((reading[0], float(reading[1]), poly))
+        return out
 
 
 class TesseractRecognizer(TextRecognizer):
@@ -224,7 +272,7 @@ class TesseractRecognizer(TextRecognizer):
         self.lang = lang
         self.config = f"--psm {int(psm)}"
 
-    def _read_lines(self, image):
+    def _read_lines(self, image, known=None):
         d = self._tess.image_to_data(
             image, lang=self.lang, config=self.config, output_type=self._tess.Output.DICT
         )

@@ -48,11 +48,11 @@ class LandmarkStage:
     closes, ``support_after`` seconds of scans later, so mapping waits for OCR only where OCR
     is slower than the sensor (``stage_wall["wait"]``). The result is the same as in line (the
     worker reads the same images with the same engines, one image at a time, in order). The
-    worker's stages count the worker thread's CPU seconds (``time.thread_time``): all of their
-    CPU when onnxruntime runs on the calling thread (``landmarks.ocr.threads`` 1, the demo's),
+    stages then count their own thread's CPU seconds (``time.thread_time``): all of their CPU
+    when onnxruntime runs on the calling thread (``landmarks.ocr.threads`` 1, the demo's),
     less than all with more threads; in line (``worker=False``) they count process CPU."""
 
-    def __init__(self, cfg, *, worker: bool = True) -> None:
+    def __init__(self, cfg, *, worker: bool = True, track_radius: float = 0.3) -> None:
         from mapweave.perception.descriptor import DescriptorEncoder
         from mapweave.perception.detectors import detectors_from_config
         from mapweave.perception.landmarks import LandmarkBuilder, LandmarkMerger
@@ -60,6 +60,7 @@ class LandmarkStage:
         from mapweave.perception.ocr import recognizer_from_config
         from mapweave.perception.preprocess import Preprocessor
         from mapweave.perception.support import SupportBuffer
+        from mapweave.perception.text_tracks import TextTracks
         from mapweave.perception.text_triangulator import TextTriangulator
 
         self.pre = Preprocessor.from_config(cfg.preprocess)
@@ -81,20 +82,27 @@ class LandmarkStage:
         self.sightings = 0
         self.images = 0
         self.stage_wall: dict[str, float] = {}  # seconds summed per stage over all images
-        self.stage_cpu: dict[str, float] = {}  # process CPU seconds (all threads) per stage
+        self.stage_cpu: dict[str, float] = {}  # CPU seconds per stage (the clock: _cpu)
+        #: readings per landmark track (:mod:`mapweave.perception.text_tracks`); None = off
+        self.tracks = TextTracks(radius=track_radius) if track_radius > 0 else None
         self._worker = (
             ThreadPoolExecutor(max_workers=1, thread_name_prefix="mapweave-ocr") if worker else None
         )
 
+    def _cpu(self) -> float:
+        """The CPU clock of the stage times: this thread's with a worker (process CPU would
+        count the other thread's work), the process's in line (all onnxruntime threads)."""
+        return time.process_time() if self._worker is None else time.thread_time()
+
     def _lap(self, stage: str, t: tuple[float, float]) -> tuple[float, float]:
-        now = (time.perf_counter(), time.process_time())
+        now = (time.perf_counter(), self._cpu())
         self.stage_wall[stage] = self.stage_wall.get(stage, 0.0) + now[0] - t[0]
         self.stage_cpu[stage] = self.stage_cpu.get(stage, 0.0) + now[1] - t[1]
         return now
 
     def add_scan(self, stamp: float, points, T_world_lidar: np.ndarray) -> None:
         """Buffer a scan; place the keyframe images whose support window it completes."""
-        t = (time.perf_counter(), time.process_time())
+        t = (time.perf_counter(), self._cpu())
         self.support.add_scan(stamp, points, T_world_lidar)
         self._lap("support", t)
         for item in self.support.ready(stamp):
@@ -116,36 +124,40 @@ class LandmarkStage:
 
         self.images += 1
         frames = self.neighbours.snapshot() if self.neighbours is not None else ()
+        scans = tuple(self.support.scans) if self.tracks is not None else ()
         item = PendingImage(frame.stamp, T_world_lidarcam, camera, [], [], keyframe, sink)
         if self._worker is not None:
             item.job = self._worker.submit(
-                self._read, frame, camera, keyframe, T_world_lidarcam, frames
+                self._read, frame, camera, keyframe, T_world_lidarcam, frames, scans
             )
         else:
-            reading = self._read(frame, camera, keyframe, T_world_lidarcam, frames)
+            reading = self._read(frame, camera, keyframe, T_world_lidarcam, frames, scans)
             self._take(item, reading)
         self.support.defer(item)
 
-    def _read(self, frame, camera, keyframe: int, T_world_lidarcam, frames) -> Reading:
-        """Preprocessing, OCR (text lines filtered), neighbour crops and detectors of one
-        image; touches nothing the main thread uses (``frames`` is a snapshot)."""
+    def _read(self, frame, camera, keyframe: int, T_world_lidarcam, frames, scans) -> Reading:
+        """Preprocessing, OCR (text lines filtered; a line of a known track takes its
+        reading), neighbour crops and detectors of one image; touches nothing the main thread
+        uses (``frames`` and ``scans`` are snapshots; the tracks are the worker's alone)."""
         from mapweave.perception.landmarks import complete_texts, meaningful_texts
 
         out = Reading([], [])
-        cpu_clock = time.process_time if self._worker is None else time.thread_time
 
         def lap(stage: str, t0: tuple[float, float]) -> tuple[float, float]:
-            now = (time.perf_counter(), cpu_clock())
+            now = (time.perf_counter(), self._cpu())
             out.wall[stage] = out.wall.get(stage, 0.0) + now[0] - t0[0]
             out.cpu[stage] = out.cpu.get(stage, 0.0) + now[1] - t0[1]
             return now
 
-        t = (time.perf_counter(), cpu_clock())
+        t = (time.perf_counter(), self._cpu())
         img = self.pre(frame.image)
         t = lap("preprocess", t)
-        texts = self.ocr.read(img, stamp=frame.stamp)
+        where = self._track_positions(frame.stamp, camera, T_world_lidarcam, scans)
+        texts = self.ocr.read(img, stamp=frame.stamp, known=where and where.known)
         texts = complete_texts(texts, img.shape[1], img.shape[0], self.text_border)
         texts = [r for r in meaningful_texts(texts) if r.confidence >= self.text_min_confidence]
+        if where:
+            where.remember(texts)
         t = lap("ocr", t)
         out.texts = texts
         if self.neighbours is not None:
@@ -158,6 +170,22 @@ class LandmarkStage:
             out.detections += det.detect(img)
             t = lap(stage, t)
         return out
+
+    def _track_positions(self, stamp, camera, T_world_lidarcam, scans) -> _TrackLookup | None:
+        """The track lookup of one image on the points of the scans before it (None when
+        tracks are off or no scan is buffered)."""
+        if self.tracks is None or not scans:
+            return None
+        from mapweave.geometry import inv, transform_points
+        from mapweave.perception.projection import project_to_image
+
+        lo = stamp - self.support.before
+        pts = [p for ts, p in scans if lo <= ts <= stamp + 1e-6]
+        if not pts:
+            return None
+        local = transform_points(inv(T_world_lidarcam), np.concatenate(pts)).astype(np.float32)
+        uv, _, ok = project_to_image(local, camera)
+        return _TrackLookup(self.tracks, self.builder, local, uv, ok, T_world_lidarcam)
 
     def _take(self, item, reading: Reading) -> None:
         """Fill ``item`` from its reading; its crops and stage times are kept."""
@@ -177,7 +205,7 @@ class LandmarkStage:
             self.stage_wall["wait"] = self.stage_wall.get("wait", 0.0) + time.perf_counter() - t0
         if not item.texts and not item.detections:
             return
-        t = (time.perf_counter(), time.process_time())
+        t = (time.perf_counter(), self._cpu())
         unplaced: list = []
         found = self.support.place(item, self.builder, unplaced)
         t = self._lap("localize", t)
@@ -243,7 +271,7 @@ class LandmarkStage:
 
     def _triangulate(self) -> None:
         """Unsupported sightings: extra observations of LiDAR landmarks, or new landmarks."""
-        t = (time.perf_counter(), time.process_time())
+        t = (time.perf_counter(), self._cpu())
         attach, new = self.triangulator.resolve(self.unsupported, self.merger.landmarks)
         for j, n in attach.items():
             self.merger.landmarks[j].observations += n
@@ -257,3 +285,46 @@ class LandmarkStage:
 
 def _box_key(box) -> tuple[float, ...]:
     return tuple(float(v) for v in box)
+
+
+class _TrackLookup:
+    """One image's link to the text tracks: the 3-D position of a proposal box (LiDAR points
+    before the image) and its track's reading (:mod:`mapweave.perception.text_tracks`)."""
+
+    def __init__(self, tracks, builder, points, uv, ok, T_world_lidarcam) -> None:
+        self.tracks, self.builder = tracks, builder
+        self.points, self.uv, self.ok, self.T = points, uv, ok, T_world_lidarcam
+        self._where: dict = {}  # box -> map-frame position (or None)
+        self._reused: set = set()  # boxes that took their track's reading
+
+    def position(self, box) -> np.ndarray | None:
+        key = _box_key(box)
+        if key not in self._where:
+            from mapweave.perception.landmarks import locate_box
+
+            b = self.builder
+            found = locate_box(
+                self.points, self.uv, self.ok, box, depth_gap=b.depth_gap,
+                min_points=b.min_points, box_shrink=b.box_shrink, voxel=b.voxel,
+            )  # fmt: skip
+            self._where[key] = None if found is None else self.T[:3, :3] @ found[0] + self.T[:3, 3]
+        return self._where[key]
+
+    def known(self, polygon: np.ndarray) -> tuple[str, float] | None:
+        from mapweave.perception.ocr import polygon_box
+
+        box = polygon_box(polygon)
+        p = self.position(box)
+        reading = None if p is None else self.tracks.reading(p, box[3] - box[1])
+        if reading is not None:
+            self._reused.add(_box_key(box))
+        return reading
+
+    def remember(self, texts) -> None:
+        """The kept lines recognised here start or renew their tracks."""
+        for r in texts:
+            if _box_key(r.box) in self._reused:
+                continue
+            p = self.position(r.box)
+            if p is not None:
+                self.tracks.add(p, r.text, r.confidence, r.box[3] - r.box[1])
