@@ -112,3 +112,27 @@ def test_known_readings_replace_recognition_of_their_proposals():
     given = ocr.read(frame.image, known=lambda poly: ("SEEN", 0.99))
     assert given and {r.text for r in given} == {"SEEN"}
     assert ocr.recognised == n and ocr.reused == len(given)
+
+
+def test_jpeg_camera_mission_reads_back_as_frames(tmp_path):
+    """A mission written with ``image_format="jpeg"`` holds CompressedImage frames on
+    ``/camera/image_raw/compressed`` that read back at the camera's size, close to the raw
+    mission's pixels (JPEG loss only); an unknown format is refused naming the field."""
+    from mapweave.errors import InputError
+    from mapweave.io import open_input
+    from mapweave.sim.mission import MissionSpec
+    from mapweave.sim.routes import simulate_routes
+
+    route = [[(0, 0, 0.2), (0, 0, 4), (4, 0, 5)]]
+    frames = {}
+    for fmt in ("raw", "jpeg"):
+        m = simulate_routes(tmp_path / fmt, route, 0.5, camera=(160, 120), image_format=fmt)
+        r = open_input(m / "uav0" / "bag")
+        frames[fmt] = [f.image for f in r.messages() if type(f).__name__ == "CameraFrame"]
+        r.close()
+    assert len(frames["jpeg"]) == len(frames["raw"]) >= 4
+    assert all(im.shape == (120, 160, 3) for im in frames["jpeg"])
+    diff = np.abs(np.stack(frames["jpeg"]).astype(int) - np.stack(frames["raw"]).astype(int))
+    assert diff.mean() < 6.0
+    with pytest.raises(InputError, match="camera_format"):
+        MissionSpec(camera_format="tiff").validate()

@@ -40,6 +40,7 @@ from mapweave.sim.trajectory import SplineTrajectory
 
 log = logging.getLogger(__name__)
 T0 = 1_700_000_000.0  # ROS epoch of every mission's start
+CAMERA_FORMATS = ("raw", "jpeg", "png")  # how a mission's camera images go into its bags
 
 
 @dataclass
@@ -56,6 +57,7 @@ class MissionSpec:
     camera_hfov_deg: float = 80.0
     camera_rate: float = 10.0
     camera_offset: float = 0.023
+    camera_format: str = "raw"  # "raw" | "jpeg" | "png": see CompressedImages
     imu: ImuModel = field(default_factory=ImuModel)
     workers: int = 0  # processes; 0 = one per agent, at most 2 per CPU core
 
@@ -70,6 +72,11 @@ class MissionSpec:
     def validate(self) -> None:
         if self.agents < 1:
             raise InputError(f"need at least one agent, got {self.agents}", field="agents")
+        if self.camera_format not in CAMERA_FORMATS:
+            raise InputError(
+                f"camera format must be one of {CAMERA_FORMATS}, got {self.camera_format!r}",
+                field="camera_format",
+            )
         if self.duration < 0.2:
             raise InputError(
                 f"duration must be at least 0.2 s, got {self.duration}", field="duration"
@@ -104,6 +111,33 @@ def sensors_for(scene: Scene, spec: MissionSpec) -> Sensors:
     )
 
 
+class CompressedImages:
+    """A bag writer whose camera images go in as sensor_msgs/CompressedImage (``fmt`` "jpeg"
+    or "png", cv2's default quality) on ``<topic>/compressed``, as a real camera driver's
+    image_transport publishes them; everything else is written by ``bag`` itself. JPEG: a
+    640 x 480 simulator frame is ~100 KB against 920 KB raw and takes ~1.4 ms to encode (PNG
+    barely compresses the sensor noise: ~550 KB, ~24 ms)."""
+
+    def __init__(self, bag, fmt: str) -> None:
+        self.bag, self.fmt = bag, fmt
+
+    def add_image(self, topic: str, frame, encoding: str | None = None) -> None:
+        self.bag.add_compressed_image(topic + "/compressed", frame, self.fmt)
+
+    def __getattr__(self, name: str):
+        return getattr(self.bag, name)
+
+
+def image_writer(bag, camera_format: str):
+    """``bag`` for raw images, else wrapped in :class:`CompressedImages`."""
+    if camera_format not in CAMERA_FORMATS:
+        raise InputError(
+            f"unknown camera format {camera_format!r}; expected one of {CAMERA_FORMATS}",
+            field="camera_format",
+        )
+    return bag if camera_format == "raw" else CompressedImages(bag, camera_format)
+
+
 _COUNTERS = None  # a worker's shared progress array (set by the pool initializer)
 
 
@@ -129,7 +163,7 @@ def _run_agent(spec: MissionSpec, index: int, folder: str, counters) -> dict:
             counters[index] = done
 
     with Ros2BagWriter(out / "bag", storage="mcap") as bag:
-        gt = rec.record(bag, progress)
+        gt = rec.record(image_writer(bag, spec.camera_format), progress)
     files = rec.write_ground_truth(out, gt)
     return dict(
         name=plan.name,

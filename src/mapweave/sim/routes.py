@@ -19,7 +19,14 @@ from mapweave.io.atomic import atomic_dir, atomic_write_text
 from mapweave.io.outputs import SIM_MISSION
 from mapweave.io.ros2_writer import Ros2BagWriter
 from mapweave.sim.agent import AgentRecorder
-from mapweave.sim.mission import T0, MissionSpec, sensors_for, simulate_mission, write_world_files
+from mapweave.sim.mission import (
+    T0,
+    MissionSpec,
+    image_writer,
+    sensors_for,
+    simulate_mission,
+    write_world_files,
+)
 from mapweave.sim.scenarios import build_scene
 from mapweave.sim.trajectory import SplineTrajectory
 
@@ -31,6 +38,10 @@ QUICK_ROUTES = [
 ]
 #: seconds each quick route is flown
 QUICK_DURATION = 4.0
+#: the demo's camera (width, height) at the default 80 deg (f = 381 px): a 1.0 m shop sign is
+#: 25-40 px tall at 10-15 m, a 0.4 m street-name plate 15 px at 10 m (at 320 x 240 none was
+#: read); its images go into the bags as JPEG (docs/landmarks.md "In the demo")
+DEMO_CAMERA = (640, 480)
 
 #: ``progress(step, done, total)``
 Progress = Callable[[str, int, int], None]
@@ -44,12 +55,20 @@ def simulate_demo(
     agents: int,
     duration: float,
     progress: Progress | None = None,
+    camera: tuple[int, int] = DEMO_CAMERA,
+    image_format: str = "raw",
 ) -> None:
     """The mission folder ``folder`` (new): the default scenario, or the quick routes (same
-    layout)."""
+    layout); ``camera``: (width, height) of the agents' cameras, ``image_format`` how their
+    images go into the bags (:func:`mapweave.sim.mission.image_writer`)."""
     if not quick:
         spec = MissionSpec(
-            agents=agents, seed=seed, duration=duration, camera_width=320, camera_height=240
+            agents=agents,
+            seed=seed,
+            duration=duration,
+            camera_width=camera[0],
+            camera_height=camera[1],
+            camera_format=image_format,
         )
 
         def prog(done, total):
@@ -58,7 +77,15 @@ def simulate_demo(
 
         simulate_mission(spec, folder, progress=prog)
         return
-    simulate_routes(folder, QUICK_ROUTES[:agents], QUICK_DURATION, seed, progress)
+    simulate_routes(
+        folder,
+        QUICK_ROUTES[:agents],
+        QUICK_DURATION,
+        seed,
+        progress,
+        camera=camera,
+        image_format=image_format,
+    )
 
 
 def simulate_routes(
@@ -68,26 +95,43 @@ def simulate_routes(
     seed: int = 0,
     progress: Progress | None = None,
     lidars: Sequence[str | None] | None = None,
+    camera: tuple[int, int] = (320, 240),
+    image_format: str = "raw",
 ) -> Path:
     """A mission folder (``mapweave simulate``'s layout) of custom routes in the urban canyon;
     ``lidars``: each agent's LiDAR preset (:data:`mapweave.sim.lidar.PRESETS`; None = the
-    scenario's)."""
+    scenario's); ``camera``: (width, height) at the default field of view, ``image_format``
+    "raw", "jpeg" or "png" (:func:`mapweave.sim.mission.image_writer`)."""
     from dataclasses import replace
 
     spec = MissionSpec(
-        duration=duration, camera_width=320, camera_height=240, agents=len(routes), seed=seed
+        duration=duration,
+        camera_width=camera[0],
+        camera_height=camera[1],
+        camera_format=image_format,
+        agents=len(routes),
+        seed=seed,
     )
     lidars = list(lidars) if lidars is not None else [None] * len(routes)
     scene = build_scene("urban-canyon", seed)
     names = [f"uav{i}" for i in range(len(routes))]
+    cam = sensors_for(scene, spec).camera
+    entries: list[dict] = []
     with atomic_dir(folder, kind=SIM_MISSION) as tmp:
         for i, (name, wp) in enumerate(zip(names, routes, strict=True)):
             traj = SplineTrajectory.from_route(np.array(wp, float), 3.0, duration)
             sensors = sensors_for(scene, replace(spec, lidar=lidars[i]))
             rec = AgentRecorder(scene.world, traj, sensors, seed=seed, index=i, t0=T0)
             with Ros2BagWriter(tmp / name / "bag", storage="mcap") as bag:
-                gt = rec.record(bag, None)
-            rec.write_ground_truth(tmp / name, gt)
+                gt = rec.record(image_writer(bag, image_format), None)
+            files = rec.write_ground_truth(tmp / name, gt)
+            entries.append(
+                {
+                    "name": name,
+                    "bag": f"{name}/bag",
+                    "files": {k: f"{name}/{v}" for k, v in files.items() if isinstance(v, str)},
+                }
+            )
             if progress:
                 progress("simulate", i + 1, len(routes))
         write_world_files(tmp, scene)
@@ -99,7 +143,16 @@ def simulate_routes(
                     "kind": "mapweave-sim-mission",
                     "scenario": "urban-canyon",
                     "seed": seed,
-                    "agents": [{"name": n, "bag": f"{n}/bag"} for n in names],
+                    "agents": entries,
+                    "sensors": {
+                        "camera": {
+                            "width": cam.width,
+                            "height": cam.height,
+                            "K": cam.K.tolist(),
+                            "dist": cam.dist.tolist(),
+                            "T_cam_lidar": cam.T_cam_lidar.tolist(),
+                        }
+                    },
                 }
             ),
         )
