@@ -415,3 +415,25 @@ def test_global_localization_converges(garage, mode):
             )
         )
     assert sum(good) >= 2, good
+
+
+def test_stray_points_far_below_do_not_move_the_grid_floor():
+    """A floor at z = 0 and a 2 m wall, plus 3 stray returns 10 m under the floor (a real
+    LiDAR's multipath, as in KITTI): level 0 stays 0.5 m (ZBASE_MARGIN) under the floor, the
+    strays dropped, so the wall keeps its levels and a sensor at 0.45 m has free space; a
+    sensor above every level gets none (no overflow)."""
+    xs, ys = np.meshgrid(np.arange(0.0, 10.0, 0.1), np.arange(0.0, 10.0, 0.1))
+    floor = np.column_stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)])
+    zs, ys2 = np.meshgrid(np.arange(0.0, 2.0, 0.1), np.arange(0.0, 10.0, 0.1))
+    wall = np.column_stack([np.full(zs.size, 9.0), ys2.ravel(), zs.ravel()])
+    stray = np.array([[5.0, 5.0, -10.0], [5.1, 5.0, -10.2], [4.0, 3.0, -9.8]])
+    pts = np.vstack([floor, wall, stray])
+    grid = MapGrid.from_points(pts, np.zeros(len(pts), np.int64))
+    assert -0.51 < grid.zbase < -0.49  # not -10.2
+    wall_levels = int(grid.masks[grid.masks > 0].max()).bit_length()
+    assert wall_levels == 25  # 0.5 m margin + 2 m of wall, every 0.1 m level
+    assert len(grid.free_cells(0.45)) > 1000
+    assert grid.free_cells(grid.zbase + 100 * grid.dz).shape == (0, 2)
+    # a clean map keeps its lowest point as level 0
+    clean = MapGrid.from_points(np.vstack([floor, wall]), np.zeros(len(floor) + len(wall)))
+    assert abs(clean.zbase) < 1e-3

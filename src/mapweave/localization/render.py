@@ -2,8 +2,11 @@
 
 The prior map (a labelled point cloud, or voxel centres with labels) is packed into a 2.5D
 grid: square xy cells of ``cell`` metres, each holding a 64-bit occupancy mask over height
-levels of ``dz`` metres (level 0 at the map's lowest point; points above 64 levels are dropped)
-and the majority label of every occupied (cell, level) voxel.
+levels of ``dz`` metres (level 0 at the map's lowest point, or, when a few stray points lie
+far below the rest -- a real LiDAR's multipath returns under the road, 10 m down in KITTI --
+``ZBASE_MARGIN`` below the ``ZBASE_PERCENTILE``-th percentile of the heights, the points
+under it dropped; points above 64 levels are dropped) and the majority label of every
+occupied (cell, level) voxel.
 
 A pixel of the expected image is rendered by casting its ray (azimuth, elevation) from the
 particle pose ``(x, y, yaw)`` at the fixed sensor height ``z`` (roll = pitch = 0, the paper's
@@ -29,6 +32,9 @@ from mapweave.errors import InputError
 
 LEVELS = 64
 BLOCK = 4  # cells per side of the skipping blocks
+#: the grid's lowest level: at most ZBASE_MARGIN m under this percentile of the map's heights
+ZBASE_PERCENTILE = 0.5
+ZBASE_MARGIN = 0.5
 
 
 @dataclass
@@ -67,11 +73,12 @@ class MapGrid:
         pts, lab = pts[ok], lab[ok]
         origin = pts[:, :2].min(axis=0) - margin
         nx, ny = np.ceil((pts[:, :2].max(axis=0) + margin - origin) / cell).astype(int) + 1
-        zbase = float(pts[:, 2].min()) - 1e-6
+        low = float(np.percentile(pts[:, 2], ZBASE_PERCENTILE)) - ZBASE_MARGIN
+        zbase = max(float(pts[:, 2].min()), low) - 1e-6
         ix = ((pts[:, 0] - origin[0]) / cell).astype(np.int64)
         iy = ((pts[:, 1] - origin[1]) / cell).astype(np.int64)
-        iz = ((pts[:, 2] - zbase) / dz).astype(np.int64)
-        keep = iz < LEVELS
+        iz = np.floor((pts[:, 2] - zbase) / dz).astype(np.int64)
+        keep = (iz >= 0) & (iz < LEVELS)
         cid = (ix * ny + iy)[keep]
         vox, lab = cid * LEVELS + iz[keep], lab[keep]
         masks = np.zeros(nx * ny, dtype=np.uint64)
@@ -101,6 +108,8 @@ class MapGrid:
         (a floor) and nothing within ``clearance`` of the sensor height."""
         lo = max(int((z_sensor - clearance - self.zbase) / self.dz), 0)
         hi = min(int((z_sensor + clearance - self.zbase) / self.dz), LEVELS - 1)
+        if lo >= LEVELS or hi < 0:  # the sensor is above (or below) every level of the grid
+            return np.zeros((0, 2))
         band = np.uint64(0)
         for lvl in range(lo, hi + 1):
             band |= np.uint64(1) << np.uint64(lvl)
