@@ -35,9 +35,11 @@ RKO-LIO), each carrying the issue's goal against the better peer (the lower ATE 
 RKO-LIO): ``ate_ratio`` <= 0.8 at ``time_ratio`` <= 1.5 (``goal_met``). RKO-LIO runs in a child
 process (it prints profiler tables on exit). rko-lio declares typer<0.28 (ours: 0.29), so
 ``make bench`` installs it with --no-deps; the LIO class needs numpy, pyyaml and rich only.
-Quick run (4 s x 3 agents + 40 hall frames, 2 shared cores under load 14, 2026-12-21): sim ours
-0.0013 m vs RKO-LIO 0.063 m / KISS-ICP 0.092 m, 2.2x RKO-LIO's time per scan; hall 0.0014 m vs
-0.084 m, 4.4x; full-run figures and the profile of our odometry: docs/odometry.md.
+Full run (``python -m bench.bench_odometry --peers --full``: 3 agents x 20 s + 150 hall frames,
+2 shared cores under load ~20, 2026-12-21): sim ours 0.0093 m vs RKO-LIO 0.123 m (0.075x) at
+3.1x its time per scan; hall 0.0010 m vs RKO-LIO 0.095 m / KISS-ICP 0.066 m, 4.1x RKO-LIO's
+time, 0.69x KISS-ICP's (the better peer there by ATE: goal met). The profile of our odometry
+and the settings that move its time: docs/odometry.md.
 """
 
 from __future__ import annotations
@@ -398,9 +400,44 @@ def _aggressive_rows(quick: bool) -> list[dict]:
     return out
 
 
+def run_peers(quick: bool) -> list[dict]:
+    """Only the with-IMU comparison of :func:`run` (ours, KISS-ICP, RKO-LIO on the sim and
+    hall runs, same process): ``python -m bench.bench_odometry --peers [--full]``."""
+    from mapweave.types import Scan, Trajectory
+
+    out = []
+    for label, msgs, gt, gt_mid, T_il in _runs(quick):
+        scans = [m for m in msgs if isinstance(m, Scan)]
+        gt_mid = _sim_mid_gt(gt, scans) if gt_mid is None else gt_mid
+        d = {k: [] for k in ("kiss_e", "kiss_t", "lio_e", "lio_t", "rko_e", "rko_t", "rko_fail")}
+        if out and out[-1][0] == label:
+            d = out[-1][1]
+        else:
+            out.append((label, d))
+        kp, kt = _kiss(scans, voxel=1.0)
+        d["kiss_e"].append(_errors(gt_mid, Trajectory(gt_mid.stamps, kp)))
+        d["kiss_t"] += kt
+        peer = _guarded(_rko, msgs, T_il, quiet=True)
+        if (e := _rko_errors(gt, peer)) is None:
+            d["rko_fail"].append(1)
+        else:
+            d["rko_e"].append(e)
+            d["rko_t"] += peer[2]
+        traj, t = _ours(msgs, True, T_il)
+        d["lio_e"].append(_errors(gt, traj))
+        d["lio_t"] += t
+    rows = []
+    for label, d in out:
+        if d["rko_e"]:
+            rows += _peer_rows(label, d, _rmse(d["kiss_e"]), float(np.mean(d["kiss_t"])))
+    return rows
+
+
 if __name__ == "__main__":
     import logging
+    import sys
 
     logging.basicConfig(level=logging.ERROR)
-    for row in run(quick=True):
+    full = "--full" in sys.argv
+    for row in (run_peers if "--peers" in sys.argv else run)(quick=not full):
         print(row)
