@@ -266,3 +266,39 @@ def test_command_refuses_a_malformed_init(tmp_path, capsys):
     assert not out.exists()
     assert main(["calibrate", str(bag), "--out", str(out), "--frames", "a,b"]) == 2
     assert "--frames" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ map --calib
+
+
+def test_map_calib_replaces_the_extrinsic_of_every_camera_frame(tmp_path):
+    """The pipeline's camera and each camera frame carry the file's T_cam_lidar, and the
+    image stamps move by its time offset (the reader's own extrinsic is the identity here)."""
+    from mapweave.pipeline.agent import AgentPipeline
+    from mapweave.types import CameraFrame, CameraModel
+
+    T = perturbed(np.eye(4), 2.0, 0.05, seed=3)
+    pipe = AgentPipeline(calibration=Calibration(T, 0.01), perception=False)
+    cam = CameraModel(8, 6, np.eye(3), T_cam_lidar=np.eye(4))
+    assert np.allclose(pipe._calibrated(cam).T_cam_lidar, T)
+    assert np.allclose(cam.T_cam_lidar, np.eye(4))  # the reader's model is not changed
+
+    class Reader:
+        def messages(self, kinds):
+            yield CameraFrame(1.0, np.zeros((6, 8, 3), np.uint8), cam)
+
+    pipe.reader, pipe.label_images, pipe.mapping, pipe._perceive = Reader(), None, True, False
+    (frame,) = list(pipe._messages())
+    assert np.allclose(frame.camera.T_cam_lidar, T) and frame.stamp == pytest.approx(1.01)
+
+
+def test_map_refuses_a_malformed_calib(tmp_path, capsys):
+    from mapweave.cli import main
+
+    bag = _bag(tmp_path / "bag", lidar=True, camera=True)
+    bad = tmp_path / "calib.yaml"
+    bad.write_text("T_cam_lidar: [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 1, 1]]\n")
+    assert main(["map", str(bag), "--out", str(tmp_path / "S"), "--calib", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "calib.yaml" in err and "T_cam_lidar" in err and "last row" in err
+    assert not (tmp_path / "S").exists()

@@ -44,6 +44,14 @@ def calibrate_command(
     every: Annotated[
         int, typer.Option("--every", min=1, help="Use every N-th synced camera frame.")
     ] = 1,
+    translation: Annotated[
+        bool,
+        typer.Option(
+            "--translation",
+            help="Also refine the translation (held at the first guess by default: weakly "
+            "observable from edges, see docs/calibration.md).",
+        ),
+    ] = False,
     no_time: Annotated[
         bool,
         typer.Option("--no-time-offset", help="Do not estimate the camera's time offset."),
@@ -81,6 +89,7 @@ def calibrate_command(
         T_init=None if start is None else start.T_cam_lidar,
         time_offset=0.0 if start is None else start.time_offset,
         estimate_time=not no_time,
+        estimate_translation=translation,
         frames=chosen,
         max_frames=max_frames,
         every=every,
@@ -90,6 +99,7 @@ def calibrate_command(
         "residual_px": {"before": _num(res.residual_px_init), "after": _num(res.residual_px)},
         "score": {"before": _num(res.score_init), "after": _num(res.score)},
         "time_offset_estimated": res.time_estimated,
+        "translation_estimated": translation,
         "frames": res.frames,
         "edge_points": res.edge_points,
         "input": str(input),

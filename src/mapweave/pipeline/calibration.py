@@ -51,6 +51,7 @@ def calibrate_input(
     T_init: np.ndarray | None = None,
     time_offset: float = 0.0,
     estimate_time: bool = True,
+    estimate_translation: bool = False,
     frames: list[int] | None = None,
     max_frames: int | None = None,
     every: int = 1,
@@ -59,7 +60,8 @@ def calibrate_input(
 ) -> CalibrationRun:
     """Refine the camera-LiDAR extrinsic of ``input_path`` from ``T_init`` (default: the
     input's own). ``frames``: indices of the camera frames to use (default all, every
-    ``every``-th, up to ``max_frames`` scans read)."""
+    ``every``-th, up to ``max_frames`` scans read). The translation is held at the initial
+    guess unless ``estimate_translation`` (docs/calibration.md: why)."""
     from mapweave.io import open_input
 
     cfg = cfg or MapweaveConfig()
@@ -95,7 +97,9 @@ def calibrate_input(
         )
     cal = EdgeCalibrator(camera.K, **(calibrator_options or {}))
     cal.add_frames([p[1] for p in pairs], T0)
-    result = cal.refine(T0, time_offset, estimate_time=estimate_time)
+    result = cal.refine(
+        T0, time_offset, estimate_time=estimate_time, estimate_translation=estimate_translation
+    )
     middle = pairs[len(pairs) // 2][1]
     return CalibrationRun(result, camera, middle.image, middle.points, [p[0] for p in pairs])
 
