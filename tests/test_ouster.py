@@ -143,6 +143,35 @@ def test_ros2_packets_and_missing_metadata(ouster_bag, tmp_path):
         next(open_input(tmp_path / "without", metadata=tmp_path / "nope.json").scans())
 
 
+def test_truncated_packet_is_skipped_with_a_warning(ouster_bag, tmp_path, caplog):
+    """A cut packet loses its 16 columns (a warning says so); the scan keeps the rest."""
+    from mapweave.io.ros2_writer import Ros2BagWriter
+    from mapweave.io.ros_msgs import typestore
+
+    packet = typestore().types["ouster_sensor_msgs/msg/PacketMsg"]
+    with open_input(ouster_bag) as r:
+        ref, _ = _split(r)
+        msgs = [
+            (c.topic, c.msgtype, ts, r.bag.deserialize(raw, c.msgtype))
+            for c, ts, raw in r.raw(set(r.topics))
+        ]
+    lidar = [i for i, m in enumerate(msgs) if m[0] == LIDAR]
+    with Ros2BagWriter(tmp_path / "bag") as bag:
+        for i, (topic, typ, ts, msg) in enumerate(msgs):
+            if typ == "std_msgs/msg/String":
+                bag.add_message(topic, typ, ts, msg)
+                continue
+            buf = np.asarray(msg.buf, np.uint8)
+            buf = buf[: len(buf) // 2] if i == lidar[10] else buf
+            bag.add_message(topic, "ouster_sensor_msgs/msg/PacketMsg", ts, packet(buf=buf))
+    with open_input(tmp_path / "bag") as r:
+        scans, _ = _split(r)
+    assert "skipped 1 Ouster packets" in caplog.text
+    assert len(scans) == 1
+    cols = np.unique(scans[0].time_offsets)
+    assert len(cols) <= 512 - 16 and len(scans[0]) < len(ref[0])
+
+
 def test_cli_metadata_option(ouster_bag, tmp_path):
     from mapweave.cli import main
 

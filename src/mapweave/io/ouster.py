@@ -186,15 +186,23 @@ class OusterDecoder:
         packet.buf[:] = data
         return packet
 
-    def assembler(self):
-        """A fresh (FrameBatcher, LidarFrame) pair, one per pass over a bag: a batcher that has
+    def assembler(self) -> list:
+        """A fresh [FrameBatcher, LidarFrame, pending] per pass over a bag: a batcher that has
         seen later frames drops the earlier ones a second pass brings."""
-        return self._core.FrameBatcher(self.info), self._core.LidarFrame(self.info)
+        return [self._core.FrameBatcher(self.info), self._core.LidarFrame(self.info), False]
+
+    def flush(self, assembler, record_ns: int) -> Scan | None:
+        """The frame still being assembled at the end of a pass (packets missing, or the bag
+        cut mid-sweep): its valid columns as a Scan, else None."""
+        if not assembler[2]:
+            return None
+        assembler[2] = False
+        return self._scan(assembler[1], record_ns)
 
     def lidar(self, buf, record_ns: int, assembler) -> Scan | None:
         """Feed one LiDAR packet to ``assembler`` (:meth:`assembler`); the finished Scan when
         it completes a frame, else None."""
-        batcher, frame = assembler
+        batcher, frame, _ = assembler
         packet = self._lidar_packet(buf)
         if packet is None:
             self.bad_packets += 1
@@ -203,7 +211,9 @@ class OusterDecoder:
         if self.offset_ns is None:
             self.set_clock(int(record_ns), self._packet_time(packet))
         if not batcher.batch(packet, frame):
+            assembler[2] = True
             return None
+        assembler[2] = False
         return self._scan(frame, record_ns)
 
     def _scan(self, frame, record_ns: int) -> Scan | None:

@@ -227,10 +227,11 @@ class RosbagReader(Reader):
         packets = {t for t in kind_of if self.topics[t][0] in ouster.PACKET_TYPES}
         decoder = self.ouster_decoder() if packets else None
         frames = decoder.assembler() if packets else None  # this pass's own frame assembly
-        empty = 0
+        empty, last_ns = 0, 0
         for conn, ts, raw in self.raw(set(kind_of)):
             kind, bag_s = kind_of[conn.topic], rm.ns_to_seconds(ts)
             if conn.topic in packets:
+                last_ns = ts
                 yield from self._packet(decoder, frames, conn, ts, raw, kind)
                 continue
             try:
@@ -266,6 +267,17 @@ class RosbagReader(Reader):
                     yield frame.stamp, bag_s, kind, conn.topic, frame
         if empty:
             log.warning("%s: skipped %d empty PointCloud2 messages on %s", self.path, empty, lidar)
+        if frames is not None and (scan := decoder.flush(frames, last_ns)) is not None:
+            yield scan.stamp, rm.ns_to_seconds(last_ns), "lidar", lidar, scan
+        if decoder is not None and decoder.bad_packets:
+            log.warning(
+                "%s: skipped %d Ouster packets whose size is not that of the metadata's "
+                "profile (%s)",
+                self.path,
+                decoder.bad_packets,
+                decoder.info.format.udp_profile_lidar,
+            )
+            decoder.bad_packets = 0
 
     def _packet(self, decoder, frames, conn, ts: int, raw, kind: str):
         """The Scan (when a packet completes one) or IMU sample of one Ouster packet."""
