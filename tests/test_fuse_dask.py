@@ -146,15 +146,19 @@ def test_class_count_mismatch_is_an_input_error(client):
 
 @pytest.mark.slow
 def test_mission_fused_on_dask_equals_fixture(client, sessions, fused):
-    """The tiny mission's sessions fused with the global map on dask (small tiles) give the
-    fused fixture's map, bit for bit."""
-    from mapweave.pipeline.dask_fusion import gathered, wrapper
+    """The tiny mission's sessions fused with the agents' maps rendered and the global map
+    fused on dask (small tiles) give the fused fixture's maps, bit for bit."""
+    from mapweave.pipeline.dask_fusion import gathered, run_each, wrapper
     from mapweave.pipeline.mission import MissionPipeline
     from missions import mission_config
 
-    pipe = MissionPipeline(mission_config(), fusion_wrapper=wrapper(client, tile_m=3.2))
+    pipe = MissionPipeline(
+        mission_config(), fusion_wrapper=wrapper(client, tile_m=3.2), run_each=run_each(client)
+    )
     res = gathered(pipe.run_mission(sessions))
     assert isinstance(res.global_map.voxels, VoxelMapArrays)
+    for agent, m in fused.local_maps.items():
+        assert_same_map(res.local_maps[agent], m)
     assert_same_map(res.global_map.voxels, fused.global_map.voxels)
     assert res.global_map.order == fused.global_map.order
 
@@ -179,3 +183,31 @@ def test_cli_address_needs_dask_scheduler(tmp_path):
     rc = main(["fuse", str(tmp_path), "--out", str(tmp_path / "o"), "--address", "tcp://x:1"])
     assert rc == 2
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.slow
+def test_fuse_cli_scheduler_dask(sessions, fused, tmp_path):
+    """``mapweave fuse S1 S2 --scheduler dask`` (its own LocalCluster) writes the run folder
+    with the one-process fusion's global map."""
+    from mapweave.cli import main
+    from mapweave.fusion.em_fusion import EMVoxelFusion
+    from mapweave.fusion.global_map import GlobalMap
+
+    out = tmp_path / "run"
+    env_cfg = ["--config", str(_config_file(tmp_path))]
+    rc = main([*env_cfg, "fuse", *map(str, sessions), "--out", str(out), "--scheduler", "dask"])
+    assert rc == 0
+    assert (out / "map.ply").is_file()
+    g = GlobalMap.load(out, EMVoxelFusion())
+    assert_same_map(g.voxels, fused.global_map.voxels)
+
+
+def _config_file(folder):
+    """The tiny mission's config (missions.mission_config) as a --config file."""
+    import yaml
+
+    from missions import mission_config
+
+    f = folder / "mission.yaml"
+    f.write_text(yaml.safe_dump(mission_config().model_dump(mode="json")))
+    return f

@@ -75,6 +75,18 @@ def wrapper(client, tile_m: float = TILE_M) -> Callable[[EMVoxelFusion], EMVoxel
     return lambda fusion: DaskFusion(fusion, client, tile_m=tile_m)
 
 
+def run_each(client) -> Callable:
+    """``run_each(fn, jobs)``: one dask task per job, the results in job order (what
+    ``MissionPipeline(run_each=...)`` takes to re-render the agents' maps on ``client``)."""
+
+    def run(fn, jobs):
+        # scattered first: an agent's submaps are 100 MB or more, too big for a task graph
+        futures = [client.submit(fn, *client.scatter(list(job)), pure=False) for job in jobs]
+        return client.gather(futures)
+
+    return run
+
+
 class TiledVoxels:
     """A global map's voxels held by the workers: one future per tile (a
     :class:`~mapweave.fusion.tiles.TileVoxels`, or an M-step's (tile, stats) pair).

@@ -167,12 +167,16 @@ class MissionPipeline:
         evaluate: Evaluate | None = None,
         registrations: dict | None = None,
         fusion_wrapper: Callable | None = None,
+        run_each: Callable | None = None,
         **kwargs,
     ) -> None:
         self.cfg = cfg or MapweaveConfig()
         #: ``fusion -> fusion``: where the global map's EM fusion runs (identity: here; e.g.
         #: :func:`mapweave.pipeline.dask_fusion.wrapper`: tile by tile on a dask cluster)
         self.fusion_wrapper = fusion_wrapper or (lambda fusion: fusion)
+        #: ``run_each(fn, jobs) -> [fn(*job) for job in jobs]``: how per-agent work (the
+        #: re-rendering of each agent's map) runs; e.g. on a dask cluster, one task per agent
+        self.run_each = run_each or (lambda fn, jobs: [fn(*job) for job in jobs])
         #: keyframe registrations kept across runs (the live server's: a pair whose clouds,
         #: local clouds and landmarks are unchanged is not registered again), or None
         self.registrations = registrations
@@ -493,20 +497,15 @@ class MissionPipeline:
         observations, so keeping one submap's voxel threw the others' class evidence away and
         left every label at one submap's confidence); free voxels are not evidence-summed as
         ``SubmapCollection.merge`` would, which costs seconds per million free voxels."""
-        from mapweave.fusion.em_fusion import EMVoxelFusion, VoxelMapArrays
-
         t0 = time.perf_counter()
-        out = {}
+        jobs = []
         for a in agents:
             T_go = sol.T_global_origin[a.agent]
             poses = {k: inv(T_go) @ sol.poses[(a.agent, k)] for k in range(len(a.poses))}
-            r = a.submaps.render(poses)
-            snap = EMVoxelFusion(voxel=a.submaps.voxel_size, class_model=a.submaps.semantic_model)
-            out[a.agent] = snap.to_lattice(
-                VoxelMapArrays(r.points, r.occupancy, r.probabilities), np.eye(4), combine=True
-            )
+            jobs.append((a.submaps, poses))
+        maps = self.run_each(render_agent, jobs)
         self.mtimer["render"] = time.perf_counter() - t0
-        return out
+        return {a.agent: m for a, m in zip(agents, maps, strict=True)}
 
     def _exchange(self, agents, local, sol, previous):
         """Encode each anchored agent's map, pass it through the transport, fuse on arrival."""
@@ -570,6 +569,19 @@ def _pair_key(m: PairMatching, A, B, i: int, j: int, n: int, lm_cache) -> tuple:
     for lm in (lm_cache[m.b][j], lm_cache[m.a][i]):
         h.update("\n".join(map(str, lm.classes)).encode())
     return (m.a, i, m.b, j, h.hexdigest())
+
+
+def render_agent(submaps, poses: dict[int, np.ndarray]):
+    """One agent's map for :meth:`MissionPipeline._render`: its submaps rendered under
+    ``poses`` (keyframe -> pose in its origin frame), snapped to its lattice with the class
+    evidence of voxels sharing a cell combined (a ``VoxelMapArrays``)."""
+    from mapweave.fusion.em_fusion import EMVoxelFusion, VoxelMapArrays
+
+    r = submaps.render(poses)
+    snap = EMVoxelFusion(voxel=submaps.voxel_size, class_model=submaps.semantic_model)
+    return snap.to_lattice(
+        VoxelMapArrays(r.points, r.occupancy, r.probabilities), np.eye(4), combine=True
+    )
 
 
 def _place_descriptors(a: LocalMap, neighbours: int) -> PlaceDescriptors:
