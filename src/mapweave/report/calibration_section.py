@@ -99,7 +99,7 @@ def calibration_section(semantics: dict | None = None) -> str:
     head = "".join(
         f"<th>{e(c)}</th>"
         for c in ("model", "T", "ECE before", "ECE after", "NLL before", "NLL after", "samples",
-                  "world seeds", "data")
+                  "world seeds", "data", "measurement model")
     )  # fmt: skip
     body = "".join(
         "<tr>"
@@ -115,6 +115,7 @@ def calibration_section(semantics: dict | None = None) -> str:
                 c.get("samples", "-"),
                 ", ".join(str(s) for s in c.get("world_seeds", [])),
                 f"{c.get('scenario', '-')} {c.get('data', '')}",
+                "-" if "confusion" not in c else ("kept" if c["confusion"] else "none"),
             )
         )
         + "</tr>"
@@ -125,7 +126,8 @@ def calibration_section(semantics: dict | None = None) -> str:
         '<h2 id="calibration">Segmenter calibration</h2>'
         "<p>Temperature scaling fitted on held-out simulator worlds (scripts/"
         "calibrate_segmenters.py); expected calibration error over 15 confidence bins, before "
-        "(T = 1) and after (the temperature applied at inference).</p>"
+        "(T = 1) and after (the temperature applied at inference); a LiDAR model's measurement "
+        "model (its held-out confusion matrix) is applied where kept (docs/learning.md).</p>"
         f"<table><tr>{head}</tr>{body}</table>"
         f'<figure><img alt="reliability diagrams" src="data:image/png;base64,{png}"></figure>'
     )
