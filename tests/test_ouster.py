@@ -213,6 +213,7 @@ def test_simulated_packet_bag_odometry(tmp_path):
         next(r.scans())  # a first, partial pass (the pipeline peeks at the first scan)
         scans, imu = _split(r)  # the next pass still yields every scan
     assert info["lidar"].count == files["scans"] == 40 and info["imu"].usable
+    assert abs(info["lidar"].rate - 10.0) < 0.2 and abs(info["imu"].rate - 100.0) < 2
     # every return of the simulator is one decoded point, at its sweep's stamp (the ~0.2 ms
     # receive latency is the only error the clock mapping keeps)
     assert [len(s) for s in scans] == counts.tolist()

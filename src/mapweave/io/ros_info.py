@@ -157,6 +157,9 @@ def _ouster_stream(reader, s: StreamInfo) -> None:
     s.frame_id = "os_sensor" if s.kind == "lidar" else "os_imu"
     if s.kind == "lidar":
         packets, s.count = s.count, s.count // decoder.packets_per_scan
+        if s.end is not None and s.count > 1:  # span of the scans' first packets: rate in scans/s
+            n = decoder.packets_per_scan
+            s.end -= (n - 1) / n / max(float(decoder.info.format.fps), 1.0)
         s.note = f"{decoder.describe()}; {packets} packets"
     else:
         s.note = "Ouster IMU packets"
