@@ -52,16 +52,20 @@ def calibrate_command(
             "observable from edges, see docs/calibration.md).",
         ),
     ] = False,
-    no_time: Annotated[
+    time_offset: Annotated[
         bool,
-        typer.Option("--no-time-offset", help="Do not estimate the camera's time offset."),
+        typer.Option(
+            "--time-offset",
+            help="Also estimate the camera's time offset (bags: the LiDAR must move; with the "
+            "translation held it absorbs the translation's error, see docs/calibration.md).",
+        ),
     ] = False,
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace OUT and its picture.")
     ] = False,
 ) -> None:
-    """Refine T_cam_lidar (and the camera time offset, where the LiDAR moves) from LiDAR depth
-    and intensity edges against image edges over several frames; see docs/calibration.md."""
+    """Refine T_cam_lidar (rotation; translation and camera time offset when asked) from LiDAR
+    depth and intensity edges against image edges over several frames; see docs/calibration.md."""
     from rich.console import Console
     from rich.table import Table
 
@@ -88,7 +92,7 @@ def calibrate_command(
         input,
         T_init=None if start is None else start.T_cam_lidar,
         time_offset=0.0 if start is None else start.time_offset,
-        estimate_time=not no_time,
+        estimate_time=time_offset,
         estimate_translation=translation,
         frames=chosen,
         max_frames=max_frames,

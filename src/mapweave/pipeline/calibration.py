@@ -50,7 +50,7 @@ def calibrate_input(
     *,
     T_init: np.ndarray | None = None,
     time_offset: float = 0.0,
-    estimate_time: bool = True,
+    estimate_time: bool = False,
     estimate_translation: bool = False,
     frames: list[int] | None = None,
     max_frames: int | None = None,
