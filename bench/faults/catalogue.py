@@ -9,6 +9,7 @@ from bench.faults.cases_eval import markers_cases, trajectory_cases
 from bench.faults.cases_eval_maps import map_quality_cases, miou_cases, report_cases
 from bench.faults.cases_fuse import fuse_cases, landmarks_cases
 from bench.faults.cases_info import bag_cases, info_cases, pcd_folder_cases
+from bench.faults.cases_live import live_cases
 from bench.faults.cases_mapping import map_cases, odometry_cases
 from bench.faults.cases_perception import perceive_cases, segment_cases, train_cases
 from bench.faults.cases_ui import ui_cases
@@ -22,6 +23,7 @@ def catalogue() -> list[Case]:
         *map_cases(),
         *landmarks_cases(),
         *fuse_cases(),
+        *live_cases(),
         *register_cases(),
         *localize_cases(),
         *ui_cases(),

@@ -2,8 +2,10 @@
 
 :class:`TokenBucket` refills at ``rate`` bytes per second up to ``burst_s`` seconds' worth;
 a send of n bytes waits until n tokens are there. Over any window of W seconds it lets through
-at most ``rate * (W + burst_s)`` bytes: with the default ``burst_s`` 0.9 that is 10.9 / 10 of
-the budget over 10 s, inside the 10 % the budget allows. Every byte put on the link counts:
+at most ``rate * (W + burst_s)`` bytes: with the default ``burst_s`` 0.5 that is 10.5 / 10 of
+the budget over 10 s, inside the 10 % the budget allows, with half a second to spare for the
+jitter between sending and arrival (measured on the server's arrival log: under a load of 15
+on 2 cores, arrivals bunch up by a few hundred milliseconds). Every byte put on the link counts:
 retransmissions and (injected) duplicates too; zenoh's own framing (a few dozen bytes per
 message) does not.
 
@@ -36,7 +38,7 @@ def parse_budget(text: str) -> float:
 
 
 class TokenBucket:
-    def __init__(self, rate: float, burst_s: float = 0.9, clock=time.monotonic) -> None:
+    def __init__(self, rate: float, burst_s: float = 0.5, clock=time.monotonic) -> None:
         self.rate = float(rate)
         self.capacity = self.rate * float(burst_s)
         self.clock = clock
