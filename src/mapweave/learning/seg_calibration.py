@@ -46,6 +46,12 @@ log = logging.getLogger(__name__)
 DEFAULT_SEEDS = (13, 14)
 RESERVED_SEEDS = {0: "the demo", 11: "the benchmarks", 23: "the tests"}
 MAX_SAMPLES = 400_000  # subsampled beyond this (seeded), the fit needs far fewer
+#: Models for real sensors whose simulator-fitted temperature is recorded but not applied
+#: (``temperature`` 1, ``temperature_sim`` the fit): on the real SemanticKITTI sample (seq 00,
+#: 3 scans, 348 k points) urban_hdl64's simulator fit T = 0.686 raised the ECE from 0.035 to
+#: 0.102 and the NLL from 1.10 to 1.20 nats (the raw model is near calibrated there: T 1.08);
+#: urban_os1_64 (the same recipe, no labelled real scans here) is treated alike.
+REAL_SENSOR_MODELS = ("urban_hdl64", "urban_os1_64")
 #: A LiDAR model's measurement model is kept (and applied) only when its likelihood's argmax
 #: beats the tempered outputs' on held-out samples by more than this: a model used off its
 #: training domain (urban_mid360 on the demo's UAV flights: +0.26); on its own domain it
@@ -201,9 +207,13 @@ def calibrate(kind: str, name: str, seeds: Sequence[int] = DEFAULT_SEEDS) -> dic
     sampler = image_samples if kind == "image" else point_samples
     p, y = sampler(name, seeds)
     t = fit_temperature(p, y)
+    sim_only = kind == "point" and name in REAL_SENSOR_MODELS
+    t_sim, t = t, (1.0 if sim_only else t)
     q = apply_temperature(p, t)
     before, after = reliability(p, y), reliability(q, y)
-    log.info("%s %s: T = %.3f, ECE %.4f -> %.4f", kind, name, t, before.ece, after.ece)
+    log.info(
+        "%s %s: T = %.3f (fit %.3f), ECE %.4f -> %.4f", kind, name, t, t_sim, before.ece, after.ece
+    )
     extra = {}
     if kind == "point":  # the LiDAR models: their measurement model as well
         half = np.arange(len(y)) % 2 == 0  # fitted on one half, scored on the other
@@ -232,6 +242,14 @@ def calibrate(kind: str, name: str, seeds: Sequence[int] = DEFAULT_SEEDS) -> dic
         "reliability_before": before.to_dict(),
         "reliability_after": after.to_dict(),
         **extra,
+        **(
+            {
+                "temperature_sim": round(t_sim, 4),
+                "ece_sim_fit": round(reliability(apply_temperature(p, t_sim), y).ece, 5),
+            }
+            if sim_only
+            else {}
+        ),
     }
 
 
