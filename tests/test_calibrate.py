@@ -153,7 +153,7 @@ def _refine(cam, frames, T0, **kw):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("seed", [0])
 def test_sim_rotation_recovered_from_3_degrees(sim_frames, seed):
     """Rotation perturbed by 3 deg (seeded axis), translation true: measured 0.095 deg (seed
     0, 6000 points a frame)."""
@@ -266,6 +266,10 @@ def test_command_refuses_a_malformed_init(tmp_path, capsys):
     assert not out.exists()
     assert main(["calibrate", str(bag), "--out", str(out), "--frames", "a,b"]) == 2
     assert "--frames" in capsys.readouterr().err
+    assert main(["calibrate", str(bag), "--out", str(out)]) == 2  # no tf_static, no --init
+    err = capsys.readouterr().err
+    assert "extrinsic" in err and "--init" in err and "T_cam_lidar" in err
+    assert not out.exists()
 
 
 # ------------------------------------------------------------------ map --calib

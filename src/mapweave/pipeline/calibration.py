@@ -68,6 +68,14 @@ def calibrate_input(
     with open_input(input_path) as reader:
         reader.require_lidar()
         if reader.has_camera():
+            cam = reader.camera_model()
+            if T_init is None and (cam is None or cam.T_cam_lidar is None):  # before odometry
+                raise CalibrationError(
+                    "the input has no camera-LiDAR extrinsic (tf_static): give a first guess "
+                    "with --init",
+                    path=input_path,
+                    field="T_cam_lidar",
+                )
             pairs, camera = _stream_frames(reader, cfg, max_frames, every, time_offset)
         else:
             pairs, camera = _snapshot_frames(reader, max_frames)
