@@ -104,6 +104,19 @@ def test_auto_needs_the_maps_label_set(files, capsys):
     assert rc == 2 and "map.ply" in err and "--labelset" in err
 
 
+def test_a_fused_maps_label_set_comes_from_its_run_folder(files, tmp_path, capsys):
+    """``mapweave fuse`` writes map.ply beside a summary.json naming the label set: auto then
+    picks the shipped model of that set (garage for garage8 and a 16-beam LiDAR)."""
+    run = tmp_path / "F"
+    run.mkdir()
+    (run / "map.ply").write_bytes((files / "map.ply").read_bytes())
+    (run / "summary.json").write_text(json.dumps({"format_version": 1, "labelset": "garage8"}))
+    rc = main(["localize", str(run / "map.ply"), str(files / "scans"), "--max-scans", "2"])
+    err = _err(capsys)
+    assert rc == 0, err
+    assert "learned semantics (LiDAR segmenter garage, garage8)" in err
+
+
 def test_model_without_metadata_is_refused(files, tmp_path, capsys):
     bare = tmp_path / "m.onnx"
     bare.write_bytes(Path(shipped_model("garage")).read_bytes())

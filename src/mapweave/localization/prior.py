@@ -86,12 +86,14 @@ class PriorMap:
 
 
 def read_prior_map(path: str | Path, *, need_labels: bool = True) -> PriorMap:
-    """A PLY/PCD file (:func:`read_labelled_cloud`) or a session folder of ``mapweave map``
-    (its ``map.npz``: voxel centres with their most probable class, -1 for none; the label set
-    from its ``manifest.json``)."""
+    """A PLY/PCD file (:func:`read_labelled_cloud`; its label set from the ``summary.json``
+    beside it when that is a run folder's, as ``mapweave fuse`` writes with ``map.ply``) or a
+    session folder of ``mapweave map`` (its ``map.npz``: voxel centres with their most probable
+    class, -1 for none; the label set from its ``manifest.json``)."""
     path = Path(path)
     if not path.is_dir():
-        return PriorMap(*read_labelled_cloud(path, need_labels=need_labels))
+        pts, lab = read_labelled_cloud(path, need_labels=need_labels)
+        return PriorMap(pts, lab, _run_folder_labelset(path.parent / "summary.json"))
     from mapweave.io.kitti import require_finite
     from mapweave.io.npzfile import load_npz
     from mapweave.pipeline.session import read_manifest
@@ -135,3 +137,18 @@ def prior_grid(
     cell = cell or (c.grid_cell if c is not None else 0.25)
     dz = dz or (c.grid_dz if c is not None else 0.1)
     return MapGrid.from_points(points, labels, cell=cell, dz=dz)
+
+
+def _run_folder_labelset(summary: Path) -> str | None:
+    """The ``labelset`` of a run folder's ``summary.json`` (docs/run_folder.md), None when there
+    is none or it cannot be read (a map file does not need one)."""
+    import json
+
+    if not summary.is_file():
+        return None
+    try:
+        doc = json.loads(summary.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    name = doc.get("labelset") if isinstance(doc, dict) else None
+    return name if isinstance(name, str) and name else None
