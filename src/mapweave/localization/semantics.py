@@ -106,8 +106,9 @@ def scan_labeller(
         )
     if segmenter == AUTO and map_labelset is None:
         raise InputError(
-            "the map's label set is unknown (a PLY/PCD map does not say it), so no shipped "
-            "LiDAR segmenter can be picked: pass --labelset NAME or --segmenter NAME|MODEL.onnx",
+            "the map's label set is unknown (a PLY/PCD map without a run folder's summary.json "
+            "beside it does not say it), so no shipped LiDAR segmenter can be picked: pass "
+            "--labelset NAME or --segmenter NAME|MODEL.onnx",
             path=map_path,
             field="labelset",
         )
