@@ -16,11 +16,15 @@ Without the simulator the labelled box garage of :mod:`mapweave.sim.analytic_gar
 Global localization (issue 9 target): 10 000 particles spread over the free space, the robot
 drives a random walk (0.4 m per scan, odometry = true increments + noise); a start succeeds
 when the filter declares convergence within 40 scans and the estimate is within 0.5 m and
-2 deg of the truth. All modes (semantic, range, and ``labels``: paper 003 eq. (2) as printed)
-see the same walks and scans. Time is the filter's wall time
-until convergence (scan simulation excluded), median over the starts; also the CPU time
-(process time, both numba threads) and the load average at the start (``machine``): on the
-shared 2-core machine the wall time is inflated by the load, the CPU time much less.
+2 deg of the truth. All modes see the same walks and scans: ``learned`` (issue 16: semantic
+mode with the prior map's and the query scans' labels from the shipped LiDAR segmenter,
+``SEGMENTERS``, on a world seed it was not trained on; its time includes the segmenter's on
+each query scan; rows ``global_*_learned``), the range-only baseline, and on the simulator's
+ground-truth labels (the upper bound) semantic and ``labels`` (paper 003 eq. (2) as
+printed). Time is the filter's wall time until convergence (scan simulation excluded),
+median over the starts; also the CPU time (process time, both numba threads) and the load
+average at the start (``machine``): on the shared 2-core machine the wall time is inflated by
+the load, the CPU time much less.
 
 Relocalization (paper 003 Table 7): drift (3 % scale, 0.4 deg yaw bias per scan, noise)
 injected into ground-truth odometry over ``RELOC_STEPS`` scans (quick mode too); every 10 s a
