@@ -88,7 +88,45 @@ def run(quick: bool) -> list[dict]:
         mission = _mission(quick, Path(tmp))
         runs = [_run_agent(mission, a, Path(tmp) / "sessions") for a in agents]
         cam = json.loads((mission / "mission.json").read_text())["sensors"]["camera"]
-    return _rows(runs, quick, f"{cam['width']}x{cam['height']}")
+        demo = _demo_rows(Path(tmp) / "demo")
+    return _rows(runs, quick, f"{cam['width']}x{cam['height']}") + demo
+
+
+def _demo_rows(tmp: Path) -> list[dict]:
+    """The demo's landmark cost (issue 16 item 3): ``demo --quick``'s mission (3 agents x 4 s,
+    the demo's 640 x 480 JPEG camera) mapped with the demo's configuration, its text detector
+    at the image's 480 px, against the default 736 px (rapidocr's own upsampling) on the same
+    bags in the same run. CPU seconds per keyframe of the landmark stages (the worker thread's,
+    one onnxruntime thread: all of OCR's CPU) and the text landmarks each found."""
+    from mapweave.config import load_config
+    from mapweave.pipeline.agent import AgentPipeline
+    from mapweave.report.mission_run import demo_overrides
+    from mapweave.sim.routes import DEMO_CAMERA, simulate_demo
+
+    simulate_demo(
+        tmp / "mission", quick=True, seed=0, agents=3, duration=4.0, camera=DEMO_CAMERA,
+        image_format="jpeg",
+    )  # fmt: skip
+    out = {}
+    for side in (DEMO_CAMERA[1], 736):
+        cfg = load_config(None, demo_overrides(True), environ={})
+        cfg.landmarks.ocr.det_min_side = side
+        cpu = images = texts = 0
+        for bag in sorted((tmp / "mission").glob("*/bag")):
+            pipe = AgentPipeline.from_config(cfg, agent=bag.parent.name, perception=True)
+            res = pipe.run(bag)
+            st = pipe.landmark_stage
+            cpu += sum(v for k, v in st.stage_cpu.items() if k != "support")
+            images += st.images
+            texts += sum(lm.kind == "text" for lm in res.landmarks)
+        out[side] = (cpu / max(images, 1), images, texts)
+    (cpu, images, texts), (ref, _, ref_texts) = out[DEMO_CAMERA[1]], out[736]
+    ref_name = "det_min_side 736 (default), same bags"
+    return [
+        result("landmarks_demo_cpu_per_keyframe", cpu, "cpu-s", ref_name, ref,
+               keyframes=images, load_average=os.getloadavg()[0]),
+        result("landmarks_demo_text_landmarks", texts, "count", ref_name, ref_texts),
+    ]  # fmt: skip
 
 
 def _rows(runs, quick: bool, camera: str) -> list[dict]:
