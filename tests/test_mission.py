@@ -41,7 +41,8 @@ def _true_relative(mission: Path, fused) -> np.ndarray:
 def test_mission_agents_take_the_pipeline_section(mission, tmp_path):
     """``cfg.pipeline`` reaches the agents a mission maps from bags (``MissionPipeline`` used
     to pass only its kwargs, so ``MAPWEAVE__PIPELINE__EVERY_FRAME=true mapweave demo`` mapped
-    keyframes only); the demo's own defaults keep perception off, the environment wins."""
+    keyframes only); the demo's own defaults turn landmarks on (issue 16), the environment
+    wins."""
     from mapweave.config import load_config
     from mapweave.pipeline.mission import MissionPipeline
     from mapweave.report.mission_run import demo_overrides
@@ -50,7 +51,7 @@ def test_mission_agents_take_the_pipeline_section(mission, tmp_path):
     cfg = load_config(None, demo_overrides(quick=True), environ=env)
     pipe = MissionPipeline(cfg, max_frames=6)
     agents = pipe.agent_pipeline
-    assert agents.every_frame is True and agents.perception is False
+    assert agents.every_frame is True and agents.perception is None  # on with a camera
     res = pipe.run_mission([mission / "uav0" / "bag"], tmp_path)
     manifest = res.agents[0].session.manifest
     assert len(res.agents[0].poses) == 1 and manifest["counts"]["integrated_frames"] == 6
@@ -61,7 +62,7 @@ def test_mission_agents_take_the_pipeline_section(mission, tmp_path):
     assert agent_pipeline(mission_config()).perception is None  # on where a camera is calibrated
     assert agent_pipeline(mission_config(), every_frame=True).every_frame is True
     off = load_config(None, demo_overrides(quick=False))
-    assert agent_pipeline(off).every_frame is False and agent_pipeline(off).perception is False
+    assert agent_pipeline(off).every_frame is False and agent_pipeline(off).perception is None
     assert agent_pipeline(off).label_every == 1 == agents.label_every
     assert agent_pipeline(mission_config()).label_every == 0
 

@@ -1,6 +1,7 @@
 """``mapweave demo``: simulate the 3-UAV urban-canyon mission, map each agent, fuse, report.
 
-Default: the scenario's own three routes (``--duration`` seconds each, 320x240 camera). Their
+Default: the scenario's own three routes (``--duration`` seconds each, 640x480 camera, JPEG in
+the bags, landmarks on: docs/landmarks.md "In the demo"). Their
 take-off points are 70+ m apart; uav2 meets uav0 on 2ND AVE and uav1 on MAIN ST after ~25 s
 of flight, so much shorter missions have no overlap; ``--quick`` therefore flies short routes
 in one street instead (:data:`mapweave.sim.routes.QUICK_ROUTES`: take-offs 12 m apart, towards

@@ -57,13 +57,24 @@ def run_fuse(
 
 def demo_overrides(quick: bool) -> dict:
     """The demo's config overrides (applied after a ``--config`` file; ``MAPWEAVE__*``
-    variables still override them): perception off (OCR / detection landmarks cost seconds
-    per keyframe on 2 cores); every scan between keyframes labels the voxels of its
+    variables still override them): landmarks on (paper 000 §3.2-3.4: OCR on the keyframe
+    images of the demo's 640 x 480 camera, its text detector at the image's own resolution,
+    ``landmarks.ocr.det_min_side: 480`` instead of upsampling to 736, which halves its cost,
+    one onnxruntime thread in the landmark worker beside mapping; keyframes sharing one
+    landmark are candidates, ``fusion.match_min_shared: 1``, as the demo's 4 s quick flights
+    read one or two signs: docs/landmarks.md "In the demo"); every scan between keyframes
+    labels the voxels of its
     keyframe's submap (``pipeline.label_every: 1``: the simulator's label images cost ~3 ms
     a scan, and with one labelled view per voxel and agent two agents that disagree tie at
     the camera's fixed confidence, which fusion cannot resolve); for ``--quick`` keyframes by
     time as well (its 4 s flights cover a few metres)."""
-    out: dict = {"pipeline": {"perception": False, "label_every": 1}}
+    from mapweave.sim.routes import DEMO_CAMERA
+
+    out: dict = {
+        "pipeline": {"perception": True, "label_every": 1},
+        "landmarks": {"ocr": {"det_min_side": DEMO_CAMERA[1], "threads": 1}},
+        "fusion": {"match_min_shared": 1},
+    }
     if quick:
         out["sync"] = {"keyframe_interval": 1.0}
     return out
@@ -87,14 +98,21 @@ def run_demo(
     from mapweave.eval.local_map import add_ate
     from mapweave.pipeline.mission import MissionPipeline
     from mapweave.report.render import write_report
-    from mapweave.sim.routes import simulate_demo
+    from mapweave.sim.routes import DEMO_CAMERA, simulate_demo
     from mapweave.sim.truth import ground_truth_maps
 
     t0 = time.perf_counter()
     work = fresh_work_folder(out)
     mission = work / "mission"
     simulate_demo(
-        mission, quick=quick, seed=seed, agents=agents, duration=duration, progress=progress
+        mission,
+        quick=quick,
+        seed=seed,
+        agents=agents,
+        duration=duration,
+        progress=progress,
+        camera=DEMO_CAMERA,
+        image_format="jpeg",
     )
     bags = sorted(mission.glob("*/bag"))
     res = MissionPipeline(cfg, evaluate=add_ate).run_mission(
