@@ -199,8 +199,7 @@ class Server:
     def wait_fused(self, agents: int, timeout: float) -> None:
         t0 = time.monotonic()
         while time.monotonic() - t0 < timeout:
-            s = self.server
-            if s.complete_agents() >= agents and not any(s._pending()) and s.events.empty():
+            if self.server.finished(agents) and self.server.events.empty():
                 return
             time.sleep(0.2)
         fused = self.server.summary()["fused_parts"]

@@ -5,23 +5,25 @@ chunk per query (persisted in the :class:`~mapweave.live.inbox.Inbox` before the
 acknowledgement goes back, so an acknowledged chunk survives ``kill -9``) and
 ``mapweave/live/status/<agent>`` tells a (re)joining agent what is held already.
 
-:meth:`LiveServer.run` is the fusion loop. Whenever parts have completed it
+:meth:`LiveServer.run` is the fusion loop. Whenever parts have completed it makes a new
+version of the global map: it brings the partial session of every agent with new parts up to
+date, fuses, writes the run folder in place (``fuse``'s files, each replaced atomically),
+persists its own state (``live/state.json``: version, arrival order, counts, latencies) and
+publishes the version, every agent's keyframe poses and the compact global map. Two passes:
 
-1. brings the partial session of every agent with new parts up to date,
-2. runs the mission pipeline over all agents' partial sessions in their order of first arrival
-   (keyframe matching, registration, pose graph: a new agent is placed as ``fuse`` places it,
-   and new inter-agent edges re-optimise the graph; then the EM fusion of eq. 10 in arrival
-   order), evaluates it (:class:`~mapweave.eval.mission.MissionEvaluation`, ground truth only
-   when the sessions' inputs carry it) and writes the run folder in place (``fuse``'s files,
-   each replaced atomically),
-3. persists its own state (``live/state.json``: version, arrival order, counts, latencies),
-4. publishes the version, every agent's keyframe poses and the compact global map.
+- **full**: the mission pipeline over all agents' partial sessions in their order of first
+  arrival (keyframe matching, registration, pose graph: a new agent is placed as ``fuse``
+  places it, new inter-agent edges re-optimise the graph; EM fusion of eq. 10 in arrival
+  order) and the evaluation (ground truth only when the inputs carry it). Registrations of
+  keyframe pairs whose clouds, local clouds and landmarks did not change are kept.
+- **fast** (:meth:`LiveServer._fast`): when every agent was in the last full pass, its new
+  keyframes are placed by their odometry from their last optimised keyframe and only
+  rendering and EM fusion run; a full pass is then started in the background on a copy of the
+  sessions, and becomes the next version (or the base of the next fast one).
 
-Parts that complete while a fusion runs go into the next one (one version per fusion pass,
-each pass takes every part that arrived before it started). The fusion pass recomputes
-matching and registration of the whole mission: exact (the last version equals an offline
-``fuse`` of the same sessions) but its time grows with the mission; the latency from a part's
-arrival to its fused, persisted version is measured (``latency_s`` in the state).
+The last version, once every agent's session is complete, is a full pass: it equals an offline
+``fuse`` of the same sessions in the same order. The latency from a part's arrival to the
+first persisted version holding it is measured (``latency_s`` in the state).
 """
 
 from __future__ import annotations
@@ -85,6 +87,11 @@ class LiveServer:
                 self.order.append(a)
         self.session = None
         self._registrations: dict = {}  # keyframe pairs registered by earlier versions
+        self._last = None  # the last full pass's MissionResult (the fast path's base)
+        self._full_counts: dict | None = None  # the parts the last full pass fused
+        self._full_due = False
+        self._full_thread: threading.Thread | None = None
+        self._full_result = None
 
     # ----------------------------------------------------------------- zenoh side
     def open(self, zenoh, listen: str) -> None:
@@ -141,21 +148,33 @@ class LiveServer:
     # ----------------------------------------------------------------- fusion loop
     def run(self, *, expect: int | None = None, stop: threading.Event | None = None) -> None:
         """Fuse as parts complete, until ``stop`` is set or (``expect``) that many agents'
-        sessions are complete and fused."""
+        sessions are complete and fused by a full pass."""
         stop = stop or threading.Event()
         if any(self._pending()):
             self.events.put((None, time.time()))  # parts from before a restart
         while not stop.is_set():
             try:
-                first = self.events.get(timeout=0.2)
+                arrivals = [self.events.get(timeout=0.2)]
+                while not self.events.empty():
+                    arrivals.append(self.events.get_nowait())
+                self.fuse_once([t for a, t in arrivals if a is not None])
             except queue.Empty:
-                continue
-            arrivals = [first]
-            while not self.events.empty():
-                arrivals.append(self.events.get_nowait())
-            self.fuse_once([t for a, t in arrivals if a is not None])
-            if expect is not None and self.complete_agents() >= expect and not any(self._pending()):
+                pass
+            self._collect_full()
+            self._start_full()
+            if expect is not None and self.finished(expect):
                 break
+        if self._full_thread is not None:
+            self._full_thread.join()
+
+    def finished(self, expect: int) -> bool:
+        """``expect`` agents complete, everything fused, the last version a full pass."""
+        return (
+            self.complete_agents() >= expect
+            and not any(self._pending())
+            and self._full_thread is None
+            and self._full_counts == self.fused_parts
+        )
 
     def complete_agents(self) -> int:
         return sum(box.final for box in self.inbox.agents.values())
@@ -165,7 +184,9 @@ class LiveServer:
             return [len(self.inbox.agents[a].parts) != self.fused_parts.get(a) for a in self.order]
 
     def fuse_once(self, arrivals: list[float]) -> None:
-        """Steps 1-4 of the module doc for every part that completed before now."""
+        """A new version of every part that completed before now: the fast path (new
+        keyframes of agents already placed, under the last full pass's poses) when it applies,
+        else a full pass."""
         with self.lock:
             order = list(self.order)
             counts = {a: len(self.inbox.agents[a].parts) for a in order}
@@ -174,39 +195,138 @@ class LiveServer:
         if not paths:
             return
         try:
-            res, metrics = self._fuse(paths)
+            res = self._fast(paths) if self._last is not None else None
+            fast = res is not None
+            if not fast:
+                res, metrics = self._fuse(paths)
+                self._last, self._full_counts = res, counts
+            else:
+                metrics, self._full_due = {}, True
         except MapweaveError as e:
             self.stats.failed_fusions += 1
             log.warning(
                 "live: fusion of version %d failed, kept the last one: %s", self.version + 1, e
             )
             return
+        self._commit(res, metrics, counts, provisional, arrivals, fast=fast)
+
+    def _commit(self, res, metrics, counts, provisional, arrivals, *, fast: bool) -> None:
+        """Write the version (run folder, state), publish it, record the latencies."""
+        from mapweave.report.run_folder import write_run
+
         self.version += 1
         self.stats.fusions += 1
         self.fused_parts = counts
-        from mapweave.report.run_folder import write_run
-
         metrics["live"] = {"version": self.version, "provisional_clouds": provisional}
         metrics["live"] |= {k: self.summary()[k] for k in ("order", "fused_parts", "dropped")}
+        metrics["live"]["pass"] = "fast" if fast else "full"
         write_run(self.out, res, metrics, name=self.out.name)
         done = time.time()
         self.latency += [done - t for t in arrivals]
         self._write_state(provisional)
         self._publish(res)
         log.info(
-            "live: version %d (%s), latency %s",
+            "live: version %d (%s pass; %s), latency %s",
             self.version,
+            "fast" if fast else "full",
             ", ".join(f"{a} {n} parts" for a, n in counts.items()),
             f"{max(done - t for t in arrivals):.2f} s" if arrivals else "-",
         )
 
     def _fuse(self, paths: list[Path]):
+        """A full pass: the mission pipeline over the partial sessions (and the evaluation)."""
         from mapweave.eval.mission import MissionEvaluation
         from mapweave.pipeline.mission import MissionPipeline
 
         res = MissionPipeline(self.cfg, registrations=self._registrations).run_mission(paths)
         ev = MissionEvaluation.from_result(res) if self.evaluate else None
         return res, (ev.as_dict() if ev is not None else {})
+
+    def _fast(self, paths: list[Path]):
+        """The fast path, or None where it does not apply (a new agent, an agent not placed).
+
+        Keyframes the last full pass optimised keep its poses; a newer keyframe of the same
+        agent is placed by the agent's odometry from its last optimised keyframe
+        (``T_k = T_last @ inv(odo_last) @ odo_k``). Then only rendering and EM fusion run
+        (:meth:`MissionPipeline.fuse_placed`); matching, registration and the pose graph wait
+        for the next full pass, which runs in the background."""
+        from mapweave.geometry import inv
+        from mapweave.graph.pose_graph import PoseGraphResult
+        from mapweave.pipeline.mission import MissionPipeline, MissionResult
+        from mapweave.pipeline.session import load_local_map
+
+        last = self._last
+        agents = [load_local_map(p) for p in paths]
+        if [a.agent for a in agents] != [a.agent for a in last.agents]:
+            return None
+        old = last.solution
+        poses = dict(old.poses)
+        for a in agents:  # (an unanchored agent's poses are in its component's frame)
+            known = [k for k in range(len(a.poses)) if (a.agent, k) in poses]
+            if not known:
+                return None
+            k0 = max(known)
+            for k in range(k0 + 1, len(a.poses)):
+                poses[(a.agent, k)] = poses[(a.agent, k0)] @ inv(a.poses[k0]) @ a.poses[k]
+        sol = PoseGraphResult(poses, dict(old.T_global_origin), old.components, old.unanchored)
+        pipe = MissionPipeline(self.cfg)
+        local, gmap, sent = pipe.fuse_placed(agents, sol)
+        return MissionResult(
+            agents, last.matchings, last.edges, last.registrations, last.graph, sol, gmap,
+            dict(sol.T_global_origin), list(sol.unanchored), sent, dict(pipe.mtimer), local,
+            dict(last.unanchored_why),
+        )  # fmt: skip
+
+    def _start_full(self) -> None:
+        """A full pass in the background when a fast version is newer than the last full
+        one: on a copy of the partial sessions (``live/snapshot/``), so parts arriving
+        meanwhile do not change its input."""
+        import shutil
+
+        if not self._full_due or self._full_thread is not None:
+            return
+        self._full_due = False
+        with self.lock:
+            order = list(self.order)
+            counts = {a: len(self.inbox.agents[a].parts) for a in order}
+            paths = []
+            for a in order:
+                src = self.inbox.session(a)
+                if src is None:
+                    continue
+                dst = self.out / "live" / "snapshot" / a
+                shutil.rmtree(dst, ignore_errors=True)
+                paths.append(Path(shutil.copytree(src, dst)))
+
+        def full():
+            try:
+                self._full_result = (*self._fuse(paths), counts)
+            except MapweaveError as e:
+                self.stats.failed_fusions += 1
+                log.warning("live: background full pass failed: %s", e)
+                self._full_result = None
+
+        self._full_thread = threading.Thread(target=full, daemon=True)
+        self._full_thread.start()
+
+    def _collect_full(self) -> None:
+        """A finished background pass becomes the base of the fast path; on the data fused
+        now it is itself the next version (exact), else a fast pass goes on top of it."""
+        if self._full_thread is None or self._full_thread.is_alive():
+            return
+        self._full_thread, result = None, self._full_result
+        if result is None:
+            self._full_due = True
+            return
+        res, metrics, counts = result
+        self._last, self._full_counts = res, counts
+        with self.lock:
+            now = {a: len(self.inbox.agents[a].parts) for a in self.order}
+            provisional = {a: self.inbox.provisional(a) for a in self.order}
+        if now == counts:
+            self._commit(res, metrics, counts, provisional, [], fast=False)
+        else:
+            self.events.put((None, time.time()))
 
     def _publish(self, res) -> None:
         if self.session is None:

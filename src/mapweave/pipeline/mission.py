@@ -226,6 +226,16 @@ class MissionPipeline:
             unanchored_reasons(sol.unanchored, matchings, edges, getattr(self, "_best", {})),
         )
 
+    def fuse_placed(self, agents: list[LocalMap], sol) -> tuple[dict, object, dict]:
+        """The last two steps of :meth:`run_mission` alone: render and fuse ``agents`` under an
+        existing pose solution ``sol`` (a ``PoseGraphResult`` holding every keyframe), with no
+        matching, registration or optimisation (the live server's fast path). Returns
+        (local maps, global map, bytes sent)."""
+        self.mtimer = {}
+        local = self._render(agents, sol)
+        gmap, sent = self._exchange(agents, local, sol, None)
+        return local, gmap, sent
+
     # ----------------------------------------------------------------- agents
     def _sessions(self, inputs, sessions_dir) -> list[LocalMap]:
         """Each input's local map as its session stores it (a sensor input is mapped into
