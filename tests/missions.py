@@ -65,11 +65,18 @@ def tiny_mission(out: Path, duration: float = 4.0) -> Path:
 
 
 def mission_config():
-    """The config test_mission maps and fuses the tiny mission with."""
+    """The config test_mission maps and fuses the tiny mission with.
+
+    Ground-truth semantics on purpose (issue 16): test_mission checks the mechanics of
+    matching, registration, the pose graph and EM fusion, whose figures its docstrings give
+    for the label images (``--image-seg labels``) and no LiDAR classes; what a user gets with
+    the learned default is test_demo_quick_end_to_end's and bench_mission's."""
     from mapweave.config import MapweaveConfig
 
     cfg = MapweaveConfig()
     cfg.sync.keyframe_interval = 1.0  # short flight: keyframes by time as well
+    cfg.mapping.segmentation.source = "labels"  # an oracle, on purpose (above)
+    cfg.point_segmentation.source = "none"
     return cfg
 
 
@@ -96,10 +103,16 @@ def canyon_bag(folder: Path) -> Path:
 
 
 def noisy_config():
-    """test_pipeline's mapping config: 30 % of the label-image pixels wrong."""
+    """test_pipeline's mapping config: 30 % of the label-image pixels wrong.
+
+    The label images through a known confusion model on purpose (issue 16): test_pipeline
+    checks eq. (9)'s gain over a source of known error rate, which needs that source; no
+    LiDAR classes, so every class comes from it."""
     from mapweave.config import MapweaveConfig
 
     cfg = MapweaveConfig()
+    cfg.mapping.segmentation.source = "labels"  # an oracle made noisy, on purpose (above)
+    cfg.point_segmentation.source = "none"
     cfg.mapping.segmentation.error_rate = 0.3
     cfg.sync.keyframe_interval = 1.0  # the drone climbs slowly at first: keyframes by time
     return cfg

@@ -38,6 +38,7 @@ def test_classless_agents_at_different_heights_and_sensors_are_anchored(tmp_path
     cfg = MapweaveConfig()
     cfg.sync.keyframe_interval = 1.0
     cfg.point_segmentation.source = "none"
+    cfg.mapping.segmentation.source = "labels"  # without label images: no classes (under test)
     cfg.mission.max_registrations = 6
     sessions = []
     for k in range(len(ROUTES)):

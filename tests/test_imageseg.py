@@ -250,6 +250,7 @@ def test_pipeline_maps_with_the_shipped_segmenter(sim_bag, tmp_path):
     bag = sim_bag
     cfg = _cfg(source="onnx", model="urban")
     cfg.sync.keyframe_interval = 1.0
+    cfg.point_segmentation.source = "none"  # the image segmenter's classes alone (under test)
     res = AgentPipeline(cfg, perception=False, every_frame=True).run(bag, tmp_path / "S")
     pts, lab, _ = gt_points(bag, res.trajectory)
     acc, n = voxel_label_accuracy(res.submaps.merge(), pts, lab)

@@ -106,7 +106,13 @@ def test_cli_map_kitti(semantickitti_seq, tmp_path):
     s = Session.load(out)
     assert s.manifest["kind"] == "kitti-sequence" and s.manifest["counts"]["frames"] == 3
     rendered = s.submaps().render()
-    assert len(rendered) > 1000 and (rendered.labels < 0).all()  # no camera: no classes
+    # no camera; the learned default labels the LiDAR points (issue 16) with the HDL-64 model
+    assert s.manifest["metrics"]["semantics"] == {
+        "image": "none",
+        "lidar": "urban_hdl64",
+        "oracle": False,
+    }
+    assert len(rendered) > 1000 and (rendered.labels >= 0).mean() > 0.9
     assert main(["map", str(semantickitti_seq), "--out", str(out)]) == 2  # exists
     assert main(["info", str(out)]) == 0
 
@@ -192,6 +198,7 @@ def test_camera_without_calibration_maps_without_labels(tmp_path, caplog):
     )
     cfg = MapweaveConfig()
     cfg.sync.expect_imu = False
+    cfg.point_segmentation.source = "none"  # the camera's classes alone: the case under test
     res = AgentPipeline(cfg, every_frame=True).run(agent / "bag", tmp_path / "S")
     assert res.frames == 6 and res.integrated_frames == 6 and res.labelled_points == 0
     assert any("without calibration" in n for n in res.notes)

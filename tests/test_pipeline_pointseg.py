@@ -163,3 +163,37 @@ def test_map_command_image_seg_option(garage_bag, tmp_path, capsys):
     assert "--image-seg" in capsys.readouterr().err
     assert main([*argv, "--image-seg", "nonexistent.onnx", "--overwrite"]) != 0
     assert "nonexistent.onnx" in capsys.readouterr().err
+
+
+def test_camera_and_lidar_are_independent_evidence_in_eq9():
+    """Issue 16: per point, the camera's distribution (where it sees the point) and the LiDAR
+    segmenter's (everywhere) are multiplied; a voxel's eq. (9) posterior after two such scans
+    is the normalised product of all four distributions, hand-computed here, and the same as
+    integrating each sensor's evidence as its own observation (uniform prior, categorical)."""
+    from mapweave.mapping.voxel_map import SemanticVoxelMap
+    from mapweave.pipeline.agent import combine_point_evidence
+
+    cam = np.array([[0.7, 0.2, 0.1]], np.float32)  # the camera sees point 0 only
+    lidar = np.array([[0.2, 0.6, 0.2], [0.1, 0.1, 0.8]], np.float32)
+    probs, mask = combine_point_evidence(cam, np.array([True, False]), lidar)
+    assert mask.all()
+    # point 0: (0.14, 0.12, 0.02) / 0.28; point 1: the LiDAR's alone
+    np.testing.assert_allclose(probs[0], [0.5, 0.12 / 0.28, 0.02 / 0.28], rtol=1e-6)
+    np.testing.assert_allclose(probs[1], lidar[1], rtol=1e-6)
+    # no camera evidence at all: the LiDAR's everywhere
+    np.testing.assert_allclose(combine_point_evidence(None, None, lidar)[0], lidar)
+
+    pts = np.array([[5.1, 0.1, 0.1], [5.1, 4.1, 0.1]], np.float32)  # two voxels apart
+    combined, separate = SemanticVoxelMap(0.2, 3), SemanticVoxelMap(0.2, 3)
+    for _ in range(2):
+        combined.integrate(pts, np.eye(4), probs, mask)
+        separate.integrate(pts, np.eye(4), cam, np.array([True, False]))  # camera: point 0
+        separate.label(pts, np.eye(4), lidar, np.ones(2, bool))  # then the LiDAR's, both
+    # hand: (0.7 * 0.2)^2, (0.2 * 0.6)^2, (0.1 * 0.2)^2 = 0.0196, 0.0144, 0.0004 -> / 0.0344
+    want0 = np.array([0.0196, 0.0144, 0.0004]) / 0.0344
+    want1 = np.array([0.01, 0.01, 0.64]) / 0.66  # 0.1^2, 0.1^2, 0.8^2
+    for m in (combined, separate):
+        _, q = m.lookup(pts)
+        np.testing.assert_allclose(q.probabilities[0], want0, atol=2e-3)
+        np.testing.assert_allclose(q.probabilities[1], want1, atol=2e-3)
+        assert q.labels.tolist() == [0, 2]

@@ -6,6 +6,7 @@ The mission (missions.SHORT_SPEC) is built once per test run (tests/conftest.py)
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -67,7 +68,39 @@ def test_bag_opens_with_rosbags_and_the_foundation_reader(short_mission):
     scans, frames, imu = read_bag(bag)
     assert len(scans) == 15 and len(frames) == 15 and len(imu) == 301
     assert frames[0].image.shape == (120, 160, 3)
-    assert scans[0].labels is not None and scans[0].time_offsets.max() < 0.1
+    assert scans[0].labels is None and scans[0].time_offsets.max() < 0.1  # no label field
+
+
+def test_point_clouds_carry_no_label_field_like_a_real_sensor(short_mission, tmp_path):
+    """Issue 16: no ``label`` field in the bag's PointCloud2 (ring, intensity and time are
+    there): scans come without labels; the reader's ``point_labels()`` gives ``labels.npz``'s,
+    scan by scan, when the file is beside the bag, and None for the bag alone."""
+    import shutil
+
+    from rosbags.highlevel import AnyReader
+
+    out, man = short_mission
+    bag = out / man["agents"][0]["bag"]
+    with AnyReader([bag]) as r:
+        conn = [c for c in r.connections if c.topic == "/lidar/points"]
+        _, _, raw = next(r.messages(conn))
+        msg = r.deserialize(raw, conn[0].msgtype)
+    fields = {f.name for f in msg.fields}
+    assert {"x", "y", "z", "intensity", "t", "ring"} <= fields and "label" not in fields
+    from mapweave.io import open_input
+
+    scans, _, _ = read_bag(bag)
+    assert len(scans) == 15 and all(s.labels is None for s in scans)
+    alone = Path(shutil.copytree(bag, tmp_path / "uav0" / "bag"))
+    assert open_input(alone).point_labels() is None
+    lab = np.load(out / man["agents"][0]["files"]["labels"])
+    offs = np.r_[0, np.cumsum(lab["counts"])]
+    found = open_input(bag).point_labels()
+    for k in (0, 14):
+        got = found.at(scans[k].stamp, len(scans[k]))
+        np.testing.assert_array_equal(got, lab["labels"][offs[k] : offs[k + 1]])
+    assert found.at(scans[3].stamp, len(scans[3]) - 1) is None  # other points: not these
+    assert found.at(scans[3].stamp + 0.05, len(scans[3])) is None  # no scan at that stamp
 
 
 def _world_points(out, agent, scan):
@@ -108,6 +141,9 @@ def test_labels_agree_with_the_label_images(short_mission):
     out, man = short_mission
     agent = man["agents"][0]
     scans, frames, _ = read_bag(out / agent["bag"])
+    from mapweave.io import open_input
+
+    truth = open_input(out / agent["bag"]).point_labels()
     lab = np.load(out / agent["files"]["labels"])
     limg = np.load(out / agent["files"]["label_images"])
     offs = np.r_[0, np.cumsum(lab["counts"])]
@@ -118,7 +154,7 @@ def test_labels_agree_with_the_label_images(short_mission):
     agree = total = 0
     for k in (2, 7, 12):
         labels = lab["labels"][offs[k] : offs[k + 1]]
-        np.testing.assert_array_equal(labels, scans[k].labels)  # npz == PointCloud2 field
+        np.testing.assert_array_equal(labels, truth.at(scans[k].stamp, len(scans[k])))
         pw = _world_points(out, agent, scans[k])
         T_wc = interpolate_poses(st["stamps"], st["T_world_base"], frames[k].stamp) @ T_bl
         T_wc = T_wc @ T_lidar_cam

@@ -442,14 +442,21 @@ class ProjectionConfig(Section):
 
 
 class SegmentationConfig(Section):
-    """Segmentation source: 'labels' = ground-truth label image through a confusion model;
-    'onnx' = an image segmenter (mapweave.perception.image_segmenter)."""
+    """Camera segmentation source. Default 'onnx' with model 'auto': the shipped image
+    segmenter of the scene's label set (mapweave.perception.image_segmenter; urban for
+    cityscapes19, garage for garage8). 'labels' = the simulator's ground-truth label images
+    through a confusion model (an oracle: outputs say so, metrics.semantics)."""
 
-    source: str = Field("labels", description="labels | onnx")
+    source: str = Field("onnx", description="onnx | labels (ground truth: simulator only)")
     error_rate: float = Field(0.0, ge=0, le=1, description="labels: pixels given a wrong class")
     confidence: float = Field(0.7, gt=0, le=1, description="labels: probability on the class")
     seed: int = Field(0, ge=0, le=2**32 - 1, description="labels: noise seed")
-    model: str | None = Field(None, description="onnx: a shipped model (urban) or an .onnx path")
+    model: str | None = Field(
+        "auto",
+        description="onnx: auto (the shipped model of the scene's label set: "
+        "point_segmentation.label_map, else the simulator's files beside the input, else "
+        "cityscapes19), a shipped model (urban, garage) or an .onnx path; None = auto",
+    )
     label_map: str | None = Field(
         None, description="onnx: class name per output channel (text or YAML file)"
     )
@@ -460,7 +467,10 @@ class PointSegmentationConfig(Section):
     """LiDAR point segmentation (mapweave.perception.point_segmenter): scans -> (N, C)."""
 
     source: str = Field(
-        "none", description="none | onnx | labels (scan labels through a confusion model)"
+        "onnx",
+        description="onnx (default: the shipped model that fits the scan, model auto) | none | "
+        "labels (ground truth: the scans' label field or the simulator's labels.npz through a "
+        "confusion model)",
     )
     model: str = Field(
         "auto",
@@ -469,8 +479,8 @@ class PointSegmentationConfig(Section):
     )
     label_map: str | None = Field(
         None,
-        description="label set checked against the model's "
-        "(labels: the set whose valid ids are the classes)",
+        description="the scene's label set, checked against the models' (labels: the set "
+        "whose valid ids are the classes); None = from the input, else cityscapes19",
     )
     threads: int = Field(2, ge=1, le=256, description="onnxruntime threads")
     error_rate: float = Field(0.0, ge=0, le=1, description="labels: points given a wrong class")
@@ -507,6 +517,13 @@ class MappingConfig(Section):
     )
     semantic_floor: float = Field(20.0, gt=0, le=31, description="class log-probability clamp")
     likelihood_eps: float = Field(1e-3, gt=0, lt=0.5, description="class likelihood floor")
+    semantic_view_angle_deg: float = Field(
+        5.0,
+        ge=0,
+        le=180,
+        description="eq. 9 evidence of a voxel weighted by the angle (deg) between its last "
+        "viewpoint and this one, over this (repeated views count less; docs/fusion.md); 0 = off",
+    )
     projection: ProjectionConfig = ProjectionConfig()
     segmentation: SegmentationConfig = SegmentationConfig()
 

@@ -57,3 +57,78 @@ def progress_bar():
             yield prog
 
     return bar()
+
+
+def mission_semantics(res) -> dict:
+    """``metrics.semantics`` of a fused mission: its sessions' combined (docs/run_folder.md)."""
+    from mapweave.pipeline.session import combined_semantics
+
+    return combined_semantics([a.semantics for a in res.agents])
+
+
+def print_semantics(semantics: dict | None) -> None:
+    """Where the map's classes came from (``metrics.semantics``): one line, and a banner when
+    they are the simulator's ground truth (oracle)."""
+    from rich.console import Console
+
+    if not semantics:
+        return
+    src = f"image {semantics.get('image')}, lidar {semantics.get('lidar')}"
+    if semantics.get("oracle"):
+        Console().print(
+            f"[bold white on red] GROUND-TRUTH SEMANTICS [/] classes from the simulator's "
+            f"labels ({src}): an upper bound, not what a robot's segmenters give"
+        )
+    else:
+        Console().print(f"semantics: learned ({src})")
+
+
+# -- the semantics options of map and demo (issue 16) --------------------------------------
+def point_seg_overrides(point_seg: str | None, segmenter: str | None) -> dict:
+    """Config overrides of the ``point_segmentation`` section from the two options."""
+    from mapweave.errors import InputError
+
+    section: dict = {}
+    if segmenter is not None:
+        if point_seg not in (None, "onnx"):
+            raise InputError(
+                f"--segmenter needs --point-seg onnx (got {point_seg!r})", field="--point-seg"
+            )
+        section = {"source": "onnx", "model": segmenter}
+    elif point_seg is not None:
+        if point_seg not in ("none", "onnx", "labels"):
+            raise InputError(
+                f"--point-seg must be none, onnx or labels (got {point_seg!r})",
+                field="--point-seg",
+            )
+        section = {"source": point_seg}
+    return {"point_segmentation": section} if section else {}
+
+
+def image_seg_overrides(image_seg: str | None, label_map: Path | None) -> dict:
+    """Config overrides of the ``mapping.segmentation`` section from the two options."""
+    from mapweave.errors import InputError
+
+    if image_seg is None:
+        if label_map is not None:
+            raise InputError("--image-label-map needs --image-seg MODEL.onnx", field="--image-seg")
+        return {}
+    if image_seg == "labels":
+        if label_map is not None:
+            raise InputError(
+                "--image-label-map applies to an ONNX model, not --image-seg labels",
+                field="--image-label-map",
+            )
+        return {"mapping": {"segmentation": {"source": "labels"}}}
+    from mapweave.perception.image_segmenter import SHIPPED
+
+    if image_seg not in (*SHIPPED, "auto") and not Path(image_seg).is_file():  # before work
+        raise InputError(
+            f"no such image segmentation model (a .onnx file or one of auto, {', '.join(SHIPPED)})",
+            path=image_seg,
+            field="--image-seg",
+        )
+    section: dict = {"source": "onnx", "model": image_seg}
+    if label_map is not None:
+        section["label_map"] = str(label_map)
+    return {"mapping": {"segmentation": section}}

@@ -48,9 +48,43 @@ def demo_command(
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace an existing run folder of a demo/fuse.")
     ] = False,
+    live: Annotated[
+        bool,
+        typer.Option(
+            "--live",
+            help="Each agent a separate process streaming to a local mapweave serve "
+            "(loopback); checks the result against an offline fuse (docs/live.md).",
+        ),
+    ] = False,
+    budget: Annotated[
+        str, typer.Option("--budget", help="With --live: each agent's byte budget.")
+    ] = "20kB/s",
+    image_seg: Annotated[
+        str | None,
+        typer.Option(
+            "--image-seg",
+            help="Camera segmentation: auto (default: the shipped urban segmenter) | urban | "
+            "MODEL.onnx | labels (ground truth label images: an oracle, said in every output).",
+        ),
+    ] = None,
+    point_seg: Annotated[
+        str | None,
+        typer.Option(
+            "--point-seg",
+            help="LiDAR segmentation: onnx (default: the shipped model that fits the scan) | "
+            "labels (ground truth: an oracle, said in every output) | none.",
+        ),
+    ] = None,
 ) -> None:
     """Simulate, map every agent, fuse, evaluate against ground truth, write the HTML report."""
-    from mapweave.commands._common import get_config, progress_bar
+    from mapweave.commands._common import (
+        get_config,
+        image_seg_overrides,
+        mission_semantics,
+        point_seg_overrides,
+        print_semantics,
+        progress_bar,
+    )
     from mapweave.commands.fuse import print_table
     from mapweave.config import check_settings
     from mapweave.io.outputs import RUN, check_output
@@ -60,7 +94,15 @@ def demo_command(
     stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
     out = out or Path("runs") / f"demo-{stamp}"
     check_output(out, RUN, overwrite=overwrite)  # before any work
-    cfg = get_config(demo_overrides(quick))
+    overrides = demo_overrides(quick)
+    overrides.update(point_seg_overrides(point_seg, None))
+    overrides.update(image_seg_overrides(image_seg, None))
+    cfg = get_config(overrides)
+    if live:  # the live path: serve + one agent process each (mapweave.live.demo)
+        from mapweave.live.demo import print_live, run_live_demo
+
+        kw = dict(quick=quick, seed=seed, agents=agents, duration=duration, budget=budget)
+        return print_live(run_live_demo(out, cfg, **kw, echo=typer.echo), typer.echo)
     with progress_bar() as prog:
         run = run_demo(
             out,
@@ -74,6 +116,7 @@ def demo_command(
         )
     print_table(run.result, run.evaluation)
     _print_maps(run.evaluation)
+    print_semantics(mission_semantics(run.result))
     typer.echo(f"report: {run.report}")
     typer.echo(f"demo took {run.evaluation.wall_s:.1f} s")
 

@@ -68,8 +68,9 @@ def map_command(
         str | None,
         typer.Option(
             "--point-seg",
-            help="LiDAR point segmentation: none | onnx | labels (default: the config's "
-            "point_segmentation.source); labels every scan point, also outside the camera.",
+            help="LiDAR point segmentation: onnx (default: the shipped model that fits the "
+            "scan) | labels (ground truth: the scans' label field or the simulator's labels.npz; "
+            "outputs say oracle) | none (camera classes only).",
         ),
     ] = None,
     segmenter: Annotated[
@@ -86,9 +87,9 @@ def map_command(
         str | None,
         typer.Option(
             "--image-seg",
-            help="Camera image segmentation: labels (the simulator's label images) | urban | "
-            "garage (shipped ONNX segmenters) | MODEL.onnx (default: the config's "
-            "mapping.segmentation).",
+            help="Camera image segmentation: auto (default: the shipped ONNX segmenter of the "
+            "scene's label set) | urban | garage | MODEL.onnx | labels (ground truth: the "
+            "simulator's label images; outputs say oracle).",
         ),
     ] = None,
     image_label_map: Annotated[
@@ -98,16 +99,27 @@ def map_command(
             help="Class name per output channel of a user MODEL.onnx (text, YAML or JSON).",
         ),
     ] = None,
+    calib: Annotated[
+        Path | None,
+        typer.Option(
+            "--calib",
+            help="calib.yaml (mapweave calibrate): its T_cam_lidar and time_offset replace "
+            "the input's camera-LiDAR extrinsic (docs/calibration.md).",
+        ),
+    ] = None,
 ) -> None:
     """Odometry, keyframes, Bayesian semantic voxel submaps and landmarks -> SESSION folder."""
+    from mapweave.commands._common import image_seg_overrides, point_seg_overrides, print_semantics
     from mapweave.commands.odometry import pipeline_config, print_summary, run_with_progress
     from mapweave.eval.local_map import add_ate
+    from mapweave.io.calibration_file import read_calibration
     from mapweave.io.outputs import SESSION, check_output
     from mapweave.pipeline.agent import AgentPipeline
 
     check_output(out, SESSION, inputs=[input], overwrite=overwrite)  # before any work
-    overrides = _point_seg_overrides(point_seg, segmenter)
-    overrides.update(_image_seg_overrides(image_seg, image_label_map))
+    calibration = None if calib is None else read_calibration(calib)
+    overrides = point_seg_overrides(point_seg, segmenter)
+    overrides.update(image_seg_overrides(image_seg, image_label_map))
     cfg = pipeline_config(no_imu, overrides)
     flags = {"perception": False} if no_perception else {}  # else cfg.pipeline decides
     if every_frame:
@@ -119,6 +131,7 @@ def map_command(
         agent=agent,
         mapping=True,
         max_frames=max_frames,
+        calibration=calibration,
         **flags,
         reader_options={
             "lidar_topic": lidar_topic,
@@ -139,53 +152,4 @@ def map_command(
         ("landmarks", str(len(result.landmarks))),
     ]
     print_summary(result, out, extra)
-
-
-def _point_seg_overrides(point_seg: str | None, segmenter: str | None) -> dict:
-    """Config overrides of the ``point_segmentation`` section from the two options."""
-    from mapweave.errors import InputError
-
-    section: dict = {}
-    if segmenter is not None:
-        if point_seg not in (None, "onnx"):
-            raise InputError(
-                f"--segmenter needs --point-seg onnx (got {point_seg!r})", field="--point-seg"
-            )
-        section = {"source": "onnx", "model": segmenter}
-    elif point_seg is not None:
-        if point_seg not in ("none", "onnx", "labels"):
-            raise InputError(
-                f"--point-seg must be none, onnx or labels (got {point_seg!r})",
-                field="--point-seg",
-            )
-        section = {"source": point_seg}
-    return {"point_segmentation": section} if section else {}
-
-
-def _image_seg_overrides(image_seg: str | None, label_map: Path | None) -> dict:
-    """Config overrides of the ``mapping.segmentation`` section from the two options."""
-    from mapweave.errors import InputError
-
-    if image_seg is None:
-        if label_map is not None:
-            raise InputError("--image-label-map needs --image-seg MODEL.onnx", field="--image-seg")
-        return {}
-    if image_seg == "labels":
-        if label_map is not None:
-            raise InputError(
-                "--image-label-map applies to an ONNX model, not --image-seg labels",
-                field="--image-label-map",
-            )
-        return {"mapping": {"segmentation": {"source": "labels"}}}
-    from mapweave.perception.image_segmenter import SHIPPED
-
-    if image_seg not in SHIPPED and not Path(image_seg).is_file():  # before any work
-        raise InputError(
-            f"no such image segmentation model (a .onnx file or one of {', '.join(SHIPPED)})",
-            path=image_seg,
-            field="--image-seg",
-        )
-    section: dict = {"source": "onnx", "model": image_seg}
-    if label_map is not None:
-        section["label_map"] = str(label_map)
-    return {"mapping": {"segmentation": section}}
+    print_semantics(result.semantics)

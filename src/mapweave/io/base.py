@@ -15,7 +15,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from mapweave.io.sidecar import LabelImages, find_label_images
+from mapweave.io.sidecar import LabelImages, PointLabels, find_label_images, find_point_labels
 from mapweave.types import CameraFrame, CameraModel, ImuBatch, Scan, Trajectory
 
 Message = Scan | ImuBatch | CameraFrame
@@ -152,6 +152,12 @@ class Reader:
         ``label_images.npz`` in or beside it: :mod:`mapweave.io.sidecar`), or None; the
         ``labels`` segmentation source reads them."""
         return find_label_images(self.path)
+
+    def point_labels(self) -> PointLabels | None:
+        """Per-point class ids of every scan shipped beside the input (the simulator's
+        ``labels.npz``: its PointCloud2 has no ``label`` field, as a real LiDAR's), or None;
+        the ``labels`` point source reads them for scans without labels of their own."""
+        return find_point_labels(self.path)
 
     def static_transform(self, parent: str, child: str) -> np.ndarray | None:
         """4x4 ``T_parent_child`` from the input's static calibration (a bag's tf_static), or

@@ -37,10 +37,11 @@ def _onnx_source(section, num_classes: int) -> SegmentationSource:
     name (``urban``) or a path, ``section.label_map`` its channel names file."""
     from mapweave.perception.image_segmenter import OnnxImageSegmenter
 
-    if not section.model:
+    if not section.model or section.model == "auto":
         raise ConfigError(
             "mapping.segmentation.model: the onnx source needs a model (a shipped name: "
-            "urban, or an .onnx path with a label_map file)"
+            "urban, garage, or an .onnx path with a label_map file; 'auto' is resolved by the "
+            "mapping pipeline from the scene's label set)"
         )
     return OnnxImageSegmenter(
         section.model,

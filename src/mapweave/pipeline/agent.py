@@ -12,19 +12,20 @@ Figures against ground truth are not computed here (evaluation sits above the pi
 ``evaluate``, when given (``mapweave map`` and ``odometry`` pass
 :func:`mapweave.eval.local_map.add_ate`), is called on the finished map before it is written.
 
-The pipeline never reads per-point ground-truth labels: ``Scan.labels`` is dropped at the input.
-Classes come from camera images through the configured segmentation source
-(:mod:`mapweave.perception.segmentation_source`); for simulator input the ``labels`` source
-reads the simulator's per-frame label *images* (``label_images.npz`` beside the bag) through
-its confusion model. Without a camera or calibration the map is built without classes.
-
-When ``point_segmentation.source`` is not ``none``, every integrated scan also gets per-point
-probabilities from the LiDAR segmenter (:mod:`mapweave.perception.point_segmenter`), so points
-outside the camera's view are labelled too. Where the camera labels a point as well, the two
-distributions are multiplied and renormalised (naive Bayes: the two sensors' errors treated as
+By default the classes come from models only (issue 16): the camera images through the
+shipped image segmenter of the scene's label set (``mapping.segmentation``, ``model: auto``;
+:mod:`mapweave.perception.image_segmenter`), and every integrated scan through the shipped
+LiDAR segmenter that fits its sensor (``point_segmentation``, ``model: auto``;
+:mod:`mapweave.perception.point_segmenter`), so points outside the camera's view are labelled
+too. ``Scan.labels`` (ground truth) is dropped at the input. Without a camera or calibration
+the camera adds no classes; without a LiDAR model that fits, the LiDAR adds none (noted).
+Where the camera labels a point as well, the two distributions are multiplied and
+renormalised (:func:`combine_point_evidence`; naive Bayes: the two sensors' errors treated as
 independent given the class, an approximation); the other points keep the LiDAR distribution.
-The only exception to "no ground truth" is the point source ``labels`` (a confusion model of
-the scan's own labels, for tests and the simulator), which is handed the labels explicitly.
+The only exceptions to "no ground truth" are the sources ``labels`` (``--image-seg labels``:
+the simulator's label images; ``--point-seg labels``: the scans' label field, or the
+simulator's ``labels.npz`` beside the input, which then ride on the scans through odometry),
+asked for explicitly and recorded as an oracle in ``metrics.semantics``.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ import logging
 import os
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -40,9 +42,11 @@ import numpy as np
 from mapweave.config import MapweaveConfig
 from mapweave.errors import InputError
 from mapweave.io.base import Reader
+from mapweave.io.calibration_file import Calibration
 from mapweave.io.sidecar import find_origin_ground_truth
 from mapweave.perception.stage import LandmarkStage
 from mapweave.pipeline.local_map import LocalMap
+from mapweave.pipeline.session import semantics_entry
 from mapweave.types import CameraFrame, Keyframe, Scan
 
 log = logging.getLogger(__name__)
@@ -79,6 +83,7 @@ class AgentPipeline:
         max_frames: int | None = None,
         reader_options: dict | None = None,
         evaluate: Evaluate | None = None,
+        calibration: Calibration | None = None,
     ) -> None:
         from mapweave.fusion.messages import check_agent_name
 
@@ -93,6 +98,7 @@ class AgentPipeline:
         self.max_frames = max_frames
         self.reader_options = dict(reader_options or {})
         self.evaluate = evaluate
+        self.calibration = calibration  # replaces the input's T_cam_lidar (mapweave calibrate)
 
     @classmethod
     def from_config(cls, cfg: MapweaveConfig, **kwargs) -> AgentPipeline:
@@ -191,8 +197,14 @@ class AgentPipeline:
         return {}
 
     def _camera(self):
-        cam = self.reader.camera_model()
+        cam = self._calibrated(self.reader.camera_model())
         return cam if cam is not None and cam.T_cam_lidar is not None else None
+
+    def _calibrated(self, cam):
+        """``cam`` with the ``calibration``'s extrinsic in place of the input's, if given."""
+        if cam is None or self.calibration is None:
+            return cam
+        return replace(cam, T_cam_lidar=self.calibration.T_cam_lidar.copy())
 
     def _T_imu_lidar(self) -> np.ndarray | None:
         try:
@@ -215,12 +227,14 @@ class AgentPipeline:
         self.label_images = None
         self.labelset: str | None = None
         self.point_source = None
+        self.semantics = {"image": "none", "lidar": "none"}  # what gave the classes
         if self.mapping:
             self._adopt_input_labelset()
+            self._scene_labelset = self._find_scene_labelset()
         self.submaps = self._build_mapping() if self.mapping else None
         self.segmentation = self._build_segmentation() if self.mapping else None
         self.point_source = self._build_point_source() if self.mapping else None
-        self._scan_labels: dict[int, np.ndarray] = {}  # 'labels' point source only
+        self._point_truth = False  # its labels.npz (False: not looked up yet)
         self._perceive = self._build_perception()
 
     def _adopt_input_labelset(self) -> None:
@@ -244,6 +258,22 @@ class AgentPipeline:
         raw = " (raw ids through its learning_map)" if load_labelset(name).learning_map else ""
         self._note(f"point labels read with the input's label set {name!r}{raw}{grown}")
 
+    def _find_scene_labelset(self) -> str:
+        """The label set the shipped models are chosen for: ``point_segmentation.label_map``
+        when set, else the one the simulator's files beside the input name (their label set's
+        name only, never their labels), else cityscapes19 (noted)."""
+        from mapweave.io.sidecar import find_labelset
+        from mapweave.labels import load_labelset
+
+        named = self.cfg.point_segmentation.label_map
+        if named:
+            return load_labelset(named).name
+        found = find_labelset(self.input_path)
+        if found:
+            return found
+        log.info("pipeline: the input names no label set: models for %s", DEFAULT_LABELSET)
+        return DEFAULT_LABELSET
+
     def _build_mapping(self):
         from mapweave.mapping.submaps import SubmapCollection
 
@@ -260,6 +290,8 @@ class AgentPipeline:
             else:
                 log.info("pipeline: no camera stream: classes from the LiDAR point labels only")
             return None
+        if not self._choose_image_model():
+            return None
         source = source_from_config(self.cfg)
         if self.cfg.mapping.segmentation.source == "labels":
             self.label_images = self.reader.label_images()
@@ -270,11 +302,31 @@ class AgentPipeline:
                 )
                 return None
             self.labelset = self.label_images.labelset
+            self.semantics["image"] = "labels"
         else:
             ls = getattr(source, "labelset", None)  # an ONNX image segmenter knows its label set
             if ls is not None:
                 self.labelset = getattr(ls, "name", ls)
+            self.semantics["image"] = str(self.cfg.mapping.segmentation.model)
         return source, SemanticProjector.from_config(self.cfg)
+
+    def _choose_image_model(self) -> bool:
+        """The onnx source's ``auto`` model: the shipped image segmenter of the scene's label
+        set (:func:`shipped_image_model_for`); False, noted, when none is shipped for it."""
+        section = self.cfg.mapping.segmentation
+        if section.source != "onnx" or section.model not in (None, AUTO):
+            return True
+        name = shipped_image_model_for(self._scene_labelset)
+        if name is None:
+            self._note(
+                f"no shipped image segmenter for the label set {self._scene_labelset!r}: no "
+                "camera classes (pass --image-seg MODEL.onnx)"
+            )
+            return False
+        log.info("pipeline: image segmenter %r (label set %s)", name, self._scene_labelset)
+        self.cfg = self.cfg.model_copy(deep=True)
+        self.cfg.mapping.segmentation.model = name
+        return True
 
     def _build_point_source(self):
         """The LiDAR segmentation source, or None; its classes checked against the map's."""
@@ -282,6 +334,10 @@ class AgentPipeline:
 
         if not self._choose_point_model():
             return None
+        section = self.cfg.point_segmentation
+        if section.source == "labels" and section.label_map is None:  # the scene's classes
+            self.cfg = self.cfg.model_copy(deep=True)
+            self.cfg.point_segmentation.label_map = self.labelset or self._scene_labelset
         source = point_source_from_config(self.cfg)
         if source is None:
             return None
@@ -302,6 +358,8 @@ class AgentPipeline:
             )
         self.labelset = cam or name
         self._point_columns = ids
+        section = self.cfg.point_segmentation
+        self.semantics["lidar"] = "labels" if section.source == "labels" else str(section.model)
         return source
 
     def _choose_point_model(self) -> bool:
@@ -322,6 +380,7 @@ class AgentPipeline:
         if scan is None:
             return True  # no scans: the run fails on that later, with its own message
         labels = self.labelset or (section.label_map and load_labelset(section.label_map).name)
+        labels = labels or self._scene_labelset
         choice = choose_model(section.model, estimate_geometry(scan.points, scan.ring), labels)
         if choice.warning:
             self._note(choice.warning)
@@ -359,12 +418,30 @@ class AgentPipeline:
         wanted = ("lidar", "imu") + (("camera",) if self.mapping or self._perceive else ())
         for msg in self.reader.messages(wanted):  # a bag reads only the topics needed
             if isinstance(msg, Scan):
-                if self._wants_scan_labels() and msg.labels is not None:
-                    self._scan_labels[msg.index] = msg.labels
-                msg.labels = msg.instances = None  # never let ground truth into the pipeline
+                msg.instances = None  # never let ground truth into the pipeline, unless
+                if self._wants_scan_labels():  # --point-seg labels asks for it: then the
+                    # labels ride on the scan (odometry's filters select them with the points)
+                    msg.labels = msg.labels if msg.labels is not None else self._truth_at(msg)
+                else:
+                    msg.labels = None
             elif isinstance(msg, CameraFrame):
                 msg.labels = self.label_images.at(msg.stamp) if self.label_images else None
+                if self.calibration is not None:  # the calibrated extrinsic and image time
+                    msg.camera = self._calibrated(msg.camera)
+                    msg.stamp += self.calibration.time_offset
             yield msg
+
+    def _truth_at(self, scan: Scan):
+        """The 'labels' point source's labels of a scan without a label field: the
+        simulator's ``labels.npz`` beside the input (:meth:`Reader.point_labels`), or None."""
+        if self._point_truth is False:
+            self._point_truth = self.reader.point_labels()
+            if self._point_truth is None:
+                self._note(
+                    "--point-seg labels: the scans have no label field and no "
+                    "labels.npz is beside the input: those scans get no LiDAR classes"
+                )
+        return None if self._point_truth is None else self._point_truth.at(scan.stamp, len(scan))
 
     def _wants_scan_labels(self) -> bool:
         from mapweave.perception.point_segmenter import LabelPointSource
@@ -378,19 +455,13 @@ class AgentPipeline:
             return semantics
         t0 = time.perf_counter()
         scan = frame.scan
-        labels = self._scan_labels.pop(scan.index, None)
-        for k in [k for k in self._scan_labels if k < scan.index]:  # scans not integrated
-            del self._scan_labels[k]
-        if labels is not None:  # the 'labels' source only (simulator, tests)
-            scan = scan.select(np.arange(len(scan)))
-            scan.labels = labels
+        if self._wants_scan_labels() and scan.labels is None:  # no ground truth for this scan
+            return semantics  # camera classes only
         lidar = np.zeros((len(scan), self.cfg.mapping.num_classes), np.float32)
         lidar[:, self._point_columns] = self.point_source.probabilities(scan)
-        probs, mask = semantics
-        if mask is not None and mask.any():
-            lidar[mask] = _fuse(probs, lidar[mask])
+        out = combine_point_evidence(*semantics, lidar)
         self.timer.add("point_semantics", t0)
-        return lidar, np.ones(len(lidar), bool)
+        return out
 
     def _odometry(self, synced):
         t0 = time.perf_counter()
@@ -535,6 +606,7 @@ class AgentPipeline:
             label_only_frames=self.label_only,
             labelled_points=self.labelled,
             wall_s=wall_s,
+            semantics=semantics_entry(self.semantics) if self.mapping else None,
         )
 
     def _write(self, result: LocalMap, out, overwrite: bool) -> None:
@@ -543,6 +615,29 @@ class AgentPipeline:
         t0 = time.perf_counter()
         write_session(out, result, self.cfg, overwrite=overwrite)
         result.timings["write"] = time.perf_counter() - t0
+
+
+#: The label set the shipped models are chosen for when neither the configuration nor the
+#: input names one (mapping.num_classes defaults to its 19 classes).
+DEFAULT_LABELSET = "cityscapes19"
+#: The ``model`` value that picks a shipped model (as point_segmentation's).
+AUTO = "auto"
+
+
+def shipped_image_model_for(labelset: str) -> str | None:
+    """The shipped image segmenter (:data:`mapweave.perception.image_segmenter.SHIPPED`) whose
+    metadata names ``labelset``, or None."""
+    from mapweave.perception.image_segmenter import (
+        SHIPPED,
+        read_model_metadata,
+        shipped_image_model,
+    )
+
+    for name in SHIPPED:
+        spec = read_model_metadata(shipped_image_model(name))
+        if spec is not None and spec.labelset.name == labelset:
+            return name
+    return None
 
 
 #: Reader options for inputs without stamps of their own (io.base.Reader.takes_stamps).
@@ -575,6 +670,23 @@ def _point_labelset(source, section) -> str | None:
     if seg is not None:
         return seg.labelset.name
     return section.label_map or ("garage8" if section.source == "labels" else None)
+
+
+def combine_point_evidence(
+    camera: np.ndarray | None, mask: np.ndarray | None, lidar: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """One scan's class evidence per point for eq. (9): ``(probs (N, C), all-true mask)``.
+
+    ``camera`` holds the (M, C) distributions of the ``mask``-ed points the camera labelled
+    (None: no camera evidence), ``lidar`` the LiDAR segmenter's (N, C) of every point. The two
+    are independent evidence (naive Bayes, the sensors' errors independent given the class, an
+    approximation): where the camera sees a point its distribution is multiplied into the
+    LiDAR's and renormalised (:func:`_fuse`), elsewhere the LiDAR's stands. With the uniform
+    prior of eq. (9), integrating the product is integrating each sensor's evidence in turn."""
+    out = np.asarray(lidar, np.float32).copy()
+    if camera is not None and mask is not None and mask.any():
+        out[mask] = _fuse(camera, out[mask])
+    return out, np.ones(len(out), bool)
 
 
 def _fuse(camera: np.ndarray, lidar: np.ndarray) -> np.ndarray:

@@ -92,6 +92,9 @@ class LocalMap:
     labelled_points: int = 0
     wall_s: float = 0.0
     ate: dict | None = None
+    #: Where the classes came from (``metrics.semantics``: image, lidar, oracle); None when
+    #: the run did not map or its session predates the record.
+    semantics: dict | None = None
     #: The session folder this map was loaded from (None for a map just built).
     session: MapStore | None = None
     #: Bytes of the recorded input (file or folder) when loaded and found, else None.

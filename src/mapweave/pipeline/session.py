@@ -186,6 +186,7 @@ def _manifest(result: LocalMap, table: list[dict]) -> dict:
         "realtime_factor": result.realtime_factor,
         "timings": {k: float(v) for k, v in result.timings.items()},
         "ate": result.ate,
+        "metrics": {"semantics": result.semantics} if result.semantics else {},
         "notes": list(result.notes),
         "keyframes": table,
     }
@@ -217,6 +218,8 @@ def write_run_files(folder: Path, result: LocalMap) -> None:
             }
         },
     }
+    if result.semantics:
+        summary["metrics"]["semantics"] = result.semantics
     if result.ate:
         summary["metrics"]["ate"] = result.ate
     if result.submaps is not None and len(result.submaps):
@@ -363,9 +366,31 @@ class Session:
             labelled_points=int(counts.get("labelled_points", 0)),
             wall_s=float(m.get("wall_s") or 0.0),
             ate=m.get("ate"),
+            semantics=self.semantics(),
             session=self,
             raw_bytes=size_of(input_path),
         )
+
+    def semantics(self) -> dict | None:
+        """``metrics.semantics`` of the manifest; for a session written before the record, what
+        its config.yaml says (the ground-truth ``labels`` sources were the defaults then), or
+        None when that cannot be read either."""
+        rec = (self.manifest.get("metrics") or {}).get("semantics")
+        if isinstance(rec, dict):
+            return rec
+        import yaml
+
+        try:
+            cfg = yaml.safe_load(self.config_text()) or {}
+            seg = cfg.get("mapping", {}).get("segmentation", {})
+            pts = cfg.get("point_segmentation", {})
+        except (OSError, yaml.YAMLError, AttributeError):
+            return None
+        image = "labels" if seg.get("source", "labels") == "labels" else seg.get("model")
+        lidar = {"labels": "labels", "onnx": pts.get("model")}.get(pts.get("source"), "none")
+        if not self.manifest.get("labelset"):  # no class source ran
+            image = lidar = "none"
+        return semantics_entry({"image": image or "none", "lidar": lidar or "none"})
 
     def config_text(self) -> str:
         return (self.path / "config.yaml").read_text()
@@ -387,6 +412,29 @@ class Session:
         if not isinstance(doc.get("frames"), list):
             raise InputError("diagnostics lack a 'frames' list", path=f, field="frames")
         return doc["frames"]
+
+
+def semantics_entry(sources: dict) -> dict:
+    """``metrics.semantics`` of a run: ``{"image": model | "labels" | "none", "lidar": ...,
+    "oracle": bool}``; oracle when either class source is the simulator's ground truth."""
+    image, lidar = str(sources.get("image", "none")), str(sources.get("lidar", "none"))
+    return {"image": image, "lidar": lidar, "oracle": "labels" in (image, lidar)}
+
+
+def combined_semantics(entries: list[dict | None], agents: list[str] | None = None) -> dict:
+    """The ``metrics.semantics`` of a fused map: each of image / lidar the sessions' common
+    value (their distinct values joined by ", " when they differ; "unknown" for a session
+    without a record), oracle when any session is; ``agents`` (names, in order) adds
+    ``per_agent``."""
+    known = [e or {"image": "unknown", "lidar": "unknown", "oracle": False} for e in entries]
+    out: dict = {}
+    for key in ("image", "lidar"):
+        values = sorted({str(e.get(key, "unknown")) for e in known})
+        out[key] = values[0] if len(values) == 1 else ", ".join(values)
+    out["oracle"] = any(bool(e.get("oracle")) for e in known)
+    if agents is not None:
+        out["per_agent"] = dict(zip(agents, known, strict=True))
+    return out
 
 
 def load_local_map(path: str | Path, *, submaps=None, with_submaps: bool = True) -> LocalMap:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from mapweave.io.atomic import atomic_write_text
 from mapweave.report import figures
+from mapweave.report.calibration_section import calibration_section
 from mapweave.report.run_folder import RunData, load_run
 
 log = logging.getLogger(__name__)
@@ -27,7 +28,8 @@ body{font-family:system-ui,-apple-system,"Segoe UI",sans-serif;margin:2rem auto;
 color:#222;padding:0 1rem}h1{margin-bottom:.2rem}h2{border-bottom:2px solid #ddd;padding-bottom:
 .2rem;margin-top:2rem}table{border-collapse:collapse;margin:.6rem 0 1rem}th,td{border:1px solid
 #ccc;padding:.25rem .6rem;text-align:right}th{background:#f3f3f3}td.k,th.k{text-align:left}
-img{max-width:100%;height:auto;border:1px solid #eee}.muted{color:#777}.grid{display:flex;
+img{max-width:100%;height:auto;border:1px solid #eee}.oracle{background:#b00020;color:#fff;
+padding:.6rem 1rem;font-weight:bold;border-radius:4px}.muted{color:#777}.grid{display:flex;
 flex-wrap:wrap;gap:1rem}.grid figure{margin:0;flex:1 1 28rem}#report-errors:empty{display:none}
 """
 
@@ -174,6 +176,19 @@ def _timings_section(stages: list[dict]) -> str:
     )
 
 
+def oracle_banner(semantics) -> str:
+    """The banner of a run whose classes came from ground truth (``metrics.semantics.oracle``,
+    docs/run_folder.md), else nothing."""
+    if not isinstance(semantics, dict) or not semantics.get("oracle"):
+        return ""
+    src = f"image: {semantics.get('image', '?')}, lidar: {semantics.get('lidar', '?')}"
+    return (
+        '<p class="oracle" id="oracle-banner">ground-truth semantics: the classes of this map '
+        f"come from the simulator's labels ({_e(src)}); an upper bound, not what a robot's "
+        "segmenters give</p>"
+    )
+
+
 def render_report(run: RunData, *, map_quality: bool = False) -> str:
     """The report of a loaded run as one HTML string."""
     s = run.summary
@@ -189,10 +204,12 @@ def render_report(run: RunData, *, map_quality: bool = False) -> str:
     body = [
         f"<h1>mapweave report: {_e(run.name)}</h1>",
         '<pre id="report-errors"></pre>',
+        oracle_banner(s.get("metrics", {}).get("semantics")),
         _kv_table(head),
         _trajectory_section(run),
         _map_section(run, map_quality),
         "<h2>Metrics</h2>" + metrics if metrics else "",
+        calibration_section(s.get("metrics", {}).get("semantics")),
         _timings_section(s.get("stages", [])),
     ]
     return (

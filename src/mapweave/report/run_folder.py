@@ -159,7 +159,7 @@ def load_previous(out: Path, cfg):
 
     from mapweave.fusion.em_fusion import EMVoxelFusion
     from mapweave.fusion.global_map import GlobalMap
-    from mapweave.graph.pose_graph import MultiAgentPoseGraph
+    from mapweave.graph.incremental import IncrementalPoseGraph
     from mapweave.pipeline.session import load_local_map
 
     f = out / "mission.json"
@@ -174,7 +174,7 @@ def load_previous(out: Path, cfg):
     if not isinstance(doc.get("sessions"), list):
         raise InputError("expected a list of session folders", path=f, field="sessions")
     agents = [load_local_map(p) for p in doc["sessions"]]
-    graph = MultiAgentPoseGraph.from_config(cfg.graph)
+    graph = IncrementalPoseGraph.from_config(cfg.graph)  # its first solve is batch LM
     graph.load_dict(read_json(out / "graph.json", what="pose graph file"))
     vs = agents[0].submaps.voxel_size
     model = agents[0].submaps.semantic_model
@@ -254,8 +254,15 @@ def _write_files(folder: Path, res, metrics: dict, name: str) -> None:
     summary["stages"] = [
         {"name": k, "agent": None, "seconds": float(s)} for k, s in res.timings.items()
     ]
-    summary["metrics"] = {"fusion": metrics}
+    summary["metrics"] = {"semantics": _semantics(res.agents), "fusion": metrics}
     write_summary(folder, summary)
+
+
+def _semantics(agents) -> dict:
+    """``metrics.semantics`` of the fused map: the sessions' combined (oracle if any is)."""
+    from mapweave.pipeline.session import combined_semantics
+
+    return combined_semantics([a.semantics for a in agents], [a.agent for a in agents])
 
 
 def _colours(labelset: str | None, label: np.ndarray) -> np.ndarray:

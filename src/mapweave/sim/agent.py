@@ -15,8 +15,10 @@ Per-agent files beside the bag (all written atomically, each with a format versi
 ``gt_lidar.tum`` (T_world_lidar at the sweep stamps), ``gt_lidar_origin.tum`` (the same in the
 origin frame), ``gt_state.npz`` (at the IMU rate: stamps, T_world_base, world velocity, body
 angular rate, true gyro/accel biases), ``origin.json``, ``labels.npz`` (per-point class and
-instance ids of every scan, in the bag's point order; the PointCloud2 ``label`` field holds the
-same classes) and ``label_images.npz`` (one class image per camera frame).
+instance ids of every scan, in the bag's point order) and ``label_images.npz`` (one class image
+per camera frame). The bag's PointCloud2 carries x, y, z, intensity, t and ring, as a real
+LiDAR's would: no ``label`` field (issue 16; ``--point-seg labels`` reads ``labels.npz``
+through :meth:`mapweave.io.base.Reader.point_labels`).
 """
 
 from __future__ import annotations
@@ -114,9 +116,7 @@ class AgentRecorder:
                 intensity=sw["intensity"],
                 time_offsets=sw["time_offsets"],
                 ring=sw["ring"],
-                labels=sw["labels"],
-                instances=sw["instances"],
-                frame_id="lidar",
+                frame_id="lidar",  # ground-truth labels go to labels.npz, not into the bag
                 index=k,
             )
             bag.add_scan(TOPICS["lidar"], scan, frame_id="lidar")
