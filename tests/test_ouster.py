@@ -183,6 +183,10 @@ def test_cli_metadata_option(ouster_bag, tmp_path):
     args = ["odometry", str(tmp_path / "bag"), "--out", str(out), "--metadata"]
     assert main([*args, str(tmp_path / "meta.json")]) == 0
     assert len([ln for ln in out.read_text().splitlines() if not ln.startswith("#")]) == 1
+    session = tmp_path / "session"
+    args = ["map", str(tmp_path / "bag"), "--out", str(session), "--metadata"]
+    assert main([*args, str(tmp_path / "meta.json")]) == 0
+    assert (session / "trajectory.tum").is_file()
 
 
 def test_without_sdk_the_packets_say_how_to_install(ouster_bag, monkeypatch):

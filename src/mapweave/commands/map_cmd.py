@@ -12,6 +12,7 @@ from mapweave.commands.odometry import (
     ImuTopic,
     LidarTopic,
     MaxFrames,
+    MetadataFile,
     NoImu,
     PosesFile,
     Rate,
@@ -64,6 +65,7 @@ def map_command(
     max_frames: MaxFrames = None,
     rate: Rate = None,
     poses: PosesFile = None,
+    metadata: MetadataFile = None,
     point_seg: Annotated[
         str | None,
         typer.Option(
@@ -140,6 +142,7 @@ def map_command(
             "camera_info_topic": camera_info_topic,
             "rate": rate,
             "poses": poses,
+            "metadata": metadata,
         },
         evaluate=add_ate,
     )
