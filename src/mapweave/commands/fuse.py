@@ -16,6 +16,7 @@ The work is :func:`mapweave.report.mission_run.run_fuse`; this module parses and
 
 from __future__ import annotations
 
+from enum import StrEnum
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
@@ -23,6 +24,11 @@ import typer
 
 if TYPE_CHECKING:
     from mapweave.eval.mission import MissionEvaluation
+
+
+class Scheduler(StrEnum):
+    LOCAL = "local"
+    DASK = "dask"
 
 
 def register(app: typer.Typer) -> None:
@@ -39,17 +45,50 @@ def fuse_command(
             "--update", help="Add the sessions to the global map already in DIR (incremental)."
         ),
     ] = False,
+    scheduler: Annotated[
+        Scheduler,
+        typer.Option(
+            "--scheduler",
+            help="Where voxel fusion runs: 'local' (this process) or 'dask' (tile by tile on a "
+            "dask cluster; needs the cluster extra; same map). docs/dask.md.",
+        ),
+    ] = Scheduler.LOCAL,
+    address: Annotated[
+        str | None,
+        typer.Option(
+            "--address",
+            help="With --scheduler dask: the scheduler, e.g. tcp://host:8786 (default: a "
+            "LocalCluster of one worker process per core on this machine).",
+        ),
+    ] = None,
 ) -> None:
     """Match, register, optimise and EM-fuse the sessions' maps into one global map."""
-    from mapweave.commands._common import get_config, progress_bar
+    from mapweave.commands._common import (
+        get_config,
+        mission_semantics,
+        print_semantics,
+        progress_bar,
+    )
     from mapweave.io.outputs import RUN, check_output
     from mapweave.report.mission_run import run_fuse
 
+    if address and scheduler is Scheduler.LOCAL:
+        raise typer.BadParameter("needs --scheduler dask", param_hint="--address")
     check_output(out, RUN, inputs=sessions, overwrite=overwrite, update=update)
     cfg = get_config()
     with progress_bar() as prog:
-        run = run_fuse(out, sessions, cfg, update=update, overwrite=overwrite, progress=prog)
+        run = run_fuse(
+            out,
+            sessions,
+            cfg,
+            update=update,
+            overwrite=overwrite,
+            progress=prog,
+            scheduler=scheduler.value,
+            address=address,
+        )
     print_table(run.result, run.evaluation)
+    print_semantics(mission_semantics(run.result))  # oracle banner (issue 16)
     typer.echo(f"wrote {out}")
 
 

@@ -43,13 +43,24 @@ def run_fuse(
     update: bool = False,
     overwrite: bool = False,
     progress: Progress | None = None,
+    scheduler: str = "local",
+    address: str | None = None,
 ) -> MissionRun:
     """Match, register, optimise and EM-fuse the sessions' maps into the run folder ``out``;
-    with ``update`` (and ``out`` there) onto the global map an earlier fuse left in it."""
+    with ``update`` (and ``out`` there) onto the global map an earlier fuse left in it.
+    ``scheduler="dask"``: the voxel fusion runs tile by tile on the dask cluster at
+    ``address`` (default: a LocalCluster here; :mod:`mapweave.pipeline.dask_fusion`)."""
     from mapweave.pipeline.mission import MissionPipeline
 
     previous = load_previous(out, cfg) if update and out.exists() else None
-    res = MissionPipeline(cfg).run_mission(sessions, progress=progress, previous=previous)
+    if scheduler == "dask":
+        from mapweave.pipeline.dask_fusion import dask_client, gathered, run_each, wrapper
+
+        with dask_client(address) as client:
+            pipe = MissionPipeline(cfg, fusion_wrapper=wrapper(client), run_each=run_each(client))
+            res = gathered(pipe.run_mission(sessions, progress=progress, previous=previous))
+    else:
+        res = MissionPipeline(cfg).run_mission(sessions, progress=progress, previous=previous)
     ev = MissionEvaluation.from_result(res)
     write_run(out, res, ev.as_dict(), name=out.name, overwrite=overwrite)
     return MissionRun(res, ev, out)
