@@ -10,6 +10,8 @@ imports :mod:`mapweave.cli`, and no library module or test imports a command mod
 """
 
 from mapweave.commands import (
+    agent,
+    calibrate,
     config_cmd,
     demo,
     eval_cmd,
@@ -23,6 +25,7 @@ from mapweave.commands import (
     register,
     report,
     segment,
+    serve,
     simulate,
     train_detector,
     train_imageseg,
@@ -40,6 +43,8 @@ COMMAND_MODULES = [
     map_cmd,
     landmarks,
     fuse,
+    serve,
+    agent,
     register,
     localize,
     ui,
@@ -51,5 +56,6 @@ COMMAND_MODULES = [
     report,
     perceive,
     segment,
+    calibrate,
     config_cmd,
 ]
