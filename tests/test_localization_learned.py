@@ -177,15 +177,16 @@ def test_learned_semantic_global_localization_on_an_unseen_world():
 
 
 @pytest.mark.slow
-def test_localize_a_bag_in_its_learned_session_map(tmp_path, monkeypatch, capsys):
+def test_localize_a_bag_in_its_learned_session_map(tmp_path, capsys):
     """End to end on files: a simulated garage bag (seed 23, 8 s, the robot starting from
-    rest) mapped by ``mapweave map`` with learned semantics (ONNX image and LiDAR segmenters),
-    then the same bag's scans localized in that session by ``mapweave localize`` with the
-    default ``--segmenter auto``. The map is 2 keyframes' voxel submaps, the queries all 80
-    scans (self-localization: no second robot drives this aisle so early). Checked against the
-    simulator's ground-truth LiDAR poses, taken into the map frame (its first LiDAR pose):
-    measured median errors 0.16-0.24 m, last scans 0.14-0.17 m (the estimate at convergence
-    itself was 0.3-0.7 m off: the learned map's labels at wall feet are partly wrong)."""
+    rest) mapped by ``mapweave map`` with its defaults, learned semantics (the shipped garage
+    image and LiDAR segmenters; the manifest says no oracle), then the same bag's scans
+    localized in that session by ``mapweave localize`` with the default ``--segmenter auto``.
+    The map is 2 keyframes' voxel submaps, the queries all 80 scans (self-localization: no
+    second robot drives this aisle so early). Checked against the simulator's ground-truth
+    LiDAR poses, taken into the map frame (its first LiDAR pose): measured median errors
+    0.16-0.24 m, last scans 0.14-0.17 m (the estimate at convergence itself was 0.3-0.7 m off:
+    the learned map's labels at wall feet are partly wrong)."""
     from mapweave.io.trajectory import read_tum
     from mapweave.localization.relocalization import planar
     from mapweave.sim.mission import MissionSpec, simulate_mission
@@ -195,10 +196,14 @@ def test_localize_a_bag_in_its_learned_session_map(tmp_path, monkeypatch, capsys
     )
     simulate_mission(spec, tmp_path / "sim")
     bag, session = tmp_path / "sim" / "ugv0" / "bag", tmp_path / "S"
-    monkeypatch.setenv("MAPWEAVE__MAPPING__SEGMENTATION__SOURCE", "onnx")
-    monkeypatch.setenv("MAPWEAVE__POINT_SEGMENTATION__SOURCE", "onnx")
-    assert main(["map", str(bag), "--out", str(session), "--agent", "ugv0"]) == 0
-    assert json.loads((session / "manifest.json").read_text())["labelset"] == "garage8"
+    assert main(["map", str(bag), "--out", str(session), "--agent", "ugv0"]) == 0  # defaults
+    manifest = json.loads((session / "manifest.json").read_text())
+    assert manifest["labelset"] == "garage8"
+    assert manifest["metrics"]["semantics"] == {
+        "image": "garage",
+        "lidar": "garage",
+        "oracle": False,
+    }
     capsys.readouterr()
     out = tmp_path / "loc.tum"
     rc = main(["localize", str(session), str(bag), "--out", str(out)])
