@@ -11,6 +11,11 @@
   printed) on two agents' maps of a wall with known labels (:mod:`bench.fusion_class_model`):
   fused voxel label accuracy and true-class log loss against the local maps', voxels whose
   label fusion broke against those it corrected.
+* ``fusion_demo[_quick]_{setting}_{agent}_colabelled_accuracy`` / ``_corrected``, ``_min_gain``,
+  ``_min_fused_accuracy``: fusion with learned semantics on the demo's mission, co-labelled
+  overlap, fused against local, corrected against broken voxels, beside the label-image run as
+  upper bound (:mod:`bench.fusion_semantics`, issue 16 item 4; target: fused >= local + 0.02
+  for every agent and >= 0.95).
 * ``fusion_scaling_exponent``: slope of log(time) over log(N) for N = 1/8 .. 1 of the full
   size (N log N gives slightly above 1); reference 1.0.
 * ``pose_graph_1000_loop``: batch Levenberg-Marquardt of
@@ -281,7 +286,15 @@ def run(quick: bool) -> list[dict]:
             "float32 arrays",
             92.0,
         ),
-    ] + _class_model_rows(quick)
+    ] + _extra_rows(quick)
+
+
+def _extra_rows(quick: bool) -> list[dict]:
+    """The class-model rows and the learned-semantics demo rows (:mod:`bench.fusion_semantics`)."""
+    from bench.fusion_semantics import BENCH_SETTINGS
+    from bench.fusion_semantics import run as semantics
+
+    return _class_model_rows(quick) + semantics(quick, BENCH_SETTINGS)
 
 
 if __name__ == "__main__":

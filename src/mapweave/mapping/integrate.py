@@ -166,10 +166,13 @@ def _resumed(m, total: int, run, room) -> None:
             m._reserve(room(start))
 
 
-def _semantic_update(m, hit, mask, probs, hits):
-    """Eq. (9) for the hit voxels with labelled points; ``hits``: what ``mark_hits`` returned."""
+def _semantic_update(m, hit, mask, probs, hits, T):
+    """Eq. (9) for the hit voxels with labelled points; ``hits``: what ``mark_hits`` returned;
+    ``T`` the sensor pose (its origin is the viewpoint of :mod:`.semantics`' weighting)."""
     slots, keys, hit_voxel = hits
     m._reserve_sem(len(slots))
+    angle = np.deg2rad(m.semantic_view_angle_deg)
+    centers = m.centers_of(keys) if angle > 0 else None
     semantics.scan_update(
         m._sem_idx,
         m._sem,
@@ -184,6 +187,10 @@ def _semantic_update(m, hit, mask, probs, hits):
         point_fusion=m.point_fusion,
         eps=m.likelihood_eps,
         floor=m.semantic_floor,
+        views=m._sem_view,
+        origin=T[:3, 3],
+        centers=centers,
+        view_angle=angle,
     )
 
 
@@ -256,7 +263,7 @@ def label_scan(m, points, T_map_sensor=None, probabilities=None, mask=None) -> N
     if not len(keys):
         return
     _semantic_update(
-        m, hit, mask, probabilities, (slots[known][first], keys, hit_voxel.reshape(-1))
+        m, hit, mask, probabilities, (slots[known][first], keys, hit_voxel.reshape(-1)), T
     )
 
 
@@ -283,5 +290,5 @@ def _integrate(m, pts, T, probabilities, mask) -> None:
     slots = hits[0]
     m._logodds[slots] = np.minimum(m._logodds[slots] + np.float32(m.l_hit), np.float32(m.l_max))
     if probabilities is not None and len(slots) and mask.any():
-        _semantic_update(m, hit, mask, probabilities, hits)
+        _semantic_update(m, hit, mask, probabilities, hits, T)
     m.scans += 1

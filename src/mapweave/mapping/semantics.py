@@ -28,6 +28,19 @@ Several points of one scan in one voxel are one observation: their likelihoods a
 (``point_fusion="mean"``, the default, since points of one scan that share a voxel mostly
 share image pixels and are not independent), or multiplied (``"product"``: each point an
 independent observation, as a literal per-point reading of eq. (9)).
+
+Viewpoint diversity (``view_angle`` > 0; ours, not the paper's): eq. (9) multiplies the
+likelihoods as if the observations of a voxel were independent given its class. Views from
+nearly the same viewpoint are not: consecutive scans see the voxel in nearly the same pixels,
+so a segmenter's mistake there repeats and a run of scans saturates the row with it, after
+which nothing (not another agent's fused map either) can turn it. Each voxel therefore keeps
+the viewpoint (sensor origin) of its last class update, and a new update's log-likelihood is
+weighted by ``w = min(1, angle / view_angle)``, the angle at the voxel centre between the two
+viewpoints (the first update gets ``w = 1``): the tempered likelihood ``z^w``, so the evidence
+an agent collects grows with the angle it swept around the voxel rather than with its frame
+rate, and an agent hovering in place adds nothing after its first view. Approximation: only the
+last viewpoint is kept (12 bytes a labelled voxel, transient: not saved with the map, so a
+loaded map starts afresh), not the whole set of views.
 """
 
 from __future__ import annotations
@@ -55,6 +68,10 @@ def scan_update(
     point_fusion: str,
     eps: float,
     floor: float,
+    views: np.ndarray | None = None,
+    origin: np.ndarray | None = None,
+    centers: np.ndarray | None = None,
+    view_angle: float = 0.0,
 ) -> None:
     """The eq. (9) update of one scan's hit voxels.
 
@@ -63,6 +80,11 @@ def scan_update(
     ``hit_voxel`` (H,) the index of each hit's voxel among the distinct hit voxels, whose
     ``slots`` and ``keys`` (U,) are given. Voxels get their rows in ascending key order;
     ``sem`` must have room for ``U`` new rows beyond ``n_sem[0]``.
+
+    Viewpoint weighting (``view_angle`` > 0, radians; see the module docstring): ``views``
+    (rows of ``sem``, 3) float32 holds each row's last viewpoint (NaN: none yet), ``origin``
+    (3,) the scan's sensor position and ``centers`` (U, 3) the distinct hit voxels' centres,
+    all in the map frame.
     """
     starts, rows, vox = _group_rows(hit, mask, hit_voxel, len(slots))
     deltas = _group_deltas(
@@ -74,6 +96,12 @@ def scan_update(
         eps,
     )
     order = np.argsort(keys[vox])  # distinct keys: any sort gives this order (numpy's: fast)
+    if view_angle > 0:
+        _apply_deltas_viewed(
+            sem_idx, sem, n_sem, slots[vox], deltas, order, model, floor,
+            views, np.asarray(origin, np.float64), centers[vox], float(view_angle),
+        )  # fmt: skip
+        return
     _apply_deltas(sem_idx, sem, n_sem, slots[vox], deltas, order, model, floor)
 
 
@@ -213,6 +241,39 @@ def _apply_deltas(sem_idx, sem, n_sem, slots, deltas, order, model, floor):
         for c in range(C):
             v = min(max(row[c] - shift, lo), up)
             sem[r, c] = np.int16(np.round(v * 1024.0))
+
+
+@numba.njit(cache=True)
+def _view_weight(views, r, origin, c, view_angle):
+    """``min(1, angle / view_angle)`` between row ``r``'s last viewpoint and ``origin`` seen
+    from the voxel centre ``c`` (1 for a row without one), and the row's viewpoint updated."""
+    w = 1.0
+    if not np.isnan(views[r, 0]):
+        a0, a1, a2 = origin[0] - c[0], origin[1] - c[1], origin[2] - c[2]
+        b0, b1, b2 = views[r, 0] - c[0], views[r, 1] - c[1], views[r, 2] - c[2]
+        na = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        nb = np.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
+        if na > 0 and nb > 0:
+            cos = min(1.0, max(-1.0, (a0 * b0 + a1 * b1 + a2 * b2) / (na * nb)))
+            w = min(1.0, np.arccos(cos) / view_angle)
+    views[r, 0], views[r, 1], views[r, 2] = origin[0], origin[1], origin[2]
+    return w
+
+
+@numba.njit(cache=True)
+def _apply_deltas_viewed(
+    sem_idx, sem, n_sem, slots, deltas, order, model, floor, views, origin, centers, view_angle
+):
+    """:func:`_apply_deltas` with each voxel's increment weighted by :func:`_view_weight`."""
+    w = np.empty(len(slots))
+    for g in order:  # rows allocated in the same order as _apply_deltas does
+        r = sem_idx[slots[g]]
+        w[g] = 1.0 if r < 0 else _view_weight(views, r, origin, centers[g], view_angle)
+    scaled = deltas * w[:, None]
+    start = n_sem[0]
+    _apply_deltas(sem_idx, sem, n_sem, slots, scaled, order, model, floor)
+    for r in range(start, n_sem[0]):  # the new rows: their first viewpoint
+        views[r, 0], views[r, 1], views[r, 2] = origin[0], origin[1], origin[2]
 
 
 def readout(rows: np.ndarray, model: int) -> np.ndarray:

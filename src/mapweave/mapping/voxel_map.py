@@ -8,7 +8,8 @@ at most one occupancy update per scan, occupied winning over free (see :mod:`.ra
 
 Storage per observed voxel: log-odds (float32, 4 B), scan stamp (int32, 4 B), index of its
 class row (int32, 4 B), hash-table share (int64 key + int32 slot at load 1/4..1/2: 24-48 B); only
-voxels that received a labelled point also hold a class row (int16 x C, 38 B for C = 19).
+voxels that received a labelled point also hold a class row (int16 x C, 38 B for C = 19), and,
+while ``semantic_view_angle_deg`` > 0, its last viewpoint (3 x float32, not saved).
 :meth:`SemanticVoxelMap.memory_bytes` reports the allocated total.
 """
 
@@ -73,6 +74,7 @@ class VoxelMapParams:
     point_fusion: PointFusion = "mean"
     semantic_floor: float = 20.0
     likelihood_eps: float = 1e-3
+    semantic_view_angle_deg: float = 0.0
 
 
 def map_kwargs(cfg) -> dict:
@@ -117,6 +119,7 @@ class SemanticVoxelMap:
         self.point_fusion = p.point_fusion
         self.semantic_floor = float(p.semantic_floor)
         self.likelihood_eps = float(p.likelihood_eps)
+        self.semantic_view_angle_deg = float(p.semantic_view_angle_deg)
         self.scans = 0
         self._alloc(int(initial_capacity), 0)
 
@@ -139,6 +142,11 @@ class SemanticVoxelMap:
                 f"{sorted(fusions)} (got {p.semantic_model!r}, {p.point_fusion!r})",
                 field="mapping",
             )
+        if not 0 <= p.semantic_view_angle_deg <= 180:
+            raise InputError(
+                f"semantic_view_angle_deg must be in [0, 180], got {p.semantic_view_angle_deg}",
+                field="mapping.semantic_view_angle_deg",
+            )
         if not 0 < p.semantic_floor <= 31:
             raise InputError(
                 f"semantic_floor must be in (0, 31] nats, got {p.semantic_floor}",
@@ -159,6 +167,7 @@ class SemanticVoxelMap:
         self._stamp = np.zeros(cap, dtype=np.int32)
         self._sem_idx = np.full(cap, -1, dtype=np.int32)
         self._sem = np.zeros((max(sem_cap, 16), self.num_classes), dtype=np.int16)
+        self._sem_view = np.full((len(self._sem), 3), np.nan, np.float32)  # (.semantics)
         self._tkey, self._tslot = hashgrid.empty_table(hashgrid.table_size_for(cap))
 
     def _reserve(self, extra: int) -> None:
@@ -183,6 +192,9 @@ class SemanticVoxelMap:
             new = np.empty((max(need, int(len(self._sem) * 1.5)), self.num_classes), np.int16)
             new[: self.num_semantic] = self._sem[: self.num_semantic]
             self._sem = new
+            view = np.full((len(new), 3), np.nan, np.float32)
+            view[: self.num_semantic] = self._sem_view[: self.num_semantic]
+            self._sem_view = view
 
     def __len__(self) -> int:
         return int(self._n[0])
@@ -197,7 +209,7 @@ class SemanticVoxelMap:
         return sum(
             a.nbytes
             for a in (self._logodds, self._stamp, self._sem_idx, self._sem, self._tkey, self._tslot)
-        )
+        ) + (self._sem_view.nbytes if self.semantic_view_angle_deg > 0 else 0)
 
     def compact(self) -> None:
         """Shrink the arrays to their contents (after mapping, before saving or fusing)."""
