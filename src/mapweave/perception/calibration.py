@@ -274,7 +274,6 @@ class EdgeCalibrator:
         max_points_per_frame: int = 6000,
         grid_starts: int = 8,
         keep_starts: int = 3,
-        border_deg: float = 3.0,
     ) -> None:
         self.K = np.asarray(K, np.float64)
         self.levels_px = [max(1.0, self.K[0, 0] * np.radians(a)) for a in levels_deg]
@@ -285,21 +284,21 @@ class EdgeCalibrator:
         self.intensity_weight = float(intensity_weight)
         self.max_points = int(max_points_per_frame)
         self.grid_starts, self.keep_starts = int(grid_starts), int(keep_starts)
-        self.border_deg = float(border_deg)
         self._frames: list[_Edges] = []
         self._evals = 0
 
     def add_frames(self, frames: list[CalibFrame], T_init: np.ndarray) -> None:
         """Edge points and image transforms of each frame (frames without edges are skipped);
-        only points that ``T_init`` puts inside the image by a margin (``border_deg`` as an
-        angle, at most a quarter of the image) are candidates."""
+        only points that ``T_init`` puts in the image or near it (a margin of the search's
+        rotation bound) are candidates. (Keeping only points inside the image by that margin,
+        so the same points stay in view for every candidate, was tried: KITTI frame 000000
+        came out at 1.41 deg instead of 0.71, a simulator case in a wrong basin.)"""
         for f in frames:
             h, w_img = f.image.shape[:2]
             u, v = _pixels(self.K, np.asarray(T_init, float), np.asarray(f.points, float))
-            # inside by the margin a search-bound rotation moves them: the same points stay in
-            # view for every candidate (else a shift that brings more in would score higher)
-            m = min(self.K[0, 0] * np.tan(np.radians(self.border_deg)), 0.25 * min(h, w_img))
-            near = (u > m) & (u < w_img - 1 - m) & (v > m) & (v < h - 1 - m)
+            # in the image or within the margin a search-bound rotation moves points by
+            m = self.K[0, 0] * np.tan(np.radians(self.max_rotation_deg))
+            near = (u > -m) & (u < w_img - 1 + m) & (v > -m) & (v < h - 1 + m)
             idx, w, depth = lidar_edges(
                 f.points,
                 f.intensity,
