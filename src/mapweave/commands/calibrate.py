@@ -42,7 +42,10 @@ def calibrate_command(
         int | None, typer.Option("--max-frames", min=1, help="Read at most N scans.")
     ] = None,
     every: Annotated[
-        int, typer.Option("--every", min=1, help="Use every N-th synced camera frame.")
+        int,
+        typer.Option(
+            "--every", min=1, help="Bags: use the synced image of every N-th scan (default 1)."
+        ),
     ] = 1,
     translation: Annotated[
         bool,
