@@ -92,6 +92,7 @@ class LiveServer:
         self._full_due = False
         self._full_thread: threading.Thread | None = None
         self._full_result = None
+        self._waiting: list[tuple[str, float]] = []  # arrivals of agents not fused yet
 
     # ----------------------------------------------------------------- zenoh side
     def open(self, zenoh, listen: str) -> None:
@@ -157,7 +158,7 @@ class LiveServer:
                 arrivals = [self.events.get(timeout=0.2)]
                 while not self.events.empty():
                     arrivals.append(self.events.get_nowait())
-                self.fuse_once([t for a, t in arrivals if a is not None])
+                self.fuse_once([(a, t) for a, t in arrivals if a is not None])
             except queue.Empty:
                 pass
             self._collect_full()
@@ -183,7 +184,7 @@ class LiveServer:
         with self.lock:
             return [len(self.inbox.agents[a].parts) != self.fused_parts.get(a) for a in self.order]
 
-    def fuse_once(self, arrivals: list[float]) -> None:
+    def fuse_once(self, arrivals: list[tuple[str, float]]) -> None:
         """A new version of every part that completed before now: the fast path (new
         keyframes of agents already placed, under the last full pass's poses) when it applies,
         else a full pass."""
@@ -222,7 +223,10 @@ class LiveServer:
         metrics["live"]["pass"] = "fast" if fast else "full"
         write_run(self.out, res, metrics, name=self.out.name)
         done = time.time()
-        self.latency += [done - t for t in arrivals]
+        fused = {a.agent for a in res.agents} - set(res.unanchored)
+        waiting = self._waiting + list(arrivals)
+        self.latency += [done - t for a, t in waiting if a in fused]
+        self._waiting = [(a, t) for a, t in waiting if a not in fused]
         self._write_state(provisional)
         self._publish(res)
         log.info(
@@ -230,7 +234,7 @@ class LiveServer:
             self.version,
             "fast" if fast else "full",
             ", ".join(f"{a} {n} parts" for a, n in counts.items()),
-            f"{max(done - t for t in arrivals):.2f} s" if arrivals else "-",
+            f"{max(done - t for _, t in arrivals):.2f} s" if arrivals else "-",
         )
 
     def _fuse(self, paths: list[Path]):
@@ -243,7 +247,8 @@ class LiveServer:
         return res, (ev.as_dict() if ev is not None else {})
 
     def _fast(self, paths: list[Path]):
-        """The fast path, or None where it does not apply (a new agent, an agent not placed).
+        """The fast path over the agents of the last full pass (an agent new since waits for
+        the next full pass, which places it), or None where it does not apply.
 
         Keyframes the last full pass optimised keep its poses; a newer keyframe of the same
         agent is placed by the agent's odometry from its last optimised keyframe
@@ -256,9 +261,13 @@ class LiveServer:
         from mapweave.pipeline.session import load_local_map
 
         last = self._last
-        agents = [load_local_map(p) for p in paths]
-        if [a.agent for a in agents] != [a.agent for a in last.agents]:
+        placed = [a.agent for a in last.agents]
+        by = {p.name: p for p in paths}
+        if not set(placed) <= set(by):
             return None
+        agents = [load_local_map(by[a]) for a in placed]  # newcomers wait for a full pass
+        if len(agents) < len(paths):
+            self._full_due = True
         old = last.solution
         poses = dict(old.poses)
         for a in agents:  # (an unanchored agent's poses are in its component's frame)
