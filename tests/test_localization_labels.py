@@ -140,6 +140,9 @@ def test_localize_files_takes_the_inputs_label_set(monkeypatch, tmp_path):
         def scans(self):
             yield Scan(0.0, np.zeros((3, 3), np.float32), labels=np.zeros(3, np.int64))
 
+        def point_labels(self):
+            return None
+
     seen = {}
 
     class Stop(Exception):

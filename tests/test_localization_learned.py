@@ -211,6 +211,9 @@ def test_localize_a_bag_in_its_learned_session_map(tmp_path, capsys):
     assert rc == 0, err
     assert "learned semantics (LiDAR segmenter garage" in err
     assert "ground-truth semantics" not in err and "converged at scan" in err
+    # the upper bound: the simulator's labels beside the bag, only on request, and said so
+    rc = main(["localize", str(session), str(bag), "--segmenter", "labels", "--max-scans", "5"])
+    assert rc == 0 and "ground-truth semantics" in " ".join(capsys.readouterr().err.split())
     gt, est = read_tum(tmp_path / "sim" / "ugv0" / "gt_lidar.tum"), read_tum(out)
     k = np.searchsorted(gt.stamps, est.stamps)
     assert len(est) >= 20 and np.allclose(gt.stamps[k], est.stamps)

@@ -152,7 +152,7 @@ def _session_height(c) -> float:
 
 def _summary(console, run, c) -> None:
     if run.oracle:
-        console.print("[bold yellow]ground-truth semantics[/bold yellow]: " + run.semantics)
+        console.print(f"[bold yellow]{run.semantics}[/bold yellow]")  # "ground-truth ..."
     else:
         console.print(f"semantics: {run.semantics}")
     n = len(run.stamps)

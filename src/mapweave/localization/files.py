@@ -19,7 +19,7 @@ import numpy as np
 from mapweave.errors import InputError
 from mapweave.localization.mcl import MonteCarloLocalizer, PoseEstimate
 from mapweave.localization.range_image import RangeImage, project_scan
-from mapweave.localization.semantics import AUTO, ScanLabeller
+from mapweave.localization.semantics import AUTO, GROUND_TRUTH, ScanLabeller
 from mapweave.localization.sequence import LocalizationRun, localize_sequence
 from mapweave.perception.range_projection import ProjectionSpec
 from mapweave.types import Scan, Trajectory
@@ -67,6 +67,7 @@ def localize_files(
                 map_labels=prior.labels,
                 map_labelset=labelset,
                 threads=cfg.point_segmentation.threads,
+                truth=reader.point_labels() if segmenter == GROUND_TRUTH else None,
             )
             labelset = labelset or labeller.labelset
         # ignored labels: the configured set's noise classes, else the map's / input's set's
@@ -103,6 +104,8 @@ def scan_frames(
             odo_cfg.odometry.model_copy(update={"use_imu": False})
         )
     for scan in reader.scans() if scans is None else scans:
+        if labeller is not None:  # ground truth beside the input rides through odometry
+            scan = labeller.with_truth(scan)
         if odometry is not None:
             T = odometry.interpolate(scan.stamp)
         else:  # the odometry's cloud: deskewed to the stamp the pose is at

@@ -10,8 +10,9 @@ probable class per point) before they are projected into semantic range images (
   the map's label set (:func:`mapweave.perception.point_segmenter.choose_model`);
 - a shipped model's name (``garage``, ``urban``, ``urban_hdl64``, ...) or an ``.onnx`` path with
   its ``.json`` metadata beside it;
-- ``labels``: the scans' own per-point labels (the simulator's, a SemanticKITTI folder's) --
-  ground truth, so every output of the run says "ground-truth semantics".
+- ``labels``: the scans' own per-point labels (a SemanticKITTI folder's, a user's bag with a
+  label field), else the ground truth shipped beside the input (the simulator's
+  ``labels.npz``) -- ground truth, so every output of the run says "ground-truth semantics".
 
 The model must label in the map's label set: a model whose ``labelset`` is not the map's, or a
 map whose labels are not classes of the model's set, is refused with an :class:`InputError`
@@ -21,7 +22,7 @@ naming the model's metadata file (field ``labelset``) or the map file (field ``l
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +49,9 @@ class ScanLabeller:
     source: str
     labelset: str | None
     point_source: object | None = None  # perception.point_segmenter.OnnxPointSource
+    #: ground truth shipped beside the input (io.sidecar.PointLabels: the simulator's
+    #: labels.npz) for scans without labels of their own; only with ``source == "labels"``
+    truth: object | None = None
 
     @property
     def oracle(self) -> bool:
@@ -56,8 +60,16 @@ class ScanLabeller:
 
     def describe(self) -> str:
         if self.oracle:
-            return f"{ORACLE_BANNER} (the query scans' own labels)"
+            return f"{ORACLE_BANNER} (the query scans' labels are the ground truth)"
         return f"learned semantics (LiDAR segmenter {self.source}, {self.labelset})"
+
+    def with_truth(self, scan: Scan) -> Scan:
+        """``scan`` with the ground-truth labels shipped beside the input when it has none of
+        its own (ground truth only; call it before odometry filters the points)."""
+        if not self.oracle or scan.labels is not None or self.truth is None:
+            return scan
+        labels = self.truth.at(scan.stamp, len(scan.points))
+        return scan if labels is None else replace(scan, labels=labels)
 
     def __call__(self, scan: Scan, *, path: Path | None = None) -> np.ndarray:
         """(N,) int64 labels of ``scan``'s points (label-set ids)."""
@@ -83,12 +95,14 @@ def scan_labeller(
     map_labels: np.ndarray,
     map_labelset: str | None,
     threads: int = 2,
+    truth=None,
 ) -> ScanLabeller:
     """The :class:`ScanLabeller` for ``segmenter`` (``auto``, ``labels``, a shipped name or an
     ``.onnx`` path), checked against the map (``map_labels``, its label set ``map_labelset``:
-    None when unknown); ``first_scan`` gives the input's LiDAR geometry."""
+    None when unknown); ``first_scan`` gives the input's LiDAR geometry; ``truth``: the
+    input's shipped ground truth (``Reader.point_labels()``) for ``labels``."""
     if segmenter == GROUND_TRUTH:
-        return ScanLabeller(GROUND_TRUTH, map_labelset)
+        return ScanLabeller(GROUND_TRUTH, map_labelset, truth=truth)
     from mapweave.perception.point_segmenter import (
         OnnxPointSource,
         PointSegmenter,
