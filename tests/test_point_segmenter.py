@@ -107,6 +107,8 @@ def test_bad_points():
 
 def test_point_sources():
     cfg = MapweaveConfig()
+    assert cfg.point_segmentation.source == "onnx"  # the default (issue 16): a model, 'auto'
+    cfg.point_segmentation.source = "none"
     assert point_source_from_config(cfg) is None
     cfg.point_segmentation.source = "onnx"
     cfg.point_segmentation.model = "garage"  # 'auto' needs the pipeline's scans
