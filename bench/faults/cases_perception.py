@@ -254,3 +254,27 @@ def segment_cases() -> list[Case]:
         ),
     ]
     return cases
+
+
+# -- calibrate ------------------------------------------------------------------------------------
+def calibrate_cases() -> list[Case]:
+    """``calibrate INPUT --out calib.yaml``: the input missing, empty or garbage; an ``--init``
+    file missing or malformed (named, with its field); nothing written."""
+    line = "calibrate {ws}/nope.bag --init {ws}/%s --out {ws}/calib.yaml"
+    cases = common_path_cases("calibrate", "--out {ws}/calib.yaml", what=".bag")
+    cases += [
+        C(
+            "calibrate-init-not-4x4",
+            line % "init.yaml",
+            text("init.yaml", "T_cam_lidar: [[1, 0, 0], [0, 1, 0]]\n"),
+            expect=("init.yaml", "T_cam_lidar"),
+        ),
+        C(
+            "calibrate-init-not-rigid",
+            line % "init.yaml",
+            text("init.yaml", "T_cam_lidar: [[2,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]\n"),
+            expect=("init.yaml", "T_cam_lidar", "rotation"),
+        ),
+        C("calibrate-init-missing", line % "none.yaml", expect="none.yaml"),
+    ]
+    return cases

@@ -11,7 +11,12 @@ from bench.faults.cases_fuse import fuse_cases, landmarks_cases
 from bench.faults.cases_info import bag_cases, info_cases, pcd_folder_cases
 from bench.faults.cases_live import live_cases
 from bench.faults.cases_mapping import map_cases, odometry_cases
-from bench.faults.cases_perception import perceive_cases, segment_cases, train_cases
+from bench.faults.cases_perception import (
+    calibrate_cases,
+    perceive_cases,
+    segment_cases,
+    train_cases,
+)
 from bench.faults.cases_ui import ui_cases
 
 
@@ -35,6 +40,7 @@ def catalogue() -> list[Case]:
         *report_cases(),
         *perceive_cases(),
         *segment_cases(),
+        *calibrate_cases(),
         *config_cases(),
         *simulate_cases(),
         *demo_cases(),
