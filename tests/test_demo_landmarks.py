@@ -63,7 +63,8 @@ def test_quick_demo_landmark_candidates_are_true_overlaps(tmp_path):
     that share a landmark are candidates (``metrics.fusion.matching[*].semantic`` and
     ``candidates_by.landmarks`` > 0), and at least 90 % of them are true overlaps by the
     simulator's poses (``true_by``: keyframes within ``mission.overlap_m``; evaluation only).
-    Measured at 15c: uav1 and uav2 share CAFE LUNA, 16 landmark candidates, all true."""
+    Measured: uav1 and uav2 share CAFE LUNA, 8 landmark candidates (2 per keyframe), all
+    true overlaps."""
     out = tmp_path / "demo"
     assert main(["demo", "--quick", "--out", str(out)]) == 0
     doc = json.loads((out / "summary.json").read_text())

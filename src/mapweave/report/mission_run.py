@@ -73,7 +73,9 @@ def demo_overrides(quick: bool) -> dict:
     ``landmarks.ocr.det_min_side: 480`` instead of upsampling to 736, which halves its cost,
     one onnxruntime thread in the landmark worker beside mapping; keyframes sharing one
     landmark are candidates, ``fusion.match_min_shared: 1``, as the demo's 4 s quick flights
-    read one or two signs: docs/landmarks.md "In the demo"); every scan between keyframes
+    read one or two signs, at most 2 per keyframe, ``fusion.match_max_candidates: 2`` (every
+    quick keyframe pair of uav1 and uav2 shares CAFE LUNA: with 5, 16 registrations where 12
+    do): docs/landmarks.md "In the demo"); every scan between keyframes
     labels the voxels of its
     keyframe's submap (``pipeline.label_every: 1``: the simulator's label images cost ~3 ms
     a scan, and with one labelled view per voxel and agent two agents that disagree tie at
@@ -84,7 +86,7 @@ def demo_overrides(quick: bool) -> dict:
     out: dict = {
         "pipeline": {"perception": True, "label_every": 1},
         "landmarks": {"ocr": {"det_min_side": DEMO_CAMERA[1], "threads": 1}},
-        "fusion": {"match_min_shared": 1},
+        "fusion": {"match_min_shared": 1, "match_max_candidates": 2},
     }
     if quick:
         out["sync"] = {"keyframe_interval": 1.0}
