@@ -390,7 +390,10 @@ def test_localize_cli_on_fused_map(tmp_path, capsys, mode):
         shifted = pts - np.array([0.1 * k, 0.0, 0.45], np.float32)
         fields = dict(zip("xyz", shifted.T, strict=True), label=np.maximum(labels, 0))
         write_ply(scans / f"{k:06d}.ply", fields)
-    code, _, err = run(["localize", tmp_path / "map.ply", scans, "--mode", mode,
+    # semantic: the scans' own label field (--segmenter labels); the learned default needs the
+    # map's label set, which a bare PLY does not give (its refusal is tested with localize)
+    seg = ["--segmenter", "labels"] if mode == "semantic" else []
+    code, _, err = run(["localize", tmp_path / "map.ply", scans, "--mode", mode, *seg,
                         "--particles", "200", "--max-scans", "2"], capsys)  # fmt: skip
     assert code == 0, err
 
