@@ -114,6 +114,10 @@ def noisy_config():
     cfg.mapping.segmentation.source = "labels"  # an oracle made noisy, on purpose (above)
     cfg.point_segmentation.source = "none"
     cfg.mapping.segmentation.error_rate = 0.3
+    # eq. (9) as printed: this source's errors are drawn anew in every frame, so repeated views
+    # are independent evidence, which the viewpoint weighting (made for a model's correlated
+    # mistakes) would discount: measured 0.758 with it against 0.688 for the source
+    cfg.mapping.semantic_view_angle_deg = 0.0
     cfg.sync.keyframe_interval = 1.0  # the drone climbs slowly at first: keyframes by time
     return cfg
 

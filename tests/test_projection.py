@@ -130,10 +130,14 @@ def test_label_image_source_confusion_model():
 
 
 def test_source_from_config():
+    seg = {"source": "labels", "error_rate": 0.2}  # the oracle, asked for (issue 16)
     src = source_from_config(
-        load_config(overrides={"mapping": {"num_classes": 7, "segmentation": {"error_rate": 0.2}}})
+        load_config(overrides={"mapping": {"num_classes": 7, "segmentation": seg}})
     )
     assert isinstance(src, LabelImageSource) and src.num_classes == 7 and src.error_rate == 0.2
+    # the default (onnx, model auto) needs the scene's label set, which only the pipeline knows
+    with pytest.raises(ConfigError, match="'auto' is resolved by the mapping pipeline"):
+        source_from_config(load_config())
     with pytest.raises(ConfigError, match="unknown source"):
         source_from_config(load_config(overrides={"mapping": {"segmentation": {"source": "nope"}}}))
 

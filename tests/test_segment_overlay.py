@@ -169,13 +169,15 @@ def test_simulated_bag_points_land_on_their_class(sim_bag, tmp_path):
 
     reader = open_input(sim_bag)
     truth = reader.label_images()
+    point_truth = reader.point_labels()  # labels.npz: the bag's PointCloud2 has none (issue 16)
     lut = np.zeros((256, 3), np.uint8)
     agree = drawn = pairs = 0
     for scan, image in _scans_with_images(reader):
         if image is None:
             continue
         pairs += 1
-        ov = overlay_classes(image.image, image.camera, scan.points, scan.labels, lut)
+        ids = point_truth.at(scan.stamp, len(scan.points))
+        ov = overlay_classes(image.image, image.camera, scan.points, ids, lut)
         u, v = (np.floor(ov.uv + 0.5).astype(int)).T
         agree += int((truth.at(image.stamp)[v, u] == ov.ids).sum())
         drawn += len(ov.ids)

@@ -163,10 +163,19 @@ def localize_cases() -> list[Case]:
         ),
         C(
             "localize-labelled-map-semantic",
-            "localize {ws}/map.ply {ws}/seq --particles 300",
+            "localize {ws}/map.ply {ws}/seq --particles 300 --segmenter labels",
             mp,
             SEQ,
             exit=0,
+            note="the fixture's scans fit no shipped LiDAR model: their own labels (oracle)",
+        ),
+        C(
+            "localize-labelled-map-no-model-fits",
+            "localize {ws}/map.ply {ws}/seq --particles 300",
+            mp,
+            SEQ,
+            expect="no shipped LiDAR segmentation model fits",
+            note="semantic mode's learned default on a scanner no model fits: refused, named",
         ),
         C("localize-missing-map", "localize {ws}/nope.ply {ws}/seq", SEQ, expect="nope.ply"),
         C(

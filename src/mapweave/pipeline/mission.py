@@ -272,7 +272,9 @@ class MissionPipeline:
         names = [a.agent for a in agents]
         if len(set(names)) != len(names):
             raise InputError(f"agent names must be unique, got {names}", field="agent")
-        sets = {a.labelset for a in agents}
+        # a session without classes (no label set: LiDAR-only, no model fitted its scanner)
+        # adds occupancy only, so it fuses with labelled ones
+        sets = {a.labelset for a in agents} - {None}
         if len(sets) > 1:
             detail = ", ".join(f"{a.agent}: {a.labelset}" for a in agents)
             raise InputError(

@@ -209,7 +209,7 @@ def _write_files(folder: Path, res, metrics: dict, name: str) -> None:
     from mapweave.pipeline.mission import world_ground_truth
 
     gm = res.global_map
-    labelset = res.agents[0].labelset
+    labelset = next((a.labelset for a in res.agents if a.labelset is not None), None)
     gm.save(folder)
     v = gm.voxels
     if v is not None and len(v):
