@@ -75,20 +75,6 @@ class IncrementalPoseGraph(MultiAgentPoseGraph):
         self._removed: list[int] = []  # ISAM2 factor indices of edges removed since
         self._in_isam: set = set()  # nodes ISAM2 holds
 
-    @classmethod
-    def from_config(cls, cfg, **kwargs) -> IncrementalPoseGraph:
-        """From a :class:`mapweave.config.GraphConfig` (plus ISAM2 keyword arguments)."""
-        return cls(
-            odom_sigma_t=cfg.odom_sigma_m,
-            odom_sigma_r=cfg.odom_sigma_rad,
-            loop_sigma_t=cfg.loop_sigma_m,
-            loop_sigma_r=cfg.loop_sigma_rad,
-            robust=cfg.robust,
-            robust_k=cfg.robust_k,
-            max_iterations=cfg.max_iterations,
-            **kwargs,
-        )
-
     def __getstate__(self) -> dict:
         """Picklable (a mission result is cached, sent to workers): without the ISAM2 state,
         so the next solve after unpickling is a batch solve."""

@@ -122,8 +122,9 @@ class MultiAgentPoseGraph:
         self._noise_cache: dict[tuple, object] = {}
 
     @classmethod
-    def from_config(cls, cfg) -> MultiAgentPoseGraph:
-        """From a :class:`mapweave.config.GraphConfig`."""
+    def from_config(cls, cfg, **kwargs) -> MultiAgentPoseGraph:
+        """From a :class:`mapweave.config.GraphConfig` (plus a subclass's keyword arguments,
+        e.g. :class:`mapweave.graph.incremental.IncrementalPoseGraph`'s ISAM2 settings)."""
         return cls(
             odom_sigma_t=cfg.odom_sigma_m,
             odom_sigma_r=cfg.odom_sigma_rad,
@@ -132,6 +133,7 @@ class MultiAgentPoseGraph:
             robust=cfg.robust,
             robust_k=cfg.robust_k,
             max_iterations=cfg.max_iterations,
+            **kwargs,
         )
 
     # -- building ---------------------------------------------------------------------------
