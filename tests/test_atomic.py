@@ -104,9 +104,11 @@ def test_stop_handler_defers_inside_llvmlite_callbacks():
         frame = types.SimpleNamespace(f_code=code)
         handler(signal.SIGINT, frame)  # no raise
         assert stop_requested() == signal.SIGINT
+        numba = compile("0", "/v/site-packages/numba/core/event.py", "eval")
+        handler(signal.SIGINT, types.SimpleNamespace(f_code=numba, f_back=frame))  # a caller's
         with pytest.raises(KeyboardInterrupt):
             handler(signal.SIGINT, types.SimpleNamespace(f_code=compile("0", "/v/x.py", "eval")))
     finally:
         cli._restore_handlers(previous)
         clear_stop()
-    assert received == [signal.SIGINT, signal.SIGINT]
+    assert received == [signal.SIGINT] * 3

@@ -87,10 +87,21 @@ for _module in COMMAND_MODULES:
 STOP_SIGNALS = {signal.SIGINT: "interrupted", signal.SIGTERM: "terminated"}
 
 
-#: Python code that C calls back into (llvmlite's JIT cache hooks, run while numba compiles):
-#: an exception raised there is printed with a traceback and dropped, so the stop handler only
-#: records the signal, and the next progress update or atomic commit raises it.
+#: Python code that C calls back into (llvmlite's JIT cache hooks, run while numba compiles,
+#: and the numba code they call): an exception raised there is printed with a traceback and
+#: dropped, so the stop handler only records the signal, and the next progress update or
+#: atomic commit raises it.
 _IN_C_CALLBACK = re.compile(r"[/\\]llvmlite[/\\]binding[/\\]")
+
+
+def _in_c_callback(frame) -> bool:
+    """Whether ``frame`` or a caller is in llvmlite's binding: then the handler may be running
+    inside a ctypes callback (numba code it calls included), where a raise is dropped."""
+    while frame is not None:
+        if _IN_C_CALLBACK.search(frame.f_code.co_filename):
+            return True
+        frame = getattr(frame, "f_back", None)
+    return False
 
 
 def _install_stop_handlers(received: list[int]) -> dict:
@@ -106,7 +117,7 @@ def _install_stop_handlers(received: list[int]) -> dict:
     def on_signal(signum, frame):
         received.append(signum)
         request_stop(signum)  # raised again at progress updates and commits
-        if frame is not None and _IN_C_CALLBACK.search(frame.f_code.co_filename):
+        if _in_c_callback(frame):
             return  # raised here it would be printed as a traceback and swallowed
         raise KeyboardInterrupt
 
