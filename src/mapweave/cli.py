@@ -200,5 +200,19 @@ def main(argv: list[str] | None = None) -> int:
     return rc
 
 
+def entry() -> int:
+    """The process entry (the ``mapweave`` script, ``python -m mapweave``): :func:`main`, and
+    once a stop signal has ended the command, further SIGINT / SIGTERM are ignored while the
+    interpreter shuts down. A second delivery of the signal then (seen in 1 of about 50
+    interrupted runs under load, re-raised late; LLVM's own signal handlers, which numba's JIT
+    registers, are the suspect) would otherwise kill the process by the signal after it had
+    cleaned up and said "interrupted" (exit -2 instead of 130)."""
+    rc = main()
+    if rc in (128 + int(signal.SIGINT), 128 + int(signal.SIGTERM)):
+        for sig in STOP_SIGNALS:
+            signal.signal(sig, signal.SIG_IGN)
+    return rc
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(entry())
