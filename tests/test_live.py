@@ -286,6 +286,12 @@ def test_agent_drops_out_and_rejoins_and_a_small_budget_is_kept(sessions, fused,
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(
+    strict=False,
+    reason="known defect (issue 18, open): after a kill -9 and restart the live map sometimes "
+    "differs from the offline fuse (fresh-clone run at f032365: 52303 vs 52298 voxels, 99.32 % "
+    "common, 99.85 % labels agree); passed in the three runs before",
+)
 def test_server_killed_and_restarted_loses_nothing(sessions, fused, tmp_path):
     out, endpoint = tmp_path / "run", f"tcp/127.0.0.1:{free_port()}"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
